@@ -1,0 +1,153 @@
+"""The ``callosum`` command line."""
+
+from __future__ import annotations
+
+import inspect
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from framework import hookspecs
+from framework.plugins import HOOKS, PluginError, registry
+from framework.study import StudyError, load_study
+
+app = typer.Typer(help="Build, train and dissect models of bilateral motor coordination.", no_args_is_help=True)
+out = Console()
+err = Console(stderr=True)
+DEFAULT_DB = "sqlite:///results.db"
+
+
+def _fail(message: str, code: int = 2) -> None:
+    err.print(message, markup=False, highlight=False)
+    raise typer.Exit(code)
+
+
+def _study_or_exit(path: Path):
+    try:
+        return load_study(path)
+    except StudyError as exc:
+        _fail(str(exc))
+
+
+@app.command()
+def plugins(docs: bool = typer.Option(False, "--docs", help="Also print each hook's reference docs.")) -> None:
+    """List every component: kind, name, provider and summary."""
+    reg = registry()
+    table = Table("kind", "name", "provider", "summary")
+    for (kind, name), entry in sorted(reg.entries.items()):
+        table.add_row(kind, name, entry.provider, entry.component.summary)
+    out.print(table)
+    for name, why in sorted(reg.failures.items()):
+        err.print(f"plugin {name!r} failed to load: {why}", markup=False)
+    if docs:
+        for kind, hook in HOOKS.items():
+            out.print(f"\n[bold]{hook}[/bold] ({kind})")
+            out.print(inspect.getdoc(getattr(hookspecs, hook)), markup=False)
+
+
+@app.command()
+def validate(study: Path = typer.Argument(..., help="Study file (TOML).")) -> None:
+    """Check a study file without running it (exit 2 on errors)."""
+    s = _study_or_exit(study)
+    out.print(f"{study}: ok, study {s.name!r} with {len(s.runs)} run(s)")
+    for spec in s.runs:
+        out.print(f"  {spec.key}  {spec.label or ''}", markup=False)
+
+
+@app.command()
+def run(
+    study: Path = typer.Argument(..., help="Study file (TOML)."),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+    artifacts: Path = typer.Option(Path("runs"), "--artifacts", help="Folder for recordings and weights."),
+) -> None:
+    """Run every unfinished run of a study and write its results to the database."""
+    from framework.runner import run_study
+
+    s = _study_or_exit(study)
+    try:
+        counts = run_study(s, db, artifacts)
+    except PluginError as exc:
+        _fail(f"{study}: {exc}")
+    out.print(f"study {s.name!r}: {counts['finished']} finished, {counts['failed']} failed, "
+              f"{counts['skipped']} already done")
+    if counts["failed"]:
+        raise typer.Exit(1)
+
+
+@app.command()
+def results(
+    study: Optional[str] = typer.Argument(None, help="Study name; omit to list studies."),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+    csv: bool = typer.Option(False, "--csv", help="Print tidy CSV (one row per metric) instead of a table."),
+) -> None:
+    """Print a study's results: a run × metric table, or tidy CSV."""
+    from framework import results as R
+
+    if study is None:
+        frame = R.studies(db)
+    elif csv:
+        sys.stdout.write(R.metrics(study, db=db).to_csv(index=False))
+        return
+    else:
+        try:
+            frame = R.summary(study, db=db)
+        except KeyError as exc:
+            _fail(str(exc.args[0]))
+    table = Table(*[str(c) for c in frame.columns])
+    for row in frame.itertuples(index=False):
+        table.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
+    out.print(table)
+
+
+@app.command()
+def plan(
+    task: str = typer.Option(..., "--task", help="Task plugin name."),
+    planner: str = typer.Option(..., "--planner", help="Planner plugin name."),
+    out_path: Path = typer.Option(..., "--out", help="Output .npz file."),
+    n: Optional[int] = typer.Option(None, "--n", min=1, help="Sample this many problems..."),
+    seed: int = typer.Option(0, "--seed", help="...with this seed."),
+    problems: Optional[Path] = typer.Option(None, "--problems", help="Or read problems from an .npz file."),
+    body: str = typer.Option("two-arm-planar", "--body", help="Body plugin name."),
+) -> None:
+    """Plan teacher trajectories and score them; write them to an .npz file."""
+    from framework.teacher import plan_and_score, read_problems, write_npz
+
+    if (n is None) == (problems is None):
+        _fail("give exactly one of --n N (with --seed) or --problems FILE.npz")
+    try:
+        reg = registry()
+        body_obj = reg.get("body", body).build()
+        task_obj = reg.get("task", task).build()
+        planner_obj = reg.get("planner", planner).build()
+        if problems is not None:
+            probs = read_problems(task_obj, problems)
+        else:
+            probs = task_obj.sample(body_obj, n, np.random.default_rng(seed))
+    except (PluginError, ValueError, OSError) as exc:
+        _fail(f"{problems or 'plan'}: {exc}")
+    arrays = plan_and_score(body_obj, task_obj, planner_obj, probs)
+    write_npz(out_path, arrays)
+    counts = {k: int(np.sum(arrays["outcome"] == k)) for k in np.unique(arrays["outcome"])}
+    out.print(f"{out_path}: {len(arrays['lengths'])} trajectories, " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+
+
+@app.command()
+def view(
+    run_key: str = typer.Argument(..., help="Run key (or a unique prefix)."),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+) -> None:
+    """Open a run's rerun recording in the rerun viewer."""
+    from framework import results as R
+
+    paths = R.artifacts(run_key, db=db, name="rollouts")
+    if len(paths) != 1:
+        _fail(f"run {run_key!r}: {len(paths)} matching recordings in {db}")
+    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    raise typer.Exit(subprocess.call([viewer, str(paths[0])]))

@@ -1,0 +1,53 @@
+"""Configuration-space maps (DESIGN §2): every grid cell labelled by its centre posture."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from framework.cache import cached_array
+
+MAP_FORMAT = 1  # bump when the meaning of stored labels changes
+
+
+@dataclass(frozen=True)
+class ConfigSpaceMap:
+    """Labels (r, r, r, r) uint8 with the body's codes: 0 safe, 1 near, 2 colliding."""
+
+    labels: np.ndarray
+    lo: float
+    hi: float
+
+    @property
+    def resolution(self) -> int:
+        return self.labels.shape[0]
+
+    @property
+    def width(self) -> float:
+        return (self.hi - self.lo) / self.resolution
+
+    @property
+    def free(self) -> np.ndarray:
+        """Cells a planner may use: only *safe* ones (near cells are the buffer)."""
+        return self.labels == 0
+
+    def cell_of(self, q: np.ndarray) -> np.ndarray:
+        """Integer cell indices (..., 4) of postures, clipped to the grid."""
+        idx = np.floor((np.asarray(q, dtype=float) - self.lo) / self.width).astype(np.int64)
+        return np.clip(idx, 0, self.resolution - 1)
+
+    def centre(self, idx: np.ndarray) -> np.ndarray:
+        return self.lo + self.width * (np.asarray(idx, dtype=float) + 0.5)
+
+
+def config_space_map(body: Any, resolution: int = 32, cache_dir: Path | None = None) -> ConfigSpaceMap:
+    """The body's map at ``resolution`` cells per joint, from the verified cache or built."""
+    if resolution < 2:
+        raise ValueError(f"resolution must be at least 2 (got {resolution})")
+    meta = {"body": body.params_hash(), "resolution": resolution, "format": MAP_FORMAT}
+    labels = cached_array("cmap", meta, lambda: body.grid_labels(resolution), directory=cache_dir)
+    lo, hi = body.joint_limits
+    return ConfigSpaceMap(labels=labels, lo=lo, hi=hi)

@@ -1,0 +1,76 @@
+"""Plugin hooks. These docstrings are the plugin reference (``callosum plugins --docs``).
+
+Every hook returns a list of :class:`framework.components.Component` records: a ``name``
+unique within its kind, a ``factory`` that takes a validated config, the pydantic
+``config`` model (unknown keys forbidden) and a one-line ``summary``. Built-in components
+under ``plugins/`` use these same hooks; third-party packages declare an entry point in
+the ``callosum`` group pointing at a module that implements some of them::
+
+    [project.entry-points.callosum]
+    my_nets = "my_package.callosum_plugin"
+"""
+
+from __future__ import annotations
+
+import pluggy
+
+from framework.components import Component
+
+hookspec = pluggy.HookspecMarker("callosum")
+
+
+@hookspec
+def callosum_bodies() -> list[Component]:
+    """Bodies (effectors): kinematics, collision geometry and configuration-space maps.
+
+    A body object provides ``params_hash()``, ``forward(q)`` → points (n, P, 2),
+    ``clearance(q)``, ``classify(q)`` → codes (safe/near/colliding/out of bounds),
+    ``polyline_check(traj, lengths)`` for continuous checks of joint-space paths,
+    ``grid_labels(resolution)`` for configuration-space maps, ``joint_limits`` and
+    ``segments`` (index pairs into the points, for drawing).
+    """
+
+
+@hookspec
+def callosum_tasks() -> list[Component]:
+    """Tasks (environments): problem samplers, input codes and goal tests.
+
+    A task object provides ``sample(body, n, rng)`` → a problems mapping of arrays,
+    ``load_problems(arrays)`` / ``problem_arrays(problems)`` for ``.npz`` files,
+    ``goal_postures(problems)`` and ``encode(q, problems)`` → network input.
+    """
+
+
+@hookspec
+def callosum_planners() -> list[Component]:
+    """Motion planners: teachers that turn problems into joint-space trajectories.
+
+    A planner object provides ``plan(body, task, problems, progress=None)`` →
+    :class:`framework.trajectories.Trajectories` (NaN-padded postures and lengths).
+    """
+
+
+@hookspec
+def callosum_architectures() -> list[Component]:
+    """Network architectures: PyTorch modules with named connection blocks.
+
+    The factory receives the config and returns a builder ``(n_inputs, n_outputs) →
+    torch.nn.Module``; the module exposes its hidden activations per step.
+    """
+
+
+@hookspec
+def callosum_probes() -> list[Component]:
+    """Neurophysiology-style probes run on a trained network (lesions, tuning, fields).
+
+    A probe object provides ``run(context)`` → rows for the probe results table.
+    """
+
+
+@hookspec
+def callosum_executors() -> list[Component]:
+    """Executors: where a study's runs execute (in-process, a process pool, a cluster).
+
+    An executor object provides ``map(fn, items)`` → iterator of ``(item, result or
+    exception)`` in completion order; the driver writes each result to the database.
+    """

@@ -1,0 +1,120 @@
+"""Reading results as pandas DataFrames: ``framework.results.metrics("table1")``.
+
+Param columns come from each run's stored config JSON (so numbers stay numbers), flattened
+to dotted keys in order of first appearance; a param a run lacks is missing (NaN/None).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+from sqlalchemy import Engine, make_url, select
+from sqlalchemy.orm import Session, selectinload
+
+from framework.db import DEFAULT_URL, RunRow, StudyRow, connect, flatten
+
+RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
+METRIC_COLUMNS = ["name", "step", "value"]
+
+
+def metrics(study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool = False) -> pd.DataFrame:
+    """One row per metric value: ``study, run, label, status, seed``, the params, then
+    ``name, step, value``. Finished runs only unless ``include_failed``."""
+    rows = _runs(study, db, load_metrics=True)
+    if not include_failed:
+        rows = [r for r in rows if r.status == "finished"]
+    params = _params(rows)
+    records = [
+        {**_run_record(study, r), **params[r.key], "name": m.name, "step": m.step, "value": m.value}
+        for r in rows
+        for m in r.metrics
+    ]
+    columns = RUN_COLUMNS + _param_columns(params) + METRIC_COLUMNS
+    frame = pd.DataFrame(records, columns=columns)
+    return frame.astype({"step": "int64", "value": "float64"})
+
+
+def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
+    """One row per run of any status: key, label, status, seed, timing, error, params."""
+    rows = _runs(study, db, load_metrics=False)
+    params = _params(rows)
+    records = [
+        {"key": r.key, "label": r.label, "status": r.status, "seed": r.seed,
+         "duration_s": r.duration_s, "error": r.error, **params[r.key]}
+        for r in rows
+    ]
+    columns = ["key", "label", "status", "seed", "duration_s", "error", *_param_columns(params)]
+    return pd.DataFrame(records, columns=columns)
+
+
+def summary(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
+    """One row per finished run: ``run``, ``label``, the params that differ between runs,
+    then one column per metric holding its value at the last step."""
+    tidy = metrics(study, db)
+    params = [c for c in tidy.columns if c not in RUN_COLUMNS + METRIC_COLUMNS] + ["seed"]
+    per_run = tidy.drop_duplicates("run").set_index("run")
+    varying = [c for c in params if per_run[c].astype(str).nunique(dropna=False) > 1]
+    last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
+    values = last.pivot(index="run", columns="name", values="value")
+    names = list(dict.fromkeys(tidy["name"]))
+    table = per_run[["label", *varying]].join(values[names])
+    return table.reset_index()
+
+
+@contextmanager
+def _engine(db: str | Engine) -> Iterator[Engine]:
+    """The engine for ``db``; a URL is opened for this call only and never creates a
+    missing SQLite file (reading must not leave empty databases behind)."""
+    if isinstance(db, Engine):
+        yield db
+        return
+    url = make_url(db)
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
+        if not Path(url.database).exists():
+            raise FileNotFoundError(f"no results database at {url.database}")
+    engine = connect(db)
+    try:
+        yield engine
+    finally:
+        engine.dispose()
+
+
+def _runs(study: str, db: str | Engine, *, load_metrics: bool) -> list[RunRow]:
+    with _engine(db) as engine, Session(engine) as session:
+        row = session.scalar(select(StudyRow).where(StudyRow.name == study))
+        if row is None:
+            known = ", ".join(session.scalars(select(StudyRow.name).order_by(StudyRow.name)))
+            raise KeyError(f"no study {study!r} in {_describe(db)}; known: {known or 'none'}")
+        query = select(RunRow).where(RunRow.study_id == row.id).order_by(RunRow.id)
+        if load_metrics:
+            query = query.options(selectinload(RunRow.metrics))
+        rows = list(session.scalars(query))
+        session.expunge_all()
+        return rows
+
+
+def _describe(db: str | Engine) -> str:
+    return db.url.render_as_string(hide_password=True) if isinstance(db, Engine) else db
+
+
+def _params(rows: list[RunRow]) -> dict[str, dict[str, Any]]:
+    """Each run's params by key, from its config JSON; ``seed`` is a run column already."""
+    out = {}
+    for r in rows:
+        params = flatten(json.loads(r.config))
+        params.pop("seed", None)
+        out[r.key] = params
+    return out
+
+
+def _param_columns(params: dict[str, dict[str, Any]]) -> list[str]:
+    return list(dict.fromkeys(k for p in params.values() for k in p))
+
+
+def _run_record(study: str, r: RunRow) -> dict[str, Any]:
+    return {"study": study, "run": r.key, "label": r.label, "status": r.status, "seed": r.seed}

@@ -1,0 +1,101 @@
+"""Running a study: expand to runs, skip finished ones, execute, write one transaction each."""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+import numpy as np
+
+from framework import db
+from framework.plugins import registry
+from framework.progress import console, progress_bar
+from framework.recording import record_rollouts
+from framework.scoring import score
+from framework.study import RunSpec, Study
+
+DEFAULT_ARTIFACTS = Path("runs")
+
+
+@dataclass(frozen=True)
+class Job:
+    spec: RunSpec
+    run_dir: Path
+
+
+@dataclass
+class Outcome:
+    """What a worker sends back: a result or an error, with its wall-clock span."""
+
+    result: db.RunResult | None
+    error: str | None
+    started_at: datetime
+    finished_at: datetime
+
+
+def metric_name(outcome: str) -> str:
+    return outcome.replace(" ", "_")
+
+
+def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
+    """Plan ``evaluation.n`` sampled problems, score them and record sample rollouts."""
+    body, task, planner = (spec.component(f) for f in ("body", "task", "planner"))
+    problems = task.sample(body, spec.evaluation.n, np.random.default_rng(spec.seed))
+    t0 = time.perf_counter()
+    with progress_bar(spec.evaluation.n, f"planning ({spec.planner.name})") as advance:
+        traj = planner.plan(body, task, problems, progress=advance)
+    plan_s = time.perf_counter() - t0
+    scores = score(body, task, problems, traj)
+    metrics = [(metric_name(k), 0, v) for k, v in scores.rates().items()]
+    metrics += [
+        ("mean_steps", 0, float(np.mean(traj.steps))),
+        ("plan_ms_per_task", 0, 1000 * plan_s / len(traj)),
+    ]
+    artifacts = []
+    k = min(spec.evaluation.record, len(traj))
+    if k:
+        path = record_rollouts(
+            run_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k],
+            task.goal_postures(problems)[:k], list(scores.outcome[:k]),
+        )
+        artifacts.append(("rollouts", path))
+    return db.RunResult(metrics=metrics, artifacts=artifacts)
+
+
+def execute(job: Job) -> Outcome:
+    """Run one job, catching its failure so the study goes on (picklable for pools)."""
+    started = datetime.now(timezone.utc)
+    try:
+        if job.spec.planner is None:
+            raise ValueError("this run names no planner: nothing to evaluate")
+        result, error = evaluate_planner(job.spec, job.run_dir), None
+    except Exception:
+        result, error = None, traceback.format_exc(limit=8)
+    return Outcome(result, error, started, datetime.now(timezone.utc))
+
+
+def run_study(study: Study, db_url: str, artifacts: Path = DEFAULT_ARTIFACTS) -> dict[str, int]:
+    """Execute every unfinished run of ``study``; returns counts by status."""
+    engine = db.connect(db_url)
+    done = db.finished_keys(engine, study.name)
+    jobs = [Job(s, artifacts / study.name / s.key) for s in study.runs if s.key not in done]
+    counts = {"skipped": len(study.runs) - len(jobs), "finished": 0, "failed": 0}
+    executor = registry().get("executor", study.executor.name).build(study.executor.params)
+    for job, out in executor.map(execute, jobs):
+        if isinstance(out, BaseException):  # the worker itself died
+            now = datetime.now(timezone.utc)
+            out = Outcome(None, f"{type(out).__name__}: {out}", now, now)
+        db.record_run(engine, study, job.spec, result=out.result, error=out.error,
+                      started_at=out.started_at, finished_at=out.finished_at)
+        counts["failed" if out.error else "finished"] += 1
+        _report(job.spec, out)
+    return counts
+
+
+def _report(spec: RunSpec, out: Outcome) -> None:
+    status = "[red]failed[/red]" if out.error else "[green]finished[/green]"
+    console.print(f"run {spec.key} {spec.label or ''}: {status}")
+    if out.error:
+        console.print(out.error.rstrip().splitlines()[-1], style="red", markup=False)

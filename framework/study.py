@@ -1,0 +1,609 @@
+"""Study files: TOML validated by pydantic, expanded to fully resolved runs (DESIGN §10).
+
+A study names components and their params, seeds and evaluation sizes; ``[defaults]`` is
+deep-merged under every ``[[runs]]`` entry and ``[sweep]`` (dotted run keys → lists) expands
+each run to the cartesian product. Every problem in a file is reported at once, each as
+``FILE:LINE: dotted.key: message (got VALUE)``, the key and line being where the offending
+value is written: a run's own table, ``[defaults]``, the top-level ``seed`` or the sweep key.
+"""
+
+from __future__ import annotations
+
+import bisect
+import copy
+import hashlib
+import itertools
+import json
+import re
+import tomllib
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+from framework.components import Kind
+from framework.plugins import PluginError, Registry, registry as default_registry
+
+COMPONENT_FIELDS: dict[str, Kind] = {"body": "body", "task": "task", "planner": "planner"}
+"""Run fields that name a component, mapped to the component kind they look up."""
+
+Loc = tuple[str | int, ...]
+_MISSING = object()
+
+
+class StudyError(Exception):
+    """A study file the user must fix; ``messages`` holds every problem, one per line."""
+
+    def __init__(self, messages: list[str]) -> None:
+        self.messages = messages
+        super().__init__("\n".join(messages))
+
+
+class ComponentRef(BaseModel):
+    """A component by name with its *full* params (defaults filled), JSON-able."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str
+    params: dict[str, Any] = {}
+
+    def table(self) -> dict[str, Any]:
+        """The flat ``{name, **params}`` form used in study files and resolved configs."""
+        return {"name": self.name, **self.params}
+
+
+class EvaluationConfig(BaseModel):
+    """How a run is evaluated: ``n`` test problems, ``record`` of them to the recording."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    n: Annotated[int, Field(strict=True, gt=0)] = 1000
+    record: Annotated[int, Field(strict=True, ge=0)] = 20
+
+
+class RunSpec(BaseModel):
+    """One fully resolved run of a study."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    label: str | None = None
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    body: ComponentRef
+    task: ComponentRef
+    planner: ComponentRef | None = None
+    evaluation: EvaluationConfig = EvaluationConfig()
+
+    def resolved(self) -> dict[str, Any]:
+        """The canonical config: every field but ``label``, components as flat tables.
+
+        Unset optional components are omitted rather than ``null`` so that adding a new
+        optional component field to :class:`RunSpec` leaves existing run keys unchanged.
+        """
+        out: dict[str, Any] = {}
+        for field in type(self).model_fields:
+            value = getattr(self, field)
+            if field == "label" or value is None:
+                continue
+            if isinstance(value, ComponentRef):
+                out[field] = value.table()
+            elif isinstance(value, BaseModel):
+                out[field] = value.model_dump(mode="json")
+            else:
+                out[field] = value
+        return out
+
+    @property
+    def key(self) -> str:
+        """Hash of :meth:`resolved`. The label is excluded: it is a display name, and
+        renaming a run must not make a finished run look new and run it again."""
+        text = json.dumps(self.resolved(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def component(self, field: str, registry: Registry | None = None) -> Any:
+        """Build the component named by ``field`` (e.g. ``"planner"``) from its params."""
+        ref = getattr(self, field)
+        if ref is None:
+            raise ValueError(f"run {self.key} has no {field}")
+        return (registry or default_registry()).get(COMPONENT_FIELDS[field], ref.name).build(ref.params)
+
+
+class Study(BaseModel):
+    """A validated study: its executor and its expanded runs, in deterministic order."""
+
+    model_config = ConfigDict(frozen=True)
+
+    name: str
+    description: str = ""
+    path: Path
+    executor: ComponentRef
+    runs: list[RunSpec]
+
+
+class _StudyFile(BaseModel):
+    """The top-level shape of a study file; runs are validated separately, once expanded."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
+    description: str = ""
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    executor: dict[str, Any] = {}
+    defaults: dict[str, Any] = {}
+    runs: list[dict[str, Any]] = []
+    sweep: dict[str, Any] = {}
+
+
+_SWEEP_VALUES = TypeAdapter(Annotated[list[Any], Field(min_length=1)])
+
+
+class _Named(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    name: str
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_study(path: str | Path, registry: Registry | None = None) -> Study:
+    """Read and validate a study file; raises :class:`StudyError` listing every problem."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise StudyError([f"{path}: file not found"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StudyError([f"{path}: cannot read: {exc}"]) from None
+    return parse_study(text, path, registry)
+
+
+def parse_study(text: str, path: str | Path, registry: Registry | None = None) -> Study:
+    """Validate study ``text`` (``path`` is used in messages); see :func:`load_study`."""
+    reg = registry or default_registry()
+    errors = _Errors(str(path), text)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        errors.syntax(str(exc))
+        raise StudyError(errors.messages) from None
+
+    try:
+        header = _StudyFile.model_validate(raw)
+    except ValidationError as exc:
+        header = None
+        errors.pydantic(exc)
+
+    defaults = raw.get("defaults") if isinstance(raw.get("defaults"), dict) else {}
+    runs = raw.get("runs") if isinstance(raw.get("runs"), list) else []
+    seed = raw.get("seed", 0)
+    sweep = _sweep_entries(raw.get("sweep"), errors)
+
+    executor = _resolve_component("executor", raw.get("executor", {"name": "local"}), reg)
+    if isinstance(executor, list):
+        errors.add_all(executor, lambda loc: (("executor", *loc), ("executor", *loc)))
+        executor = None
+
+    specs: list[RunSpec] = []
+    seen: dict[str, str] = {}  # run key -> name of the first run with it
+    sites = [(("runs", i), run) for i, run in enumerate(runs) if isinstance(run, dict)]
+    for site, run in sites or [(("defaults",), {})]:
+        for combo in itertools.product(*(values for _, _, values in sweep)):
+            data, prov = _merge(defaults, run, site, seed)
+            for (parts, origin, _), value in zip(sweep, combo):
+                if not _set_path(data, prov, parts, value, origin):
+                    errors.at(origin, "cannot set a key inside a value that is not a table")
+            spec = _resolve_run(data, prov, site, reg, errors)
+            if spec is None:
+                continue
+            name = _site_name(site, sweep, combo)
+            if spec.key in seen:
+                errors.at(site, f"duplicate run: {name} has the same resolved config as "
+                          f"{seen[spec.key]} (key {spec.key})")
+            else:
+                seen[spec.key] = name
+                specs.append(spec)
+
+    if errors.messages:
+        raise StudyError(errors.messages)
+    assert header is not None and isinstance(executor, ComponentRef)
+    return Study(
+        name=header.name,
+        description=header.description,
+        path=Path(path),
+        executor=executor,
+        runs=specs,
+    )
+
+
+def _sweep_entries(sweep: Any, errors: _Errors) -> list[tuple[tuple[str, ...], Loc, list[Any]]]:
+    """Flatten ``[sweep]`` to (run path, file location, values); bare dotted keys
+    (``planner.eta = [...]``) and quoted ones (``"planner.eta" = [...]``) both work."""
+    if not isinstance(sweep, dict):
+        return []
+    entries = []
+    for file_parts, values in _flatten(sweep):
+        origin: Loc = ("sweep", *file_parts)
+        try:
+            _SWEEP_VALUES.validate_python(values)
+        except ValidationError as exc:
+            for err in exc.errors():
+                errors.add(origin + tuple(err["loc"]), err["msg"], err["input"])
+            continue
+        run_path = tuple(part for key in file_parts for part in key.split("."))
+        entries.append((run_path, origin, values))
+    return entries
+
+
+def _flatten(table: dict[str, Any], prefix: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], Any]]:
+    for key, value in table.items():
+        if isinstance(value, dict):
+            yield from _flatten(value, (*prefix, key))
+        else:
+            yield (*prefix, key), value
+
+
+def _site_name(site: Loc, sweep: list[tuple[tuple[str, ...], Loc, list[Any]]], combo: tuple[Any, ...]) -> str:
+    """``runs.1`` or, in a sweep, ``runs.1 (seed=0, planner.eta=0.5)``: for messages."""
+    name = ".".join(map(str, site))
+    if sweep:
+        name += " (" + ", ".join(f"{'.'.join(p)}={v!r}" for (p, _, _), v in zip(sweep, combo)) + ")"
+    return name
+
+
+# ------------------------------------------------------------------ merge & provenance
+#
+# ``prov`` maps a node's path in the merged run to where that node is written in the file
+# (a location for :func:`locate_line`, also the message's dotted key); an error at run path
+# P is reported at prov[p] + P[len(p):] for the deepest prefix p of P that has an entry.
+
+
+def _clear(prov: dict[tuple[str, ...], Loc], path: tuple[str, ...]) -> None:
+    for p in [p for p in prov if p[: len(path)] == path]:
+        del prov[p]
+
+
+def _mark(value: Any, path: tuple[str, ...], origin: Loc, prov: dict[tuple[str, ...], Loc]) -> None:
+    _clear(prov, path)
+    prov[path] = origin
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _mark(item, (*path, key), (*origin, key), prov)
+
+
+def _merge(defaults: dict[str, Any], run: dict[str, Any], site: Loc, seed: Any) -> tuple[dict[str, Any], dict]:
+    """Deep-merge ``run`` over ``defaults`` over the study seed. A component table whose
+    ``name`` differs from the default's replaces it whole: another component's params
+    would not fit."""
+    data: dict[str, Any] = {"seed": seed}
+    prov: dict[tuple[str, ...], Loc] = {("seed",): ("seed",)}
+    for key, value in defaults.items():
+        data[key] = copy.deepcopy(value)
+        _mark(value, (key,), ("defaults", key), prov)
+    for key, value in run.items():
+        old = data.get(key)
+        same_component = not (
+            key in COMPONENT_FIELDS and isinstance(old, dict) and isinstance(value, dict)
+            and "name" in value and value["name"] != old.get("name")
+        )
+        if isinstance(old, dict) and isinstance(value, dict) and same_component:
+            _overlay(old, value, (key,), (*site, key), prov)
+        else:
+            data[key] = copy.deepcopy(value)
+            _mark(value, (key,), (*site, key), prov)
+    return data, prov
+
+
+def _overlay(base: dict[str, Any], top: dict[str, Any], path: tuple[str, ...], origin: Loc, prov: dict) -> None:
+    prov[path] = origin
+    for key, value in top.items():
+        if isinstance(base.get(key), dict) and isinstance(value, dict):
+            _overlay(base[key], value, (*path, key), (*origin, key), prov)
+        else:
+            base[key] = copy.deepcopy(value)
+            _mark(value, (*path, key), (*origin, key), prov)
+
+
+def _set_path(data: dict[str, Any], prov: dict, parts: tuple[str, ...], value: Any, origin: Loc) -> bool:
+    """Set a sweep value at ``parts``, creating tables on the way; False if blocked."""
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        if part not in node:
+            node[part] = {}
+            prov[parts[: i + 1]] = origin
+        node = node[part]
+        if not isinstance(node, dict):
+            return False
+    node[parts[-1]] = copy.deepcopy(value)
+    _clear(prov, parts)
+    prov[parts] = origin  # the sweep key names its value as a whole, tables included
+    return True
+
+
+# --------------------------------------------------------------------- resolution
+
+
+def _resolve_component(kind: Kind, table: Any, reg: Registry) -> ComponentRef | list[tuple[Loc, str, Any]] | Any:
+    """A :class:`ComponentRef` with full params, a list of (loc, msg, input) errors, or
+    ``table`` unchanged when it is not a table (the run model reports its type)."""
+    if not isinstance(table, dict):
+        return table
+    try:
+        name = _Named.model_validate(table).name
+    except ValidationError as exc:
+        return [(tuple(e["loc"]), e["msg"], e["input"]) for e in exc.errors()]
+    try:
+        component = reg.get(kind, name)
+    except PluginError as exc:
+        return [(("name",), str(exc), name)]
+    params = {k: v for k, v in table.items() if k != "name"}
+    try:
+        config = component.config(**params)
+    except ValidationError as exc:
+        return [(tuple(e["loc"]), e["msg"], e["input"]) for e in exc.errors()]
+    return ComponentRef(name=name, params=config.model_dump(mode="json"))
+
+
+def _resolve_run(data: dict[str, Any], prov: dict, site: Loc, reg: Registry, errors: _Errors) -> RunSpec | None:
+    """Resolve components, validate the run; errors go to ``errors`` and give None."""
+    failed = False
+
+    def where(loc: Loc) -> tuple[Loc, Loc]:
+        path = tuple(map(str, loc))
+        for n in range(len(path), 0, -1):
+            if path[:n] in prov:
+                origin = prov[path[:n]]
+                return (origin if origin[0] == "sweep" else (*origin, *loc[n:])), origin
+        return (*site, *loc), (*site, *loc)
+
+    for field, kind in COMPONENT_FIELDS.items():
+        if field not in data:
+            continue
+        ref = _resolve_component(kind, data[field], reg)
+        if isinstance(ref, list):
+            errors.add_all([((field, *loc), msg, value) for loc, msg, value in ref], where)
+            data[field] = ComponentRef(name=str(data[field].get("name")))
+            failed = True
+        else:
+            data[field] = ref
+    try:
+        spec = RunSpec.model_validate(data)
+    except ValidationError as exc:
+        errors.add_all([(tuple(e["loc"]), e["msg"], e["input"]) for e in exc.errors()], where)
+        return None
+    return None if failed else spec
+
+
+# ------------------------------------------------------------------------ messages
+
+
+class _Errors:
+    """Collects ``FILE:LINE: key: message (got VALUE)`` lines, each once, in line order."""
+
+    def __init__(self, path: str, text: str) -> None:
+        self.path, self.text = path, text
+        self._found: dict[str, int] = {}  # message -> line
+
+    @property
+    def messages(self) -> list[str]:
+        return sorted(self._found, key=self._found.__getitem__)
+
+    def _emit(self, line: int, key: str, msg: str) -> None:
+        self._found.setdefault(f"{self.path}:{line}: {key}: {msg}", line)
+
+    def add(self, loc: Loc, msg: str, value: Any, line_loc: Loc | None = None) -> None:
+        if value is not _MISSING and not isinstance(value, (dict, list, tuple)):
+            msg = f"{msg} (got {_show(value)})"
+        self._emit(locate_line(self.text, line_loc or loc), ".".join(map(str, loc)), msg)
+
+    def add_all(self, errs: list[tuple[Loc, str, Any]], where: Any) -> None:
+        """Add (run loc, msg, input) errors; ``where(loc)`` gives (key, line location)."""
+        for loc, msg, value in errs:
+            key, line_loc = where(loc)
+            self.add(key, msg, value, line_loc)
+
+    def pydantic(self, exc: ValidationError) -> None:
+        for err in exc.errors():
+            self.add(tuple(err["loc"]), err["msg"], err["input"])
+
+    def syntax(self, msg: str) -> None:
+        match = re.search(r"at line (\d+)", msg)
+        line = int(match.group(1)) if match else max(1, len(self.text.splitlines()))
+        self._emit(line, "syntax", msg)
+
+    def at(self, loc: Loc, msg: str) -> None:
+        """A message about ``loc`` as a whole, with no value to show."""
+        self.add(loc, msg, _MISSING)
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, str) else str(value)
+
+
+# ------------------------------------------------------------------------- locator
+
+
+def locate_line(text: str, path: str | Sequence[str | int]) -> int:
+    """The 1-based line where the deepest prefix of ``path`` is written in TOML ``text``.
+
+    tomllib reports no positions, so this scans headers (``[a.b]``, ``[[runs]]`` entries
+    counted from 0), ``key = value`` lines with bare, quoted and dotted keys, inline tables
+    and arrays. A string ``path`` is split on dots; pass a sequence for keys that contain
+    dots (``("sweep", "planner.eta")``). Returns 1 when nothing matches.
+    """
+    parts = tuple(str(p) for p in (path.split(".") if isinstance(path, str) else path))
+    lines = _Scanner(text).scan()
+    for n in range(len(parts), 0, -1):
+        if parts[:n] in lines:
+            return lines[parts[:n]]
+    return 1
+
+
+class _Scanner:
+    """A forgiving TOML scanner recording the first line of every key path."""
+
+    _BARE = re.compile(r"[A-Za-z0-9_-]+")
+    _SCALAR = re.compile(r"[^,\]}#\n]*")
+
+    def __init__(self, text: str) -> None:
+        self.text, self.pos = text, 0
+        self.newlines = [i for i, c in enumerate(text) if c == "\n"]
+        self.lines: dict[tuple[str, ...], int] = {}
+        self.counts: dict[tuple[str, ...], int] = {}
+
+    @property
+    def line(self) -> int:
+        return bisect.bisect_left(self.newlines, self.pos) + 1
+
+    def peek(self, n: int = 1) -> str:
+        return self.text[self.pos : self.pos + n]
+
+    def record(self, path: tuple[str, ...], line: int) -> None:
+        for n in range(1, len(path) + 1):
+            self.lines.setdefault(path[:n], line)
+
+    def skip(self, newlines: bool = False) -> None:
+        while self.pos < len(self.text):
+            c = self.text[self.pos]
+            if c in " \t\r" or (newlines and c == "\n"):
+                self.pos += 1
+            elif c == "#":
+                end = self.text.find("\n", self.pos)
+                self.pos = len(self.text) if end < 0 else end
+            else:
+                return
+
+    def next_line(self) -> None:
+        end = self.text.find("\n", self.pos)
+        self.pos = len(self.text) if end < 0 else end + 1
+
+    def scan(self) -> dict[tuple[str, ...], int]:
+        prefix: tuple[str, ...] = ()
+        while True:
+            self.skip(newlines=True)
+            if self.pos >= len(self.text):
+                return self.lines
+            start = self.pos
+            try:
+                if self.peek(2) == "[[":
+                    prefix = self.header(array=True)
+                elif self.peek() == "[":
+                    prefix = self.header(array=False)
+                else:
+                    line, key = self.line, self.key()
+                    self.skip()
+                    if self.peek() != "=":
+                        raise ValueError
+                    self.pos += 1
+                    self.record((*prefix, *key), line)
+                    self.value((*prefix, *key))
+            except (ValueError, IndexError):
+                self.pos = start
+            self.next_line()
+
+    def header(self, array: bool) -> tuple[str, ...]:
+        line = self.line
+        self.pos += 2 if array else 1
+        self.skip()
+        parts = self.key()
+        self.skip()
+        close = "]]" if array else "]"
+        if self.peek(len(close)) != close:
+            raise ValueError
+        self.pos += len(close)
+        if not array:
+            path = self.resolve(parts)
+        else:
+            table = (*self.resolve(parts[:-1]), parts[-1])
+            index = self.counts.get(table, 0)
+            self.counts[table] = index + 1
+            path = (*table, str(index))
+        self.record(path, line)
+        return path
+
+    def resolve(self, parts: tuple[str, ...]) -> tuple[str, ...]:
+        """Map header key parts to a path, entering the latest entry of each table array."""
+        out: list[str] = []
+        for part in parts:
+            out.append(part)
+            if tuple(out) in self.counts:
+                out.append(str(self.counts[tuple(out)] - 1))
+        return tuple(out)
+
+    def key(self) -> tuple[str, ...]:
+        parts = [self.key_part()]
+        self.skip()
+        while self.peek() == ".":
+            self.pos += 1
+            self.skip()
+            parts.append(self.key_part())
+            self.skip()
+        return tuple(parts)
+
+    def key_part(self) -> str:
+        if self.peek() in ("'", '"'):
+            start = self.pos
+            self.string()
+            return tomllib.loads(f"k = {self.text[start:self.pos]}")["k"]
+        match = self._BARE.match(self.text, self.pos)
+        if not match:
+            raise ValueError
+        self.pos = match.end()
+        return match.group()
+
+    def string(self) -> None:
+        quote = self.peek(3) if self.peek(3) in ('"""', "'''") else self.peek()
+        self.pos += len(quote)
+        while self.pos < len(self.text):
+            if quote[0] == '"' and self.text[self.pos] == "\\":
+                self.pos += 2
+            elif self.text.startswith(quote, self.pos):
+                self.pos += len(quote)
+                while quote == '"""' and self.peek() == '"' or quote == "'''" and self.peek() == "'":
+                    self.pos += 1  # up to two quotes may end a multi-line string
+                return
+            elif len(quote) == 1 and self.text[self.pos] == "\n":
+                raise ValueError
+            else:
+                self.pos += 1
+        raise ValueError
+
+    def value(self, path: tuple[str, ...]) -> None:
+        self.skip()
+        c = self.peek()
+        if c == "{":
+            self.pos += 1
+            while True:
+                self.skip(newlines=True)
+                if self.peek() in ("}", ""):
+                    self.pos += 1
+                    return
+                line, key = self.line, self.key()
+                self.skip()
+                if self.peek() != "=":
+                    raise ValueError
+                self.pos += 1
+                self.record((*path, *key), line)
+                self.value((*path, *key))
+                self.skip(newlines=True)
+                if self.peek() == ",":
+                    self.pos += 1
+        elif c == "[":
+            self.pos += 1
+            for index in itertools.count():
+                self.skip(newlines=True)
+                if self.peek() in ("]", ""):
+                    self.pos += 1
+                    return
+                self.record((*path, str(index)), self.line)
+                self.value((*path, str(index)))
+                self.skip(newlines=True)
+                if self.peek() == ",":
+                    self.pos += 1
+        elif c in ("'", '"'):
+            self.string()
+        else:
+            end = self._SCALAR.match(self.text, self.pos).end()
+            if end == self.pos:
+                raise ValueError
+            self.pos = end

@@ -1,0 +1,51 @@
+"""Batches of joint-space trajectories, the currency between planners, networks and scoring."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Trajectories:
+    """NaN-padded postures (n, T, 4); ``lengths[i]`` valid postures, the first is the start.
+
+    ``targets`` (same shape, optional) holds the planner's intermediate point p at each
+    posture, so teacher pairs are (q, p − q). ``budget`` is the step allowance: a
+    trajectory that used all of it without an outcome is *oscillating*, one that ended
+    earlier is *stopped*.
+    """
+
+    postures: np.ndarray
+    lengths: np.ndarray
+    budget: int
+    targets: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    @property
+    def steps(self) -> np.ndarray:
+        return self.lengths - 1
+
+    def final(self) -> np.ndarray:
+        """Last valid posture of each trajectory (n, 4)."""
+        return self.postures[np.arange(len(self)), self.lengths - 1]
+
+    @staticmethod
+    def concatenate(parts: list["Trajectories"]) -> "Trajectories":
+        width = max(p.postures.shape[1] for p in parts)
+
+        def pad(a: np.ndarray) -> np.ndarray:
+            out = np.full((a.shape[0], width, a.shape[2]), np.nan)
+            out[:, : a.shape[1]] = a
+            return out
+
+        targets = None if any(p.targets is None for p in parts) else np.concatenate([pad(p.targets) for p in parts])
+        return Trajectories(
+            postures=np.concatenate([pad(p.postures) for p in parts]),
+            lengths=np.concatenate([p.lengths for p in parts]),
+            budget=max(p.budget for p in parts),
+            targets=targets,
+        )

@@ -1,0 +1,74 @@
+"""Planner ``nf1``: the dissertation's NF1 wavefront planner with line-of-sight smoothing."""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping
+
+import numba
+import numpy as np
+from pydantic import Field
+
+from framework import hookimpl
+from framework.cmaps import config_space_map
+from framework.components import Component, ComponentConfig
+from framework.trajectories import Trajectories
+from plugins.planners import nf1_kernels as K
+from plugins.two_arm_planar.kernels import PAIRS
+
+
+class NF1Config(ComponentConfig):
+    eta: float = Field(1.0, gt=0, description="step length, degrees (Euclidean in joint space)")
+    resolution: int = Field(32, ge=4, le=64, description="map cells per joint")
+    max_steps: int = Field(2000, gt=0, description="step budget per trajectory")
+    chunk: int = Field(256, gt=0, description="tasks per parallel batch (bounds memory)")
+
+
+class NF1Planner:
+    """Plans each task on the body's configuration-space map (safe cells only).
+
+    The wavefront seeds are the free cells around the goal that see the goal in a
+    straight line, and it stops at the first free cell that sees the start; the NF1
+    path is then smoothed by always heading for the furthest visible path point.
+    Visibility is checked both on the grid and with the exact geometry, so every
+    trajectory is collision-free under the continuous check, not only on the grid.
+    """
+
+    def __init__(self, config: NF1Config) -> None:
+        self.config = config
+
+    def plan(
+        self,
+        body: Any,
+        task: Any,
+        problems: Mapping[str, np.ndarray],
+        progress: Callable[[int], None] | None = None,
+    ) -> Trajectories:
+        cfg = self.config
+        cmap = config_space_map(body, cfg.resolution)
+        free = np.ascontiguousarray(cmap.free.ravel().astype(np.uint8))
+        starts = np.ascontiguousarray(problems["start"], dtype=float)
+        goals = np.ascontiguousarray(task.goal_postures(problems), dtype=float)
+        parts = []
+        for lo in range(0, len(starts), cfg.chunk):
+            hi = min(lo + cfg.chunk, len(starts))
+            q, p, lengths, status = K.plan_batch(
+                starts[lo:hi], goals[lo:hi], free, cmap.lo, cmap.width, cmap.resolution,
+                cfg.eta, body.check_step, body.length, PAIRS, cfg.max_steps, numba.get_num_threads(),
+            )
+            width = int(lengths.max())
+            parts.append(Trajectories(q[:, :width], lengths, cfg.max_steps, p[:, :width]))
+            if progress:
+                progress(hi - lo)
+        return Trajectories.concatenate(parts)
+
+
+@hookimpl
+def callosum_planners() -> list[Component]:
+    return [
+        Component(
+            name="nf1",
+            factory=NF1Planner,
+            config=NF1Config,
+            summary="NF1 wavefront + fixed-order descent + line-of-sight smoothing (DESIGN §4).",
+        )
+    ]

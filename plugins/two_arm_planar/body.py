@@ -1,0 +1,104 @@
+"""The two-arm planar body of DESIGN §1: two 2-joint arms on an immobile body segment."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from framework.components import ComponentConfig
+from plugins.two_arm_planar import kernels as K
+
+SAFE, NEAR, COLLIDING, OUT_OF_BOUNDS = K.SAFE, K.NEAR, K.COLLIDING, K.OUT_OF_BOUNDS
+LABELS = ("safe", "near", "colliding", "out of bounds")
+
+
+class TwoArmPlanarConfig(ComponentConfig):
+    segment_length: float = Field(1.0, gt=0, description="length of every segment")
+    thickness: float = Field(1 / 6, gt=0, description="near-colliding distance threshold")
+    joint_min: float = Field(20.0, ge=0, lt=360, description="lower joint limit, degrees")
+    joint_max: float = Field(180.0, gt=0, le=360, description="upper joint limit, degrees")
+    sensor_radius: float = Field(1 / 6, gt=0, description="touch-sensor half-disc radius")
+    check_step: float = Field(0.25, gt=0, le=5, description="continuous-check spacing, degrees")
+
+    @model_validator(mode="after")
+    def _limits_ordered(self) -> "TwoArmPlanarConfig":
+        if self.joint_min >= self.joint_max:
+            raise ValueError(f"joint_min ({self.joint_min}) must be below joint_max ({self.joint_max})")
+        return self
+
+
+class TwoArmPlanar:
+    """Kinematics and collision geometry; every method takes batches of postures (n, 4)."""
+
+    n_joints = 4
+    point_names = ("A", "B", "C", "D", "E", "F")
+    segments = ((0, 1), (1, 2), (2, 3), (3, 4), (4, 5))  # AB, BC, CD, DE, EF
+    side_joints = {"left": (0, 1), "right": (2, 3)}
+
+    def __init__(self, config: TwoArmPlanarConfig) -> None:
+        self.config = config
+        self.length = config.segment_length
+        self.thickness = config.thickness
+        self.joint_limits = (config.joint_min, config.joint_max)
+        self.check_step = config.check_step
+
+    def params_hash(self) -> str:
+        """Content hash of everything that shapes the geometry (cache keys use it)."""
+        blob = json.dumps({"body": "two-arm-planar", **self.config.model_dump()}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def forward(self, q: np.ndarray) -> np.ndarray:
+        """Chain points A..F, shape (..., 6, 2), for postures (..., 4) in degrees."""
+        q = np.asarray(q, dtype=float)
+        r = np.radians
+        L = self.length
+        a1, a2 = r(q[..., 0]), r(q[..., 0] + q[..., 1] - 180.0)
+        a3, a4 = r(q[..., 2]), r(q[..., 2] + q[..., 3] - 180.0)
+        b = np.stack([L * np.cos(a1), L * np.sin(a1)], -1)
+        e = np.stack([L - L * np.cos(a3), L * np.sin(a3)], -1)
+        a = b + np.stack([L * np.cos(a2), L * np.sin(a2)], -1)
+        f = e + np.stack([-L * np.cos(a4), L * np.sin(a4)], -1)
+        c = np.zeros_like(b)
+        d = np.broadcast_to(np.array([L, 0.0]), b.shape)
+        return np.stack([a, b, c, d, e, f], -2)
+
+    def in_bounds(self, q: np.ndarray) -> np.ndarray:
+        lo, hi = self.joint_limits
+        return np.all((q >= lo) & (q <= hi), axis=-1)
+
+    def clearance(self, q: np.ndarray) -> np.ndarray:
+        """Shortest distance over the six checked segment pairs (0 when intersecting)."""
+        q2 = np.ascontiguousarray(np.asarray(q, dtype=float).reshape(-1, 4))
+        return K.clearance_batch(q2, self.length, K.PAIRS).reshape(np.shape(q)[:-1])
+
+    def classify(self, q: np.ndarray) -> np.ndarray:
+        """Codes SAFE / NEAR / COLLIDING / OUT_OF_BOUNDS for postures (..., 4)."""
+        q = np.asarray(q, dtype=float)
+        c = self.clearance(q)
+        codes = np.where(c <= K.CONTACT_EPS, COLLIDING, np.where(c < self.thickness, NEAR, SAFE))
+        return np.where(self.in_bounds(q), codes, OUT_OF_BOUNDS).astype(np.uint8)
+
+    def polyline_check(
+        self, traj: np.ndarray, lengths: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous check of joint-space polylines, sampled every ≤ ``check_step``°.
+
+        traj (n, T, 4) NaN-padded, lengths (n,). Returns the minimum clearance along each
+        path and the index of the posture ending the first intersecting step (0 = the
+        start posture itself, -1 = never intersects).
+        """
+        traj = np.ascontiguousarray(traj, dtype=float)
+        lengths = np.asarray(lengths, dtype=np.int64)
+        return K.polyline_clearance(traj, lengths, self.check_step, self.length, K.PAIRS)
+
+    def cell_centres(self, resolution: int) -> np.ndarray:
+        lo, hi = self.joint_limits
+        width = (hi - lo) / resolution
+        return lo + width * (np.arange(resolution) + 0.5)
+
+    def grid_labels(self, resolution: int) -> np.ndarray:
+        """Label every cell of an r⁴ grid over the joint limits by its centre posture."""
+        return K.grid_labels(self.cell_centres(resolution), self.length, self.thickness, K.PAIRS)

@@ -1,0 +1,73 @@
+"""Configuration-space maps and their verified on-disk cache."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from framework.cache import CacheWarning, cached_array
+from framework.cmaps import config_space_map
+
+
+def test_map_labels_match_classify_at_centres(body, tmp_path):
+    cmap = config_space_map(body, 12, cache_dir=tmp_path)
+    assert cmap.labels.shape == (12,) * 4 and cmap.labels.dtype == np.uint8
+    idx = np.stack(np.meshgrid(*[np.arange(12)] * 4, indexing="ij"), -1).reshape(-1, 4)
+    np.testing.assert_array_equal(cmap.labels.reshape(-1), body.classify(cmap.centre(idx)))
+
+
+def test_default_map_has_all_three_labels(body, tmp_path):
+    cmap = config_space_map(body, cache_dir=tmp_path)
+    assert cmap.resolution == 32 and cmap.width == pytest.approx(5.0)
+    fractions = np.bincount(cmap.labels.ravel(), minlength=3) / cmap.labels.size
+    assert all(f > 0.05 for f in fractions)
+    # the colliding posture's cell is colliding; straight arms ahead are free
+    assert cmap.labels[tuple(cmap.cell_of(np.array([102.5, 82.5, 102.5, 82.5])))] == 2
+    assert cmap.free[tuple(cmap.cell_of(np.array([90, 180, 90, 180.0])))]
+
+
+def test_cache_hit_does_not_rebuild(body, tmp_path):
+    first = config_space_map(body, 8, cache_dir=tmp_path)
+    calls = []
+    again = cached_array("cmap", {"body": body.params_hash(), "resolution": 8, "format": 1},
+                         lambda: calls.append(1) or first.labels, directory=tmp_path)
+    assert calls == [] and np.array_equal(again, first.labels)
+
+
+def test_cache_key_depends_on_body_and_resolution(body, tmp_path):
+    config_space_map(body, 8, cache_dir=tmp_path)
+    config_space_map(body, 9, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("cmap-*.npy"))) == 2
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "stale", "bad-json"])
+def test_corrupt_or_stale_cache_is_rebuilt_with_warning(body, tmp_path, damage):
+    good = config_space_map(body, 8, cache_dir=tmp_path).labels.copy()
+    (npy,) = tmp_path.glob("cmap-*.npy")
+    meta = npy.with_suffix(".json")
+    if damage == "truncate":
+        npy.write_bytes(npy.read_bytes()[:100])
+    elif damage == "flip":
+        raw = bytearray(npy.read_bytes())
+        raw[-1] ^= 0xFF
+        npy.write_bytes(bytes(raw))
+    elif damage == "stale":
+        record = json.loads(meta.read_text())
+        record["meta"]["resolution"] = 99
+        meta.write_text(json.dumps(record))
+    else:
+        meta.write_text("{not json")
+    with pytest.warns(CacheWarning, match="rebuilding"):
+        rebuilt = config_space_map(body, 8, cache_dir=tmp_path).labels
+    np.testing.assert_array_equal(rebuilt, good)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        config_space_map(body, 8, cache_dir=tmp_path)  # repaired: loads silently
+
+
+def test_resolution_must_be_sensible(body, tmp_path):
+    with pytest.raises(ValueError, match="resolution"):
+        config_space_map(body, 1, cache_dir=tmp_path)

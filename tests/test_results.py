@@ -1,0 +1,136 @@
+"""Reading results: the tidy metrics frame, the runs table and the summary pivot."""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime, timedelta, timezone
+
+import pytest
+from pydantic import Field
+
+from framework import results
+from framework.components import Component, ComponentConfig
+from framework.db import RunResult, connect, record_run
+from framework.plugins import Registry
+from framework.study import Study, parse_study
+
+T0 = datetime(2024, 1, 1, tzinfo=timezone.utc)
+T1 = T0 + timedelta(seconds=2)
+
+
+class NF1Config(ComponentConfig):
+    eta: float = Field(1.0, gt=0)
+
+
+class LineConfig(ComponentConfig):
+    steps: int = 50
+
+
+class EmptyConfig(ComponentConfig):
+    pass
+
+
+STUDY = """
+name = "planners"
+[defaults]
+body = { name = "arm" }
+task = { name = "reach" }
+[[runs]]
+label = "nf1"
+planner = { name = "nf1" }
+[[runs]]
+label = "line"
+planner = { name = "straight-line" }
+[sweep]
+seed = [0, 1]
+"""
+
+
+def make_study() -> Study:
+    registry = Registry()
+    for kind, name, config in [
+        ("body", "arm", EmptyConfig),
+        ("task", "reach", EmptyConfig),
+        ("planner", "nf1", NF1Config),
+        ("planner", "straight-line", LineConfig),
+        ("executor", "local", EmptyConfig),
+    ]:
+        registry.add(kind, Component(name, lambda cfg: cfg, config, "a fake"), "tests")
+    return parse_study(STUDY, "planners.toml", registry)
+
+
+@pytest.fixture
+def db(tmp_path) -> str:
+    """A database with runs nf1/seed 0, nf1/seed 1, line/seed 0 finished; line/seed 1 failed."""
+    url = f"sqlite:///{tmp_path / 'results.db'}"
+    engine = connect(url)
+    study = make_study()
+    nf1_0, nf1_1, line_0, line_1 = study.runs
+    for spec, success in [(nf1_0, 0.9), (nf1_1, 0.8), (line_0, math.nan)]:
+        metrics = [("success", 0, success), ("collisions", 0, 0.0), ("loss", 0, 2.0), ("loss", 5, 1.0)]
+        record_run(engine, study, spec, result=RunResult(metrics), error=None, started_at=T0, finished_at=T1)
+    record_run(engine, study, line_1, result=RunResult([("loss", 0, 9.0)]), error="boom",
+               started_at=T0, finished_at=T1)
+    engine.dispose()
+    return url
+
+
+def test_metrics_is_tidy_with_params_as_columns(db: str) -> None:
+    frame = results.metrics("planners", db)
+    assert list(frame.columns) == [
+        "study", "run", "label", "status", "seed",
+        "body.name", "task.name", "planner.name", "planner.eta",
+        "evaluation.n", "evaluation.record", "planner.steps",
+        "name", "step", "value",
+    ]
+    assert len(frame) == 3 * 4 and set(frame["status"]) == {"finished"}
+    nf1 = frame[(frame["label"] == "nf1") & (frame["seed"] == 1) & (frame["name"] == "success")]
+    assert nf1["value"].tolist() == [0.8] and nf1["planner.eta"].tolist() == [1.0]
+    assert frame["step"].dtype == "int64" and frame["evaluation.n"].tolist()[0] == 1000
+    line = frame[frame["label"] == "line"]
+    assert line["planner.eta"].isna().all() and (line["planner.steps"] == 50).all()
+    assert math.isnan(line[line["name"] == "success"]["value"].item())  # NaN preserved
+
+
+def test_metrics_can_include_failed_runs(db: str) -> None:
+    frame = results.metrics("planners", db, include_failed=True)
+    failed = frame[frame["status"] == "failed"]
+    assert failed[["label", "seed", "name", "value"]].values.tolist() == [["line", 1, "loss", 9.0]]
+
+
+def test_runs_lists_every_run(db: str) -> None:
+    frame = results.runs("planners", db)
+    assert list(frame.columns[:6]) == ["key", "label", "status", "seed", "duration_s", "error"]
+    assert frame["status"].tolist() == ["finished", "finished", "finished", "failed"]
+    assert frame["error"].tolist()[-1] == "boom" and frame["duration_s"].tolist() == [2.0] * 4
+    assert frame["key"].tolist() == [r.key for r in make_study().runs]
+
+
+def test_summary_pivots_varying_params_and_last_step(db: str) -> None:
+    table = results.summary("planners", db)
+    assert list(table.columns) == [
+        "run", "label", "planner.name", "planner.eta", "planner.steps", "seed",
+        "success", "collisions", "loss",
+    ]
+    assert table["label"].tolist() == ["nf1", "nf1", "line"]
+    assert table["seed"].tolist() == [0, 1, 0]
+    assert table["loss"].tolist() == [1.0, 1.0, 1.0]  # value at the last step
+    assert table["success"].tolist()[:2] == [0.9, 0.8] and math.isnan(table["success"].tolist()[2])
+
+
+def test_unknown_study_names_the_known_ones(db: str) -> None:
+    with pytest.raises(KeyError, match="no study 'nope' in .*known: planners"):
+        results.metrics("nope", db)
+
+
+def test_missing_database_is_not_created(tmp_path) -> None:
+    path = tmp_path / "none.db"
+    with pytest.raises(FileNotFoundError):
+        results.metrics("planners", f"sqlite:///{path}")
+    assert not path.exists()
+
+
+def test_accepts_an_engine(db: str) -> None:
+    engine = connect(db)
+    assert len(results.runs("planners", engine)) == 4
+    engine.dispose()
