@@ -11,12 +11,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from framework.atomic import atomic_path
 
 DEFAULT_DIR = Path(".callosum") / "cache"
 
@@ -41,18 +42,6 @@ def _sha256(path: Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
-
-
-def _atomic_write(path: Path, write: Callable[[Any], None]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _load_verified(array_path: Path, meta_path: Path, meta: dict[str, Any], mmap: bool) -> np.ndarray:
@@ -86,7 +75,9 @@ def cached_array(
         except Exception as exc:  # corrupt, truncated, stale: rebuild rather than crash
             warnings.warn(f"cache entry {array_path} unusable ({exc}); rebuilding", CacheWarning, stacklevel=2)
     array = np.ascontiguousarray(build())
-    _atomic_write(array_path, lambda fh: np.save(fh, array, allow_pickle=False))
+    with atomic_path(array_path) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, array, allow_pickle=False)
     record = {"meta": meta, "sha256": _sha256(array_path), "shape": list(array.shape), "dtype": str(array.dtype)}
-    _atomic_write(meta_path, lambda fh: fh.write(json.dumps(record, sort_keys=True).encode()))
+    with atomic_path(meta_path) as tmp:
+        tmp.write_text(json.dumps(record, sort_keys=True))
     return np.load(array_path, mmap_mode="r") if mmap else array

@@ -25,7 +25,7 @@ DEFAULT_DB = "sqlite:///results.db"
 
 
 def _fail(message: str, code: int = 2) -> None:
-    err.print(message, markup=False, highlight=False)
+    err.print(message, markup=False, highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -75,6 +75,8 @@ def run(
         counts = run_study(s, db, artifacts)
     except PluginError as exc:
         _fail(f"{study}: {exc}")
+    except KeyboardInterrupt:
+        _fail("interrupted: finished runs are saved; the run in progress was not recorded", 130)
     out.print(f"study {s.name!r}: {counts['finished']} finished, {counts['failed']} failed, "
               f"{counts['skipped']} already done")
     if counts["failed"]:
@@ -86,20 +88,24 @@ def results(
     study: Optional[str] = typer.Argument(None, help="Study name; omit to list studies."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
     csv: bool = typer.Option(False, "--csv", help="Print tidy CSV (one row per metric) instead of a table."),
+    params: bool = typer.Option(False, "--params", help="Also show the params that differ between runs."),
 ) -> None:
-    """Print a study's results: a run × metric table, or tidy CSV."""
+    """Print a study's results: one row per run, one column per metric (or tidy CSV)."""
     from framework import results as R
 
-    if study is None:
-        frame = R.studies(db)
-    elif csv:
-        sys.stdout.write(R.metrics(study, db=db).to_csv(index=False))
-        return
-    else:
-        try:
+    try:
+        if study is None:
+            frame = R.studies(db)
+        elif csv:
+            sys.stdout.write(R.metrics(study, db=db).to_csv(index=False))
+            return
+        else:
             frame = R.summary(study, db=db)
-        except KeyError as exc:
-            _fail(str(exc.args[0]))
+            metric_names = R.metrics(study, db=db)["name"].unique().tolist()
+            keep = [c for c in frame.columns if params or c in ("run", "label") or c in metric_names]
+            frame = frame[keep].assign(run=frame["run"].str[:8])
+    except (KeyError, FileNotFoundError) as exc:
+        _fail(str(exc.args[0]))
     table = Table(*[str(c) for c in frame.columns])
     for row in frame.itertuples(index=False):
         table.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])

@@ -8,13 +8,13 @@ All per-step data goes through ``send_columns`` (one call per entity), never per
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
+
+from framework.atomic import atomic_path
 
 TIMELINE = "step"
 LEFT, TORSO, RIGHT = (66, 135, 245), (150, 150, 150), (245, 110, 66)
@@ -58,11 +58,9 @@ def record_rollouts(path: Path, body, trajectories: np.ndarray, lengths: np.ndar
     n_seg = len(body.segments)
     colors, goal_colors = _segment_colors(body.segments), _segment_colors(body.segments, GOAL_ALPHA)
 
-    fd, tmp = tempfile.mkstemp(suffix=".rrd.tmp", prefix=f".{path.stem}-", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         rec = rr.RecordingStream(application_id)
-        rec.save(tmp)
+        rec.save(str(tmp))
         for i in range(n):
             p, L = f"rollouts/{i:03d}", int(lengths[i])
             # 2-D views ignore ViewCoordinates (rerun #1387) and draw y down: mirror each leaf.
@@ -92,8 +90,4 @@ def record_rollouts(path: Path, body, trajectories: np.ndarray, lengths: np.ndar
                                      columns=rr.Scalars.columns(scalars=acts[:, u]))
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path

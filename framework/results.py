@@ -16,7 +16,7 @@ import pandas as pd
 from sqlalchemy import Engine, make_url, select
 from sqlalchemy.orm import Session, selectinload
 
-from framework.db import DEFAULT_URL, RunRow, StudyRow, connect, flatten
+from framework.db import DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, flatten
 
 RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
 METRIC_COLUMNS = ["name", "step", "value"]
@@ -36,7 +36,7 @@ def metrics(study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool 
     ]
     columns = RUN_COLUMNS + _param_columns(params) + METRIC_COLUMNS
     frame = pd.DataFrame(records, columns=columns)
-    return frame.astype({"step": "int64", "value": "float64"})
+    return frame.astype({"seed": "int64", "step": "int64", "value": "float64"})
 
 
 def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
@@ -64,6 +64,26 @@ def summary(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     names = list(dict.fromkeys(tidy["name"]))
     table = per_run[["label", *varying]].join(values[names])
     return table.reset_index()
+
+
+def studies(db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
+    """One row per study: name, description, number of runs, how many finished."""
+    with _engine(db) as engine, Session(engine) as session:
+        records = [
+            {"study": s.name, "description": s.description, "runs": len(s.runs),
+             "finished": sum(r.status == "finished" for r in s.runs)}
+            for s in session.scalars(select(StudyRow).order_by(StudyRow.name).options(selectinload(StudyRow.runs)))
+        ]
+    return pd.DataFrame(records, columns=["study", "description", "runs", "finished"])
+
+
+def artifacts(run: str, db: str | Engine = DEFAULT_URL, *, name: str | None = None) -> list[Path]:
+    """Paths of a run's artifacts (``run`` may be a unique key prefix), optionally by name."""
+    with _engine(db) as engine, Session(engine) as session:
+        query = select(ArtifactRow.path).join(RunRow).where(RunRow.key.startswith(run))
+        if name is not None:
+            query = query.where(ArtifactRow.name == name)
+        return [Path(p) for p in session.scalars(query)]
 
 
 @contextmanager

@@ -16,7 +16,7 @@ import itertools
 import json
 import re
 import tomllib
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -28,7 +28,11 @@ from framework.plugins import PluginError, Registry, registry as default_registr
 COMPONENT_FIELDS: dict[str, Kind] = {"body": "body", "task": "task", "planner": "planner"}
 """Run fields that name a component, mapped to the component kind they look up."""
 
-Loc = tuple[str | int, ...]
+Loc = tuple[str | int, ...]  # a location in the file or a run, as pydantic reports it
+Keys = tuple[str, ...]  # a path of table keys in a merged run
+Prov = dict[Keys, Loc]  # see "merge & provenance" below
+Sweep = list[tuple[Keys, Loc, list[Any]]]  # (run path, file location, values)
+Problem = tuple[Loc, str, Any]  # (loc, message, input value)
 _MISSING = object()
 
 
@@ -177,10 +181,11 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None) -
     seed = raw.get("seed", 0)
     sweep = _sweep_entries(raw.get("sweep"), errors)
 
-    executor = _resolve_component("executor", raw.get("executor", {"name": "local"}), reg)
-    if isinstance(executor, list):
-        errors.add_all(executor, lambda loc: (("executor", *loc), ("executor", *loc)))
-        executor = None
+    executor: Any = raw.get("executor", {"name": "local"})
+    if isinstance(executor, dict):  # otherwise the header reports it
+        executor = _resolve_component("executor", executor, reg)
+        if isinstance(executor, list):
+            errors.add_all(executor, lambda loc: ("executor", *loc))
 
     specs: list[RunSpec] = []
     seen: dict[str, str] = {}  # run key -> name of the first run with it
@@ -214,7 +219,7 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None) -
     )
 
 
-def _sweep_entries(sweep: Any, errors: _Errors) -> list[tuple[tuple[str, ...], Loc, list[Any]]]:
+def _sweep_entries(sweep: Any, errors: _Errors) -> Sweep:
     """Flatten ``[sweep]`` to (run path, file location, values); bare dotted keys
     (``planner.eta = [...]``) and quoted ones (``"planner.eta" = [...]``) both work."""
     if not isinstance(sweep, dict):
@@ -233,7 +238,7 @@ def _sweep_entries(sweep: Any, errors: _Errors) -> list[tuple[tuple[str, ...], L
     return entries
 
 
-def _flatten(table: dict[str, Any], prefix: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], Any]]:
+def _flatten(table: dict[str, Any], prefix: Keys = ()) -> Iterator[tuple[Keys, Any]]:
     for key, value in table.items():
         if isinstance(value, dict):
             yield from _flatten(value, (*prefix, key))
@@ -241,7 +246,7 @@ def _flatten(table: dict[str, Any], prefix: tuple[str, ...] = ()) -> Iterator[tu
             yield (*prefix, key), value
 
 
-def _site_name(site: Loc, sweep: list[tuple[tuple[str, ...], Loc, list[Any]]], combo: tuple[Any, ...]) -> str:
+def _site_name(site: Loc, sweep: Sweep, combo: tuple[Any, ...]) -> str:
     """``runs.1`` or, in a sweep, ``runs.1 (seed=0, planner.eta=0.5)``: for messages."""
     name = ".".join(map(str, site))
     if sweep:
@@ -256,12 +261,12 @@ def _site_name(site: Loc, sweep: list[tuple[tuple[str, ...], Loc, list[Any]]], c
 # P is reported at prov[p] + P[len(p):] for the deepest prefix p of P that has an entry.
 
 
-def _clear(prov: dict[tuple[str, ...], Loc], path: tuple[str, ...]) -> None:
+def _clear(prov: Prov, path: Keys) -> None:
     for p in [p for p in prov if p[: len(path)] == path]:
         del prov[p]
 
 
-def _mark(value: Any, path: tuple[str, ...], origin: Loc, prov: dict[tuple[str, ...], Loc]) -> None:
+def _mark(value: Any, path: Keys, origin: Loc, prov: Prov) -> None:
     _clear(prov, path)
     prov[path] = origin
     if isinstance(value, dict):
@@ -269,40 +274,34 @@ def _mark(value: Any, path: tuple[str, ...], origin: Loc, prov: dict[tuple[str, 
             _mark(item, (*path, key), (*origin, key), prov)
 
 
-def _merge(defaults: dict[str, Any], run: dict[str, Any], site: Loc, seed: Any) -> tuple[dict[str, Any], dict]:
-    """Deep-merge ``run`` over ``defaults`` over the study seed. A component table whose
-    ``name`` differs from the default's replaces it whole: another component's params
-    would not fit."""
+def _merge(defaults: dict[str, Any], run: dict[str, Any], site: Loc, seed: Any) -> tuple[dict[str, Any], Prov]:
+    """Deep-merge ``run`` over ``defaults`` over the study seed."""
     data: dict[str, Any] = {"seed": seed}
-    prov: dict[tuple[str, ...], Loc] = {("seed",): ("seed",)}
-    for key, value in defaults.items():
-        data[key] = copy.deepcopy(value)
-        _mark(value, (key,), ("defaults", key), prov)
-    for key, value in run.items():
-        old = data.get(key)
-        same_component = not (
-            key in COMPONENT_FIELDS and isinstance(old, dict) and isinstance(value, dict)
-            and "name" in value and value["name"] != old.get("name")
-        )
-        if isinstance(old, dict) and isinstance(value, dict) and same_component:
-            _overlay(old, value, (key,), (*site, key), prov)
-        else:
-            data[key] = copy.deepcopy(value)
-            _mark(value, (key,), (*site, key), prov)
+    prov: Prov = {("seed",): ("seed",)}
+    _overlay(data, defaults, (), ("defaults",), prov)
+    _overlay(data, run, (), site, prov)
     return data, prov
 
 
-def _overlay(base: dict[str, Any], top: dict[str, Any], path: tuple[str, ...], origin: Loc, prov: dict) -> None:
-    prov[path] = origin
+def _overlay(base: dict[str, Any], top: dict[str, Any], path: Keys, origin: Loc, prov: Prov) -> None:
+    """Merge ``top`` into ``base``. A component table naming another component than the
+    one below replaces it whole: the other component's params would not fit."""
+    if path:
+        prov[path] = origin
     for key, value in top.items():
-        if isinstance(base.get(key), dict) and isinstance(value, dict):
-            _overlay(base[key], value, (*path, key), (*origin, key), prov)
+        old = base.get(key)
+        renamed = (
+            not path and key in COMPONENT_FIELDS and isinstance(old, dict) and isinstance(value, dict)
+            and value.get("name", old.get("name")) != old.get("name")
+        )
+        if isinstance(old, dict) and isinstance(value, dict) and not renamed:
+            _overlay(old, value, (*path, key), (*origin, key), prov)
         else:
             base[key] = copy.deepcopy(value)
             _mark(value, (*path, key), (*origin, key), prov)
 
 
-def _set_path(data: dict[str, Any], prov: dict, parts: tuple[str, ...], value: Any, origin: Loc) -> bool:
+def _set_path(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin: Loc) -> bool:
     """Set a sweep value at ``parts``, creating tables on the way; False if blocked."""
     node = data
     for i, part in enumerate(parts[:-1]):
@@ -321,11 +320,8 @@ def _set_path(data: dict[str, Any], prov: dict, parts: tuple[str, ...], value: A
 # --------------------------------------------------------------------- resolution
 
 
-def _resolve_component(kind: Kind, table: Any, reg: Registry) -> ComponentRef | list[tuple[Loc, str, Any]] | Any:
-    """A :class:`ComponentRef` with full params, a list of (loc, msg, input) errors, or
-    ``table`` unchanged when it is not a table (the run model reports its type)."""
-    if not isinstance(table, dict):
-        return table
+def _resolve_component(kind: Kind, table: dict[str, Any], reg: Registry) -> ComponentRef | list[Problem]:
+    """A :class:`ComponentRef` with full params, or the (loc, msg, input) errors."""
     try:
         name = _Named.model_validate(table).name
     except ValidationError as exc:
@@ -342,21 +338,21 @@ def _resolve_component(kind: Kind, table: Any, reg: Registry) -> ComponentRef | 
     return ComponentRef(name=name, params=config.model_dump(mode="json"))
 
 
-def _resolve_run(data: dict[str, Any], prov: dict, site: Loc, reg: Registry, errors: _Errors) -> RunSpec | None:
+def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, errors: _Errors) -> RunSpec | None:
     """Resolve components, validate the run; errors go to ``errors`` and give None."""
     failed = False
 
-    def where(loc: Loc) -> tuple[Loc, Loc]:
+    def where(loc: Loc) -> Loc:
         path = tuple(map(str, loc))
         for n in range(len(path), 0, -1):
             if path[:n] in prov:
                 origin = prov[path[:n]]
-                return (origin if origin[0] == "sweep" else (*origin, *loc[n:])), origin
-        return (*site, *loc), (*site, *loc)
+                return origin if origin[0] == "sweep" else (*origin, *loc[n:])
+        return (*site, *loc)
 
     for field, kind in COMPONENT_FIELDS.items():
-        if field not in data:
-            continue
+        if not isinstance(data.get(field), dict):
+            continue  # missing or not a table: the run model reports it
         ref = _resolve_component(kind, data[field], reg)
         if isinstance(ref, list):
             errors.add_all([((field, *loc), msg, value) for loc, msg, value in ref], where)
@@ -389,16 +385,16 @@ class _Errors:
     def _emit(self, line: int, key: str, msg: str) -> None:
         self._found.setdefault(f"{self.path}:{line}: {key}: {msg}", line)
 
-    def add(self, loc: Loc, msg: str, value: Any, line_loc: Loc | None = None) -> None:
+    def add(self, loc: Loc, msg: str, value: Any) -> None:
+        """An error about the value written at file location ``loc``."""
         if value is not _MISSING and not isinstance(value, (dict, list, tuple)):
             msg = f"{msg} (got {_show(value)})"
-        self._emit(locate_line(self.text, line_loc or loc), ".".join(map(str, loc)), msg)
+        self._emit(locate_line(self.text, loc), ".".join(map(str, loc)), msg)
 
-    def add_all(self, errs: list[tuple[Loc, str, Any]], where: Any) -> None:
-        """Add (run loc, msg, input) errors; ``where(loc)`` gives (key, line location)."""
+    def add_all(self, errs: list[Problem], where: Callable[[Loc], Loc]) -> None:
+        """Add (loc, msg, input) errors; ``where`` maps a loc to its file location."""
         for loc, msg, value in errs:
-            key, line_loc = where(loc)
-            self.add(key, msg, value, line_loc)
+            self.add(where(loc), msg, value)
 
     def pydantic(self, exc: ValidationError) -> None:
         for err in exc.errors():
@@ -448,8 +444,8 @@ class _Scanner:
     def __init__(self, text: str) -> None:
         self.text, self.pos = text, 0
         self.newlines = [i for i, c in enumerate(text) if c == "\n"]
-        self.lines: dict[tuple[str, ...], int] = {}
-        self.counts: dict[tuple[str, ...], int] = {}
+        self.lines: dict[Keys, int] = {}
+        self.counts: dict[Keys, int] = {}
 
     @property
     def line(self) -> int:
@@ -458,7 +454,7 @@ class _Scanner:
     def peek(self, n: int = 1) -> str:
         return self.text[self.pos : self.pos + n]
 
-    def record(self, path: tuple[str, ...], line: int) -> None:
+    def record(self, path: Keys, line: int) -> None:
         for n in range(1, len(path) + 1):
             self.lines.setdefault(path[:n], line)
 
@@ -477,8 +473,8 @@ class _Scanner:
         end = self.text.find("\n", self.pos)
         self.pos = len(self.text) if end < 0 else end + 1
 
-    def scan(self) -> dict[tuple[str, ...], int]:
-        prefix: tuple[str, ...] = ()
+    def scan(self) -> dict[Keys, int]:
+        prefix: Keys = ()
         while True:
             self.skip(newlines=True)
             if self.pos >= len(self.text):
@@ -501,7 +497,7 @@ class _Scanner:
                 self.pos = start
             self.next_line()
 
-    def header(self, array: bool) -> tuple[str, ...]:
+    def header(self, array: bool) -> Keys:
         line = self.line
         self.pos += 2 if array else 1
         self.skip()
@@ -521,7 +517,7 @@ class _Scanner:
         self.record(path, line)
         return path
 
-    def resolve(self, parts: tuple[str, ...]) -> tuple[str, ...]:
+    def resolve(self, parts: Keys) -> Keys:
         """Map header key parts to a path, entering the latest entry of each table array."""
         out: list[str] = []
         for part in parts:
@@ -530,7 +526,7 @@ class _Scanner:
                 out.append(str(self.counts[tuple(out)] - 1))
         return tuple(out)
 
-    def key(self) -> tuple[str, ...]:
+    def key(self) -> Keys:
         parts = [self.key_part()]
         self.skip()
         while self.peek() == ".":
@@ -568,7 +564,7 @@ class _Scanner:
                 self.pos += 1
         raise ValueError
 
-    def value(self, path: tuple[str, ...]) -> None:
+    def value(self, path: Keys) -> None:
         self.skip()
         c = self.peek()
         if c == "{":

@@ -8,13 +8,12 @@ Problems file: the task's problem arrays (posture-to-posture: ``start`` and ``go
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
+from framework.atomic import atomic_path
 from framework.progress import progress_bar
 from framework.scoring import score
 
@@ -46,13 +45,5 @@ def plan_and_score(body: Any, task: Any, planner: Any, problems: Mapping[str, np
 
 def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     """Write atomically: an interrupted write never leaves a truncated file behind."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(Path(path)) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
