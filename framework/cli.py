@@ -106,10 +106,13 @@ def results(
             frame = frame[keep].assign(run=frame["run"].str[:8])
     except (KeyError, FileNotFoundError) as exc:
         _fail(str(exc.args[0]))
+    cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in frame.itertuples(index=False)]
     table = Table(*[str(c) for c in frame.columns])
-    for row in frame.itertuples(index=False):
-        table.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
-    out.print(table)
+    for row in cells:
+        table.add_row(*row)
+    # never squeeze columns into ellipses: a results table is read, and pasted into docs
+    widths = [max([len(str(c))] + [len(r[i]) for r in cells]) + 3 for i, c in enumerate(frame.columns)]
+    Console(width=max(out.width, sum(widths) + 1)).print(table)
 
 
 @app.command()
