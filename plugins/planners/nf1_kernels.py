@@ -12,7 +12,8 @@ import math
 import numba as nb
 import numpy as np
 
-from plugins.two_arm_planar.kernels import CONTACT_EPS, posture_clearance
+from plugins.two_arm_planar.kernels import CONTACT_EPS, forward_point_array, posture_clearance
+from plugins.two_arm_planar.touch import arc_frame, arm_ik, nearest_sensor_index, touches_point
 
 OK, NO_GOAL_CELL, NO_START_CELL, UNREACHABLE, STUCK, BUDGET = 0, 1, 2, 3, 4, 5
 STATUS_NAMES = ("ok", "no free cell visible from goal", "no free cell visible from start",
@@ -172,46 +173,89 @@ def _same(a, b):
 
 
 @nb.njit(cache=True)
-def plan_one(start, goal, free, tag, lo, width, r, eta, step, length, pairs, max_steps,
-             value, stamp, entry, queue, path, out_q, out_p):
-    """Plan one posture-to-posture movement; returns (number of postures, status)."""
-    pts = np.empty((6, 2))
-    x = np.empty(4)
-    cen = np.empty(4)
-    cand = np.empty(7 ** 4, dtype=np.int64)
-    start_own = _cell(start, lo, width, r)
-    goal_own = _cell(goal, lo, width, r)
-    for k in range(4):
-        out_q[0, k] = start[k]
+def _posture_path(start, goal, free, tag, lo, width, r, step, length, pairs,
+                  value, stamp, entry, queue, path, final, scratch):
+    """NF1 cell path from the start to the goal posture; returns (cells, status, goal cell)."""
+    pts, x, cen, cand = scratch
     n_goal = _linked_cells(goal, free, lo, width, r, step, length, pairs, pts, x, cen, cand)
     if n_goal == 0:
-        out_p[0, :] = start
-        return 1, NO_GOAL_CELL
+        return 0, NO_GOAL_CELL, -1
     seeds = cand[:n_goal].copy()
     n_start = _linked_cells(start, free, lo, width, r, step, length, pairs, pts, x, cen, cand)
     if n_start == 0:
-        out_p[0, :] = start
-        return 1, NO_START_CELL
+        return 0, NO_START_CELL, -1
     for s in range(n_start):
         entry[cand[s]] = tag
     first = wavefront(free, seeds, n_goal, entry, tag, r, value, stamp, queue, True)
     if first < 0:
-        out_p[0, :] = start
-        return 1, UNREACHABLE
-    n_cells = descend(first, tag, r, value, stamp, path)
-    n_pts = n_cells + 1
-    P = np.empty((n_pts, 4))
-    for i in range(n_cells):
-        _centre(path[i], lo, width, r, cen)
-        P[i, :] = cen
-    P[n_cells, :] = goal
+        return 0, UNREACHABLE, -1
+    final[:] = goal
+    return descend(first, tag, r, value, stamp, path), OK, _cell(goal, lo, width, r)
+
+
+@nb.njit(cache=True)
+def _touch_path(start, arc, sensor, free, field, index, tag, lo, width, r, step, length, pairs,
+                radius, offset, value, stamp, path, final, scratch):
+    """Cell path down the sensor's pre-computed NF1 field to a touching cell, then the
+    final adjustment: the contact arm re-aimed (IK) at the exact target, ``offset`` off
+    the surface along its normal, kept only if that posture touches the target and is
+    linked to the cell centre by an exactly collision-free line.
+    """
+    pts, x, cen, cand = scratch
+    n_start = _linked_cells(start, free, lo, width, r, step, length, pairs, pts, x, cen, cand)
+    if n_start == 0:
+        return 0, NO_START_CELL, -1
+    for c in range(index.shape[0]):  # unpack this sensor's field into the tagged work arrays
+        if index[c] >= 0 and field[sensor, index[c]] != 255:
+            stamp[c] = tag
+            value[c] = field[sensor, index[c]]
+    best = -1
+    for e in range(n_start):
+        c = cand[e]
+        if stamp[c] == tag and (best < 0 or value[c] < value[best]):
+            best = c
+    if best < 0:
+        return 0, UNREACHABLE, -1
+    n_cells = descend(best, tag, r, value, stamp, path)
+    touch_cell = path[n_cells - 1]
+    _centre(touch_cell, lo, width, r, final)
+    forward_point_array(final[0], final[1], final[2], final[3], length, pts)
+    tip = touches_point(pts, arc, radius, x)  # x: (px, py, nx, ny) of the exact target
+    if tip < 0:
+        tip = touches_point(pts, sensor // 8 + (sensor % 8 + 0.5) / 8, radius, cen)
+    arc_frame(pts, arc, x)
+    aim_x, aim_y = x[0] + offset * x[2], x[1] + offset * x[3]
+    tip_x, tip_y = pts[tip, 0], pts[tip, 1]
+    joints = (0, 1) if tip == 0 else (2, 3)
+    adjusted = final.copy()
+    for m in range(8):  # the furthest feasible move of the tip toward the aim point
+        a = 1.0 - m / 8.0
+        gx, gy = tip_x + a * (aim_x - tip_x), tip_y + a * (aim_y - tip_y)
+        if not arm_ik(gx if tip == 0 else length - gx, gy, length, lo, lo + width * r, cen):
+            continue
+        adjusted[:] = final
+        adjusted[joints[0]], adjusted[joints[1]] = cen[0], cen[1]
+        forward_point_array(adjusted[0], adjusted[1], adjusted[2], adjusted[3], length, pts)
+        if (touches_point(pts, arc, radius, x) >= 0
+                and posture_clearance(adjusted[0], adjusted[1], adjusted[2], adjusted[3], length, pairs, pts) > CONTACT_EPS
+                and visible(final, adjusted, free, -1, -1, lo, width, r, step, length, pairs, pts, x, False)):
+            final[:] = adjusted
+            break
+    return n_cells, OK, touch_cell
+
+
+@nb.njit(cache=True)
+def _smooth(start, P, n_pts, free, allowed_a, allowed_b, lo, width, r, eta, step, length, pairs,
+            max_steps, out_q, out_p, pts, x):
+    """Gradient descent in V: head for the furthest visible path point, η per step."""
     q = start.copy()
+    out_q[0, :] = q
     j = 0
     t = 0
     while True:
         while j + 1 < n_pts and (
-            visible(q, P[j + 1], free, start_own, goal_own, lo, width, r, step, length, pairs, pts, x)
-            or (j + 1 == n_pts - 1 and _same(q, P[j]))  # seed centre → goal: linked exactly
+            visible(q, P[j + 1], free, allowed_a, allowed_b, lo, width, r, step, length, pairs, pts, x)
+            or (j + 1 == n_pts - 1 and _same(q, P[j]))  # last cell centre → goal: linked exactly
         ):
             j += 1
         dist = 0.0
@@ -234,8 +278,38 @@ def plan_one(start, goal, free, tag, lo, width, r, eta, step, length, pairs, max
         out_q[t, :] = q
 
 
+@nb.njit(cache=True)
+def plan_one(start, goal, arc, free, field, index, tag, lo, width, r, eta, step, length, pairs,
+             radius, offset, max_steps, value, stamp, entry, queue, path, out_q, out_p):
+    """Plan one movement, to a goal posture or (arc is not NaN) to a touch target.
+
+    Returns (number of postures, status); a failed plan is the start posture alone.
+    """
+    scratch = (np.empty((6, 2)), np.empty(4), np.empty(4), np.empty(7**4, dtype=np.int64))
+    final = np.empty(4)
+    if math.isnan(arc):
+        n_cells, status, goal_cell = _posture_path(start, goal, free, tag, lo, width, r, step, length,
+                                                   pairs, value, stamp, entry, queue, path, final, scratch)
+    else:
+        sensor = nearest_sensor_index(arc)
+        n_cells, status, goal_cell = _touch_path(start, arc, sensor, free, field, index, tag, lo, width, r,
+                                                 step, length, pairs, radius, offset, value, stamp, path,
+                                                 final, scratch)
+    if status != OK:
+        out_q[0, :] = start
+        out_p[0, :] = start
+        return 1, status
+    P = np.empty((n_cells + 1, 4))
+    for i in range(n_cells):
+        _centre(path[i], lo, width, r, P[i])
+    P[n_cells, :] = final
+    return _smooth(start, P, n_cells + 1, free, _cell(start, lo, width, r), goal_cell, lo, width, r,
+                   eta, step, length, pairs, max_steps, out_q, out_p, scratch[0], scratch[1])
+
+
 @nb.njit(cache=True, parallel=True)
-def plan_batch(starts, goals, free, lo, width, r, eta, step, length, pairs, max_steps, threads):
+def plan_batch(starts, goals, arcs, free, field, index, lo, width, r, eta, step, length, pairs,
+               radius, offset, max_steps, threads):
     """Plan every task; one set of work arrays per thread, reused via per-task tags."""
     n = starts.shape[0]
     cells = free.shape[0]
@@ -252,7 +326,40 @@ def plan_batch(starts, goals, free, lo, width, r, eta, step, length, pairs, max_
         path = np.empty(cells, dtype=np.int64)
         for i in range(w, n, workers):
             lengths[i], status[i] = plan_one(
-                starts[i], goals[i], free, i + 1, lo, width, r, eta, step, length, pairs,
-                max_steps, value, stamp, entry, queue, path, out_q[i], out_p[i],
+                starts[i], goals[i], arcs[i], free, field, index, i + 1, lo, width, r, eta, step,
+                length, pairs, radius, offset, max_steps, value, stamp, entry, queue, path,
+                out_q[i], out_p[i],
             )
     return out_q, out_p, lengths, status
+
+
+@nb.njit(cache=True, parallel=True)
+def touch_fields(free, touch_bits, index, n_index, r):
+    """One NF1 field per sensor over the plannable cells, uint8 (255 = unreachable).
+
+    Seeds are the cells touching the sensor (value 0), grown over free cells. Stored
+    only at plannable cells (free or touching), which is what keeps all 56 fields small.
+    """
+    cells = free.shape[0]
+    n_sensors = 56
+    out = np.full((n_sensors, n_index), 255, dtype=np.uint8)
+    overflow = np.zeros(n_sensors, dtype=np.int64)
+    for k in nb.prange(n_sensors):
+        value = np.zeros(cells, dtype=np.int32)
+        stamp = np.zeros(cells, dtype=np.int32)
+        queue = np.empty(cells, dtype=np.int64)
+        seeds = np.empty(cells, dtype=np.int64)
+        n_seeds = 0
+        bit = np.uint64(1) << np.uint64(k)
+        for c in range(cells):
+            if touch_bits[c] & bit:
+                seeds[n_seeds] = c
+                n_seeds += 1
+        wavefront(free, seeds, n_seeds, stamp, 1, r, value, stamp, queue, False)
+        for c in range(cells):
+            if stamp[c] == 1 and index[c] >= 0:
+                if value[c] >= 255:
+                    overflow[k] += 1
+                else:
+                    out[k, index[c]] = value[c]
+    return out, overflow

@@ -10,6 +10,7 @@ from pydantic import Field, model_validator
 
 from framework.components import ComponentConfig
 from plugins.two_arm_planar import kernels as K
+from plugins.two_arm_planar import touch
 
 SAFE, NEAR, COLLIDING, OUT_OF_BOUNDS = K.SAFE, K.NEAR, K.COLLIDING, K.OUT_OF_BOUNDS
 LABELS = ("safe", "near", "colliding", "out of bounds")
@@ -98,6 +99,11 @@ class TwoArmPlanar:
         lo, hi = self.joint_limits
         width = (hi - lo) / resolution
         return lo + width * (np.arange(resolution) + 0.5)
+
+    def touch_bits(self, labels: np.ndarray) -> np.ndarray:
+        """Per cell of a labelled grid, a 56-bit mask of the sensors its centre touches."""
+        centres = self.cell_centres(labels.shape[0])
+        return touch.touch_grid(centres, labels, self.length, self.config.sensor_radius)
 
     def grid_labels(self, resolution: int) -> np.ndarray:
         """Label every cell of an r⁴ grid over the joint limits by its centre posture."""

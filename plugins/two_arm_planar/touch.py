@@ -1,0 +1,169 @@
+"""Touch sensors and the somatotopic surface of the two-arm body (DESIGN §3).
+
+The reachable surface is walked as seven unit-long sides (arc position s ∈ [0, 7]):
+0 outer AB (B→A), 1 inner AB (A→B), 2 inner BC (B→C), 3 front CD (C→D), 4 inner DE
+(D→E), 5 inner EF (E→F), 6 outer EF (F→E). "Inner" is the left of the chain direction
+(A→B→C→D→E→F), which faces the body's front and midline. Eight sensors per side sit at
+s = j + (k + 0.5)/8, each a half-disc of radius r on its side of its segment.
+
+Numba scalar kernels (``arc_frame``, ``touches_point``, ``arm_ik``) serve the planners;
+the numpy functions below them serve tasks and scoring.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from plugins.two_arm_planar.kernels import forward_point_array
+
+N_SIDES = 7
+PER_SIDE = 8
+N_SENSORS = N_SIDES * PER_SIDE
+ARC_LENGTH = float(N_SIDES)
+A, F = 0, 5
+# side j: (walk from, walk to, chain-direction from, chain-direction to, inner?)
+SIDES = np.array(
+    [[1, 0, 0, 1, 0], [0, 1, 0, 1, 1], [1, 2, 1, 2, 1], [2, 3, 2, 3, 1],
+     [3, 4, 3, 4, 1], [4, 5, 4, 5, 1], [5, 4, 4, 5, 0]],
+    dtype=np.int64,
+)
+# Contact hand per side: targets on the left arm (0-2) are touched by the right hand F,
+# targets on the right arm (4-6) by the left hand A, the body segment (3) by either.
+CONTACT = np.array([[F, F], [F, F], [F, F], [A, F], [A, A], [A, A], [A, A]], dtype=np.int64)
+
+
+@nb.njit(cache=True, inline="always")
+def arc_frame(pts, s, out):
+    """Point on the surface at arc position s and its outward unit normal: out = (x, y, nx, ny)."""
+    j = min(int(math.floor(s)), N_SIDES - 1)
+    j = max(j, 0)
+    f = s - j
+    p, q, c0, c1, inner = SIDES[j, 0], SIDES[j, 1], SIDES[j, 2], SIDES[j, 3], SIDES[j, 4]
+    out[0] = pts[p, 0] + f * (pts[q, 0] - pts[p, 0])
+    out[1] = pts[p, 1] + f * (pts[q, 1] - pts[p, 1])
+    dx = pts[c1, 0] - pts[c0, 0]
+    dy = pts[c1, 1] - pts[c0, 1]
+    norm = math.sqrt(dx * dx + dy * dy)
+    sign = 1.0 if inner == 1 else -1.0  # left normal of the chain direction is (-dy, dx)
+    out[2] = -sign * dy / norm
+    out[3] = sign * dx / norm
+    return j
+
+
+@nb.njit(cache=True, inline="always")
+def nearest_sensor_index(s):
+    """Sensor nearest along the surface to arc position s (scalar twin of nearest_sensor)."""
+    s = min(max(s, 0.0), ARC_LENGTH)
+    j = min(int(math.floor(s)), N_SIDES - 1)
+    k = min(max(int(math.floor((s - j) * PER_SIDE)), 0), PER_SIDE - 1)
+    return j * PER_SIDE + k
+
+
+@nb.njit(cache=True, inline="always")
+def touches_point(pts, s, radius, frame):
+    """Index of the hand tip (A or F) inside the half-disc at arc position s, or -1.
+
+    Collision is not checked here: a touching posture must also be collision-free.
+    """
+    j = arc_frame(pts, s, frame)
+    for h in range(2):
+        tip = CONTACT[j, h]
+        dx = pts[tip, 0] - frame[0]
+        dy = pts[tip, 1] - frame[1]
+        if dx * dx + dy * dy <= radius * radius and dx * frame[2] + dy * frame[3] >= 0.0:
+            return tip
+    return -1
+
+
+@nb.njit(cache=True, inline="always")
+def arm_ik(tx, ty, length, lo, hi, out):
+    """Left-arm joint angles (θ1, θ2) putting tip A at (tx, ty); False if unreachable.
+
+    With equal segments the elbow's interior angle follows from the law of cosines and
+    is unique in [0°, 180°]; the shoulder then sits (180° − θ2)/2 beyond the target's
+    bearing. The right arm uses the mirror image (x → length − x).
+    """
+    d2 = tx * tx + ty * ty
+    c = 1.0 - d2 / (2.0 * length * length)
+    if c < -1.0 - 1e-12 or c > 1.0:
+        return False
+    c = min(1.0, max(-1.0, c))
+    t2 = math.degrees(math.acos(c))
+    t1 = math.degrees(math.atan2(ty, tx)) + (180.0 - t2) / 2.0
+    out[0] = t1
+    out[1] = t2
+    return lo <= t1 <= hi and lo <= t2 <= hi
+
+
+def sensor_arcs() -> np.ndarray:
+    """Arc positions of the 56 sensor centres, in sensor-index order (side-major)."""
+    j, k = np.divmod(np.arange(N_SENSORS), PER_SIDE)
+    return j + (k + 0.5) / PER_SIDE
+
+
+def nearest_sensor(s: np.ndarray) -> np.ndarray:
+    """The sensor whose centre is nearest along the surface to each arc position."""
+    s = np.clip(np.asarray(s, dtype=float), 0.0, ARC_LENGTH)
+    j = np.minimum(np.floor(s), N_SIDES - 1).astype(np.int64)
+    k = np.clip(np.floor((s - j) * PER_SIDE), 0, PER_SIDE - 1).astype(np.int64)
+    return j * PER_SIDE + k
+
+
+def surface_frame(points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Surface point (..., 2) and outward normal (..., 2) at arc positions s (...,).
+
+    ``points`` (..., 6, 2) are the chain points of the postures the targets ride on.
+    """
+    s = np.asarray(s, dtype=float)
+    j = np.clip(np.floor(s), 0, N_SIDES - 1).astype(np.int64)
+    f = (s - j)[..., None]
+    side = SIDES[j]
+    take = lambda idx: np.take_along_axis(points, idx[..., None, None].repeat(2, -1), -2)[..., 0, :]
+    p, q = take(side[..., 0]), take(side[..., 1])
+    c0, c1 = take(side[..., 2]), take(side[..., 3])
+    d = c1 - c0
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    sign = np.where(side[..., 4] == 1, 1.0, -1.0)[..., None]
+    normal = sign * np.stack([-d[..., 1], d[..., 0]], -1)
+    return p + f * (q - p), normal
+
+
+def touching_tip(points: np.ndarray, s: np.ndarray, radius: float) -> np.ndarray:
+    """Which hand tip (A=0 or F=5) is inside the half-disc at s, or -1 (vectorised)."""
+    centre, normal = surface_frame(points, s)
+    j = np.clip(np.floor(np.asarray(s, dtype=float)), 0, N_SIDES - 1).astype(np.int64)
+    result = np.full(np.shape(s), -1, dtype=np.int64)
+    for h in (1, 0):  # earlier hand wins, as in the kernel
+        tip = CONTACT[j, h]
+        d = np.take_along_axis(points, tip[..., None, None].repeat(2, -1), -2)[..., 0, :] - centre
+        inside = (np.sum(d * d, -1) <= radius**2) & (np.sum(d * normal, -1) >= 0.0)
+        result = np.where(inside, tip, result)
+    return result
+
+
+@nb.njit(cache=True, parallel=True)
+def touch_grid(centres, labels, length, radius):
+    """Bit k of cell c is set when c's centre posture touches sensor k (collision-free)."""
+    r = centres.shape[0]
+    cells = r**4
+    flat = labels.reshape(cells)
+    arcs = np.empty(N_SENSORS)
+    for k in range(N_SENSORS):
+        arcs[k] = k // PER_SIDE + (k % PER_SIDE + 0.5) / PER_SIDE
+    out = np.zeros(cells, dtype=np.uint64)
+    for c in nb.prange(cells):
+        if flat[c] == 2:  # colliding postures touch nothing
+            continue
+        pts = np.empty((6, 2))
+        frame = np.empty(4)
+        forward_point_array(centres[c // (r * r * r)], centres[(c // (r * r)) % r],
+                            centres[(c // r) % r], centres[c % r], length, pts)
+        bits = np.uint64(0)
+        for k in range(N_SENSORS):
+            if touches_point(pts, arcs[k], radius, frame) >= 0:
+                bits |= np.uint64(1) << np.uint64(k)
+        out[c] = bits
+    return out
