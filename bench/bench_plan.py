@@ -17,7 +17,8 @@ import numpy as np
 
 from _common import Work, free_map, fresh_cache, median, setup, summary, timed
 from plugins.planners import nf1_kernels as NK
-from plugins.planners.nf1 import NO_TOUCH, NF1Config
+from plugins.planners.nf1 import NF1Config
+from plugins.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX
 from plugins.two_arm_planar import reference
 from plugins.two_arm_planar.kernels import PAIRS
 
@@ -32,8 +33,8 @@ def main(n_numba: int = 200, n_numpy: int = 10, seed: int = 0) -> None:
     w = Work(free.size, cfg.max_steps)
 
     def numba_plan(i: int) -> tuple[int, int]:
-        return NK.plan_one(problems["start"][i], problems["goal"][i], np.nan, free, NO_TOUCH.fields,
-                           NO_TOUCH.index, w.tag(), cmap.lo, cmap.width, cmap.resolution, cfg.eta,
+        return NK.plan_one(problems["start"][i], problems["goal"][i], np.nan, free, EMPTY_FIELDS,
+                           EMPTY_INDEX, w.tag(), cmap.lo, cmap.width, cmap.resolution, cfg.eta,
                            body.check_step, body.length, PAIRS, 0.0, 0.0, cfg.max_steps, w.value,
                            w.stamp, w.entry, w.queue, w.path, w.out_q, w.out_p)
 

@@ -21,6 +21,9 @@ ENTRY_POINT_GROUP = "callosum"
 BUILTIN_PLUGINS = (
     "plugins.two_arm_planar",
     "plugins.tasks.posture_to_posture",
+    "plugins.tasks.self_touching",
+    "plugins.tasks.visual_target",
+    "plugins.tasks.dual",
     "plugins.planners.nf1",
     "plugins.planners.straight_line",
     "plugins.executors.local",

@@ -58,7 +58,7 @@ def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
     if k:
         path = record_rollouts(
             run_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k],
-            task.goal_postures(problems)[:k], list(scores.outcome[:k]),
+            task.goal_postures(body, problems)[:k], list(scores.outcome[:k]),
         )
         artifacts.append(("rollouts", path))
     return db.RunResult(metrics=metrics, artifacts=artifacts)

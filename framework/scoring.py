@@ -48,7 +48,7 @@ def score(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Trajec
     never = np.iinfo(np.int64).max
     hit = np.where(hit >= 0, hit, never)
     oob = _first(valid & ~body.in_bounds(np.nan_to_num(q, nan=body.joint_limits[0])))
-    reached = _first(valid & task.reached(q, problems))
+    reached = _first(valid & task.reached(body, q, problems))
     events = np.stack([hit, oob, reached])  # order = precedence at equal steps
     first = events.min(axis=0)
     kind = events.argmin(axis=0)

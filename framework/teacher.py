@@ -35,7 +35,7 @@ def plan_and_score(body: Any, task: Any, planner: Any, problems: Mapping[str, np
     scores = score(body, task, problems, traj)
     return {
         **problems,
-        "goal": task.goal_postures(problems),
+        "goal": task.goal_postures(body, problems),
         "trajectories": traj.postures,
         "lengths": traj.lengths,
         "outcome": scores.outcome.astype(str),

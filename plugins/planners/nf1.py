@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
 import numba
@@ -10,11 +9,11 @@ import numpy as np
 from pydantic import Field
 
 from framework import hookimpl
-from framework.cache import cached_array
 from framework.cmaps import config_space_map
 from framework.components import Component, ComponentConfig
 from framework.trajectories import Trajectories
 from plugins.planners import nf1_kernels as K
+from plugins.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, touch_data
 from plugins.two_arm_planar.kernels import PAIRS
 
 
@@ -24,39 +23,6 @@ class NF1Config(ComponentConfig):
     max_steps: int = Field(2000, gt=0, description="step budget per trajectory")
     chunk: int = Field(256, gt=0, description="tasks per parallel batch (bounds memory)")
     touch_offset: float = Field(0.25, ge=0, lt=1, description="self-touch aim off the surface, × sensor radius")
-
-
-@dataclass(frozen=True)
-class TouchFields:
-    """All self-touch planning data: per-sensor NF1 fields stored at plannable cells only."""
-
-    fields: np.ndarray  # (56, n_plannable) uint8, 255 = unreachable
-    index: np.ndarray   # (cells,) int32: cell → column of fields, −1 if not plannable
-
-    @property
-    def nbytes(self) -> int:
-        return self.fields.nbytes + self.index.nbytes
-
-
-NO_TOUCH = TouchFields(np.zeros((0, 0), dtype=np.uint8), np.zeros(0, dtype=np.int32))
-
-
-def touch_fields(body: Any, resolution: int) -> TouchFields:
-    """Build (or load from the verified cache) one NF1 field per touch sensor."""
-    cmap = config_space_map(body, resolution)
-    meta = {"body": body.params_hash(), "resolution": resolution, "format": 1}
-    bits = cached_array("touchcells", meta, lambda: body.touch_bits(cmap.labels))
-    free = np.ascontiguousarray(cmap.free.ravel().astype(np.uint8))
-    plannable = (free == 1) | (bits != 0)
-    index = np.where(plannable, np.cumsum(plannable) - 1, -1).astype(np.int32)
-
-    def build() -> np.ndarray:
-        fields, overflow = K.touch_fields(free, bits, index, int(plannable.sum()), resolution)
-        if overflow.any():
-            raise ValueError(f"NF1 values above 254 for sensors {np.flatnonzero(overflow).tolist()}")
-        return fields
-
-    return TouchFields(cached_array("touchfields", meta, build), index)
 
 
 class NF1Planner:
@@ -85,15 +51,18 @@ class NF1Planner:
         cmap = config_space_map(body, cfg.resolution)
         free = np.ascontiguousarray(cmap.free.ravel().astype(np.uint8))
         starts = np.ascontiguousarray(problems["start"], dtype=float)
-        goals = np.ascontiguousarray(task.goal_postures(problems), dtype=float)
+        goals = np.ascontiguousarray(task.goal_postures(body, problems), dtype=float)
         arcs = np.ascontiguousarray(problems.get("target_pos", np.full(len(starts), np.nan)), dtype=float)
-        touch = touch_fields(body, cfg.resolution) if np.isfinite(arcs).any() else NO_TOUCH
+        fields, index = EMPTY_FIELDS, EMPTY_INDEX
+        if np.isfinite(arcs).any():
+            touch = touch_data(body, cfg.resolution)
+            fields, index = touch.fields, touch.index
         radius = body.config.sensor_radius
         parts = []
         for lo in range(0, len(starts), cfg.chunk):
             hi = min(lo + cfg.chunk, len(starts))
             q, p, lengths, _status = K.plan_batch(
-                starts[lo:hi], goals[lo:hi], arcs[lo:hi], free, touch.fields, touch.index,
+                starts[lo:hi], goals[lo:hi], arcs[lo:hi], free, fields, index,
                 cmap.lo, cmap.width, cmap.resolution, cfg.eta, body.check_step, body.length, PAIRS,
                 radius, cfg.touch_offset * radius, cfg.max_steps, numba.get_num_threads(),
             )

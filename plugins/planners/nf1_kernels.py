@@ -196,11 +196,8 @@ def _posture_path(start, goal, free, tag, lo, width, r, step, length, pairs,
 @nb.njit(cache=True)
 def _touch_path(start, arc, sensor, free, field, index, tag, lo, width, r, step, length, pairs,
                 radius, offset, value, stamp, path, final, scratch):
-    """Cell path down the sensor's pre-computed NF1 field to a touching cell, then the
-    final adjustment: the contact arm re-aimed (IK) at the exact target, ``offset`` off
-    the surface along its normal, kept only if that posture touches the target and is
-    linked to the cell centre by an exactly collision-free line.
-    """
+    """Cell path down the sensor's pre-computed NF1 field to a touching cell, whose
+    centre then gets the final adjustment toward the exact target (``adjust_touch``)."""
     pts, x, cen, cand = scratch
     n_start = _linked_cells(start, free, lo, width, r, step, length, pairs, pts, x, cen, cand)
     if n_start == 0:
@@ -219,10 +216,24 @@ def _touch_path(start, arc, sensor, free, field, index, tag, lo, width, r, step,
     n_cells = descend(best, tag, r, value, stamp, path)
     touch_cell = path[n_cells - 1]
     _centre(touch_cell, lo, width, r, final)
+    adjust_touch(final, arc, sensor, free, lo, width, r, step, length, pairs, radius, offset, pts, x, cen)
+    return n_cells, OK, touch_cell
+
+
+@nb.njit(cache=True)
+def adjust_touch(final, arc, sensor, free, lo, width, r, step, length, pairs, radius, offset, pts, x, cen):
+    """Move the contact tip of a touching posture toward the exact target, in place.
+
+    The contact arm is re-aimed (IK) at the target, ``offset`` off the surface along its
+    normal, or as far toward it as stays feasible: touching the target, collision-free
+    and linked to the original posture by an exactly collision-free line.
+    """
     forward_point_array(final[0], final[1], final[2], final[3], length, pts)
-    tip = touches_point(pts, arc, radius, x)  # x: (px, py, nx, ny) of the exact target
+    tip = touches_point(pts, arc, radius, x)
     if tip < 0:
         tip = touches_point(pts, sensor // 8 + (sensor % 8 + 0.5) / 8, radius, cen)
+    if tip < 0:
+        return
     arc_frame(pts, arc, x)
     aim_x, aim_y = x[0] + offset * x[2], x[1] + offset * x[3]
     tip_x, tip_y = pts[tip, 0], pts[tip, 1]
@@ -240,8 +251,33 @@ def _touch_path(start, arc, sensor, free, field, index, tag, lo, width, r, step,
                 and posture_clearance(adjusted[0], adjusted[1], adjusted[2], adjusted[3], length, pairs, pts) > CONTACT_EPS
                 and visible(final, adjusted, free, -1, -1, lo, width, r, step, length, pairs, pts, x, False)):
             final[:] = adjusted
-            break
-    return n_cells, OK, touch_cell
+            return
+
+
+@nb.njit(cache=True, parallel=True)
+def nearest_touch_goals(starts, arcs, cells, offsets, free, lo, width, r, step, length, pairs, radius, offset):
+    """Per task, the touching cell centre of the target's sensor nearest the start (joint
+    space), finally adjusted toward the exact target: the straight-line goal."""
+    n = starts.shape[0]
+    goals = np.empty((n, 4))
+    for i in nb.prange(n):
+        pts = np.empty((6, 2))
+        x = np.empty(4)
+        cen = np.empty(4)
+        k = nearest_sensor_index(arcs[i])
+        best = -1
+        best_d = np.inf
+        for c in cells[offsets[k]:offsets[k + 1]]:
+            _centre(c, lo, width, r, cen)
+            d = 0.0
+            for j in range(4):
+                d += (cen[j] - starts[i, j]) ** 2
+            if d < best_d:
+                best_d = d
+                best = c
+        _centre(best, lo, width, r, goals[i])
+        adjust_touch(goals[i], arcs[i], k, free, lo, width, r, step, length, pairs, radius, offset, pts, x, cen)
+    return goals
 
 
 @nb.njit(cache=True)

@@ -10,16 +10,23 @@ from pydantic import Field
 from framework import hookimpl
 from framework.components import Component, ComponentConfig
 from framework.trajectories import Trajectories
+from plugins.planners.nf1_kernels import nearest_touch_goals
+from plugins.planners.touch_data import touch_data
+from plugins.two_arm_planar.kernels import PAIRS
 
 
 class StraightLineConfig(ComponentConfig):
     eta: float = Field(1.0, gt=0, description="step length, degrees (Euclidean in joint space)")
+    resolution: int = Field(32, ge=4, le=64, description="touch-target grid: cells per joint")
+    touch_offset: float = Field(0.25, ge=0, lt=1, description="self-touch aim off the surface, × sensor radius")
 
 
 class StraightLinePlanner:
     """The dissertation's baseline: q moves by η toward the goal until it gets there.
 
-    Scoring then shows how often such a movement would collide (DESIGN §1 calibration).
+    A touch target's goal is the touching posture of the target's sensor nearest the
+    start (a cell centre of the touch grid), finally adjusted toward the exact target as
+    the nf1 planner does. Scoring then shows how often such movements collide.
     """
 
     def __init__(self, config: StraightLineConfig) -> None:
@@ -34,7 +41,11 @@ class StraightLinePlanner:
     ) -> Trajectories:
         eta = self.config.eta
         start = np.asarray(problems["start"], dtype=float)
-        goal = np.asarray(task.goal_postures(problems), dtype=float)
+        goal = np.array(task.goal_postures(body, problems), dtype=float)
+        arcs = np.asarray(problems.get("target_pos", np.full(len(start), np.nan)), dtype=float)
+        touch = np.isfinite(arcs)
+        if touch.any():
+            goal[touch] = self._touch_goals(body, start[touch], arcs[touch])
         dist = np.linalg.norm(goal - start, axis=1)
         steps = np.ceil(dist / eta).astype(np.int64)
         width = int(steps.max()) + 1
@@ -48,6 +59,18 @@ class StraightLinePlanner:
         if progress:
             progress(len(start))
         return Trajectories(q, lengths, int(steps.max()), targets)
+
+
+    def _touch_goals(self, body: Any, start: np.ndarray, arcs: np.ndarray) -> np.ndarray:
+        data = touch_data(body, self.config.resolution)
+        cells, offsets = data.sensor_cells()
+        free = np.ascontiguousarray(data.cmap.free.ravel().astype(np.uint8))
+        radius = body.config.sensor_radius
+        return nearest_touch_goals(
+            np.ascontiguousarray(start), np.ascontiguousarray(arcs), cells, offsets, free,
+            data.cmap.lo, data.cmap.width, data.cmap.resolution, body.check_step, body.length, PAIRS,
+            radius, self.config.touch_offset * radius,
+        )
 
 
 @hookimpl

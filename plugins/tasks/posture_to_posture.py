@@ -9,16 +9,19 @@ from pydantic import Field
 
 from framework import hookimpl
 from framework.components import Component, ComponentConfig
-from plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
+from plugins.tasks.codes import broadcast_rows, linear_code
+from plugins.tasks.problems import require_arrays
+from plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, chain_starts, holds, sample_safe_postures
 
 
 class PostureToPostureConfig(ComponentConfig):
     sampler: HardSamplerConfig = HardSamplerConfig()
     tolerance: float = Field(1.0, gt=0, description="reached = within this (max-norm, degrees) of the goal")
+    continuous: ContinuousConfig = ContinuousConfig()
 
 
 class PostureToPosture:
-    """Input: current q (4) + goal q (4), each angle a linear unit (q − mid) / half-range.
+    """Input: current q (4) + goal q (4), each angle a linear unit.
 
     ``input_sides`` tells segregated architectures which input units belong to which arm.
     """
@@ -31,37 +34,30 @@ class PostureToPosture:
         self.config = config
 
     def sample(self, body: Any, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        start = sample_safe_postures(body, n, rng, self.config.sampler)
-        goal = sample_safe_postures(body, n, rng, self.config.sampler)
-        return {"start": start, "goal": goal}
+        cfg = self.config
+        if cfg.continuous.enabled:
+            postures = sample_safe_postures(body, n + 1, rng, cfg.sampler)
+            start, goal = chain_starts(postures[0], postures[1:]), postures[1:]
+        else:
+            start = sample_safe_postures(body, n, rng, cfg.sampler)
+            goal = sample_safe_postures(body, n, rng, cfg.sampler)
+        return {"start": start, "goal": goal, "hold": holds(n, rng, cfg.continuous)}
 
     def load_problems(self, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Validate a problems file's arrays: ``start`` and ``goal``, both (n, 4) degrees."""
-        missing = [k for k in self.problem_keys if k not in arrays]
-        if missing:
-            raise ValueError(f"problems file lacks array(s) {missing}; needs {list(self.problem_keys)}")
-        start, goal = (np.asarray(arrays[k], dtype=float) for k in self.problem_keys)
-        if start.ndim != 2 or start.shape[1] != 4 or start.shape != goal.shape:
-            raise ValueError(f"start and goal must both be (n, 4); got {start.shape} and {goal.shape}")
-        if not (np.isfinite(start).all() and np.isfinite(goal).all()):
-            raise ValueError("start and goal must be finite")
-        return {"start": start, "goal": goal}
+        """A problems file's ``start`` and ``goal``, both (n, 4) degrees."""
+        return require_arrays(arrays, {"start": (4,), "goal": (4,)})
 
-    def goal_postures(self, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return problems["goal"]
 
-    def reached(self, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """(n, T) bool: posture within ``tolerance`` of the goal on every joint."""
-        goal = problems["goal"][:, None, :]
         with np.errstate(invalid="ignore"):
-            return np.max(np.abs(q - goal), axis=-1) <= self.config.tolerance
+            return np.max(np.abs(q - broadcast_rows(problems["goal"], q)), axis=-1) <= self.config.tolerance
 
     def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
-        lo, hi = body.joint_limits
-        mid, half = (lo + hi) / 2, (hi - lo) / 2
-        goal = problems["goal"].reshape((len(q),) + (1,) * (q.ndim - 2) + (4,))
-        goal = np.broadcast_to(goal, q.shape)
-        return np.concatenate([(q - mid) / half, (goal - mid) / half], axis=-1)
+        goal = np.broadcast_to(broadcast_rows(problems["goal"], q), q.shape)
+        return np.concatenate([linear_code(q, body), linear_code(goal, body)], axis=-1)
 
 
 @hookimpl

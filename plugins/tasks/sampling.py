@@ -1,4 +1,4 @@
-"""The random-but-hard posture sampler (DESIGN §5), shared by every task that needs starts."""
+"""Samplers shared by the tasks: random-but-hard postures (DESIGN §5) and movement chains."""
 
 from __future__ import annotations
 
@@ -15,6 +15,13 @@ class HardSamplerConfig(ComponentConfig):
     sd: float = Field(20.0, gt=0, description="per-joint standard deviation, degrees")
 
 
+class ContinuousConfig(ComponentConfig):
+    """Continuous movement (§4.2): each goal is the next movement's start."""
+
+    enabled: bool = False
+    hold_max: int = Field(10, ge=0, le=100, description="hold 0…hold_max steps at each goal")
+
+
 def sample_safe_postures(body: Any, n: int, rng: np.random.Generator, cfg: HardSamplerConfig) -> np.ndarray:
     """n postures ~ N(mean, sd²) per joint, keeping only in-range *safe* ones.
 
@@ -29,3 +36,15 @@ def sample_safe_postures(body: Any, n: int, rng: np.random.Generator, cfg: HardS
         out.append(q)
         have += len(q)
     return np.concatenate(out)[:n]
+
+
+def chain_starts(first: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Starts of a movement chain: the first start, then each previous goal."""
+    return np.concatenate([first[None], goals[:-1]])
+
+
+def holds(n: int, rng: np.random.Generator, cfg: ContinuousConfig) -> np.ndarray:
+    """Steps to hold still after each movement (zeros unless continuous)."""
+    if not cfg.enabled:
+        return np.zeros(n, dtype=np.int64)
+    return rng.integers(0, cfg.hold_max + 1, size=n)

@@ -66,6 +66,26 @@ class TwoArmPlanar:
         d = np.broadcast_to(np.array([L, 0.0]), b.shape)
         return np.stack([a, b, c, d, e, f], -2)
 
+    def hand_ik(self, tips: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Postures (n, 4) putting hand tips A and F at ``tips`` (n, 2, 2); per-arm validity (n, 2).
+
+        With equal segments the elbow's interior angle follows from the law of cosines,
+        unique in [0°, 180°]; the shoulder sits (180° − elbow)/2 beyond the target's
+        bearing. The right arm is the left one mirrored (x → L − x). An arm is valid when
+        its target is within reach and both its angles are inside the joint limits.
+        """
+        tips = np.asarray(tips, dtype=float)
+        L = self.length
+        x = np.stack([tips[:, 0, 0], L - tips[:, 1, 0]], -1)
+        y = tips[:, :, 1]
+        c = 1.0 - (x**2 + y**2) / (2 * L * L)
+        elbow = np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+        shoulder = np.degrees(np.arctan2(y, x)) + (180.0 - elbow) / 2
+        q = np.stack([shoulder[:, 0], elbow[:, 0], shoulder[:, 1], elbow[:, 1]], -1)
+        lo, hi = self.joint_limits
+        inside = (shoulder >= lo) & (shoulder <= hi) & (elbow >= lo) & (elbow <= hi)
+        return q, (np.abs(c) <= 1.0 + 1e-12) & inside
+
     def in_bounds(self, q: np.ndarray) -> np.ndarray:
         lo, hi = self.joint_limits
         return np.all((q >= lo) & (q <= hi), axis=-1)

@@ -1,0 +1,61 @@
+"""Self-touch planning data, built once per body and resolution and cached on disk."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from framework.cache import cached_array
+from framework.cmaps import ConfigSpaceMap, config_space_map
+from plugins.planners import nf1_kernels as K
+
+FORMAT = 1
+
+
+@dataclass(frozen=True)
+class TouchData:
+    """Per cell, the sensors its centre touches; per sensor, one NF1 field.
+
+    Fields are stored only at *plannable* cells (free, or touching some sensor): 56
+    uint8 fields over ~0.55 M cells instead of 56 full 1 M-cell maps.
+    """
+
+    cmap: ConfigSpaceMap
+    bits: np.ndarray    # (cells,) uint64, bit k = touches sensor k
+    index: np.ndarray   # (cells,) int32: cell → column of fields, −1 if not plannable
+    fields: np.ndarray  # (56, n_plannable) uint8, 255 = unreachable
+
+    @property
+    def nbytes(self) -> int:
+        """Memory of everything the self-touch planner keeps (bits, index, fields)."""
+        return self.bits.nbytes + self.index.nbytes + self.fields.nbytes
+
+    def sensor_cells(self) -> tuple[np.ndarray, np.ndarray]:
+        """Touching cells of every sensor, concatenated, with offsets (57,)."""
+        lists = [np.flatnonzero(self.bits & np.uint64(1 << k)) for k in range(56)]
+        offsets = np.concatenate([[0], np.cumsum([len(c) for c in lists])])
+        return np.concatenate(lists).astype(np.int64), offsets.astype(np.int64)
+
+
+EMPTY_FIELDS = np.zeros((0, 0), dtype=np.uint8)
+EMPTY_INDEX = np.zeros(0, dtype=np.int32)
+
+
+def touch_data(body: Any, resolution: int) -> TouchData:
+    """The body's touch data at ``resolution``, from the verified cache or built."""
+    cmap = config_space_map(body, resolution)
+    meta = {"body": body.params_hash(), "resolution": resolution, "format": FORMAT}
+    bits = cached_array("touchcells", meta, lambda: body.touch_bits(cmap.labels))
+    free = np.ascontiguousarray(cmap.free.ravel().astype(np.uint8))
+    plannable = (free == 1) | (bits != 0)
+    index = np.where(plannable, np.cumsum(plannable) - 1, -1).astype(np.int32)
+
+    def build() -> np.ndarray:
+        fields, overflow = K.touch_fields(free, bits, index, int(plannable.sum()), resolution)
+        if overflow.any():
+            raise ValueError(f"NF1 values above 254 for sensors {np.flatnonzero(overflow).tolist()}")
+        return fields
+
+    return TouchData(cmap, bits, index, cached_array("touchfields", meta, build))

@@ -1,0 +1,34 @@
+"""Input codes shared by the tasks: linear joint angles and Gaussian place codes."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def linear_code(q: np.ndarray, body: Any) -> np.ndarray:
+    """One unit per joint angle, (q − mid-range) / half-range: −1 … 1 over the limits."""
+    lo, hi = body.joint_limits
+    return (np.asarray(q, dtype=float) - (lo + hi) / 2) / ((hi - lo) / 2)
+
+
+def place_code_1d(x: np.ndarray, centres: np.ndarray, width: float) -> np.ndarray:
+    """Gaussian tuning curves exp(−(x − c)² / 2w²); NaN input (no target) gives zeros."""
+    x = np.asarray(x, dtype=float)[..., None]
+    code = np.exp(-((x - centres) ** 2) / (2 * width**2))
+    return np.where(np.isnan(x), 0.0, code)
+
+
+def place_code_2d(xy: np.ndarray, grid_x: np.ndarray, grid_y: np.ndarray, width: float) -> np.ndarray:
+    """A units-by-units grid of 2-D Gaussians, flattened row-major (y outer, x inner)."""
+    gx = place_code_1d(xy[..., 0], grid_x, width)
+    gy = place_code_1d(xy[..., 1], grid_y, width)
+    return (gy[..., :, None] * gx[..., None, :]).reshape(*gx.shape[:-1], -1)
+
+
+def broadcast_rows(values: np.ndarray, like: np.ndarray) -> np.ndarray:
+    """Per-problem values (n, ...) broadcast over the step axes of postures (n, [T,] 4)."""
+    values = np.asarray(values)
+    extra = like.ndim - 2
+    return values.reshape(values.shape[:1] + (1,) * extra + values.shape[1:])

@@ -1,0 +1,102 @@
+"""Task ``dual`` (§4.4): visual-target and self-touching trials, alternating, one network."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from framework import hookimpl
+from framework.components import Component, ComponentConfig
+from plugins.tasks.codes import broadcast_rows, linear_code
+from plugins.tasks.problems import require_arrays
+from plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
+from plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
+
+
+class DualConfig(ComponentConfig):
+    visual: VisualTargetConfig = VisualTargetConfig()
+    touch: SelfTouchingConfig = SelfTouchingConfig()
+
+
+class Dual:
+    """Input: q (4) + visual-target code (32) + somatotopic code (16); the inactive
+    task's units are 0. Even-numbered problems are visual-target trials, odd ones
+    self-touching (``target_pos`` is NaN on visual rows, ``target_mask`` all False on
+    touch rows), so any slice of a problem set mixes the two tasks evenly.
+    """
+
+    problem_keys = ("start", "targets", "target_mask", "target_pos")
+
+    def __init__(self, config: DualConfig) -> None:
+        self.visual = VisualTarget(config.visual)
+        self.touch = SelfTouching(config.touch)
+        nv = self.visual.n_inputs - 4
+        self.n_inputs = 4 + nv + config.touch.units
+        shift = lambda units: tuple(u + nv for u in units[2:])  # touch code after the visual code
+        self.input_sides = {
+            side: self.visual.input_sides[side] + shift(self.touch.input_sides[side]) for side in ("left", "right")
+        }
+
+    @staticmethod
+    def is_touch(problems: Mapping[str, np.ndarray]) -> np.ndarray:
+        return np.isfinite(problems["target_pos"])
+
+    def sample(self, body: Any, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        touch = np.arange(n) % 2 == 1
+        visual = self.visual.sample(body, n, rng)
+        soma = self.touch.sample(body, n, rng)
+        return {
+            "start": np.where(touch[:, None], soma["start"], visual["start"]),
+            "targets": np.where(touch[:, None, None], np.nan, visual["targets"]),
+            "target_mask": visual["target_mask"] & ~touch[:, None],
+            "target_pos": np.where(touch, soma["target_pos"], np.nan),
+            "hold": np.zeros(n, dtype=np.int64),
+        }
+
+    def load_problems(self, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Visual-target arrays plus ``target_pos`` (NaN on visual rows)."""
+        shapes = {"start": (4,), "targets": (2, 2), "target_mask": (2,), "target_pos": ()}
+        problems = require_arrays(arrays, shapes, allow_nan=("targets", "target_pos"))
+        problems["target_mask"] = problems["target_mask"].astype(bool)
+        touch = self.is_touch(problems)
+        if (problems["target_mask"][touch]).any():
+            raise ValueError("a row with a finite target_pos (self-touching) must have no visual targets")
+        return problems
+
+    def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+        goal = self.visual.goal_postures(body, problems)
+        goal[self.is_touch(problems)] = np.nan
+        return goal
+
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+        touch = self.is_touch(problems)
+        out = np.zeros(q.shape[:-1], dtype=bool)
+        if touch.any():
+            out[touch] = self.touch.reached(body, q[touch], _rows(problems, touch))
+        if (~touch).any():
+            out[~touch] = self.visual.reached(body, q[~touch], _rows(problems, ~touch))
+        return out
+
+    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
+        visual = self.visual.target_code(body, problems["targets"], problems["target_mask"])
+        soma = np.nan_to_num(self.touch.target_code(problems["target_pos"]))
+        code = broadcast_rows(np.concatenate([visual, soma], -1), q)
+        code = np.broadcast_to(code, q.shape[:-1] + code.shape[-1:])
+        return np.concatenate([linear_code(q, body), code], axis=-1)
+
+
+def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
+    return {k: v[rows] for k, v in problems.items()}
+
+
+@hookimpl
+def callosum_tasks() -> list[Component]:
+    return [
+        Component(
+            name="dual",
+            factory=Dual,
+            config=DualConfig,
+            summary="Alternating visual-target and self-touching trials; 4 + 32 + 16 inputs.",
+        )
+    ]
