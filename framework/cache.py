@@ -44,40 +44,63 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _load_verified(array_path: Path, meta_path: Path, meta: dict[str, Any], mmap: bool) -> np.ndarray:
-    record = json.loads(meta_path.read_text())
+def _paths(directory: Path, kind: str, meta: dict[str, Any]) -> tuple[Path, Callable[[str], Path]]:
+    stem = f"{kind}-{content_key({'kind': kind, **meta})}"
+    return directory / f"{stem}.json", lambda name: directory / f"{stem}.{name}.npy"
+
+
+def _load_verified(record_path: Path, array_path: Callable[[str], Path], meta: dict[str, Any],
+                   mmap: bool) -> dict[str, np.ndarray]:
+    record = json.loads(record_path.read_text())
     if record.get("meta") != meta:
         raise ValueError("stale: built from different parameters")
-    if _sha256(array_path) != record["sha256"]:
-        raise ValueError("checksum mismatch")
-    array = np.load(array_path, mmap_mode="r" if mmap else None, allow_pickle=False)
-    if list(array.shape) != record["shape"] or str(array.dtype) != record["dtype"]:
-        raise ValueError("shape or dtype mismatch")
-    return array
+    arrays = {}
+    for name, info in record["arrays"].items():
+        if _sha256(array_path(name)) != info["sha256"]:
+            raise ValueError(f"checksum mismatch in {name!r}")
+        array = np.load(array_path(name), mmap_mode="r" if mmap else None, allow_pickle=False)
+        if list(array.shape) != info["shape"] or str(array.dtype) != info["dtype"]:
+            raise ValueError(f"shape or dtype mismatch in {name!r}")
+        arrays[name] = array
+    return arrays
 
 
-def cached_array(
+def cached_arrays(
     kind: str,
     meta: dict[str, Any],
-    build: Callable[[], np.ndarray],
+    build: Callable[[], dict[str, np.ndarray]],
     *,
     directory: Path | None = None,
     mmap: bool = False,
-) -> np.ndarray:
-    """Return the cached array for ``meta``, building and storing it when needed."""
+) -> dict[str, np.ndarray]:
+    """Return the cached named arrays for ``meta``, building and storing them when needed.
+
+    The JSON record (checksums, shapes, dtypes, meta) is written last, so an entry
+    interrupted mid-write has no record and is simply rebuilt. ``mmap`` loads read-only
+    memory maps (large teacher datasets); every load is checksum-verified first.
+    """
     directory = Path(directory or cache_dir())
-    key = content_key({"kind": kind, **meta})
-    array_path = directory / f"{kind}-{key}.npy"
-    meta_path = directory / f"{kind}-{key}.json"
-    if array_path.exists() or meta_path.exists():
+    record_path, array_path = _paths(directory, kind, meta)
+    if record_path.exists():
         try:
-            return _load_verified(array_path, meta_path, meta, mmap)
+            return _load_verified(record_path, array_path, meta, mmap)
         except Exception as exc:  # corrupt, truncated, stale: rebuild rather than crash
-            warnings.warn(f"cache entry {array_path} unusable ({exc}); rebuilding", CacheWarning, stacklevel=2)
-    array = np.ascontiguousarray(build())
-    with atomic_path(array_path) as tmp, open(tmp, "wb") as fh:
-        np.save(fh, array, allow_pickle=False)
-    record = {"meta": meta, "sha256": _sha256(array_path), "shape": list(array.shape), "dtype": str(array.dtype)}
-    with atomic_path(meta_path) as tmp:
+            warnings.warn(f"cache entry {record_path} unusable ({exc}); rebuilding", CacheWarning, stacklevel=2)
+    arrays = {name: np.ascontiguousarray(a) for name, a in build().items()}
+    record: dict[str, Any] = {"meta": meta, "arrays": {}}
+    for name, array in arrays.items():
+        with atomic_path(array_path(name)) as tmp, open(tmp, "wb") as fh:
+            np.save(fh, array, allow_pickle=False)
+        record["arrays"][name] = {"sha256": _sha256(array_path(name)), "shape": list(array.shape),
+                                  "dtype": str(array.dtype)}
+    with atomic_path(record_path) as tmp:
         tmp.write_text(json.dumps(record, sort_keys=True))
-    return np.load(array_path, mmap_mode="r") if mmap else array
+    if mmap:
+        return {name: np.load(array_path(name), mmap_mode="r") for name in arrays}
+    return arrays
+
+
+def cached_array(kind: str, meta: dict[str, Any], build: Callable[[], np.ndarray], *,
+                 directory: Path | None = None, mmap: bool = False) -> np.ndarray:
+    """One cached array (see :func:`cached_arrays`)."""
+    return cached_arrays(kind, meta, lambda: {"array": build()}, directory=directory, mmap=mmap)["array"]

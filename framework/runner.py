@@ -56,9 +56,12 @@ def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
     artifacts = []
     k = min(spec.evaluation.record, len(traj))
     if k:
+        goals = task.goal_postures(body, problems)[:k]
+        goals = np.where(np.isnan(goals), traj.final()[:k], goals)  # touch tasks: the posture found
+        targets = problems["targets"][:k] if "targets" in problems else None
         path = record_rollouts(
-            run_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k],
-            task.goal_postures(body, problems)[:k], list(scores.outcome[:k]),
+            run_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k], goals,
+            list(scores.outcome[:k]), targets=None if targets is None else np.nan_to_num(targets, nan=-9.0),
         )
         artifacts.append(("rollouts", path))
     return db.RunResult(metrics=metrics, artifacts=artifacts)

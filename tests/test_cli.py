@@ -162,3 +162,18 @@ def test_plugins_lists_components_with_providers():
     assert out.exit_code == 0
     for text in ("two-arm-planar", "nf1", "straight-line", "posture-to-posture", "local", "plugins.planners.nf1"):
         assert text in out.output
+
+
+@pytest.mark.parametrize("task, problems", [
+    ("self-touching", {"start": [[90, 180, 90, 180], [100, 100, 120, 140]], "target_pos": [2.5, 5.2]}),
+    ("visual-target", {"start": [[90, 180, 90, 180], [90, 180, 90, 180]],
+                       "targets": [[[0.5, 1.2], [1.2, 1.5]], [[0.2, 1.4], [np.nan, np.nan]]],
+                       "target_mask": [[True, True], [True, False]]}),
+])
+def test_plan_every_task_from_a_problems_file(env, task, problems):
+    np.savez(env / "p.npz", **{k: np.array(v) for k, v in problems.items()})
+    out = invoke("plan", "--task", task, "--planner", "nf1", "--problems", "p.npz", "--out", "t.npz")
+    assert out.exit_code == 0, out.output
+    with np.load(env / "t.npz") as data:
+        assert data["trajectories"].shape[0] == 2 and (data["outcome"] == "reached").all()
+        assert {"lengths", "thick_contact", *problems} <= set(data.files)

@@ -40,14 +40,14 @@ def test_cache_hit_does_not_rebuild(body, tmp_path):
 def test_cache_key_depends_on_body_and_resolution(body, tmp_path):
     config_space_map(body, 8, cache_dir=tmp_path)
     config_space_map(body, 9, cache_dir=tmp_path)
-    assert len(list(tmp_path.glob("cmap-*.npy"))) == 2
+    assert len(list(tmp_path.glob("cmap-*.json"))) == 2
 
 
-@pytest.mark.parametrize("damage", ["truncate", "flip", "stale", "bad-json"])
+@pytest.mark.parametrize("damage", ["truncate", "flip", "stale", "bad-json", "missing-array"])
 def test_corrupt_or_stale_cache_is_rebuilt_with_warning(body, tmp_path, damage):
     good = config_space_map(body, 8, cache_dir=tmp_path).labels.copy()
     (npy,) = tmp_path.glob("cmap-*.npy")
-    meta = npy.with_suffix(".json")
+    (meta,) = tmp_path.glob("cmap-*.json")
     if damage == "truncate":
         npy.write_bytes(npy.read_bytes()[:100])
     elif damage == "flip":
@@ -58,14 +58,25 @@ def test_corrupt_or_stale_cache_is_rebuilt_with_warning(body, tmp_path, damage):
         record = json.loads(meta.read_text())
         record["meta"]["resolution"] = 99
         meta.write_text(json.dumps(record))
-    else:
+    elif damage == "bad-json":
         meta.write_text("{not json")
+    else:
+        npy.unlink()
     with pytest.warns(CacheWarning, match="rebuilding"):
         rebuilt = config_space_map(body, 8, cache_dir=tmp_path).labels
     np.testing.assert_array_equal(rebuilt, good)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         config_space_map(body, 8, cache_dir=tmp_path)  # repaired: loads silently
+
+
+def test_interrupted_write_leaves_no_record(body, tmp_path):
+    def explode():
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        cached_array("cmap", {"x": 1}, explode, directory=tmp_path)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_resolution_must_be_sensible(body, tmp_path):

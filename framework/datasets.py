@@ -1,0 +1,114 @@
+"""Teacher datasets: planner trajectories flattened into training samples, cached by content.
+
+Every training run asks :func:`teacher_dataset` for its data. A dataset is fixed by the
+body, task and planner (class and full config), the number of trajectories and the
+seed; it is generated once (chunk by chunk, each chunk planned on all cores), stored in
+the verified cache and loaded memory-mapped afterwards.
+
+Each sample is one visited posture q of one trajectory, with both teacher forms:
+``gradient`` = p − q (−∇V, the feedforward target) and ``delta`` = the next posture
+minus q (the recurrent target; 0 at the goal and while holding), plus its
+``trajectory`` id and ``step`` number within the trajectory. Network inputs are
+encoded from q and the trajectory's problem on demand (:meth:`TeacherDataset.inputs`):
+the codes are cheap, and storing them would multiply a 3 M-sample set's size by ~10.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel
+
+from framework.cache import cached_arrays
+from framework.progress import progress_bar
+
+FORMAT = 1
+CHUNK = 2048  # trajectories planned per call: bounds the padded trajectory buffers
+
+
+@dataclass(frozen=True)
+class TeacherDataset:
+    body: Any
+    task: Any
+    arrays: dict[str, np.ndarray]  # per sample: posture, gradient, delta, trajectory, step
+
+    def __len__(self) -> int:
+        return len(self.arrays["posture"])
+
+    @property
+    def n_trajectories(self) -> int:
+        return len(self.problems["start"])
+
+    @property
+    def problems(self) -> dict[str, np.ndarray]:
+        return {k[len("problem."):]: v for k, v in self.arrays.items() if k.startswith("problem.")}
+
+    def inputs(self, rows: np.ndarray | slice) -> np.ndarray:
+        """Network inputs (m, n_inputs) for samples ``rows``, encoded on the fly."""
+        q = np.asarray(self.arrays["posture"][rows], dtype=float)
+        traj = self.arrays["trajectory"][rows]
+        problems = {k: v[traj] for k, v in self.problems.items()}
+        return self.task.encode(q, problems, self.body).astype(np.float32)
+
+
+def component_id(obj: Any) -> dict[str, Any]:
+    """What identifies a built component in a cache key: its class and full config."""
+    config = obj.config.model_dump(mode="json") if isinstance(obj.config, BaseModel) else obj.config
+    return {"class": f"{type(obj).__module__}.{type(obj).__qualname__}", "config": config}
+
+
+def teacher_dataset(body: Any, task: Any, planner: Any, n: int, seed: int) -> TeacherDataset:
+    """The (cached) teacher dataset of ``n`` planned trajectories of ``task``."""
+    if n < 1:
+        raise ValueError(f"a teacher dataset needs at least one trajectory (got n={n})")
+    meta = {
+        "format": FORMAT, "n": n, "seed": seed, "body": body.params_hash(),
+        "task": component_id(task), "planner": component_id(planner),
+    }
+    arrays = cached_arrays("teacher", meta, lambda: _generate(body, task, planner, n, seed), mmap=True)
+    return TeacherDataset(body, task, arrays)
+
+
+def _generate(body: Any, task: Any, planner: Any, n: int, seed: int) -> dict[str, np.ndarray]:
+    problems = task.sample(body, n, np.random.default_rng(seed))
+    hold = problems.get("hold", np.zeros(n, dtype=np.int64))
+    parts: list[dict[str, np.ndarray]] = []
+    with progress_bar(n, "teacher trajectories") as advance:
+        for lo in range(0, n, CHUNK):
+            rows = slice(lo, min(lo + CHUNK, n))
+            traj = planner.plan(body, task, {k: v[rows] for k, v in problems.items()})
+            parts.append(_samples(traj, hold[rows], lo))
+            advance(rows.stop - lo)
+    out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out.update({f"problem.{k}": np.asarray(v) for k, v in problems.items()})
+    return out
+
+
+def _samples(traj: Any, hold: np.ndarray, first_id: int) -> dict[str, np.ndarray]:
+    """Flatten one chunk of trajectories (vectorised), appending the hold steps."""
+    n, width = traj.lengths.shape[0], traj.postures.shape[1]
+    q, p = traj.postures, traj.targets
+    nxt = np.concatenate([q[:, 1:], np.full((n, 1, 4), np.nan)], axis=1)
+    last = np.arange(width)[None, :] == (traj.lengths - 1)[:, None]
+    delta = np.where(last[..., None], 0.0, nxt - q)
+    final = traj.final()
+    # hold steps: the final posture repeated, target p = q, no movement
+    held = np.arange(int(hold.max(initial=0)))[None, :] < hold[:, None]
+    valid = np.arange(width)[None, :] < traj.lengths[:, None]
+    index = np.broadcast_to(np.arange(width), (n, width))
+    posture = np.concatenate([q[valid], np.repeat(final, hold, axis=0)])
+    gradient = np.concatenate([(p - q)[valid], np.zeros((int(hold.sum()), 4))])
+    deltas = np.concatenate([delta[valid], np.zeros((int(hold.sum()), 4))])
+    ids = np.broadcast_to(np.arange(n)[:, None], (n, width))
+    hold_ids = np.broadcast_to(np.arange(n)[:, None], held.shape)[held]
+    hold_index = (traj.lengths[:, None] + np.arange(held.shape[1])[None, :])[held]
+    order = np.argsort(np.concatenate([ids[valid], hold_ids]), kind="stable")
+    return {
+        "posture": posture[order].astype(np.float32),
+        "gradient": gradient[order].astype(np.float32),
+        "delta": deltas[order].astype(np.float32),
+        "trajectory": (np.concatenate([ids[valid], hold_ids])[order] + first_id).astype(np.int32),
+        "step": np.concatenate([index[valid], hold_index])[order].astype(np.int32),
+    }

@@ -1,0 +1,88 @@
+"""Teacher datasets: samples, both teacher forms, holds, caching and memory-mapped loads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from framework.datasets import teacher_dataset
+from framework.plugins import registry
+
+
+def build(kind: str, name: str, params: dict | None = None):
+    return registry().get(kind, name).build(params or {})
+
+
+@pytest.fixture(scope="module")
+def p2p_set(body):
+    task = build("task", "posture-to-posture")
+    return teacher_dataset(body, task, build("planner", "nf1"), 40, seed=9)
+
+
+def test_samples_carry_both_teacher_forms(p2p_set):
+    a = p2p_set.arrays
+    assert len(p2p_set) == len(a["gradient"]) == len(a["delta"]) == len(a["trajectory"])
+    assert p2p_set.n_trajectories == 40 and set(np.unique(a["trajectory"])) == set(range(40))
+    for t in (0, 17, 39):
+        rows = np.flatnonzero(a["trajectory"] == t)
+        q = a["posture"][rows].astype(float)
+        assert a["step"][rows].tolist() == list(range(len(rows)))
+        np.testing.assert_allclose(q[0], p2p_set.problems["start"][t], atol=1e-4)
+        np.testing.assert_allclose(q[-1], p2p_set.problems["goal"][t], atol=1e-4)
+        np.testing.assert_allclose(a["delta"][rows][:-1], np.diff(q, axis=0), atol=1e-4)
+        assert (a["delta"][rows][-1] == 0).all() and (a["gradient"][rows][-1] == 0).all()
+        # the step follows the gradient: η along it, or all of it when closer than η
+        g = a["gradient"][rows][:-1].astype(float)
+        norm = np.linalg.norm(g, axis=1, keepdims=True)
+        expected = np.where(norm > 1, g / np.maximum(norm, 1e-12), g)
+        np.testing.assert_allclose(a["delta"][rows][:-1], expected, atol=1e-3)
+
+
+def test_inputs_are_encoded_per_sample(p2p_set, body):
+    rows = np.array([0, 5, len(p2p_set) - 1])
+    x = p2p_set.inputs(rows)
+    traj = p2p_set.arrays["trajectory"][rows]
+    expected = p2p_set.task.encode(p2p_set.arrays["posture"][rows].astype(float),
+                                   {k: v[traj] for k, v in p2p_set.problems.items()}, body)
+    assert x.dtype == np.float32 and x.shape == (3, 8)
+    np.testing.assert_allclose(x, expected, atol=1e-6)
+
+
+def test_second_request_is_a_memory_mapped_cache_hit(p2p_set, body, monkeypatch):
+    import framework.datasets as D
+
+    monkeypatch.setattr(D, "_generate", lambda *a: pytest.fail("regenerated a cached dataset"))
+    again = teacher_dataset(body, p2p_set.task, build("planner", "nf1"), 40, seed=9)
+    assert isinstance(again.arrays["posture"], np.memmap)
+    np.testing.assert_array_equal(again.arrays["gradient"], p2p_set.arrays["gradient"])
+
+
+def test_key_depends_on_seed_size_and_configs(p2p_set, body):
+    other = teacher_dataset(body, p2p_set.task, build("planner", "nf1"), 40, seed=10)
+    assert not np.array_equal(other.problems["start"], p2p_set.problems["start"])
+    coarse = teacher_dataset(body, p2p_set.task, build("planner", "nf1", {"eta": 2.0}), 5, seed=9)
+    assert np.abs(coarse.arrays["delta"]).max() > 1.5
+
+
+def test_holds_append_still_samples(body):
+    task = build("task", "posture-to-posture", {"continuous": {"enabled": True, "hold_max": 4}})
+    ds = teacher_dataset(body, task, build("planner", "nf1"), 30, seed=1)
+    a, hold = ds.arrays, ds.problems["hold"]
+    for t in np.flatnonzero(hold > 0)[:5]:
+        rows = np.flatnonzero(a["trajectory"] == t)
+        tail = rows[-(hold[t] + 1):]
+        assert (a["delta"][tail] == 0).all() and (a["gradient"][tail] == 0).all()
+        assert np.ptp(a["posture"][tail], axis=0).max() == 0
+    np.testing.assert_allclose(ds.problems["start"][1:], ds.problems["goal"][:-1])
+
+
+def test_self_touch_dataset(body):
+    task = build("task", "self-touching")
+    ds = teacher_dataset(body, task, build("planner", "nf1"), 20, seed=3)
+    assert ds.inputs(slice(0, 4)).shape == (4, 20)
+    assert set(ds.problems) >= {"start", "target_pos"}
+
+
+def test_empty_dataset_is_an_error(body):
+    with pytest.raises(ValueError, match="at least one"):
+        teacher_dataset(body, build("task", "posture-to-posture"), build("planner", "nf1"), 0, seed=0)
