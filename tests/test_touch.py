@@ -45,6 +45,16 @@ def test_surface_walk_with_straight_arms(body):
     np.testing.assert_allclose(normal, [c[1] for c in cases.values()], atol=1e-12)
 
 
+def test_sensor_table(body):
+    table = T.sensor_table(body.forward(np.array([90, 180, 90, 180.0])))
+    assert len(table["arc"]) == 56
+    assert (table["segment"] == "CD").sum() == 8 and (table["segment"] == "AB").sum() == 16
+    assert (table["side"] == "outer").sum() == 16  # both forearms' outer sides only
+    np.testing.assert_allclose(table["centre"][24], [1 / 16, 0], atol=1e-12)  # first CD sensor
+    np.testing.assert_allclose(table["normal"][24], [0, 1], atol=1e-12)       # faces the front
+    np.testing.assert_allclose(np.linalg.norm(table["normal"], axis=1), 1)
+
+
 def test_touching_inner_upper_arm(body):
     # Left arm straight ahead; right hand tip 0.08 in front of the left upper arm's inner side.
     q = _right_hand_at(body, (90, 180), (0.08, 0.4375))

@@ -32,3 +32,11 @@ def broadcast_rows(values: np.ndarray, like: np.ndarray) -> np.ndarray:
     values = np.asarray(values)
     extra = like.ndim - 2
     return values.reshape(values.shape[:1] + (1,) * extra + values.shape[1:])
+
+
+def posture_and_code(q: np.ndarray, code: np.ndarray, body: Any) -> np.ndarray:
+    """Network input: the linear code of q (n, [T,] 4) then the per-problem target code
+    (n, units), repeated over the step axis."""
+    code = broadcast_rows(code, q)
+    code = np.broadcast_to(code, q.shape[:-1] + code.shape[-1:])
+    return np.concatenate([linear_code(q, body), code], axis=-1)

@@ -8,7 +8,7 @@ import numpy as np
 
 from framework import hookimpl
 from framework.components import Component, ComponentConfig
-from plugins.tasks.codes import broadcast_rows, linear_code
+from plugins.tasks.codes import posture_and_code
 from plugins.tasks.problems import require_arrays
 from plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
 from plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
@@ -81,9 +81,7 @@ class Dual:
     def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
         visual = self.visual.target_code(body, problems["targets"], problems["target_mask"])
         soma = np.nan_to_num(self.touch.target_code(problems["target_pos"]))
-        code = broadcast_rows(np.concatenate([visual, soma], -1), q)
-        code = np.broadcast_to(code, q.shape[:-1] + code.shape[-1:])
-        return np.concatenate([linear_code(q, body), code], axis=-1)
+        return posture_and_code(q, np.concatenate([visual, soma], -1), body)
 
 
 def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:

@@ -9,7 +9,7 @@ from pydantic import Field
 
 from framework import hookimpl
 from framework.components import Component, ComponentConfig
-from plugins.tasks.codes import broadcast_rows, linear_code, place_code_1d
+from plugins.tasks.codes import broadcast_rows, place_code_1d, posture_and_code
 from plugins.tasks.problems import require_arrays
 from plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 from plugins.two_arm_planar.touch import ARC_LENGTH, touching_tip
@@ -73,9 +73,7 @@ class SelfTouching:
         return place_code_1d(target_pos, self.centres, self.width)
 
     def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
-        code = broadcast_rows(self.target_code(problems["target_pos"]), q)
-        code = np.broadcast_to(code, q.shape[:-1] + code.shape[-1:])
-        return np.concatenate([linear_code(q, body), code], axis=-1)
+        return posture_and_code(q, self.target_code(problems["target_pos"]), body)
 
 
 @hookimpl

@@ -9,7 +9,7 @@ from pydantic import Field
 
 from framework import hookimpl
 from framework.components import Component, ComponentConfig
-from plugins.tasks.codes import broadcast_rows, linear_code, place_code_2d
+from plugins.tasks.codes import broadcast_rows, place_code_2d, posture_and_code
 from plugins.tasks.problems import require_arrays
 from plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, holds, sample_safe_postures
 
@@ -143,9 +143,7 @@ class VisualTarget:
         return np.nan_to_num(np.concatenate(codes, -1))
 
     def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
-        code = broadcast_rows(self.target_code(body, problems["targets"], problems["target_mask"]), q)
-        code = np.broadcast_to(code, q.shape[:-1] + code.shape[-1:])
-        return np.concatenate([linear_code(q, body), code], axis=-1)
+        return posture_and_code(q, self.target_code(body, problems["targets"], problems["target_mask"]), body)
 
 
 @hookimpl

@@ -104,6 +104,23 @@ def sensor_arcs() -> np.ndarray:
     return j + (k + 0.5) / PER_SIDE
 
 
+SEGMENT_NAMES = ("AB", "AB", "BC", "CD", "DE", "EF", "EF")
+
+
+def sensor_table(points: np.ndarray) -> dict[str, np.ndarray]:
+    """All 56 sensors of one posture (chain points (6, 2)): segment, side, arc, centre, normal."""
+    arcs = sensor_arcs()
+    side = np.arange(N_SENSORS) // PER_SIDE
+    centre, normal = surface_frame(np.broadcast_to(points, (N_SENSORS, 6, 2)), arcs)
+    return {
+        "segment": np.array(SEGMENT_NAMES)[side],
+        "side": np.where(SIDES[side, 4] == 1, "inner", "outer"),
+        "arc": arcs,
+        "centre": centre,
+        "normal": normal,
+    }
+
+
 def nearest_sensor(s: np.ndarray) -> np.ndarray:
     """The sensor whose centre is nearest along the surface to each arc position."""
     s = np.clip(np.asarray(s, dtype=float), 0.0, ARC_LENGTH)
