@@ -39,11 +39,11 @@ def _study_or_exit(path: Path):
 @app.command()
 def plugins(docs: bool = typer.Option(False, "--docs", help="Also print each hook's reference docs.")) -> None:
     """List every component: kind, name, provider and summary."""
+    import pandas as pd
+
     reg = registry()
-    table = Table("kind", "name", "provider", "summary")
-    for (kind, name), entry in sorted(reg.entries.items()):
-        table.add_row(kind, name, entry.provider, entry.component.summary)
-    out.print(table)
+    rows = [(kind, name, e.provider, e.component.summary) for (kind, name), e in sorted(reg.entries.items())]
+    _print_table(pd.DataFrame(rows, columns=["kind", "name", "provider", "summary"]))
     for name, why in sorted(reg.failures.items()):
         err.print(f"plugin {name!r} failed to load: {why}", markup=False)
     if docs:
@@ -83,29 +83,59 @@ def run(
         raise typer.Exit(1)
 
 
+RATES = ("reached", "colliding", "stopped", "out_of_bounds", "oscillating", "thick_contact")
+
+
 @app.command()
 def results(
     study: Optional[str] = typer.Argument(None, help="Study name; omit to list studies."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
     csv: bool = typer.Option(False, "--csv", help="Print tidy CSV (one row per metric) instead of a table."),
-    params: bool = typer.Option(False, "--params", help="Also show the params that differ between runs."),
+    params: bool = typer.Option(False, "--params", help="Per-run table: also show the params that differ."),
+    runs: bool = typer.Option(False, "--runs", help="One row per run even when labels repeat over seeds."),
 ) -> None:
-    """Print a study's results: one row per run, one column per metric (or tidy CSV)."""
+    """Print a study's results.
+
+    Runs sharing a label (e.g. seeds) are summarised as mean ± sd of each outcome, beside
+    the study's published reference figures; otherwise one row per run, one column per metric.
+    """
     from framework import results as R
 
     try:
         if study is None:
-            frame = R.studies(db)
+            _print_table(R.studies(db))
         elif csv:
             sys.stdout.write(R.metrics(study, db=db).to_csv(index=False))
-            return
         else:
-            frame = R.summary(study, db=db)
-            metric_names = R.metrics(study, db=db)["name"].unique().tolist()
-            keep = [c for c in frame.columns if params or c in ("run", "label") or c in metric_names]
-            frame = frame[keep].assign(run=frame["run"].str[:8])
+            stats = R.grouped(study, db=db)
+            if not runs and (stats["n"].max() > 1 or stats["reference"].notna().any()):
+                _print_table(_outcome_table(stats))
+            else:
+                frame = R.summary(study, db=db)
+                keep = [c for c in frame.columns if params or c in ("run", "label") or c in set(stats["metric"])]
+                _print_table(frame[keep].assign(run=frame["run"].str[:8]))
     except (KeyError, FileNotFoundError) as exc:
         _fail(str(exc.args[0]))
+
+
+def _outcome_table(stats):
+    """Rows per label (mean ± sd over its runs, in %) and, below, its reference figures."""
+    import pandas as pd
+
+    rows = []
+    for label, group in stats[stats["metric"].isin(RATES)].groupby("label", sort=False):
+        by = group.set_index("metric")
+        n = int(by["n"].max())
+        cell = lambda m: "" if m not in by.index else (
+            f"{100 * by.at[m, 'mean']:.2f}" + ("" if n < 2 else f" ± {100 * by.at[m, 'sd']:.2f}"))
+        rows.append({"": f"{label} (n = {n})", **{m: cell(m) for m in RATES}})
+        if by["reference"].notna().any():
+            ref = lambda m: "" if m not in by.index or pd.isna(by.at[m, "reference"]) else f"{100 * by.at[m, 'reference']:.3g}"
+            rows.append({"": "  dissertation", **{m: ref(m) for m in RATES}})
+    return pd.DataFrame(rows, columns=["", *RATES]).rename(columns=lambda c: c and f"{c} %")
+
+
+def _print_table(frame) -> None:
     cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in frame.itertuples(index=False)]
     table = Table(*[str(c) for c in frame.columns])
     for row in cells:
@@ -143,8 +173,49 @@ def plan(
         _fail(f"{problems or 'plan'}: {exc}")
     arrays = plan_and_score(body_obj, task_obj, planner_obj, probs)
     write_npz(out_path, arrays)
+    _say_counts(out_path, arrays)
+
+
+def _say_counts(path: Path, arrays: dict) -> None:
     counts = {k: int(np.sum(arrays["outcome"] == k)) for k in np.unique(arrays["outcome"])}
-    out.print(f"{out_path}: {len(arrays['lengths'])} trajectories, " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    out.print(f"{path}: {len(arrays['lengths'])} trajectories, " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+
+
+@app.command()
+def evaluate(
+    run_key: str = typer.Argument(..., help="A trained run's key (or a unique prefix)."),
+    problems: Path = typer.Option(..., "--problems", help="Problems .npz (same format as `callosum plan`)."),
+    out_path: Path = typer.Option(..., "--out", help="Output .npz file (same format as `callosum plan`)."),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+) -> None:
+    """Drive the body with a trained run's network on your problems, and score it."""
+    from framework import results as R
+    from framework.networks import load_weights
+    from framework.rollout import drive
+    from framework.runner import build_network
+    from framework.scoring import score
+    from framework.study import RunSpec
+    from framework.teacher import read_problems, trajectory_arrays, write_npz
+
+    try:
+        key, label, config = R.run_config(run_key, db=db)
+        spec = RunSpec.from_resolved(config, label)
+        if spec.architecture is None:
+            _fail(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
+        (weights,) = R.artifacts(key, db=db, name="weights") or [None]
+        if weights is None:
+            _fail(f"run {key} has no weights artifact")
+        body, task = spec.component("body"), spec.component("task")
+        model = build_network(spec, body, task)
+        state, _meta = load_weights(weights)
+        model.load_state_dict(state)
+        probs = read_problems(task, problems)
+    except (KeyError, FileNotFoundError, ValueError, PluginError) as exc:
+        _fail(str(exc.args[0]) if exc.args else str(exc))
+    traj, _ = drive(model, body, task, probs, spec.rollout)
+    arrays = trajectory_arrays(body, task, probs, traj, score(body, task, probs, traj))
+    write_npz(out_path, arrays)
+    _say_counts(out_path, arrays)
 
 
 @app.command()

@@ -23,8 +23,9 @@ from pydantic import BaseModel
 
 from framework.cache import cached_arrays
 from framework.progress import progress_bar
+from framework.seeds import dataset_rng
 
-FORMAT = 1
+FORMAT = 2
 CHUNK = 2048  # trajectories planned per call: bounds the padded trajectory buffers
 
 
@@ -72,7 +73,7 @@ def teacher_dataset(body: Any, task: Any, planner: Any, n: int, seed: int) -> Te
 
 
 def _generate(body: Any, task: Any, planner: Any, n: int, seed: int) -> dict[str, np.ndarray]:
-    problems = task.sample(body, n, np.random.default_rng(seed))
+    problems = task.sample(body, n, dataset_rng(seed))
     hold = problems.get("hold", np.zeros(n, dtype=np.int64))
     parts: list[dict[str, np.ndarray]] = []
     with progress_bar(n, "teacher trajectories") as advance:

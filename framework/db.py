@@ -62,6 +62,7 @@ class StudyRow(Base):
     name: Mapped[str] = mapped_column(String(200), unique=True)
     description: Mapped[str] = mapped_column(Text, default="")
     path: Mapped[str] = mapped_column(Text)
+    reference: Mapped[str] = mapped_column(Text, default="{}")  # JSON: label -> metric -> value
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
     runs: Mapped[list[RunRow]] = relationship(back_populates="study")
@@ -233,6 +234,7 @@ def _upsert_study(session: Session, study: Study) -> StudyRow:
         session.add(row)
     row.description = study.description
     row.path = str(study.path)
+    row.reference = json.dumps(study.reference)
     return row
 
 

@@ -54,8 +54,12 @@ def callosum_planners() -> list[Component]:
 def callosum_architectures() -> list[Component]:
     """Network architectures: PyTorch modules with named connection blocks.
 
-    The factory receives the config and returns a builder ``(n_inputs, n_outputs) →
-    torch.nn.Module``; the module exposes its hidden activations per step.
+    The factory receives the config and returns a builder whose
+    ``build(n_inputs, n_outputs, task, output_scale)`` gives a
+    :class:`framework.networks.Network`: named bias-free blocks (``"input->h1"`` …) that
+    probes can read or lesion, and ``step(x, state) → (out, state, hidden)`` exposing
+    every hidden layer's activation per step. ``task.input_sides`` says which input
+    units belong to which arm, for segregated architectures.
     """
 
 

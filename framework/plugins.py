@@ -26,6 +26,7 @@ BUILTIN_PLUGINS = (
     "plugins.tasks.dual",
     "plugins.planners.nf1",
     "plugins.planners.straight_line",
+    "plugins.architectures.feedforward",
     "plugins.executors.local",
 )
 HOOKS: dict[Kind, str] = {kind: f"callosum_{kind}s" for kind in KINDS}

@@ -66,6 +66,19 @@ def summary(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     return table.reset_index()
 
 
+def grouped(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
+    """Finished runs grouped by label: ``label, metric, n, mean, sd`` (sd over runs,
+    e.g. seeds) and ``reference``, the study file's published figure if it gives one."""
+    tidy = metrics(study, db)
+    last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
+    stats = (last.groupby(["label", "name"], sort=False)["value"]
+             .agg(n="count", mean="mean", sd="std").reset_index().rename(columns={"name": "metric"}))
+    with _engine(db) as engine, Session(engine) as session:
+        ref = json.loads(session.scalar(select(StudyRow.reference).where(StudyRow.name == study)) or "{}")
+    stats["reference"] = [ref.get(label, {}).get(m, float("nan")) for label, m in zip(stats["label"], stats["metric"])]
+    return stats
+
+
 def studies(db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     """One row per study: name, description, number of runs, how many finished."""
     with _engine(db) as engine, Session(engine) as session:
@@ -75,6 +88,17 @@ def studies(db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
             for s in session.scalars(select(StudyRow).order_by(StudyRow.name).options(selectinload(StudyRow.runs)))
         ]
     return pd.DataFrame(records, columns=["study", "description", "runs", "finished"])
+
+
+def run_config(run: str, db: str | Engine = DEFAULT_URL) -> tuple[str, str | None, dict[str, Any]]:
+    """(key, label, resolved config) of the one finished run whose key starts with ``run``."""
+    with _engine(db) as engine, Session(engine) as session:
+        rows = list(session.scalars(select(RunRow).where(RunRow.key.startswith(run), RunRow.status == "finished")))
+        keys = sorted({r.key for r in rows})
+        if len(keys) != 1:
+            raise KeyError(f"run {run!r}: {len(keys)} finished runs match in {_describe(db)}"
+                           + (f" ({', '.join(keys[:5])})" if keys else ""))
+        return rows[0].key, rows[0].label, json.loads(rows[0].config)
 
 
 def artifacts(run: str, db: str | Engine = DEFAULT_URL, *, name: str | None = None) -> list[Path]:

@@ -7,13 +7,17 @@ import traceback
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
+
 import numpy as np
 
 from framework import db
+from framework.datasets import teacher_dataset
 from framework.plugins import registry
 from framework.progress import console, progress_bar
 from framework.recording import record_rollouts
 from framework.scoring import score
+from framework.seeds import evaluation_rng, training_seed
 from framework.study import RunSpec, Study
 
 DEFAULT_ARTIFACTS = Path("runs")
@@ -42,29 +46,80 @@ def metric_name(outcome: str) -> str:
 def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
     """Plan ``evaluation.n`` sampled problems, score them and record sample rollouts."""
     body, task, planner = (spec.component(f) for f in ("body", "task", "planner"))
-    problems = task.sample(body, spec.evaluation.n, np.random.default_rng(spec.seed))
+    problems = task.sample(body, spec.evaluation.n, evaluation_rng(spec.seed))
     t0 = time.perf_counter()
     with progress_bar(spec.evaluation.n, f"planning ({spec.planner.name})") as advance:
         traj = planner.plan(body, task, problems, progress=advance)
     plan_s = time.perf_counter() - t0
     scores = score(body, task, problems, traj)
-    metrics = [(metric_name(k), 0, v) for k, v in scores.rates().items()]
-    metrics += [
-        ("mean_steps", 0, float(np.mean(traj.steps))),
-        ("plan_ms_per_task", 0, 1000 * plan_s / len(traj)),
-    ]
-    artifacts = []
-    k = min(spec.evaluation.record, len(traj))
-    if k:
-        goals = task.goal_postures(body, problems)[:k]
-        goals = np.where(np.isnan(goals), traj.final()[:k], goals)  # touch tasks: the posture found
-        targets = problems["targets"][:k] if "targets" in problems else None
-        path = record_rollouts(
-            run_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k], goals,
-            list(scores.outcome[:k]), targets=None if targets is None else np.nan_to_num(targets, nan=-9.0),
-        )
-        artifacts.append(("rollouts", path))
+    metrics = _outcome_metrics(scores, traj) + [("plan_ms_per_task", 0, 1000 * plan_s / len(traj))]
+    artifacts = _record(spec, run_dir, body, task, problems, traj, scores)
     return db.RunResult(metrics=metrics, artifacts=artifacts)
+
+
+def train_and_evaluate(spec: RunSpec, run_dir: Path) -> db.RunResult:
+    """Train the run's network on its planner's teacher set, then drive the body with it
+    on ``evaluation.n`` novel problems and score every trajectory."""
+    from framework.networks import save_weights
+    from framework.rollout import evaluate
+    from framework.training import train_pairs
+
+    body, task, planner = (spec.component(f) for f in ("body", "task", "planner"))
+    dataset = teacher_dataset(body, task, planner, spec.training.trajectories, spec.training.dataset_seed)
+    model = build_network(spec, body, task)
+    result = train_pairs(model, dataset, spec.training, run_dir / "checkpoint.pt", training_seed(spec.seed))
+    weights = save_weights(run_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
+    problems = task.sample(body, spec.evaluation.n, evaluation_rng(spec.seed))
+    k = min(spec.evaluation.record, spec.evaluation.n)
+    t0 = time.perf_counter()
+    scores, traj, hidden = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k)
+    eval_s = time.perf_counter() - t0
+    metrics = _outcome_metrics(scores, traj) + result.metrics + [
+        ("evaluation_seconds", 0, eval_s),
+        ("rollouts_per_s", 0, spec.evaluation.n / eval_s),
+        ("weights_bytes", 0, float(weights.stat().st_size)),
+        ("parameters", 0, float(model.n_parameters())),
+    ]
+    artifacts = [("weights", weights)]
+    artifacts += _record(spec, run_dir, body, task, problems, traj, scores, hidden)
+    return db.RunResult(metrics=metrics, artifacts=artifacts)
+
+
+def build_network(spec: RunSpec, body: Any, task: Any) -> Any:
+    """The run's untrained network, initialised from the run's training seed."""
+    import torch
+
+    torch.manual_seed(training_seed(spec.seed))
+    return spec.component("architecture").build(task.n_inputs, body.n_joints, task, output_scale(spec, body))
+
+
+def output_scale(spec: RunSpec, body: Any) -> float:
+    """Degrees per output unit, so that teacher outputs are O(1): the joints' half-range
+    for −∇V = p − q (tens of degrees), the step length η for the next-step form."""
+    lo, hi = body.joint_limits
+    return (hi - lo) / 2 if spec.training.target == "gradient" else spec.rollout.eta
+
+
+def _outcome_metrics(scores: Any, traj: Any) -> list[tuple[str, int, float]]:
+    metrics = [(metric_name(k), 0, v) for k, v in scores.rates().items()]
+    return metrics + [("mean_steps", 0, float(np.mean(traj.steps)))]
+
+
+def _record(spec: RunSpec, run_dir: Path, body: Any, task: Any, problems: dict, traj: Any, scores: Any,
+            hidden: dict | None = None) -> list[tuple[str, Path]]:
+    """The first ``evaluation.record`` rollouts as a rerun recording (an artifact)."""
+    k = min(spec.evaluation.record, len(traj))
+    if not k:
+        return []
+    goals = task.goal_postures(body, problems)[:k]
+    goals = np.where(np.isnan(goals), traj.final()[:k], goals)  # touch tasks: the posture found
+    targets = problems.get("targets")
+    path = record_rollouts(
+        run_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k], goals, list(scores.outcome[:k]),
+        targets=None if targets is None else np.nan_to_num(targets[:k], nan=-9.0),
+        activations={name: acts[:k] for name, acts in (hidden or {}).items()} or None,
+    )
+    return [("rollouts", path)]
 
 
 def execute(job: Job) -> Outcome:
@@ -73,7 +128,8 @@ def execute(job: Job) -> Outcome:
     try:
         if job.spec.planner is None:
             raise ValueError("this run names no planner: nothing to evaluate")
-        result, error = evaluate_planner(job.spec, job.run_dir), None
+        work = evaluate_planner if job.spec.architecture is None else train_and_evaluate
+        result, error = work(job.spec, job.run_dir), None
     except Exception:
         result, error = None, traceback.format_exc(limit=8)
     return Outcome(result, error, started, datetime.now(timezone.utc))

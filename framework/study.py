@@ -20,12 +20,15 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 from framework.components import Kind
+from framework.configs import RolloutConfig, TrainingConfig
 from framework.plugins import PluginError, Registry, registry as default_registry
 
-COMPONENT_FIELDS: dict[str, Kind] = {"body": "body", "task": "task", "planner": "planner"}
+COMPONENT_FIELDS: dict[str, Kind] = {
+    "body": "body", "task": "task", "planner": "planner", "architecture": "architecture",
+}
 """Run fields that name a component, mapped to the component kind they look up."""
 
 Loc = tuple[str | int, ...]  # a location in the file or a run, as pydantic reports it
@@ -76,7 +79,27 @@ class RunSpec(BaseModel):
     body: ComponentRef
     task: ComponentRef
     planner: ComponentRef | None = None
+    architecture: ComponentRef | None = None
+    training: TrainingConfig | None = None
+    rollout: RolloutConfig | None = None
     evaluation: EvaluationConfig = EvaluationConfig()
+
+    @model_validator(mode="after")
+    def _network_run(self) -> "RunSpec":
+        """A run with an architecture trains it on its planner's trajectories: it needs
+        the planner, and gets full training and rollout configs (defaults filled in, so
+        they are part of the key); without one, those tables make no sense."""
+        if self.architecture is None:
+            for field in ("training", "rollout"):
+                if getattr(self, field) is not None:
+                    raise ValueError(f"'{field}' needs an 'architecture' to train and drive")
+            return self
+        if self.planner is None:
+            raise ValueError("a network run needs a 'planner' to generate its teacher data")
+        for field, default in (("training", TrainingConfig), ("rollout", RolloutConfig)):
+            if getattr(self, field) is None:
+                object.__setattr__(self, field, default())
+        return self
 
     def resolved(self) -> dict[str, Any]:
         """The canonical config: every field but ``label``, components as flat tables.
@@ -104,6 +127,17 @@ class RunSpec(BaseModel):
         text = json.dumps(self.resolved(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
+    @classmethod
+    def from_resolved(cls, config: dict[str, Any], label: str | None = None) -> "RunSpec":
+        """Rebuild a run from its stored :meth:`resolved` config (the inverse map)."""
+        data: dict[str, Any] = {"label": label}
+        for field, value in config.items():
+            if field in COMPONENT_FIELDS:
+                data[field] = ComponentRef(name=value["name"], params={k: v for k, v in value.items() if k != "name"})
+            else:
+                data[field] = value
+        return cls.model_validate(data)
+
     def component(self, field: str, registry: Registry | None = None) -> Any:
         """Build the component named by ``field`` (e.g. ``"planner"``) from its params."""
         ref = getattr(self, field)
@@ -122,6 +156,7 @@ class Study(BaseModel):
     path: Path
     executor: ComponentRef
     runs: list[RunSpec]
+    reference: dict[str, dict[str, float]] = {}
 
 
 class _StudyFile(BaseModel):
@@ -136,6 +171,8 @@ class _StudyFile(BaseModel):
     defaults: dict[str, Any] = {}
     runs: list[dict[str, Any]] = []
     sweep: dict[str, Any] = {}
+    reference: dict[str, dict[str, float]] = Field(
+        default_factory=dict, description="published figures by run label, shown beside results")
 
 
 _SWEEP_VALUES = TypeAdapter(Annotated[list[Any], Field(min_length=1)])
@@ -213,6 +250,7 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None) -
     return Study(
         name=header.name,
         description=header.description,
+        reference=header.reference,
         path=Path(path),
         executor=executor,
         runs=specs,

@@ -32,7 +32,11 @@ def plan_and_score(body: Any, task: Any, planner: Any, problems: Mapping[str, np
     n = len(next(iter(problems.values())))
     with progress_bar(n, "planning") as advance:
         traj = planner.plan(body, task, problems, progress=advance)
-    scores = score(body, task, problems, traj)
+    return trajectory_arrays(body, task, problems, traj, score(body, task, problems, traj))
+
+
+def trajectory_arrays(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Any, scores: Any) -> dict[str, np.ndarray]:
+    """The output-file arrays of any trajectory source (planner or network)."""
     return {
         **problems,
         "goal": task.goal_postures(body, problems),

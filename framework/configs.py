@@ -1,0 +1,48 @@
+"""Configs of network runs: how to train on the teacher data and how to drive the body.
+
+Kept free of torch so that reading and validating a study stays fast.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Count = Annotated[int, Field(strict=True, gt=0)]
+
+
+class TrainingConfig(BaseModel):
+    """Supervised training on a teacher dataset of ``trajectories`` planned trajectories."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    trajectories: Count = 45_000
+    dataset_seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    target: Literal["gradient", "delta"] = "gradient"
+    loss_floor: Annotated[float, Field(gt=0)] = Field(
+        5.0, description="degrees: each sample's squared error is divided by max(|target|, floor)², "
+        "so far-off targets count for their direction and near goals for their exact vector "
+        "(a huge floor is plain MSE)")
+    optimizer: Literal["adam", "momentum"] = "adam"
+    lr: Annotated[float, Field(gt=0)] = 3e-3
+    momentum: Annotated[float, Field(ge=0, lt=1)] = 0.9
+    layer_lr: dict[str, Annotated[float, Field(gt=0)]] = Field(
+        default_factory=dict, description="per-block learning-rate multipliers, e.g. {'input->h1': 4}")
+    batch_size: Count = 1024
+    epochs: Count = 40
+    patience: Count = 4
+    validation: Annotated[float, Field(gt=0, lt=0.5)] = 0.05
+    lr_decay: Annotated[float, Field(gt=0, le=1)] = 1.0
+
+
+class RolloutConfig(BaseModel):
+    """Driving the body with a network (eq. 2): step η along ``out``, or ``out`` itself
+    when shorter; *stopped* when |out| < ``stop`` away from the goal; at most ``max_steps``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    eta: Annotated[float, Field(gt=0)] = 1.0
+    stop: Annotated[float, Field(gt=0)] = 0.05
+    max_steps: Count = 400
+    chunk: Count = 20_000

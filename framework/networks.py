@@ -1,0 +1,88 @@
+"""The network interface every architecture plugin implements, and weight files.
+
+A network is a set of named connection blocks (``"input->h1"``, ``"h1->out"``,
+``"left->right"`` …), each a bias-free linear map, plus one bias per receiving layer.
+Naming blocks is what lets probes read, lesion or detach exactly one pathway. Networks
+run step by step (``step``), carrying a state that is ``None`` for feedforward ones, and
+report every hidden layer's activation at each step.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from framework.atomic import atomic_path
+
+Hidden = dict[str, torch.Tensor]
+
+
+class Network(nn.Module):
+    """Base class: named blocks, per-layer biases, output scaling, lesions."""
+
+    recurrent = False
+
+    def __init__(self, sizes: dict[str, int], blocks: list[tuple[str, str]], output_scale: float) -> None:
+        super().__init__()
+        self.sizes = dict(sizes)
+        self.blocks = nn.ModuleDict({f"{a}->{b}": nn.Linear(sizes[a], sizes[b], bias=False) for a, b in blocks})
+        receivers = dict.fromkeys(b for _, b in blocks)
+        self.biases = nn.ParameterDict({layer: nn.Parameter(torch.zeros(sizes[layer])) for layer in receivers})
+        self.register_buffer("output_scale", torch.tensor(float(output_scale)))
+
+    def block(self, source: str, target: str) -> nn.Linear:
+        return self.blocks[f"{source}->{target}"]
+
+    def into(self, target: str, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Net input of layer ``target``: its bias plus every block arriving from ``inputs``."""
+        total = self.biases[target]
+        for name, linear in self.blocks.items():
+            source, dest = name.split("->")
+            if dest == target and source in inputs:
+                total = total + linear(inputs[source])
+        return total
+
+    def initial_state(self, batch: int) -> Any:
+        return None
+
+    def step(self, x: torch.Tensor, state: Any) -> tuple[torch.Tensor, Any, Hidden]:
+        """One step: network output (in output units), the new state, hidden activations."""
+        raise NotImplementedError
+
+    def degrees(self, out: torch.Tensor) -> torch.Tensor:
+        """Output units → joint-angle degrees (targets were divided by ``output_scale``)."""
+        return out * self.output_scale
+
+    @torch.no_grad()
+    def lesion(self, block: str, fraction: float = 1.0, generator: torch.Generator | None = None) -> int:
+        """Zero ``fraction`` of block ``block``'s weights (chosen at random); returns how many."""
+        if block not in self.blocks:
+            raise KeyError(f"no block {block!r}; blocks: {', '.join(self.blocks)}")
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"lesion fraction must be in [0, 1] (got {fraction})")
+        weight = self.blocks[block].weight
+        k = round(fraction * weight.numel())
+        order = torch.randperm(weight.numel(), generator=generator)[:k]
+        weight.view(-1)[order] = 0.0
+        return k
+
+    def n_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+def save_weights(path: Path, model: Network, meta: dict[str, Any]) -> Path:
+    """Write the weights and what is needed to rebuild the model (atomically)."""
+    with atomic_path(Path(path)) as tmp:
+        torch.save({"state": model.state_dict(), "meta": meta}, tmp)
+    return Path(path)
+
+
+def load_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"cannot read weights {path}: {exc}") from exc
+    return blob["state"], blob["meta"]

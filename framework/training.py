@@ -1,0 +1,151 @@
+"""Training networks on teacher datasets, shared by every architecture.
+
+Minibatch training of (input, teacher output) pairs in random order (Adam by default,
+or the dissertation's momentum SGD with per-block learning-rate multipliers), early
+stopping on a validation split of whole trajectories, and a checkpoint after every epoch
+so an interrupted run resumes where it stopped. Deterministic for a seed on a machine.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from framework.atomic import atomic_path
+from framework.configs import TrainingConfig
+from framework.datasets import TeacherDataset
+from framework.networks import Network
+from framework.progress import console, progress_bar
+
+ENCODE_CHUNK = 500_000
+
+
+@dataclass
+class TrainResult:
+    metrics: list[tuple[str, int, float]]
+    epochs: int
+
+
+def dataset_tensors(
+    dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """All inputs (encoded in chunks to bound memory), scaled teacher outputs, and the
+    per-sample loss weights."""
+    n = len(dataset)
+    x = torch.empty((n, dataset.task.n_inputs), dtype=torch.float32)
+    for lo in range(0, n, ENCODE_CHUNK):
+        x[lo:lo + ENCODE_CHUNK] = torch.from_numpy(dataset.inputs(slice(lo, lo + ENCODE_CHUNK)))
+    raw = np.asarray(dataset.arrays[cfg.target], dtype=np.float32)
+    y = torch.from_numpy(raw / output_scale)
+    w = torch.from_numpy(1.0 / np.maximum(np.linalg.norm(raw, axis=1), cfg.loss_floor) ** 2)
+    return x, y, w / w.mean()
+
+
+def weighted_mse(out: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    return (w[:, None] * (out - y) ** 2).mean()
+
+
+def split_by_trajectory(dataset: TeacherDataset, fraction: float, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sample indices of training and validation sets; whole trajectories go to one side."""
+    n_traj = dataset.n_trajectories
+    val_traj = torch.randperm(n_traj, generator=generator)[: max(1, math.ceil(fraction * n_traj))]
+    is_val = torch.zeros(n_traj, dtype=torch.bool)
+    is_val[val_traj] = True
+    sample_val = is_val[torch.from_numpy(np.asarray(dataset.arrays["trajectory"], dtype=np.int64))]
+    return torch.nonzero(~sample_val).squeeze(1), torch.nonzero(sample_val).squeeze(1)
+
+
+def make_optimizer(model: Network, cfg: TrainingConfig) -> torch.optim.Optimizer:
+    unknown = set(cfg.layer_lr) - set(model.blocks)
+    if unknown:
+        raise ValueError(f"training.layer_lr names unknown blocks {sorted(unknown)}; blocks: {list(model.blocks)}")
+    groups = [{"params": [model.blocks[b].weight], "lr": cfg.lr * cfg.layer_lr.get(b, 1.0)} for b in model.blocks]
+    groups.append({"params": list(model.biases.parameters()), "lr": cfg.lr})
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(groups, lr=cfg.lr)
+    return torch.optim.SGD(groups, lr=cfg.lr, momentum=cfg.momentum)
+
+
+def _mean_loss(model: Network, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor, rows: torch.Tensor) -> float:
+    total = 0.0
+    with torch.no_grad():
+        for lo in range(0, len(rows), 65536):
+            idx = rows[lo:lo + 65536]
+            total += float(weighted_mse(model(x[idx]), y[idx], w[idx])) * len(idx)
+    return total / max(1, len(rows))
+
+
+def train_pairs(
+    model: Network, dataset: TeacherDataset, cfg: TrainingConfig, checkpoint: Path, seed: int,
+    on_epoch: Callable[[int, float], bool] | None = None,
+) -> TrainResult:
+    """Train a stateless network on shuffled (input, teacher) pairs; best weights kept.
+
+    ``checkpoint`` is written atomically after every epoch and removed at the end; if
+    it exists (same config) when training starts, training resumes from it.
+    ``on_epoch(epoch, seconds)`` may end training early by returning True (benchmarks).
+    """
+    generator = torch.Generator().manual_seed(seed)
+    x, y, w = dataset_tensors(dataset, cfg, float(model.output_scale))
+    train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
+    optimizer = make_optimizer(model, cfg)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
+    state: dict[str, Any] = {"epoch": 0, "best": math.inf, "bad": 0, "best_state": None, "history": [], "seconds": 0.0}
+    config = cfg.model_dump(mode="json")
+    if checkpoint.exists():
+        saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        if saved["config"] == config:
+            model.load_state_dict(saved["model"])
+            optimizer.load_state_dict(saved["optimizer"])
+            scheduler.load_state_dict(saved["scheduler"])
+            generator.set_state(saved["generator"])
+            state = saved["state"]
+            console.print(f"resuming training at epoch {state['epoch']} from {checkpoint}")
+    with progress_bar(cfg.epochs, "training") as bar:
+        bar(state["epoch"])
+        while state["epoch"] < cfg.epochs and state["bad"] < cfg.patience:
+            t0 = time.perf_counter()
+            order = train_rows[torch.randperm(len(train_rows), generator=generator)]
+            running = 0.0
+            for lo in range(0, len(order), cfg.batch_size):
+                idx = order[lo:lo + cfg.batch_size]
+                loss = weighted_mse(model(x[idx]), y[idx], w[idx])
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                running += loss.item() * len(idx)
+            scheduler.step()
+            val = _mean_loss(model, x, y, w, val_rows)
+            state["seconds"] += time.perf_counter() - t0
+            state["history"].append((running / len(order), val))
+            state["epoch"] += 1
+            if val < state["best"] - 1e-12:
+                state.update(best=val, bad=0, best_state={k: v.clone() for k, v in model.state_dict().items()})
+            else:
+                state["bad"] += 1
+            with atomic_path(checkpoint) as tmp:
+                torch.save({"config": config, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                            "scheduler": scheduler.state_dict(), "generator": generator.get_state(),
+                            "state": state}, tmp)
+            bar(1)
+            bar.note(f"train {running / len(order):.3g}  val {val:.3g}")
+            if on_epoch is not None and on_epoch(state["epoch"], state["seconds"]):
+                break
+    model.load_state_dict(state["best_state"])
+    checkpoint.unlink(missing_ok=True)
+    metrics = [("train_loss", e, t) for e, (t, _) in enumerate(state["history"])]
+    metrics += [("val_loss", e, v) for e, (_, v) in enumerate(state["history"])]
+    epochs = state["epoch"]
+    metrics += [
+        ("train_seconds", 0, state["seconds"]),
+        ("samples_per_s", 0, epochs * len(train_rows) / max(state["seconds"], 1e-9)),
+        ("epochs", 0, float(epochs)),
+        ("train_samples", 0, float(len(train_rows))),
+    ]
+    return TrainResult(metrics, epochs)

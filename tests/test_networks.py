@@ -1,0 +1,160 @@
+"""Feedforward networks: blocks, lesions, training, checkpoints, rollouts (eq. 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from framework.configs import RolloutConfig, TrainingConfig
+from framework.datasets import teacher_dataset
+from framework.networks import load_weights, save_weights
+from framework.plugins import registry
+from framework.rollout import drive, evaluate
+from framework.scoring import score
+from plugins.architectures.feedforward import FeedForward
+
+BLOCKS = {"input->h1", "input->h2", "input->out", "h1->h2", "h1->out", "h2->out"}
+
+
+def build(kind: str, name: str, params: dict | None = None):
+    return registry().get(kind, name).build(params or {})
+
+
+def test_feedforward_blocks_and_hidden_activations():
+    net = build("architecture", "feedforward").build(8, 4, None, 80.0)
+    assert set(net.blocks) == BLOCKS
+    assert net.block("input", "out").weight.shape == (4, 8) and net.block("h1", "h2").weight.shape == (16, 16)
+    out, state, hidden = net.step(torch.randn(5, 8), None)
+    assert out.shape == (5, 4) and state is None
+    assert set(hidden) == {"h1", "h2"} and hidden["h1"].shape == (5, 16)
+    assert ((hidden["h2"] > 0) & (hidden["h2"] < 1)).all()  # logistic units
+    assert net.n_parameters() == 8 * 16 + 8 * 16 + 8 * 4 + 16 * 16 + 16 * 4 + 16 * 4 + 16 + 16 + 4
+    wide = build("architecture", "feedforward", {"hidden": (8, 3)}).build(20, 4, None, 1.0)
+    assert wide.block("h1", "h2").weight.shape == (3, 8)
+
+
+def test_each_block_is_a_separate_pathway():
+    torch.manual_seed(0)
+    net = FeedForward(8, 4, (16, 16), 1.0)
+    x = torch.randn(64, 8)
+    with torch.no_grad():
+        for name in ("h1->out", "h2->out", "input->h2", "h1->h2"):
+            net.blocks[name].weight.zero_()
+        for bias in net.biases.values():
+            bias.zero_()
+    # only input->out is left to reach the output: the net is exactly that linear map
+    torch.testing.assert_close(net(x), x @ net.block("input", "out").weight.T)
+
+
+def test_lesion_zeroes_a_named_block_or_a_fraction_of_it():
+    net = FeedForward(8, 4, (16, 16), 1.0)
+    assert net.lesion("input->out") == 32 and (net.block("input", "out").weight == 0).all()
+    k = net.lesion("h1->h2", 0.25, torch.Generator().manual_seed(1))
+    assert k == 64 and int((net.block("h1", "h2").weight == 0).sum()) == 64
+    with pytest.raises(KeyError, match="no block 'left->right'"):
+        net.lesion("left->right")
+
+
+@pytest.fixture(scope="module")
+def small_set(body):
+    task = build("task", "posture-to-posture")
+    return teacher_dataset(body, task, build("planner", "nf1"), 150, seed=4)
+
+
+def _train(dataset, epochs: int, checkpoint, seed: int = 0):
+    from framework.training import train_pairs
+
+    torch.manual_seed(seed)
+    net = FeedForward(8, 4, (16, 16), 80.0)
+    cfg = TrainingConfig(trajectories=150, epochs=epochs, patience=50, batch_size=256)
+    return net, train_pairs(net, dataset, cfg, checkpoint, seed)
+
+
+def test_training_lowers_the_loss_and_is_deterministic(small_set, tmp_path):
+    net, result = _train(small_set, 4, tmp_path / "a.pt")
+    losses = [v for name, _, v in result.metrics if name == "val_loss"]
+    assert len(losses) == 4 and losses[-1] < 0.5 * losses[0]
+    again, _ = _train(small_set, 4, tmp_path / "b.pt")
+    for a, b in zip(net.state_dict().values(), again.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    assert not (tmp_path / "a.pt").exists()  # the checkpoint goes once training is done
+
+
+def test_interrupted_training_resumes_from_its_checkpoint(small_set, tmp_path, monkeypatch):
+    import contextlib
+
+    import framework.training as T
+
+    straight, _ = _train(small_set, 3, tmp_path / "s.pt")
+
+    class DiesAfterFirstEpoch:  # Ctrl-C right after epoch 1's checkpoint is written
+        def __call__(self, k):
+            if k:
+                raise KeyboardInterrupt
+
+        def note(self, text):
+            pass
+
+    real = T.progress_bar
+    monkeypatch.setattr(T, "progress_bar", lambda *a: contextlib.nullcontext(DiesAfterFirstEpoch()))
+    with pytest.raises(KeyboardInterrupt):
+        _train(small_set, 3, tmp_path / "r.pt")
+    assert (tmp_path / "r.pt").exists()
+    monkeypatch.setattr(T, "progress_bar", real)
+    resumed, result = _train(small_set, 3, tmp_path / "r.pt")
+    assert [e for name, e, _ in result.metrics if name == "val_loss"] == [0, 1, 2]
+    for a, b in zip(straight.state_dict().values(), resumed.state_dict().values()):
+        torch.testing.assert_close(a, b)
+
+
+class GoalMinusQ(FeedForward):
+    """out = goal − q, the straight-line field, from the p2p linear input code."""
+
+    def step(self, x, state=None):
+        return x[:, 4:] - x[:, :4], None, {}
+
+
+def test_rollout_of_the_straight_line_field_matches_the_straight_line_planner(body, task, hard_problems):
+    net = GoalMinusQ(8, 4, (1, 1), 80.0)
+    traj, _ = drive(net, body, task, hard_problems, RolloutConfig())
+    planned = build("planner", "straight-line").plan(body, task, hard_problems)
+    s_net, s_plan = score(body, task, hard_problems, traj), score(body, task, hard_problems, planned)
+    assert (s_net.outcome == s_plan.outcome).mean() > 0.99
+    assert abs(s_net.rates()["colliding"] - s_plan.rates()["colliding"]) < 0.01
+
+
+def test_rollout_outcomes(body, task):
+    problems = {"start": np.array([[90, 180, 90, 180.0]] * 3), "goal": np.array([[120, 150, 120, 150.0]] * 3)}
+
+    class Scripted(FeedForward):
+        def step(self, x, state=None):
+            out = (x[:, 4:] - x[:, :4]).clone()
+            out[1] = 0.0                      # row 1 stops at once
+            out[2] = torch.tensor([1.0, 0, 0, 0])  # row 2 swings the left arm out past 180°
+            return out, None, {}
+
+    traj, _ = drive(Scripted(8, 4, (1, 1), 80.0), body, task, problems, RolloutConfig(max_steps=200))
+    s = score(body, task, problems, traj)
+    assert s.outcome.tolist() == ["reached", "stopped", "out of bounds"]
+    assert traj.lengths[1] == 1
+
+
+def test_evaluate_scores_in_chunks(body, task, hard_problems):
+    net = GoalMinusQ(8, 4, (1, 1), 80.0)
+    whole, _, _ = evaluate(net, body, task, hard_problems, RolloutConfig(chunk=1000))
+    chunked, _, _ = evaluate(net, body, task, hard_problems, RolloutConfig(chunk=70))
+    assert whole.outcome.tolist() == chunked.outcome.tolist()
+
+
+def test_weights_round_trip(tmp_path):
+    net = FeedForward(8, 4, (16, 16), 80.0)
+    save_weights(tmp_path / "w.pt", net, {"run": "abc"})
+    state, meta = load_weights(tmp_path / "w.pt")
+    other = FeedForward(8, 4, (16, 16), 80.0)
+    other.load_state_dict(state)
+    assert meta == {"run": "abc"}
+    torch.testing.assert_close(other(torch.ones(1, 8)), net(torch.ones(1, 8)))
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="cannot read weights"):
+        load_weights(tmp_path / "bad.pt")
