@@ -29,6 +29,9 @@ class TrainingConfig(BaseModel):
     momentum: Annotated[float, Field(ge=0, lt=1)] = 0.9
     layer_lr: dict[str, Annotated[float, Field(gt=0)]] = Field(
         default_factory=dict, description="per-block learning-rate multipliers, e.g. {'input->h1': 4}")
+    goal_samples: Annotated[int, Field(strict=True, ge=0)] = Field(
+        0, description="extra samples per trajectory near its final posture (see docs/decisions.md)")
+    goal_spread: Annotated[float, Field(gt=0)] = Field(2.0, description="their per-joint sd, degrees")
     batch_size: Count = 1024
     epochs: Count = 40
     patience: Count = 4

@@ -32,16 +32,42 @@ class TrainResult:
     epochs: int
 
 
+def goal_samples(dataset: TeacherDataset, cfg: TrainingConfig, seed: int) -> dict[str, np.ndarray]:
+    """Teacher samples around each trajectory's final posture g: q = g + N(0, spread²),
+    teacher output g − q (the planner's own −∇V there: its furthest visible path point
+    is the end itself), kept only where that straight line is exactly collision-free and
+    in range. They teach the precise final approach that a few end samples per
+    trajectory cannot (networks otherwise stop a degree or two short)."""
+    a, body = dataset.arrays, dataset.body
+    ids = np.asarray(a["trajectory"])
+    last = len(ids) - 1 - np.unique(ids[::-1], return_index=True)[1]
+    final = np.repeat(np.asarray(a["posture"], dtype=float)[last], cfg.goal_samples, axis=0)
+    traj = np.repeat(ids[last], cfg.goal_samples)
+    q = final + np.random.default_rng(seed).normal(0.0, cfg.goal_spread, size=final.shape)
+    clearance, hit = body.polyline_check(np.stack([q, final], axis=1), np.full(len(q), 2))
+    keep = (hit < 0) & body.in_bounds(q)
+    g = (final - q)[keep]
+    delta = np.where(np.linalg.norm(g, axis=1, keepdims=True) > 1.0, g / np.linalg.norm(g, axis=1, keepdims=True), g)
+    return {"posture": q[keep], "trajectory": traj[keep], "gradient": g, "delta": delta}
+
+
 def dataset_tensors(
-    dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float
+    dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float, seed: int = 0
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """All inputs (encoded in chunks to bound memory), scaled teacher outputs, and the
-    per-sample loss weights."""
+    per-sample loss weights; goal samples, if asked for, come after the dataset's."""
     n = len(dataset)
-    x = torch.empty((n, dataset.task.n_inputs), dtype=torch.float32)
+    extra = goal_samples(dataset, cfg, seed) if cfg.goal_samples else None
+    m = 0 if extra is None else len(extra["posture"])
+    x = torch.empty((n + m, dataset.task.n_inputs), dtype=torch.float32)
     for lo in range(0, n, ENCODE_CHUNK):
-        x[lo:lo + ENCODE_CHUNK] = torch.from_numpy(dataset.inputs(slice(lo, lo + ENCODE_CHUNK)))
+        hi = min(lo + ENCODE_CHUNK, n)
+        x[lo:hi] = torch.from_numpy(dataset.inputs(slice(lo, hi)))
     raw = np.asarray(dataset.arrays[cfg.target], dtype=np.float32)
+    if extra is not None:
+        problems = {k: v[extra["trajectory"]] for k, v in dataset.problems.items()}
+        x[n:] = torch.from_numpy(dataset.task.encode(extra["posture"], problems, dataset.body).astype(np.float32))
+        raw = np.concatenate([raw, extra[cfg.target].astype(np.float32)])
     y = torch.from_numpy(raw / output_scale)
     w = torch.from_numpy(1.0 / np.maximum(np.linalg.norm(raw, axis=1), cfg.loss_floor) ** 2)
     return x, y, w / w.mean()
@@ -92,8 +118,9 @@ def train_pairs(
     ``on_epoch(epoch, seconds)`` may end training early by returning True (benchmarks).
     """
     generator = torch.Generator().manual_seed(seed)
-    x, y, w = dataset_tensors(dataset, cfg, float(model.output_scale))
+    x, y, w = dataset_tensors(dataset, cfg, float(model.output_scale), seed)
     train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
+    train_rows = torch.cat([train_rows, torch.arange(len(dataset), len(x))])  # goal samples: training only
     optimizer = make_optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
     state: dict[str, Any] = {"epoch": 0, "best": math.inf, "bad": 0, "best_state": None, "history": [], "seconds": 0.0}
