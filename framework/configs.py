@@ -30,13 +30,13 @@ class TrainingConfig(BaseModel):
     layer_lr: dict[str, Annotated[float, Field(gt=0)]] = Field(
         default_factory=dict, description="per-block learning-rate multipliers, e.g. {'input->h1': 4}")
     goal_samples: Annotated[int, Field(strict=True, ge=0)] = Field(
-        0, description="extra samples per trajectory near its final posture (see docs/decisions.md)")
+        8, description="extra samples per trajectory near its final posture (see docs/decisions.md)")
     goal_spread: Annotated[float, Field(gt=0)] = Field(2.0, description="their per-joint sd, degrees")
     batch_size: Count = 1024
-    epochs: Count = 40
-    patience: Count = 4
+    epochs: Count = 30
+    patience: Count = 8
     validation: Annotated[float, Field(gt=0, lt=0.5)] = 0.05
-    lr_decay: Annotated[float, Field(gt=0, le=1)] = 1.0
+    lr_decay: Annotated[float, Field(gt=0, le=1)] = 0.92
 
 
 class RolloutConfig(BaseModel):

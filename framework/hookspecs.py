@@ -35,9 +35,13 @@ def callosum_bodies() -> list[Component]:
 def callosum_tasks() -> list[Component]:
     """Tasks (environments): problem samplers, input codes and goal tests.
 
-    A task object provides ``sample(body, n, rng)`` → a problems mapping of arrays,
-    ``load_problems(arrays)`` / ``problem_arrays(problems)`` for ``.npz`` files,
-    ``goal_postures(problems)`` and ``encode(q, problems)`` → network input.
+    A task object provides ``sample(body, n, rng)`` → problems, a mapping of per-problem
+    arrays (``start`` always; ``goal``, ``target_pos`` (arc position, a touch goal),
+    ``targets``/``target_mask`` … as the task needs); ``problem_keys`` and
+    ``load_problems(arrays)`` for problems files; ``goal_postures(body, problems)``
+    (NaN rows where the goal is a touch target); ``reached(body, q, problems)`` → bool
+    per posture; ``encode(q, problems, body)`` → network input of ``n_inputs`` units;
+    ``input_sides`` ({"left": units, "right": units}) for segregated networks.
     """
 
 
@@ -46,7 +50,8 @@ def callosum_planners() -> list[Component]:
     """Motion planners: teachers that turn problems into joint-space trajectories.
 
     A planner object provides ``plan(body, task, problems, progress=None)`` →
-    :class:`framework.trajectories.Trajectories` (NaN-padded postures and lengths).
+    :class:`framework.trajectories.Trajectories` (NaN-padded postures and lengths, and
+    the intermediate point p at every posture, so that (q, p − q) are teacher pairs).
     """
 
 
