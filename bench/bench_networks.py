@@ -41,7 +41,7 @@ def main(n_eval: int, n_check: int, max_epochs: int, n_planner: int) -> None:
     reached_at: list[tuple[int, float, float]] = []
 
     def on_epoch(epoch: int, seconds: float) -> bool:
-        rate = evaluate(model, body, task, check, roll)[0].rates()["reached"]
+        rate = evaluate(model, body, task, check, roll).scores.rates()["reached"]
         print(f"  epoch {epoch}: {seconds:.0f} s of training, {100 * rate:.2f} % reached on {n_check:,} tasks",
               flush=True)
         if rate >= REACHED:
@@ -61,7 +61,7 @@ def main(n_eval: int, n_check: int, max_epochs: int, n_planner: int) -> None:
     print(f"saved network: {size / 1024:.1f} KB, {model.n_parameters()} parameters (dissertation: ~20 KB)")
 
     problems = task.sample(body, n_eval, evaluation_rng(0))
-    (scores, _, _), net_s = timed(lambda: evaluate(model, body, task, problems, roll))
+    ev, net_s = timed(lambda: evaluate(model, body, task, problems, roll))
     sub = {k: v[:n_planner] for k, v in problems.items()}
     planner.plan(body, task, {k: v[:8] for k, v in sub.items()})  # load the map
     _, plan_s = timed(lambda: planner.plan(body, task, sub))
@@ -69,7 +69,7 @@ def main(n_eval: int, n_check: int, max_epochs: int, n_planner: int) -> None:
     print(f"rollout + scoring of {n_eval:,} p2p tasks: {net_s:.1f} s ({per_net:.3f} ms/task) vs nf1 planner "
           f"{per_plan:.2f} ms/task on {n_planner:,} of them: {per_plan / per_net:.0f}x faster; "
           f"target <= {ROLLOUT_TARGET_S:.0f} s: {'PASS' if net_s <= ROLLOUT_TARGET_S else 'FAIL'} "
-          f"(reached {scores.rates()['reached']:.2%})")
+          f"(reached {ev.scores.rates()['reached']:.2%})")
 
 
 if __name__ == "__main__":

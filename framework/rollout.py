@@ -8,6 +8,7 @@ every step continuously, exactly as it does for planners.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -62,24 +63,32 @@ def drive(
     return Trajectories(postures[:, :width], lengths, budget), acts
 
 
+@dataclass
+class Evaluation:
+    """Scores, final postures and step counts of every task; the first chunk's
+    trajectories and hidden activations (enough for recordings)."""
+
+    scores: Scores
+    finals: np.ndarray
+    steps: np.ndarray
+    first: Trajectories
+    hidden: dict[str, np.ndarray]
+
+
 def evaluate(
     model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
     keep_hidden: int = 0,
-) -> tuple[Scores, Trajectories, dict[str, np.ndarray]]:
-    """Drive and score in chunks of ``cfg.chunk`` tasks (bounds the trajectory buffers).
-
-    Returns the scores of all tasks, and trajectories and hidden activations of the
-    first chunk only (enough for recordings).
-    """
+) -> Evaluation:
+    """Drive and score in chunks of ``cfg.chunk`` tasks (bounds the trajectory buffers)."""
     n = len(problems["start"])
-    parts: list[Scores] = []
+    parts: list[tuple[Scores, np.ndarray, np.ndarray]] = []
     first: tuple[Trajectories, dict[str, np.ndarray]] | None = None
     for lo in range(0, n, cfg.chunk):
         rows = _rows(problems, slice(lo, lo + cfg.chunk))
         traj, acts = drive(model, body, task, rows, cfg, keep_hidden if lo == 0 else 0)
-        parts.append(score(body, task, rows, traj))
+        parts.append((score(body, task, rows, traj), traj.final(), traj.steps))
         if first is None:
             first = (traj, acts)
-    scores = Scores(*(np.concatenate([getattr(p, f) for p in parts]) for f in Scores.__dataclass_fields__))
     assert first is not None
-    return scores, first[0], first[1]
+    scores = Scores(*(np.concatenate([getattr(p[0], f) for p in parts]) for f in Scores.__dataclass_fields__))
+    return Evaluation(scores, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]), *first)

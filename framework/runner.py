@@ -52,7 +52,8 @@ def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
         traj = planner.plan(body, task, problems, progress=advance)
     plan_s = time.perf_counter() - t0
     scores = score(body, task, problems, traj)
-    metrics = _outcome_metrics(scores, traj) + [("plan_ms_per_task", 0, 1000 * plan_s / len(traj))]
+    metrics = _outcome_metrics(scores, traj.final(), traj.steps, task.goal_postures(body, problems))
+    metrics += [("plan_ms_per_task", 0, 1000 * plan_s / len(traj))]
     artifacts = _record(spec, run_dir, body, task, problems, traj, scores)
     return db.RunResult(metrics=metrics, artifacts=artifacts)
 
@@ -72,16 +73,16 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path) -> db.RunResult:
     problems = task.sample(body, spec.evaluation.n, evaluation_rng(spec.seed))
     k = min(spec.evaluation.record, spec.evaluation.n)
     t0 = time.perf_counter()
-    scores, traj, hidden = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k)
+    ev = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k)
     eval_s = time.perf_counter() - t0
-    metrics = _outcome_metrics(scores, traj) + result.metrics + [
+    metrics = _outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + result.metrics + [
         ("evaluation_seconds", 0, eval_s),
         ("rollouts_per_s", 0, spec.evaluation.n / eval_s),
         ("weights_bytes", 0, float(weights.stat().st_size)),
         ("parameters", 0, float(model.n_parameters())),
     ]
     artifacts = [("weights", weights)]
-    artifacts += _record(spec, run_dir, body, task, problems, traj, scores, hidden)
+    artifacts += _record(spec, run_dir, body, task, problems, ev.first, ev.scores, ev.hidden)
     return db.RunResult(metrics=metrics, artifacts=artifacts)
 
 
@@ -100,9 +101,13 @@ def output_scale(spec: RunSpec, body: Any) -> float:
     return (hi - lo) / 2 if spec.training.target == "gradient" else spec.rollout.eta
 
 
-def _outcome_metrics(scores: Any, traj: Any) -> list[tuple[str, int, float]]:
+def _outcome_metrics(scores: Any, finals: np.ndarray, steps: np.ndarray, goals: np.ndarray) -> list[tuple[str, int, float]]:
+    """Outcome rates, mean steps, and how far from the goal posture trajectories end
+    (degrees, Euclidean; NaN for touch goals, which have no single goal posture)."""
     metrics = [(metric_name(k), 0, v) for k, v in scores.rates().items()]
-    return metrics + [("mean_steps", 0, float(np.mean(traj.steps)))]
+    error = np.linalg.norm(finals - goals, axis=1)
+    final = float(np.nanmean(error)) if np.isfinite(error).any() else float("nan")
+    return metrics + [("mean_steps", 0, float(np.mean(steps))), ("final_goal_error_deg", 0, final)]
 
 
 def _record(spec: RunSpec, run_dir: Path, body: Any, task: Any, problems: dict, traj: Any, scores: Any,

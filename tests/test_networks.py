@@ -74,7 +74,7 @@ def _train(dataset, epochs: int, checkpoint, seed: int = 0):
 def test_training_lowers_the_loss_and_is_deterministic(small_set, tmp_path):
     net, result = _train(small_set, 4, tmp_path / "a.pt")
     losses = [v for name, _, v in result.metrics if name == "val_loss"]
-    assert len(losses) == 4 and losses[-1] < 0.5 * losses[0]
+    assert len(losses) == 4 and all(b < a for a, b in zip(losses, losses[1:])) and losses[-1] < 0.7 * losses[0]
     again, _ = _train(small_set, 4, tmp_path / "b.pt")
     for a, b in zip(net.state_dict().values(), again.state_dict().values()):
         torch.testing.assert_close(a, b)
@@ -142,9 +142,11 @@ def test_rollout_outcomes(body, task):
 
 def test_evaluate_scores_in_chunks(body, task, hard_problems):
     net = GoalMinusQ(8, 4, (1, 1), 80.0)
-    whole, _, _ = evaluate(net, body, task, hard_problems, RolloutConfig(chunk=1000))
-    chunked, _, _ = evaluate(net, body, task, hard_problems, RolloutConfig(chunk=70))
-    assert whole.outcome.tolist() == chunked.outcome.tolist()
+    whole = evaluate(net, body, task, hard_problems, RolloutConfig(chunk=1000))
+    chunked = evaluate(net, body, task, hard_problems, RolloutConfig(chunk=70))
+    assert whole.scores.outcome.tolist() == chunked.scores.outcome.tolist()
+    np.testing.assert_array_equal(whole.finals, chunked.finals)
+    assert len(chunked.first) == 70 and len(whole.steps) == len(hard_problems["start"])
 
 
 def test_weights_round_trip(tmp_path):

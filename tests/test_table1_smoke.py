@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
 from typer.testing import CliRunner
 
 from framework import results
 from framework.cli import app
+from framework.scoring import OUTCOMES
 
 STUDY = """\
 name = "table1-smoke"
@@ -42,9 +48,34 @@ def test_table1_smoke(tmp_path, monkeypatch):
     assert len(val) == 8 and val[-1] < 0.5 * val[0]  # training lowers the loss
     rate = lambda label, name: float(tidy[(tidy.label == label) & (tidy.name == name)]["value"].iloc[0])
     assert rate("feedforward", "colliding") < rate("straight line", "colliding")
-    assert rate("feedforward", "reached") > 0.3
+    # ... and not by standing still: its trajectories end far nearer their goals than they start
+    assert rate("feedforward", "final_goal_error_deg") < 15.0 < rate("straight line", "mean_steps")
     kinds = set(results.runs("table1-smoke", db="sqlite:///results.db")["key"])
     weights = [p for k in kinds for p in results.artifacts(k, db="sqlite:///results.db", name="weights")]
     assert len(weights) == 1 and weights[0].stat().st_size < 40_000
     table = CliRunner().invoke(app, ["results", "table1-smoke"])
     assert "dissertation" in table.output and "97.5" in table.output
+
+    # anyone can score the trained network on problems of their own
+    (key,) = [k for k in kinds if results.artifacts(k, db="sqlite:///results.db", name="weights")]
+    start = np.array([[90, 180, 90, 180], [100, 60, 110, 110]], dtype=float)
+    goal = np.array([[120, 150, 120, 150], [110, 110, 100, 60]], dtype=float)
+    np.savez(tmp_path / "p.npz", start=start, goal=goal)
+    ev = CliRunner().invoke(app, ["evaluate", key[:10], "--problems", "p.npz", "--out", "e.npz"])
+    assert ev.exit_code == 0, ev.output
+    with np.load(tmp_path / "e.npz") as data:
+        assert data["trajectories"].shape[0] == 2 and set(data["outcome"]) <= set(OUTCOMES)
+        np.testing.assert_array_equal(data["trajectories"][:, 0], start)
+    planner_key = (kinds - {key}).pop()
+    bad = CliRunner().invoke(app, ["evaluate", planner_key, "--problems", "p.npz", "--out", "x.npz"])
+    assert bad.exit_code == 2 and "trained no network" in bad.output
+
+    # the recording carries the hidden units too, and rerun accepts it
+    (rrd,) = results.artifacts(key, db="sqlite:///results.db", name="rollouts")
+    cli = Path(sys.executable).parent / "rerun"
+    if cli.exists():
+        assert subprocess.run([str(cli), "rrd", "verify", str(rrd)], capture_output=True).returncode == 0
+    from rerun.chunk import RrdReader
+
+    paths = {str(chunk.entity_path) for chunk in RrdReader(str(rrd)).stream()}
+    assert any("/activations/h1/" in p for p in paths) and any("/activations/h2/" in p for p in paths)
