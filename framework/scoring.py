@@ -41,7 +41,7 @@ def _first(mask: np.ndarray) -> np.ndarray:
 
 def score(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Trajectories) -> Scores:
     """Outcome of every trajectory in the batch (vectorised; no loop over postures)."""
-    n, width = traj.lengths.shape[0], traj.postures.shape[1]
+    width = traj.postures.shape[1]
     valid = np.arange(width)[None, :] < traj.lengths[:, None]
     q = np.where(valid[..., None], traj.postures, np.nan)
     min_clearance, hit = body.polyline_check(q, traj.lengths)
