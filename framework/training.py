@@ -29,7 +29,6 @@ ENCODE_CHUNK = 500_000
 @dataclass
 class TrainResult:
     metrics: list[tuple[str, int, float]]
-    epochs: int
 
 
 def goal_samples(dataset: TeacherDataset, cfg: TrainingConfig, seed: int) -> dict[str, np.ndarray]:
@@ -175,4 +174,4 @@ def train_pairs(
         ("epochs", 0, float(epochs)),
         ("train_samples", 0, float(len(train_rows))),
     ]
-    return TrainResult(metrics, epochs)
+    return TrainResult(metrics)
