@@ -192,7 +192,7 @@ def evaluate(
     from framework import results as R
     from framework.networks import load_weights
     from framework.rollout import drive
-    from framework.runner import build_network
+    from framework.runner import build_network, settle_steps
     from framework.scoring import score
     from framework.study import RunSpec
     from framework.teacher import read_problems, trajectory_arrays, write_npz
@@ -212,7 +212,7 @@ def evaluate(
         probs = read_problems(task, problems)
     except (KeyError, FileNotFoundError, ValueError, PluginError) as exc:
         _fail(str(exc.args[0]) if exc.args else str(exc))
-    traj, _ = drive(model, body, task, probs, spec.rollout)
+    traj, _ = drive(model, body, task, probs, spec.rollout, settle=settle_steps(spec))
     arrays = trajectory_arrays(body, task, probs, traj, score(body, task, probs, traj))
     write_npz(out_path, arrays)
     _say_counts(out_path, arrays)

@@ -12,6 +12,30 @@ from pydantic import BaseModel, ConfigDict, Field
 Count = Annotated[int, Field(strict=True, gt=0)]
 
 
+class SequenceConfig(BaseModel):
+    """Backpropagation through time on whole teacher trajectories (recurrent networks).
+
+    Each sequence starts with ``settle`` steps at the start posture with the target
+    withheld (teacher output 0), then the target appears and the teacher's postures are
+    fed in order (teacher forcing). ``noise`` perturbs the posture input by a random
+    walk-like (AR(1)) offset ε and asks for the corrected output y − ε, which teaches
+    the way back to the teacher's path that closed-loop drift needs.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    settle: Annotated[int, Field(strict=True, ge=0)] = Field(
+        10, description="steps at the start posture before the target appears (§4.7, Fig. 30), "
+        "in training and in every rollout")
+    delay: Annotated[int, Field(strict=True, ge=0)] = Field(
+        0, description="training delay: the output d steps later answers each input (dissertation: 4)")
+    batch: Count = Field(128, description="trajectories per minibatch")
+    noise: Annotated[float, Field(ge=0)] = Field(0.0, description="sd of the posture-input offset ε, degrees")
+    noise_correlation: Annotated[float, Field(ge=0, lt=1)] = Field(
+        0.9, description="AR(1) coefficient of ε from step to step (0 = independent)")
+    clip: Annotated[float, Field(gt=0)] = Field(1.0, description="gradient-norm clip per minibatch")
+
+
 class TrainingConfig(BaseModel):
     """Supervised training on a teacher dataset of ``trajectories`` planned trajectories."""
 
@@ -37,6 +61,9 @@ class TrainingConfig(BaseModel):
     patience: Count = 8
     validation: Annotated[float, Field(gt=0, lt=0.5)] = 0.05
     lr_decay: Annotated[float, Field(gt=0, le=1)] = 0.92
+    sequence: SequenceConfig | None = Field(
+        None, description="train through time on sequences (filled in for recurrent architectures; "
+        "goal_samples and batch_size then do not apply)")
 
 
 class RolloutConfig(BaseModel):

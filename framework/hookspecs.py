@@ -41,7 +41,11 @@ def callosum_tasks() -> list[Component]:
     ``load_problems(arrays)`` for problems files; ``goal_postures(body, problems)``
     (NaN rows where the goal is a touch target); ``reached(body, q, problems)`` → bool
     per posture; ``encode(q, problems, body)`` → network input of ``n_inputs`` units;
-    ``input_sides`` ({"left": units, "right": units}) for segregated networks.
+    ``input_sides`` ({"left": units, "right": units}) for segregated networks;
+    ``withheld(problems)`` → the same problems with the target not yet shown (what a
+    recurrent network sees while it settles at the start posture; the teacher output
+    is then 0); optionally ``subsets`` ({name: problems → bool mask}) naming kinds of
+    problem that can be scored alone (``evaluation.subset``).
     """
 
 

@@ -27,6 +27,7 @@ BUILTIN_PLUGINS = (
     "plugins.planners.nf1",
     "plugins.planners.straight_line",
     "plugins.architectures.feedforward",
+    "plugins.architectures.recurrent",
     "plugins.executors.local",
 )
 HOOKS: dict[Kind, str] = {kind: f"callosum_{kind}s" for kind in KINDS}

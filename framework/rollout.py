@@ -3,7 +3,8 @@
 q(t+1) = q(t) + η·out/|out| if |out| > η, else q(t) + out. A trajectory ends when it
 reaches its goal, leaves the joint limits or stops (|out| < ``stop``), or when the step
 budget runs out; collisions are left to :func:`framework.scoring.score`, which checks
-every step continuously, exactly as it does for planners.
+every step continuously, exactly as it does for planners. A recurrent network first
+settles for ``settle`` steps at the start posture with the target withheld (§4.7).
 """
 
 from __future__ import annotations
@@ -27,10 +28,11 @@ def _rows(problems: Mapping[str, np.ndarray], rows: slice) -> dict[str, np.ndarr
 @torch.no_grad()
 def drive(
     model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
-    keep_hidden: int = 0,
+    keep_hidden: int = 0, settle: int = 0,
 ) -> tuple[Trajectories, dict[str, np.ndarray]]:
     """Roll the network out on every problem; also return the hidden activations of the
-    first ``keep_hidden`` trajectories, {layer: (k, T, units)}, for recordings."""
+    first ``keep_hidden`` trajectories, {layer: (k, T, units)}, for recordings (the
+    movement steps; the settle steps before them are not kept)."""
     model.eval()
     start = np.asarray(problems["start"], dtype=float)
     n, budget = len(start), cfg.max_steps
@@ -41,6 +43,9 @@ def drive(
     active = np.ones(n, dtype=bool)
     hidden: dict[str, list[np.ndarray]] = {}
     state = model.initial_state(n)
+    resting = torch.from_numpy(task.encode(start, task.withheld(problems), body).astype(np.float32)) if settle else None
+    for _ in range(settle):
+        _, state, _ = model.step(resting, state)
     for t in range(budget):
         x = torch.from_numpy(task.encode(q, problems, body).astype(np.float32))
         out, state, layers = model.step(x, state)
@@ -77,7 +82,7 @@ class Evaluation:
 
 def evaluate(
     model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
-    keep_hidden: int = 0,
+    keep_hidden: int = 0, settle: int = 0,
 ) -> Evaluation:
     """Drive and score in chunks of ``cfg.chunk`` tasks (bounds the trajectory buffers)."""
     n = len(problems["start"])
@@ -85,7 +90,7 @@ def evaluate(
     first: tuple[Trajectories, dict[str, np.ndarray]] | None = None
     for lo in range(0, n, cfg.chunk):
         rows = _rows(problems, slice(lo, lo + cfg.chunk))
-        traj, acts = drive(model, body, task, rows, cfg, keep_hidden if lo == 0 else 0)
+        traj, acts = drive(model, body, task, rows, cfg, keep_hidden if lo == 0 else 0, settle)
         parts.append((score(body, task, rows, traj), traj.final(), traj.steps))
         if first is None:
             first = (traj, acts)

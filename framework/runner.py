@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from framework import db
+from framework.cache import cached_arrays
 from framework.datasets import teacher_dataset
 from framework.plugins import registry
 from framework.progress import console, progress_bar
@@ -59,23 +60,21 @@ def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
 
 
 def train_and_evaluate(spec: RunSpec, run_dir: Path) -> db.RunResult:
-    """Train the run's network on its planner's teacher set, then drive the body with it
-    on ``evaluation.n`` novel problems and score every trajectory."""
+    """Train the run's network on its planner's teacher set (or reuse the identical
+    training of another run), then drive the body with it on ``evaluation.n`` novel
+    problems and score every trajectory."""
     from framework.networks import save_weights
     from framework.rollout import evaluate
-    from framework.training import train_pairs
 
-    body, task, planner = (spec.component(f) for f in ("body", "task", "planner"))
-    dataset = teacher_dataset(body, task, planner, spec.training.trajectories, spec.training.dataset_seed)
-    model = build_network(spec, body, task)
-    result = train_pairs(model, dataset, spec.training, run_dir / "checkpoint.pt", training_seed(spec.seed))
+    body, task = spec.component("body"), spec.component("task")
+    model, training_metrics = trained_network(spec, body, task, run_dir)
     weights = save_weights(run_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
-    problems = task.sample(body, spec.evaluation.n, evaluation_rng(spec.seed))
+    problems = evaluation_problems(spec, body, task)
     k = min(spec.evaluation.record, spec.evaluation.n)
     t0 = time.perf_counter()
-    ev = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k)
+    ev = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k, settle=settle_steps(spec))
     eval_s = time.perf_counter() - t0
-    metrics = _outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + result.metrics + [
+    metrics = _outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + training_metrics + [
         ("evaluation_seconds", 0, eval_s),
         ("rollouts_per_s", 0, spec.evaluation.n / eval_s),
         ("weights_bytes", 0, float(weights.stat().st_size)),
@@ -84,6 +83,54 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path) -> db.RunResult:
     artifacts = [("weights", weights)]
     artifacts += _record(spec, run_dir, body, task, problems, ev.first, ev.scores, ev.hidden)
     return db.RunResult(metrics=metrics, artifacts=artifacts)
+
+
+def trained_network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> tuple[Any, list[tuple[str, int, float]]]:
+    """The run's trained network and its training metrics. Trained weights are cached
+    by everything but the evaluation, so runs that only score the same network
+    differently (e.g. the dual task's two halves) train it once."""
+    import torch
+
+    model = build_network(spec, body, task)
+
+    def train() -> dict[str, np.ndarray]:
+        from framework.sequences import train_sequences
+        from framework.training import train_pairs
+
+        planner = spec.component("planner")
+        dataset = teacher_dataset(body, task, planner, spec.training.trajectories, spec.training.dataset_seed)
+        fit = train_sequences if spec.training.sequence is not None else train_pairs
+        result = fit(model, dataset, spec.training, run_dir / "checkpoint.pt", training_seed(spec.seed))
+        names, steps, values = zip(*result.metrics)
+        arrays = {f"param.{k}": v.numpy() for k, v in model.state_dict().items()}
+        return arrays | {"metric.name": np.array(names), "metric.step": np.array(steps), "metric.value": np.array(values)}
+
+    meta = {"format": 1, "run": {k: v for k, v in spec.resolved().items() if k != "evaluation"}}
+    arrays = cached_arrays("network", meta, train)
+    model.load_state_dict({k[len("param."):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
+                           if k.startswith("param.")})
+    metrics = list(zip(arrays["metric.name"].tolist(), arrays["metric.step"].tolist(), arrays["metric.value"].tolist()))
+    return model, metrics
+
+
+def evaluation_problems(spec: RunSpec, body: Any, task: Any) -> dict[str, np.ndarray]:
+    """``evaluation.n`` novel problems from the run's evaluation stream; with a
+    ``subset``, the first n of that kind."""
+    rng, n = evaluation_rng(spec.seed), spec.evaluation.n
+    if spec.evaluation.subset is None:
+        return task.sample(body, n, rng)
+    keep, parts, found = task.subsets[spec.evaluation.subset], [], 0
+    while found < n:
+        drawn = task.sample(body, n, rng)
+        mask = keep(drawn)
+        parts.append({k: v[mask] for k, v in drawn.items()})
+        found += int(mask.sum())
+    return {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
+
+
+def settle_steps(spec: RunSpec) -> int:
+    """Steps a recurrent network rests at the start posture before the target shows."""
+    return spec.training.sequence.settle if spec.training and spec.training.sequence else 0
 
 
 def build_network(spec: RunSpec, body: Any, task: Any) -> Any:

@@ -61,12 +61,15 @@ class ComponentRef(BaseModel):
 
 
 class EvaluationConfig(BaseModel):
-    """How a run is evaluated: ``n`` test problems, ``record`` of them to the recording."""
+    """How a run is evaluated: ``n`` test problems, ``record`` of them to the recording,
+    optionally all of one ``subset`` of the task's problems."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     n: Annotated[int, Field(strict=True, gt=0)] = 1000
     record: Annotated[int, Field(strict=True, ge=0)] = 20
+    subset: str | None = Field(None, description="score only this kind of the task's problems "
+                               "(e.g. the dual task's 'visual' or 'touch' half)")
 
 
 class RunSpec(BaseModel):
@@ -114,8 +117,8 @@ class RunSpec(BaseModel):
                 continue
             if isinstance(value, ComponentRef):
                 out[field] = value.table()
-            elif isinstance(value, BaseModel):
-                out[field] = value.model_dump(mode="json")
+            elif isinstance(value, BaseModel):  # unset options (None) omitted, as above
+                out[field] = value.model_dump(mode="json", exclude_none=True)
             else:
                 out[field] = value
         return out
@@ -398,12 +401,39 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
             failed = True
         else:
             data[field] = ref
+    if not failed:
+        problems = _network_options(data, reg)
+        errors.add_all(problems, where)
+        failed = bool(problems)
     try:
         spec = RunSpec.model_validate(data)
     except ValidationError as exc:
         errors.add_all([(tuple(e["loc"]), e["msg"], e["input"]) for e in exc.errors()], where)
         return None
     return None if failed else spec
+
+
+def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
+    """Options that depend on the components: recurrent architectures train through
+    time (``training.sequence`` filled with defaults, so it is part of the key) and
+    others cannot; ``evaluation.subset`` must be one the task defines."""
+    found: list[Problem] = []
+    arch, training = data.get("architecture"), data.get("training")
+    if isinstance(arch, ComponentRef) and (training is None or isinstance(training, dict)):
+        recurrent = getattr(reg.get("architecture", arch.name).build(arch.params), "recurrent", False)
+        if recurrent:
+            data["training"] = {"sequence": {}, **(training or {})}
+        elif (training or {}).get("sequence") is not None:
+            found.append((("training", "sequence"), f"architecture {arch.name!r} is not recurrent: it trains on "
+                          "(input, output) pairs, not sequences", _MISSING))
+    evaluation, task = data.get("evaluation"), data.get("task")
+    if isinstance(evaluation, dict) and evaluation.get("subset") is not None and isinstance(task, ComponentRef):
+        subsets = getattr(reg.get("task", task.name).build(task.params), "subsets", {})
+        if evaluation["subset"] not in subsets:
+            known = ", ".join(map(repr, subsets)) or "none"
+            found.append((("evaluation", "subset"), f"task {task.name!r} has no subset of that name "
+                          f"(subsets: {known})", evaluation["subset"]))
+    return found
 
 
 # ------------------------------------------------------------------------ messages

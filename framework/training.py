@@ -76,12 +76,17 @@ def weighted_mse(out: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.T
     return (w[:, None] * (out - y) ** 2).mean()
 
 
-def split_by_trajectory(dataset: TeacherDataset, fraction: float, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sample indices of training and validation sets; whole trajectories go to one side."""
-    n_traj = dataset.n_trajectories
+def validation_trajectories(n_traj: int, fraction: float, generator: torch.Generator) -> torch.Tensor:
+    """A random ``fraction`` (at least one) of the trajectories, as a boolean mask."""
     val_traj = torch.randperm(n_traj, generator=generator)[: max(1, math.ceil(fraction * n_traj))]
     is_val = torch.zeros(n_traj, dtype=torch.bool)
     is_val[val_traj] = True
+    return is_val
+
+
+def split_by_trajectory(dataset: TeacherDataset, fraction: float, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sample indices of training and validation sets; whole trajectories go to one side."""
+    is_val = validation_trajectories(dataset.n_trajectories, fraction, generator)
     sample_val = is_val[torch.from_numpy(np.asarray(dataset.arrays["trajectory"], dtype=np.int64))]
     return torch.nonzero(~sample_val).squeeze(1), torch.nonzero(sample_val).squeeze(1)
 
@@ -106,20 +111,28 @@ def _mean_loss(model: Network, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor
     return total / max(1, len(rows))
 
 
-def train_pairs(
-    model: Network, dataset: TeacherDataset, cfg: TrainingConfig, checkpoint: Path, seed: int,
+@dataclass
+class Objective:
+    """What one kind of training hands the shared loop: an epoch of updates (returns
+    the mean training loss), the validation loss, and samples per epoch."""
+
+    epoch: Callable[[torch.optim.Optimizer, torch.Generator, int], float]
+    validate: Callable[[], float]
+    samples: int
+
+
+def fit(
+    model: Network, objective: Objective, cfg: TrainingConfig, checkpoint: Path, generator: torch.Generator,
     on_epoch: Callable[[int, float], bool] | None = None,
 ) -> TrainResult:
-    """Train a stateless network on shuffled (input, teacher) pairs; best weights kept.
+    """The epoch loop every training shares: lr decay, early stopping on the validation
+    loss with the best weights kept, a progress bar, and a checkpoint after every epoch.
 
     ``checkpoint`` is written atomically after every epoch and removed at the end; if
     it exists (same config) when training starts, training resumes from it.
     ``on_epoch(epoch, seconds)`` may end training early by returning True (benchmarks).
+    ``generator`` draws the shuffles (its state is checkpointed too).
     """
-    generator = torch.Generator().manual_seed(seed)
-    x, y, w = dataset_tensors(dataset, cfg, float(model.output_scale), seed)
-    train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
-    train_rows = torch.cat([train_rows, torch.arange(len(dataset), len(x))])  # goal samples: training only
     optimizer = make_optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
     state: dict[str, Any] = {"epoch": 0, "best": math.inf, "bad": 0, "best_state": None, "history": [], "seconds": 0.0}
@@ -137,19 +150,13 @@ def train_pairs(
         bar(state["epoch"])
         while state["epoch"] < cfg.epochs and state["bad"] < cfg.patience:
             t0 = time.perf_counter()
-            order = train_rows[torch.randperm(len(train_rows), generator=generator)]
-            running = 0.0
-            for lo in range(0, len(order), cfg.batch_size):
-                idx = order[lo:lo + cfg.batch_size]
-                loss = weighted_mse(model(x[idx]), y[idx], w[idx])
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                running += loss.item() * len(idx)
+            model.train()
+            train = objective.epoch(optimizer, generator, state["epoch"])
             scheduler.step()
-            val = _mean_loss(model, x, y, w, val_rows)
+            model.eval()
+            val = objective.validate()
             state["seconds"] += time.perf_counter() - t0
-            state["history"].append((running / len(order), val))
+            state["history"].append((train, val))
             state["epoch"] += 1
             if val < state["best"] - 1e-12:
                 state.update(best=val, bad=0, best_state={k: v.clone() for k, v in model.state_dict().items()})
@@ -160,7 +167,7 @@ def train_pairs(
                             "scheduler": scheduler.state_dict(), "generator": generator.get_state(),
                             "state": state}, tmp)
             bar(1)
-            bar.note(f"train {running / len(order):.3g}  val {val:.3g}")
+            bar.note(f"train {train:.3g}  val {val:.3g}")
             if on_epoch is not None and on_epoch(state["epoch"], state["seconds"]):
                 break
     model.load_state_dict(state["best_state"])
@@ -170,8 +177,34 @@ def train_pairs(
     epochs = state["epoch"]
     metrics += [
         ("train_seconds", 0, state["seconds"]),
-        ("samples_per_s", 0, epochs * len(train_rows) / max(state["seconds"], 1e-9)),
+        ("samples_per_s", 0, epochs * objective.samples / max(state["seconds"], 1e-9)),
         ("epochs", 0, float(epochs)),
-        ("train_samples", 0, float(len(train_rows))),
+        ("train_samples", 0, float(objective.samples)),
     ]
     return TrainResult(metrics)
+
+
+def train_pairs(
+    model: Network, dataset: TeacherDataset, cfg: TrainingConfig, checkpoint: Path, seed: int,
+    on_epoch: Callable[[int, float], bool] | None = None,
+) -> TrainResult:
+    """Train a stateless network on shuffled (input, teacher) pairs (see :func:`fit`)."""
+    x, y, w = dataset_tensors(dataset, cfg, float(model.output_scale), seed)
+    generator = torch.Generator().manual_seed(seed)
+    train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
+    train_rows = torch.cat([train_rows, torch.arange(len(dataset), len(x))])  # goal samples: training only
+
+    def epoch(optimizer: torch.optim.Optimizer, generator: torch.Generator, _: int) -> float:
+        order = train_rows[torch.randperm(len(train_rows), generator=generator)]
+        running = 0.0
+        for lo in range(0, len(order), cfg.batch_size):
+            idx = order[lo:lo + cfg.batch_size]
+            loss = weighted_mse(model(x[idx]), y[idx], w[idx])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            running += loss.item() * len(idx)
+        return running / len(order)
+
+    return fit(model, Objective(epoch, lambda: _mean_loss(model, x, y, w, val_rows), len(train_rows)),
+               cfg, checkpoint, generator, on_epoch)

@@ -29,6 +29,7 @@ class Dual:
     problem_keys = ("start", "targets", "target_mask", "target_pos")
 
     def __init__(self, config: DualConfig) -> None:
+        self.config = config
         self.visual = VisualTarget(config.visual)
         self.touch = SelfTouching(config.touch)
         nv = self.visual.n_inputs - 4
@@ -37,6 +38,11 @@ class Dual:
         self.input_sides = {
             side: self.visual.input_sides[side] + shift(self.touch.input_sides[side]) for side in ("left", "right")
         }
+
+    @property
+    def subsets(self) -> dict[str, Any]:
+        """The two halves, each scorable alone (``evaluation.subset``)."""
+        return {"visual": lambda p: ~self.is_touch(p), "touch": self.is_touch}
 
     @staticmethod
     def is_touch(problems: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -77,6 +83,10 @@ class Dual:
         if (~touch).any():
             out[~touch] = self.visual.reached(body, q[~touch], _rows(problems, ~touch))
         return out
+
+    def withheld(self, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """No target of either task yet: all target units 0."""
+        return self.touch.withheld(self.visual.withheld(problems))
 
     def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
         visual = self.visual.target_code(body, problems["targets"], problems["target_mask"])

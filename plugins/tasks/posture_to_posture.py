@@ -55,6 +55,10 @@ class PostureToPosture:
         with np.errstate(invalid="ignore"):
             return np.max(np.abs(q - broadcast_rows(problems["goal"], q)), axis=-1) <= self.config.tolerance
 
+    def withheld(self, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """No target yet: the goal is the start posture itself (a "hold" command)."""
+        return {**problems, "goal": problems["start"]}
+
     def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
         goal = np.broadcast_to(broadcast_rows(problems["goal"], q), q.shape)
         return np.concatenate([linear_code(q, body), linear_code(goal, body)], axis=-1)

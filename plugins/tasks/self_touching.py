@@ -72,6 +72,10 @@ class SelfTouching:
     def target_code(self, target_pos: np.ndarray) -> np.ndarray:
         return place_code_1d(target_pos, self.centres, self.width)
 
+    def withheld(self, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """No target yet: an absent (NaN) arc position, whose code is all 0."""
+        return {**problems, "target_pos": np.full(len(problems["start"]), np.nan)}
+
     def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
         return posture_and_code(q, self.target_code(problems["target_pos"]), body)
 

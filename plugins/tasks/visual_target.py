@@ -142,6 +142,10 @@ class VisualTarget:
         codes = [place_code_2d(targets[:, h], *self._grid(body, h)) * mask[:, h, None] for h in (0, 1)]
         return np.nan_to_num(np.concatenate(codes, -1))
 
+    def withheld(self, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """No target yet: both targets absent (their units 0)."""
+        return {**problems, "target_mask": np.zeros_like(problems["target_mask"], dtype=bool)}
+
     def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
         return posture_and_code(q, self.target_code(body, problems["targets"], problems["target_mask"]), body)
 
