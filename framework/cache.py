@@ -3,11 +3,14 @@
 Each entry is ``<key>.npy`` plus ``<key>.json`` holding the array's sha256, shape and
 dtype and the metadata it was built from. A missing, corrupt or stale entry is rebuilt
 with a warning, never trusted and never fatal. Writes are atomic (temp file + rename),
-so an interrupted build leaves no half-written entry behind.
+so an interrupted build leaves no half-written entry behind. Builders of one entry in
+parallel processes (two runs sharing a teacher set or a trained network) take a file
+lock, so the second waits and then loads what the first built instead of redoing it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -81,11 +84,34 @@ def cached_arrays(
     """
     directory = Path(directory or cache_dir())
     record_path, array_path = _paths(directory, kind, meta)
-    if record_path.exists():
+    with _build_lock(record_path.with_suffix(".lock")):
+        if record_path.exists():
+            try:
+                return _load_verified(record_path, array_path, meta, mmap)
+            except Exception as exc:  # corrupt, truncated, stale: rebuild rather than crash
+                warnings.warn(f"cache entry {record_path} unusable ({exc}); rebuilding", CacheWarning, stacklevel=2)
+        return _build(record_path, array_path, meta, build, mmap)
+
+
+@contextlib.contextmanager
+def _build_lock(path: Path):
+    """An exclusive advisory lock on ``path`` (POSIX); elsewhere, no lock."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
         try:
-            return _load_verified(record_path, array_path, meta, mmap)
-        except Exception as exc:  # corrupt, truncated, stale: rebuild rather than crash
-            warnings.warn(f"cache entry {record_path} unusable ({exc}); rebuilding", CacheWarning, stacklevel=2)
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _build(record_path: Path, array_path: Callable[[str], Path], meta: dict[str, Any],
+           build: Callable[[], dict[str, np.ndarray]], mmap: bool) -> dict[str, np.ndarray]:
     arrays = {name: np.ascontiguousarray(a) for name, a in build().items()}
     record: dict[str, Any] = {"meta": meta, "arrays": {}}
     for name, array in arrays.items():

@@ -29,6 +29,8 @@ class SequenceConfig(BaseModel):
         "in training and in every rollout")
     delay: Annotated[int, Field(strict=True, ge=0)] = Field(
         0, description="training delay: the output d steps later answers each input (dissertation: 4)")
+    hold: Annotated[int, Field(strict=True, ge=0)] = Field(
+        0, description="steps resting at the final posture after each trajectory (output 0)")
     batch: Count = Field(128, description="trajectories per minibatch")
     noise: Annotated[float, Field(ge=0)] = Field(0.0, description="sd of the posture-input offset ε, degrees")
     noise_correlation: Annotated[float, Field(ge=0, lt=1)] = Field(

@@ -78,6 +78,7 @@ class Evaluation:
     steps: np.ndarray
     first: Trajectories
     hidden: dict[str, np.ndarray]
+    mean_step: np.ndarray  # the mean movement vector: Δq per step over all steps of all tasks (degrees)
 
 
 def evaluate(
@@ -88,12 +89,17 @@ def evaluate(
     n = len(problems["start"])
     parts: list[tuple[Scores, np.ndarray, np.ndarray]] = []
     first: tuple[Trajectories, dict[str, np.ndarray]] | None = None
+    moved, moves = np.zeros(np.shape(problems["start"])[-1]), 0
     for lo in range(0, n, cfg.chunk):
         rows = _rows(problems, slice(lo, lo + cfg.chunk))
         traj, acts = drive(model, body, task, rows, cfg, keep_hidden if lo == 0 else 0, settle)
         parts.append((score(body, task, rows, traj), traj.final(), traj.steps))
+        step = np.diff(traj.postures, axis=1)
+        real = np.isfinite(step[..., 0])
+        moved, moves = moved + step[real].sum(axis=0), moves + int(real.sum())
         if first is None:
             first = (traj, acts)
     assert first is not None
     scores = Scores(*(np.concatenate([getattr(p[0], f) for p in parts]) for f in Scores.__dataclass_fields__))
-    return Evaluation(scores, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]), *first)
+    return Evaluation(scores, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]), *first,
+                      mean_step=moved / max(moves, 1))

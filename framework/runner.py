@@ -68,13 +68,17 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path) -> db.RunResult:
 
     body, task = spec.component("body"), spec.component("task")
     model, training_metrics = trained_network(spec, body, task, run_dir)
+    for block in spec.evaluation.lesion or ():
+        model.lesion(block)
     weights = save_weights(run_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
     problems = evaluation_problems(spec, body, task)
     k = min(spec.evaluation.record, spec.evaluation.n)
     t0 = time.perf_counter()
     ev = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k, settle=settle_steps(spec))
     eval_s = time.perf_counter() - t0
-    metrics = _outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + training_metrics + [
+    metrics = _outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + training_metrics
+    metrics += [(f"mean_step_theta{j + 1}", 0, float(v)) for j, v in enumerate(ev.mean_step)]
+    metrics += [
         ("evaluation_seconds", 0, eval_s),
         ("rollouts_per_s", 0, spec.evaluation.n / eval_s),
         ("weights_bytes", 0, float(weights.stat().st_size)),

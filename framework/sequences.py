@@ -3,7 +3,8 @@
 Each minibatch is a set of trajectories, padded to the longest and masked. A sequence
 is ``settle`` steps at the start posture with the target withheld (teacher output 0),
 then the teacher's postures in order (teacher forcing) with the teacher's outputs as
-targets; with a training ``delay`` d, the output d steps later answers each input.
+targets, then ``hold`` steps resting at the final posture (output 0); with a training
+``delay`` d, the output d steps later answers each input.
 Trajectories are batched with others of similar length (little padding). The shared
 epoch loop (:func:`framework.training.fit`) does the rest: early stopping on held-out
 trajectories, checkpoints, resume.
@@ -54,10 +55,11 @@ class TeacherSequences:
         """The padded batch of these trajectories; ``rng`` draws the posture-input offset."""
         seq, task, body = self.seq, self.dataset.task, self.dataset.body
         lengths = self.lengths[trajectories]
-        steps = np.arange(int(lengths.max()))
-        valid = steps[None, :] < lengths[:, None]
+        steps = np.arange(int(lengths.max()) + seq.hold)
+        moving = steps[None, :] < lengths[:, None]
+        valid = steps[None, :] < lengths[:, None] + seq.hold  # then held at the final posture
         rows = self.starts[trajectories][:, None] + np.minimum(steps[None, :], lengths[:, None] - 1)
-        q, y = self.posture[rows], np.where(valid[..., None], self.target[rows], 0.0)
+        q, y = self.posture[rows], np.where(moving[..., None], self.target[rows], 0.0)
         if rng is not None and seq.noise > 0:
             offset = self._offsets(rng, q.shape)
             q, y = q + offset, np.where(valid[..., None], y - offset, 0.0)
@@ -107,7 +109,7 @@ def train_sequences(
     generator = torch.Generator().manual_seed(seed)
     is_val = validation_trajectories(dataset.n_trajectories, cfg.validation, generator).numpy()
     train_ids, val_ids = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    steps = int((data.lengths[train_ids] + data.seq.settle + data.seq.delay).sum())
+    steps = int((data.lengths[train_ids] + data.seq.settle + data.seq.delay + data.seq.hold).sum())
 
     def epoch(optimizer: torch.optim.Optimizer, generator: torch.Generator, number: int) -> float:
         rng = np.random.default_rng([seed, number])

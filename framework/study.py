@@ -62,7 +62,8 @@ class ComponentRef(BaseModel):
 
 class EvaluationConfig(BaseModel):
     """How a run is evaluated: ``n`` test problems, ``record`` of them to the recording,
-    optionally all of one ``subset`` of the task's problems."""
+    optionally all of one ``subset`` of the task's problems, optionally with named
+    blocks of the trained network lesioned (the training is shared with the intact run)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -70,6 +71,8 @@ class EvaluationConfig(BaseModel):
     record: Annotated[int, Field(strict=True, ge=0)] = 20
     subset: str | None = Field(None, description="score only this kind of the task's problems "
                                "(e.g. the dual task's 'visual' or 'touch' half)")
+    lesion: tuple[str, ...] | None = Field(None, description="connection blocks zeroed in the trained "
+                                           "network before it is scored (e.g. the commissure)")
 
 
 class RunSpec(BaseModel):
@@ -96,6 +99,8 @@ class RunSpec(BaseModel):
             for field in ("training", "rollout"):
                 if getattr(self, field) is not None:
                     raise ValueError(f"'{field}' needs an 'architecture' to train and drive")
+            if self.evaluation.lesion is not None:
+                raise ValueError("'evaluation.lesion' needs an 'architecture': a planner has no blocks to lesion")
             return self
         if self.planner is None:
             raise ValueError("a network run needs a 'planner' to generate its teacher data")
@@ -416,24 +421,41 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
 def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
     """Options that depend on the components: recurrent architectures train through
     time (``training.sequence`` filled with defaults, so it is part of the key) and
-    others cannot; ``evaluation.subset`` must be one the task defines."""
+    others cannot; ``evaluation.lesion`` names blocks the network has;
+    ``evaluation.subset`` is one the task defines."""
+    arch, training, evaluation = (data.get(k) for k in ("architecture", "training", "evaluation"))
+    evaluation = evaluation if isinstance(evaluation, dict) else {}
     found: list[Problem] = []
-    arch, training = data.get("architecture"), data.get("training")
-    if isinstance(arch, ComponentRef) and (training is None or isinstance(training, dict)):
-        recurrent = getattr(reg.get("architecture", arch.name).build(arch.params), "recurrent", False)
-        if recurrent:
+    if isinstance(arch, ComponentRef):
+        builder = reg.get("architecture", arch.name).build(arch.params)
+        recurrent = getattr(builder, "recurrent", False)
+        if recurrent and (training is None or isinstance(training, dict)):
             data["training"] = {"sequence": {}, **(training or {})}
-        elif (training or {}).get("sequence") is not None:
+        elif isinstance(training, dict) and training.get("sequence") is not None and not recurrent:
             found.append((("training", "sequence"), f"architecture {arch.name!r} is not recurrent: it trains on "
                           "(input, output) pairs, not sequences", _MISSING))
-    evaluation, task = data.get("evaluation"), data.get("task")
-    if isinstance(evaluation, dict) and evaluation.get("subset") is not None and isinstance(task, ComponentRef):
+        if isinstance(evaluation.get("lesion"), list):
+            found += _unknown_blocks(builder, arch.name, evaluation["lesion"], data, reg)
+    if evaluation.get("subset") is not None and isinstance(data.get("task"), ComponentRef):
+        task = data["task"]
         subsets = getattr(reg.get("task", task.name).build(task.params), "subsets", {})
         if evaluation["subset"] not in subsets:
             known = ", ".join(map(repr, subsets)) or "none"
             found.append((("evaluation", "subset"), f"task {task.name!r} has no subset of that name "
                           f"(subsets: {known})", evaluation["subset"]))
     return found
+
+
+def _unknown_blocks(builder: Any, arch: str, names: list[Any], data: dict[str, Any], reg: Registry) -> list[Problem]:
+    """Lesioned block names the run's network does not have (it is built to check)."""
+    body, task = data.get("body"), data.get("task")
+    if not (isinstance(body, ComponentRef) and isinstance(task, ComponentRef)):
+        return []
+    built_task = reg.get("task", task.name).build(task.params)
+    joints = reg.get("body", body.name).build(body.params).n_joints
+    blocks = builder.build(built_task.n_inputs, joints, built_task, 1.0).blocks
+    return [(("evaluation", "lesion"), f"architecture {arch!r} has no block {name!r} (blocks: {', '.join(blocks)})",
+             name) for name in names if name not in blocks]
 
 
 # ------------------------------------------------------------------------ messages

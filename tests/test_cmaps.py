@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import time
 import warnings
 
 import numpy as np
 import pytest
 
-from framework.cache import CacheWarning, cached_array
+from framework.cache import CacheWarning, cached_array, cached_arrays
 from framework.cmaps import config_space_map
 
 
@@ -76,9 +77,24 @@ def test_interrupted_write_leaves_no_record(body, tmp_path):
 
     with pytest.raises(KeyboardInterrupt):
         cached_array("cmap", {"x": 1}, explode, directory=tmp_path)
-    assert list(tmp_path.iterdir()) == []
+    assert [p.name for p in tmp_path.iterdir() if p.suffix != ".lock"] == []  # only the builders' lock
 
 
 def test_resolution_must_be_sensible(body, tmp_path):
     with pytest.raises(ValueError, match="resolution"):
         config_space_map(body, 1, cache_dir=tmp_path)
+
+
+def test_parallel_builders_of_one_entry_build_it_once(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    calls = []
+
+    def build():
+        calls.append(1)
+        time.sleep(0.3)  # the second builder arrives while the first is still building
+        return {"a": np.arange(3)}
+
+    with ThreadPoolExecutor(2) as pool:
+        got = list(pool.map(lambda _: cached_arrays("t", {"k": 1}, build, directory=tmp_path)["a"].tolist(), range(2)))
+    assert got == [[0, 1, 2], [0, 1, 2]] and len(calls) == 1

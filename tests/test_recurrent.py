@@ -1,0 +1,199 @@
+"""Recurrent and segregated networks: wiring, segregation, detached commissure, BPTT."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
+from framework.datasets import teacher_dataset
+from framework.plugins import registry
+from framework.rollout import drive
+from plugins.architectures.recurrent import LogisticRecurrence
+
+SEGREGATED = ("partially-segregated", "fully-segregated")
+
+
+def build(kind: str, name: str, params: dict | None = None):
+    return registry().get(kind, name).build(params or {})
+
+
+@pytest.fixture(scope="module")
+def visual():
+    return build("task", "visual-target", {"targets": "one-or-two"})
+
+
+def net(name: str, task, **params):
+    torch.manual_seed(0)
+    return build("architecture", name, params).build(task.n_inputs, 4, task, 1.0)
+
+
+@pytest.mark.parametrize("name", ["recurrent", *SEGREGATED])
+def test_shapes_blocks_and_hidden_activity(name, visual):
+    model = net(name, visual)
+    x = torch.rand(7, 5, visual.n_inputs)
+    out, hs = model.run(x, model.initial_state(5))
+    assert out.shape == (7, 5, 4) and hs.shape == (7, 5, 32)
+    assert ((hs > 0) & (hs < 1)).all()  # logistic units
+    step_out, state, hidden = model.step(x[0], model.initial_state(5))
+    torch.testing.assert_close(step_out, out[0])
+    torch.testing.assert_close(state, hs[0])
+    if name == "recurrent":
+        assert set(model.blocks) == {"input->hidden", "hidden->hidden", "hidden->out"}
+        assert set(hidden) == {"hidden"} and model.n_parameters() == 36 * 32 + 32 * 32 + 32 * 4 + 32 + 4
+    else:
+        source = "input" if name == "partially-segregated" else "input_left"
+        assert f"{source}->left" in model.blocks and {"left->right", "right->left"} <= set(model.blocks)
+        assert set(hidden) == {"left", "right"} and hidden["left"].shape == (5, 16)
+        assert model.block("left", "out_left").weight.shape == (2, 16)
+    # running step by step equals running the whole sequence at once
+    h = model.initial_state(5)
+    for t in range(7):
+        o, h, _ = model.step(x[t], h)
+    torch.testing.assert_close(o, out[-1])
+
+
+@pytest.mark.parametrize("comm", [False, True])
+def test_hand_written_bptt_matches_autograd(comm):
+    torch.manual_seed(1)
+    T, B, H = 6, 3, 5
+    d, h0 = torch.randn(T, B, H, dtype=torch.double), torch.rand(B, H, dtype=torch.double)
+    w, c = torch.randn(H, H, dtype=torch.double), torch.randn(H, H, dtype=torch.double)
+    leaves = [t.requires_grad_() for t in (d, h0, w, c)]
+
+    def reference():
+        h, out = h0, []
+        for t in range(T):
+            h = torch.sigmoid(d[t] + h @ w.T + (h.detach() @ c.T if comm else 0))
+            out.append(h)
+        return torch.stack(out)
+
+    g = torch.randn(T, B, H, dtype=torch.double)
+    mine = torch.autograd.grad((LogisticRecurrence.apply(d, h0, w, c if comm else None) * g).sum(), leaves[:3 + comm])
+    ref = torch.autograd.grad((reference() * g).sum(), leaves[:3 + comm])
+    for a, b in zip(mine, ref):
+        torch.testing.assert_close(a, b)
+
+
+def _grad(model, loss_of_out, x):
+    x = x.clone().requires_grad_()
+    out, _ = model.run(x, model.initial_state(x.shape[1]))
+    model.zero_grad()
+    loss_of_out(out).backward()
+    return x.grad, {name: block.weight.grad for name, block in model.blocks.items()}
+
+
+@pytest.mark.parametrize("name", SEGREGATED)
+def test_each_side_drives_only_its_own_arm(name, visual):
+    model = net(name, visual)
+    x = torch.rand(1, 4, visual.n_inputs)
+    _, grads = _grad(model, lambda out: out[..., :2].sum(), x)  # left arm's outputs, one step
+    assert grads["right->out_right"].abs().sum() == 0
+    assert grads["left->out_left"].abs().sum() > 0
+    # within one step the right layer cannot reach the left arm (the commissure takes a step)
+    right_in = "input->right" if name == "partially-segregated" else "input_right->right"
+    assert grads[right_in].abs().sum() == 0
+
+
+def test_full_segregation_splits_the_inputs_by_side(visual):
+    left, right = (list(visual.input_sides[s]) for s in ("left", "right"))
+    x = torch.rand(1, 4, visual.n_inputs)
+    full, partial = net("fully-segregated", visual), net("partially-segregated", visual)
+    gx, _ = _grad(full, lambda out: out[..., :2].sum(), x)
+    assert gx[..., right].abs().sum() == 0 and gx[..., left].abs().sum() > 0
+    gx, _ = _grad(partial, lambda out: out[..., :2].sum(), x)
+    assert gx[..., right].abs().sum() > 0
+    # later steps: the right inputs reach the left arm only through the commissure
+    x = torch.rand(5, 4, visual.n_inputs)
+    gx, _ = _grad(full, lambda out: out[..., :2].sum(), x)
+    assert gx[..., right].abs().sum() > 0
+    full.lesion("left->right"), full.lesion("right->left")
+    gx, _ = _grad(full, lambda out: out[..., :2].sum(), x)
+    assert gx[..., right].abs().sum() == 0
+
+
+@pytest.mark.parametrize("name", SEGREGATED)
+def test_detached_commissure_passes_activity_but_no_error(name, visual):
+    model = net(name, visual, detach_commissure=True)
+    left = list(visual.input_sides["left"])
+    x = torch.rand(6, 4, visual.n_inputs)
+    gx, grads = _grad(model, lambda out: out[..., 2:].sum(), x)  # error on the right arm only
+    left_in = "input->left" if name == "partially-segregated" else "input_left->left"
+    assert grads[left_in].abs().sum() == 0 and grads["left->left"].abs().sum() == 0
+    assert grads["left->right"].abs().sum() > 0  # the receiving side's commissure weights learn
+    if name == "fully-segregated":
+        assert gx[..., left].abs().sum() == 0
+    # ... while activity crosses: changing the left inputs moves the right arm's output
+    other = x.clone()
+    other[..., left] = torch.rand(6, 4, len(left))
+    with torch.no_grad():
+        a = model.run(x, model.initial_state(4))[0][-1, :, 2:]
+        b = model.run(other, model.initial_state(4))[0][-1, :, 2:]
+    assert (a - b).abs().max() > 1e-4
+    attached = net(name, visual)
+    _, grads = _grad(attached, lambda out: out[..., 2:].sum(), x)
+    assert grads[left_in].abs().sum() > 0
+
+
+@pytest.fixture(scope="module")
+def visual_set(body, visual):
+    return teacher_dataset(body, visual, build("planner", "nf1"), 200, seed=5)
+
+
+def test_sequence_training_lowers_the_loss_and_is_deterministic(visual_set, visual, tmp_path):
+    from framework.sequences import train_sequences
+
+    cfg = TrainingConfig(trajectories=200, target="delta", epochs=6, patience=10, lr=1e-2,
+                         sequence=SequenceConfig(batch=8, noise=0.5, delay=2))
+    runs = []
+    for name in ("a", "b"):
+        model = net("fully-segregated", visual)
+        result = train_sequences(model, visual_set, cfg, tmp_path / f"{name}.pt", seed=0)
+        runs.append((model, [v for n, _, v in result.metrics if n == "val_loss"]))
+    (model, losses), (again, _) = runs
+    assert len(losses) == 6 and losses[-1] < 0.8 * losses[0]
+    for a, b in zip(model.state_dict().values(), again.state_dict().values()):
+        torch.testing.assert_close(a, b)
+
+
+def test_sequences_settle_then_follow_the_teacher(visual_set, visual):
+    from framework.sequences import TeacherSequences
+
+    cfg = TrainingConfig(trajectories=200, target="delta", sequence=SequenceConfig(settle=3, delay=2))
+    data = TeacherSequences(visual_set, cfg, 1.0)
+    ids = np.array([0, 1, 2])
+    batch = data.batch(ids)
+    n = int(data.lengths[ids].max())
+    assert batch.x.shape == (3 + n + 2, 3, visual.n_inputs)
+    assert (batch.x[:3, :, 4:] == 0).all()  # target withheld while settling
+    assert (batch.y[:5] == 0).all()  # settle + delay: keep still
+    first = data.starts[0]
+    torch.testing.assert_close(batch.y[5, 0], torch.tensor(visual_set.arrays["delta"][first]))
+    padded = batch.w[:, int(np.argmin(data.lengths[ids]))]
+    assert (padded[5 + int(data.lengths[ids].min()):] == 0).all() and (padded[:5] > 0).all()
+
+
+def test_rollout_settles_at_the_start_posture(body, visual):
+    model = net("recurrent", visual)
+    problems = visual.sample(body, 20, np.random.default_rng(0))
+    cfg = RolloutConfig(max_steps=5)
+    with torch.no_grad():
+        model.blocks["hidden->hidden"].weight.mul_(3.0)  # make the settle period matter
+    plain, _ = drive(model, body, visual, problems, cfg)
+    settled, _ = drive(model, body, visual, problems, cfg, settle=10)
+    np.testing.assert_array_equal(settled.postures[:, 0], problems["start"])
+    assert np.nanmax(np.abs(settled.postures[:, 1:] - plain.postures[:, 1:])) > 0
+
+
+@pytest.mark.parametrize("name, params", [
+    ("posture-to-posture", {}), ("self-touching", {}), ("visual-target", {}), ("dual", {}),
+])
+def test_withheld_targets_encode_as_no_target(body, name, params):
+    task = build("task", name, params)
+    problems = task.sample(body, 10, np.random.default_rng(2))
+    x = task.encode(problems["start"], task.withheld(problems), body)
+    if name == "posture-to-posture":
+        np.testing.assert_allclose(x[:, 4:], x[:, :4])  # goal = where the arms are
+    else:
+        assert (x[:, 4:] == 0).all()
