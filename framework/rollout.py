@@ -64,8 +64,16 @@ def drive(
         if not active.any():
             break
     width = int(lengths.max())
-    acts = {k: np.stack(v, axis=1)[:, :width] for k, v in hidden.items()} if keep_hidden else {}
+    acts = {k: _pad_steps(np.stack(v, axis=1), width) for k, v in hidden.items()} if keep_hidden else {}
     return Trajectories(postures[:, :width], lengths, budget), acts
+
+
+def _pad_steps(acts: np.ndarray, width: int) -> np.ndarray:
+    """Activations (k, steps, units) cut or NaN-padded to the postures' ``width``: a
+    trajectory that used its whole budget has one more posture than network steps."""
+    if acts.shape[1] >= width:
+        return acts[:, :width]
+    return np.concatenate([acts, np.full((acts.shape[0], width - acts.shape[1], acts.shape[2]), np.nan)], axis=1)
 
 
 @dataclass

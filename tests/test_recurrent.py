@@ -197,3 +197,43 @@ def test_withheld_targets_encode_as_no_target(body, name, params):
         np.testing.assert_allclose(x[:, 4:], x[:, :4])  # goal = where the arms are
     else:
         assert (x[:, 4:] == 0).all()
+
+
+NETWORK_RUN = """\
+name = "s"
+[[runs]]
+body = {{ name = "two-arm-planar" }}
+planner = {{ name = "nf1" }}
+task = {{ name = "{task}" }}
+architecture = {{ name = "{arch}" }}
+{extra}
+"""
+
+
+def _errors(text: str) -> str:
+    from framework.study import StudyError, parse_study
+
+    with pytest.raises(StudyError) as info:
+        parse_study(text, "studies/s.toml")
+    return str(info.value)
+
+
+def test_recurrent_runs_train_through_time_and_others_cannot():
+    from framework.study import parse_study
+
+    (spec,) = parse_study(NETWORK_RUN.format(task="visual-target", arch="recurrent", extra=""), "s.toml").runs
+    assert spec.training.sequence == SequenceConfig()  # filled in: part of the run's key
+    assert "sequence" in spec.resolved()["training"]
+    (ff,) = parse_study(NETWORK_RUN.format(task="posture-to-posture", arch="feedforward", extra=""), "s.toml").runs
+    assert ff.training.sequence is None and "sequence" not in ff.resolved()["training"]
+    text = NETWORK_RUN.format(task="posture-to-posture", arch="feedforward", extra="training = { sequence = {} }")
+    assert "studies/s.toml:7: runs.0.training.sequence: architecture 'feedforward' is not recurrent" in _errors(text)
+
+
+def test_evaluation_subset_and_lesion_are_checked_against_the_components():
+    text = NETWORK_RUN.format(task="visual-target", arch="recurrent", extra='evaluation = { subset = "touch" }')
+    assert "evaluation.subset: task 'visual-target' has no subset of that name (subsets: none)" in _errors(text)
+    text = NETWORK_RUN.format(task="visual-target", arch="fully-segregated", extra='evaluation = { lesion = ["left->rigth"] }')
+    message = _errors(text)
+    assert "evaluation.lesion: architecture 'fully-segregated' has no block 'left->rigth'" in message
+    assert "left->right" in message  # the blocks it does have are listed

@@ -1,0 +1,91 @@
+"""Recurrent networks: one BPTT training step per simulated step, and closed-loop rollouts.
+
+Why: issue 5's speed targets — training the 32-unit recurrent net (forward + backward
+through time + Adam step) at ≤ 0.5 ms per simulated step at batch 256 on this CPU
+(MotorNet's GRU-32 with its arm takes ~5 ms here), and 10,000 closed-loop visual-target
+rollouts. The baseline, timed in the same run, is the same network trained through
+autograd's per-step graph (the obvious implementation) instead of the hand-written
+backward pass of ``plugins.architectures.recurrent.LogisticRecurrence``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from _common import median, times, timed
+from framework.configs import RolloutConfig
+from framework.plugins import registry
+from framework.rollout import evaluate
+from framework.seeds import evaluation_rng
+
+TARGET_MS = 0.5
+
+
+def autograd_run(model, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """The baseline: the same recurrence, one autograd node per operation and step."""
+    m = model.matrices()
+    drive = x @ m["w_in"].T + m["b_hidden"]
+    states = []
+    for t in range(x.shape[0]):
+        h = torch.sigmoid(drive[t] + h @ m["w_rec"].T)
+        states.append(h)
+    return torch.stack(states) @ m["w_out"].T + m["b_out"]
+
+
+def step_ms(model, run, batch: int, steps: int, repeats: int) -> float:
+    """Median ms per simulated step of forward + backward + optimizer step."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    x = torch.rand(steps, batch, model.n_inputs)
+    y = torch.randn(steps, batch, model.n_outputs)
+
+    def train_step() -> None:
+        out = run(model, x, model.initial_state(batch))
+        loss = ((out - y) ** 2).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    return 1000 * median(times(train_step, repeats)) / steps
+
+
+def main(batch: int, steps: int, repeats: int, n_rollouts: int, threads: int, weights: str | None) -> None:
+    torch.set_num_threads(threads)
+    reg = registry()
+    body = reg.get("body", "two-arm-planar").build()
+    task = reg.get("task", "visual-target").build({"targets": "one-or-two"})
+    torch.manual_seed(0)
+    model = reg.get("architecture", "recurrent").build().build(task.n_inputs, 4, task, 1.0)
+    fast = step_ms(model, lambda m, x, h: m.run(x, h)[0], batch, steps, repeats)
+    slow = step_ms(model, autograd_run, batch, steps, repeats)
+    verdict = "PASS" if fast <= TARGET_MS else "FAIL"
+    print(f"BPTT train step, recurrent 32, batch {batch}, {steps}-step sequences, {threads} thread(s): "
+          f"{fast:.3f} ms per simulated step (hand-written backward) vs {slow:.3f} ms (autograd per step): "
+          f"{slow / fast:.1f}x faster; target <= {TARGET_MS} ms: {verdict}", flush=True)
+
+    # closed loop: a trained visual-target network (a table2 run's weights) if given
+    if weights:
+        from framework.networks import load_weights
+
+        model.load_state_dict(load_weights(weights)[0])
+    problems = task.sample(body, n_rollouts, evaluation_rng(0))
+    ev, seconds = timed(lambda: evaluate(model, body, task, problems, RolloutConfig(), settle=10))
+    simulated = int(ev.steps.sum()) + 10 * n_rollouts
+    print(f"closed-loop rollouts: {n_rollouts:,} visual-target tasks in {seconds:.1f} s "
+          f"({n_rollouts / seconds:,.0f} tasks/s; {simulated:,} simulated steps incl. 10 settle steps each, "
+          f"{1e6 * seconds / simulated:.2f} us per task-step; mean {np.mean(ev.steps):.0f} steps; "
+          f"{'trained' if weights else 'untrained'} net, reached {ev.scores.rates()['reached']:.1%})", flush=True)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--steps", type=int, default=60, help="sequence length (a mean trajectory + settle)")
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--rollouts", type=int, default=10_000)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--weights", help="weights.pt of a trained recurrent visual-target run (table2, Fig. 14)")
+    a = ap.parse_args()
+    main(a.batch, a.steps, a.repeats, a.rollouts, a.threads, a.weights)
