@@ -12,6 +12,21 @@ from pydantic import BaseModel, ConfigDict, Field
 Count = Annotated[int, Field(strict=True, gt=0)]
 
 
+class RelabelConfig(BaseModel):
+    """Training on the network's own rollouts (DAgger-style): after the teacher-forced
+    epochs, each round rolls the network out closed-loop on ``problems`` training tasks,
+    branches each rollout at a random step, asks the planner for the way on from there,
+    and trains ``epochs`` more epochs (at ``lr``) on the teacher data plus these
+    sequences — the network's own prefix (no loss) then the planner's continuation."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rounds: Count = 2
+    problems: Count = 4000
+    epochs: Count = 10
+    lr: Annotated[float, Field(gt=0)] = 1e-3
+
+
 class SequenceConfig(BaseModel):
     """Backpropagation through time on whole teacher trajectories (recurrent networks).
 
@@ -36,6 +51,7 @@ class SequenceConfig(BaseModel):
     noise_correlation: Annotated[float, Field(ge=0, lt=1)] = Field(
         0.9, description="AR(1) coefficient of ε from step to step (0 = independent)")
     clip: Annotated[float, Field(gt=0)] = Field(1.0, description="gradient-norm clip per minibatch")
+    relabel: RelabelConfig | None = Field(None, description="then train on the network's own rollouts")
 
 
 class TrainingConfig(BaseModel):

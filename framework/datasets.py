@@ -80,15 +80,16 @@ def _generate(body: Any, task: Any, planner: Any, n: int, seed: int) -> dict[str
         for lo in range(0, n, CHUNK):
             rows = slice(lo, min(lo + CHUNK, n))
             traj = planner.plan(body, task, {k: v[rows] for k, v in problems.items()})
-            parts.append(_samples(traj, hold[rows], lo))
+            parts.append(trajectory_samples(traj, hold[rows], lo))
             advance(rows.stop - lo)
     out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     out.update({f"problem.{k}": np.asarray(v) for k, v in problems.items()})
     return out
 
 
-def _samples(traj: Any, hold: np.ndarray, first_id: int) -> dict[str, np.ndarray]:
-    """Flatten one chunk of trajectories (vectorised), appending the hold steps."""
+def trajectory_samples(traj: Any, hold: np.ndarray, first_id: int) -> dict[str, np.ndarray]:
+    """Flatten planned trajectories into samples (vectorised), appending the hold steps;
+    trajectory ids start at ``first_id``."""
     n, width = traj.lengths.shape[0], traj.postures.shape[1]
     q, p = traj.postures, traj.targets
     nxt = np.concatenate([q[:, 1:], np.full((n, 1, 4), np.nan)], axis=1)

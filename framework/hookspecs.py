@@ -68,7 +68,10 @@ def callosum_architectures() -> list[Component]:
     :class:`framework.networks.Network`: named bias-free blocks (``"input->h1"`` …) that
     probes can read or lesion, and ``step(x, state) → (out, state, hidden)`` exposing
     every hidden layer's activation per step. ``task.input_sides`` says which input
-    units belong to which arm, for segregated architectures.
+    units belong to which arm, for segregated architectures. A builder with
+    ``recurrent = True`` is trained through time (``training.sequence``): its network
+    also provides ``initial_state(batch)`` and ``run(x, h)`` over a whole sequence,
+    inputs (T, B, n_inputs) → outputs (T, B, n_outputs) and hidden activity.
     """
 
 

@@ -103,8 +103,12 @@ def trained_network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> tuple
 
         planner = spec.component("planner")
         dataset = teacher_dataset(body, task, planner, spec.training.trajectories, spec.training.dataset_seed)
-        fit = train_sequences if spec.training.sequence is not None else train_pairs
-        result = fit(model, dataset, spec.training, run_dir / "checkpoint.pt", training_seed(spec.seed))
+        checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
+        if spec.training.sequence is None:
+            result = train_pairs(model, dataset, spec.training, checkpoint, seed)
+        else:
+            result = train_sequences(model, dataset, spec.training, checkpoint, seed, planner=planner,
+                                     rollout=spec.rollout)
         names, steps, values = zip(*result.metrics)
         arrays = {f"param.{k}": v.numpy() for k, v in model.state_dict().items()}
         return arrays | {"metric.name": np.array(names), "metric.step": np.array(steps), "metric.value": np.array(values)}

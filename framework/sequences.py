@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import torch
 
-from framework.configs import SequenceConfig, TrainingConfig
+from framework.atomic import atomic_path
+from framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from framework.datasets import TeacherDataset
 from framework.training import Objective, TrainResult, fit, validation_trajectories
 
@@ -32,13 +33,13 @@ class Batch:
     y: torch.Tensor  # (T, B, outputs), in output units
     w: torch.Tensor  # (T, B) loss weight; 0 on padding
 
-    @property
-    def steps(self) -> int:
-        return int(self.x.shape[0] * self.x.shape[1])
-
 
 class TeacherSequences:
-    """A teacher dataset viewed as trajectories: batches of (inputs, targets, weights)."""
+    """A teacher dataset viewed as trajectories: batches of (inputs, targets, weights).
+
+    More sequences can be appended (:meth:`extend`): each with its own problem, and a
+    per-sample ``scored`` flag (False = fed to the network but not in the loss).
+    """
 
     def __init__(self, dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float) -> None:
         self.dataset, self.cfg, self.seq = dataset, cfg, cfg.sequence or SequenceConfig()
@@ -48,8 +49,25 @@ class TeacherSequences:
         self.lengths = np.diff(np.append(self.starts, len(ids)))
         self.posture = np.asarray(dataset.arrays["posture"], dtype=float)
         self.target = np.asarray(dataset.arrays[cfg.target], dtype=float)
+        self.scored = np.ones(len(ids), dtype=bool)
+        self.problems = {k: np.asarray(v) for k, v in dataset.problems.items()}
         norms = np.linalg.norm(self.target, axis=1)
         self.weight_scale = float(np.mean(1.0 / np.maximum(norms, cfg.loss_floor) ** 2))
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    def extend(self, posture: np.ndarray, target: np.ndarray, scored: np.ndarray, lengths: np.ndarray,
+               problems: dict[str, np.ndarray]) -> np.ndarray:
+        """Append sequences (samples in order, ``lengths`` each); returns their ids."""
+        ids = np.arange(len(self), len(self) + len(lengths))
+        self.starts = np.concatenate([self.starts, len(self.posture) + np.cumsum(lengths) - lengths])
+        self.lengths = np.concatenate([self.lengths, lengths])
+        self.posture = np.concatenate([self.posture, posture])
+        self.target = np.concatenate([self.target, target])
+        self.scored = np.concatenate([self.scored, scored])
+        self.problems = {k: np.concatenate([v, problems[k]]) for k, v in self.problems.items()}
+        return ids
 
     def batch(self, trajectories: np.ndarray, rng: np.random.Generator | None = None) -> Batch:
         """The padded batch of these trajectories; ``rng`` draws the posture-input offset."""
@@ -60,10 +78,11 @@ class TeacherSequences:
         valid = steps[None, :] < lengths[:, None] + seq.hold  # then held at the final posture
         rows = self.starts[trajectories][:, None] + np.minimum(steps[None, :], lengths[:, None] - 1)
         q, y = self.posture[rows], np.where(moving[..., None], self.target[rows], 0.0)
+        valid &= self.scored[rows] | ~moving
         if rng is not None and seq.noise > 0:
             offset = self._offsets(rng, q.shape)
             q, y = q + offset, np.where(valid[..., None], y - offset, 0.0)
-        problems = {k: v[trajectories] for k, v in self.dataset.problems.items()}
+        problems = {k: v[trajectories] for k, v in self.problems.items()}
         start = np.repeat(self.posture[self.starts[trajectories]][:, None], seq.settle, axis=1)
         x = np.concatenate([task.encode(start, task.withheld(problems), body), task.encode(q, problems, body)], 1)
         x = np.concatenate([x, np.repeat(x[:, -1:], seq.delay, axis=1)], 1)  # inputs go on while the answer lags
@@ -102,31 +121,94 @@ def sequence_loss(model: torch.nn.Module, batch: Batch) -> torch.Tensor:
 
 def train_sequences(
     model: torch.nn.Module, dataset: TeacherDataset, cfg: TrainingConfig, checkpoint: Path, seed: int,
-    on_epoch: Callable[[int, float], bool] | None = None,
+    on_epoch: Callable[[int, float], bool] | None = None, planner: Any = None, rollout: RolloutConfig | None = None,
 ) -> TrainResult:
-    """Backpropagation through time over teacher trajectories (see :func:`fit`)."""
+    """Backpropagation through time over teacher trajectories (see :func:`fit`), then,
+    with ``sequence.relabel``, rounds on the network's own rollouts continued by
+    ``planner`` (:mod:`framework.relabel`). Each phase's result is kept beside
+    ``checkpoint`` until training ends, so an interrupted run resumes phase by phase."""
+    from framework.relabel import own_rollout_sequences
+
     data = TeacherSequences(dataset, cfg, float(model.output_scale))
     generator = torch.Generator().manual_seed(seed)
     is_val = validation_trajectories(dataset.n_trajectories, cfg.validation, generator).numpy()
-    train_ids, val_ids = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-    steps = int((data.lengths[train_ids] + data.seq.settle + data.seq.delay + data.seq.hold).sum())
-
-    def epoch(optimizer: torch.optim.Optimizer, generator: torch.Generator, number: int) -> float:
-        rng = np.random.default_rng([seed, number])
-        total = weight = 0.0
-        for ids in data.batches(train_ids, generator):
-            batch = data.batch(ids, rng)
-            loss = sequence_loss(model, batch)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), data.seq.clip)
-            optimizer.step()
-            total, weight = total + loss.item() * len(ids), weight + len(ids)
-        return total / weight
+    teacher_ids, val_ids = np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
     @torch.no_grad()
     def validate() -> float:
         chunks = [val_ids[i:i + 1024] for i in range(0, len(val_ids), 1024)]
         return sum(float(sequence_loss(model, data.batch(ids))) * len(ids) for ids in chunks) / len(val_ids)
 
-    return fit(model, Objective(epoch, validate, steps), cfg, checkpoint, generator, on_epoch)
+    def objective(train_ids: np.ndarray) -> Objective:
+        def epoch(optimizer: torch.optim.Optimizer, generator: torch.Generator, number: int) -> float:
+            rng = np.random.default_rng([seed, len(train_ids), number])
+            total = weight = 0.0
+            for ids in data.batches(train_ids, generator):
+                loss = sequence_loss(model, data.batch(ids, rng))
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), data.seq.clip)
+                optimizer.step()
+                total, weight = total + loss.item() * len(ids), weight + len(ids)
+            return total / weight
+
+        steps = int((data.lengths[train_ids] + data.seq.settle + data.seq.delay + data.seq.hold).sum())
+        return Objective(epoch, validate, steps)
+
+    phases = [_phase(model, objective(teacher_ids), cfg, checkpoint, 0, generator, on_epoch)]
+    relabel = data.seq.relabel
+    train_ids = teacher_ids
+    for number in range(1, 1 + (relabel.rounds if relabel else 0)):
+        if planner is None or rollout is None:
+            raise ValueError("training.sequence.relabel needs the run's planner and rollout config")
+        rng = np.random.default_rng([seed, 10**6 + number])
+        extra = own_rollout_sequences(model, data, planner, rollout, relabel, teacher_ids, rng)
+        train_ids = np.concatenate([train_ids, extra])
+        phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
+        phases.append(_phase(model, objective(train_ids), phase_cfg, checkpoint, number, generator, None))
+        phases[-1].metrics.append(("relabelled_sequences", number, float(len(extra))))
+    for number in range(len(phases)):
+        _phase_file(checkpoint, number).unlink(missing_ok=True)
+    return _merge(phases)
+
+
+def _phase_file(checkpoint: Path, number: int) -> Path:
+    return checkpoint.with_name(f"{checkpoint.stem}.phase{number}{checkpoint.suffix}")
+
+
+def _phase(model: torch.nn.Module, objective: Objective, cfg: TrainingConfig, checkpoint: Path, number: int,
+           generator: torch.Generator, on_epoch: Callable[[int, float], bool] | None) -> TrainResult:
+    """One training phase, or its stored result when an earlier attempt finished it."""
+    done = _phase_file(checkpoint, number)
+    if done.exists():
+        saved = torch.load(done, map_location="cpu", weights_only=True)
+        model.load_state_dict(saved["model"])
+        generator.set_state(saved["generator"])
+        return TrainResult([tuple(m) for m in saved["metrics"]])
+    working = checkpoint.with_name(f"{checkpoint.stem}.{number}{checkpoint.suffix}")
+    result = fit(model, objective, cfg, working, generator, on_epoch)
+    with atomic_path(done) as tmp:
+        torch.save({"model": model.state_dict(), "generator": generator.get_state(),
+                    "metrics": [list(m) for m in result.metrics]}, tmp)
+    return result
+
+
+def _merge(phases: list[TrainResult]) -> TrainResult:
+    """One result for all phases: epochs numbered on, times and epochs summed."""
+    out: list[tuple[str, int, float]] = []
+    offset, totals = 0, {"train_seconds": 0.0, "epochs": 0.0, "samples": 0.0}
+    for phase in phases:
+        values = {name: value for name, _, value in phase.metrics if name in ("train_seconds", "epochs", "train_samples")}
+        curves = [(n, s + offset, v) for n, s, v in phase.metrics if n in ("train_loss", "val_loss")]
+        out += curves + [m for m in phase.metrics if m[0] == "relabelled_sequences"]
+        offset += int(values["epochs"])
+        totals["train_seconds"] += values["train_seconds"]
+        totals["epochs"] += values["epochs"]
+        totals["samples"] += values["epochs"] * values["train_samples"]
+    last = {name: value for name, _, value in phases[-1].metrics}
+    return TrainResult(out + [
+        ("train_seconds", 0, totals["train_seconds"]),
+        ("samples_per_s", 0, totals["samples"] / max(totals["train_seconds"], 1e-9)),
+        ("epochs", 0, totals["epochs"]),
+        ("train_samples", 0, last["train_samples"]),
+    ])

@@ -33,6 +33,11 @@ class Trajectories:
         """Last valid posture of each trajectory (n, 4)."""
         return self.postures[np.arange(len(self)), self.lengths - 1]
 
+    def subset(self, rows: np.ndarray) -> "Trajectories":
+        """The trajectories selected by ``rows`` (a mask or indices)."""
+        targets = None if self.targets is None else self.targets[rows]
+        return Trajectories(self.postures[rows], self.lengths[rows], self.budget, targets)
+
     @staticmethod
     def concatenate(parts: list["Trajectories"]) -> "Trajectories":
         width = max(p.postures.shape[1] for p in parts)

@@ -237,3 +237,31 @@ def test_evaluation_subset_and_lesion_are_checked_against_the_components():
     message = _errors(text)
     assert "evaluation.lesion: architecture 'fully-segregated' has no block 'left->rigth'" in message
     assert "left->right" in message  # the blocks it does have are listed
+
+
+def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, tmp_path):
+    from framework.configs import RelabelConfig
+    from framework.relabel import own_rollout_sequences
+    from framework.sequences import TeacherSequences, train_sequences
+
+    relabel = RelabelConfig(rounds=1, problems=40, epochs=1)
+    cfg = TrainingConfig(trajectories=200, target="delta", epochs=2, patience=2, lr=1e-2,
+                         sequence=SequenceConfig(batch=16, relabel=relabel))
+    planner, roll = build("planner", "nf1"), RolloutConfig(max_steps=120)
+    model = net("recurrent", visual)
+    data = TeacherSequences(visual_set, cfg, 1.0)
+    ids = own_rollout_sequences(model, data, planner, roll, relabel, np.arange(100), np.random.default_rng(0))
+    assert len(ids) > 0 and len(data) == 200 + len(ids)
+    for i in ids[:10]:
+        rows = slice(data.starts[i], data.starts[i] + data.lengths[i])
+        scored = data.scored[rows]
+        b = int(np.argmax(scored))  # the network's own prefix, not scored, then the planner's way on
+        assert b >= 1 and not scored[:b].any() and scored[b:].all()
+        q = data.posture[rows]
+        assert np.abs(np.diff(q[b:], axis=0)).max() <= 1.0 + 1e-6  # planner steps of at most eta
+        np.testing.assert_allclose(data.target[rows][b:-1], np.diff(q[b:], axis=0), atol=1e-4)  # float32 storage
+    # whole training with a relabel round; a rerun after the end finds nothing to resume
+    result = train_sequences(net("recurrent", visual), visual_set, cfg, tmp_path / "c.pt", 0, planner=planner, rollout=roll)
+    names = [m[0] for m in result.metrics]
+    assert names.count("val_loss") == 3 and ("relabelled_sequences" in names)
+    assert list(tmp_path.iterdir()) == []

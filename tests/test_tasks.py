@@ -104,6 +104,24 @@ def test_one_target_keeps_the_other_arm_at_its_start(body):
     assert (body.classify(goal) == 0).all()
 
 
+def test_an_idle_arm_holds_its_hand_or_its_joints(body):
+    by_hand = build("task", "visual-target", {"targets": "one-or-two"})
+    by_joints = build("task", "visual-target", {"targets": "one-or-two", "idle": "joints"})
+    problems = by_hand.sample(body, 300, np.random.default_rng(1))
+    left_only = problems["target_mask"][:, 0] & ~problems["target_mask"][:, 1]
+    goal = by_hand.goal_postures(body, problems)[left_only]
+    rows = {k: v[left_only] for k, v in problems.items()}
+    assert by_hand.reached(body, goal, rows).all() and by_joints.reached(body, goal, rows).all()
+    # the idle right arm drifts by up to 3 deg per joint
+    drift = goal.copy()
+    drift[:, 2:] += np.random.default_rng(2).uniform(-3, 3, size=(len(goal), 2))
+    hand_moved = np.linalg.norm(body.forward(drift)[:, 5] - body.forward(rows["start"])[:, 5], axis=1)
+    joint_moved = np.abs(drift[:, 2:] - rows["start"][:, 2:]).max(1)
+    np.testing.assert_array_equal(by_hand.reached(body, drift, rows), hand_moved <= 0.05)
+    np.testing.assert_array_equal(by_joints.reached(body, drift, rows), joint_moved <= 1.0)
+    assert ((hand_moved <= 0.05) & (joint_moved > 1.0)).any() and (hand_moved > 0.05).any()
+
+
 def test_dual_alternates_tasks_and_silences_the_inactive_code(body):
     task = build("task", "dual")
     problems = task.sample(body, 40, np.random.default_rng(0))

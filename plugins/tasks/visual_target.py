@@ -22,7 +22,10 @@ class VisualTargetConfig(ComponentConfig):
     grid: int = Field(4, ge=2, description="place code: grid × grid units per target")
     width: float | None = Field(None, gt=0, description="tuning width (segment units); default = grid spacing")
     tolerance: float = Field(0.05, gt=0, description="reached = each present target within this distance")
-    joint_tolerance: float = Field(1.0, gt=0, description="an arm without target must stay within this (deg)")
+    idle: Literal["hand", "joints"] = Field(
+        "hand", description="an arm without a target holds its position: its hand stays within `tolerance` "
+        "of where it started ('hand'), or every joint within `joint_tolerance` of its start ('joints')")
+    joint_tolerance: float = Field(1.0, gt=0, description="degrees, for idle = 'joints'")
     continuous: ContinuousConfig = ContinuousConfig()
 
 
@@ -109,15 +112,18 @@ class VisualTarget:
 
     def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """(n, T) bool: every present target under its hand (within ``tolerance``) and every
-        arm without a target still within ``joint_tolerance`` of its start."""
+        arm without a target holding its position (see ``idle``; docs/decisions.md)."""
         cfg = self.config
         hands = body.forward(q)[..., HANDS, :]
         targets = broadcast_rows(problems["targets"], q[..., 0, None])
         mask = broadcast_rows(problems["target_mask"], q[..., 0, None])
+        start = np.broadcast_to(broadcast_rows(problems["start"], q), q.shape)
         with np.errstate(invalid="ignore"):
             near = np.linalg.norm(hands - targets, axis=-1) <= cfg.tolerance
-            start = broadcast_rows(problems["start"], q)
-            still = np.abs(q - start).reshape(*q.shape[:-1], 2, 2).max(-1) <= cfg.joint_tolerance
+            if cfg.idle == "hand":
+                still = np.linalg.norm(hands - body.forward(start)[..., HANDS, :], axis=-1) <= cfg.tolerance
+            else:
+                still = np.abs(q - start).reshape(*q.shape[:-1], 2, 2).max(-1) <= cfg.joint_tolerance
         return np.where(mask, near, still).all(-1)
 
     # -- input code -----------------------------------------------------------------------

@@ -1,0 +1,54 @@
+"""Sequences from the network's own rollouts, continued by the planner (DAgger-style).
+
+Teacher forcing only ever shows a recurrent network the teacher's states; closed loop,
+its small errors take it off that path and compound. Here the network is rolled out
+on training tasks, each rollout is cut at a random step b, and the planner plans on
+from the posture reached there. The new sequence is the network's own postures up to
+b (fed in, not scored: they build the recurrent state the network really has there)
+followed by the planner's trajectory from b to the goal (scored) — the way back from
+where the network actually goes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from framework.configs import RelabelConfig, RolloutConfig
+from framework.datasets import trajectory_samples
+from framework.rollout import drive
+from framework.scoring import score
+
+
+def own_rollout_sequences(
+    model: Any, data: Any, planner: Any, rollout: RolloutConfig, cfg: RelabelConfig,
+    teacher_ids: np.ndarray, rng: np.random.Generator,
+) -> np.ndarray:
+    """Append relabelled sequences for ``cfg.problems`` of ``teacher_ids`` to ``data``
+    (a :class:`framework.sequences.TeacherSequences`); returns their ids."""
+    body, task = data.dataset.body, data.dataset.task
+    chosen = rng.choice(teacher_ids, size=min(cfg.problems, len(teacher_ids)), replace=False)
+    problems = {k: v[chosen] for k, v in data.problems.items()}
+    own, _ = drive(model, body, task, problems, rollout, settle=data.seq.settle)
+    last = own.lengths - 1
+    branch = np.minimum(rng.integers(1, np.maximum(last, 1) + 1), last)
+    q = own.postures[np.arange(len(chosen)), branch]
+    ok = (branch >= 1) & body.in_bounds(q) & (body.classify(q) == 0)
+    rows = {k: v[ok] for k, v in problems.items()}
+    plan = planner.plan(body, task, {**rows, "start": q[ok]})
+    good = score(body, task, {**rows, "start": q[ok]}, plan).outcome == "reached"
+    if not good.any():
+        return np.arange(0)
+    prefix_q, branch = own.postures[ok][good], branch[ok][good]
+    on = trajectory_samples(plan.subset(good), np.zeros(int(good.sum()), dtype=np.int64), 0)
+    # prefix samples (network's postures before b), then the planner's, per sequence
+    before = np.arange(prefix_q.shape[1])[None, :] < branch[:, None]
+    seq_of = np.concatenate([np.nonzero(before)[0], on["trajectory"]])
+    part = np.concatenate([np.zeros(int(before.sum()), dtype=np.int64), np.ones(len(on["trajectory"]), dtype=np.int64)])
+    order = np.lexsort((part, seq_of))  # stable within each part: steps stay in order
+    posture = np.concatenate([prefix_q[before], on["posture"]])[order]
+    target = np.concatenate([np.zeros((int(before.sum()), q.shape[-1])), on[data.cfg.target]])[order]
+    scored = part[order].astype(bool)
+    lengths = np.bincount(seq_of, minlength=len(branch))
+    return data.extend(posture, target, scored, lengths, {k: v[good] for k, v in rows.items()})
