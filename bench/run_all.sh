@@ -10,3 +10,4 @@ N=45000
 "$PY" bench/bench_bfs.py
 "$PY" bench/bench_plan.py
 "$PY" bench/bench_teacher.py --n "$N"
+"$PY" bench/bench_recurrent.py

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import inspect
+import signal
 import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 import typer
@@ -71,6 +72,7 @@ def run(
     from framework.runner import run_study
 
     s = _study_or_exit(study)
+    signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops a study like Ctrl-C: workers too
     try:
         counts = run_study(s, db, artifacts)
     except PluginError as exc:
@@ -81,6 +83,10 @@ def run(
               f"{counts['skipped']} already done")
     if counts["failed"]:
         raise typer.Exit(1)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 RATES = ("reached", "colliding", "stopped", "out_of_bounds", "oscillating", "thick_contact")

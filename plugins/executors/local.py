@@ -36,11 +36,18 @@ class LocalExecutor:
                     yield item, exc
             return
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx) as pool:
+        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        try:
             futures = {pool.submit(fn, item): item for item in items}
             for future in as_completed(futures):
                 exc = future.exception()
                 yield futures[future], exc if exc is not None else future.result()
+        except BaseException:  # interrupted (or the consumer stopped): no orphaned workers
+            for process in list(getattr(pool, "_processes", {}).values()):  # the stdlib has no public
+                process.terminate()  # terminate before Python 3.14's terminate_workers()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
 
 
 @hookimpl

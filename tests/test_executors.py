@@ -1,0 +1,39 @@
+"""Executor ``local``: in-process and pool modes; an interrupted pool leaves no workers."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from plugins.executors.local import LocalConfig, LocalExecutor
+
+
+def _pid_or_sleep(x: int) -> int:
+    if x == 0:
+        return os.getpid()
+    time.sleep(60)
+    return x
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_in_process_map_reports_failures_and_goes_on():
+    out = dict(LocalExecutor(LocalConfig()).map(lambda x: 1 / x, [1, 0, 2]))
+    assert out[1] == 1.0 and isinstance(out[0], ZeroDivisionError) and out[2] == 0.5
+
+
+def test_an_interrupted_pool_terminates_its_workers():
+    results = LocalExecutor(LocalConfig(workers=2)).map(_pid_or_sleep, [0, 1, 2])
+    _, pid = next(results)  # one worker is free again; the others sleep
+    assert _alive(pid)
+    results.close()  # what an interrupt (Ctrl-C, `kill`) does to the driver's loop
+    deadline = time.time() + 10
+    while _alive(pid) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not _alive(pid)
