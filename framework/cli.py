@@ -99,11 +99,13 @@ def results(
     csv: bool = typer.Option(False, "--csv", help="Print tidy CSV (one row per metric) instead of a table."),
     params: bool = typer.Option(False, "--params", help="Per-run table: also show the params that differ."),
     runs: bool = typer.Option(False, "--runs", help="One row per run even when labels repeat over seeds."),
+    retired: bool = typer.Option(False, "--retired", help="Also runs since edited out of the study file."),
 ) -> None:
     """Print a study's results.
 
     Runs sharing a label (e.g. seeds) are summarised as mean ± sd of each outcome, beside
     the study's published reference figures; otherwise one row per run, one column per metric.
+    Only the runs of the study file as last run, unless --retired.
     """
     from framework import results as R
 
@@ -111,13 +113,13 @@ def results(
         if study is None:
             _print_table(R.studies(db))
         elif csv:
-            sys.stdout.write(R.metrics(study, db=db).to_csv(index=False))
+            sys.stdout.write(R.metrics(study, db=db, retired=retired).to_csv(index=False))
         else:
-            stats = R.grouped(study, db=db)
+            stats = R.grouped(study, db=db, retired=retired)
             if not runs and (stats["n"].max() > 1 or stats["reference"].notna().any()):
                 _print_table(_outcome_table(stats))
             else:
-                frame = R.summary(study, db=db)
+                frame = R.summary(study, db=db, retired=retired)
                 keep = [c for c in frame.columns if params or c in ("run", "label") or c in set(stats["metric"])]
                 _print_table(frame[keep].assign(run=frame["run"].str[:8]))
     except (KeyError, FileNotFoundError) as exc:

@@ -66,6 +66,18 @@ class StudyRow(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
     runs: Mapped[list[RunRow]] = relationship(back_populates="study")
+    current: Mapped[list[CurrentRunRow]] = relationship(cascade="all, delete-orphan")
+
+
+class CurrentRunRow(Base):
+    """The run keys of a study file as last run: results show these by default, and runs
+    since edited out of the file stay in the database, retired, not deleted. (Its own
+    table, so that databases written before it existed gain it without a migration.)"""
+
+    __tablename__ = "study_runs"
+
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), primary_key=True)
+    key: Mapped[str] = mapped_column(String(64), primary_key=True)
 
 
 class RunRow(Base):
@@ -227,6 +239,13 @@ def record_run(
         return run.id
 
 
+def register_study(engine: Engine, study: Study) -> None:
+    """Record the study (description, references, its current run keys) before running:
+    a re-run that only skips finished runs still retires the ones edited out."""
+    with Session(engine) as session, session.begin():
+        _upsert_study(session, study)
+
+
 def _upsert_study(session: Session, study: Study) -> StudyRow:
     row = session.scalar(select(StudyRow).where(StudyRow.name == study.name))
     if row is None:
@@ -235,6 +254,9 @@ def _upsert_study(session: Session, study: Study) -> StudyRow:
     row.description = study.description
     row.path = str(study.path)
     row.reference = json.dumps(study.reference)
+    keys = sorted({spec.key for spec in study.runs})
+    if sorted(c.key for c in row.current) != keys:
+        row.current = [CurrentRunRow(key=k) for k in keys]
     return row
 
 

@@ -22,10 +22,12 @@ RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
 METRIC_COLUMNS = ["name", "step", "value"]
 
 
-def metrics(study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool = False) -> pd.DataFrame:
+def metrics(study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool = False,
+            retired: bool = False) -> pd.DataFrame:
     """One row per metric value: ``study, run, label, status, seed``, the params, then
-    ``name, step, value``. Finished runs only unless ``include_failed``."""
-    rows = _runs(study, db, load_metrics=True)
+    ``name, step, value``. Finished runs of the study file as last run, unless
+    ``include_failed`` (failed ones too) or ``retired`` (runs since edited out, too)."""
+    rows = _runs(study, db, load_metrics=True, retired=retired)
     if not include_failed:
         rows = [r for r in rows if r.status == "finished"]
     params = _params(rows)
@@ -52,10 +54,10 @@ def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     return pd.DataFrame(records, columns=columns)
 
 
-def summary(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
+def summary(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
     """One row per finished run: ``run``, ``label``, the params that differ between runs,
     then one column per metric holding its value at the last step."""
-    tidy = metrics(study, db)
+    tidy = metrics(study, db, retired=retired)
     params = [c for c in tidy.columns if c not in RUN_COLUMNS + METRIC_COLUMNS] + ["seed"]
     per_run = tidy.drop_duplicates("run").set_index("run")
     varying = [c for c in params if per_run[c].astype(str).nunique(dropna=False) > 1]
@@ -66,10 +68,10 @@ def summary(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     return table.reset_index()
 
 
-def grouped(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
+def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
     """Finished runs grouped by label: ``label, metric, n, mean, sd`` (sd over runs,
     e.g. seeds) and ``reference``, the study file's published figure if it gives one."""
-    tidy = metrics(study, db)
+    tidy = metrics(study, db, retired=retired)
     last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
     stats = (last.groupby(["label", "name"], sort=False)["value"]
              .agg(n="count", mean="mean", sd="std").reset_index().rename(columns={"name": "metric"}))
@@ -128,9 +130,11 @@ def _engine(db: str | Engine) -> Iterator[Engine]:
         engine.dispose()
 
 
-def _runs(study: str, db: str | Engine, *, load_metrics: bool) -> list[RunRow]:
+def _runs(study: str, db: str | Engine, *, load_metrics: bool, retired: bool = False) -> list[RunRow]:
+    """The study's runs in the order they were written: those of its file as last run,
+    or with ``retired`` also runs since removed or changed in the file."""
     with _engine(db) as engine, Session(engine) as session:
-        row = session.scalar(select(StudyRow).where(StudyRow.name == study))
+        row = session.scalar(select(StudyRow).where(StudyRow.name == study).options(selectinload(StudyRow.current)))
         if row is None:
             known = ", ".join(session.scalars(select(StudyRow.name).order_by(StudyRow.name)))
             raise KeyError(f"no study {study!r} in {_describe(db)}; known: {known or 'none'}")
@@ -138,8 +142,9 @@ def _runs(study: str, db: str | Engine, *, load_metrics: bool) -> list[RunRow]:
         if load_metrics:
             query = query.options(selectinload(RunRow.metrics))
         rows = list(session.scalars(query))
+        current = {c.key for c in row.current}
         session.expunge_all()
-        return rows
+        return rows if retired or not current else [r for r in rows if r.key in current]
 
 
 def _describe(db: str | Engine) -> str:

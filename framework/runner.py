@@ -198,6 +198,7 @@ def execute(job: Job) -> Outcome:
 def run_study(study: Study, db_url: str, artifacts: Path = DEFAULT_ARTIFACTS) -> dict[str, int]:
     """Execute every unfinished run of ``study``; returns counts by status."""
     engine = db.connect(db_url)
+    db.register_study(engine, study)
     done = db.finished_keys(engine, study.name)
     jobs = [Job(s, artifacts / study.name / s.key) for s in study.runs if s.key not in done]
     counts = {"skipped": len(study.runs) - len(jobs), "finished": 0, "failed": 0}

@@ -37,3 +37,14 @@ def test_an_interrupted_pool_terminates_its_workers():
     while _alive(pid) and time.time() < deadline:
         time.sleep(0.1)
     assert not _alive(pid)
+
+
+def test_pool_workers_share_the_cores():
+    threads = dict(LocalExecutor(LocalConfig(workers=2)).map(_torch_threads, [0]))[0]
+    assert threads == max(1, (os.cpu_count() or 1) // 2)
+
+
+def _torch_threads(_: int) -> int:
+    import torch
+
+    return torch.get_num_threads()

@@ -10,7 +10,7 @@ from pydantic import Field
 
 from framework import results
 from framework.components import Component, ComponentConfig
-from framework.db import RunResult, connect, record_run
+from framework.db import RunResult, connect, record_run, register_study
 from framework.plugins import Registry
 from framework.study import Study, parse_study
 
@@ -56,6 +56,7 @@ def make_study() -> Study:
         ("executor", "local", EmptyConfig),
     ]:
         registry.add(kind, Component(name, lambda cfg: cfg, config, "a fake"), "tests")
+    make_study.registry = registry
     return parse_study(STUDY, "planners.toml", registry)
 
 
@@ -134,3 +135,16 @@ def test_accepts_an_engine(db: str) -> None:
     engine = connect(db)
     assert len(results.runs("planners", engine)) == 4
     engine.dispose()
+
+
+def test_runs_edited_out_of_the_study_are_retired_not_lost(db: str) -> None:
+    before = set(results.metrics("planners", db)["run"])
+    edited = parse_study(STUDY.replace("seed = [0, 1]", "seed = [0]"), "planners.toml", make_study.registry)
+    (nf1_0, line_0) = edited.runs
+    engine = connect(db)
+    register_study(engine, edited)  # what `callosum run` does first
+    engine.dispose()
+    shown = set(results.metrics("planners", db)["run"])
+    assert shown == {nf1_0.key, line_0.key} & before and len(shown) == 2
+    assert set(results.metrics("planners", db, retired=True)["run"]) == before
+    assert set(results.summary("planners", db, retired=True)["run"]) == before

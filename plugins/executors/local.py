@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Callable, Iterable, Iterator
 
@@ -14,6 +15,17 @@ from framework.components import Component, ComponentConfig
 
 class LocalConfig(ComponentConfig):
     workers: int = Field(1, ge=1, description="1 = in-process; more = a pool of processes")
+
+
+def share_cores(workers: int) -> None:
+    """In a worker: use this worker's share of the cores for torch and numba threads, so
+    ``workers`` processes do not each start a thread per core and oversubscribe them."""
+    import numba
+    import torch
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    torch.set_num_threads(threads)
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
 
 class LocalExecutor:
@@ -36,7 +48,8 @@ class LocalExecutor:
                     yield item, exc
             return
         ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=share_cores,
+                                   initargs=(self.workers,))
         try:
             futures = {pool.submit(fn, item): item for item in items}
             for future in as_completed(futures):
