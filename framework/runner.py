@@ -63,9 +63,15 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path) -> db.RunResult:
     """Train the run's network on its planner's teacher set (or reuse the identical
     training of another run), then drive the body with it on ``evaluation.n`` novel
     problems and score every trajectory."""
+    import torch
+
     from framework.networks import save_weights
     from framework.rollout import evaluate
 
+    # One torch thread: these networks are far too small to gain from intra-op threads,
+    # and numba's OpenMP layer (planning, scoring) raises the shared OpenMP team size,
+    # which in a pool of workers oversubscribed the cores and made training 4x slower.
+    torch.set_num_threads(1)
     body, task = spec.component("body"), spec.component("task")
     model, training_metrics = trained_network(spec, body, task, run_dir)
     for block in spec.evaluation.lesion or ():

@@ -40,11 +40,11 @@ def test_an_interrupted_pool_terminates_its_workers():
 
 
 def test_pool_workers_share_the_cores():
-    threads = dict(LocalExecutor(LocalConfig(workers=2)).map(_torch_threads, [0]))[0]
+    threads = dict(LocalExecutor(LocalConfig(workers=2)).map(_numba_threads, [0]))[0]
     assert threads == max(1, (os.cpu_count() or 1) // 2)
 
 
-def _torch_threads(_: int) -> int:
-    import torch
+def _numba_threads(_: int) -> int:
+    import numba
 
-    return torch.get_num_threads()
+    return numba.get_num_threads()

@@ -18,13 +18,11 @@ class LocalConfig(ComponentConfig):
 
 
 def share_cores(workers: int) -> None:
-    """In a worker: use this worker's share of the cores for torch and numba threads, so
+    """In a worker: use this worker's share of the cores for numba's threads, so
     ``workers`` processes do not each start a thread per core and oversubscribe them."""
     import numba
-    import torch
 
     threads = max(1, (os.cpu_count() or 1) // workers)
-    torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
 
