@@ -78,6 +78,7 @@ class CurrentRunRow(Base):
 
     study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), primary_key=True)
     key: Mapped[str] = mapped_column(String(64), primary_key=True)
+    position: Mapped[int]  # the run's place in the file: results list runs in this order
 
 
 class RunRow(Base):
@@ -254,9 +255,9 @@ def _upsert_study(session: Session, study: Study) -> StudyRow:
     row.description = study.description
     row.path = str(study.path)
     row.reference = json.dumps(study.reference)
-    keys = sorted({spec.key for spec in study.runs})
-    if sorted(c.key for c in row.current) != keys:
-        row.current = [CurrentRunRow(key=k) for k in keys]
+    keys = list(dict.fromkeys(spec.key for spec in study.runs))
+    if [c.key for c in sorted(row.current, key=lambda c: c.position)] != keys:
+        row.current = [CurrentRunRow(key=k, position=i) for i, k in enumerate(keys)]
     return row
 
 

@@ -131,8 +131,8 @@ def _engine(db: str | Engine) -> Iterator[Engine]:
 
 
 def _runs(study: str, db: str | Engine, *, load_metrics: bool, retired: bool = False) -> list[RunRow]:
-    """The study's runs in the order they were written: those of its file as last run,
-    or with ``retired`` also runs since removed or changed in the file."""
+    """The study's runs of its file as last run, in the file's order; with ``retired``,
+    all its runs (also those since removed or changed in the file) in the order written."""
     with _engine(db) as engine, Session(engine) as session:
         row = session.scalar(select(StudyRow).where(StudyRow.name == study).options(selectinload(StudyRow.current)))
         if row is None:
@@ -142,9 +142,11 @@ def _runs(study: str, db: str | Engine, *, load_metrics: bool, retired: bool = F
         if load_metrics:
             query = query.options(selectinload(RunRow.metrics))
         rows = list(session.scalars(query))
-        current = {c.key for c in row.current}
+        position = {c.key: c.position for c in row.current}
         session.expunge_all()
-        return rows if retired or not current else [r for r in rows if r.key in current]
+        if retired or not position:
+            return rows
+        return sorted((r for r in rows if r.key in position), key=lambda r: position[r.key])
 
 
 def _describe(db: str | Engine) -> str:

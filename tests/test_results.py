@@ -146,5 +146,6 @@ def test_runs_edited_out_of_the_study_are_retired_not_lost(db: str) -> None:
     engine.dispose()
     shown = set(results.metrics("planners", db)["run"])
     assert shown == {nf1_0.key, line_0.key} & before and len(shown) == 2
+    assert list(results.summary("planners", db)["run"]) == [nf1_0.key, line_0.key]  # the file's order
     assert set(results.metrics("planners", db, retired=True)["run"]) == before
     assert set(results.summary("planners", db, retired=True)["run"]) == before
