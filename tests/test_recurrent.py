@@ -265,3 +265,32 @@ def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, 
     names = [m[0] for m in result.metrics]
     assert names.count("val_loss") == 3 and ("relabelled_sequences" in names)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual, tmp_path, monkeypatch):
+    import framework.relabel as relabel_module
+    from framework.configs import RelabelConfig
+    from framework.sequences import train_sequences
+
+    cfg = TrainingConfig(trajectories=200, target="delta", epochs=1, patience=1, lr=1e-2,
+                         sequence=SequenceConfig(batch=32, relabel=RelabelConfig(rounds=1, problems=30, epochs=1)))
+    planner, roll = build("planner", "nf1"), RolloutConfig(max_steps=100)
+    whole = net("recurrent", visual)
+    train_sequences(whole, visual_set, cfg, tmp_path / "a" / "c.pt", 0, planner=planner, rollout=roll)
+
+    real = relabel_module.own_rollout_sequences
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(relabel_module, "own_rollout_sequences", interrupted)
+    (tmp_path / "b").mkdir()
+    with pytest.raises(KeyboardInterrupt):
+        train_sequences(net("recurrent", visual), visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner,
+                        rollout=roll)
+    assert (tmp_path / "b" / "c.phase0.pt").exists()  # the finished phase is kept
+    monkeypatch.setattr(relabel_module, "own_rollout_sequences", real)
+    resumed = net("recurrent", visual)
+    train_sequences(resumed, visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner, rollout=roll)
+    for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):
+        torch.testing.assert_close(a, b)
