@@ -36,8 +36,9 @@ def own_rollout_sequences(
     q = own.postures[np.arange(len(chosen)), branch]
     ok = (branch >= 1) & body.in_bounds(q) & (body.classify(q) == 0)
     rows = {k: v[ok] for k, v in problems.items()}
-    plan = planner.plan(body, task, {**rows, "start": q[ok]})
-    good = score(body, task, {**rows, "start": q[ok]}, plan).outcome == "reached"
+    onward = {**rows, "start": q[ok]}
+    plan = planner.plan(body, task, onward)
+    good = score(body, task, onward, plan).outcome == "reached"
     if not good.any():
         return np.arange(0)
     prefix_q, branch = own.postures[ok][good], branch[ok][good]
