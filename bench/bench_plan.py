@@ -35,7 +35,7 @@ def main(n_numba: int = 200, n_numpy: int = 10, seed: int = 0) -> None:
     def numba_plan(i: int) -> tuple[int, int]:
         return NK.plan_one(problems["start"][i], problems["goal"][i], np.nan, free, EMPTY_FIELDS,
                            EMPTY_INDEX, w.tag(), cmap.lo, cmap.width, cmap.resolution, cfg.eta,
-                           body.check_step, body.length, PAIRS, 0.0, 0.0, cfg.max_steps, w.value,
+                           cfg.cell_step, body.length, PAIRS, 0.0, 0.0, cfg.max_steps, w.value,
                            w.stamp, w.entry, w.queue, w.path, w.out_q, w.out_p)
 
     numba_plan(0)  # load / compile
@@ -49,7 +49,7 @@ def main(n_numba: int = 200, n_numpy: int = 10, seed: int = 0) -> None:
     for i in range(n_numpy):
         (_, _, st), dt = timed(lambda: reference.plan_one(
             problems["start"][i], problems["goal"][i], cmap.free, cmap.lo, cmap.width,
-            cfg.eta, body.check_step, body.length, cfg.max_steps))
+            cfg.eta, cfg.cell_step, body.length, cfg.max_steps))
         numpy_s.append(dt)
         numpy_status[NK.STATUS_NAMES[st]] += 1
     print(f"numba: {n_numba} hard tasks, 1 thread, status {dict(status)}, median {median(steps):.0f} steps, "

@@ -32,16 +32,16 @@ def main(n: int = 45_000, threads: int = 0, n_numpy: int = 10, seed: int = 0) ->
         traj, wall = timed(lambda: planner.plan(body, task, problems))
     final = traj.final()
     reached = float(np.mean(np.max(np.abs(final - problems["goal"]), axis=1) <= task.config.tolerance))
-    min_c, _ = body.polyline_check(traj.postures, traj.lengths)
+    _, hit, _ = body.polyline_check(traj.postures, traj.lengths)
     numpy_each = []
     for i in range(n_numpy):
         _, dt = timed(lambda: reference.plan_one(
             problems["start"][i], problems["goal"][i], cmap.free, cmap.lo, cmap.width,
-            planner.config.eta, body.check_step, body.length, planner.config.max_steps))
+            planner.config.eta, planner.config.cell_step, body.length, planner.config.max_steps))
         numpy_each.append(dt)
     numpy_total = float(np.mean(numpy_each)) * n
     print(f"{n:,} hard p2p tasks, {threads} numba threads: reached {reached:.2%}, "
-          f"colliding {int(np.sum(min_c <= reference.CONTACT_EPS))}, "
+          f"colliding {int(np.sum(hit >= 0))}, "
           f"{int(traj.steps.sum()):,} teacher steps; map build (fresh cache) {fmt(map_s)}")
     print(f"numpy baseline: reference.plan_one, mean {np.mean(numpy_each) * 1000:.3g} ms/plan over "
           f"{n_numpy} tasks, one process, extrapolated x{n:,} = {numpy_total:.0f} s")

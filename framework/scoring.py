@@ -1,7 +1,7 @@
 """Scoring trajectories into outcomes (DESIGN §7), shared by planners and networks.
 
 Every trajectory ends in exactly one outcome, checked in this order at each step, the
-collision test running continuously along the step (body.polyline_check):
+collision test certified continuously along the step (body.polyline_check):
 colliding → out of bounds → reached → stopped (ended early) → oscillating (budget used).
 Thick-arm contact (clearance below the body's thickness anywhere along the path) is
 reported beside the outcome.
@@ -44,7 +44,7 @@ def score(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Trajec
     width = traj.postures.shape[1]
     valid = np.arange(width)[None, :] < traj.lengths[:, None]
     q = np.where(valid[..., None], traj.postures, np.nan)
-    min_clearance, hit = body.polyline_check(q, traj.lengths)
+    min_clearance, hit, thick = body.polyline_check(q, traj.lengths)
     never = np.iinfo(np.int64).max
     hit = np.where(hit >= 0, hit, never)
     oob = _first(valid & ~body.in_bounds(np.nan_to_num(q, nan=body.joint_limits[0])))
@@ -59,6 +59,6 @@ def score(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Trajec
     return Scores(
         outcome=outcome.astype(object),
         step=step,
-        thick_contact=min_clearance < body.thickness,
+        thick_contact=thick,
         min_clearance=min_clearance,
     )

@@ -43,8 +43,7 @@ def goal_samples(dataset: TeacherDataset, cfg: TrainingConfig, seed: int) -> dic
     final = np.repeat(np.asarray(a["posture"], dtype=float)[last], cfg.goal_samples, axis=0)
     traj = np.repeat(ids[last], cfg.goal_samples)
     q = final + np.random.default_rng(seed).normal(0.0, cfg.goal_spread, size=final.shape)
-    clearance, hit = body.polyline_check(np.stack([q, final], axis=1), np.full(len(q), 2))
-    keep = (hit < 0) & body.in_bounds(q)
+    keep = body.segment_clear(q, final) & body.in_bounds(q)
     g = (final - q)[keep]
     delta = np.where(np.linalg.norm(g, axis=1, keepdims=True) > 1.0, g / np.linalg.norm(g, axis=1, keepdims=True), g)
     return {"posture": q[keep], "trajectory": traj[keep], "gradient": g, "delta": delta}

@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from plugins.two_arm_planar import reference as R
 from plugins.two_arm_planar.body import COLLIDING, NEAR, OUT_OF_BOUNDS, SAFE, TwoArmPlanar, TwoArmPlanarConfig
+from plugins.two_arm_planar.kernels import SWEEP_TOL
 
 # Right arm leaning left so that its tip F sits at (0.1, 2 sin θ3), 0.1 from the left arm.
 LEAN = math.degrees(math.acos(0.45))
@@ -68,19 +70,63 @@ def test_polyline_check_finds_crossing(body):
     # Both ends safe; the straight line between them passes the forearms through each other.
     start, goal = np.array([120, 60, 100, 110.0]), np.array([100, 110, 120, 60.0])
     assert body.classify(np.stack([start, goal])).tolist() == [SAFE, SAFE]
-    min_c, hit = body.polyline_check(np.stack([start, goal])[None], np.array([2]))
-    assert min_c[0] <= 1e-12 and hit[0] == 1
+    min_c, hit, thick = body.polyline_check(np.stack([start, goal])[None], np.array([2]))
+    assert min_c[0] <= SWEEP_TOL and hit[0] == 1 and thick[0]
     # The same path split into 1° steps reports the first colliding step, not the last.
     dense = np.linspace(start, goal, 81)
     clear = body.clearance(dense)
-    _, hit = body.polyline_check(dense[None], np.array([81]))
+    _, hit, _ = body.polyline_check(dense[None], np.array([81]))
     assert 0 < hit[0] <= int(np.argmax(clear <= 1e-12))
     assert body.polyline_check(dense[:3][None], np.array([3]))[1][0] == -1
 
 
-def test_polyline_check_samples_finely(body):
+def test_polyline_check_sweeps_a_long_step(body):
     # A single 40° step whose ends are both safe but which sweeps through a collision.
-    a, b = np.array([90, 90, 130, 40.0]), np.array([90, 90, 50, 140.0])
-    dense_min = body.clearance(np.linspace(a, b, 4001)).min()
-    min_c, _ = body.polyline_check(np.stack([a, b])[None], np.array([2]))
-    assert min_c[0] == pytest.approx(dense_min, abs=0.01)
+    a, b = np.array([92, 104, 122, 58.0]), np.array([77, 68, 162, 52.0])
+    assert body.clearance(np.stack([a, b])).min() > 0.15
+    assert body.clearance(np.linspace(a, b, 4001)).min() <= 1e-12
+    _, hit, thick = body.polyline_check(np.stack([a, b])[None], np.array([2]))
+    assert hit[0] == 1 and thick[0]
+    assert not body.segment_clear(a, b)[0]
+
+
+# The left hand tip A touches the right forearm's line tangentially: B lies exactly one
+# segment from the line through E and F, and the forearm points straight at it (found by
+# bisection on θ1 for θ3, θ4 = 80°, 160°). Turning the left elbow either way lifts the tip
+# off by L(1 − cos δ), so the contact exists at this one posture only.
+GRAZE = np.array([107.99215914635303, 102.00784085364697, 80.0, 160.0])
+
+
+def test_glancing_contact_a_sampler_misses_is_caught(body):
+    assert R.pair_distances(GRAZE)[2] < 1e-12          # AB–EF touch at the graze
+    a, b = GRAZE + [0, -0.15, 0, 0], GRAZE + [0, 0.35, 0, 0]
+    sampled = np.vstack([a, R._samples(a, b, 0.25)])  # what the 0.25° sampler looked at
+    assert R.clearance(sampled).min() > 1e-6          # ... and it saw no contact
+    _, hit, _ = body.polyline_check(np.stack([a, b])[None], np.array([2]))
+    assert hit[0] == 1
+    assert not body.segment_clear(a, b)[0] and not R.segment_clear(a, b)
+    # Moving the shoulder 0.01° either way makes the tip pass just clear of the line or
+    # cut through it; the sweep agrees with a 20,000-sample check in both cases.
+    verdicts = []
+    for shift in (-0.01, 0.01):
+        sa, sb = a + [shift, 0, 0, 0], b + [shift, 0, 0, 0]
+        touches = R.clearance(np.linspace(sa, sb, 20001)).min() <= 1e-9
+        assert body.segment_clear(sa, sb)[0] == (not touches) == R.segment_clear(sa, sb)
+        verdicts.append(touches)
+    assert sorted(verdicts) == [False, True]
+
+
+def test_certified_check_agrees_with_dense_sampling(body, hard_problems):
+    # Random 1° paths: wherever a dense sampler finds contact, so does the sweep, and the
+    # sweep's thick-contact flag matches dense sampling up to grazes finer than the grid.
+    rng = np.random.default_rng(3)
+    start = hard_problems["start"][:300]
+    goal = np.clip(start + rng.normal(0, 25, start.shape), 20, 180)
+    steps = np.linspace(0, 1, 41)[None, :, None]
+    traj = start[:, None] + steps * (goal - start)[:, None]
+    _, hit, thick = body.polyline_check(traj, np.full(len(traj), 41))
+    fine = np.linspace(0, 1, 4001)[None, :, None]
+    dense = body.clearance(start[:, None] + fine * (goal - start)[:, None])
+    assert np.all(hit[dense.min(axis=1) <= 1e-12] >= 0)
+    assert np.all(thick[dense.min(axis=1) < body.thickness])
+    assert (hit >= 0).sum() > 10

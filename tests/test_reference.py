@@ -61,5 +61,5 @@ def test_reference_plan_reaches_goal_without_collision(body, hard_problems):
         np.testing.assert_array_equal(qs[0], start)
         np.testing.assert_array_equal(qs[-1], goal)
         assert np.all(np.linalg.norm(np.diff(qs, axis=0), axis=1) <= 1.0 + 1e-9)
-        min_c, first_hit = body.polyline_check(qs[None], np.array([len(qs)]))
+        min_c, first_hit, _ = body.polyline_check(qs[None], np.array([len(qs)]))
         assert first_hit[0] == -1 and min_c[0] > 0

@@ -22,6 +22,7 @@ class NF1Config(ComponentConfig):
     resolution: int = Field(32, ge=4, le=64, description="map cells per joint")
     max_steps: int = Field(2000, gt=0, description="step budget per trajectory")
     chunk: int = Field(256, gt=0, description="tasks per parallel batch (bounds memory)")
+    cell_step: float = Field(0.25, gt=0, le=5, description="spacing of the free-cell samples along a line of sight, degrees")
     touch_offset: float = Field(0.25, ge=0, lt=1, description="self-touch aim off the surface, × sensor radius")
 
 
@@ -33,8 +34,9 @@ class NF1Planner:
     Touch targets (``target_pos``, an arc position): descent in the pre-computed field of
     the nearest sensor, then the final adjustment toward the exact target. The cell path
     is smoothed by always heading for the furthest visible path point. Visibility is
-    checked on the grid and with the exact geometry, so every trajectory is
-    collision-free under the continuous check, not only on the grid.
+    checked on the grid (free cells sampled every ``cell_step``) and certified with the
+    exact geometry along the whole line, so every trajectory is collision-free under the
+    continuous check, not only on the grid.
     """
 
     def __init__(self, config: NF1Config) -> None:
@@ -63,7 +65,7 @@ class NF1Planner:
             hi = min(lo + cfg.chunk, len(starts))
             q, p, lengths, _status = K.plan_batch(
                 starts[lo:hi], goals[lo:hi], arcs[lo:hi], free, fields, index,
-                cmap.lo, cmap.width, cmap.resolution, cfg.eta, body.check_step, body.length, PAIRS,
+                cmap.lo, cmap.width, cmap.resolution, cfg.eta, cfg.cell_step, body.length, PAIRS,
                 radius, cfg.touch_offset * radius, cfg.max_steps, numba.get_num_threads(),
             )
             width = int(lengths.max())

@@ -12,7 +12,9 @@ import math
 import numba as nb
 import numpy as np
 
-from plugins.two_arm_planar.kernels import CONTACT_EPS, forward_point_array, posture_clearance
+from plugins.two_arm_planar.kernels import (
+    CONTACT_EPS, LEVERS, forward_point_array, posture_clearance, segment_clear,
+)
 from plugins.two_arm_planar.touch import arc_frame, arm_ik, nearest_sensor_index, touches_point
 
 OK, NO_GOAL_CELL, NO_START_CELL, UNREACHABLE, STUCK, BUDGET = 0, 1, 2, 3, 4, 5
@@ -41,25 +43,27 @@ def _centre(c, lo, width, r, out):
 def visible(q, p, free, allowed_a, allowed_b, lo, width, r, step, length, pairs, pts, x, grid=True):
     """Is the joint-space segment q→p inside the safe set?
 
-    Sampled every ≤ ``step`` degrees (max-norm): each sample must lie in a free cell
-    (or in one of the two ``allowed`` cells, the start's and goal's own) and must not
-    intersect under the exact geometry. ``grid=False`` keeps only the exact test: it
-    joins the start and goal postures, which may sit in non-free cells, to the grid.
+    Its cells are sampled every ≤ ``step`` degrees (max-norm): each sample must lie in a
+    free cell (or in one of the two ``allowed`` cells, the start's and goal's own). The
+    exact geometry is certified along the whole segment (``segment_clear``: conservative
+    advancement, nothing between samples missed). ``grid=False`` keeps only the exact
+    test: it joins the start and goal postures, which may sit in non-free cells, to the grid.
     """
-    span = 0.0
-    for k in range(4):
-        span = max(span, abs(p[k] - q[k]))
-    n = max(1, int(math.ceil(span / step - 1e-9)))
-    for s in range(1, n + 1):
-        f = s / n
+    if grid:
+        span = 0.0
         for k in range(4):
-            x[k] = q[k] + f * (p[k] - q[k])
-        c = _cell(x, lo, width, r)
-        if grid and free[c] == 0 and c != allowed_a and c != allowed_b:
-            return False
-        if posture_clearance(x[0], x[1], x[2], x[3], length, pairs, pts) <= CONTACT_EPS:
-            return False
-    return True
+            span = max(span, abs(p[k] - q[k]))
+        n = max(1, int(math.ceil(span / step - 1e-9)))
+        for s in range(1, n + 1):
+            f = s / n
+            for k in range(4):
+                x[k] = q[k] + f * (p[k] - q[k])
+            c = _cell(x, lo, width, r)
+            if free[c] == 0 and c != allowed_a and c != allowed_b:
+                return False
+    n_pairs = pairs.shape[0]
+    return segment_clear(q, p, length, pairs, LEVERS, np.empty(n_pairs), np.empty(n_pairs),
+                         np.empty(n_pairs), x, pts)
 
 
 @nb.njit(cache=True)

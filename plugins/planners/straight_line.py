@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -68,7 +69,7 @@ class StraightLinePlanner:
         radius = body.config.sensor_radius
         return nearest_touch_goals(
             np.ascontiguousarray(start), np.ascontiguousarray(arcs), cells, offsets, free,
-            data.cmap.lo, data.cmap.width, data.cmap.resolution, body.check_step, body.length, PAIRS,
+            data.cmap.lo, data.cmap.width, data.cmap.resolution, math.inf, body.length, PAIRS,  # no grid samples here
             radius, self.config.touch_offset * radius,
         )
 

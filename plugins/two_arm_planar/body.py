@@ -22,7 +22,6 @@ class TwoArmPlanarConfig(ComponentConfig):
     joint_min: float = Field(20.0, ge=0, lt=360, description="lower joint limit, degrees")
     joint_max: float = Field(180.0, gt=0, le=360, description="upper joint limit, degrees")
     sensor_radius: float = Field(1 / 6, gt=0, description="touch-sensor half-disc radius")
-    check_step: float = Field(0.25, gt=0, le=5, description="continuous-check spacing, degrees")
 
     @model_validator(mode="after")
     def _limits_ordered(self) -> "TwoArmPlanarConfig":
@@ -44,7 +43,6 @@ class TwoArmPlanar:
         self.length = config.segment_length
         self.thickness = config.thickness
         self.joint_limits = (config.joint_min, config.joint_max)
-        self.check_step = config.check_step
 
     def params_hash(self) -> str:
         """Content hash of everything that shapes the geometry (cache keys use it)."""
@@ -104,16 +102,26 @@ class TwoArmPlanar:
 
     def polyline_check(
         self, traj: np.ndarray, lengths: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous check of joint-space polylines, sampled every ≤ ``check_step``°.
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Certified continuous check of joint-space polylines (conservative advancement).
 
-        traj (n, T, 4) NaN-padded, lengths (n,). Returns the minimum clearance along each
-        path and the index of the posture ending the first intersecting step (0 = the
-        start posture itself, -1 = never intersects).
+        traj (n, T, 4) NaN-padded, lengths (n,). Returns per path the smallest clearance
+        evaluated, the index of the posture ending the first step in contact (0 = the
+        start posture itself, -1 = never; checking stops there), and whether the
+        clearance falls below the thickness anywhere on the way (thick-arm contact).
+        Nothing between samples is missed: see ``kernels.sweep_reaches``. Out of bounds
+        needs no sweep: the joint limits are a box, so a straight step leaves it only if
+        an end posture does.
         """
         traj = np.ascontiguousarray(traj, dtype=float)
         lengths = np.asarray(lengths, dtype=np.int64)
-        return K.polyline_clearance(traj, lengths, self.check_step, self.length, K.PAIRS)
+        return K.polyline_clearance(traj, lengths, self.thickness, self.length, K.PAIRS, K.LEVERS)
+
+    def segment_clear(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+        """Certified: is each straight joint-space segment qa→qb (n, 4) free of contact?"""
+        qa, qb = np.atleast_2d(qa).astype(float), np.atleast_2d(qb).astype(float)
+        traj = np.ascontiguousarray(np.stack([qa, qb], axis=1))
+        return self.polyline_check(traj, np.full(len(qa), 2))[1] < 0
 
     def cell_centres(self, resolution: int) -> np.ndarray:
         lo, hi = self.joint_limits

@@ -24,6 +24,20 @@ _DEG = math.pi / 180.0
 # Distances at or below this are an intersection: it absorbs round-off in touching
 # and collinear-overlap cases such as the calibration posture (100, 80, 100, 80).
 CONTACT_EPS = 1e-12
+# Per checked pair (rows as in PAIRS), how far its two segments can move per radian of
+# each joint θ1..θ4, in segment lengths: a forearm point lies at most 2 lengths from its
+# shoulder and 1 from its elbow, an upper-arm point at most 1 from its shoulder, and the
+# body segment CD never moves. A pair's distance is Lipschitz in the joint angles with
+# these constants, which is what makes the continuous check certified (DESIGN §7).
+LEVERS = np.array(
+    [[2, 1, 0, 0], [2, 1, 1, 0], [2, 1, 2, 1], [1, 0, 1, 0], [1, 0, 2, 1], [0, 0, 2, 1]],
+    dtype=np.float64,
+)
+# A path counts as in contact where the sweep brings a distance within this of zero (or
+# of the thickness, for thick-arm contact): a billionth of a segment, far below anything
+# physical, and what lets the advancement stop while approaching a contact.
+SWEEP_TOL = 1e-9
+SWEEP_MAX_ITER = 1_000_000
 
 
 @nb.njit(cache=True, inline="always")
@@ -184,40 +198,124 @@ def grid_labels(centres, length, thickness, pairs):
     return labels.reshape((r, r, r, r))
 
 
-@nb.njit(cache=True, parallel=True)
-def polyline_clearance(traj, lengths, max_step, length, pairs):
-    """Minimum clearance along each joint-space polyline, sampled every ≤ max_step degrees.
+@nb.njit(cache=True, inline="always")
+def pair_distances(q0, q1, q2, q3, length, pairs, pts, out):
+    """Distance of every checked pair of one posture, into out (n_pairs,); returns the smallest."""
+    forward_point_array(q0, q1, q2, q3, length, pts)
+    best = np.inf
+    for k in range(pairs.shape[0]):
+        i0, i1, j0, j1 = pairs[k, 0], pairs[k, 1], pairs[k, 2], pairs[k, 3]
+        out[k] = segment_distance(
+            pts[i0, 0], pts[i0, 1], pts[i1, 0], pts[i1, 1],
+            pts[j0, 0], pts[j0, 1], pts[j1, 0], pts[j1, 1],
+        )
+        if out[k] < best:
+            best = out[k]
+    return best
 
-    traj (n, T, 4), lengths (n,) = number of valid postures. Returns (n,) minimum
-    clearance and (n,) index of the first segment that intersects (-1 if none),
-    so a scorer can tell *when* a collision happened, not only whether.
+
+@nb.njit(cache=True)
+def sweep_reaches(qa, qb, da, floor, length, pairs, levers, d, x, pts):
+    """Does some pair's distance fall to ``floor`` on the joint-space segment qa→qb?
+
+    Conservative advancement (certified, no sampling): on the segment q(s) = qa + s(qb−qa),
+    pair k's distance changes at most ``rate_k`` per unit s (the Lipschitz bound from
+    ``levers``), so no pair can fall to the floor before s + (d_k − floor)/rate_k. The
+    sweep advances by the smallest such step until it passes the end (False) or some
+    distance is within SWEEP_TOL of the floor (True: the path touches or goes below it).
+    ``da`` holds the pair distances at qa; the end qb itself is the caller's to check.
+    Returns (reached, smallest distance evaluated).
+    """
+    n_pairs = pairs.shape[0]
+    rates = np.empty(n_pairs)
+    for k in range(n_pairs):
+        rate = 0.0
+        for j in range(4):
+            rate += levers[k, j] * abs(qb[j] - qa[j])
+        rates[k] = rate * length * _DEG
+    best = np.inf
+    for k in range(n_pairs):
+        d[k] = da[k]
+        best = min(best, da[k])
+    s = 0.0
+    for _ in range(SWEEP_MAX_ITER):
+        m = np.inf
+        ds = np.inf
+        for k in range(n_pairs):
+            m = min(m, d[k])
+            if rates[k] > 0.0:
+                ds = min(ds, (d[k] - floor) / rates[k])
+        best = min(best, m)
+        if m <= floor + SWEEP_TOL:
+            return True, best
+        s += ds
+        if s >= 1.0:
+            return False, best
+        for j in range(4):
+            x[j] = qa[j] + s * (qb[j] - qa[j])
+        pair_distances(x[0], x[1], x[2], x[3], length, pairs, pts, d)
+    return True, best  # never seen in practice: a distance hovering just above the floor
+
+
+@nb.njit(cache=True)
+def segment_clear(qa, qb, length, pairs, levers, da, db, d, x, pts):
+    """Is the whole joint-space segment qa→qb free of contact (both ends included)?"""
+    if pair_distances(qa[0], qa[1], qa[2], qa[3], length, pairs, pts, da) <= SWEEP_TOL:
+        return False
+    if pair_distances(qb[0], qb[1], qb[2], qb[3], length, pairs, pts, db) <= SWEEP_TOL:
+        return False
+    return not sweep_reaches(qa, qb, da, 0.0, length, pairs, levers, d, x, pts)[0]
+
+
+@nb.njit(cache=True, parallel=True)
+def polyline_clearance(traj, lengths, thickness, length, pairs, levers):
+    """Certified continuous check of joint-space polylines (conservative advancement).
+
+    traj (n, T, 4), lengths (n,) = number of valid postures. Per path: the smallest pair
+    distance evaluated (exact at the evaluated postures, an upper bound of the true
+    minimum), the index of the posture ending the first step in contact (0 = the start
+    itself, -1 = never; the check stops there), and whether the clearance falls below
+    ``thickness`` anywhere up to that point (certified like the contact test).
     """
     n = traj.shape[0]
+    n_pairs = pairs.shape[0]
     min_c = np.empty(n)
     first_hit = np.full(n, -1, dtype=np.int64)
+    thick = np.zeros(n, dtype=np.bool_)
     for i in nb.prange(n):
         pts = np.empty((6, 2))
-        best = posture_clearance(traj[i, 0, 0], traj[i, 0, 1], traj[i, 0, 2], traj[i, 0, 3],
-                                 length, pairs, pts)
-        if best <= CONTACT_EPS:
+        da = np.empty(n_pairs)
+        db = np.empty(n_pairs)
+        d = np.empty(n_pairs)
+        x = np.empty(4)
+        q = traj[i]
+        best = pair_distances(q[0, 0], q[0, 1], q[0, 2], q[0, 3], length, pairs, pts, da)
+        thick[i] = best < thickness
+        if best <= SWEEP_TOL:
             first_hit[i] = 0
         for t in range(lengths[i] - 1):
-            span = 0.0
-            for k in range(4):
-                span = max(span, abs(traj[i, t + 1, k] - traj[i, t, k]))
-            steps = max(1, int(math.ceil(span / max_step - 1e-9)))
-            for s in range(1, steps + 1):
-                f = s / steps
-                c = posture_clearance(
-                    traj[i, t, 0] + f * (traj[i, t + 1, 0] - traj[i, t, 0]),
-                    traj[i, t, 1] + f * (traj[i, t + 1, 1] - traj[i, t, 1]),
-                    traj[i, t, 2] + f * (traj[i, t + 1, 2] - traj[i, t, 2]),
-                    traj[i, t, 3] + f * (traj[i, t + 1, 3] - traj[i, t, 3]),
-                    length, pairs, pts,
-                )
-                if c < best:
-                    best = c
-                if c <= CONTACT_EPS and first_hit[i] < 0:
-                    first_hit[i] = t + 1
+            if first_hit[i] >= 0:
+                break
+            mb = pair_distances(q[t + 1, 0], q[t + 1, 1], q[t + 1, 2], q[t + 1, 3], length, pairs, pts, db)
+            best = min(best, mb)
+            if mb <= SWEEP_TOL:
+                first_hit[i] = t + 1
+            else:
+                if not thick[i]:
+                    if mb < thickness:
+                        thick[i] = True
+                    else:
+                        below, m = sweep_reaches(q[t], q[t + 1], da, thickness, length, pairs, levers, d, x, pts)
+                        best = min(best, m)
+                        thick[i] = below
+                if thick[i]:
+                    hit, m = sweep_reaches(q[t], q[t + 1], da, 0.0, length, pairs, levers, d, x, pts)
+                    best = min(best, m)
+                    if hit:
+                        first_hit[i] = t + 1
+            for k in range(n_pairs):
+                da[k] = db[k]
+        if first_hit[i] >= 0:
+            thick[i] = True
         min_c[i] = best
-    return min_c, first_hit
+    return min_c, first_hit, thick

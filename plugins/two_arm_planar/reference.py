@@ -20,6 +20,9 @@ CHECKED_PAIRS = np.array(
     [[0, 1, 2, 3], [0, 1, 3, 4], [0, 1, 4, 5], [1, 2, 3, 4], [1, 2, 4, 5], [2, 3, 4, 5]]
 )
 CONTACT_EPS = 1e-12  # clearance at or below this counts as an intersection
+SWEEP_TOL = 1e-9     # a path within this of contact counts as in contact
+# Joint lever arms (segment lengths per radian of θ1..θ4) of each checked pair's two segments.
+SWEEP_LEVERS = np.array([[2, 1, 0, 0], [2, 1, 1, 0], [2, 1, 2, 1], [1, 0, 1, 0], [1, 0, 2, 1], [0, 0, 2, 1]], float)
 SAFE, NEAR, COLLIDING = 0, 1, 2
 OK, NO_GOAL_CELL, NO_START_CELL, UNREACHABLE, STUCK, BUDGET = 0, 1, 2, 3, 4, 5
 
@@ -81,12 +84,36 @@ def segment_distance(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray)
     return np.where(crossing, 0.0, np.sqrt(best))
 
 
-def clearance(q: np.ndarray, length: float = 1.0) -> np.ndarray:
-    """Smallest distance over the six checked pairs of postures (..., 4) → (...)."""
+def pair_distances(q: np.ndarray, length: float = 1.0) -> np.ndarray:
+    """Distance of each of the six checked pairs of postures (..., 4) → (..., 6)."""
     pts = forward(q, length)
     p = CHECKED_PAIRS
     return segment_distance(pts[..., p[:, 0], :], pts[..., p[:, 1], :],
-                            pts[..., p[:, 2], :], pts[..., p[:, 3], :]).min(axis=-1)
+                            pts[..., p[:, 2], :], pts[..., p[:, 3], :])
+
+
+def clearance(q: np.ndarray, length: float = 1.0) -> np.ndarray:
+    """Smallest distance over the six checked pairs of postures (..., 4) → (...)."""
+    return pair_distances(q, length).min(axis=-1)
+
+
+def segment_clear(qa: np.ndarray, qb: np.ndarray, length: float = 1.0) -> bool:
+    """Is the straight joint-space segment qa→qb free of contact? Conservative advancement:
+    a forearm point moves at most (2|Δθ_shoulder| + |Δθ_elbow|)·length per radian of the
+    step, an upper-arm point |Δθ_shoulder|·length, so pair k's distance cannot reach 0
+    before s + d_k / rate_k; advance by the smallest such step until past the end."""
+    qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
+    if min(clearance(qa, length), clearance(qb, length)) <= SWEEP_TOL:
+        return False
+    rates = length * np.deg2rad(SWEEP_LEVERS @ np.abs(qb - qa))
+    moving = rates > 0
+    s, d = 0.0, pair_distances(qa, length)
+    while d.min() > SWEEP_TOL:
+        s += float(np.min(d[moving] / rates[moving])) if moving.any() else math.inf
+        if s >= 1.0:
+            return True
+        d = pair_distances(qa + s * (qb - qa), length)
+    return False
 
 
 def classify_clearance(c: np.ndarray, thickness: float) -> np.ndarray:
@@ -168,12 +195,11 @@ def _samples(q: np.ndarray, p: np.ndarray, step: float) -> np.ndarray:
 def visible(q: np.ndarray, p: np.ndarray, free_flat: np.ndarray, allowed: tuple[int, ...],
             lo: float, width: float, r: int, step: float, length: float, grid: bool = True) -> bool:
     """Is the segment q→p in the safe set? (same rule as ``nf1_kernels.visible``)."""
-    x = _samples(q, p, step)
     if grid:
-        c = _cells(x, lo, width, r)
+        c = _cells(_samples(q, p, step), lo, width, r)
         if not np.all(free_flat[c] | np.isin(c, allowed)):
             return False
-    return bool(np.all(clearance(x, length) > CONTACT_EPS))
+    return segment_clear(q, p, length)
 
 
 def _linked_cells(q: np.ndarray, free_flat: np.ndarray, lo: float, width: float, r: int,
