@@ -239,3 +239,21 @@ def view(
         _fail(f"run {run_key!r}: {len(paths)} matching recordings in {db}")
     viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
     raise typer.Exit(subprocess.call([viewer, str(paths[0])]))
+
+
+@app.command()
+def probe(
+    run_key: str = typer.Argument(..., help="A finished network run's key (or a unique prefix)."),
+    name: str = typer.Argument(..., help="Probe name (`callosum plugins` lists them)."),
+    sets: list[str] = typer.Option([], "--set", help="Probe config key=value (a TOML value; dotted keys nest)."),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+) -> None:
+    """Run one probe on an existing run; done once per (run, probe config)."""
+    from framework.probes.run import ProbeUsageError, probe_once
+
+    try:
+        ok = probe_once(run_key, name, sets, db, say=lambda m: out.print(m, markup=False))
+    except (ProbeUsageError, KeyError, FileNotFoundError) as exc:
+        _fail(str(exc.args[0]) if exc.args else str(exc))
+    if not ok:
+        raise typer.Exit(1)

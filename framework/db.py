@@ -137,6 +137,59 @@ class ArtifactRow(Base):
     bytes: Mapped[int]
 
 
+class ProbeRunRow(Base):
+    """One probe config run on one trained run. Keyed by the run's key (not a study's
+    row), so a probe added to any study sharing the network finds it done; a failed one
+    keeps its error and is retried (framework/probes/store.py writes these)."""
+
+    __tablename__ = "probe_runs"
+    __table_args__ = (UniqueConstraint("run_key", "key"), CheckConstraint(f"status IN {STATUSES}", name="probe_status"))
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_key: Mapped[str] = mapped_column(String(64), index=True)
+    probe: Mapped[str] = mapped_column(String(200))
+    key: Mapped[str] = mapped_column(String(64))
+    config: Mapped[str] = mapped_column(Text)  # JSON: the probe's full params
+    status: Mapped[str] = mapped_column(String(16))
+    error: Mapped[str | None] = mapped_column(Text)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    duration_s: Mapped[float | None] = mapped_column(Float)
+
+    results: Mapped[list[ProbeResultRow]] = relationship(cascade="all, delete-orphan")
+    artifacts: Mapped[list[ProbeArtifactRow]] = relationship(cascade="all, delete-orphan")
+
+
+class ProbeResultRow(Base):
+    """The tidy probe results table: one value per (unit, condition, step, name)."""
+
+    __tablename__ = "probe_results"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    probe_run_id: Mapped[int] = mapped_column(ForeignKey("probe_runs.id"), index=True)
+    run_key: Mapped[str] = mapped_column(String(64))
+    probe: Mapped[str] = mapped_column(String(200))
+    probe_key: Mapped[str] = mapped_column(String(64))
+    unit: Mapped[int]  # index in the probe record's unit axis; -1 for population rows
+    layer: Mapped[str] = mapped_column(String(64))
+    side: Mapped[str] = mapped_column(String(16))
+    condition: Mapped[str] = mapped_column(String(200))
+    step: Mapped[int] = mapped_column(default=0)
+    name: Mapped[str] = mapped_column(String(200))
+    value: Mapped[float] = mapped_column(NaNFloat, nullable=True)  # NULL is NaN
+
+
+class ProbeArtifactRow(Base):
+    __tablename__ = "probe_artifacts"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    probe_run_id: Mapped[int] = mapped_column(ForeignKey("probe_runs.id"), index=True)
+    name: Mapped[str] = mapped_column(String(200))
+    path: Mapped[str] = mapped_column(Text)
+    sha256: Mapped[str] = mapped_column(String(64))
+    bytes: Mapped[int]
+
+
 @dataclass
 class RunResult:
     """What a worker returns: metrics as (name, step, value), artifacts as (name, path)."""

@@ -79,7 +79,12 @@ def callosum_architectures() -> list[Component]:
 def callosum_probes() -> list[Component]:
     """Neurophysiology-style probes run on a trained network (lesions, tuning, fields).
 
-    A probe object provides ``run(context)`` → rows for the probe results table.
+    A probe object provides ``unfit(shape)`` → why it cannot run on a run of this
+    :class:`framework.probes.RunShape` (task, untrained network), or None — checked when
+    a study is validated — and ``run(context)`` → :class:`framework.probes.ProbeResult`
+    (tidy rows and artifacts) from a :class:`framework.probes.ProbeContext`, whose
+    ``collect`` records hidden activity through the ordinary rollout. Study files list
+    them per run: ``probes = [{ name = "lesion", blocks = ["h1->out"] }]``.
     """
 
 

@@ -29,6 +29,14 @@ BUILTIN_PLUGINS = (
     "plugins.architectures.feedforward",
     "plugins.architectures.recurrent",
     "plugins.executors.local",
+    "plugins.probes.time_course",
+    "plugins.probes.preferred_direction",
+    "plugins.probes.posture_field",
+    "plugins.probes.receptive_field",
+    "plugins.probes.bimanual",
+    "plugins.probes.collision_decoder",
+    "plugins.probes.lesion",
+    "plugins.probes.fixed_points",
 )
 HOOKS: dict[Kind, str] = {kind: f"callosum_{kind}s" for kind in KINDS}
 HOOKS["body"] = "callosum_bodies"

@@ -169,3 +169,18 @@ def _param_columns(params: dict[str, dict[str, Any]]) -> list[str]:
 
 def _run_record(study: str, r: RunRow) -> dict[str, Any]:
     return {"study": study, "run": r.key, "label": r.label, "status": r.status, "seed": r.seed}
+
+
+def probes(study: str, probe: str | None = None, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
+    """Tidy probe results of the study's current runs: ``study, run, label``, then
+    ``probe, probe_key, unit, layer, side, condition, step, name, value`` (finished
+    probe runs only; optionally one probe)."""
+    from framework.probes import store
+
+    rows = _runs(study, db, load_metrics=False)
+    labels = {r.key: r.label for r in rows}
+    with _engine(db) as engine:
+        tidy = store.frame(engine, labels, probe)
+    tidy.insert(0, "study", study)
+    tidy.insert(2, "label", tidy["run"].map(labels))
+    return tidy

@@ -217,6 +217,9 @@ def run_study(study: Study, db_url: str, artifacts: Path = DEFAULT_ARTIFACTS) ->
                       started_at=out.started_at, finished_at=out.finished_at)
         counts["failed" if out.error else "finished"] += 1
         _report(job.spec, out)
+    from framework.probes.run import run_probes  # after the runs: probes read the networks they saved
+
+    counts |= run_probes(study, engine, executor, artifacts, say=lambda m: console.print(m, markup=False))
     return counts
 
 

@@ -89,6 +89,8 @@ class RunSpec(BaseModel):
     training: TrainingConfig | None = None
     rollout: RolloutConfig | None = None
     evaluation: EvaluationConfig = EvaluationConfig()
+    probes: tuple[ComponentRef, ...] = Field((), description="probes run on the trained network; not part of "
+                                             "the run's key (results are keyed by run and probe config)")
 
     @model_validator(mode="after")
     def _network_run(self) -> "RunSpec":
@@ -118,7 +120,7 @@ class RunSpec(BaseModel):
         out: dict[str, Any] = {}
         for field in type(self).model_fields:
             value = getattr(self, field)
-            if field == "label" or value is None:
+            if field in ("label", "probes") or value is None:
                 continue
             if isinstance(value, ComponentRef):
                 out[field] = value.table()
@@ -406,8 +408,9 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
             failed = True
         else:
             data[field] = ref
+    failed = _resolve_probes(data, reg, errors, where) or failed
     if not failed:
-        problems = _network_options(data, reg)
+        problems = _network_options(data, reg) + _probe_fits(data, reg)
         errors.add_all(problems, where)
         failed = bool(problems)
     try:
@@ -443,6 +446,49 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
             known = ", ".join(map(repr, subsets)) or "none"
             found.append((("evaluation", "subset"), f"task {task.name!r} has no subset of that name "
                           f"(subsets: {known})", evaluation["subset"]))
+    return found
+
+
+def _resolve_probes(data: dict[str, Any], reg: Registry, errors: _Errors, where: Callable[[Loc], Loc]) -> bool:
+    """Resolve the run's ``probes`` list in place; True if any entry is wrong."""
+    entries = data.get("probes")
+    if not isinstance(entries, list):
+        return False  # absent, or not a list: the run model reports it
+    refs, failed = [], False
+    for i, entry in enumerate(entries):
+        ref = _resolve_component("probe", entry, reg) if isinstance(entry, dict) else entry
+        if isinstance(ref, list):
+            errors.add_all([(("probes", i, *loc), msg, value) for loc, msg, value in ref], where)
+            failed = True
+        else:
+            refs.append(ref)
+    data["probes"] = [] if failed else refs
+    return failed
+
+
+def _probe_fits(data: dict[str, Any], reg: Registry) -> list[Problem]:
+    """Probes that cannot run on this run (no network; a recurrent-only probe on a
+    feedforward net; fields the task has no input for): the probe's own ``unfit``."""
+    probes = [p for p in data.get("probes") or () if isinstance(p, ComponentRef)]
+    if not probes:
+        return []
+    arch, body, task = (data.get(k) for k in ("architecture", "body", "task"))
+    if not isinstance(arch, ComponentRef):
+        return [(("probes", i, "name"), f"probe {p.name!r} needs a trained network: this run has no "
+                 "'architecture'", p.name) for i, p in enumerate(probes)]
+    if not (isinstance(body, ComponentRef) and isinstance(task, ComponentRef)):
+        return []
+    from framework.probes import RunShape
+
+    built_task = reg.get("task", task.name).build(task.params)
+    joints = reg.get("body", body.name).build(body.params).n_joints
+    shape = RunShape(built_task, reg.get("architecture", arch.name).build(arch.params).build(
+        built_task.n_inputs, joints, built_task, 1.0))
+    found: list[Problem] = []
+    for i, p in enumerate(probes):
+        reason = reg.get("probe", p.name).build(p.params).unfit(shape)
+        if reason:
+            found.append((("probes", i, "name"), f"probe {p.name!r} does not fit this run: {reason}", p.name))
     return found
 
 

@@ -1,0 +1,161 @@
+"""The probe contract: what a probe plugin receives (:class:`ProbeContext`) and returns
+(:class:`ProbeResult`: tidy rows and artifacts).
+
+A probe object (built by a ``callosum_probes`` component from its pydantic config)
+provides ``unfit(shape)`` → a reason it cannot run on a run of this :class:`RunShape`
+(task and untrained network), or None (checked when the study is validated, so a misplaced probe
+is a ``file:line`` error, not a failure after training), and ``run(context)`` →
+:class:`ProbeResult`. Trials come from :meth:`ProbeContext.collect`, which records
+hidden activity through the ordinary rollout (:mod:`framework.probes.record`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from framework.configs import RolloutConfig
+from framework.probes.record import Record, Units, collect, units_of
+
+COLUMNS = ("unit", "layer", "side", "condition", "step", "name", "value")
+"""Columns of a probe's rows (the table adds run, probe and probe key). ``unit`` is the
+unit's index in the record's unit axis (−1 for population rows); ``step`` indexes
+within a condition (a start location, a time step, a lesion fraction …)."""
+
+
+def probe_key(name: str, params: Mapping[str, Any]) -> str:
+    """Hash of a probe's name and full params: results are keyed by (run, this)."""
+    text = json.dumps({"probe": name, "params": dict(params)}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class Rows:
+    """Accumulates tidy rows column-wise, so probes add whole arrays at once."""
+
+    def __init__(self, units: Units) -> None:
+        self.units = units
+        self._parts: list[dict[str, np.ndarray]] = []
+
+    def per_unit(self, name: str, values: np.ndarray, condition: Any = "", step: Any = 0,
+                 units: np.ndarray | None = None) -> None:
+        """Rows for ``values`` (unit[, k]) of the units ``units`` (default: all), each
+        column k labelled by ``condition[k]`` and ``step[k]`` (scalars broadcast)."""
+        idx = np.arange(len(self.units)) if units is None else np.asarray(units)
+        if not len(idx):
+            return
+        v = np.asarray(values, dtype=float).reshape(len(idx), -1)
+        k = v.shape[1]
+        cond = np.broadcast_to(np.asarray(condition, dtype=str), (k,))
+        stp = np.broadcast_to(np.asarray(step, dtype=np.int64), (k,))
+        self._parts.append({
+            "unit": np.repeat(idx, k), "layer": np.repeat(self.units.layer[idx], k),
+            "side": np.repeat(self.units.side[idx], k), "condition": np.tile(cond, len(idx)),
+            "step": np.tile(stp, len(idx)), "name": np.full(len(idx) * k, name), "value": v.ravel(),
+        })
+
+    def population(self, name: str, values: Any, condition: Any = "", step: Any = 0, layer: str = "",
+                   side: str = "") -> None:
+        """Rows about the population (or a layer or side of it): unit −1."""
+        v = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
+        n = len(v)
+        self._parts.append({
+            "unit": np.full(n, -1), "layer": np.full(n, layer), "side": np.full(n, side),
+            "condition": np.broadcast_to(np.asarray(condition, dtype=str), (n,)),
+            "step": np.broadcast_to(np.asarray(step, dtype=np.int64), (n,)), "name": np.full(n, name), "value": v,
+        })
+
+    def columns(self) -> dict[str, np.ndarray]:
+        if not self._parts:
+            return {c: np.array([]) for c in COLUMNS}
+        return {c: np.concatenate([p[c] for p in self._parts]) for c in COLUMNS}
+
+    def __len__(self) -> int:
+        return sum(len(p["value"]) for p in self._parts)
+
+
+@dataclass(frozen=True)
+class RunShape:
+    """What a study check knows of a run before training: its task and its network
+    (built, untrained), enough to tell whether a probe fits."""
+
+    task: Any
+    network: Any
+
+    @property
+    def recurrent(self) -> bool:
+        return bool(getattr(self.network, "recurrent", False))
+
+
+@dataclass
+class ProbeResult:
+    rows: Rows
+    artifacts: list[tuple[str, Path]] = field(default_factory=list)
+
+
+@dataclass
+class ProbeContext:
+    """Everything a probe may use: the run, its trained network, and trial collection."""
+
+    spec: Any  # framework.study.RunSpec
+    body: Any
+    task: Any
+    model: Any  # framework.networks.Network
+    rollout: RolloutConfig
+    settle: int
+    out_dir: Path
+    rng: np.random.Generator
+    records: list[Record] = field(default_factory=list)  # saved as the probe's record artifacts
+
+    @property
+    def recurrent(self) -> bool:
+        return bool(getattr(self.model, "recurrent", False))
+
+    @property
+    def units(self) -> Units:
+        return units_of(self.model, self.task.n_inputs)
+
+    def rows(self) -> Rows:
+        return Rows(self.units)
+
+    def collect(self, problems: Mapping[str, np.ndarray], keep: bool = True, **kw: Any) -> Record:
+        """:func:`framework.probes.record.collect` with this run's network and settle;
+        ``keep`` saves the record as an artifact (off for very large scans)."""
+        rec = collect(self.model, self.body, self.task, problems, self.rollout, settle=self.settle, **kw)
+        if keep:
+            self.records.append(rec)
+        return rec
+
+    def problems(self, n: int) -> dict[str, np.ndarray]:
+        """``n`` problems from the run's own evaluation stream (and subset)."""
+        from framework.runner import evaluation_problems
+
+        spec = self.spec.model_copy(update={"evaluation": self.spec.evaluation.model_copy(update={"n": n})})
+        return evaluation_problems(spec, self.body, self.task)
+
+    def path(self, name: str) -> Path:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        return self.out_dir / name
+
+    def figure(self, fig: Any, name: str) -> tuple[str, Path]:
+        """Save a matplotlib figure as ``name``.png and close it; returns the artifact."""
+        import matplotlib.pyplot as plt
+
+        path = self.path(f"{name}.png")
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        return name, path
+
+
+def pyplot() -> Any:
+    """matplotlib.pyplot on the headless Agg backend (probes run without a display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt

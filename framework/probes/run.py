@@ -1,0 +1,206 @@
+"""Running probes on finished runs: from a study (only the probe configs not yet done
+on each run) or one at a time (``callosum probe``).
+
+The network is the run's saved weights (lesions included) or, when that file is gone,
+the trained-network cache. A probe that raises is recorded as failed with its traceback;
+the run's own rows are never touched.
+"""
+
+from __future__ import annotations
+
+import traceback
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Engine
+
+from framework import db
+from framework.plugins import registry
+from framework.probes import ProbeContext, RunShape, probe_key
+from framework.probes import store
+from framework.study import ComponentRef, RunSpec, Study
+
+_PROBES = 0x9_0BE5  # random-stream tag of probe trials (see framework.seeds)
+
+
+@dataclass(frozen=True)
+class ProbeJob:
+    spec: RunSpec
+    probe: ComponentRef
+    run_dir: Path
+
+    @property
+    def key(self) -> str:
+        return probe_key(self.probe.name, self.probe.params)
+
+
+@dataclass
+class ProbeOutcome:
+    columns: dict[str, np.ndarray] | None
+    artifacts: list[tuple[str, Path]]
+    error: str | None
+    started_at: datetime
+    finished_at: datetime
+
+    @property
+    def n_rows(self) -> int:
+        return 0 if self.columns is None else len(self.columns["value"])
+
+
+def network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> Any:
+    """The run's network as it was scored: its weights file, else the training cache
+    with the run's lesions applied."""
+    from framework.networks import load_weights
+    from framework.runner import build_network, trained_network
+
+    weights = run_dir / "weights.pt"
+    if weights.exists():
+        model = build_network(spec, body, task)
+        model.load_state_dict(load_weights(weights)[0])
+        return model
+    model, _ = trained_network(spec, body, task, run_dir)
+    for block in spec.evaluation.lesion or ():
+        model.lesion(block)
+    return model
+
+
+def context(job: ProbeJob) -> ProbeContext:
+    from framework.runner import settle_steps
+
+    spec = job.spec
+    body, task = spec.component("body"), spec.component("task")
+    rng = np.random.default_rng([spec.seed, _PROBES, int(job.key[:12], 16)])
+    return ProbeContext(spec=spec, body=body, task=task, model=network(spec, body, task, job.run_dir),
+                        rollout=spec.rollout, settle=settle_steps(spec),
+                        out_dir=job.run_dir / "probes" / f"{job.probe.name}-{job.key[:8]}", rng=rng)
+
+
+def execute_probe(job: ProbeJob) -> ProbeOutcome:
+    """Run one probe, catching its failure (module-level: executors pickle it)."""
+    import torch
+
+    torch.set_num_threads(1)  # as for training: tiny nets, and numba shares the cores
+    started = datetime.now(timezone.utc)
+    try:
+        ctx = context(job)
+        probe = registry().get("probe", job.probe.name).build(job.probe.params)
+        result = probe.run(ctx)
+        artifacts = result.artifacts + [(f"record-{i}", r.save(ctx.path(f"record-{i}.npz")))
+                                        for i, r in enumerate(ctx.records)]
+        return ProbeOutcome(result.rows.columns(), artifacts, None, started, datetime.now(timezone.utc))
+    except Exception:
+        return ProbeOutcome(None, [], traceback.format_exc(limit=8), started, datetime.now(timezone.utc))
+
+
+def record(engine: Engine, job: ProbeJob, out: ProbeOutcome) -> None:
+    store.record_probe(engine, job.spec.key, job.probe.name, job.key, job.probe.params, columns=out.columns,
+                       artifacts=out.artifacts, error=out.error, started_at=out.started_at,
+                       finished_at=out.finished_at)
+
+
+def pending(study: Study, engine: Engine, artifacts: Path) -> list[ProbeJob]:
+    """The study's probe configs not yet finished on its finished runs."""
+    finished_runs = db.finished_keys(engine, study.name)
+    done = store.finished(engine, finished_runs)
+    jobs = [ProbeJob(spec, ref, artifacts / study.name / spec.key)
+            for spec in study.runs if spec.key in finished_runs for ref in spec.probes]
+    unique = {(j.spec.key, j.key): j for j in jobs if (j.spec.key, j.key) not in done}
+    return list(unique.values())
+
+
+def run_probes(study: Study, engine: Engine, executor: Any, artifacts: Path, say: Any = print) -> dict[str, int]:
+    """Run every pending probe of ``study`` through its executor; counts by status."""
+    counts = {"probes_finished": 0, "probes_failed": 0}
+    for job, out in executor.map(execute_probe, pending(study, engine, artifacts)):
+        if isinstance(out, BaseException):  # the worker itself died
+            now = datetime.now(timezone.utc)
+            out = ProbeOutcome(None, [], f"{type(out).__name__}: {out}", now, now)
+        try:
+            record(engine, job, out)
+        except ValueError:  # another driver finished the same probe first
+            say(f"probe {job.probe.name} {job.key[:8]} on run {job.spec.key[:8]}: done by another driver")
+            continue
+        counts["probes_failed" if out.error else "probes_finished"] += 1
+        say(describe(job, out))
+    return counts
+
+
+def describe(job: ProbeJob, out: ProbeOutcome) -> str:
+    took = (out.finished_at - out.started_at).total_seconds()
+    head = f"probe {job.probe.name} {job.key[:8]} on run {job.spec.key[:8]} {job.spec.label or ''}:"
+    if out.error:
+        return f"{head} failed after {took:.1f} s: {out.error.rstrip().splitlines()[-1]}"
+    return f"{head} {out.n_rows} rows, {len(out.artifacts)} artifacts in {took:.1f} s"
+
+
+def shape(spec: RunSpec) -> RunShape:
+    """The run's task and untrained network, for :meth:`unfit` checks."""
+    body, task = spec.component("body"), spec.component("task")
+    builder = spec.component("architecture")
+    return RunShape(task, builder.build(task.n_inputs, body.n_joints, task, 1.0))
+
+
+
+class ProbeUsageError(Exception):
+    """A ``callosum probe`` request that cannot run as given (exit status 2)."""
+
+
+def parse_sets(pairs: list[str]) -> dict[str, Any]:
+    """``k=v`` pairs → nested params; each value is read as TOML (``3``, ``[0, 0.5]``,
+    ``"x"``), else taken as a bare string; dotted keys nest (``a.b=1``)."""
+    import tomllib
+
+    params: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key.strip():
+            raise ProbeUsageError(f"--set {pair!r}: expected key=value")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        *parents, leaf = key.strip().split(".")
+        node = params
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return params
+
+
+def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = print) -> bool:
+    """``callosum probe RUN NAME [--set k=v]``: run one probe config on a finished run
+    (skipped if that config is already done there); True unless the probe failed."""
+    from pydantic import ValidationError
+
+    from framework import results
+    from framework.plugins import PluginError
+
+    key, label, config = results.run_config(run, db=db_url)
+    spec = RunSpec.from_resolved(config, label)
+    if spec.architecture is None:
+        raise ProbeUsageError(f"run {key} trained no network: probes need one")
+    weights = results.artifacts(key, db=db_url, name="weights")
+    if not weights:
+        raise ProbeUsageError(f"run {key} has no weights artifact")
+    try:
+        component = registry().get("probe", name)
+        params = component.config(**parse_sets(sets)).model_dump(mode="json")
+    except PluginError as exc:
+        raise ProbeUsageError(str(exc)) from None
+    except ValidationError as exc:
+        raise ProbeUsageError("\n".join(f"--set {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()))
+    job = ProbeJob(spec, ComponentRef(name=name, params=params), weights[0].parent)
+    reason = component.build(params).unfit(shape(spec))
+    if reason:
+        raise ProbeUsageError(f"probe {name!r} does not fit run {key}: {reason}")
+    engine = db.connect(db_url)
+    if (spec.key, job.key) in store.finished(engine, [spec.key]):
+        say(f"probe {name} {job.key[:8]} on run {key[:8]}: already done")
+        return True
+    out = execute_probe(job)
+    record(engine, job, out)
+    say(describe(job, out))
+    return out.error is None

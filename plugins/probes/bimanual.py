@@ -1,0 +1,124 @@
+"""Probe ``bimanual`` (Donchin et al. 1998; Figs. 32–33): is a unit's bilateral response
+a weighted sum of its unilateral ones?
+
+From the grid starts of ``preferred-direction``, the left hand alone moves in each of
+the directions, the right hand alone, and both together in every pair of those
+directions (so each bilateral movement is made of two unilateral ones). Per unit: the
+regression of its bilateral responses on the two unilateral responses (w_left, w_right,
+R²), and its class by whether its response depends on the movement in each condition (a
+permutation test of the one-way ANOVA over directions, F summed over starts, with a
+modulation depth of at least ``depth``): ``left-only``, ``right-only``, ``both``,
+``exclusively-bilateral`` (only when both arms move) or ``none``; counts per layer and side.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from framework import hookimpl
+from framework.components import Component
+from framework.probes import ProbeContext, ProbeResult, RunShape
+from plugins.probes import stats
+from plugins.probes.preferred_direction import (
+    DirectionTrialsConfig, direction_battery, grid_starts, hand_target_unfit, responses,
+)
+
+CLASSES = ("none", "left-only", "right-only", "both", "exclusively-bilateral")
+
+
+class BimanualConfig(DirectionTrialsConfig):
+    directions: int = Field(4, ge=2, description="directions per hand (bilateral trials: every pair)")
+    repeats: int = Field(3, ge=2, description="jittered copies of every trial (the ANOVA's within-group spread)")
+    depth: float = Field(0.02, ge=0, description="least modulation (range of direction means) counted")
+    window: Literal["initial", "movement"] = "initial"
+
+
+class Bimanual:
+    def __init__(self, config: BimanualConfig) -> None:
+        self.config = config
+
+    def unfit(self, shape: RunShape) -> str | None:
+        return hand_target_unfit(shape)
+
+    def run(self, ctx: ProbeContext) -> ProbeResult:
+        cfg = self.config
+        d = cfg.directions
+        theta = np.arange(d) * 360.0 / d
+        start, _ = grid_starts(ctx, cfg)
+        s = len(start)
+        nan = np.full(d, np.nan)
+        li, ri = np.meshgrid(np.arange(d), np.arange(d), indexing="ij")
+        pairs = np.stack([theta[li.ravel()], theta[ri.ravel()]], -1)
+        blocks = {
+            "left": (start, np.broadcast_to(np.stack([theta, nan], -1), (s, d, 2))),
+            "right": (start, np.broadcast_to(np.stack([nan, theta], -1), (s, d, 2))),
+            "bilateral": (start, np.broadcast_to(pairs, (s, d * d, 2))),
+        }
+        problems, labels, kept = direction_battery(ctx, cfg, blocks)
+        common = np.intersect1d(np.intersect1d(kept["left"], kept["right"]), kept["bilateral"])
+        resp = responses(ctx, cfg, problems, labels)[cfg.window]
+        units = resp.shape[1]
+        y = {}
+        for c, k in (("left", d), ("right", d), ("bilateral", d * d)):
+            r = resp[labels["condition"] == c].reshape(len(kept[c]), k, cfg.repeats, units)
+            y[c] = r[np.searchsorted(kept[c], common)].transpose(3, 0, 1, 2)  # (unit, start, k, repeat)
+        rows = ctx.rows()
+        sig = {c: self._modulated(ctx, v) for c, v in y.items()}
+        cls = np.select([sig["left"] & sig["right"], sig["left"], sig["right"], sig["bilateral"]], [3, 1, 2, 4], 0)
+        for c, label in enumerate(CLASSES):
+            rows.per_unit("class", cls[cls == c], label, units=np.flatnonzero(cls == c))
+        for c in y:
+            rows.per_unit("modulated", sig[c].astype(float), c)
+        w = self._regression(y)
+        for name, values in w.items():
+            rows.per_unit(name, values, "bilateral ~ left + right")
+        rows.population("mean_r2", np.nanmean(w["r2"]), "bilateral ~ left + right")
+        layer, side = rows.units.layer, rows.units.side
+        for lay in dict.fromkeys(layer):
+            for sd in dict.fromkeys(side[layer == lay]):
+                sel = (layer == lay) & (side == sd)
+                for c, label in enumerate(CLASSES):
+                    rows.population("count", (cls[sel] == c).sum(), label, layer=lay, side=sd)
+        rows.population("starts", len(common))
+        return ProbeResult(rows)
+
+    def _modulated(self, ctx: ProbeContext, v: np.ndarray) -> np.ndarray:
+        """Per unit: does the response depend on the movement? One permutation test of
+        the one-way ANOVA F summed over starts (trials shuffled within each start)."""
+        cfg = self.config
+        units, starts, k, reps = v.shape
+        groups = np.repeat(np.arange(k), reps)
+        y = v.reshape(units, starts, k * reps)
+        f = stats.anova_f(y, groups, k).sum(1)
+        null = stats.anova_f(y[..., stats.permutations(ctx.rng, cfg.shuffles, k * reps)], groups, k).sum(1)
+        means = v.mean(-1)
+        depth = (means.max(-1) - means.min(-1)).max(1)
+        return (stats.perm_pvalue(f, null) < cfg.alpha) & (depth >= cfg.depth)
+
+    def _regression(self, y: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """bilateral(i, j) = w0 + w_left·left(i) + w_right·right(j) per unit over starts
+        and direction pairs (means over repeats); one 3 × 3 solve per unit, all at once."""
+        d = y["left"].shape[2]
+        left = np.repeat(y["left"].mean(-1), d, axis=2)  # pair (i, j) → left i
+        right = np.tile(y["right"].mean(-1), (1, 1, d))  # pair (i, j) → right j
+        bil = y["bilateral"].mean(-1)
+        units = bil.shape[0]
+        x = np.stack([np.ones_like(left), left, right], -1).reshape(units, -1, 3)
+        t = bil.reshape(units, -1)
+        gram = x.transpose(0, 2, 1) @ x + 1e-9 * np.eye(3)
+        coef = np.linalg.solve(gram, (x.transpose(0, 2, 1) @ t[..., None]))[..., 0]
+        resid = t - (x @ coef[..., None])[..., 0]
+        total = ((t - t.mean(1, keepdims=True)) ** 2).sum(1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r2 = np.where(total > 1e-20, 1 - (resid**2).sum(1) / total, np.nan)
+        return {"w0": coef[:, 0], "w_left": coef[:, 1], "w_right": coef[:, 2], "r2": r2}
+
+
+@hookimpl
+def callosum_probes() -> list[Component]:
+    return [Component("bimanual", Bimanual, BimanualConfig,
+                      "Bilateral responses regressed on unilateral ones; left/right/both/exclusively-bilateral "
+                      "classes (Figs. 32–33).")]

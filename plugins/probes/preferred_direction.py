@@ -1,0 +1,260 @@
+"""Probe ``preferred-direction`` (Georgopoulos; dissertation Figs. 22–29).
+
+From start hand positions on a workspace grid, each hand is sent ``distance`` segment
+units in one of ``directions`` evenly spaced directions under six movement conditions:
+``left`` / ``right`` (unilateral: the other arm has no target and holds still),
+``parallel`` (both hands the same direction), ``opposite``, ``symmetric`` (mirror images
+about the body midline) and ``interactive`` (opposite directions from postures whose
+arms are within ``near`` of each other). Grid starts put the right hand at the mirror
+image of the left, so every condition but ``interactive`` shares its start locations.
+
+Each unit's response is its mean activity over the ``initial`` steps after target onset
+(``*_initial``) and over the whole movement (``*_movement``); per unit × start ×
+condition b0 + b·cos(θ − θpd) is fitted by linear regression with a permutation p-value.
+Bilateral conditions are fitted against the left hand's direction (condition name) and
+the right hand's (``name@right``). Trial variability comes from ``repeats`` copies of
+each trial with the start jittered by ``jitter`` degrees per joint, the targets moving with
+the hands so that directions stay exact (and optional input
+``noise``); see docs/decisions.md.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from framework import hookimpl
+from framework.components import Component, ComponentConfig
+from framework.probes import ProbeContext, ProbeResult, Rows, RunShape, pyplot
+from plugins.probes import stats, trials
+from plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
+
+Condition = Literal["left", "right", "parallel", "opposite", "symmetric", "interactive"]
+CONDITIONS: tuple[Condition, ...] = ("left", "right", "parallel", "opposite", "symmetric", "interactive")
+WINDOWS = ("initial", "movement")
+GAP = 0.25  # segment units between the left hand and the midline at grid starts
+
+
+def hand_directions(condition: str, theta: np.ndarray) -> np.ndarray:
+    """(k, 2) movement direction of each hand (NaN = no target) for reference angles θ."""
+    nan = np.full_like(theta, np.nan)
+    return np.stack({
+        "left": (theta, nan), "right": (nan, theta), "parallel": (theta, theta),
+        "opposite": (theta, theta + 180.0), "symmetric": (theta, 180.0 - theta),
+        "interactive": (theta, theta + 180.0),
+    }[condition], -1) % 360.0
+
+
+class DirectionTrialsConfig(ComponentConfig):
+    """The trial battery shared by preferred-direction and bimanual."""
+
+    grid: int = Field(3, ge=1, description="start locations: grid × grid left-hand positions")
+    directions: int = Field(8, ge=3, description="evenly spaced movement directions")
+    distance: float = Field(1 / 3, gt=0, description="target distance from the hand, segment units")
+    repeats: int = Field(4, ge=1, description="jittered copies of every trial")
+    jitter: float = Field(1.0, ge=0, description="start-posture jitter, degrees per joint (sd)")
+    noise: float = Field(0.0, ge=0, description="input noise (sd, input units)")
+    initial: int = Field(5, ge=1, description="steps after target onset in the initial response")
+    steps: int = Field(60, ge=1, description="movement step budget of these trials")
+    shuffles: int = Field(500, ge=0, description="permutations per significance test")
+    alpha: float = Field(0.05, gt=0, lt=1, description="significance level")
+
+
+class PreferredDirectionConfig(DirectionTrialsConfig):
+    conditions: tuple[Condition, ...] = Field(CONDITIONS, min_length=1)
+    near: float = Field(0.4, gt=0, description="interactive starts: arms closer than this (segment units)")
+    bootstrap: int = Field(200, ge=0, description="resamples for the CI of PD changes")
+    figures: bool = True
+
+
+def hand_target_unfit(shape: RunShape) -> str | None:
+    if not trials.states_hand_targets(shape.task):
+        return "the task cannot state a hand target (needs a visual-target or posture-to-posture task)"
+    return None
+
+
+def grid_starts(ctx: ProbeContext, cfg: DirectionTrialsConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Mirrored start postures on a grid of left-hand positions and their hands: the
+    left hand's usual region, cut ``GAP`` short of the midline so that the mirrored
+    hands do not meet."""
+    box = trials.hand_box(ctx.body, ctx.rng, 0, 2.0, 85.0)
+    box[0, 1] = min(box[0, 1], ctx.body.length / 2 - GAP)
+    q, ok = trials.mirrored_starts(ctx.body, trials.grid_points(box, cfg.grid))
+    return q[ok], trials.hands(ctx.body, q[ok])
+
+
+def direction_battery(ctx: ProbeContext, cfg: DirectionTrialsConfig, blocks: dict[str, tuple[np.ndarray, np.ndarray]]
+                      ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Trials for named blocks {name: (starts (S, 4), hand directions (S, K, 2))}: each
+    start × direction pair × repeat, starts jittered and targets moved with the
+    hands (so every trial's direction is exact); starts whose nominal targets are not
+    all reachable are dropped. Returns the trials' problems, per-trial directions (n, 2)
+    and condition labels, and {name: kept starts (S',)} as indices into its starts."""
+    parts, dirs, labels, kept = [], [], [], {}
+    for name, (start, direction) in blocks.items():
+        s, k = direction.shape[:2]
+        hand = trials.hands(ctx.body, start)
+        rad = np.radians(direction)
+        targets = hand[:, None] + cfg.distance * np.stack([np.cos(rad), np.sin(rad)], -1)  # (S, K, 2, 2)
+        _, feasible = trials.hand_problems(ctx.task, ctx.body, np.repeat(start, k, 0), targets.reshape(-1, 2, 2))
+        keep = feasible.reshape(s, k).all(1)
+        kept[name] = np.flatnonzero(keep)
+        jit = trials.jittered(np.repeat(start[keep], k, 0).reshape(-1, k, 4), cfg.repeats, cfg.jitter, ctx.rng)
+        moved = trials.hands(ctx.body, jit.reshape(-1, 4)) - np.repeat(hand[keep], k * cfg.repeats, 0)
+        tgt = np.repeat(targets[keep][:, :, None], cfg.repeats, 2).reshape(-1, 2, 2) + moved  # keep the direction
+        problems, _ = trials.hand_problems(ctx.task, ctx.body, jit.reshape(-1, 4), tgt)
+        parts.append(problems)
+        dirs.append(np.repeat(direction[keep][:, :, None], cfg.repeats, 2).reshape(-1, 2))
+        labels.append(np.full(len(jit.reshape(-1, 4)), name))
+    return trials.stack(parts), {"direction": np.concatenate(dirs), "condition": np.concatenate(labels)}, kept
+
+
+def responses(ctx: ProbeContext, cfg: DirectionTrialsConfig, problems: dict[str, np.ndarray],
+              labels: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Record the battery; {window: (trial, unit) response}."""
+    rec = ctx.collect(problems, steps=cfg.steps, condition=labels["condition"], direction=labels["direction"],
+                      noise=cfg.noise, rng=ctx.rng)
+    return {"initial": rec.window(0, cfg.initial), "movement": rec.window(0)}
+
+
+class PreferredDirection:
+    def __init__(self, config: PreferredDirectionConfig) -> None:
+        self.config = config
+
+    def unfit(self, shape: RunShape) -> str | None:
+        return hand_target_unfit(shape)
+
+    def run(self, ctx: ProbeContext) -> ProbeResult:
+        cfg = self.config
+        theta = np.arange(cfg.directions) * 360.0 / cfg.directions
+        start, _ = grid_starts(ctx, cfg)
+        near = sample_safe_postures(ctx.body, 4000, ctx.rng, HardSamplerConfig())
+        clearance = ctx.body.clearance(near)
+        near = near[np.argsort(clearance)][: max(len(start), 1)][np.sort(clearance)[: max(len(start), 1)] < cfg.near]
+        blocks = {c: (near if c == "interactive" else start, np.broadcast_to(hand_directions(c, theta),
+                      (len(near if c == "interactive" else start), cfg.directions, 2)))
+                  for c in cfg.conditions}
+        blocks = {c: b for c, b in blocks.items() if len(b[0])}
+        problems, labels, kept = direction_battery(ctx, cfg, blocks)
+        resp = responses(ctx, cfg, problems, labels)
+        rows, artifacts = ctx.rows(), []
+        units = len(rows.units)
+        for c, (s, _) in blocks.items():
+            hand = trials.hands(ctx.body, s[kept[c]])
+            for h, side in enumerate(("left", "right")):
+                rows.population(f"start_{side}_x", hand[:, h, 0], c, np.arange(len(hand)))
+                rows.population(f"start_{side}_y", hand[:, h, 1], c, np.arange(len(hand)))
+        for window in WINDOWS:
+            fits = {}
+            for c in blocks:
+                y = resp[window][labels["condition"] == c].reshape(len(kept[c]), cfg.directions * cfg.repeats, units)
+                y = y.transpose(2, 0, 1)  # (unit, start, trial)
+                for h in (0, 1):
+                    th = hand_directions(c, np.repeat(theta, cfg.repeats))[:, h]
+                    if np.isnan(th).any():
+                        continue
+                    label = c if (h == 0) != (c == "right") else f"{c}@right"
+                    fits[label] = (th, y, stats.cosine_fit(th, y, ctx.rng, cfg.shuffles))
+            self._fit_rows(rows, window, fits)
+            self._summaries(rows, ctx, window, fits, kept)
+            if cfg.figures and window == "initial":
+                artifacts += [self._figure(ctx, c, fits[c][2], trials.hands(ctx.body, blocks[c][0][kept[c]]))
+                              for c in blocks if c in fits and len(kept[c])]
+        return ProbeResult(rows, artifacts)
+
+    def _fit_rows(self, rows: Rows, window: str, fits: dict[str, Any]) -> None:
+        for label, (_, _, fit) in fits.items():
+            steps = np.arange(fit["pd"].shape[1])
+            for name in ("pd", "b0", "b", "r2", "p"):
+                rows.per_unit(f"{name}_{window}", fit[name], label, steps)
+
+    def _summaries(self, rows: Rows, ctx: ProbeContext, window: str, fits: dict[str, Any],
+                   kept: dict[str, np.ndarray]) -> None:
+        cfg = self.config
+        sig = {label: fit["p"] < cfg.alpha for label, (_, _, fit) in fits.items()}
+        for label, (_, _, fit) in fits.items():
+            rows.population(f"tuned_fraction_{window}", sig[label].mean(), label)
+            r, z, p = stats.rayleigh(fit["pd"][sig[label]])
+            rows.population(f"rayleigh_R_{window}", r, label)
+            rows.population(f"rayleigh_z_{window}", z, label)
+            rows.population(f"rayleigh_p_{window}", p, label)
+            # posture dependence: the largest PD difference between significant starts
+            pd = np.where(sig[label], fit["pd"], np.nan)
+            spread = np.abs(stats.angle_diff(pd[:, :, None], pd[:, None, :]))
+            with np.errstate(invalid="ignore"):
+                widest = np.where(np.isfinite(spread).any((1, 2)), np.nanmax(np.nan_to_num(spread, nan=-1.0), (1, 2)),
+                                  np.nan)
+            widest[widest < 0] = np.nan
+            rows.per_unit(f"pd_range_{window}", widest, label)
+            ok = np.isfinite(widest)
+            rows.population(f"fraction_pd_range_over_90_{window}", (widest[ok] > 90).mean() if ok.any() else np.nan,
+                            label)
+            rows.population(f"max_pd_range_{window}", widest[ok].max() if ok.any() else np.nan, label)
+        if "left" in fits and "right" in fits:
+            either = sig["left"].any(1) | sig["right"].any(1)
+            both = sig["left"].any(1) & sig["right"].any(1)
+            rows.population(f"fraction_tuned_both_arms_{window}", both[either].mean() if either.any() else np.nan)
+            if np.array_equal(kept["left"], kept["right"]):
+                pair = sig["left"] & sig["right"]
+                rows.population(f"left_right_circular_corr_{window}",
+                                stats.circular_corr(fits["left"][2]["pd"][pair], fits["right"][2]["pd"][pair]))
+        for ref, hand in (("left", ""), ("right", "@right")):
+            for c in ("parallel", "opposite", "symmetric"):
+                other = c + hand
+                if ref in fits and other in fits and np.array_equal(kept[ref], kept[c]):
+                    self._change(rows, ctx, window, f"{ref}>{other}", fits[ref], fits[other], sig[ref] & sig[other])
+
+    def _change(self, rows: Rows, ctx: ProbeContext, window: str, label: str, a: Any, b: Any, both: np.ndarray) -> None:
+        """PD change b − a per unit × start with a stratified bootstrap CI (repeats of
+        each direction resampled, so every resample keeps all directions)."""
+        cfg = self.config
+        delta = stats.angle_diff(b[2]["pd"], a[2]["pd"])
+        lo = hi = np.full_like(delta, np.nan)
+        if cfg.bootstrap and cfg.repeats > 1:
+            k = cfg.directions * cfg.repeats
+            base = np.repeat(np.arange(cfg.directions) * cfg.repeats, cfg.repeats)
+            draw = lambda: base + ctx.rng.integers(0, cfg.repeats, size=(cfg.bootstrap, k))  # noqa: E731
+            pd_a = stats.cosine_pd(a[0], a[1][..., draw()])
+            pd_b = stats.cosine_pd(b[0], b[1][..., draw()])
+            offset = stats.angle_diff(stats.angle_diff(pd_b, pd_a), delta[..., None])
+            lo, hi = (delta + np.percentile(offset, q, axis=-1) for q in (2.5, 97.5))
+        rows.per_unit(f"pd_change_{window}", delta, label, np.arange(delta.shape[1]))
+        rows.per_unit(f"pd_change_lo_{window}", lo, label, np.arange(delta.shape[1]))
+        rows.per_unit(f"pd_change_hi_{window}", hi, label, np.arange(delta.shape[1]))
+        changed = both & (np.abs(delta) > 45) & ((lo > 0) | (hi < 0))
+        rows.population(f"fraction_change_over_45_{window}", changed[both].mean() if both.any() else np.nan, label)
+        rows.population(f"max_abs_change_{window}", np.abs(delta[both]).max() if both.any() else np.nan, label)
+
+    def _figure(self, ctx: ProbeContext, condition: str, fit: dict[str, np.ndarray], hand: np.ndarray) -> tuple[str, Any]:
+        """Fig. 22–28 style: one panel per unit, an arrow per start location pointing
+        along its PD, length ∝ depth b; grey where the fit is not significant."""
+        plt = pyplot()
+        units = fit["pd"].shape[0]
+        cols = int(np.ceil(np.sqrt(units)))
+        fig, axes = plt.subplots(int(np.ceil(units / cols)), cols, figsize=(1.6 * cols, 1.6 * np.ceil(units / cols)),
+                                 squeeze=False)
+        h = 1 if condition == "right" else 0
+        scale = 0.25 / max(float(np.nanmax(fit["b"])), 1e-9)
+        names = ctx.units.names()
+        for u, ax in enumerate(axes.ravel()):
+            ax.set_axis_off()
+            if u >= units:
+                continue
+            rad = np.radians(fit["pd"][u])
+            colour = np.where(fit["p"][u] < self.config.alpha, "k", "0.75")
+            ax.quiver(hand[:, h, 0], hand[:, h, 1], scale * fit["b"][u] * np.cos(rad), scale * fit["b"][u] * np.sin(rad),
+                      color=colour, angles="xy", scale_units="xy", scale=1, width=0.02)
+            ax.set_title(names[u], fontsize=7)
+            ax.set_aspect("equal")
+            ax.set_xlim(hand[:, h, 0].min() - 0.3, hand[:, h, 0].max() + 0.3)
+            ax.set_ylim(hand[:, h, 1].min() - 0.3, hand[:, h, 1].max() + 0.3)
+        fig.suptitle(f"preferred directions, {condition}", fontsize=9)
+        return ctx.figure(fig, f"pd_{condition}")
+
+
+@hookimpl
+def callosum_probes() -> list[Component]:
+    return [Component("preferred-direction", PreferredDirection, PreferredDirectionConfig,
+                      "Cosine tuning (θpd, b0, b, R², p) per unit × start × movement condition (Figs. 22–29).")]

@@ -1,0 +1,163 @@
+"""Probe ``receptive-field`` (Figs. 11, 20, 35, 36): somatotopic, visual and bimodal fields.
+
+At ``postures`` start postures of the run's evaluation problems, each unit's initial
+response (mean over the first ``initial`` steps after target onset) is recorded for
+touch targets at ``arc`` arc positions along the surface s ∈ [0, 7] (somatotopic field)
+and for a visual target on a ``grid`` × ``grid`` grid over each hand's workspace, the
+other hand without target (visual fields). A field is significant when a permutation
+one-way ANOVA over target positions (trial variability: jittered starts) gives
+p < ``alpha`` and its modulation depth is at least ``depth``. Bimodal: significant in
+both. Somatotopic fields are described by their patches (runs of arc positions above
+half the field's range) and whether they cover both arms (s < 3 and s > 4). The
+coherence question as a number: the correlation, over arc positions, between a unit's
+somatotopic field and its visual response to a visual target at the same surface point
+for the hand that would touch it (the right hand on the left arm, else the left).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from framework import hookimpl
+from framework.components import Component, ComponentConfig
+from framework.probes import ProbeContext, ProbeResult, Rows, RunShape, pyplot
+from plugins.probes import stats, trials
+from plugins.two_arm_planar.touch import ARC_LENGTH, surface_frame
+
+Kind = Literal["somatotopic", "visual"]
+
+
+class ReceptiveFieldConfig(ComponentConfig):
+    fields: tuple[Kind, ...] | None = Field(None, description="which fields (default: every kind the task has)")
+    postures: int = Field(3, ge=1, description="start postures (from the run's evaluation problems)")
+    arc: int = Field(57, ge=4, description="touch-target arc positions over [0, 7]")
+    grid: int = Field(6, ge=2, description="visual targets per workspace axis")
+    repeats: int = Field(3, ge=2, description="jittered copies of every trial")
+    jitter: float = Field(1.0, ge=0, description="start-posture jitter, degrees per joint (sd)")
+    initial: int = Field(5, ge=1, description="steps after onset in the response")
+    shuffles: int = Field(200, ge=0)
+    alpha: float = Field(0.05, gt=0, lt=1)
+    depth: float = Field(0.02, ge=0, description="least modulation (range of position means) counted")
+    figures: bool = True
+
+
+def kinds_of(task: object) -> tuple[str, ...]:
+    return tuple(k for k, ok in (("somatotopic", trials.states_touch_targets(task)),
+                                 ("visual", "targets" in getattr(task, "problem_keys", ()))) if ok)
+
+
+class ReceptiveField:
+    def __init__(self, config: ReceptiveFieldConfig) -> None:
+        self.config = config
+
+    def unfit(self, shape: RunShape) -> str | None:
+        have = kinds_of(shape.task)
+        want = self.config.fields or have
+        missing = [k for k in want if k not in have] or ([] if want else ["somatotopic or visual"])
+        if missing:
+            return f"{missing[0]} fields need a task with such targets (this task has: {', '.join(have) or 'none'})"
+        return None
+
+    def run(self, ctx: ProbeContext) -> ProbeResult:
+        cfg = self.config
+        want = cfg.fields or kinds_of(ctx.task)
+        start = np.asarray(ctx.problems(cfg.postures)["start"], dtype=float)
+        p = len(start)
+        arc = np.linspace(0.0, ARC_LENGTH, cfg.arc)
+        blocks: dict[str, tuple[dict, int]] = {}  # condition → (problems, positions)
+        jit = lambda k: trials.jittered(np.repeat(start, k, 0).reshape(p, k, 4), cfg.repeats, cfg.jitter,  # noqa: E731
+                                        ctx.rng).reshape(-1, 4)
+        per = lambda values: np.repeat(np.tile(values, (p,) + (1,) * (values.ndim - 1)), cfg.repeats, 0)  # noqa: E731
+        if "somatotopic" in want:
+            blocks["somatotopic"] = (trials.touch_problems(ctx.task, jit(cfg.arc), per(arc)), cfg.arc)
+        if "visual" in want:
+            for h, side in enumerate(("left", "right")):
+                pts = trials.grid_points(trials.hand_box(ctx.body, ctx.rng, h, 2.0, 98.0), cfg.grid)
+                tgt = np.full((len(pts), 2, 2), np.nan)
+                tgt[:, h] = pts
+                blocks[f"visual-{side}"] = (trials.hand_problems(ctx.task, ctx.body, jit(len(pts)), per(tgt))[0],
+                                            len(pts))
+        if len(want) == 2:  # visual targets on the surface points the touch targets name
+            surface, _ = surface_frame(np.repeat(ctx.body.forward(start), cfg.arc, 0), np.tile(arc, p))
+            tgt = np.full((p * cfg.arc, 2, 2), np.nan)
+            right = np.tile(arc < ARC_LENGTH / 2, p)  # the left arm's surface is touched by the right hand
+            tgt[right, 1], tgt[~right, 0] = surface[right], surface[~right]
+            blocks["coherence"] = (trials.hand_problems(ctx.task, ctx.body, jit(cfg.arc),
+                                                        np.repeat(tgt, cfg.repeats, 0))[0], cfg.arc)
+        problems = trials.stack([b[0] for b in blocks.values()])
+        labels = np.concatenate([np.full(len(b[0]["start"]), c) for c, b in blocks.items()])
+        rec = ctx.collect(problems, steps=cfg.initial, condition=labels)
+        resp = rec.window(0, cfg.initial)
+        rows = ctx.rows()
+        fields, sig = {}, {}
+        for c, (_, k) in blocks.items():
+            y = resp[labels == c].reshape(p, k, cfg.repeats, -1).transpose(3, 0, 1, 2)  # (unit, posture, k, rep)
+            fields[c] = y.mean(-1)
+            if c == "coherence":
+                continue
+            f, pval = stats.anova_pvalue(y.reshape(*y.shape[:2], -1), np.repeat(np.arange(k), cfg.repeats), k,
+                                         ctx.rng, cfg.shuffles)
+            depth = fields[c].max(-1) - fields[c].min(-1)
+            sig[c] = (pval < cfg.alpha) & (depth >= cfg.depth)
+            for name, v in (("p", pval), ("depth", depth), ("significant", sig[c].astype(float))):
+                rows.per_unit(name, v, c, np.arange(p))
+            for i in range(p):
+                rows.per_unit("field", fields[c][:, i], f"{c} posture {i}", np.arange(k))
+            rows.population("significant_fraction", sig[c].mean(), c)
+        if "somatotopic" in fields:
+            self._somatotopic(rows, fields["somatotopic"], sig["somatotopic"], arc)
+        if len(want) == 2:
+            self._bimodal(rows, fields, sig)
+        artifacts = [self._figure(ctx, fields["somatotopic"], arc)] if cfg.figures and "somatotopic" in fields else []
+        return ProbeResult(rows, artifacts)
+
+    def _somatotopic(self, rows: Rows, field: np.ndarray, sig: np.ndarray, arc: np.ndarray) -> None:
+        lo, hi = field.min(-1, keepdims=True), field.max(-1, keepdims=True)
+        above = (field - lo) > 0.5 * (hi - lo)
+        patches = above[..., 0] + (above[..., 1:] & ~above[..., :-1]).sum(-1)
+        bilateral = above[..., arc < 3.0].any(-1) & above[..., arc > 4.0].any(-1)
+        steps = np.arange(field.shape[1])
+        rows.per_unit("patches", patches, "somatotopic", steps)
+        rows.per_unit("bilateral", bilateral.astype(float), "somatotopic", steps)
+        rows.population("bilateral_fraction", bilateral[sig].mean() if sig.any() else np.nan, "somatotopic")
+        rows.population("mean_patches", patches[sig].mean() if sig.any() else np.nan, "somatotopic")
+
+    def _bimodal(self, rows: Rows, fields: dict[str, np.ndarray], sig: dict[str, np.ndarray]) -> None:
+        bimodal = sig["somatotopic"] & (sig["visual-left"] | sig["visual-right"])
+        a, b = fields["somatotopic"], fields["coherence"]
+        a, b = a - a.mean(-1, keepdims=True), b - b.mean(-1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = (a * b).sum(-1) / np.sqrt((a * a).sum(-1) * (b * b).sum(-1))
+        steps = np.arange(r.shape[1])
+        rows.per_unit("bimodal", bimodal.astype(float), "bimodal", steps)
+        rows.per_unit("coherence", r, "bimodal", steps)
+        rows.population("bimodal_fraction", bimodal.mean(), "bimodal")
+        rows.population("mean_coherence", np.nanmean(r[bimodal]) if bimodal.any() else np.nan, "bimodal")
+        rows.population("coherent_fraction", (r[bimodal] > 0.5).mean() if bimodal.any() else np.nan, "bimodal")
+
+    def _figure(self, ctx: ProbeContext, field: np.ndarray, arc: np.ndarray) -> tuple:
+        plt = pyplot()
+        units = field.shape[0]
+        cols = int(np.ceil(np.sqrt(units)))
+        rows_n = int(np.ceil(units / cols))
+        fig, axes = plt.subplots(rows_n, cols, figsize=(1.6 * cols, 1.2 * rows_n), squeeze=False, sharex=True)
+        names = ctx.units.names()
+        for u, ax in enumerate(axes.ravel()):
+            if u >= units:
+                ax.set_axis_off()
+                continue
+            ax.plot(arc, field[u].T, lw=0.8)
+            ax.set_title(names[u], fontsize=7)
+            ax.tick_params(labelsize=5)
+        fig.suptitle("somatotopic fields (activity vs arc position s, one line per posture)", fontsize=8)
+        return ctx.figure(fig, "somatotopic_fields")
+
+
+@hookimpl
+def callosum_probes() -> list[Component]:
+    return [Component("receptive-field", ReceptiveField, ReceptiveFieldConfig,
+                      "Somatotopic, visual and bimodal fields; coherence of visual and touch fields "
+                      "(Figs. 11, 20, 35, 36).")]

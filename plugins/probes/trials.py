@@ -1,0 +1,120 @@
+"""Building probe trials as task problems: hand targets (any task that can state one),
+somatotopic targets, and start postures on a workspace grid.
+
+Problems are made from a template of the task's own problems (the run's evaluation
+stream), so every array a task expects is there; only start and target change.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+
+from framework.probes.record import HANDS
+from plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
+
+
+def states_hand_targets(task: Any) -> bool:
+    """Visual-target tasks take hand targets directly, posture-to-posture through IK."""
+    keys = getattr(task, "problem_keys", ())
+    return "targets" in keys or "goal" in keys
+
+
+def states_touch_targets(task: Any) -> bool:
+    return "target_pos" in getattr(task, "problem_keys", ())
+
+
+def _template(task: Any, n: int) -> dict[str, np.ndarray]:
+    keys = getattr(task, "problem_keys", ())
+    out = {"start": np.zeros((n, 4)), "hold": np.zeros(n, dtype=np.int64)}
+    if "targets" in keys:
+        out |= {"targets": np.full((n, 2, 2), np.nan), "target_mask": np.zeros((n, 2), dtype=bool)}
+    if "target_pos" in keys:
+        out["target_pos"] = np.full(n, np.nan)
+    if "goal" in keys:
+        out["goal"] = np.zeros((n, 4))
+    return out
+
+
+def hand_problems(task: Any, body: Any, start: np.ndarray, targets: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Problems moving each hand to ``targets`` (n, 2, 2; NaN rows = that arm has no
+    target and holds still), and which rows are feasible (every present target within
+    reach and the joint limits). Posture-to-posture gets the targets' IK as its goal."""
+    start = np.asarray(start, dtype=float)
+    mask = np.isfinite(targets).all(-1)
+    q, valid = body.hand_ik(np.where(mask[..., None], targets, 0.0))
+    feasible = (valid | ~mask).all(-1)
+    out = _template(task, len(start)) | {"start": start}
+    if "targets" in out:
+        out |= {"targets": np.where(mask[..., None], targets, np.nan), "target_mask": mask}
+    if "goal" in out:
+        out["goal"] = np.where(np.repeat(mask, 2, axis=1), q, start)
+    return out, feasible
+
+
+def touch_problems(task: Any, start: np.ndarray, target_pos: np.ndarray) -> dict[str, np.ndarray]:
+    """Problems touching arc positions ``target_pos`` from ``start``."""
+    return _template(task, len(start)) | {"start": np.asarray(start, dtype=float),
+                                          "target_pos": np.asarray(target_pos, dtype=float)}
+
+
+def resting_problems(task: Any, start: np.ndarray) -> dict[str, np.ndarray]:
+    """The network at ``start`` with no target shown (posture fields, fixed points)."""
+    return task.withheld(_template(task, len(start)) | {"start": np.asarray(start, dtype=float)})
+
+
+def hands(body: Any, q: np.ndarray) -> np.ndarray:
+    """Left and right hand tips (n, 2, 2) of postures (n, 4)."""
+    return body.forward(q)[:, HANDS]
+
+
+def hand_box(body: Any, rng: np.random.Generator, side: int, lo: float = 15.0, hi: float = 85.0) -> np.ndarray:
+    """The central region (percentiles ``lo``…``hi`` per axis) of where hand ``side``
+    is in random-but-hard safe postures: ((x0, x1), (y0, y1))."""
+    q = sample_safe_postures(body, 2000, rng, HardSamplerConfig())
+    tip = hands(body, q)[:, side]
+    return np.percentile(tip, [lo, hi], axis=0).T
+
+
+def grid_points(box: np.ndarray, n: int) -> np.ndarray:
+    """(n·n, 2) points of an n × n grid over ``box`` (x inner)."""
+    gx, gy = np.linspace(*box[0], n), np.linspace(*box[1], n)
+    x, y = np.meshgrid(gx, gy)
+    return np.stack([x.ravel(), y.ravel()], -1)
+
+
+def mirrored_starts(body: Any, left_hand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Postures with the left hand at ``left_hand`` (m, 2) and the right hand at its
+    mirror image about the body midline; and which are valid and safe."""
+    length = body.length
+    tips = np.stack([left_hand, np.stack([length - left_hand[:, 0], left_hand[:, 1]], -1)], 1)
+    q, valid = body.hand_ik(tips)
+    ok = valid.all(-1)
+    ok[ok] &= body.classify(q[ok]) == 0
+    return q, ok
+
+
+def one_hand_postures(body: Any, side: int, points: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Postures with hand ``side`` at ``points`` (m, 2), the other arm at ``other`` (4,);
+    and which are valid and safe."""
+    tips = np.zeros((len(points), 2, 2))
+    tips[:, side] = points
+    q, valid = body.hand_ik(tips)
+    joints = list(body.side_joints["left" if side == 0 else "right"])
+    rest = [j for j in range(4) if j not in joints]
+    q[:, rest] = np.asarray(other, dtype=float)[rest]
+    ok = valid[:, side].copy()
+    ok[ok] &= body.classify(q[ok]) == 0
+    return q, ok
+
+
+def jittered(start: np.ndarray, repeats: int, jitter: float, rng: np.random.Generator) -> np.ndarray:
+    """``start`` (..., 4) repeated on a new last-but-one axis (..., repeats, 4), each copy
+    moved by N(0, jitter²) degrees per joint (trial variability; the first copy too)."""
+    out = np.repeat(np.asarray(start, dtype=float)[..., None, :], repeats, axis=-2)
+    return out + rng.normal(0.0, jitter, size=out.shape) if jitter else out
+
+
+def stack(problems: list[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([p[k] for p in problems]) for k in problems[0]}
