@@ -281,7 +281,7 @@ def test_receptive_fields_somatotopic_visual_bimodal(tmp_path):
     assert np.all(value(frame, "patches", "somatotopic", unit=0) == 1)
     assert np.all(value(frame, "bilateral", "somatotopic", unit=0) == 0)  # one patch, on the left arm
     assert np.isfinite(value(frame, "coherence", "bimodal", unit=2)).all()
-    assert [n for n, _ in artifacts] == ["somatotopic_fields"]
+    assert [n for n, _ in artifacts] == ["somatotopic_fields", "visual_fields_left", "visual_fields_right"]
 
 
 def test_receptive_field_unfit_on_posture_to_posture(task):

@@ -143,3 +143,20 @@ def test_probe_rows_round_trip_nan(tmp_path):
     with pytest.raises(ValueError, match="already finished"):
         store.record_probe(engine, "run1", "p", "k1", {"a": 1}, columns=columns, artifacts=[], error=None,
                            started_at=now, finished_at=now)
+
+
+def test_probe_study_reuses_the_tables_trained_networks():
+    """studies/probes.toml names the very trainings of Table 1 (seed 0) and Table 2: the
+    trained-network cache is keyed by everything but the evaluation (and probes)."""
+    from pathlib import Path
+
+    from framework.study import load_study
+
+    studies = Path(__file__).resolve().parents[1] / "studies"
+    probes = load_study(studies / "probes.toml").runs
+    tables = [s for name in ("table1", "table2") for s in load_study(studies / f"{name}.toml").runs if s.seed == 0]
+    trained = lambda s: {k: v for k, v in s.resolved().items() if k != "evaluation"}  # noqa: E731
+    known = [trained(s) for s in tables]
+    assert len(probes) == 4 and all(p.probes for p in probes)
+    for spec in probes:
+        assert trained(spec) in known, spec.label

@@ -159,3 +159,19 @@ def pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def unit_panels(names: list[str], size: tuple[float, float] = (1.6, 1.6), **kw: Any) -> tuple[Any, list[Any]]:
+    """A near-square grid of one panel per unit (the dissertation's per-unit figures),
+    each titled with its unit's name, spare panels hidden; returns (figure, panels)."""
+    plt = pyplot()
+    cols = int(np.ceil(np.sqrt(len(names))))
+    rows = int(np.ceil(len(names) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(size[0] * cols, size[1] * rows + 0.4), squeeze=False,
+                             layout="constrained", **kw)
+    panels = list(axes.ravel())
+    for ax in panels[len(names):]:
+        ax.set_axis_off()
+    for ax, name in zip(panels, names):
+        ax.set_title(name, fontsize=7)
+    return fig, panels[: len(names)]

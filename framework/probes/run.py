@@ -67,13 +67,15 @@ def network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> Any:
     return model
 
 
-def context(job: ProbeJob) -> ProbeContext:
+def context(job: ProbeJob, model: Any = None) -> ProbeContext:
+    """The probe's context; ``model`` (default: the run's network) for benchmarks."""
     from framework.runner import settle_steps
 
     spec = job.spec
     body, task = spec.component("body"), spec.component("task")
     rng = np.random.default_rng([spec.seed, _PROBES, int(job.key[:12], 16)])
-    return ProbeContext(spec=spec, body=body, task=task, model=network(spec, body, task, job.run_dir),
+    model = network(spec, body, task, job.run_dir) if model is None else model
+    return ProbeContext(spec=spec, body=body, task=task, model=model,
                         rollout=spec.rollout, settle=settle_steps(spec),
                         out_dir=job.run_dir / "probes" / f"{job.probe.name}-{job.key[:8]}", rng=rng)
 

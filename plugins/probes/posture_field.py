@@ -18,7 +18,7 @@ from pydantic import Field
 
 from framework import hookimpl
 from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
+from framework.probes import ProbeContext, ProbeResult, RunShape, unit_panels
 from plugins.probes import stats, trials
 
 SIDES = ("left", "right")
@@ -63,21 +63,14 @@ class PostureField:
         return ProbeResult(rows, artifacts)
 
     def _figure(self, ctx: ProbeContext, side: str, points: np.ndarray, ok: np.ndarray, z: np.ndarray) -> tuple:
-        plt = pyplot()
         g = self.config.grid
-        units = z.shape[0]
-        cols = int(np.ceil(np.sqrt(units)))
-        rows_n = int(np.ceil(units / cols))
-        fig, axes = plt.subplots(rows_n, cols, figsize=(1.5 * cols, 1.5 * rows_n), squeeze=False)
+        fig, panels = unit_panels(ctx.units.names(), (1.5, 1.5))
         extent = (points[:, 0].min(), points[:, 0].max(), points[:, 1].min(), points[:, 1].max())
-        names = ctx.units.names()
-        for u, ax in enumerate(axes.ravel()):
+        for u, ax in enumerate(panels):
             ax.set_axis_off()
-            if u < units:
-                full = np.full(g * g, np.nan)
-                full[ok] = z[u]
-                ax.imshow(full.reshape(g, g), origin="lower", extent=extent, vmin=0, vmax=1, cmap="viridis")
-                ax.set_title(names[u], fontsize=7)
+            full = np.full(g * g, np.nan)
+            full[ok] = z[u]
+            ax.imshow(full.reshape(g, g), origin="lower", extent=extent, vmin=0, vmax=1, cmap="viridis")
         fig.suptitle(f"posture fields, {side} hand", fontsize=9)
         return ctx.figure(fig, f"posture_field_{side}")
 

@@ -27,7 +27,7 @@ from pydantic import Field
 
 from framework import hookimpl
 from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, Rows, RunShape, pyplot
+from framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
 from plugins.probes import stats, trials
 from plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 
@@ -50,7 +50,7 @@ def hand_directions(condition: str, theta: np.ndarray) -> np.ndarray:
 class DirectionTrialsConfig(ComponentConfig):
     """The trial battery shared by preferred-direction and bimanual."""
 
-    grid: int = Field(3, ge=1, description="start locations: grid × grid left-hand positions")
+    grid: int = Field(4, ge=1, description="start locations: grid × grid left-hand positions")
     directions: int = Field(8, ge=3, description="evenly spaced movement directions")
     distance: float = Field(1 / 3, gt=0, description="target distance from the hand, segment units")
     repeats: int = Field(4, ge=1, description="jittered copies of every trial")
@@ -230,23 +230,15 @@ class PreferredDirection:
     def _figure(self, ctx: ProbeContext, condition: str, fit: dict[str, np.ndarray], hand: np.ndarray) -> tuple[str, Any]:
         """Fig. 22–28 style: one panel per unit, an arrow per start location pointing
         along its PD, length ∝ depth b; grey where the fit is not significant."""
-        plt = pyplot()
-        units = fit["pd"].shape[0]
-        cols = int(np.ceil(np.sqrt(units)))
-        fig, axes = plt.subplots(int(np.ceil(units / cols)), cols, figsize=(1.6 * cols, 1.6 * np.ceil(units / cols)),
-                                 squeeze=False)
+        fig, panels = unit_panels(ctx.units.names())
         h = 1 if condition == "right" else 0
         scale = 0.25 / max(float(np.nanmax(fit["b"])), 1e-9)
-        names = ctx.units.names()
-        for u, ax in enumerate(axes.ravel()):
+        for u, ax in enumerate(panels):
             ax.set_axis_off()
-            if u >= units:
-                continue
             rad = np.radians(fit["pd"][u])
             colour = np.where(fit["p"][u] < self.config.alpha, "k", "0.75")
             ax.quiver(hand[:, h, 0], hand[:, h, 1], scale * fit["b"][u] * np.cos(rad), scale * fit["b"][u] * np.sin(rad),
                       color=colour, angles="xy", scale_units="xy", scale=1, width=0.02)
-            ax.set_title(names[u], fontsize=7)
             ax.set_aspect("equal")
             ax.set_xlim(hand[:, h, 0].min() - 0.3, hand[:, h, 0].max() + 0.3)
             ax.set_ylim(hand[:, h, 1].min() - 0.3, hand[:, h, 1].max() + 0.3)

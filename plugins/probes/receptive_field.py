@@ -23,7 +23,7 @@ from pydantic import Field
 
 from framework import hookimpl
 from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, Rows, RunShape, pyplot
+from framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
 from plugins.probes import stats, trials
 from plugins.two_arm_planar.touch import ARC_LENGTH, surface_frame
 
@@ -68,6 +68,7 @@ class ReceptiveField:
         p = len(start)
         arc = np.linspace(0.0, ARC_LENGTH, cfg.arc)
         blocks: dict[str, tuple[dict, int]] = {}  # condition → (problems, positions)
+        grids: dict[str, np.ndarray] = {}  # visual condition → its target points
         jit = lambda k: trials.jittered(np.repeat(start, k, 0).reshape(p, k, 4), cfg.repeats, cfg.jitter,  # noqa: E731
                                         ctx.rng).reshape(-1, 4)
         per = lambda values: np.repeat(np.tile(values, (p,) + (1,) * (values.ndim - 1)), cfg.repeats, 0)  # noqa: E731
@@ -78,6 +79,7 @@ class ReceptiveField:
                 pts = trials.grid_points(trials.hand_box(ctx.body, ctx.rng, h, 2.0, 98.0), cfg.grid)
                 tgt = np.full((len(pts), 2, 2), np.nan)
                 tgt[:, h] = pts
+                grids[f"visual-{side}"] = pts
                 blocks[f"visual-{side}"] = (trials.hand_problems(ctx.task, ctx.body, jit(len(pts)), per(tgt))[0],
                                             len(pts))
         if len(want) == 2:  # visual targets on the surface points the touch targets name
@@ -111,7 +113,11 @@ class ReceptiveField:
             self._somatotopic(rows, fields["somatotopic"], sig["somatotopic"], arc)
         if len(want) == 2:
             self._bimodal(rows, fields, sig)
-        artifacts = [self._figure(ctx, fields["somatotopic"], arc)] if cfg.figures and "somatotopic" in fields else []
+        artifacts = []
+        if cfg.figures and "somatotopic" in fields:
+            artifacts.append(self._somatotopic_figure(ctx, fields["somatotopic"], arc))
+        if cfg.figures:
+            artifacts += [self._visual_figure(ctx, c, pts, fields[c][:, 0]) for c, pts in grids.items()]
         return ProbeResult(rows, artifacts)
 
     def _somatotopic(self, rows: Rows, field: np.ndarray, sig: np.ndarray, arc: np.ndarray) -> None:
@@ -138,22 +144,24 @@ class ReceptiveField:
         rows.population("mean_coherence", np.nanmean(r[bimodal]) if bimodal.any() else np.nan, "bimodal")
         rows.population("coherent_fraction", (r[bimodal] > 0.5).mean() if bimodal.any() else np.nan, "bimodal")
 
-    def _figure(self, ctx: ProbeContext, field: np.ndarray, arc: np.ndarray) -> tuple:
-        plt = pyplot()
-        units = field.shape[0]
-        cols = int(np.ceil(np.sqrt(units)))
-        rows_n = int(np.ceil(units / cols))
-        fig, axes = plt.subplots(rows_n, cols, figsize=(1.6 * cols, 1.2 * rows_n), squeeze=False, sharex=True)
-        names = ctx.units.names()
-        for u, ax in enumerate(axes.ravel()):
-            if u >= units:
-                ax.set_axis_off()
-                continue
+    def _somatotopic_figure(self, ctx: ProbeContext, field: np.ndarray, arc: np.ndarray) -> tuple:
+        fig, panels = unit_panels(ctx.units.names(), (1.6, 1.2), sharex=True)
+        for u, ax in enumerate(panels):
             ax.plot(arc, field[u].T, lw=0.8)
-            ax.set_title(names[u], fontsize=7)
             ax.tick_params(labelsize=5)
         fig.suptitle("somatotopic fields (activity vs arc position s, one line per posture)", fontsize=8)
         return ctx.figure(fig, "somatotopic_fields")
+
+    def _visual_figure(self, ctx: ProbeContext, condition: str, points: np.ndarray, field: np.ndarray) -> tuple:
+        """Each unit's visual field (activity vs target location) at the first posture."""
+        g = self.config.grid
+        fig, panels = unit_panels(ctx.units.names(), (1.5, 1.5))
+        extent = (points[:, 0].min(), points[:, 0].max(), points[:, 1].min(), points[:, 1].max())
+        for u, ax in enumerate(panels):
+            ax.set_axis_off()
+            ax.imshow(field[u].reshape(g, g), origin="lower", extent=extent, vmin=0, vmax=1, cmap="viridis")
+        fig.suptitle(f"visual fields, {condition.removeprefix('visual-')} hand's target, posture 0", fontsize=8)
+        return ctx.figure(fig, f"visual_fields_{condition.removeprefix('visual-')}")
 
 
 @hookimpl
