@@ -71,6 +71,14 @@ def test_probe_study_end_to_end(study, monkeypatch):
     assert "lesion" in one.output and "rows" in one.output
     assert "already done" in invoke("probe", run[:6], "lesion", "--set", "blocks=['h2->out']", "--set",
                                     "fractions=[0, 1]", "--set", "n=10").output
+    # a unit set chosen by an earlier probe's rows: every unit posture-field fitted
+    chosen = invoke("probe", run[:6], "lesion", "--set", 'selected={ fitted = { probe = "posture-field", name = "r2" } }',
+                    "--set", "fractions=[0, 1]", "--set", "n=10", "--set", "figures=false")
+    assert chosen.exit_code == 0, chosen.output
+    lesion = results.probes("probe-smoke", probe="lesion", db=DB)
+    assert lesion[(lesion.name == "units") & (lesion.condition == "fitted")]["value"].tolist() == [32]
+    none_yet = invoke("probe", run[:6], "lesion", "--set", 'selected={ s = { probe = "bimanual", name = "class" } }')
+    assert none_yet.exit_code == 1 and "no finished results" in none_yet.output
     bad = invoke("probe", run[:6], "fixed-points")
     assert bad.exit_code == 2 and "recurrent" in bad.output
     unknown = invoke("probe", run[:6], "lesion", "--set", "bogus=1")
@@ -90,7 +98,9 @@ def test_probe_study_end_to_end(study, monkeypatch):
     from framework.probes import store
 
     runs = store.probe_runs(connect(DB), [run])
-    assert (runs["status"] == "failed").sum() == 1 and "probe exploded" in runs[runs.status == "failed"]["error"].iloc[0]
+    failures = runs[runs.status == "failed"]
+    assert set(failures["probe"]) == {"lesion", "posture-field"}  # the selection that found nothing, and boom
+    assert "probe exploded" in failures[failures.probe == "posture-field"]["error"].iloc[0]
     figures = [p for key in runs[runs.status == "finished"]["probe_key"] for _, p, _ in store.artifacts(connect(DB), run, key)]
     assert any(p.suffix == ".png" and p.exists() for p in figures) and any(p.suffix == ".npz" for p in figures)
 

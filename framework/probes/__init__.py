@@ -110,6 +110,7 @@ class ProbeContext:
     out_dir: Path
     rng: np.random.Generator
     records: list[Record] = field(default_factory=list)  # saved as the probe's record artifacts
+    db_url: str | None = None
 
     @property
     def recurrent(self) -> bool:
@@ -136,6 +137,20 @@ class ProbeContext:
 
         spec = self.spec.model_copy(update={"evaluation": self.spec.evaluation.model_copy(update={"n": n})})
         return evaluation_problems(spec, self.body, self.task)
+
+    def earlier(self, probe: str) -> Any:
+        """Finished results of another probe on this run (a DataFrame, columns of
+        :data:`framework.probes.store.RESULT_COLUMNS`), e.g. the units it classed."""
+        from framework.db import connect
+        from framework.probes import store
+
+        if self.db_url is None:
+            raise ValueError(f"no results database to read probe {probe!r} from")
+        engine = connect(self.db_url)
+        try:
+            return store.frame(engine, [self.spec.key], probe)
+        finally:
+            engine.dispose()
 
     def path(self, name: str) -> Path:
         self.out_dir.mkdir(parents=True, exist_ok=True)

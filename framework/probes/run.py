@@ -31,6 +31,7 @@ class ProbeJob:
     spec: RunSpec
     probe: ComponentRef
     run_dir: Path
+    db_url: str | None = None  # where earlier probe results of the run are read
 
     @property
     def key(self) -> str:
@@ -77,7 +78,8 @@ def context(job: ProbeJob, model: Any = None) -> ProbeContext:
     model = network(spec, body, task, job.run_dir) if model is None else model
     return ProbeContext(spec=spec, body=body, task=task, model=model,
                         rollout=spec.rollout, settle=settle_steps(spec),
-                        out_dir=job.run_dir / "probes" / f"{job.probe.name}-{job.key[:8]}", rng=rng)
+                        out_dir=job.run_dir / "probes" / f"{job.probe.name}-{job.key[:8]}", rng=rng,
+                        db_url=job.db_url)
 
 
 def execute_probe(job: ProbeJob) -> ProbeOutcome:
@@ -107,7 +109,8 @@ def pending(study: Study, engine: Engine, artifacts: Path) -> list[ProbeJob]:
     """The study's probe configs not yet finished on its finished runs."""
     finished_runs = db.finished_keys(engine, study.name)
     done = store.finished(engine, finished_runs)
-    jobs = [ProbeJob(spec, ref, artifacts / study.name / spec.key)
+    url = engine.url.render_as_string(hide_password=False)
+    jobs = [ProbeJob(spec, ref, artifacts / study.name / spec.key, url)
             for spec in study.runs if spec.key in finished_runs for ref in spec.probes]
     unique = {(j.spec.key, j.key): j for j in jobs if (j.spec.key, j.key) not in done}
     return list(unique.values())
@@ -194,7 +197,7 @@ def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = pri
         raise ProbeUsageError(str(exc)) from None
     except ValidationError as exc:
         raise ProbeUsageError("\n".join(f"--set {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()))
-    job = ProbeJob(spec, ComponentRef(name=name, params=params), weights[0].parent)
+    job = ProbeJob(spec, ComponentRef(name=name, params=params), weights[0].parent, db_url)
     reason = component.build(params).unfit(shape(spec))
     if reason:
         raise ProbeUsageError(f"probe {name!r} does not fit run {key}: {reason}")

@@ -1,7 +1,9 @@
 """Probe ``lesion`` (graded; the question §4.6 leaves open): graceful, threshold or
 specific failure?
 
-Each target — a named connection block, or a named set of units (``layer:index``) — is
+Each target — a named connection block, or a named set of units (``layer:index``, listed
+or ``selected`` from another probe's results on the run, e.g. the units bimanual classed
+exclusively bilateral) — is
 lesioned at every fraction with ``draws`` random draws (a block: that fraction of its
 weights zeroed; a unit set: that fraction of its units silenced, i.e. every weight
 carrying their activity out zeroed), and the network is re-scored on ``n`` of the run's
@@ -27,10 +29,23 @@ from framework.scoring import OUTCOMES
 from plugins.probes import stats
 
 
+class UnitSelection(ComponentConfig):
+    """Units another probe picked out on this run: those with a row of ``probe`` named
+    ``name`` (at ``condition``, with ``value`` if given), e.g. bimanual's
+    ``class`` at ``exclusively-bilateral``. That probe must have finished on the run."""
+
+    probe: str
+    name: str
+    condition: str | None = None
+    value: float | None = None
+
+
 class LesionConfig(ComponentConfig):
     blocks: tuple[str, ...] = Field((), description="connection blocks to lesion, e.g. 'left->right'")
     units: dict[str, tuple[str, ...]] = Field(
         default_factory=dict, description="named unit sets, e.g. {bilateral = ['left:3', 'right:7']}")
+    selected: dict[str, UnitSelection] = Field(
+        default_factory=dict, description="named unit sets chosen by an earlier probe's results")
     fractions: tuple[float, ...] = Field((0.0, 0.25, 0.5, 0.75, 1.0), min_length=1)
     draws: int = Field(3, ge=1, description="random draws per fraction (one where the lesion is deterministic)")
     n: int = Field(500, ge=1, description="evaluation problems re-scored per lesion")
@@ -64,8 +79,8 @@ class Lesion:
 
     def unfit(self, shape: RunShape) -> str | None:
         cfg = self.config
-        if not cfg.blocks and not cfg.units:
-            return "give 'blocks' or 'units' to lesion"
+        if not cfg.blocks and not cfg.units and not cfg.selected:
+            return "give 'blocks', 'units' or 'selected' to lesion"
         missing = [b for b in cfg.blocks if b not in shape.network.blocks]
         if missing:
             return f"no block {missing[0]!r} (blocks: {', '.join(shape.network.blocks)})"
@@ -77,12 +92,29 @@ class Lesion:
                     return f"unit set {set_name!r}: no unit {name!r} (name units 'layer:index')"
         return None
 
-    def _lesioned(self, ctx: ProbeContext, target: str, fraction: float, gen: torch.Generator) -> torch.nn.Module:
+    def _unit_sets(self, ctx: ProbeContext) -> dict[str, tuple[str, ...]]:
+        """The explicit unit sets and those chosen from earlier probes' rows."""
+        sets = dict(self.config.units)
+        names = ctx.units.names()
+        for set_name, sel in self.config.selected.items():
+            rows = ctx.earlier(sel.probe)
+            if rows.empty:
+                raise ValueError(f"unit set {set_name!r}: probe {sel.probe!r} has no finished results on this run")
+            keep = (rows["name"] == sel.name) & (rows["unit"] >= 0)
+            if sel.condition is not None:
+                keep &= rows["condition"] == sel.condition
+            if sel.value is not None:
+                keep &= rows["value"] == sel.value
+            sets[set_name] = tuple(names[u] for u in sorted(set(rows[keep]["unit"])))
+        return sets
+
+    def _lesioned(self, ctx: ProbeContext, target: str, fraction: float, gen: torch.Generator,
+                  sets: dict[str, tuple[str, ...]]) -> torch.nn.Module:
         model = copy.deepcopy(ctx.model)
         if target in self.config.blocks:
             model.lesion(target, fraction, gen)
         else:
-            units = unit_list(self.config.units[target])
+            units = unit_list(sets[target])
             chosen = torch.randperm(len(units), generator=gen)[: round(fraction * len(units))]
             silence(model, [units[i] for i in chosen.tolist()])
         return model
@@ -100,12 +132,15 @@ class Lesion:
             return np.array([rates[k] for k in names] + list(ev.mean_step))
 
         intact = scored(ctx.model)
+        sets = self._unit_sets(ctx)
+        for set_name, members in sets.items():
+            rows.population("units", len(members), set_name)
         curves = {}
-        for target in (*cfg.blocks, *cfg.units):
+        for target in (*cfg.blocks, *sets):
             means, los, his = [], [], []
             for f in cfg.fractions:
                 draws = 1 if f in (0.0, 1.0) else cfg.draws
-                samples = np.stack([intact if f == 0.0 else scored(self._lesioned(ctx, target, f, gen))
+                samples = np.stack([intact if f == 0.0 else scored(self._lesioned(ctx, target, f, gen, sets))
                                     for _ in range(draws)])
                 m, lo, hi = stats.mean_ci(samples)
                 means.append(m), los.append(lo), his.append(hi)
