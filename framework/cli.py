@@ -16,6 +16,7 @@ from rich.console import Console
 from rich.table import Table
 
 from framework import hookspecs
+from framework.db import DatabaseError
 from framework.plugins import HOOKS, PluginError, registry
 from framework.study import StudyError, load_study
 
@@ -72,24 +73,27 @@ def run(
     from framework.runner import run_study
 
     s = _study_or_exit(study)
-    signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops a study like Ctrl-C: workers too
+    signal.signal(signal.SIGTERM, _terminate)  # `kill` stops a study like Ctrl-C: workers too
     try:
         counts = run_study(s, db, artifacts)
     except PluginError as exc:
         _fail(f"{study}: {exc}")
-    except KeyboardInterrupt:
-        _fail("interrupted: finished runs are saved; the run in progress was not recorded", 130)
+    except DatabaseError as exc:
+        _fail(f"--db: {exc}", exc.exit_code)
+    except KeyboardInterrupt as exc:  # 128 + the signal, as shells report it
+        code = 128 + (exc.args[0] if exc.args else signal.SIGINT)
+        _fail("interrupted: finished runs are saved; the run in progress was not recorded", code)
+    elsewhere = f", {counts['elsewhere']} run by another driver" if counts["elsewhere"] else ""
     out.print(f"study {s.name!r}: {counts['finished']} finished, {counts['failed']} failed, "
-              f"{counts['skipped']} already done")
+              f"{counts['skipped']} already done{elsewhere}")
     if counts["failed"]:
         raise typer.Exit(1)
 
 
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
+def _terminate(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(signum)
 
 
-RATES = ("reached", "colliding", "stopped", "out_of_bounds", "oscillating", "thick_contact")
 
 
 @app.command()

@@ -4,6 +4,12 @@ SQLAlchemy 2 ORM on any URL; the default is a SQLite file in WAL mode whose tran
 take the write lock up front (``BEGIN IMMEDIATE``), so that concurrent drivers queue on the
 busy timeout instead of failing mid-transaction. The driver writes each run in one
 transaction; a run that did not finish is replaced when it is recorded again.
+
+Drivers claim a run before computing it (:func:`claim_run`): the run's row says
+``running`` and a claim row names the driver and when it last said it was alive, so a
+second driver on the same database skips it, and takes it over once the claim is stale
+(its driver died). Writes that meet a lock held past the busy timeout are retried with
+backoff (:func:`retrying`): a finished computation is never dropped for a busy database.
 """
 
 from __future__ import annotations
@@ -11,10 +17,16 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
+import random
+import sys
+import time
+import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from sqlalchemy import (
     CheckConstraint,
@@ -27,7 +39,10 @@ from sqlalchemy import (
     UniqueConstraint,
     create_engine,
     event,
+    exc,
+    make_url,
     select,
+    update,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
@@ -36,6 +51,27 @@ from framework.study import RunSpec, Study
 
 DEFAULT_URL = "sqlite:///results.db"
 STATUSES = ("running", "finished", "failed")
+BUSY_TIMEOUT_MS = 30_000  # SQLite waits this long for a lock before the retry loop takes over
+WRITE_RETRY_S = 3600.0  # and the retry loop this long, backing off, before it gives up
+T = TypeVar("T")
+
+
+class DatabaseError(Exception):
+    """A database that cannot be used as given, in one line; ``exit_code`` 2 for a bad URL
+    or file, 1 for a server that does not answer (it may answer later)."""
+
+    def __init__(self, message: str, exit_code: int = 2) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+class MissingDatabase(DatabaseError, FileNotFoundError):
+    """Reading a SQLite database that does not exist (reading never creates one)."""
+
+
+class ClaimLost(Exception):
+    """This driver's claim on a run was taken over (it was thought dead): its result is
+    not recorded, and its attempt's artifacts are not moved into place."""
 
 
 class NaNFloat(TypeDecorator[float]):
@@ -79,6 +115,20 @@ class CurrentRunRow(Base):
     study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), primary_key=True)
     key: Mapped[str] = mapped_column(String(64), primary_key=True)
     position: Mapped[int]  # the run's place in the file: results list runs in this order
+
+
+class ClaimRow(Base):
+    """The driver computing a run now, and when it last said it was alive (its own table,
+    like ``study_runs``). ``attempt`` names the folder the attempt writes its artifacts
+    in, moved into place only when that driver records the run."""
+
+    __tablename__ = "run_claims"
+
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id"), primary_key=True)
+    key: Mapped[str] = mapped_column(String(64), primary_key=True)
+    owner: Mapped[str] = mapped_column(String(200))
+    attempt: Mapped[str] = mapped_column(String(32))
+    heartbeat_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
 
 
 class RunRow(Base):
@@ -198,18 +248,38 @@ class RunResult:
     artifacts: list[tuple[str, Path]] = field(default_factory=list)
 
 
-def connect(url: str = DEFAULT_URL) -> Engine:
-    """An engine on ``url`` with the tables created; SQLite gets WAL, a 30 s busy
-    timeout and ``BEGIN IMMEDIATE`` (SQLAlchemy's documented pysqlite recipe)."""
-    engine = create_engine(url)
+def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int | None = None) -> Engine:
+    """An engine on ``url``, checked before use, for writing (the tables created) or
+    only reading (nothing written: a read-only or ``mode=ro`` SQLite file works).
+
+    SQLite gets a busy timeout, foreign keys and ``BEGIN IMMEDIATE`` (SQLAlchemy's
+    documented pysqlite recipe) and, for writers, WAL. Anything unusable — a malformed
+    URL, an unknown dialect, a missing driver, a file that is no database, a read-only
+    database to write, a server that does not answer — raises :class:`DatabaseError`.
+    """
+    try:
+        parsed = make_url(url)
+    except exc.ArgumentError:
+        raise DatabaseError(f"malformed database URL {url!r} (expected e.g. sqlite:///results.db)") from None
+    if parsed.get_backend_name() == "sqlite":
+        _check_sqlite_file(parsed.database, parsed.query, write)
+    try:
+        engine = create_engine(parsed)
+    except exc.NoSuchModuleError:
+        raise DatabaseError(f"unknown database dialect {parsed.drivername!r} in {_shown(parsed)}") from None
+    except ImportError as error:
+        raise DatabaseError(f"database driver {error.name or parsed.get_driver_name()!r} for {_shown(parsed)} is "
+                            "not installed (PostgreSQL: pip install 'callosum[postgres]')") from None
     if engine.dialect.name == "sqlite":
+        timeout = BUSY_TIMEOUT_MS if busy_timeout_ms is None else busy_timeout_ms
 
         @event.listens_for(engine, "connect")
         def _on_connect(dbapi_connection: Any, _record: Any) -> None:
             dbapi_connection.isolation_level = None  # SQLAlchemy emits BEGIN itself
             cursor = dbapi_connection.cursor()
-            cursor.execute("PRAGMA journal_mode=WAL")
-            cursor.execute("PRAGMA busy_timeout=30000")
+            if write:  # WAL is a property of the file: a reader never needs to set it
+                cursor.execute("PRAGMA journal_mode=WAL")
+            cursor.execute(f"PRAGMA busy_timeout={int(timeout)}")
             cursor.execute("PRAGMA foreign_keys=ON")
             cursor.close()
 
@@ -217,8 +287,85 @@ def connect(url: str = DEFAULT_URL) -> Engine:
         def _on_begin(connection: Any) -> None:
             connection.exec_driver_sql("BEGIN IMMEDIATE")
 
-    Base.metadata.create_all(engine)
+    try:
+        with engine.connect() as connection:
+            connection.exec_driver_sql("SELECT 1")
+        if write:
+            retrying(lambda: Base.metadata.create_all(engine))
+    except exc.DBAPIError as error:
+        engine.dispose()
+        raise _database_error(parsed, error, write) from None
     return engine
+
+
+def _shown(url: Any) -> str:
+    return url.render_as_string(hide_password=True)
+
+
+def _check_sqlite_file(database: str | None, query: Any, write: bool) -> None:
+    """What SQLite would only say as "unable to open database file", said up front."""
+    if database in (None, "", ":memory:") or query.get("mode") == "memory":
+        return
+    path = Path(database[len("file:"):] if database.startswith("file:") else database)
+    if path.is_dir():
+        raise DatabaseError(f"{path} is a directory, not a database file")
+    if not path.parent.is_dir():
+        raise DatabaseError(f"{path}: no such directory {path.parent}")
+    if not path.exists():
+        if not write:
+            raise MissingDatabase(f"no results database at {path}")
+        return
+    with path.open("rb") as f:
+        header = f.read(16)
+    if header and header != b"SQLite format 3\x00":
+        raise DatabaseError(f"{path} is not a SQLite database")
+    if write and (query.get("mode") == "ro" or not os.access(path, os.W_OK) or _read_only_fs(path)):
+        raise DatabaseError(f"{path} is read-only: results cannot be written there")
+
+
+def _read_only_fs(path: Path) -> bool:
+    return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+
+
+def _database_error(url: Any, error: exc.DBAPIError, write: bool) -> DatabaseError:
+    """One line for a driver's error: the URL and the first line of what it said."""
+    said = str(error.orig).strip().splitlines()[0] if str(error.orig).strip() else type(error.orig).__name__
+    if url.get_backend_name() == "sqlite":
+        if "readonly" in said or "read-only" in said:
+            return DatabaseError(f"{url.database} is read-only: results cannot be written there")
+        return DatabaseError(f"{url.database}: {said}")
+    if isinstance(error, exc.OperationalError):
+        return DatabaseError(f"cannot reach the database at {_shown(url)}: {said}", exit_code=1)
+    return DatabaseError(f"database {_shown(url)}: {said}")
+
+
+def retrying(write: Callable[[], T], *, deadline_s: float | None = None, say: Callable[[str], None] | None = None) -> T:
+    """``write()``, retried with exponential backoff (capped at 10 s, with jitter) while the
+    database is locked or a concurrent writer won a race (a unique key inserted at once,
+    a serialisation failure): a lock held past the busy timeout costs time, not results."""
+    deadline = time.monotonic() + (WRITE_RETRY_S if deadline_s is None else deadline_s)
+    delay, conflicts = 0.05, 0
+    while True:
+        try:
+            return write()
+        except (exc.OperationalError, exc.IntegrityError) as error:
+            conflicts += isinstance(error, exc.IntegrityError)
+            if not _transient(error) or conflicts > 3 or time.monotonic() + delay > deadline:
+                raise
+            (say or _warn)(f"database busy ({str(error.orig).splitlines()[0]}); retrying in {delay:.1f} s")
+            time.sleep(delay * (1 + random.random() / 2))
+            delay = min(delay * 2, 10.0)
+
+
+def _transient(error: exc.DBAPIError) -> bool:
+    said = str(error.orig).lower()
+    if isinstance(error, exc.IntegrityError):
+        return "unique" in said or "duplicate" in said
+    return any(s in said for s in ("locked", "busy", "could not serialize", "deadlock"))
+
+
+def _warn(message: str) -> None:
+    print(message, file=sys.stderr)
 
 
 def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -243,6 +390,67 @@ def finished_keys(engine: Engine, study_name: str) -> set[str]:
         return set(session.scalars(query))
 
 
+def driver_id() -> str:
+    """This driver's name in claims: host, process and a random part (pids are reused)."""
+    return f"{os.uname().nodename}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+
+
+def claim_run(engine: Engine, study: Study, spec: RunSpec, owner: str, *, stale_after_s: float) -> str | None:
+    """Claim ``spec`` for driver ``owner`` and return the attempt's name, or None when the
+    run is finished or claimed by another driver that sent a heartbeat within
+    ``stale_after_s``. A failed or stale run is taken over: its row is replaced by one
+    saying ``running``. The study must be registered (:func:`register_study`)."""
+
+    def claim() -> str | None:
+        with Session(engine) as session, session.begin():
+            study_id = session.scalar(select(StudyRow.id).where(StudyRow.name == study.name))
+            if study_id is None:
+                raise ValueError(f"study {study.name!r} is not registered")
+            run = session.scalar(
+                select(RunRow).where(RunRow.study_id == study_id, RunRow.key == spec.key).with_for_update())
+            if run is not None and run.status == "finished":
+                return None
+            now = datetime.now(timezone.utc)
+            claim = session.get(ClaimRow, (study_id, spec.key), with_for_update=True)
+            if claim is not None and claim.owner != owner and (now - _aware(claim.heartbeat_at)).total_seconds() < stale_after_s:
+                return None
+            if run is not None:
+                session.delete(run)
+                session.flush()
+            session.add(_run_row(study_id, spec, status="running", started_at=now))
+            attempt = uuid.uuid4().hex[:12]
+            if claim is None:
+                session.add(ClaimRow(study_id=study_id, key=spec.key, owner=owner, attempt=attempt, heartbeat_at=now))
+            else:
+                claim.owner, claim.attempt, claim.heartbeat_at = owner, attempt, now
+            return attempt
+
+    return retrying(claim)
+
+
+def heartbeat(engine: Engine, owner: str) -> int:
+    """Say that ``owner`` is alive: refresh every claim it holds; returns how many."""
+    with Session(engine) as session, session.begin():
+        now = datetime.now(timezone.utc)
+        return session.execute(update(ClaimRow).where(ClaimRow.owner == owner).values(heartbeat_at=now)).rowcount
+
+
+def release_claims(engine: Engine, owner: str) -> None:
+    """Give up ``owner``'s claims (an interrupted driver): their runs, never recorded, are
+    removed, so the next driver starts them at once instead of waiting for staleness."""
+
+    def release() -> None:
+        with Session(engine) as session, session.begin():
+            for claim in session.scalars(select(ClaimRow).where(ClaimRow.owner == owner)).all():
+                run = session.scalar(select(RunRow).where(RunRow.study_id == claim.study_id, RunRow.key == claim.key,
+                                                          RunRow.status == "running"))
+                if run is not None:
+                    session.delete(run)  # with its params (an ORM cascade)
+                session.delete(claim)
+
+    retrying(release, deadline_s=30.0)
+
+
 def record_run(
     engine: Engine,
     study: Study,
@@ -252,52 +460,88 @@ def record_run(
     error: str | None,
     started_at: datetime | None,
     finished_at: datetime | None,
+    owner: str | None = None,
+    place: Path | None = None,
 ) -> int:
     """Write one run (finished, or failed when ``error`` is set) in one transaction and
     return its id. An earlier unfinished row of the same key is replaced with its params,
     metrics and artifacts; a finished one is never touched (:class:`ValueError`).
-    A failed run keeps whatever partial ``result`` it has."""
+    A failed run keeps whatever partial ``result`` it has.
+
+    With ``owner``, the run must still be claimed by that driver (else
+    :class:`ClaimLost`), and the claim ends with the transaction. With ``place``, the
+    artifacts (an attempt's files) are moved into that folder, under their own names,
+    inside the transaction: only the committing driver replaces files there. A locked
+    database is waited out (:func:`retrying`); the moves are safe to repeat."""
     if result is None and error is None:
         raise ValueError("record_run needs a result or an error")
     result = result or RunResult()
-    artifacts = [_artifact(name, Path(path)) for name, path in result.artifacts]
-    config = spec.resolved()
+    moves = [(Path(path), Path(place) / Path(path).name if place else Path(path)) for _, path in result.artifacts]
+    artifacts = [(name, _checksum(src if src.exists() else dst), dst)
+                 for (name, _), (src, dst) in zip(result.artifacts, moves)]
     duration = (finished_at - started_at).total_seconds() if started_at and finished_at else None
-    with Session(engine) as session, session.begin():
-        study_row = _upsert_study(session, study)
-        old = session.scalar(
-            select(RunRow).where(RunRow.study_id == study_row.id, RunRow.key == spec.key)
-        )
-        if old is not None:
-            if old.status == "finished":
+
+    def write() -> int:
+        with Session(engine) as session, session.begin():
+            study_row = _upsert_study(session, study)
+            old = session.scalar(
+                select(RunRow).where(RunRow.study_id == study_row.id, RunRow.key == spec.key).with_for_update()
+            )
+            if old is not None and old.status == "finished":
                 raise ValueError(f"run {spec.key} of study {study.name!r} is already finished")
-            session.delete(old)
+            if owner is not None:
+                claim = session.get(ClaimRow, (study_row.id, spec.key), with_for_update=True)
+                if claim is None or claim.owner != owner:
+                    raise ClaimLost(f"run {spec.key} was taken over by {claim.owner if claim else 'another driver'}")
+                session.delete(claim)
+            for src, dst in moves:
+                if src != dst and src.exists():
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(src, dst)
+            if old is not None:
+                session.delete(old)
+                session.flush()
+            run = _run_row(study_row.id, spec, status="failed" if error is not None else "finished",
+                           started_at=started_at)
+            run.finished_at, run.duration_s, run.error = finished_at, duration, error
+            run.metrics = [MetricRow(name=n, step=int(s), value=float(v)) for n, s, v in result.metrics]
+            run.artifacts = [ArtifactRow(name=name, path=str(dst), sha256=sha, bytes=size)
+                             for name, (sha, size), dst in artifacts]
+            session.add(run)
             session.flush()
-        run = RunRow(
-            study=study_row,
-            key=spec.key,
-            label=spec.label,
-            status="failed" if error is not None else "finished",
-            seed=spec.seed,
-            config=json.dumps(config),  # field order, for readable param columns
-            started_at=started_at,
-            finished_at=finished_at,
-            duration_s=duration,
-            error=error,
-            params=[ParamRow(key=k, value=_param_text(v)) for k, v in flatten(config).items()],
-            metrics=[MetricRow(name=n, step=int(s), value=float(v)) for n, s, v in result.metrics],
-            artifacts=artifacts,
-        )
-        session.add(run)
-        session.flush()
-        return run.id
+            return run.id
+
+    return retrying(write)
+
+
+def _run_row(study_id: int, spec: RunSpec, *, status: str, started_at: datetime | None) -> RunRow:
+    config = spec.resolved()
+    return RunRow(
+        study_id=study_id,
+        key=spec.key,
+        label=spec.label,
+        status=status,
+        seed=spec.seed,
+        config=json.dumps(config),  # field order, for readable param columns
+        started_at=started_at,
+        params=[ParamRow(key=k, value=_param_text(v)) for k, v in flatten(config).items()],
+    )
+
+
+def _aware(moment: datetime) -> datetime:
+    """SQLite hands back naive datetimes; they were written in UTC."""
+    return moment if moment.tzinfo else moment.replace(tzinfo=timezone.utc)
 
 
 def register_study(engine: Engine, study: Study) -> None:
     """Record the study (description, references, its current run keys) before running:
     a re-run that only skips finished runs still retires the ones edited out."""
-    with Session(engine) as session, session.begin():
-        _upsert_study(session, study)
+
+    def register() -> None:
+        with Session(engine) as session, session.begin():
+            _upsert_study(session, study)
+
+    retrying(register)
 
 
 def _upsert_study(session: Session, study: Study) -> StudyRow:
@@ -318,10 +562,14 @@ def _param_text(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(value)
 
 
-def _artifact(name: str, path: Path) -> ArtifactRow:
-    """An artifact row with the file's checksum and size; ``path`` is stored as given."""
+def _checksum(path: Path) -> tuple[str, int]:
+    """The file's sha256 and size."""
+    return file_sha256(path), path.stat().st_size
+
+
+def file_sha256(path: Path) -> str:
     digest = hashlib.sha256()
-    with path.open("rb") as f:
+    with Path(path).open("rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             digest.update(chunk)
-    return ArtifactRow(name=name, path=str(path), sha256=digest.hexdigest(), bytes=path.stat().st_size)
+    return digest.hexdigest()

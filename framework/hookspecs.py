@@ -94,4 +94,6 @@ def callosum_executors() -> list[Component]:
 
     An executor object provides ``map(fn, items)`` → iterator of ``(item, result or
     exception)`` in completion order; the driver writes each result to the database.
+    ``items`` is a lazy iterator (the driver claims a run as it hands it out): take an
+    item only when a worker can start it. ``fn`` and the items are picklable.
     """

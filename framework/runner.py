@@ -1,13 +1,22 @@
-"""Running a study: expand to runs, skip finished ones, execute, write one transaction each."""
+"""Running a study: expand to runs, skip finished ones, execute, write one transaction each.
+
+Each run is claimed in the database first, so concurrent drivers of one study share its
+runs instead of racing; a claim lives as long as its driver's heartbeat. A run writes its
+artifacts in a folder of its own attempt; the driver moves them into the run's folder
+when it records the run, so a second driver never replaces files the first one recorded.
+"""
 
 from __future__ import annotations
 
+import shutil
+import tempfile
+import threading
 import time
 import traceback
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -22,12 +31,23 @@ from framework.seeds import evaluation_rng, training_seed
 from framework.study import RunSpec, Study
 
 DEFAULT_ARTIFACTS = Path("runs")
+HEARTBEAT_S = 10.0  # a driver refreshes its claims this often...
+STALE_AFTER_S = 60.0  # ...and a claim not refreshed for this long is taken over
+MIN_FREE_BYTES = 64 << 20  # a run does not start with less free space for its artifacts
 
 
 @dataclass(frozen=True)
 class Job:
+    """What a worker receives: the resolved run spec, the run's folder (checkpoints,
+    recorded artifacts) and this attempt's name (the folder it writes artifacts in)."""
+
     spec: RunSpec
     run_dir: Path
+    attempt: str = "local"
+
+    @property
+    def out_dir(self) -> Path:
+        return self.run_dir / f"attempt-{self.attempt}"
 
 
 @dataclass
@@ -59,10 +79,11 @@ def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
     return db.RunResult(metrics=metrics, artifacts=artifacts)
 
 
-def train_and_evaluate(spec: RunSpec, run_dir: Path) -> db.RunResult:
+def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = None) -> db.RunResult:
     """Train the run's network on its planner's teacher set (or reuse the identical
     training of another run), then drive the body with it on ``evaluation.n`` novel
-    problems and score every trajectory."""
+    problems and score every trajectory. Artifacts go to ``run_dir``, the training
+    checkpoint to ``checkpoints`` (default ``run_dir``), which outlives an attempt."""
     import torch
 
     from framework.networks import save_weights
@@ -73,7 +94,7 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path) -> db.RunResult:
     # which in a pool of workers oversubscribed the cores and made training 4x slower.
     torch.set_num_threads(1)
     body, task = spec.component("body"), spec.component("task")
-    model, training_metrics = trained_network(spec, body, task, run_dir)
+    model, training_metrics = trained_network(spec, body, task, checkpoints or run_dir)
     for block in spec.evaluation.lesion or ():
         model.lesion(block)
     weights = save_weights(run_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
@@ -194,33 +215,108 @@ def execute(job: Job) -> Outcome:
     try:
         if job.spec.planner is None:
             raise ValueError("this run names no planner: nothing to evaluate")
-        work = evaluate_planner if job.spec.architecture is None else train_and_evaluate
-        result, error = work(job.spec, job.run_dir), None
+        check_writable(job.out_dir)
+        if job.spec.architecture is None:
+            result = evaluate_planner(job.spec, job.out_dir)
+        else:
+            result = train_and_evaluate(job.spec, job.out_dir, checkpoints=job.run_dir)
+        error = None
     except Exception:
         result, error = None, traceback.format_exc(limit=8)
     return Outcome(result, error, started, datetime.now(timezone.utc))
 
 
+def check_writable(directory: Path, min_free: int | None = None) -> None:
+    """Fail a run before it computes anything when its artifacts could not be written:
+    the folder must be creatable and writable, with ``min_free`` bytes free (a full disk
+    otherwise fails the run only at its end, after the work is done)."""
+    min_free = MIN_FREE_BYTES if min_free is None else min_free
+    directory.mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(directory).free
+    if free < min_free:
+        raise OSError(f"{directory}: {free / 2**20:.1f} MiB free, a run needs {min_free / 2**20:.0f} MiB")
+    with tempfile.TemporaryFile(dir=directory):
+        pass
+
+
 def run_study(study: Study, db_url: str, artifacts: Path = DEFAULT_ARTIFACTS) -> dict[str, int]:
-    """Execute every unfinished run of ``study``; returns counts by status."""
+    """Execute every unfinished run of ``study`` not claimed by another live driver;
+    returns counts by status (``elsewhere``: runs another driver computes)."""
     engine = db.connect(db_url)
     db.register_study(engine, study)
     done = db.finished_keys(engine, study.name)
-    jobs = [Job(s, artifacts / study.name / s.key) for s in study.runs if s.key not in done]
-    counts = {"skipped": len(study.runs) - len(jobs), "finished": 0, "failed": 0}
+    owner = db.driver_id()
+    counts = {"skipped": len(done & {s.key for s in study.runs}), "finished": 0, "failed": 0, "elsewhere": 0}
     executor = registry().get("executor", study.executor.name).build(study.executor.params)
-    for job, out in executor.map(execute, jobs):
-        if isinstance(out, BaseException):  # the worker itself died
-            now = datetime.now(timezone.utc)
-            out = Outcome(None, f"{type(out).__name__}: {out}", now, now)
-        db.record_run(engine, study, job.spec, result=out.result, error=out.error,
-                      started_at=out.started_at, finished_at=out.finished_at)
-        counts["failed" if out.error else "finished"] += 1
-        _report(job.spec, out)
+
+    def claimed() -> Iterator[Job]:  # lazily: executors ask for a run when a worker is free
+        for spec in study.runs:
+            attempt = None if spec.key in done else db.claim_run(engine, study, spec, owner,
+                                                                 stale_after_s=STALE_AFTER_S)
+            if attempt is not None:
+                job = Job(spec, artifacts / study.name / spec.key, attempt)
+                _clear_other_attempts(job)
+                yield job
+            elif spec.key not in done:
+                counts["elsewhere"] += 1
+
+    with _heartbeat(engine, owner):
+        try:
+            for job, out in executor.map(execute, claimed()):
+                counts[_commit(engine, study, owner, job, out)] += 1
+        finally:
+            db.release_claims(engine, owner)
     from framework.probes.run import run_probes  # after the runs: probes read the networks they saved
 
     counts |= run_probes(study, engine, executor, artifacts, say=lambda m: console.print(m, markup=False))
     return counts
+
+
+def _commit(engine: Any, study: Study, owner: str, job: Job, out: Any) -> str:
+    """Record one outcome as the claim's owner; returns the count it adds to."""
+    if isinstance(out, BaseException):  # the worker itself died
+        now = datetime.now(timezone.utc)
+        out = Outcome(None, f"{type(out).__name__}: {out}", now, now)
+    try:
+        db.record_run(engine, study, job.spec, result=out.result, error=out.error, started_at=out.started_at,
+                      finished_at=out.finished_at, owner=owner, place=job.run_dir)
+    except db.ClaimLost as lost:
+        console.print(f"run {job.spec.key} {job.spec.label or ''}: not recorded ({lost})", markup=False)
+        return "elsewhere"
+    finally:
+        shutil.rmtree(job.out_dir, ignore_errors=True)
+    _report(job.spec, out)
+    return "failed" if out.error else "finished"
+
+
+def _clear_other_attempts(job: Job) -> None:
+    """Remove what earlier attempts (dead or displaced drivers) left of this run."""
+    for stale in job.run_dir.glob("attempt-*"):
+        if stale != job.out_dir:
+            shutil.rmtree(stale, ignore_errors=True)
+
+
+class _heartbeat:
+    """Refresh this driver's claims every ``HEARTBEAT_S`` in a background thread."""
+
+    def __init__(self, engine: Any, owner: str) -> None:
+        self.engine, self.owner, self.stop = engine, owner, threading.Event()
+        self.thread = threading.Thread(target=self._beat, name="callosum-heartbeat", daemon=True)
+
+    def _beat(self) -> None:
+        while not self.stop.wait(HEARTBEAT_S):
+            try:
+                db.heartbeat(self.engine, self.owner)
+            except Exception as exc:  # a missed beat is retried at the next one
+                console.print(f"heartbeat failed: {exc}", style="yellow", markup=False)
+
+    def __enter__(self) -> "_heartbeat":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        self.stop.set()
+        self.thread.join()
 
 
 def _report(spec: RunSpec, out: Outcome) -> None:

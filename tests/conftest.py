@@ -1,9 +1,15 @@
-"""Shared fixtures: the default body and task, and a per-session map cache."""
+"""Shared fixtures: the default body and task, a per-session map cache, and a fresh
+results database on SQLite and on PostgreSQL."""
 
 from __future__ import annotations
 
+import os
+import uuid
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
+from sqlalchemy import create_engine, make_url
 
 from plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig
 from plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
@@ -31,3 +37,25 @@ def task() -> PostureToPosture:
 @pytest.fixture(scope="session")
 def hard_problems(body, task) -> dict[str, np.ndarray]:
     return task.sample(body, 300, np.random.default_rng(123))
+
+
+PG_URL = os.environ.get("CALLOSUM_TEST_PG_URL")
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:
+    """A fresh, empty results database on each backend: a SQLite file, and a database of
+    its own on the PostgreSQL server at ``$CALLOSUM_TEST_PG_URL`` (``.ci/run`` starts one)."""
+    if request.param == "sqlite":
+        yield f"sqlite:///{tmp_path / 'results.db'}"
+        return
+    if not PG_URL:
+        pytest.skip("PostgreSQL: CALLOSUM_TEST_PG_URL is not set (.ci/run starts a server)")
+    name = f"callosum_test_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    yield make_url(PG_URL).set(database=name).render_as_string(hide_password=False)
+    with admin.connect() as conn:
+        conn.exec_driver_sql(f'DROP DATABASE "{name}" WITH (FORCE)')
+    admin.dispose()

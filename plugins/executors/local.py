@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Callable, Iterable, Iterator
 
 from pydantic import Field
@@ -37,7 +40,8 @@ class LocalExecutor:
         self.workers = config.workers
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
-        items = list(items)
+        """``items`` is consumed lazily, ``workers`` at a time: the driver claims a run
+        only when a worker is free for it, so concurrent drivers share a study's runs."""
         if self.workers == 1:
             for item in items:
                 try:
@@ -46,19 +50,43 @@ class LocalExecutor:
                     yield item, exc
             return
         ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=share_cores,
-                                   initargs=(self.workers,))
+        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=start_worker,
+                                   initargs=(self.workers, os.getpid()))
         try:
-            futures = {pool.submit(fn, item): item for item in items}
-            for future in as_completed(futures):
-                exc = future.exception()
-                yield futures[future], exc if exc is not None else future.result()
+            pending = iter(items)
+            futures = {pool.submit(fn, item): item for item in itertools.islice(pending, self.workers)}
+            while futures:
+                done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for future in done:
+                    item = futures.pop(future)
+                    exc = future.exception()
+                    yield item, exc if exc is not None else future.result()
+                    futures.update({pool.submit(fn, nxt): nxt for nxt in itertools.islice(pending, 1)})
         except BaseException:  # interrupted (or the consumer stopped): no orphaned workers
             for process in list(getattr(pool, "_processes", {}).values()):  # the stdlib has no public
                 process.terminate()  # terminate before Python 3.14's terminate_workers()
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown()
+
+
+def start_worker(workers: int, driver: int) -> None:
+    """A pool worker's setup: its share of the cores, and an exit when its driver dies."""
+    share_cores(workers)
+    exit_with_parent(driver)
+
+
+def exit_with_parent(parent: int, every_s: float = 1.0) -> None:
+    """Exit this process soon after ``parent`` dies, even by ``kill -9`` (which runs no
+    cleanup in the parent): a daemon thread polls the parent's pid, because an orphan
+    is re-parented and ``os.getppid()`` changes. Portable, unlike Linux's PDEATHSIG."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="callosum-parent-watch", daemon=True).start()
 
 
 @hookimpl
