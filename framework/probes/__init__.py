@@ -113,10 +113,6 @@ class ProbeContext:
     db_url: str | None = None
 
     @property
-    def recurrent(self) -> bool:
-        return bool(getattr(self.model, "recurrent", False))
-
-    @property
     def units(self) -> Units:
         return units_of(self.model, self.task.n_inputs)
 

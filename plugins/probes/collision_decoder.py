@@ -36,7 +36,7 @@ class CollisionDecoderConfig(ComponentConfig):
     lr: float = Field(0.02, gt=0)
     resolution: int = Field(10, ge=2, description="scan cells per joint (resolution⁴ cells)")
     goals: int = Field(100, ge=1, description="goals (or touch targets) per scanned cell")
-    chunk: int = Field(200_000, ge=1000, description="scan trials per batch")
+    chunk: int = Field(50_000, ge=1000, description="scan trials per batch (bounds the activity buffers)")
     figures: bool = True
 
 

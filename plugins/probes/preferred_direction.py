@@ -138,6 +138,9 @@ class PreferredDirection:
                   for c in cfg.conditions}
         blocks = {c: b for c, b in blocks.items() if len(b[0])}
         problems, labels, kept = direction_battery(ctx, cfg, blocks)
+        blocks = {c: b for c, b in blocks.items() if len(kept[c])}  # every start's targets out of reach
+        if not blocks:
+            raise ValueError("no start location has all its targets within reach")
         resp = responses(ctx, cfg, problems, labels)
         rows, artifacts = ctx.rows(), []
         units = len(rows.units)
