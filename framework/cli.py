@@ -79,7 +79,7 @@ def run(
     except PluginError as exc:
         _fail(f"{study}: {exc}")
     except DatabaseError as exc:
-        _fail(f"--db: {exc}", exc.exit_code)
+        _fail(f"--db {db}: {exc}", exc.exit_code)
     except KeyboardInterrupt as exc:  # 128 + the signal, as shells report it
         code = 128 + (exc.args[0] if exc.args else signal.SIGINT)
         _fail("interrupted: finished runs are saved; the run in progress was not recorded", code)
@@ -126,6 +126,8 @@ def results(
                 frame = R.summary(study, db=db, retired=retired)
                 keep = [c for c in frame.columns if params or c in ("run", "label") or c in set(stats["metric"])]
                 _print_table(frame[keep].assign(run=frame["run"].str[:8]))
+    except DatabaseError as exc:
+        _fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, FileNotFoundError) as exc:
         _fail(str(exc.args[0]))
 
@@ -168,21 +170,28 @@ def plan(
     body: str = typer.Option("two-arm-planar", "--body", help="Body plugin name."),
 ) -> None:
     """Plan teacher trajectories and score them; write them to an .npz file."""
+    from framework.atomic import check_writable
     from framework.teacher import plan_and_score, read_problems, write_npz
 
     if (n is None) == (problems is None):
         _fail("give exactly one of --n N (with --seed) or --problems FILE.npz")
+    try:
+        check_writable(out_path)  # before planning, not after it
+    except OSError as exc:
+        _fail(f"--out {exc}")
     try:
         reg = registry()
         body_obj = reg.get("body", body).build()
         task_obj = reg.get("task", task).build()
         planner_obj = reg.get("planner", planner).build()
         if problems is not None:
-            probs = read_problems(task_obj, problems)
+            probs = read_problems(task_obj, body_obj, problems)
         else:
             probs = task_obj.sample(body_obj, n, np.random.default_rng(seed))
-    except (PluginError, ValueError, OSError) as exc:
-        _fail(f"{problems or 'plan'}: {exc}")
+    except ValueError as exc:  # read_problems names the file
+        _fail(str(exc))
+    except (PluginError, OSError) as exc:
+        _fail(f"plan: {exc}")
     arrays = plan_and_score(body_obj, task_obj, planner_obj, probs)
     write_npz(out_path, arrays)
     _say_counts(out_path, arrays)
@@ -199,6 +208,7 @@ def evaluate(
     problems: Path = typer.Option(..., "--problems", help="Problems .npz (same format as `callosum plan`)."),
     out_path: Path = typer.Option(..., "--out", help="Output .npz file (same format as `callosum plan`)."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+    study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
     """Drive the body with a trained run's network on your problems, and score it."""
     from framework import results as R
@@ -207,22 +217,24 @@ def evaluate(
     from framework.runner import build_network, settle_steps
     from framework.scoring import score
     from framework.study import RunSpec
+    from framework.atomic import check_writable
     from framework.teacher import read_problems, trajectory_arrays, write_npz
 
     try:
-        key, label, config = R.run_config(run_key, db=db)
+        check_writable(out_path)
+        key, label, config = R.run_config(run_key, db=db, study=study)
         spec = RunSpec.from_resolved(config, label)
         if spec.architecture is None:
             _fail(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
-        (weights,) = R.artifacts(key, db=db, name="weights") or [None]
-        if weights is None:
-            _fail(f"run {key} has no weights artifact")
+        weights = R.artifact(key, "weights", db=db, study=study)
         body, task = spec.component("body"), spec.component("task")
         model = build_network(spec, body, task)
         state, _meta = load_weights(weights)
         model.load_state_dict(state)
-        probs = read_problems(task, problems)
-    except (KeyError, FileNotFoundError, ValueError, PluginError) as exc:
+        probs = read_problems(task, body, problems)
+    except DatabaseError as exc:
+        _fail(f"--db {db}: {exc}", exc.exit_code)
+    except (KeyError, OSError, ValueError, PluginError) as exc:
         _fail(str(exc.args[0]) if exc.args else str(exc))
     traj, _ = drive(model, body, task, probs, spec.rollout, settle=settle_steps(spec))
     arrays = trajectory_arrays(body, task, probs, traj, score(body, task, probs, traj))
@@ -234,15 +246,19 @@ def evaluate(
 def view(
     run_key: str = typer.Argument(..., help="Run key (or a unique prefix)."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+    study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
     """Open a run's rerun recording in the rerun viewer."""
     from framework import results as R
 
-    paths = R.artifacts(run_key, db=db, name="rollouts")
-    if len(paths) != 1:
-        _fail(f"run {run_key!r}: {len(paths)} matching recordings in {db}")
+    try:
+        path = R.artifact(run_key, "rollouts", db=db, study=study)
+    except DatabaseError as exc:
+        _fail(f"--db {db}: {exc}", exc.exit_code)
+    except (KeyError, OSError, ValueError) as exc:
+        _fail(str(exc.args[0]))
     viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-    raise typer.Exit(subprocess.call([viewer, str(paths[0])]))
+    raise typer.Exit(subprocess.call([viewer, str(path)]))
 
 
 @app.command()

@@ -40,6 +40,7 @@ from sqlalchemy import (
     create_engine,
     event,
     exc,
+    inspect,
     make_url,
     select,
     update,
@@ -262,7 +263,7 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
     except exc.ArgumentError:
         raise DatabaseError(f"malformed database URL {url!r} (expected e.g. sqlite:///results.db)") from None
     if parsed.get_backend_name() == "sqlite":
-        _check_sqlite_file(parsed.database, parsed.query, write)
+        parsed = _sqlite_url(parsed, write)
     try:
         engine = create_engine(parsed)
     except exc.NoSuchModuleError:
@@ -289,12 +290,16 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
 
     try:
         with engine.connect() as connection:
-            connection.exec_driver_sql("SELECT 1")
+            if not write and not inspect(connection).has_table("runs"):
+                raise DatabaseError(f"{_shown(parsed)} holds no callosum results (no runs table)")
         if write:
             retrying(lambda: Base.metadata.create_all(engine))
     except exc.DBAPIError as error:
         engine.dispose()
-        raise _database_error(parsed, error, write) from None
+        raise _database_error(parsed, error) from None
+    except DatabaseError:
+        engine.dispose()
+        raise
     return engine
 
 
@@ -302,10 +307,13 @@ def _shown(url: Any) -> str:
     return url.render_as_string(hide_password=True)
 
 
-def _check_sqlite_file(database: str | None, query: Any, write: bool) -> None:
-    """What SQLite would only say as "unable to open database file", said up front."""
+def _sqlite_url(url: Any, write: bool) -> Any:
+    """Check a SQLite file up front (SQLite itself would only say "unable to open database
+    file"); a read-only file, for reading, is opened immutable: WAL needs a writable
+    ``-shm`` file beside it, which read-only media cannot hold."""
+    database, query = url.database, url.query
     if database in (None, "", ":memory:") or query.get("mode") == "memory":
-        return
+        return url
     path = Path(database[len("file:"):] if database.startswith("file:") else database)
     if path.is_dir():
         raise DatabaseError(f"{path} is a directory, not a database file")
@@ -314,20 +322,24 @@ def _check_sqlite_file(database: str | None, query: Any, write: bool) -> None:
     if not path.exists():
         if not write:
             raise MissingDatabase(f"no results database at {path}")
-        return
+        return url
     with path.open("rb") as f:
         header = f.read(16)
     if header and header != b"SQLite format 3\x00":
         raise DatabaseError(f"{path} is not a SQLite database")
-    if write and (query.get("mode") == "ro" or not os.access(path, os.W_OK) or _read_only_fs(path)):
+    read_only = query.get("mode") == "ro" or not os.access(path, os.W_OK) or _read_only_fs(path)
+    if read_only and write:
         raise DatabaseError(f"{path} is read-only: results cannot be written there")
+    if read_only and query.get("mode") != "ro":
+        return url.set(database=f"file:{path}", query={"mode": "ro", "immutable": "1", "uri": "true"})
+    return url
 
 
 def _read_only_fs(path: Path) -> bool:
     return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
 
 
-def _database_error(url: Any, error: exc.DBAPIError, write: bool) -> DatabaseError:
+def _database_error(url: Any, error: exc.DBAPIError) -> DatabaseError:
     """One line for a driver's error: the URL and the first line of what it said."""
     said = str(error.orig).strip().splitlines()[0] if str(error.orig).strip() else type(error.orig).__name__
     if url.get_backend_name() == "sqlite":

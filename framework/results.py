@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
-from sqlalchemy import Engine, make_url, select
+from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
-from framework.db import DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, flatten
+from framework.db import DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, file_sha256, flatten
 
 RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
 METRIC_COLUMNS = ["name", "step", "value"]
@@ -92,38 +92,65 @@ def studies(db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     return pd.DataFrame(records, columns=["study", "description", "runs", "finished"])
 
 
-def run_config(run: str, db: str | Engine = DEFAULT_URL) -> tuple[str, str | None, dict[str, Any]]:
-    """(key, label, resolved config) of the one finished run whose key starts with ``run``."""
+def run_config(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = None) -> tuple[str, str | None, dict[str, Any]]:
+    """(key, label, resolved config) of the one finished run whose key starts with ``run``
+    (in ``study``, if given)."""
     with _engine(db) as engine, Session(engine) as session:
-        rows = list(session.scalars(select(RunRow).where(RunRow.key.startswith(run), RunRow.status == "finished")))
+        query = select(RunRow).join(StudyRow).where(RunRow.key.startswith(run), RunRow.status == "finished")
+        rows = list(session.scalars(query if study is None else query.where(StudyRow.name == study)))
         keys = sorted({r.key for r in rows})
         if len(keys) != 1:
             raise KeyError(f"run {run!r}: {len(keys)} finished runs match in {_describe(db)}"
-                           + (f" ({', '.join(keys[:5])})" if keys else ""))
+                           + (f" study {study!r}" if study else "") + (f" ({', '.join(keys[:5])})" if keys else ""))
         return rows[0].key, rows[0].label, json.loads(rows[0].config)
 
 
-def artifacts(run: str, db: str | Engine = DEFAULT_URL, *, name: str | None = None) -> list[Path]:
-    """Paths of a run's artifacts (``run`` may be a unique key prefix), optionally by name."""
+def artifacts(run: str, db: str | Engine = DEFAULT_URL, *, name: str | None = None,
+              study: str | None = None) -> list[Path]:
+    """Paths of a run's artifacts (``run`` may be a unique key prefix), optionally by name
+    and study. Unverified: :func:`artifact` checks the file against its checksum."""
     with _engine(db) as engine, Session(engine) as session:
-        query = select(ArtifactRow.path).join(RunRow).where(RunRow.key.startswith(run))
+        query = select(ArtifactRow.path).join(RunRow).join(StudyRow).where(RunRow.key.startswith(run))
         if name is not None:
             query = query.where(ArtifactRow.name == name)
+        if study is not None:
+            query = query.where(StudyRow.name == study)
         return [Path(p) for p in session.scalars(query)]
+
+
+def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str | None = None) -> Path:
+    """The path of run ``run``'s artifact ``name``, verified against the checksum stored
+    with it, so that a changed or damaged file is never used. A run key in several
+    studies needs ``study``. Raises KeyError (no such artifact, or ambiguous),
+    FileNotFoundError, or ValueError (checksum mismatch), each naming run and file."""
+    with _engine(db) as engine, Session(engine) as session:
+        query = (select(ArtifactRow, StudyRow.name).join(RunRow, ArtifactRow.run_id == RunRow.id).join(StudyRow)
+                 .where(RunRow.key.startswith(run), ArtifactRow.name == name))
+        rows = session.execute(query if study is None else query.where(StudyRow.name == study)).all()
+    if not rows:
+        raise KeyError(f"run {run!r}{f' of study {study!r}' if study else ''} has no {name!r} artifact in {_describe(db)}")
+    if len(rows) > 1:
+        studies = ", ".join(sorted({s for _, s in rows}))
+        raise KeyError(f"run {run!r} has a {name!r} artifact in several studies ({studies}): choose one with --study")
+    row = rows[0][0]
+    path = Path(row.path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: the {name} artifact of run {run!r} is missing")
+    found = file_sha256(path)
+    if found != row.sha256:
+        raise ValueError(f"{path}: checksum mismatch, the file changed after run {run!r} recorded it "
+                         f"(sha256 {found[:12]}…, recorded {row.sha256[:12]}…); rerun the run to rebuild it")
+    return path
 
 
 @contextmanager
 def _engine(db: str | Engine) -> Iterator[Engine]:
-    """The engine for ``db``; a URL is opened for this call only and never creates a
-    missing SQLite file (reading must not leave empty databases behind)."""
+    """The engine for ``db``; a URL is opened for this call only, for reading: a missing
+    SQLite file is not created, a read-only one works (:func:`framework.db.connect`)."""
     if isinstance(db, Engine):
         yield db
         return
-    url = make_url(db)
-    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
-        if not Path(url.database).exists():
-            raise FileNotFoundError(f"no results database at {url.database}")
-    engine = connect(db)
+    engine = connect(db, write=False)
     try:
         yield engine
     finally:

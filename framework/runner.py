@@ -9,7 +9,6 @@ when it records the run, so a second driver never replaces files the first one r
 from __future__ import annotations
 
 import shutil
-import tempfile
 import threading
 import time
 import traceback
@@ -20,7 +19,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from framework import db
+from framework import atomic, db
 from framework.cache import cached_arrays
 from framework.datasets import teacher_dataset
 from framework.plugins import registry
@@ -235,8 +234,7 @@ def check_writable(directory: Path, min_free: int | None = None) -> None:
     free = shutil.disk_usage(directory).free
     if free < min_free:
         raise OSError(f"{directory}: {free / 2**20:.1f} MiB free, a run needs {min_free / 2**20:.0f} MiB")
-    with tempfile.TemporaryFile(dir=directory):
-        pass
+    atomic.check_writable(directory / "artifact")
 
 
 def run_study(study: Study, db_url: str, artifacts: Path = DEFAULT_ARTIFACTS) -> dict[str, int]:

@@ -22,7 +22,7 @@ import torch
 from framework.atomic import atomic_path
 from framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from framework.datasets import TeacherDataset
-from framework.training import Objective, TrainResult, fit, validation_trajectories
+from framework.training import Objective, TrainResult, fit, load_checkpoint, validation_trajectories
 
 POOL = 16  # batches whose trajectories are sorted by length together
 
@@ -180,8 +180,8 @@ def _phase(model: torch.nn.Module, objective: Objective, cfg: TrainingConfig, ch
            generator: torch.Generator, on_epoch: Callable[[int, float], bool] | None) -> TrainResult:
     """One training phase, or its stored result when an earlier attempt finished it."""
     done = _phase_file(checkpoint, number)
-    if done.exists():
-        saved = torch.load(done, map_location="cpu", weights_only=True)
+    saved = load_checkpoint(done)
+    if saved is not None:
         model.load_state_dict(saved["model"])
         generator.set_state(saved["generator"])
         return TrainResult([tuple(m) for m in saved["metrics"]])

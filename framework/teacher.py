@@ -18,14 +18,57 @@ from framework.progress import progress_bar
 from framework.scoring import score
 
 
-def read_problems(task: Any, path: Path) -> dict[str, np.ndarray]:
-    """Load and validate a problems file for ``task`` (errors name the file)."""
+def read_problems(task: Any, body: Any, path: Path) -> dict[str, np.ndarray]:
+    """Load and validate a problems file for ``task`` on ``body``. Refused, with a
+    :class:`ValueError` naming the file (and the array, row and values at fault): not an
+    ``.npz`` archive, non-numeric arrays, no problems, and postures (``start``, ``goal``)
+    outside the joint limits or in contact — a colliding goal would otherwise be scored."""
+    path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"cannot read problems file: {exc}") from exc
-    return task.load_problems(arrays)
+        data = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as exc:
+        raise ValueError(f"{path}: cannot read problems file: {exc}") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: not an .npz archive (one bare array?): write problems with numpy.savez")
+    with data:
+        arrays = {}
+        for name in data.files:
+            try:
+                arrays[name] = data[name]
+            except ValueError as exc:  # object arrays: allow_pickle=False
+                raise ValueError(f"{path}: array {name!r}: {exc}") from None
+    for name, array in arrays.items():
+        if array.dtype.kind not in "biuf":
+            raise ValueError(f"{path}: array {name!r} holds {array.dtype} values; problems are numbers")
+    try:
+        problems = task.load_problems(arrays)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    if len(problems["start"]) == 0:
+        raise ValueError(f"{path}: no problems (array 'start' has n = 0)")
+    for name in ("start", "goal"):
+        if name in problems:
+            _check_postures(body, problems[name], f"{path}: {name!r}")
+    return problems
+
+
+def _check_postures(body: Any, q: np.ndarray, where: str) -> None:
+    """Postures (n, joints) inside the joint limits and free of contact."""
+    lo, hi = body.joint_limits
+    outside = np.flatnonzero(~body.in_bounds(q))
+    if len(outside):
+        i = outside[0]
+        raise ValueError(f"{where} row {i}: {_show(q[i])} lies outside the joint limits [{lo:g}, {hi:g}]"
+                         f" ({len(outside)} row(s))")
+    _, contact, _ = body.polyline_check(q[:, None, :], np.ones(len(q), dtype=np.int64))
+    touching = np.flatnonzero(contact >= 0)
+    if len(touching):
+        i = touching[0]
+        raise ValueError(f"{where} row {i}: {_show(q[i])} is a colliding posture ({len(touching)} row(s))")
+
+
+def _show(q: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:g}" for v in q) + ")"
 
 
 def plan_and_score(body: Any, task: Any, planner: Any, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:

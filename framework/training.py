@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -120,6 +121,26 @@ class Objective:
     samples: int
 
 
+class CheckpointWarning(UserWarning):
+    """A checkpoint could not be read and was discarded: training starts over."""
+
+
+def load_checkpoint(path: Path) -> dict[str, Any] | None:
+    """The checkpoint at ``path``, or None when there is none. A file that cannot be read
+    (truncated, bit-flipped) is removed with a warning naming it, so that training starts
+    over instead of failing the same way on every retry."""
+    if not path.exists():
+        return None
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        warnings.warn(f"checkpoint {path} is unreadable ({reason}); discarded, training starts over",
+                      CheckpointWarning, stacklevel=2)
+        path.unlink(missing_ok=True)
+        return None
+
+
 def fit(
     model: Network, objective: Objective, cfg: TrainingConfig, checkpoint: Path, generator: torch.Generator,
     on_epoch: Callable[[int, float], bool] | None = None,
@@ -136,8 +157,8 @@ def fit(
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
     state: dict[str, Any] = {"epoch": 0, "best": math.inf, "bad": 0, "best_state": None, "history": [], "seconds": 0.0}
     config = cfg.model_dump(mode="json")
-    if checkpoint.exists():
-        saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    saved = load_checkpoint(checkpoint)
+    if saved is not None:
         if saved["config"] == config:
             model.load_state_dict(saved["model"])
             optimizer.load_state_dict(saved["optimizer"])
