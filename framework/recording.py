@@ -8,6 +8,7 @@ All per-step data goes through ``send_columns`` (one call per entity), never per
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from framework.atomic import atomic_path
 TIMELINE = "step"
 LEFT, TORSO, RIGHT = (66, 135, 245), (150, 150, 150), (245, 110, 66)
 GOAL_ALPHA = 70
+FLUSH_TIMEOUT_S = 120.0  # a full or stalled disk fails the recording instead of hanging the run
 Y_UP = rr.Transform3D(scale=[1.0, -1.0, 1.0])
 
 
@@ -45,7 +47,10 @@ def record_rollouts(path: Path, body, trajectories: np.ndarray, lengths: np.ndar
 
     trajectories (n, T, 4) degrees, NaN beyond lengths[i]; goals (n, 4); outcomes n strings;
     targets optional (n, k, 2) points; activations optional {layer: (n, T, units)}.
-    The file appears atomically: written to a temp file next to it, then renamed.
+    The file appears atomically: written to a temp file next to it, then renamed. The
+    encoded recording is written by Python, so that a full disk raises instead of
+    leaving a truncated file (rerun's file sink only logs its write errors), and the
+    encoder is waited on for at most ``FLUSH_TIMEOUT_S`` (rerun's default is forever).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -60,7 +65,7 @@ def record_rollouts(path: Path, body, trajectories: np.ndarray, lengths: np.ndar
 
     with atomic_path(path) as tmp:
         rec = rr.RecordingStream(application_id)
-        rec.save(str(tmp))
+        stream = rec.binary_stream()  # not rec.save(): its file sink only logs a failed write
         for i in range(n):
             p, L = f"rollouts/{i:03d}", int(lengths[i])
             # 2-D views ignore ViewCoordinates (rerun #1387) and draw y down: mirror each leaf.
@@ -88,6 +93,10 @@ def record_rollouts(path: Path, body, trajectories: np.ndarray, lengths: np.ndar
                 for u in range(acts.shape[-1] if L > 0 else 0):
                     rec.send_columns(f"{p}/activations/{layer}/{u}", indexes=[steps],
                                      columns=rr.Scalars.columns(scalars=acts[:, u]))
-        rec.flush()
+        data = stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S) or b""
         rec.disconnect()
+        with open(tmp, "wb") as fh:  # a full disk raises here, and the run fails
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
     return path
