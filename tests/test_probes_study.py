@@ -170,3 +170,14 @@ def test_probe_study_reuses_the_tables_trained_networks():
     assert len(probes) == 4 and all(p.probes for p in probes)
     for spec in probes:
         assert trained(spec) in known, spec.label
+
+
+def test_readers_find_no_probes_in_a_database_without_the_tables(tmp_path):
+    from sqlalchemy import create_engine
+
+    from framework.probes import store
+
+    engine = create_engine(f"sqlite:///{tmp_path / 'old.db'}")  # e.g. written before the probe tables
+    assert store.frame(engine, ["r"]).empty and store.finished(engine, ["r"]) == set()
+    assert store.probe_runs(engine, ["r"]).empty and store.artifacts(engine, "r", "k") == []
+    assert not (tmp_path / "old.db").exists() or not store._readable(engine)  # nothing was created

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Engine, insert, select
+from sqlalchemy import Engine, insert, inspect, select
 from sqlalchemy.orm import Session
 
 from framework.db import Base, ProbeArtifactRow, ProbeResultRow, ProbeRunRow
@@ -28,16 +28,21 @@ _TABLES = [ProbeRunRow.__table__, ProbeResultRow.__table__, ProbeArtifactRow.__t
 
 
 def ensure_tables(engine: Engine) -> None:
-    """Create the probe tables on a database written before they existed."""
+    """Create the probe tables on a database written before they existed (writers only)."""
     Base.metadata.create_all(engine, tables=_TABLES)
+
+
+def _readable(engine: Engine) -> bool:
+    """Whether the probe tables exist: readers never create them (a database may be
+    read-only, or older than they are), they just find no probe results."""
+    return inspect(engine).has_table(ProbeRunRow.__tablename__)
 
 
 def finished(engine: Engine, run_keys: Iterable[str]) -> set[tuple[str, str]]:
     """(run key, probe key) of the finished probe runs on these runs."""
     keys = list(run_keys)
-    if not keys:
+    if not keys or not _readable(engine):
         return set()
-    ensure_tables(engine)
     query = select(ProbeRunRow.run_key, ProbeRunRow.key).where(ProbeRunRow.run_key.in_(keys),
                                                                ProbeRunRow.status == "finished")
     with Session(engine) as session:
@@ -84,7 +89,8 @@ def _records(run_id: int, run_key: str, probe: str, key: str, columns: Mapping[s
 
 def frame(engine: Engine, run_keys: Iterable[str], probe: str | None = None) -> pd.DataFrame:
     """Tidy rows of the finished probe runs on these runs (columns :data:`RESULT_COLUMNS`)."""
-    ensure_tables(engine)
+    if not _readable(engine):
+        return pd.DataFrame(columns=RESULT_COLUMNS).astype({"unit": "int64", "step": "int64", "value": "float64"})
     query = (select(ProbeResultRow.run_key, ProbeResultRow.probe, ProbeResultRow.probe_key, ProbeResultRow.unit,
                     ProbeResultRow.layer, ProbeResultRow.side, ProbeResultRow.condition, ProbeResultRow.step,
                     ProbeResultRow.name, ProbeResultRow.value)
@@ -100,17 +106,20 @@ def frame(engine: Engine, run_keys: Iterable[str], probe: str | None = None) -> 
 
 def probe_runs(engine: Engine, run_keys: Iterable[str]) -> pd.DataFrame:
     """One row per probe run on these runs: run, probe, key, status, duration, error, config."""
-    ensure_tables(engine)
+    columns = ["run", "probe", "probe_key", "status", "duration_s", "error", "config"]
+    if not _readable(engine):
+        return pd.DataFrame(columns=columns)
     query = select(ProbeRunRow).where(ProbeRunRow.run_key.in_(list(run_keys))).order_by(ProbeRunRow.id)
     with Session(engine) as session:
         rows = [(r.run_key, r.probe, r.key, r.status, r.duration_s, r.error, r.config)
                 for r in session.scalars(query)]
-    return pd.DataFrame(rows, columns=["run", "probe", "probe_key", "status", "duration_s", "error", "config"])
+    return pd.DataFrame(rows, columns=columns)
 
 
 def artifacts(engine: Engine, run_key: str, key: str) -> list[tuple[str, Path, str]]:
     """(name, path, sha256) of one probe run's artifacts."""
-    ensure_tables(engine)
+    if not _readable(engine):
+        return []
     query = (select(ProbeArtifactRow.name, ProbeArtifactRow.path, ProbeArtifactRow.sha256).join(ProbeRunRow)
              .where(ProbeRunRow.run_key == run_key, ProbeRunRow.key == key))
     with Session(engine) as session:
