@@ -181,3 +181,44 @@ def test_readers_find_no_probes_in_a_database_without_the_tables(tmp_path):
     assert store.frame(engine, ["r"]).empty and store.finished(engine, ["r"]) == set()
     assert store.probe_runs(engine, ["r"]).empty and store.artifacts(engine, "r", "k") == []
     assert not (tmp_path / "old.db").exists() or not store._readable(engine)  # nothing was created
+
+
+RECURRENT = """\
+name = "probe-recurrent"
+
+[defaults]
+body = { name = "two-arm-planar" }
+planner = { name = "nf1" }
+task = { name = "dual" }
+architecture = { name = "fully-segregated", hidden = 6 }
+training = { trajectories = 60, target = "delta", epochs = 1, patience = 1, sequence = { batch = 16, settle = 3 } }
+evaluation = { n = 20, record = 0, subset = "visual" }
+
+[[runs]]
+label = "dual, fully segregated"
+probes = [
+  { name = "fixed-points", problems = 2, inits = 32, iterations = 800 },
+  { name = "preferred-direction", grid = 2, repeats = 2, steps = 8, shuffles = 20, bootstrap = 10, conditions = ["left", "symmetric"] },
+  { name = "receptive-field", postures = 1, arc = 8, grid = 3, repeats = 2, shuffles = 20 },
+  { name = "lesion", blocks = ["left->right", "right->left"], fractions = [0.0, 1.0], n = 10 },
+]
+"""
+
+
+def test_probes_on_a_trained_recurrent_segregated_net(tmp_path, monkeypatch):
+    """The recurrent path through the runner: settle steps, saved weights, every probe finishing."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "r.toml").write_text(RECURRENT)
+    ran = invoke("run", "r.toml")
+    assert ran.exit_code == 0, ran.output
+    tidy = results.probes("probe-recurrent", db=DB)
+    from framework.db import connect
+    from framework.probes import store
+
+    statuses = store.probe_runs(connect(DB), set(tidy["run"]))
+    assert statuses["status"].tolist() == ["finished"] * 4, statuses["error"].dropna().tolist()
+    assert set(tidy["probe"]) == {"fixed-points", "preferred-direction", "receptive-field", "lesion"}
+    assert set(tidy[tidy.unit >= 0]["side"]) == {"left", "right"}
+    stable = tidy[(tidy.probe == "fixed-points") & (tidy.name == "n_stable") & (tidy.condition == "withheld")]
+    assert (stable["value"] >= 1).all()  # a logistic net held at a posture settles somewhere
+    assert "bimodal_fraction" in set(tidy[tidy.probe == "receptive-field"]["name"])
