@@ -121,7 +121,7 @@ def results(
         else:
             stats = R.grouped(study, db=db, retired=retired)
             if not runs and (stats["n"].max() > 1 or stats["reference"].notna().any()):
-                _print_table(_outcome_table(stats))
+                _print_table(R.outcome_table(stats))
             else:
                 frame = R.summary(study, db=db, retired=retired)
                 keep = [c for c in frame.columns if params or c in ("run", "label") or c in set(stats["metric"])]
@@ -130,23 +130,6 @@ def results(
         _fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, FileNotFoundError) as exc:
         _fail(str(exc.args[0]))
-
-
-def _outcome_table(stats):
-    """Rows per label (mean ± sd over its runs, in %) and, below, its reference figures."""
-    import pandas as pd
-
-    rows = []
-    for label, group in stats[stats["metric"].isin(RATES)].groupby("label", sort=False):
-        by = group.set_index("metric")
-        n = int(by["n"].max())
-        cell = lambda m: "" if m not in by.index else (
-            f"{100 * by.at[m, 'mean']:.2f}" + ("" if n < 2 else f" ± {100 * by.at[m, 'sd']:.2f}"))
-        rows.append({"": f"{label} (n = {n})", **{m: cell(m) for m in RATES}})
-        if by["reference"].notna().any():
-            ref = lambda m: "" if m not in by.index or pd.isna(by.at[m, "reference"]) else f"{100 * by.at[m, 'reference']:.3g}"
-            rows.append({"": "  dissertation", **{m: ref(m) for m in RATES}})
-    return pd.DataFrame(rows, columns=["", *RATES]).rename(columns=lambda c: c and f"{c} %")
 
 
 def _print_table(frame) -> None:

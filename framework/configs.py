@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 Count = Annotated[int, Field(strict=True, gt=0)]
 
@@ -52,6 +52,16 @@ class SequenceConfig(BaseModel):
         0.9, description="AR(1) coefficient of ε from step to step (0 = independent)")
     clip: Annotated[float, Field(gt=0)] = Field(1.0, description="gradient-norm clip per minibatch")
     relabel: RelabelConfig | None = Field(None, description="then train on the network's own rollouts")
+    chain: Annotated[int, Field(strict=True, ge=2)] | None = Field(
+        None, description="continuous movement (§4.1): train on chains of this many consecutive teacher "
+        "trajectories (the task's continuous sampler: each goal is the next start, with its holds), the "
+        "state carried from one movement to the next; settle only before the first")
+
+    @model_validator(mode="after")
+    def _chain_alone(self) -> "SequenceConfig":
+        if self.chain is not None and (self.delay or self.relabel is not None):
+            raise ValueError("chain trains on teacher chains only: it takes no delay and no relabel")
+        return self
 
 
 class TrainingConfig(BaseModel):

@@ -69,16 +69,64 @@ def summary(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
 
 
 def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
-    """Finished runs grouped by label: ``label, metric, n, mean, sd`` (sd over runs,
-    e.g. seeds) and ``reference``, the study file's published figure if it gives one."""
+    """Finished runs grouped by what was run: ``label, group, metric, n, mean, sd``
+    (sd over runs, e.g. seeds) and ``reference``, the study file's published figure for
+    the label if it gives one. Runs share a group when they share the label and the whole
+    resolved config but the seed; a label whose runs differ otherwise (e.g. a recipe
+    since changed, with ``retired``) splits into one group per config, named by the label
+    and the keys that differ, e.g. ``p2p [training.epochs=30]``."""
     tidy = metrics(study, db, retired=retired)
     last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
-    stats = (last.groupby(["label", "name"], sort=False)["value"]
+    last = last.assign(group=last["run"].map(_config_groups(tidy)))
+    stats = (last.groupby(["label", "group", "name"], sort=False)["value"]
              .agg(n="count", mean="mean", sd="std").reset_index().rename(columns={"name": "metric"}))
     with _engine(db) as engine, Session(engine) as session:
         ref = json.loads(session.scalar(select(StudyRow.reference).where(StudyRow.name == study)) or "{}")
     stats["reference"] = [ref.get(label, {}).get(m, float("nan")) for label, m in zip(stats["label"], stats["metric"])]
     return stats
+
+
+def _config_groups(tidy: pd.DataFrame) -> dict[str, str]:
+    """Run key → group name: its label, plus ``[key=value, ...]`` for the params that
+    tell apart the configs sharing that label (the seed never does)."""
+    per_run = tidy.drop_duplicates("run").set_index("run")
+    params = [c for c in tidy.columns if c not in RUN_COLUMNS + METRIC_COLUMNS]
+    text = per_run[params].astype(str)
+    out: dict[str, str] = {}
+    for label, runs in text.groupby(per_run["label"], sort=False):
+        differ = [c for c in params if runs[c].nunique(dropna=False) > 1]
+        for run, row in runs.iterrows():
+            out[run] = label if not differ else f"{label} [{', '.join(f'{c}={row[c]}' for c in differ)}]"
+    return out
+
+
+# The outcome table's columns: rates (printed in %), then plain numbers.
+RATES = ("reached", "reached_strict", "colliding", "stopped", "out_of_bounds", "oscillating", "thick_contact")
+RATIOS = ("path_ratio",)
+
+
+def outcome_table(stats: pd.DataFrame) -> pd.DataFrame:
+    """Rows per group of :func:`grouped` (mean ± sd over its runs; rates in %) and, below
+    each, its reference figures: the shape of the README's Table 1 and 2."""
+    rows = []
+    shown = [m for m in RATES + RATIOS if m in set(stats["metric"])]
+    for group, part in stats[stats["metric"].isin(shown)].groupby("group", sort=False):
+        by = part.set_index("metric")
+        n = int(by["n"].max())
+
+        def cell(m: str) -> str:
+            if m not in by.index or pd.isna(by.at[m, "mean"]):
+                return ""
+            scale, digits = (100, 2) if m in RATES else (1, 3)
+            spread = "" if n < 2 or pd.isna(by.at[m, "sd"]) else f" ± {scale * by.at[m, 'sd']:.{digits}f}"
+            return f"{scale * by.at[m, 'mean']:.{digits}f}{spread}"
+
+        rows.append({"": f"{group} (n = {n})", **{m: cell(m) for m in shown}})
+        if by["reference"].notna().any():
+            ref = {m: f"{100 * by.at[m, 'reference']:.3g}" for m in shown
+                   if m in by.index and pd.notna(by.at[m, "reference"])}
+            rows.append({"": "  dissertation", **{m: ref.get(m, "") for m in shown}})
+    return pd.DataFrame(rows, columns=["", *shown]).rename(columns=lambda c: f"{c} %" if c in RATES else c)
 
 
 def studies(db: str | Engine = DEFAULT_URL) -> pd.DataFrame:

@@ -21,32 +21,49 @@ from framework.scoring import Scores, score
 from framework.trajectories import Trajectories
 
 
-def _rows(problems: Mapping[str, np.ndarray], rows: slice) -> dict[str, np.ndarray]:
+def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
     return {k: v[rows] for k, v in problems.items()}
 
 
-@torch.no_grad()
 def drive(
     model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
-    keep_hidden: int = 0, settle: int = 0,
+    keep_hidden: int = 0, settle: int = 0, budget: np.ndarray | None = None, strict: bool = False,
 ) -> tuple[Trajectories, dict[str, np.ndarray]]:
     """Roll the network out on every problem; also return the hidden activations of the
     first ``keep_hidden`` trajectories, {layer: (k, T, units)}, for recordings (the
-    movement steps; the settle steps before them are not kept)."""
+    movement steps; the settle steps before them are not kept). ``budget`` (n,) gives
+    each task its own step allowance (at most ``cfg.max_steps``); ``strict`` stops a
+    trajectory where it is reached under the task's strict reading (``scoring.reached_along``)."""
+    traj, acts, _ = drive_from(model, body, task, problems, cfg, None, keep_hidden, settle, budget, strict)
+    return traj, acts
+
+
+@torch.no_grad()
+def drive_from(
+    model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
+    state: Any = None, keep_hidden: int = 0, settle: int = 0, budget: np.ndarray | None = None,
+    strict: bool = False,
+) -> tuple[Trajectories, dict[str, np.ndarray], Any]:
+    """:func:`drive` from a given network ``state`` (None: the initial one), also
+    returning each trajectory's state at its last step (continuous movement carries it on)."""
     model.eval()
     start = np.asarray(problems["start"], dtype=float)
-    n, budget = len(start), cfg.max_steps
-    postures = np.full((n, budget + 1, 4), np.nan)
+    n = len(start)
+    allowed = np.full(n, cfg.max_steps) if budget is None else np.minimum(budget, cfg.max_steps).astype(np.int64)
+    postures = np.full((n, int(allowed.max()) + 1, 4), np.nan)
     postures[:, 0] = start
     q = start.copy()
     lengths = np.ones(n, dtype=np.int64)
     active = np.ones(n, dtype=bool)
     hidden: dict[str, list[np.ndarray]] = {}
-    state = model.initial_state(n)
+    state = model.initial_state(n) if state is None else state
     resting = torch.from_numpy(task.encode(start, task.withheld(problems), body).astype(np.float32)) if settle else None
     for _ in range(settle):
         _, state, _ = model.step(resting, state)
-    for t in range(budget):
+    holding = getattr(task, "holding", None) if strict else None
+    held = np.ones(n, dtype=bool)
+    final = None  # each trajectory's state where it ended
+    for t in range(int(allowed.max())):
         x = torch.from_numpy(task.encode(q, problems, body).astype(np.float32))
         out, state, layers = model.step(x, state)
         for name, act in layers.items():
@@ -59,13 +76,20 @@ def drive(
         q = np.where(go[:, None], q + move, q)
         postures[go, t + 1] = q[go]
         lengths[go] = t + 2
-        done = ~body.in_bounds(q) | task.reached(body, q, problems)
-        active = go & ~done
+        if holding is not None:
+            held &= holding(body, q[:, None], problems)[:, 0]
+        reached = task.reached(body, q, problems, strict=strict) & held
+        ended = active & ~(go & ~(~body.in_bounds(q) | reached) & (t + 1 < allowed))
+        active &= ~ended
+        final = state if final is None or not torch.is_tensor(state) else torch.where(
+            torch.from_numpy(ended)[:, None], state, final)
         if not active.any():
             break
     width = int(lengths.max())
     acts = {k: _pad_steps(np.stack(v, axis=1), width) for k, v in hidden.items()} if keep_hidden else {}
-    return Trajectories(postures[:, :width], lengths, budget), acts
+    if torch.is_tensor(state) and active.any():
+        final = torch.where(torch.from_numpy(active)[:, None], state, final)
+    return Trajectories(postures[:, :width], lengths, allowed), acts, final
 
 
 def _pad_steps(acts: np.ndarray, width: int) -> np.ndarray:
@@ -91,23 +115,67 @@ class Evaluation:
 
 def evaluate(
     model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
-    keep_hidden: int = 0, settle: int = 0,
+    keep_hidden: int = 0, settle: int = 0, budget: np.ndarray | None = None, strict: bool = False,
 ) -> Evaluation:
-    """Drive and score in chunks of ``cfg.chunk`` tasks (bounds the trajectory buffers)."""
+    """Drive and score in chunks of ``cfg.chunk`` tasks (bounds the trajectory buffers);
+    ``budget`` and ``strict`` as for :func:`drive`, and the scoring reads "reached" the same way."""
     n = len(problems["start"])
-    parts: list[tuple[Scores, np.ndarray, np.ndarray]] = []
+    parts: list[tuple[np.ndarray, Scores, Trajectories]] = []
     first: tuple[Trajectories, dict[str, np.ndarray]] | None = None
-    moved, moves = np.zeros(np.shape(problems["start"])[-1]), 0
     for lo in range(0, n, cfg.chunk):
-        rows = _rows(problems, slice(lo, lo + cfg.chunk))
-        traj, acts = drive(model, body, task, rows, cfg, keep_hidden if lo == 0 else 0, settle)
-        parts.append((score(body, task, rows, traj), traj.final(), traj.steps))
+        rows = np.arange(lo, min(lo + cfg.chunk, n))
+        part = _rows(problems, rows)
+        traj, acts = drive(model, body, task, part, cfg, keep_hidden if lo == 0 else 0, settle,
+                           None if budget is None else budget[rows], strict)
+        parts.append((rows, score(body, task, part, traj, strict), traj))
+        first = first or (traj, acts)
+    assert first is not None
+    return _gather(parts, n, *first)
+
+
+def evaluate_chained(
+    model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
+    chain: int, settle: int = 0, budget: np.ndarray | None = None, strict: bool = False,
+) -> Evaluation:
+    """Continuous movement, evaluated as continuous (§4.1): problems ``c·chain … c·chain +
+    chain − 1`` form chain c (the task's continuous sampler makes each goal the next
+    start) and are driven one after another, the network state never reset (settle only
+    before the first). Each movement is scored on its own. A movement starts where the
+    previous one ended when that one reached its goal, else at its planned start (the body
+    is put back; the state is kept). Tasks past the last whole chain are left out."""
+    n_chains = len(problems["start"]) // chain
+    parts: list[tuple[np.ndarray, Scores, Trajectories]] = []
+    first: Trajectories | None = None
+    for lo in range(0, n_chains, max(1, cfg.chunk // chain)):
+        chains = np.arange(lo, min(lo + max(1, cfg.chunk // chain), n_chains))
+        state, previous = None, None
+        for j in range(chain):
+            rows = chains * chain + j
+            part = _rows(problems, rows)
+            if previous is not None:
+                ended, reached = previous[1].final(), previous[0].outcome == "reached"
+                part["start"] = np.where(reached[:, None], ended, part["start"])
+            traj, _, state = drive_from(model, body, task, part, cfg, state, settle=settle if j == 0 else 0,
+                                        budget=None if budget is None else budget[rows], strict=strict)
+            previous = (score(body, task, part, traj, strict), traj)
+            parts.append((rows, *previous))
+            first = first or traj
+    assert first is not None
+    return _gather(parts, n_chains * chain, first, {})
+
+
+def _gather(parts: list[tuple[np.ndarray, Scores, Trajectories]], n: int, first: Trajectories,
+            hidden: dict[str, np.ndarray]) -> Evaluation:
+    """One :class:`Evaluation` in problem order from scored parts (rows, scores, trajectories)."""
+    order = np.argsort(np.concatenate([rows for rows, _, _ in parts]), kind="stable")
+    scores = Scores(*(np.concatenate([getattr(sc, f) for _, sc, _ in parts])[order]
+                      for f in Scores.__dataclass_fields__))
+    finals = np.concatenate([t.final() for _, _, t in parts])[order]
+    steps = np.concatenate([t.steps for _, _, t in parts])[order]
+    moved, moves = np.zeros(first.postures.shape[-1]), 0
+    for _, _, traj in parts:
         step = np.diff(traj.postures, axis=1)
         real = np.isfinite(step[..., 0])
         moved, moves = moved + step[real].sum(axis=0), moves + int(real.sum())
-        if first is None:
-            first = (traj, acts)
-    assert first is not None
-    scores = Scores(*(np.concatenate([getattr(p[0], f) for p in parts]) for f in Scores.__dataclass_fields__))
-    return Evaluation(scores, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]), *first,
-                      mean_step=moved / max(moves, 1))
+    assert len(steps) == n
+    return Evaluation(scores, finals, steps, first, hidden, mean_step=moved / max(moves, 1))

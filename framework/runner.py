@@ -26,7 +26,10 @@ from framework.plugins import registry
 from framework.progress import console, progress_bar
 from framework.recording import record_rollouts
 from framework.scoring import score
-from framework.seeds import evaluation_rng, training_seed
+from framework.protocol import (
+    evaluation_problems, outcome_metrics, path_metrics, planner_reference, require_chained, strict_metrics,
+)
+from framework.seeds import training_seed
 from framework.study import RunSpec, Study
 
 DEFAULT_ARTIFACTS = Path("runs")
@@ -59,20 +62,18 @@ class Outcome:
     finished_at: datetime
 
 
-def metric_name(outcome: str) -> str:
-    return outcome.replace(" ", "_")
-
-
 def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
     """Plan ``evaluation.n`` sampled problems, score them and record sample rollouts."""
     body, task, planner = (spec.component(f) for f in ("body", "task", "planner"))
-    problems = task.sample(body, spec.evaluation.n, evaluation_rng(spec.seed))
+    problems = evaluation_problems(spec, body, task)
     t0 = time.perf_counter()
     with progress_bar(spec.evaluation.n, f"planning ({spec.planner.name})") as advance:
         traj = planner.plan(body, task, problems, progress=advance)
     plan_s = time.perf_counter() - t0
     scores = score(body, task, problems, traj)
-    metrics = _outcome_metrics(scores, traj.final(), traj.steps, task.goal_postures(body, problems))
+    metrics = outcome_metrics(scores, traj.final(), traj.steps, task.goal_postures(body, problems))
+    if spec.evaluation.strict:  # a planner's path does not depend on the reading: re-read it
+        metrics += strict_metrics(score(body, task, problems, traj, strict=True))
     metrics += [("plan_ms_per_task", 0, 1000 * plan_s / len(traj))]
     artifacts = _record(spec, run_dir, body, task, problems, traj, scores)
     return db.RunResult(metrics=metrics, artifacts=artifacts)
@@ -86,7 +87,7 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = 
     import torch
 
     from framework.networks import save_weights
-    from framework.rollout import evaluate
+    from framework.rollout import evaluate, evaluate_chained
 
     # One torch thread: these networks are far too small to gain from intra-op threads,
     # and numba's OpenMP layer (planning, scoring) raises the shared OpenMP team size,
@@ -98,11 +99,26 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = 
         model.lesion(block)
     weights = save_weights(run_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
     problems = evaluation_problems(spec, body, task)
+    reference = planner_reference(spec, body, task, problems)
+    budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps)
     k = min(spec.evaluation.record, spec.evaluation.n)
     t0 = time.perf_counter()
-    ev = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k, settle=settle_steps(spec))
+    if spec.evaluation.chain:
+        require_chained(body, task, problems, "evaluation.chain")
+        ev = evaluate_chained(model, body, task, problems, spec.rollout, spec.evaluation.chain,
+                              settle=settle_steps(spec), budget=budget)
+    else:
+        ev = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k, settle=settle_steps(spec),
+                      budget=budget)
     eval_s = time.perf_counter() - t0
-    metrics = _outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + training_metrics
+    metrics = outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + training_metrics
+    metrics += path_metrics(reference, ev.scores, ev.steps)
+    if spec.evaluation.strict:  # its own rollout: the loose one stops at the first loose reach
+        strict = (evaluate_chained(model, body, task, problems, spec.rollout, spec.evaluation.chain,
+                                   settle=settle_steps(spec), budget=budget, strict=True) if spec.evaluation.chain
+                  else evaluate(model, body, task, problems, spec.rollout, settle=settle_steps(spec), budget=budget,
+                                strict=True))
+        metrics += strict_metrics(strict.scores)
     metrics += [(f"mean_step_theta{j + 1}", 0, float(v)) for j, v in enumerate(ev.mean_step)]
     metrics += [
         ("evaluation_seconds", 0, eval_s),
@@ -147,21 +163,6 @@ def trained_network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> tuple
     return model, metrics
 
 
-def evaluation_problems(spec: RunSpec, body: Any, task: Any) -> dict[str, np.ndarray]:
-    """``evaluation.n`` novel problems from the run's evaluation stream; with a
-    ``subset``, the first n of that kind."""
-    rng, n = evaluation_rng(spec.seed), spec.evaluation.n
-    if spec.evaluation.subset is None:
-        return task.sample(body, n, rng)
-    keep, parts, found = task.subsets[spec.evaluation.subset], [], 0
-    while found < n:
-        drawn = task.sample(body, n, rng)
-        mask = keep(drawn)
-        parts.append({k: v[mask] for k, v in drawn.items()})
-        found += int(mask.sum())
-    return {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
-
-
 def settle_steps(spec: RunSpec) -> int:
     """Steps a recurrent network rests at the start posture before the target shows."""
     return spec.training.sequence.settle if spec.training and spec.training.sequence else 0
@@ -180,15 +181,6 @@ def output_scale(spec: RunSpec, body: Any) -> float:
     for −∇V = p − q (tens of degrees), the step length η for the next-step form."""
     lo, hi = body.joint_limits
     return (hi - lo) / 2 if spec.training.target == "gradient" else spec.rollout.eta
-
-
-def _outcome_metrics(scores: Any, finals: np.ndarray, steps: np.ndarray, goals: np.ndarray) -> list[tuple[str, int, float]]:
-    """Outcome rates, mean steps, and how far from the goal posture trajectories end
-    (degrees, Euclidean; NaN for touch goals, which have no single goal posture)."""
-    metrics = [(metric_name(k), 0, v) for k, v in scores.rates().items()]
-    error = np.linalg.norm(finals - goals, axis=1)
-    final = float(np.nanmean(error)) if np.isfinite(error).any() else float("nan")
-    return metrics + [("mean_steps", 0, float(np.mean(steps))), ("final_goal_error_deg", 0, final)]
 
 
 def _record(spec: RunSpec, run_dir: Path, body: Any, task: Any, problems: dict, traj: Any, scores: Any,

@@ -39,8 +39,22 @@ def _first(mask: np.ndarray) -> np.ndarray:
     return np.where(mask.any(axis=1), mask.argmax(axis=1), never)
 
 
-def score(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Trajectories) -> Scores:
-    """Outcome of every trajectory in the batch (vectorised; no loop over postures)."""
+def reached_along(body: Any, task: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
+                  strict: bool = False) -> np.ndarray:
+    """(n, T) bool: reached at each posture of the paths q (n, T, 4). The ``strict`` reading
+    uses the task's strict posture rule and, for a task that declares ``holding`` (arms
+    without a target stay put), requires it at every step so far."""
+    reached = task.reached(body, q, problems, strict=strict)
+    holding = getattr(task, "holding", None)
+    if strict and holding is not None:
+        reached &= np.logical_and.accumulate(holding(body, q, problems), axis=1)
+    return reached
+
+
+def score(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Trajectories,
+          strict: bool = False) -> Scores:
+    """Outcome of every trajectory in the batch (vectorised; no loop over postures);
+    ``strict``: "reached" under the task's strict reading (``reached_along``)."""
     width = traj.postures.shape[1]
     valid = np.arange(width)[None, :] < traj.lengths[:, None]
     q = np.where(valid[..., None], traj.postures, np.nan)
@@ -48,7 +62,7 @@ def score(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Trajec
     never = np.iinfo(np.int64).max
     hit = np.where(hit >= 0, hit, never)
     oob = _first(valid & ~body.in_bounds(np.nan_to_num(q, nan=body.joint_limits[0])))
-    reached = _first(valid & task.reached(body, q, problems))
+    reached = _first(valid & reached_along(body, task, q, problems, strict))
     events = np.stack([hit, oob, reached])  # order = precedence at equal steps
     first = events.min(axis=0)
     kind = events.argmin(axis=0)

@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import numpy as np
 
-_EVALUATION, _DATASET, _TRAINING = 0xE7A1, 0xDA7A, 0x7A11
+_EVALUATION, _DATASET, _TRAINING, _TUNING = 0xE7A1, 0xDA7A, 0x7A11, 0x7E57
+
+STREAMS = {"test": _EVALUATION, "tune": _TUNING}
 
 
-def evaluation_rng(seed: int) -> np.random.Generator:
-    """Problems a run is scored on."""
-    return np.random.default_rng([seed, _EVALUATION])
+def evaluation_rng(seed: int, stream: str = "test") -> np.random.Generator:
+    """Problems a run is scored on: the ``test`` stream for reported results, the ``tune``
+    stream for choosing training recipes (a separate stream, so a recipe is never chosen
+    on the problems it is then reported on)."""
+    return np.random.default_rng([seed, STREAMS[stream]])
 
 
 def dataset_rng(seed: int) -> np.random.Generator:

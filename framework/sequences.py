@@ -22,6 +22,7 @@ import torch
 from framework.atomic import atomic_path
 from framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from framework.datasets import TeacherDataset
+from framework.protocol import require_chained
 from framework.training import Objective, TrainResult, fit, load_checkpoint, validation_trajectories
 
 POOL = 16  # batches whose trajectories are sorted by length together
@@ -69,8 +70,38 @@ class TeacherSequences:
         self.problems = {k: np.concatenate([v, problems[k]]) for k, v in self.problems.items()}
         return ids
 
-    def batch(self, trajectories: np.ndarray, rng: np.random.Generator | None = None) -> Batch:
-        """The padded batch of these trajectories; ``rng`` draws the posture-input offset."""
+    @property
+    def chain(self) -> int:
+        """Trajectories per training sequence: 1, or ``sequence.chain`` consecutive ones."""
+        return self.seq.chain or 1
+
+    @property
+    def n_units(self) -> int:
+        """Training sequences: trajectories, or whole chains of them."""
+        return len(self) // self.chain
+
+    def unit_lengths(self, units: np.ndarray) -> np.ndarray:
+        members = units[:, None] * self.chain + np.arange(self.chain)[None, :]
+        return self.lengths[members].sum(axis=1)
+
+    def batch(self, units: np.ndarray, rng: np.random.Generator | None = None) -> Batch:
+        """The padded batch of these sequences (trajectories, or chains of them fed one
+        after another, the state carried on); ``rng`` draws the posture-input offset."""
+        seq = self.seq
+        parts = [self._segment(units * self.chain + j, rng, settle=j == 0) for j in range(self.chain)]
+        x, y, w = (np.concatenate(p, axis=1) for p in zip(*parts))
+        x = np.concatenate([x, np.repeat(x[:, -1:], seq.delay, axis=1)], 1)  # inputs go on while the answer lags
+        y = np.concatenate([np.zeros((len(units), seq.delay, y.shape[-1])), y], 1)
+        w = np.concatenate([np.zeros((len(units), seq.delay)), w], 1)
+        w = np.where(np.arange(w.shape[1])[None, :] < seq.delay, 1.0 / self.cfg.loss_floor**2 / self.weight_scale, w)
+        as_time_major = lambda a: torch.from_numpy(np.ascontiguousarray(np.swapaxes(a, 0, 1), dtype=np.float32))  # noqa: E731
+        return Batch(as_time_major(x), as_time_major(y / self.scale), as_time_major(w))
+
+    def _segment(self, trajectories: np.ndarray, rng: np.random.Generator | None,
+                 settle: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Inputs, targets and loss weights (B, T, ·) of one movement per sequence: the
+        settle steps (if asked), the teacher's postures, then ``hold`` steps at the end.
+        Shorter trajectories wait at their final posture, unscored, for the longest."""
         seq, task, body = self.seq, self.dataset.task, self.dataset.body
         lengths = self.lengths[trajectories]
         steps = np.arange(int(lengths.max()) + seq.hold)
@@ -83,15 +114,14 @@ class TeacherSequences:
             offset = self._offsets(rng, q.shape)
             q, y = q + offset, np.where(valid[..., None], y - offset, 0.0)
         problems = {k: v[trajectories] for k, v in self.problems.items()}
-        start = np.repeat(self.posture[self.starts[trajectories]][:, None], seq.settle, axis=1)
-        x = np.concatenate([task.encode(start, task.withheld(problems), body), task.encode(q, problems, body)], 1)
-        x = np.concatenate([x, np.repeat(x[:, -1:], seq.delay, axis=1)], 1)  # inputs go on while the answer lags
-        n, lead = len(trajectories), seq.delay + seq.settle
-        y = np.concatenate([np.zeros((n, lead, y.shape[-1])), y], 1)
+        x = task.encode(q, problems, body)
+        if settle:
+            start = np.repeat(self.posture[self.starts[trajectories]][:, None], seq.settle, axis=1)
+            x = np.concatenate([task.encode(start, task.withheld(problems), body), x], 1)
+            y = np.concatenate([np.zeros((len(trajectories), seq.settle, y.shape[-1])), y], 1)
+            valid = np.concatenate([np.ones((len(trajectories), seq.settle), dtype=bool), valid], 1)
         w = 1.0 / np.maximum(np.linalg.norm(y, axis=-1), self.cfg.loss_floor) ** 2 / self.weight_scale
-        w = w * np.concatenate([np.ones((n, lead), dtype=bool), valid], 1)
-        as_time_major = lambda a: torch.from_numpy(np.ascontiguousarray(np.swapaxes(a, 0, 1), dtype=np.float32))  # noqa: E731
-        return Batch(as_time_major(x), as_time_major(y / self.scale), as_time_major(w))
+        return x, y, w * valid
 
     def _offsets(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
         """AR(1) offsets, 0 at the start posture, drifting with stationary sd ``noise``."""
@@ -103,13 +133,13 @@ class TeacherSequences:
         return out
 
     def batches(self, trajectories: np.ndarray, generator: torch.Generator) -> list[np.ndarray]:
-        """Shuffled minibatches of trajectories of similar length."""
+        """Shuffled minibatches of sequences (trajectories or chains) of similar length."""
         size = self.seq.batch
         order = trajectories[torch.randperm(len(trajectories), generator=generator).numpy()]
         groups: list[np.ndarray] = []
         for lo in range(0, len(order), size * POOL):
             pool = order[lo:lo + size * POOL]
-            pool = pool[np.argsort(self.lengths[pool], kind="stable")]
+            pool = pool[np.argsort(self.unit_lengths(pool), kind="stable")]
             groups += [pool[i:i + size] for i in range(0, len(pool), size)]
         return [groups[i] for i in torch.randperm(len(groups), generator=generator).tolist()]
 
@@ -130,8 +160,10 @@ def train_sequences(
     from framework.relabel import own_rollout_sequences
 
     data = TeacherSequences(dataset, cfg, float(model.output_scale))
+    if data.chain > 1:
+        require_chained(dataset.body, dataset.task, data.problems, "training.sequence.chain")
     generator = torch.Generator().manual_seed(seed)
-    is_val = validation_trajectories(dataset.n_trajectories, cfg.validation, generator).numpy()
+    is_val = validation_trajectories(data.n_units, cfg.validation, generator).numpy()
     teacher_ids, val_ids = np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
     @torch.no_grad()
@@ -152,7 +184,8 @@ def train_sequences(
                 total, weight = total + loss.item() * len(ids), weight + len(ids)
             return total / weight
 
-        steps = int((data.lengths[train_ids] + data.seq.settle + data.seq.delay + data.seq.hold).sum())
+        steps = int((data.unit_lengths(train_ids) + data.seq.settle + data.seq.delay
+                     + data.chain * data.seq.hold).sum())
         return Objective(epoch, validate, steps)
 
     phases = [_phase(model, objective(teacher_ids), cfg, checkpoint, 0, generator, on_epoch)]

@@ -18,7 +18,7 @@ import re
 import tomllib
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
@@ -73,6 +73,18 @@ class EvaluationConfig(BaseModel):
                                "(e.g. the dual task's 'visual' or 'touch' half)")
     lesion: tuple[str, ...] | None = Field(None, description="connection blocks zeroed in the trained "
                                            "network before it is scored (e.g. the commissure)")
+    stream: Literal["test", "tune"] = Field(
+        "test", description="problem stream: 'test' for reported results, 'tune' for choosing recipes "
+        "(the two never share a problem; docs/decisions.md)")
+    budget_factor: Annotated[float, Field(gt=0)] = Field(
+        2.0, description="network runs: each task's step budget is this × the planner's own steps on it "
+        "plus budget_margin (DESIGN §7), at most rollout.max_steps")
+    budget_margin: Annotated[int, Field(strict=True, ge=0)] = Field(20, description="steps added to the budget")
+    strict: bool = Field(True, description="network runs: also score a second rollout under the task's strict "
+                         "'reached' reading (metrics *_strict)")
+    chain: Annotated[int, Field(strict=True, ge=2)] | None = Field(
+        None, description="network runs: drive chains of this many consecutive problems (the task's "
+        "continuous sampler), the network state never reset, scored movement by movement")
 
 
 class RunSpec(BaseModel):

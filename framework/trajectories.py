@@ -12,14 +12,14 @@ class Trajectories:
     """NaN-padded postures (n, T, 4); ``lengths[i]`` valid postures, the first is the start.
 
     ``targets`` (same shape, optional) holds the planner's intermediate point p at each
-    posture, so teacher pairs are (q, p − q). ``budget`` is the step allowance: a
-    trajectory that used all of it without an outcome is *oscillating*, one that ended
-    earlier is *stopped*.
+    posture, so teacher pairs are (q, p − q). ``budget`` is the step allowance, one for
+    all or one per trajectory (n,): a trajectory that used all of it without an outcome
+    is *oscillating*, one that ended earlier is *stopped*.
     """
 
     postures: np.ndarray
     lengths: np.ndarray
-    budget: int
+    budget: int | np.ndarray
     targets: np.ndarray | None = None
 
     def __len__(self) -> int:
@@ -36,7 +36,8 @@ class Trajectories:
     def subset(self, rows: np.ndarray) -> "Trajectories":
         """The trajectories selected by ``rows`` (a mask or indices)."""
         targets = None if self.targets is None else self.targets[rows]
-        return Trajectories(self.postures[rows], self.lengths[rows], self.budget, targets)
+        budget = self.budget[rows] if np.ndim(self.budget) else self.budget
+        return Trajectories(self.postures[rows], self.lengths[rows], budget, targets)
 
     @staticmethod
     def concatenate(parts: list["Trajectories"]) -> "Trajectories":
@@ -51,6 +52,6 @@ class Trajectories:
         return Trajectories(
             postures=np.concatenate([pad(p.postures) for p in parts]),
             lengths=np.concatenate([p.lengths for p in parts]),
-            budget=max(p.budget for p in parts),
+            budget=np.concatenate([np.broadcast_to(p.budget, p.lengths.shape) for p in parts]),
             targets=targets,
         )

@@ -294,3 +294,58 @@ def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual,
     train_sequences(resumed, visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner, rollout=roll)
     for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b)
+
+
+@pytest.fixture(scope="module")
+def chained():
+    return build("task", "posture-to-posture", {"continuous": {"enabled": True, "hold_max": 3}})
+
+
+def test_chain_training_feeds_movements_in_order_with_the_state_carried(body, chained, tmp_path):
+    from framework.sequences import TeacherSequences, train_sequences
+
+    data_set = teacher_dataset(body, chained, build("planner", "nf1"), 60, seed=2)
+    cfg = TrainingConfig(trajectories=60, target="delta", epochs=2, patience=2, lr=1e-2,
+                         sequence=SequenceConfig(batch=4, settle=2, chain=3))
+    data = TeacherSequences(data_set, cfg, 1.0)
+    assert data.n_units == 20
+    batch = data.batch(np.array([0, 5]))
+    members = np.array([[0, 1, 2], [15, 16, 17]])
+    longest = sum(int(data.lengths[members[:, j]].max()) for j in range(3))
+    assert batch.x.shape == (2 + longest, 2, chained.n_inputs)
+    # the second movement of chain 0 starts (after its first movement and the wait for the
+    # batch's longest) from the first movement's goal: the teacher chain, in order
+    second = 2 + int(data.lengths[members[:, 0]].max())
+    second_start = data.posture[data.starts[1]]
+    np.testing.assert_allclose(batch.x[second, 0, :4].numpy(),
+                               chained.encode(second_start[None], {k: v[1:2] for k, v in data.problems.items()},
+                                              body)[0, :4], atol=1e-6)
+    goal0 = chained.goal_postures(body, {k: v[:1] for k, v in data.problems.items()})[0]
+    np.testing.assert_allclose(data.posture[data.starts[1]], goal0, atol=1e-9)
+    model = net("recurrent", chained)
+    result = train_sequences(model, data_set, cfg, tmp_path / "c.pt", seed=0)
+    assert np.isfinite([v for n, _, v in result.metrics if n == "val_loss"]).all()
+    # independent (reset) problems cannot be trained as chains
+    reset = teacher_dataset(body, build("task", "posture-to-posture"), build("planner", "nf1"), 30, seed=2)
+    with pytest.raises(ValueError, match="chained problems"):
+        train_sequences(net("recurrent", chained), reset, cfg.model_copy(update={"trajectories": 30}),
+                        tmp_path / "d.pt", seed=0)
+
+
+def test_chained_evaluation_carries_the_state_and_scores_every_movement(body, chained):
+    from framework.rollout import evaluate, evaluate_chained
+
+    model = net("recurrent", chained)
+    with torch.no_grad():
+        model.blocks["hidden->hidden"].weight.mul_(3.0)  # make the carried state matter
+    problems = chained.sample(body, 12, np.random.default_rng(0))
+    cfg = RolloutConfig(max_steps=6)
+    reset = evaluate(model, body, chained, problems, cfg, settle=2)
+    carried = evaluate_chained(model, body, chained, problems, cfg, chain=3, settle=2)
+    assert len(carried.steps) == 12 and set(carried.scores.outcome) <= {"reached", "colliding", "stopped",
+                                                                         "out of bounds", "oscillating"}
+    # the first movement of each chain is the same as with resets; later ones start from
+    # the carried state and differ
+    first = np.arange(0, 12, 3)
+    np.testing.assert_array_equal(carried.finals[first], reset.finals[first])
+    assert np.abs(carried.finals - reset.finals).max() > 0

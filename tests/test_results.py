@@ -62,8 +62,13 @@ def make_study() -> Study:
 
 @pytest.fixture
 def db(tmp_path) -> str:
+    return make_db(tmp_path)
+
+
+def make_db(folder) -> str:
     """A database with runs nf1/seed 0, nf1/seed 1, line/seed 0 finished; line/seed 1 failed."""
-    url = f"sqlite:///{tmp_path / 'results.db'}"
+    folder.mkdir(parents=True, exist_ok=True)
+    url = f"sqlite:///{folder / 'results.db'}"
     engine = connect(url)
     study = make_study()
     nf1_0, nf1_1, line_0, line_1 = study.runs
@@ -81,7 +86,8 @@ def test_metrics_is_tidy_with_params_as_columns(db: str) -> None:
     assert list(frame.columns) == [
         "study", "run", "label", "status", "seed",
         "body.name", "task.name", "planner.name", "planner.eta",
-        "evaluation.n", "evaluation.record", "planner.steps",
+        "evaluation.n", "evaluation.record", "evaluation.stream", "evaluation.budget_factor",
+        "evaluation.budget_margin", "evaluation.strict", "planner.steps",
         "name", "step", "value",
     ]
     assert len(frame) == 3 * 4 and set(frame["status"]) == {"finished"}
@@ -149,3 +155,29 @@ def test_runs_edited_out_of_the_study_are_retired_not_lost(db: str) -> None:
     assert list(results.summary("planners", db)["run"]) == [nf1_0.key, line_0.key]  # the file's order
     assert set(results.metrics("planners", db, retired=True)["run"]) == before
     assert set(results.summary("planners", db, retired=True)["run"]) == before
+
+
+def test_grouped_pools_seeds_but_splits_configs_sharing_a_label(tmp_path) -> None:
+    # Two recipes under one label (a recipe since changed, kept with --retired) must not
+    # be pooled: they come back as two groups named by the key that differs.
+    url = f"sqlite:///{tmp_path / 'results.db'}"
+    engine = connect(url)
+    text = STUDY.replace('planner = { name = "straight-line" }', 'planner = { name = "nf1", eta = 2.0 }')
+    text = text.replace('label = "line"', 'label = "nf1"')
+    make_study()
+    study = parse_study(text, "planners.toml", make_study.registry)
+    for spec, success in zip(study.runs, [0.9, 0.8, 0.5, 0.7]):
+        record_run(engine, study, spec, result=RunResult([("success", 0, success)]), error=None,
+                   started_at=T0, finished_at=T1)
+    engine.dispose()
+    stats = results.grouped("planners", url)
+    rows = stats[stats["metric"] == "success"].set_index("group")
+    assert sorted(rows.index) == ["nf1 [planner.eta=1.0]", "nf1 [planner.eta=2.0]"]
+    assert rows.at["nf1 [planner.eta=1.0]", "n"] == 2 and rows.at["nf1 [planner.eta=1.0]", "mean"] == pytest.approx(0.85)
+    assert rows.at["nf1 [planner.eta=2.0]", "mean"] == pytest.approx(0.6)
+    # one config per label: the group is the label itself
+    stats = results.grouped("planners", make_db(tmp_path / "one"))
+    assert set(stats["group"]) == {"nf1", "line"}
+    table = results.outcome_table(stats.assign(metric=stats["metric"].replace({"success": "reached"})))
+    assert table.iloc[0, 0] == "nf1 (n = 2)" and table.iloc[1, 0].startswith("line")
+    assert table.loc[0, "reached %"] == "85.00 ± 7.07"

@@ -103,7 +103,8 @@ def test_valid_study_expands_defaults_runs_and_sweep(reg: Registry) -> None:
         "body": {"name": "arm", "length": 1.0},
         "task": {"name": "reach", "targets": 2},
         "planner": {"name": "nf1", "eta": 1.0},
-        "evaluation": {"n": 100, "record": 20},
+        "evaluation": {"n": 100, "record": 20, "stream": "test", "budget_factor": 2.0, "budget_margin": 20,
+                       "strict": True},
     }
     assert line.planner.params == {"steps": 50}
     assert line.evaluation.n == 100 and line.evaluation.record == 0  # deep-merged

@@ -75,13 +75,25 @@ class Dual:
         goal[self.is_touch(problems)] = np.nan
         return goal
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
+                strict: bool = False) -> np.ndarray:
+        return self._per_kind(q, problems, lambda task, qq, pp: task.reached(body, qq, pp, strict=strict),
+                              False)
+
+    def holding(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Visual rows: the visual task's idle-arm rule; touch rows hold trivially."""
+        return self._per_kind(q, problems, lambda task, qq, pp: task.holding(body, qq, pp), True,
+                              touch_rule=False)
+
+    def _per_kind(self, q: np.ndarray, problems: Mapping[str, np.ndarray], rule: Any, fill: bool,
+                  touch_rule: bool = True) -> np.ndarray:
+        """``rule(task, q, problems)`` on each kind's rows; rows without the rule get ``fill``."""
         touch = self.is_touch(problems)
-        out = np.zeros(q.shape[:-1], dtype=bool)
-        if touch.any():
-            out[touch] = self.touch.reached(body, q[touch], _rows(problems, touch))
+        out = np.full(q.shape[:-1], fill, dtype=bool)
+        if touch_rule and touch.any():
+            out[touch] = rule(self.touch, q[touch], _rows(problems, touch))
         if (~touch).any():
-            out[~touch] = self.visual.reached(body, q[~touch], _rows(problems, ~touch))
+            out[~touch] = rule(self.visual, q[~touch], _rows(problems, ~touch))
         return out
 
     def withheld(self, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:

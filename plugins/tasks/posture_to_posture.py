@@ -50,8 +50,10 @@ class PostureToPosture:
     def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return problems["goal"]
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
-        """(n, T) bool: posture within ``tolerance`` of the goal on every joint."""
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
+                strict: bool = False) -> np.ndarray:
+        """(n, T) bool: posture within ``tolerance`` of the goal on every joint (already
+        strict: ``strict`` changes nothing)."""
         with np.errstate(invalid="ignore"):
             return np.max(np.abs(q - broadcast_rows(problems["goal"], q)), axis=-1) <= self.config.tolerance
 

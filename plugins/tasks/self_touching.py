@@ -57,8 +57,10 @@ class SelfTouching:
         """No goal posture: the planner finds a touching one (NaN rows)."""
         return np.full((len(problems["start"]), 4), np.nan)
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
-        """(n, T) bool: the contact tip lies inside the target's semicircle.
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
+                strict: bool = False) -> np.ndarray:
+        """(n, T) bool: the contact tip lies inside the target's semicircle (``strict``:
+        inside the half-radius one, nearer the target than the 1/8 sensor spacing).
 
         The target rides on the body, so it is placed on each posture's own segments.
         Collisions are the scorer's business (they take precedence).
@@ -66,7 +68,8 @@ class SelfTouching:
         s = np.broadcast_to(broadcast_rows(problems["target_pos"], q), q.shape[:-1])
         ok = np.isfinite(q).all(-1) & np.isfinite(s)
         tip = np.full(q.shape[:-1], -1)
-        tip[ok] = touching_tip(body.forward(q[ok]), s[ok], body.config.sensor_radius)
+        radius = body.config.sensor_radius * (0.5 if strict else 1.0)
+        tip[ok] = touching_tip(body.forward(q[ok]), s[ok], radius)
         return tip >= 0
 
     def target_code(self, target_pos: np.ndarray) -> np.ndarray:

@@ -110,9 +110,22 @@ class VisualTarget:
         goal[(mask & ~valid).any(1)] = np.nan
         return goal
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
+                strict: bool = False) -> np.ndarray:
         """(n, T) bool: every present target under its hand (within ``tolerance``) and every
-        arm without a target holding its position (see ``idle``; docs/decisions.md)."""
+        arm without a target holding its position (see ``idle``; docs/decisions.md). The
+        posture rule is the same under ``strict``; what strict adds is ``holding`` at every
+        step on the way (the scorer and the rollout apply it)."""
+        mask, near, still = self._arms(body, q, problems)
+        return np.where(mask, near, still).all(-1)
+
+    def holding(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+        """(n, T) bool: every arm without a target within its ``idle`` tolerance of its start."""
+        mask, _, still = self._arms(body, q, problems)
+        return (mask | still).all(-1)
+
+    def _arms(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+        """Per arm (…, 2): has a target, its hand is on it, it is still where it started."""
         cfg = self.config
         hands = body.forward(q)[..., HANDS, :]
         targets = broadcast_rows(problems["targets"], q[..., 0, None])
@@ -124,7 +137,7 @@ class VisualTarget:
                 still = np.linalg.norm(hands - body.forward(start)[..., HANDS, :], axis=-1) <= cfg.tolerance
             else:
                 still = np.abs(q - start).reshape(*q.shape[:-1], 2, 2).max(-1) <= cfg.joint_tolerance
-        return np.where(mask, near, still).all(-1)
+        return np.broadcast_to(mask, near.shape), near, still
 
     # -- input code -----------------------------------------------------------------------
     def _grid(self, body: Any, hand: int) -> tuple[np.ndarray, np.ndarray, float]:

@@ -1,0 +1,98 @@
+"""The evaluation protocol (DESIGN §7): which problems a run is scored on, how many steps
+a network gets for each, and the metrics every scored run reports.
+
+Kept apart from the runner so that planner runs, network runs, ``callosum evaluate`` and
+the probes all score by the same rules.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from framework.cache import cached_arrays
+from framework.scoring import Scores, score
+from framework.seeds import evaluation_rng
+
+Metric = tuple[str, int, float]
+
+
+def evaluation_problems(spec: Any, body: Any, task: Any) -> dict[str, np.ndarray]:
+    """``evaluation.n`` novel problems from the run's evaluation stream (``test`` or
+    ``tune``); with a ``subset``, the first n of that kind."""
+    rng, n = evaluation_rng(spec.seed, spec.evaluation.stream), spec.evaluation.n
+    if spec.evaluation.subset is None:
+        return task.sample(body, n, rng)
+    keep, parts, found = task.subsets[spec.evaluation.subset], [], 0
+    while found < n:
+        drawn = task.sample(body, n, rng)
+        mask = keep(drawn)
+        parts.append({k: v[mask] for k, v in drawn.items()})
+        found += int(mask.sum())
+    return {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
+
+
+@dataclass(frozen=True)
+class PlannerReference:
+    """The run's planner on the run's own evaluation problems: its steps per task and
+    whether it reached (the yardstick of a network's step budget and path length)."""
+
+    steps: np.ndarray    # (n,) int
+    reached: np.ndarray  # (n,) bool
+
+    def budget(self, factor: float, margin: int, cap: int) -> np.ndarray:
+        """Per task: ``factor`` × the planner's steps + ``margin``, at most ``cap``; a task
+        the planner did not reach gets the cap (there is no length to scale)."""
+        scaled = np.ceil(factor * self.steps).astype(np.int64) + margin
+        return np.where(self.reached, np.minimum(scaled, cap), cap)
+
+
+def planner_reference(spec: Any, body: Any, task: Any, problems: Mapping[str, np.ndarray]) -> PlannerReference:
+    """Plan the evaluation problems once (cached by everything that determines them)."""
+    resolved = spec.resolved()
+    meta = {"format": 1, **{k: resolved[k] for k in ("body", "task", "planner", "seed")},
+            "evaluation": {k: resolved["evaluation"].get(k) for k in ("n", "stream", "subset")}}
+
+    def plan() -> dict[str, np.ndarray]:
+        traj = spec.component("planner").plan(body, task, problems)
+        return {"steps": traj.steps, "reached": score(body, task, problems, traj).outcome == "reached"}
+
+    arrays = cached_arrays("planner-reference", meta, plan)
+    return PlannerReference(np.asarray(arrays["steps"]), np.asarray(arrays["reached"]))
+
+
+def metric_name(outcome: str) -> str:
+    return outcome.replace(" ", "_")
+
+
+def outcome_metrics(scores: Scores, finals: np.ndarray, steps: np.ndarray, goals: np.ndarray) -> list[Metric]:
+    """Outcome rates, mean steps, and how far from the goal posture trajectories end
+    (degrees, Euclidean; NaN for touch goals, which have no single goal posture)."""
+    metrics = [(metric_name(k), 0, v) for k, v in scores.rates().items()]
+    error = np.linalg.norm(finals - goals, axis=1)
+    final = float(np.nanmean(error)) if np.isfinite(error).any() else float("nan")
+    return metrics + [("mean_steps", 0, float(np.mean(steps))), ("final_goal_error_deg", 0, final)]
+
+
+def strict_metrics(scores: Scores) -> list[Metric]:
+    """Outcome rates under the task's strict reading of "reached", as ``<outcome>_strict``."""
+    return [(f"{metric_name(k)}_strict", 0, v) for k, v in scores.rates().items() if k != "thick contact"]
+
+
+def path_metrics(reference: PlannerReference, scores: Scores, steps: np.ndarray) -> list[Metric]:
+    """The planner's mean steps on the same tasks, and ``path_ratio``: the mean over tasks
+    both reached of network steps / planner steps (1 = as direct as the teacher; a net
+    that wanders before it arrives shows here, not in ``reached``)."""
+    ref_steps, ref_reached = reference.steps[:len(steps)], reference.reached[:len(steps)]  # whole chains only
+    both = (scores.outcome == "reached") & ref_reached & (ref_steps > 0)
+    ratio = float(np.mean(steps[both] / ref_steps[both])) if both.any() else float("nan")
+    return [("planner_mean_steps", 0, float(np.mean(ref_steps))), ("path_ratio", 0, ratio)]
+
+
+def require_chained(body: Any, task: Any, problems: Mapping[str, np.ndarray], what: str) -> None:
+    """Refuse chains of problems that do not chain: each goal must be the next start."""
+    goals = task.goal_postures(body, problems)
+    if len(goals) > 1 and not np.allclose(goals[:-1], np.asarray(problems["start"])[1:], equal_nan=True):
+        raise ValueError(f"{what} needs chained problems: set the task's continuous = {{ enabled = true }}")
