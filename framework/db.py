@@ -10,6 +10,8 @@ Drivers claim a run before computing it (:func:`claim_run`): the run's row says
 second driver on the same database skips it, and takes it over once the claim is stale
 (its driver died). Writes that meet a lock held past the busy timeout are retried with
 backoff (:func:`retrying`): a finished computation is never dropped for a busy database.
+The schema is versioned by Alembic migrations (``framework/migrations``), applied by
+writers; PostgreSQL (``postgresql+psycopg://``) works as well as SQLite.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from sqlalchemy import (
     inspect,
     make_url,
     select,
+    text,
     update,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
@@ -54,6 +57,7 @@ DEFAULT_URL = "sqlite:///results.db"
 STATUSES = ("running", "finished", "failed")
 BUSY_TIMEOUT_MS = 30_000  # SQLite waits this long for a lock before the retry loop takes over
 WRITE_RETRY_S = 3600.0  # and the retry loop this long, backing off, before it gives up
+REVISIONS = ("0001", "0002", "0003")  # framework/migrations/versions, oldest first
 T = TypeVar("T")
 
 
@@ -250,8 +254,9 @@ class RunResult:
 
 
 def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int | None = None) -> Engine:
-    """An engine on ``url``, checked before use, for writing (the tables created) or
-    only reading (nothing written: a read-only or ``mode=ro`` SQLite file works).
+    """An engine on ``url``, checked before use, for writing (the schema migrated to the
+    newest revision, :func:`migrate`) or only reading (nothing written: a read-only or
+    ``mode=ro`` SQLite file works); a schema newer than this code's is refused.
 
     SQLite gets a busy timeout, foreign keys and ``BEGIN IMMEDIATE`` (SQLAlchemy's
     documented pysqlite recipe) and, for writers, WAL. Anything unusable — a malformed
@@ -284,16 +289,22 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
             cursor.execute("PRAGMA foreign_keys=ON")
             cursor.close()
 
-        @event.listens_for(engine, "begin")
-        def _on_begin(connection: Any) -> None:
-            connection.exec_driver_sql("BEGIN IMMEDIATE")
+        if write:  # readers take no write lock (and read-only files allow none)
+
+            @event.listens_for(engine, "begin")
+            def _on_begin(connection: Any) -> None:
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
 
     try:
         with engine.connect() as connection:
             if not write and not inspect(connection).has_table("runs"):
                 raise DatabaseError(f"{_shown(parsed)} holds no callosum results (no runs table)")
-        if write:
-            retrying(lambda: Base.metadata.create_all(engine))
+            found = schema_revision(connection)
+        if found is not None and found not in REVISIONS:
+            raise DatabaseError(f"{_shown(parsed)} has schema revision {found}, newer than this callosum's "
+                                f"{REVISIONS[-1]}: upgrade callosum to use it")
+        if write and found != REVISIONS[-1]:
+            retrying(lambda: migrate(engine))
     except exc.DBAPIError as error:
         engine.dispose()
         raise _database_error(parsed, error) from None
@@ -301,6 +312,42 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
         engine.dispose()
         raise
     return engine
+
+
+def schema_revision(connection: Any) -> str | None:
+    """The Alembic revision the database's schema is at; None before migrations existed."""
+    if not inspect(connection).has_table("alembic_version"):
+        return None
+    return connection.execute(text("SELECT version_num FROM alembic_version")).scalar()
+
+
+def migrate(engine: Engine) -> None:
+    """Bring the schema to the newest revision with Alembic (``framework/migrations``), in
+    one transaction that also serialises concurrent drivers: SQLite's ``BEGIN IMMEDIATE``,
+    a PostgreSQL advisory lock. Without Alembic (an install without the ``postgres`` or
+    ``test`` extra) a new database is still set up, created whole and stamped; an existing
+    one older than this callosum is refused, naming what to install."""
+    with engine.begin() as connection:
+        if connection.dialect.name == "postgresql":
+            connection.exec_driver_sql("SELECT pg_advisory_xact_lock(1999)")
+        found = schema_revision(connection)
+        if found == REVISIONS[-1]:
+            return  # another driver migrated it while this one waited for the lock
+        try:
+            from alembic import command
+            from alembic.config import Config
+        except ImportError:
+            if found is None and not inspect(connection).has_table("runs"):
+                Base.metadata.create_all(connection)
+                connection.execute(text("CREATE TABLE alembic_version (version_num VARCHAR(32) PRIMARY KEY)"))
+                connection.execute(text("INSERT INTO alembic_version VALUES (:v)"), {"v": REVISIONS[-1]})
+                return
+            raise DatabaseError(f"{_shown(engine.url)} has schema revision {found or 'from before migrations'}; "
+                                "upgrading it needs Alembic: pip install 'callosum[postgres]'") from None
+        config = Config()
+        config.set_main_option("script_location", "framework:migrations")
+        config.attributes["connection"] = connection
+        command.upgrade(config, "head")
 
 
 def _shown(url: Any) -> str:

@@ -29,6 +29,7 @@ BUILTIN_PLUGINS = (
     "plugins.architectures.feedforward",
     "plugins.architectures.recurrent",
     "plugins.executors.local",
+    "plugins.executors.dask",
     "plugins.probes.time_course",
     "plugins.probes.preferred_direction",
     "plugins.probes.posture_field",

@@ -52,7 +52,14 @@ label = "a"
 
 
 @pytest.fixture
-def engine(tmp_path):
+def engine(db_url):
+    engine = connect(db_url)
+    yield engine
+    engine.dispose()
+
+
+@pytest.fixture
+def sqlite_engine(tmp_path):
     engine = connect(f"sqlite:///{tmp_path / 'results.db'}")
     yield engine
     engine.dispose()
@@ -63,14 +70,16 @@ def count(engine, model) -> int:
         return session.scalar(select(func.count()).select_from(model))
 
 
-def test_tables_created_and_sqlite_settings(engine) -> None:
+def test_tables_created_and_sqlite_settings(sqlite_engine) -> None:
+    engine = sqlite_engine
     assert {"studies", "runs", "params", "metrics", "artifacts"} <= set(inspect(engine).get_table_names())
     with engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 30000
 
 
-def test_transactions_begin_immediate(engine) -> None:
+def test_transactions_begin_immediate(sqlite_engine) -> None:
+    engine = sqlite_engine
     statements: list[str] = []
     event.listen(engine, "before_cursor_execute", lambda c, cur, s, *a: statements.append(s))
     with engine.begin() as conn:

@@ -1,0 +1,7 @@
+"""Alembic environment: migrate the connection ``framework.db.migrate`` hands over."""
+
+from alembic import context
+
+context.configure(connection=context.config.attributes["connection"], render_as_batch=True)
+with context.begin_transaction():
+    context.run_migrations()
