@@ -471,7 +471,7 @@ def claim_run(engine: Engine, study: Study, spec: RunSpec, owner: str, *, stale_
                 return None
             now = datetime.now(timezone.utc)
             claim = session.get(ClaimRow, (study_id, spec.key), with_for_update=True)
-            if claim is not None and claim.owner != owner and (now - _aware(claim.heartbeat_at)).total_seconds() < stale_after_s:
+            if claim is not None and claim.owner != owner and not _dead(claim, now, stale_after_s):
                 return None
             if run is not None:
                 session.delete(run)
@@ -485,6 +485,23 @@ def claim_run(engine: Engine, study: Study, spec: RunSpec, owner: str, *, stale_
             return attempt
 
     return retrying(claim)
+
+
+def _dead(claim: ClaimRow, now: datetime, stale_after_s: float) -> bool:
+    """Is the claim's driver gone? Its heartbeat is stale, or it ran on this host and its
+    process no longer exists (a ``kill -9``: no need to wait for staleness)."""
+    if (now - _aware(claim.heartbeat_at)).total_seconds() >= stale_after_s:
+        return True
+    host, pid, _ = (claim.owner.split(":") + ["", ""])[:3]
+    if host != os.uname().nodename or not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # alive, another user's
+        return False
+    return False
 
 
 def heartbeat(engine: Engine, owner: str) -> int:

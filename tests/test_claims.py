@@ -4,6 +4,7 @@ two drivers on one study (SQLite and PostgreSQL)."""
 
 from __future__ import annotations
 
+import os
 import sqlite3
 import subprocess
 import sys
@@ -171,4 +172,18 @@ def test_two_drivers_share_one_study(db_url, tmp_path) -> None:
             assert db.file_sha256(Path(tmp_path, artifact.path)) == artifact.sha256
     assert _claims(engine) == []
     assert not list(tmp_path.glob("runs/pair/*/attempt-*"))
+    engine.dispose()
+
+
+def test_a_claim_of_a_dead_process_on_this_host_is_taken_over_at_once(db_url) -> None:
+    engine = db.connect(db_url)
+    study = make_study()
+    db.register_study(engine, study)
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()  # a pid that no longer runs (kill -9)
+    host = os.uname().nodename
+    assert db.claim_run(engine, study, study.runs[0], f"{host}:{gone}:dead", stale_after_s=60)
+    assert db.claim_run(engine, study, study.runs[1], f"{host}:{os.getpid()}:alive", stale_after_s=60)
+    assert db.claim_run(engine, study, study.runs[0], "B", stale_after_s=60)  # its heartbeat is fresh
+    assert db.claim_run(engine, study, study.runs[1], "B", stale_after_s=60) is None  # this process lives
     engine.dispose()

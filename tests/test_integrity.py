@@ -4,6 +4,7 @@ training checkpoint is discarded with a warning instead of failing every retry."
 
 from __future__ import annotations
 
+import sys
 from datetime import datetime, timezone
 
 import numpy as np
@@ -19,6 +20,7 @@ from framework.training import CheckpointWarning, load_checkpoint
 from test_networks import _train, small_set  # noqa: F401  (small_set is a fixture)
 
 NOW = datetime(2024, 1, 1, tzinfo=timezone.utc)
+DB = "sqlite:///results.db"  # the trained fixture's database
 STUDY = """\
 name = "{name}"
 [defaults]
@@ -34,10 +36,12 @@ training = {{ trajectories = 10, epochs = 1 }}
 
 
 @pytest.fixture
-def trained(tmp_path, monkeypatch):
-    """One (untrained) network run recorded in two studies, with weights and a recording."""
+def trained(tmp_path, monkeypatch, db_url):
+    """One (untrained) network run recorded in two studies, with weights and a recording,
+    in a database on each backend (``invoke`` passes it as --db)."""
     monkeypatch.chdir(tmp_path)
-    engine = db.connect("sqlite:///results.db")
+    monkeypatch.setattr(sys.modules[__name__], "DB", db_url)
+    engine = db.connect(db_url)
     for name in ("first", "second"):
         study = parse_study(STUDY.format(name=name), f"{name}.toml")
         (spec,) = study.runs
@@ -53,7 +57,7 @@ def trained(tmp_path, monkeypatch):
 
 
 def invoke(*args: str):
-    return CliRunner().invoke(cli.app, list(args))
+    return CliRunner().invoke(cli.app, [*args, "--db", DB])
 
 
 def test_a_run_in_several_studies_is_picked_with_study(trained, tmp_path, monkeypatch) -> None:
