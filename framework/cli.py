@@ -196,6 +196,7 @@ def evaluate(
     """Drive the body with a trained run's network on your problems, and score it."""
     from framework import results as R
     from framework.networks import load_weights
+    from framework.protocol import planner_reference
     from framework.rollout import drive
     from framework.runner import build_network, settle_steps
     from framework.scoring import score
@@ -219,7 +220,10 @@ def evaluate(
         _fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, OSError, ValueError, PluginError) as exc:
         _fail(str(exc.args[0]) if exc.args else str(exc))
-    traj, _ = drive(model, body, task, probs, spec.rollout, settle=settle_steps(spec))
+    # the run's own budget rule (DESIGN §7): twice its planner's steps on each problem + margin
+    reference = planner_reference(spec, body, task, probs, cache=False)
+    budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps)
+    traj, _ = drive(model, body, task, probs, spec.rollout, settle=settle_steps(spec), budget=budget)
     arrays = trajectory_arrays(body, task, probs, traj, score(body, task, probs, traj))
     write_npz(out_path, arrays)
     _say_counts(out_path, arrays)

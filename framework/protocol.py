@@ -49,16 +49,21 @@ class PlannerReference:
         return np.where(self.reached, np.minimum(scaled, cap), cap)
 
 
-def planner_reference(spec: Any, body: Any, task: Any, problems: Mapping[str, np.ndarray]) -> PlannerReference:
-    """Plan the evaluation problems once (cached by everything that determines them)."""
-    resolved = spec.resolved()
-    meta = {"format": 1, **{k: resolved[k] for k in ("body", "task", "planner", "seed")},
-            "evaluation": {k: resolved["evaluation"].get(k) for k in ("n", "stream", "subset")}}
-
+def planner_reference(spec: Any, body: Any, task: Any, problems: Mapping[str, np.ndarray],
+                      cache: bool = True) -> PlannerReference:
+    """Plan the problems with the run's planner. The run's own evaluation problems are
+    planned once (cached by everything that determines them); ``cache=False`` for
+    problems from elsewhere (``callosum evaluate --problems``)."""
     def plan() -> dict[str, np.ndarray]:
         traj = spec.component("planner").plan(body, task, problems)
         return {"steps": traj.steps, "reached": score(body, task, problems, traj).outcome == "reached"}
 
+    if not cache:
+        arrays = plan()
+        return PlannerReference(arrays["steps"], arrays["reached"])
+    resolved = spec.resolved()
+    meta = {"format": 1, **{k: resolved[k] for k in ("body", "task", "planner", "seed")},
+            "evaluation": {k: resolved["evaluation"].get(k) for k in ("n", "stream", "subset")}}
     arrays = cached_arrays("planner-reference", meta, plan)
     return PlannerReference(np.asarray(arrays["steps"]), np.asarray(arrays["reached"]))
 

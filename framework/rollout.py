@@ -110,7 +110,21 @@ class Evaluation:
     steps: np.ndarray
     first: Trajectories
     hidden: dict[str, np.ndarray]
-    mean_step: np.ndarray  # the mean movement vector: Δq per step over all steps of all tasks (degrees)
+    moved_by: np.ndarray  # (n, joints) each trajectory's total Δq, degrees
+
+    @property
+    def mean_step(self) -> np.ndarray:
+        """The mean movement vector: Δq per step over all steps of all tasks (degrees)."""
+        return self.moved_by.sum(axis=0) / max(int(self.steps.sum()), 1)
+
+    def mean_step_ci(self, level: float = 0.95, draws: int = 2000, seed: int = 0) -> np.ndarray:
+        """(2, joints) bootstrap interval of :attr:`mean_step`, tasks resampled with
+        replacement (the statistic behind "the arms fold" after a lesion)."""
+        rng, n, means = np.random.default_rng(seed), len(self.steps), []
+        for lo in range(0, draws, 50):  # 50 resamples at a time bounds the index array
+            rows = rng.integers(0, n, size=(min(50, draws - lo), n))
+            means.append(self.moved_by[rows].sum(axis=1) / np.maximum(self.steps[rows].sum(axis=1), 1)[:, None])
+        return np.quantile(np.concatenate(means), [(1 - level) / 2, (1 + level) / 2], axis=0)
 
 
 def evaluate(
@@ -172,10 +186,6 @@ def _gather(parts: list[tuple[np.ndarray, Scores, Trajectories]], n: int, first:
                       for f in Scores.__dataclass_fields__))
     finals = np.concatenate([t.final() for _, _, t in parts])[order]
     steps = np.concatenate([t.steps for _, _, t in parts])[order]
-    moved, moves = np.zeros(first.postures.shape[-1]), 0
-    for _, _, traj in parts:
-        step = np.diff(traj.postures, axis=1)
-        real = np.isfinite(step[..., 0])
-        moved, moves = moved + step[real].sum(axis=0), moves + int(real.sum())
+    moved = np.concatenate([np.nansum(np.diff(t.postures, axis=1), axis=1) for _, _, t in parts])[order]
     assert len(steps) == n
-    return Evaluation(scores, finals, steps, first, hidden, mean_step=moved / max(moves, 1))
+    return Evaluation(scores, finals, steps, first, hidden, moved_by=moved)

@@ -119,7 +119,10 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = 
                   else evaluate(model, body, task, problems, spec.rollout, settle=settle_steps(spec), budget=budget,
                                 strict=True))
         metrics += strict_metrics(strict.scores)
+    low, high = ev.mean_step_ci()
     metrics += [(f"mean_step_theta{j + 1}", 0, float(v)) for j, v in enumerate(ev.mean_step)]
+    metrics += [(f"mean_step_theta{j + 1}_ci{end}", 0, float(v)) for end, bound in (("_lo", low), ("_hi", high))
+                for j, v in enumerate(bound)]
     metrics += [
         ("evaluation_seconds", 0, eval_s),
         ("rollouts_per_s", 0, spec.evaluation.n / eval_s),

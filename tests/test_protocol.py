@@ -78,3 +78,16 @@ def test_strict_visual_target_holds_the_idle_arm_at_every_step(body):
     assert score(body, task, one, traj, strict=True).outcome[0] != "reached"
     still = start + t * (goal - start)
     assert score(body, task, one, Trajectories(still[None], np.array([41]), 400), strict=True).outcome[0] == "reached"
+
+
+def test_mean_step_bootstrap_interval_brackets_the_mean():
+    from framework.rollout import Evaluation
+
+    rng = np.random.default_rng(0)
+    steps = rng.integers(5, 50, 3000)
+    moved = steps[:, None] * (np.array([-0.3, 0.1, 0.0, 0.2]) + rng.normal(0, 0.2, (3000, 4)))
+    ev = Evaluation(None, None, steps, None, {}, moved_by=moved)
+    low, high = ev.mean_step_ci()
+    assert np.all(low < ev.mean_step) and np.all(ev.mean_step < high)
+    assert np.all(high - low < 0.05) and low[0] < -0.25 and high[1] > 0.05
+    np.testing.assert_array_equal(ev.mean_step_ci(), ev.mean_step_ci())  # seeded: deterministic

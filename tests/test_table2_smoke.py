@@ -69,8 +69,12 @@ def test_table2_smoke(tmp_path, monkeypatch):
     assert value("fully, commissure lesioned", "train_seconds") == value("fully", "train_seconds")
     assert value("dual, touch half", "train_seconds") == value("dual, visual half", "train_seconds")
     assert value("fully", "parameters") == value("fully, commissure lesioned", "parameters")
-    steps = [value("fully, commissure lesioned", f"mean_step_theta{j}") for j in range(1, 5)]
-    assert np.isfinite(steps).all()
+    # cutting the commissure changes what the same network does: its mean movement vector
+    # (the "arms fold" statistic) moves by far more than round-off. The smoke network is
+    # trained too briefly to reach, so movement, not the reached rate, is what can differ.
+    lesioned = np.array([value("fully, commissure lesioned", f"mean_step_theta{j}") for j in range(1, 5)])
+    intact = np.array([value("fully", f"mean_step_theta{j}") for j in range(1, 5)])
+    assert np.isfinite(lesioned).all() and np.linalg.norm(lesioned - intact) > 0.02
     table = CliRunner().invoke(app, ["results", "table2-smoke"])
     assert table.exit_code == 0 and "95.2" in table.output
 
