@@ -43,7 +43,7 @@ class TimeCourse:
         rec = ctx.collect(ctx.problems(cfg.n))
         rows, units = ctx.rows(), ctx.units
         act = rec.activity.astype(float)  # (trial, time, unit)
-        n, width = len(rec), act.shape[1]
+        width = act.shape[1]
         steps = np.maximum(rec.lengths - 1, 1)  # movement steps with activity
         end = rec.onset + steps  # one past each trial's last valid time index
         lag = np.arange(cfg.span)

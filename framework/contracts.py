@@ -1,0 +1,290 @@
+"""Typed contracts: every member the framework and the built-in plugins use on each kind
+of component, as runtime-checkable :class:`typing.Protocol` classes.
+
+A plugin's factory returns an object satisfying the protocol of its kind (see
+:data:`CONTRACTS`); nothing needs to inherit from these classes, except that a network
+must subclass :class:`framework.networks.Network`, which implements most of
+:class:`Network` already. ``isinstance(obj, Body)`` checks that the members exist;
+:func:`framework.testing.check_component` also calls them on small inputs and says what
+is wrong. Postures are joint angles in degrees, arrays of shape (..., n_joints).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Protocol, Required, TypedDict, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    import torch
+
+    from framework.components import Kind
+    from framework.probes import ProbeContext, ProbeResult, RunShape
+    from framework.trajectories import Trajectories
+
+
+Array = NDArray[Any]
+"""Any numpy array (shapes are in the docstrings)."""
+
+
+class Problems(TypedDict, total=False):
+    """A batch of n problems: per-problem arrays, each of length n.
+
+    ``start`` is always there; the others as the task needs. A task with more kinds of
+    problem data declares them in a subclass (``class MyProblems(Problems, total=False)``);
+    the framework passes arrays it does not know through unchanged.
+    """
+
+    start: Required[Array]  # (n, n_joints) start postures
+    goal: Array  # (n, n_joints) goal postures (posture-to-posture)
+    target_pos: Array  # (n,) arc position of a touch target on the body; NaN = none
+    targets: Array  # (n, 2, 2) one workspace point per hand; NaN where absent
+    target_mask: Array  # (n, 2) bool: which hand has a target
+    hold: Array  # (n,) int: steps to hold still at the goal (continuous movement)
+
+
+PROBLEM_FIELDS: dict[str, tuple[int | str, ...]] = {
+    "start": ("n_joints",),
+    "goal": ("n_joints",),
+    "target_pos": (),
+    "targets": (2, 2),
+    "target_mask": (2,),
+    "hold": (),
+}
+"""Per-problem shape of each declared :class:`Problems` field (after the leading n)."""
+
+
+@runtime_checkable
+class Body(Protocol):
+    """An effector: kinematics, collision geometry and configuration-space grids.
+
+    Every method takes batches of postures. Codes of :meth:`classify`: 0 safe, 1 near
+    (closer than ``thickness``), 2 colliding, 3 out of bounds. The chain's first and last
+    points (:meth:`forward`) are the hand tips that :meth:`hand_ik` places.
+    """
+
+    config: Any  # the validated config model (tasks read e.g. ``config.sensor_radius``)
+    n_joints: int
+    length: float  # segment length: the unit of workspace distances
+    thickness: float  # the near-colliding distance
+    joint_limits: tuple[float, float]  # (lo, hi) degrees, the same for every joint
+    segments: Sequence[tuple[int, int]]  # index pairs into the points of forward(), for drawing
+    side_joints: Mapping[str, Sequence[int]]  # {"left": joints, "right": joints}
+
+    def params_hash(self) -> str:
+        """Content hash of everything that shapes the geometry (cache keys use it)."""
+        ...
+
+    def forward(self, q: Array) -> Array:
+        """Chain points (..., P, 2) of postures (..., n_joints)."""
+        ...
+
+    def hand_ik(self, tips: Array) -> tuple[Array, Array]:
+        """Postures (n, n_joints) putting the hand tips at ``tips`` (n, 2, 2), and per-arm
+        validity (n, 2): in reach and inside the joint limits."""
+        ...
+
+    def in_bounds(self, q: Array) -> Array:
+        """Bool (...,): every joint inside the limits."""
+        ...
+
+    def clearance(self, q: Array) -> Array:
+        """Smallest distance (...,) between checked segment pairs; 0 when intersecting."""
+        ...
+
+    def classify(self, q: Array) -> Array:
+        """Codes (...,) uint8: safe / near / colliding / out of bounds."""
+        ...
+
+    def polyline_check(self, traj: Array, lengths: Array) -> tuple[Array, Array, Array]:
+        """Certified continuous check of NaN-padded paths (n, T, n_joints) with ``lengths``
+        (n,): smallest clearance (n,), index of the first posture ending a step in contact
+        (-1 = none; 0 = the start), thick-arm contact anywhere (n,) bool."""
+        ...
+
+    def segment_clear(self, qa: Array, qb: Array) -> Array:
+        """Bool (n,): the straight joint-space segment qa → qb is free of contact."""
+        ...
+
+    def cell_centres(self, resolution: int) -> Array:
+        """Centres (resolution,) of the grid cells along one joint."""
+        ...
+
+    def grid_labels(self, resolution: int) -> Array:
+        """Codes of every cell of a resolution^n_joints grid, by its centre posture."""
+        ...
+
+    def touch_bits(self, labels: Array) -> Array:
+        """Per cell of a labelled grid, flattened row-major (cells,), the uint64 bit mask of
+        the touch sensors its centre posture touches (self-touch planning)."""
+        ...
+
+
+@runtime_checkable
+class Task(Protocol):
+    """An environment: problem samplers, the network's input code and the goal test."""
+
+    config: Any  # the validated config model (part of cache keys)
+    n_inputs: int
+    input_sides: Mapping[str, Sequence[int]]  # {"left": input units, "right": input units}
+    problem_keys: tuple[str, ...]  # the arrays of a problems file
+
+    def sample(self, body: Body, n: int, rng: np.random.Generator) -> Problems:
+        """``n`` problems; the draws depend on ``rng`` alone."""
+        ...
+
+    def load_problems(self, arrays: Mapping[str, Array]) -> Problems:
+        """Validated problems from a problems file's arrays (ValueError says what is wrong)."""
+        ...
+
+    def goal_postures(self, body: Body, problems: Problems) -> Array:
+        """Goal postures (n, n_joints); NaN rows where the goal is not a posture."""
+        ...
+
+    def reached(self, body: Body, q: Array, problems: Problems, strict: bool = False) -> Array:
+        """Bool (n, ...) per posture q (n, ..., n_joints): is problem i's goal reached?"""
+        ...
+
+    def withheld(self, problems: Problems) -> Problems:
+        """The same problems with the target not shown yet (what a settling network sees)."""
+        ...
+
+    def encode(self, q: Array, problems: Problems, body: Body) -> Array:
+        """Network input (n, ..., n_inputs) for postures q (n, ..., n_joints)."""
+        ...
+
+
+@runtime_checkable
+class HoldingTask(Task, Protocol):
+    """Optional: a task whose strict reading also needs an idle arm held at every step."""
+
+    def holding(self, body: Body, q: Array, problems: Problems) -> Array:
+        """Bool (n, ...): every arm without a target still where it started."""
+        ...
+
+
+@runtime_checkable
+class SubsetTask(Task, Protocol):
+    """Optional: a task whose problems come in kinds that can be scored alone."""
+
+    subsets: Mapping[str, Callable[[Problems], Array]]  # name → problems → bool mask (n,)
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A teacher: turns problems into joint-space trajectories."""
+
+    config: Any  # the validated config model (part of cache keys)
+
+    def plan(
+        self, body: Body, task: Task, problems: Problems, progress: Callable[[int], None] | None = None
+    ) -> Trajectories:
+        """One trajectory per problem, starting at its start posture; ``progress(k)`` is
+        told as k more problems are done."""
+        ...
+
+
+@runtime_checkable
+class Network(Protocol):
+    """What the framework uses on a network. Subclass :class:`framework.networks.Network`:
+    it provides all of this but :meth:`step` (and ``run`` for a :class:`RecurrentNetwork`)."""
+
+    recurrent: bool
+    blocks: Any  # nn.ModuleDict of bias-free nn.Linear named "source->target"
+    sizes: dict[str, int]
+    output_scale: torch.Tensor
+
+    def initial_state(self, batch: int) -> Any:
+        """The state before the first step (None for feedforward networks)."""
+        ...
+
+    def step(self, x: torch.Tensor, state: Any) -> tuple[torch.Tensor, Any, dict[str, torch.Tensor]]:
+        """Inputs (B, n_inputs) → output (B, n_outputs), new state, {layer: (B, units)}."""
+        ...
+
+    def degrees(self, out: torch.Tensor) -> torch.Tensor:
+        """Output units → joint-angle degrees."""
+        ...
+
+    def lesion(self, block: str, fraction: float = 1.0, generator: torch.Generator | None = None) -> int:
+        """Zero a fraction of one block's weights; returns how many."""
+        ...
+
+    def n_parameters(self) -> int: ...
+
+    def state_dict(self) -> Any: ...
+
+    def load_state_dict(self, state_dict: Any) -> Any: ...
+
+
+@runtime_checkable
+class RecurrentNetwork(Network, Protocol):
+    """A network trained through time: also runs a whole sequence at once."""
+
+    def run(self, x: torch.Tensor, h: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Inputs (T, B, n_inputs) from state ``h`` → outputs (T, B, n_outputs) and hidden
+        activity (T, B, units)."""
+        ...
+
+
+@runtime_checkable
+class ArchitectureBuilder(Protocol):
+    """What an architecture factory returns. ``recurrent = True`` (optional, default
+    False) makes runs train it through time; its networks are then :class:`RecurrentNetwork`."""
+
+    def build(self, n_inputs: int, n_outputs: int, task: Task, output_scale: float) -> Network:
+        """A fresh, untrained network; ``task.input_sides`` splits inputs by arm."""
+        ...
+
+
+@runtime_checkable
+class Probe(Protocol):
+    """A measurement on a trained network."""
+
+    def unfit(self, shape: RunShape) -> str | None:
+        """Why the probe cannot run on a run of this shape, or None (checked at validation)."""
+        ...
+
+    def run(self, context: ProbeContext) -> ProbeResult:
+        """Tidy rows and artifacts from trials collected through ``context``."""
+        ...
+
+
+@runtime_checkable
+class Executor(Protocol):
+    """Where a study's runs execute."""
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
+        """``(item, fn(item) or the exception it raised)`` per item, in completion order;
+        ``items`` is lazy: take one only when a worker can start it."""
+        ...
+
+
+CONTRACTS: dict[Kind, type] = {
+    "body": Body,
+    "task": Task,
+    "planner": Planner,
+    "architecture": ArchitectureBuilder,
+    "probe": Probe,
+    "executor": Executor,
+}
+"""The protocol a component factory's result satisfies, per kind."""
+
+
+def members(protocol: type) -> list[str]:
+    """The attribute and method names a protocol (and its protocol bases) declares."""
+    names: dict[str, None] = {}
+    for cls in reversed(protocol.__mro__):
+        if cls is object or cls is Protocol or cls.__module__ == "typing":
+            continue
+        for name in [*getattr(cls, "__annotations__", {}), *vars(cls)]:
+            if not name.startswith("_"):
+                names[name] = None
+    return list(names)
+
+
+def missing(obj: object, protocol: type) -> list[str]:
+    """The members of ``protocol`` that ``obj`` lacks (empty: ``isinstance`` holds)."""
+    return [name for name in members(protocol) if not hasattr(obj, name)]
