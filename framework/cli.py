@@ -31,6 +31,21 @@ def _fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        out.print(f"callosum {version('callosum')}", markup=False, highlight=False)
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """Build, train and dissect models of bilateral motor coordination."""
+
+
 def _study_or_exit(path: Path):
     try:
         return load_study(path)
@@ -60,7 +75,7 @@ def validate(study: Path = typer.Argument(..., help="Study file (TOML).")) -> No
     s = _study_or_exit(study)
     out.print(f"{study}: ok, study {s.name!r} with {len(s.runs)} run(s)")
     for spec in s.runs:
-        out.print(f"  {spec.key}  {spec.label or ''}", markup=False)
+        out.print(f"  {spec.key}  seed {spec.seed}  {spec.label or ''}", markup=False)
 
 
 @app.command()
@@ -104,6 +119,7 @@ def results(
     params: bool = typer.Option(False, "--params", help="Per-run table: also show the params that differ."),
     runs: bool = typer.Option(False, "--runs", help="One row per run even when labels repeat over seeds."),
     retired: bool = typer.Option(False, "--retired", help="Also runs since edited out of the study file."),
+    failed: bool = typer.Option(False, "--failed", help="List the failed runs and the last line of each error."),
 ) -> None:
     """Print a study's results.
 
@@ -116,6 +132,15 @@ def results(
     try:
         if study is None:
             _print_table(R.studies(db))
+        elif failed:
+            frame = R.runs(study, db=db)
+            frame = frame[frame["status"] == "failed"]
+            if frame.empty:
+                out.print(f"study {study!r}: no failed runs", markup=False)
+                return
+            last = frame["error"].fillna("").map(lambda e: (e.rstrip().splitlines() or [""])[-1])
+            _print_table(frame[["key", "label", "seed"]].assign(key=frame["key"].str[:8], error=last).rename(columns={"key": "run"}))
+            out.print("full errors: callosum show RUN", markup=False)
         elif csv:
             sys.stdout.write(R.metrics(study, db=db, retired=retired).to_csv(index=False))
         else:
@@ -130,6 +155,59 @@ def results(
         _fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, FileNotFoundError) as exc:
         _fail(str(exc.args[0]))
+
+
+@app.command()
+def show(
+    run_key: str = typer.Argument(..., help="Run key (or a unique prefix)."),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+    study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
+) -> None:
+    """One run in full: label, status, resolved config, metrics, artifacts, the error of a failed run."""
+    from framework.inspection import describe_run, run_record
+
+    try:
+        rec = run_record(run_key, db=db, study=study)
+    except DatabaseError as exc:
+        _fail(f"--db {db}: {exc}", exc.exit_code)
+    except (KeyError, FileNotFoundError) as exc:
+        _fail(str(exc.args[0]))
+    for line in describe_run(rec):
+        out.print(line, markup=False, highlight=False, soft_wrap=True)
+
+
+@app.command()
+def diff(
+    run_a: str = typer.Argument(..., help="First run key (or a unique prefix)."),
+    run_b: str = typer.Argument(..., help="Second run key (or a unique prefix)."),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+    study: Optional[str] = typer.Option(None, "--study", help="The study of both runs (a key in several studies)."),
+    all_metrics: bool = typer.Option(False, "--all", help="Every metric, not only those that differ."),
+) -> None:
+    """Two runs side by side: the config values and the metrics (at their last step) that differ."""
+    import pandas as pd
+
+    from framework.inspection import config_diff, metric_diff, run_record
+
+    try:
+        a, b = (run_record(k, db=db, study=study) for k in (run_a, run_b))
+    except DatabaseError as exc:
+        _fail(f"--db {db}: {exc}", exc.exit_code)
+    except (KeyError, FileNotFoundError) as exc:
+        _fail(str(exc.args[0]))
+    ka, kb = a.key[:8], b.key[:8]
+    out.print(f"{ka} {a.label or ''} ({a.study}, {a.status})  vs  {kb} {b.label or ''} ({b.study}, {b.status})",
+              markup=False, highlight=False)
+    config = config_diff(a, b) + ([("seed", a.seed, b.seed)] if a.seed != b.seed and "seed" not in a.config else [])
+    if config:
+        _print_table(pd.DataFrame([(k, str(va), str(vb)) for k, va, vb in config], columns=["config", ka, kb]))
+    else:
+        out.print("config: identical", markup=False)
+    metrics = metric_diff(a, b, all_metrics=all_metrics)
+    if metrics:
+        _print_table(pd.DataFrame(metrics, columns=["metric", ka, kb, "difference"]))
+    else:
+        out.print("metrics: identical", markup=False)
 
 
 def _print_table(frame) -> None:
