@@ -1,0 +1,1 @@
+"""An example callosum plugin distribution (see ``plugin``)."""
