@@ -46,9 +46,13 @@ def main(
     """Build, train and dissect models of bilateral motor coordination."""
 
 
-def _study_or_exit(path: Path):
+SET_HELP = ("Override KEY=VALUE in every run (a TOML value; dotted keys), validated like the file; "
+            "repeatable. training.*/rollout.* apply to network runs only.")
+
+
+def _study_or_exit(path: Path, sets: list[str] | None = None):
     try:
-        return load_study(path)
+        return load_study(path, overrides=sets or ())
     except StudyError as exc:
         _fail(str(exc))
 
@@ -70,9 +74,12 @@ def plugins(docs: bool = typer.Option(False, "--docs", help="Also print each hoo
 
 
 @app.command()
-def validate(study: Path = typer.Argument(..., help="Study file (TOML).")) -> None:
+def validate(
+    study: Path = typer.Argument(..., help="Study file (TOML)."),
+    sets: list[str] = typer.Option([], "--set", help=SET_HELP),
+) -> None:
     """Check a study file without running it (exit 2 on errors)."""
-    s = _study_or_exit(study)
+    s = _study_or_exit(study, sets)
     out.print(f"{study}: ok, study {s.name!r} with {len(s.runs)} run(s)")
     for spec in s.runs:
         out.print(f"  {spec.key}  seed {spec.seed}  {spec.label or ''}", markup=False)
@@ -83,11 +90,12 @@ def run(
     study: Path = typer.Argument(..., help="Study file (TOML)."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
     artifacts: Path = typer.Option(Path("runs"), "--artifacts", help="Folder for recordings and weights."),
+    sets: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Run every unfinished run of a study and write its results to the database."""
     from framework.runner import run_study
 
-    s = _study_or_exit(study)
+    s = _study_or_exit(study, sets)
     signal.signal(signal.SIGTERM, _terminate)  # `kill` stops a study like Ctrl-C: workers too
     try:
         counts = run_study(s, db, artifacts)

@@ -208,19 +208,25 @@ class _Named(BaseModel):
 # --------------------------------------------------------------------------- loading
 
 
-def load_study(path: str | Path, registry: Registry | None = None) -> Study:
-    """Read and validate a study file; raises :class:`StudyError` listing every problem."""
+def load_study(path: str | Path, registry: Registry | None = None, overrides: Sequence[str] = ()) -> Study:
+    """Read and validate a study file; raises :class:`StudyError` listing every problem.
+    ``overrides`` are ``--set KEY=VALUE`` pairs (see :func:`parse_study`)."""
     try:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise StudyError([f"{path}: file not found"]) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise StudyError([f"{path}: cannot read: {exc}"]) from None
-    return parse_study(text, path, registry)
+    return parse_study(text, path, registry, overrides)
 
 
-def parse_study(text: str, path: str | Path, registry: Registry | None = None) -> Study:
-    """Validate study ``text`` (``path`` is used in messages); see :func:`load_study`."""
+def parse_study(text: str, path: str | Path, registry: Registry | None = None, overrides: Sequence[str] = ()) -> Study:
+    """Validate study ``text`` (``path`` is used in messages); see :func:`load_study`.
+
+    Each override ``"dotted.key=VALUE"`` (VALUE read as a TOML value, else as a bare
+    string) is set in every run over everything the file says, sweeps included (a sweep
+    of that key or below it is dropped); it is validated like the file, its errors named
+    ``--set dotted.key=VALUE: message``, and it is part of the run's resolved config."""
     reg = registry or default_registry()
     errors = _Errors(str(path), text)
     try:
@@ -239,6 +245,8 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None) -
     runs = raw.get("runs") if isinstance(raw.get("runs"), list) else []
     seed = raw.get("seed", 0)
     sweep = _sweep_entries(raw.get("sweep"), errors)
+    sets = _override_entries(overrides, errors)
+    sweep = [e for e in sweep if not any(e[0][: len(parts)] == parts for parts, _, _ in sets)]
 
     executor: Any = raw.get("executor", {"name": "local"})
     if isinstance(executor, dict):  # otherwise the header reports it
@@ -247,6 +255,7 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None) -
             errors.add_all(executor, lambda loc: ("executor", *loc))
 
     specs: list[RunSpec] = []
+    used: set[Loc] = set()  # overrides that some run took
     seen: dict[str, str] = {}  # run key -> name of the first run with it
     sites = [(("runs", i), run) for i, run in enumerate(runs) if isinstance(run, dict)]
     for site, run in sites or [(("defaults",), {})]:
@@ -255,17 +264,26 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None) -
             for (parts, origin, _), value in zip(sweep, combo):
                 if not _set_path(data, prov, parts, value, origin):
                     errors.at(origin, "cannot set a key inside a value that is not a table")
+            for parts, origin, value in sets:
+                if parts[0] in _NETWORK_ONLY and not data.get("architecture"):
+                    continue  # a planner run has no training or rollout to override
+                used.add(origin)
+                if not _override(data, prov, parts, value, origin):
+                    errors.at(origin, "cannot set a key inside a value that is not a table")
             spec = _resolve_run(data, prov, site, reg, errors)
             if spec is None:
                 continue
             name = _site_name(site, sweep, combo)
             if spec.key in seen:
                 errors.at(site, f"duplicate run: {name} has the same resolved config as "
-                          f"{seen[spec.key]} (key {spec.key})")
+                          f"{seen[spec.key]} (key {spec.key}){' after --set' if sets else ''}")
             else:
                 seen[spec.key] = name
                 specs.append(spec)
 
+    for _, origin, _ in sets:
+        if origin not in used:
+            errors.at(origin, "no run of the study trains a network ('architecture'): nothing to override")
     if errors.messages:
         raise StudyError(errors.messages)
     assert header is not None and isinstance(executor, ComponentRef)
@@ -296,6 +314,36 @@ def _sweep_entries(sweep: Any, errors: _Errors) -> Sweep:
         run_path = tuple(part for key in file_parts for part in key.split("."))
         entries.append((run_path, origin, values))
     return entries
+
+
+_NETWORK_ONLY = ("training", "rollout")  # overrides under these skip runs without an architecture
+
+
+def _override_entries(overrides: Sequence[str], errors: _Errors) -> Sweep:
+    """``KEY=VALUE`` overrides as (run path, location ``("--set", pair)``, value)."""
+    entries = []
+    for pair in overrides:
+        key, sep, raw = pair.partition("=")
+        parts = tuple(p.strip() for p in key.split("."))
+        if not sep or not all(parts):
+            errors.at(("--set", pair), "expected KEY=VALUE, KEY a dotted run key (e.g. training.epochs=5)")
+            continue
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()  # a bare word: nf1, two-arm-planar
+        entries.append((parts, ("--set", pair), value))
+    return entries
+
+
+def _override(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin: Loc) -> bool:
+    """Set an override (its provenance: ``origin`` plus the path set); a component's new
+    ``name`` replaces its whole table, since the other component's params would not fit
+    (as in the file's own merge)."""
+    if (len(parts) == 2 and parts[0] in COMPONENT_FIELDS and parts[1] == "name"
+            and isinstance(data.get(parts[0]), dict) and data[parts[0]].get("name") != value):
+        return _set_path(data, prov, parts[:1], {"name": value}, (*origin, *parts[:1]))
+    return _set_path(data, prov, parts, value, (*origin, *parts))
 
 
 def _flatten(table: dict[str, Any], prefix: Keys = ()) -> Iterator[tuple[Keys, Any]]:
@@ -537,6 +585,11 @@ class _Errors:
         """An error about the value written at file location ``loc``."""
         if value is not _MISSING and not isinstance(value, (dict, list, tuple)):
             msg = f"{msg} (got {_show(value)})"
+        if loc and loc[0] == "--set":  # a command-line override: no file line to name
+            inner = ".".join(map(str, loc[2:]))  # where in the run, if not the key set itself
+            shown = "" if inner in ("", str(loc[1]).partition("=")[0].strip()) else f"{inner}: "
+            self._found.setdefault(f"--set {loc[1]}: {shown}{msg}", 0)
+            return
         self._emit(locate_line(self.text, loc), ".".join(map(str, loc)), msg)
 
     def add_all(self, errs: list[Problem], where: Callable[[Loc], Loc]) -> None:
