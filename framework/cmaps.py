@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from framework.cache import cached_array
+
+if TYPE_CHECKING:
+    from framework.contracts import Body
 
 MAP_FORMAT = 1  # bump when the meaning of stored labels changes
 
@@ -43,7 +46,7 @@ class ConfigSpaceMap:
         return self.lo + self.width * (np.asarray(idx, dtype=float) + 0.5)
 
 
-def config_space_map(body: Any, resolution: int = 32, cache_dir: Path | None = None) -> ConfigSpaceMap:
+def config_space_map(body: Body, resolution: int = 32, cache_dir: Path | None = None) -> ConfigSpaceMap:
     """The body's map at ``resolution`` cells per joint, from the verified cache or built."""
     if resolution < 2:
         raise ValueError(f"resolution must be at least 2 (got {resolution})")

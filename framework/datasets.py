@@ -16,7 +16,7 @@ the codes are cheap, and storing them would multiply a 3 M-sample set's size by 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import BaseModel
@@ -25,14 +25,18 @@ from framework.cache import cached_arrays
 from framework.progress import progress_bar
 from framework.seeds import dataset_rng
 
+if TYPE_CHECKING:
+    from framework.contracts import Body, Planner, Task
+    from framework.trajectories import Trajectories
+
 FORMAT = 2
 CHUNK = 2048  # trajectories planned per call: bounds the padded trajectory buffers
 
 
 @dataclass(frozen=True)
 class TeacherDataset:
-    body: Any
-    task: Any
+    body: Body
+    task: Task
     arrays: dict[str, np.ndarray]  # per sample: posture, gradient, delta, trajectory, step
 
     def __len__(self) -> int:
@@ -60,7 +64,7 @@ def component_id(obj: Any) -> dict[str, Any]:
     return {"class": f"{type(obj).__module__}.{type(obj).__qualname__}", "config": config}
 
 
-def teacher_dataset(body: Any, task: Any, planner: Any, n: int, seed: int) -> TeacherDataset:
+def teacher_dataset(body: Body, task: Task, planner: Planner, n: int, seed: int) -> TeacherDataset:
     """The (cached) teacher dataset of ``n`` planned trajectories of ``task``."""
     if n < 1:
         raise ValueError(f"a teacher dataset needs at least one trajectory (got n={n})")
@@ -72,7 +76,7 @@ def teacher_dataset(body: Any, task: Any, planner: Any, n: int, seed: int) -> Te
     return TeacherDataset(body, task, arrays)
 
 
-def _generate(body: Any, task: Any, planner: Any, n: int, seed: int) -> dict[str, np.ndarray]:
+def _generate(body: Body, task: Task, planner: Planner, n: int, seed: int) -> dict[str, np.ndarray]:
     problems = task.sample(body, n, dataset_rng(seed))
     hold = problems.get("hold", np.zeros(n, dtype=np.int64))
     parts: list[dict[str, np.ndarray]] = []
@@ -87,7 +91,7 @@ def _generate(body: Any, task: Any, planner: Any, n: int, seed: int) -> dict[str
     return out
 
 
-def trajectory_samples(traj: Any, hold: np.ndarray, first_id: int) -> dict[str, np.ndarray]:
+def trajectory_samples(traj: Trajectories, hold: np.ndarray, first_id: int) -> dict[str, np.ndarray]:
     """Flatten planned trajectories into samples (vectorised), appending the hold steps;
     trajectory ids start at ``first_id``."""
     n, width = traj.lengths.shape[0], traj.postures.shape[1]

@@ -8,6 +8,11 @@ the ``callosum`` group pointing at a module that implements some of them::
 
     [project.entry-points.callosum]
     my_nets = "my_package.callosum_plugin"
+
+What each kind's object must provide is typed in :mod:`framework.contracts` (one
+runtime-checkable protocol per kind, and :class:`framework.contracts.Problems`);
+:func:`framework.testing.check_component` exercises a component against it, and
+``docs/plugins.md`` has a worked example per kind.
 """
 
 from __future__ import annotations
@@ -23,11 +28,14 @@ hookspec = pluggy.HookspecMarker("callosum")
 def callosum_bodies() -> list[Component]:
     """Bodies (effectors): kinematics, collision geometry and configuration-space maps.
 
-    A body object provides ``params_hash()``, ``forward(q)`` → points (n, P, 2),
-    ``clearance(q)``, ``classify(q)`` → codes (safe/near/colliding/out of bounds),
-    ``polyline_check(traj, lengths)`` for continuous checks of joint-space paths,
-    ``grid_labels(resolution)`` for configuration-space maps, ``joint_limits`` and
-    ``segments`` (index pairs into the points, for drawing).
+    Contract: :class:`framework.contracts.Body`. A body object provides ``n_joints``,
+    ``joint_limits``, ``length``, ``thickness``, ``params_hash()``, ``forward(q)`` →
+    points (n, P, 2), ``hand_ik(tips)``, ``in_bounds(q)``, ``clearance(q)``,
+    ``classify(q)`` → codes (safe/near/colliding/out of bounds),
+    ``polyline_check(traj, lengths)`` and ``segment_clear(qa, qb)`` for continuous checks
+    of joint-space paths, ``cell_centres``/``grid_labels(resolution)``/``touch_bits`` for
+    configuration-space maps, ``side_joints`` and ``segments`` (index pairs into the
+    points, for drawing).
     """
 
 
@@ -35,17 +43,20 @@ def callosum_bodies() -> list[Component]:
 def callosum_tasks() -> list[Component]:
     """Tasks (environments): problem samplers, input codes and goal tests.
 
-    A task object provides ``sample(body, n, rng)`` → problems, a mapping of per-problem
-    arrays (``start`` always; ``goal``, ``target_pos`` (arc position, a touch goal),
-    ``targets``/``target_mask`` … as the task needs); ``problem_keys`` and
+    Contract: :class:`framework.contracts.Task` (optional parts: ``HoldingTask``,
+    ``SubsetTask``). A task object provides ``sample(body, n, rng)`` →
+    :class:`framework.contracts.Problems`, per-problem arrays (``start`` always; ``goal``,
+    ``target_pos`` (arc position, a touch goal), ``targets``/``target_mask``, ``hold`` …
+    as the task needs); ``problem_keys`` and
     ``load_problems(arrays)`` for problems files; ``goal_postures(body, problems)``
-    (NaN rows where the goal is a touch target); ``reached(body, q, problems)`` → bool
-    per posture; ``encode(q, problems, body)`` → network input of ``n_inputs`` units;
+    (NaN rows where the goal is a touch target); ``reached(body, q, problems,
+    strict=False)`` → bool per posture; ``encode(q, problems, body)`` → network input of ``n_inputs`` units;
     ``input_sides`` ({"left": units, "right": units}) for segregated networks;
     ``withheld(problems)`` → the same problems with the target not yet shown (what a
     recurrent network sees while it settles at the start posture; the teacher output
-    is then 0); optionally ``subsets`` ({name: problems → bool mask}) naming kinds of
-    problem that can be scored alone (``evaluation.subset``).
+    is then 0); optionally ``holding(body, q, problems)`` (the strict idle-arm rule)
+    and ``subsets`` ({name: problems → bool mask}) naming kinds of problem that can be
+    scored alone (``evaluation.subset``).
     """
 
 
@@ -53,7 +64,8 @@ def callosum_tasks() -> list[Component]:
 def callosum_planners() -> list[Component]:
     """Motion planners: teachers that turn problems into joint-space trajectories.
 
-    A planner object provides ``plan(body, task, problems, progress=None)`` →
+    Contract: :class:`framework.contracts.Planner`. A planner object provides
+    ``plan(body, task, problems, progress=None)`` →
     :class:`framework.trajectories.Trajectories` (NaN-padded postures and lengths, and
     the intermediate point p at every posture, so that (q, p − q) are teacher pairs).
     """
@@ -63,7 +75,8 @@ def callosum_planners() -> list[Component]:
 def callosum_architectures() -> list[Component]:
     """Network architectures: PyTorch modules with named connection blocks.
 
-    The factory receives the config and returns a builder whose
+    Contracts: :class:`framework.contracts.ArchitectureBuilder`, ``Network`` and
+    ``RecurrentNetwork``. The factory receives the config and returns a builder whose
     ``build(n_inputs, n_outputs, task, output_scale)`` gives a
     :class:`framework.networks.Network`: named bias-free blocks (``"input->h1"`` …) that
     probes can read or lesion, and ``step(x, state) → (out, state, hidden)`` exposing
@@ -79,7 +92,7 @@ def callosum_architectures() -> list[Component]:
 def callosum_probes() -> list[Component]:
     """Neurophysiology-style probes run on a trained network (lesions, tuning, fields).
 
-    A probe object provides ``unfit(shape)`` → why it cannot run on a run of this
+    Contract: :class:`framework.contracts.Probe`. A probe object provides ``unfit(shape)`` → why it cannot run on a run of this
     :class:`framework.probes.RunShape` (task, untrained network), or None — checked when
     a study is validated — and ``run(context)`` → :class:`framework.probes.ProbeResult`
     (tidy rows and artifacts) from a :class:`framework.probes.ProbeContext`, whose
@@ -92,7 +105,7 @@ def callosum_probes() -> list[Component]:
 def callosum_executors() -> list[Component]:
     """Executors: where a study's runs execute (in-process, a process pool, a cluster).
 
-    An executor object provides ``map(fn, items)`` → iterator of ``(item, result or
+    Contract: :class:`framework.contracts.Executor`. An executor object provides ``map(fn, items)`` → iterator of ``(item, result or
     exception)`` in completion order; the driver writes each result to the database.
     ``items`` is a lazy iterator (the driver claims a run as it hands it out): take an
     item only when a worker can start it. ``fn`` and the items are picklable.

@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 
 from framework.atomic import atomic_path
+
+if TYPE_CHECKING:
+    from framework.contracts import Body
 
 TIMELINE = "step"
 LEFT, TORSO, RIGHT = (66, 135, 245), (150, 150, 150), (245, 110, 66)
@@ -33,13 +37,13 @@ def _segment_colors(segments: Sequence[tuple[int, int]], alpha: int = 255) -> np
     return np.asarray(out, dtype=np.uint8)
 
 
-def _strips(body, q: np.ndarray) -> np.ndarray:
+def _strips(body: Body, q: np.ndarray) -> np.ndarray:
     """Segments of postures (m, 4) as 2-point line strips, shape (m, n_segments, 2, 2)."""
     pts = body.forward(q)
     return pts[..., np.asarray(body.segments), :]
 
 
-def record_rollouts(path: Path, body, trajectories: np.ndarray, lengths: np.ndarray, goals: np.ndarray,
+def record_rollouts(path: Path, body: Body, trajectories: np.ndarray, lengths: np.ndarray, goals: np.ndarray,
                     outcomes: Sequence[str], *, targets: np.ndarray | None = None,
                     activations: Mapping[str, np.ndarray] | None = None,
                     application_id: str = "callosum") -> Path:

@@ -11,7 +11,7 @@ where the network actually goes.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,9 +20,13 @@ from framework.datasets import trajectory_samples
 from framework.rollout import drive
 from framework.scoring import score
 
+if TYPE_CHECKING:
+    from framework.contracts import Planner, RecurrentNetwork
+    from framework.sequences import TeacherSequences
+
 
 def own_rollout_sequences(
-    model: Any, data: Any, planner: Any, rollout: RolloutConfig, cfg: RelabelConfig,
+    model: RecurrentNetwork, data: TeacherSequences, planner: Planner, rollout: RolloutConfig, cfg: RelabelConfig,
     teacher_ids: np.ndarray, rng: np.random.Generator,
 ) -> np.ndarray:
     """Append relabelled sequences for ``cfg.problems`` of ``teacher_ids`` to ``data``

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import torch
@@ -24,6 +24,9 @@ from framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from framework.datasets import TeacherDataset
 from framework.protocol import require_chained
 from framework.training import Objective, TrainResult, fit, load_checkpoint, validation_trajectories
+
+if TYPE_CHECKING:
+    from framework.contracts import Planner
 
 POOL = 16  # batches whose trajectories are sorted by length together
 
@@ -151,7 +154,7 @@ def sequence_loss(model: torch.nn.Module, batch: Batch) -> torch.Tensor:
 
 def train_sequences(
     model: torch.nn.Module, dataset: TeacherDataset, cfg: TrainingConfig, checkpoint: Path, seed: int,
-    on_epoch: Callable[[int, float], bool] | None = None, planner: Any = None, rollout: RolloutConfig | None = None,
+    on_epoch: Callable[[int, float], bool] | None = None, planner: Planner | None = None, rollout: RolloutConfig | None = None,
 ) -> TrainResult:
     """Backpropagation through time over teacher trajectories (see :func:`fit`), then,
     with ``sequence.relabel``, rounds on the network's own rollouts continued by

@@ -9,7 +9,7 @@ Problems file: the task's problem arrays (posture-to-posture: ``start`` and ``go
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
@@ -17,8 +17,13 @@ from framework.atomic import atomic_path
 from framework.progress import progress_bar
 from framework.scoring import score
 
+if TYPE_CHECKING:
+    from framework.contracts import Body, Planner, Task
+    from framework.scoring import Scores
+    from framework.trajectories import Trajectories
 
-def read_problems(task: Any, body: Any, path: Path) -> dict[str, np.ndarray]:
+
+def read_problems(task: Task, body: Body, path: Path) -> dict[str, np.ndarray]:
     """Load and validate a problems file for ``task`` on ``body``. Refused, with a
     :class:`ValueError` naming the file (and the array, row and values at fault): not an
     ``.npz`` archive, non-numeric arrays, no problems, and postures (``start``, ``goal``)
@@ -52,7 +57,7 @@ def read_problems(task: Any, body: Any, path: Path) -> dict[str, np.ndarray]:
     return problems
 
 
-def _check_postures(body: Any, q: np.ndarray, where: str) -> None:
+def _check_postures(body: Body, q: np.ndarray, where: str) -> None:
     """Postures (n, joints) inside the joint limits and free of contact."""
     lo, hi = body.joint_limits
     outside = np.flatnonzero(~body.in_bounds(q))
@@ -71,14 +76,15 @@ def _show(q: np.ndarray) -> str:
     return "(" + ", ".join(f"{v:g}" for v in q) + ")"
 
 
-def plan_and_score(body: Any, task: Any, planner: Any, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+def plan_and_score(body: Body, task: Task, planner: Planner, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     n = len(next(iter(problems.values())))
     with progress_bar(n, "planning") as advance:
         traj = planner.plan(body, task, problems, progress=advance)
     return trajectory_arrays(body, task, problems, traj, score(body, task, problems, traj))
 
 
-def trajectory_arrays(body: Any, task: Any, problems: Mapping[str, np.ndarray], traj: Any, scores: Any) -> dict[str, np.ndarray]:
+def trajectory_arrays(body: Body, task: Task, problems: Mapping[str, np.ndarray], traj: Trajectories,
+                      scores: Scores) -> dict[str, np.ndarray]:
     """The output-file arrays of any trajectory source (planner or network)."""
     return {
         **problems,
