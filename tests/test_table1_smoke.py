@@ -7,11 +7,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from framework import results
 from framework.cli import app
 from framework.scoring import OUTCOMES
+
+pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
 
 STUDY = """\
 name = "table1-smoke"

@@ -5,10 +5,13 @@ trained network, and the commissural lesion."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from framework import results
 from framework.cli import app
+
+pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
 
 DB = "sqlite:///results.db"
 STUDY = """\
