@@ -58,16 +58,51 @@ def _study_or_exit(path: Path, sets: list[str] | None = None):
 
 
 @app.command()
-def plugins(docs: bool = typer.Option(False, "--docs", help="Also print each hook's reference docs.")) -> None:
-    """List every component: kind, name, provider and summary."""
+def plugins(
+    name: Optional[str] = typer.Argument(None, help="One component's name: its config fields."),
+    docs: bool = typer.Option(False, "--docs", help="Also each component's config fields and the hook reference."),
+) -> None:
+    """List every component: kind, name, provider and summary (NAME: one component's config)."""
+    import difflib
+
     import pandas as pd
 
     reg = registry()
-    rows = [(kind, name, e.provider, e.component.summary) for (kind, name), e in sorted(reg.entries.items())]
+    entries = sorted(reg.entries.items())
+    if name is not None:
+        entries = [(k, e) for k, e in entries if k[1] == name]
+        if not entries:
+            names = sorted({n for _, n in reg.entries})
+            close = difflib.get_close_matches(name, names, n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            _fail(f"no component named {name!r}{hint} (`callosum plugins` lists them)")
+    rows = [(kind, n, e.provider, e.component.summary) for (kind, n), e in entries]
     _print_table(pd.DataFrame(rows, columns=["kind", "name", "provider", "summary"]))
-    for name, why in sorted(reg.failures.items()):
-        err.print(f"plugin {name!r} failed to load: {why}", markup=False)
+    for plugin, why in sorted(reg.failures.items()):
+        err.print(f"plugin {plugin!r} failed to load: {why}", markup=False)
+    if docs or name is not None:
+        from rich.markup import escape
+
+        from framework.plugin_docs import component_rows, config_fields, summary_of
+
+        for (kind, n), e in entries:
+            out.print(f"\n[bold]{kind} {n}[/bold] ({e.provider}): {escape(e.component.summary)}", soft_wrap=True)
+            if about := summary_of(e.component.config):
+                out.print(about, markup=False)
+            fields = config_fields(e.component.config)
+            if fields:
+                _print_table(pd.DataFrame(component_rows(fields),
+                                          columns=["field", "type", "default", "bounds", "description"]))
+            else:
+                out.print("no config fields", markup=False)
     if docs:
+        from framework.configs import RolloutConfig, TrainingConfig
+        from framework.study import EvaluationConfig
+
+        for table, model in (("training", TrainingConfig), ("rollout", RolloutConfig), ("evaluation", EvaluationConfig)):
+            out.print(f"\n[bold]run table {table}[/bold]: {escape(summary_of(model))}", soft_wrap=True)
+            _print_table(pd.DataFrame(component_rows(config_fields(model)),
+                                      columns=["field", "type", "default", "bounds", "description"]))
         for kind, hook in HOOKS.items():
             out.print(f"\n[bold]{hook}[/bold] ({kind})")
             out.print(inspect.getdoc(getattr(hookspecs, hook)), markup=False)
@@ -219,10 +254,12 @@ def diff(
 
 
 def _print_table(frame) -> None:
+    from rich.markup import escape  # cells are text: "[32, 32]" is no markup tag
+
     cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in frame.itertuples(index=False)]
-    table = Table(*[str(c) for c in frame.columns])
+    table = Table(*[escape(str(c)) for c in frame.columns])
     for row in cells:
-        table.add_row(*row)
+        table.add_row(*map(escape, row))
     # never squeeze columns into ellipses: a results table is read, and pasted into docs
     widths = [max([len(str(c))] + [len(r[i]) for r in cells]) + 3 for i, c in enumerate(frame.columns)]
     Console(width=max(out.width, sum(widths) + 1)).print(table)

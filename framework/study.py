@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import bisect
 import copy
+import difflib
 import hashlib
 import itertools
 import json
@@ -18,7 +19,7 @@ import re
 import tomllib
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
@@ -239,7 +240,7 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None, o
         header = _StudyFile.model_validate(raw)
     except ValidationError as exc:
         header = None
-        errors.pydantic(exc)
+        errors.add_all(_problems(exc, _StudyFile), lambda loc: loc)
 
     defaults = raw.get("defaults") if isinstance(raw.get("defaults"), dict) else {}
     runs = raw.get("runs") if isinstance(raw.get("runs"), list) else []
@@ -442,7 +443,7 @@ def _resolve_component(kind: Kind, table: dict[str, Any], reg: Registry) -> Comp
     try:
         config = component.config(**params)
     except ValidationError as exc:
-        return [(tuple(e["loc"]), e["msg"], e["input"]) for e in exc.errors()]
+        return _problems(exc, component.config, top=("name",))
     return ComponentRef(name=name, params=config.model_dump(mode="json"))
 
 
@@ -476,7 +477,7 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
     try:
         spec = RunSpec.model_validate(data)
     except ValidationError as exc:
-        errors.add_all([(tuple(e["loc"]), e["msg"], e["input"]) for e in exc.errors()], where)
+        errors.add_all(_problems(exc, RunSpec), where)
         return None
     return None if failed else spec
 
@@ -565,6 +566,45 @@ def _unknown_blocks(builder: Any, arch: str, names: list[Any], data: dict[str, A
 
 
 # ------------------------------------------------------------------------ messages
+
+
+def _problems(exc: ValidationError, model: type[BaseModel], top: Sequence[str] = ()) -> list[Problem]:
+    """A validation error's (loc, msg, input) problems; an unknown key's message lists the
+    keys its table allows, closest to the one written first (``top``: keys the table
+    allows besides the model's fields, e.g. a component's ``name``)."""
+    found: list[Problem] = []
+    for e in exc.errors():
+        loc, msg = tuple(e["loc"]), e["msg"]
+        if e["type"] == "extra_forbidden" and loc:
+            allowed = _allowed_keys(model, loc[:-1])
+            if allowed is not None:
+                allowed = [*top, *allowed] if len(loc) == 1 else allowed
+                close = difflib.get_close_matches(str(loc[-1]), allowed, n=len(allowed), cutoff=0.6)
+                msg += f"; allowed keys: {', '.join(close + [k for k in allowed if k not in close])}"
+        found.append((loc, msg, e["input"]))
+    return found
+
+
+def _allowed_keys(model: type[BaseModel], loc: Loc) -> list[str] | None:
+    """The field names of the (nested) model at ``loc`` in ``model``, None if unknown."""
+    for part in loc:
+        if isinstance(part, int):
+            continue  # an item of a list or tuple of models
+        field = model.model_fields.get(str(part))
+        inner = _model_in(field.annotation) if field is not None else None
+        if inner is None:
+            return None
+        model = inner
+    return list(model.model_fields)
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in get_args(annotation):
+        if (found := _model_in(arg)) is not None:
+            return found
+    return None
 
 
 class _Errors:

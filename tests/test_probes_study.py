@@ -113,7 +113,8 @@ def errors(text: str) -> list[str]:
 
 def test_probe_validation_errors_name_the_probe_and_line():
     extra = errors(STUDY.replace("fractions = [0.0, 1.0], n = 20", "fractions = [0.0, 1.0], n = 20, frobs = 3"))
-    assert extra == ["s.toml:12: defaults.probes.0.frobs: Extra inputs are not permitted (got 3)"]
+    assert extra == ["s.toml:12: defaults.probes.0.frobs: Extra inputs are not permitted; allowed keys: name, "
+                     "blocks, units, selected, fractions, draws, n, figures (got 3)"]
     unfit = errors(STUDY.replace('{ name = "time-course", n = 10 }', '{ name = "fixed-points" }'))
     assert unfit == ["s.toml:13: defaults.probes.1.name: probe 'fixed-points' does not fit this run: "
                      "fixed points need a recurrent network (got 'fixed-points')"]

@@ -167,7 +167,7 @@ def test_changing_component_name_replaces_default_params(reg: Registry) -> None:
         parse_study(text, "x.toml", reg)
     # the second run keeps the default name and merges: nf1 has no 'steps'
     assert info.value.messages == [
-        "x.toml:9: runs.1.planner.steps: Extra inputs are not permitted (got 1)"
+        "x.toml:9: runs.1.planner.steps: Extra inputs are not permitted; allowed keys: name, eta (got 1)"
     ]
     study = parse_study(text.replace("planner = { steps = 1 }", "planner = { eta = 2.0 }"), "x.toml", reg)
     assert [r.planner.table() for r in study.runs] == [
@@ -219,9 +219,13 @@ def test_unknown_keys(reg: Registry) -> None:
         evaluation = { n = 5, recrod = 1 }
         """)
     assert errors(text, reg) == [
-        "studies/x.toml:2: colour: Extra inputs are not permitted (got 'red')",
-        "studies/x.toml:7: runs.0.lable: Extra inputs are not permitted (got 'typo')",
-        "studies/x.toml:8: runs.0.evaluation.recrod: Extra inputs are not permitted (got 1)",
+        "studies/x.toml:2: colour: Extra inputs are not permitted; allowed keys: name, description, seed, "
+        "executor, defaults, runs, sweep, reference (got 'red')",
+        # the closest match first, then the table's other keys in their order
+        "studies/x.toml:7: runs.0.lable: Extra inputs are not permitted; allowed keys: label, seed, body, task, "
+        "planner, architecture, training, rollout, evaluation, probes (got 'typo')",
+        "studies/x.toml:8: runs.0.evaluation.recrod: Extra inputs are not permitted; allowed keys: record, n, "
+        "subset, lesion, stream, budget_factor, budget_margin, strict, chain (got 1)",
     ]
 
 
@@ -289,8 +293,8 @@ def test_error_via_sweep_points_at_sweep_key(reg: Registry) -> None:
         """)
     assert errors(text, reg) == [
         "studies/x.toml:11: sweep.planner.eta: Input should be greater than 0 (got -2.0)",
-        "studies/x.toml:11: sweep.planner.eta: Extra inputs are not permitted (got 1.0)",
-        "studies/x.toml:11: sweep.planner.eta: Extra inputs are not permitted (got -2.0)",
+        "studies/x.toml:11: sweep.planner.eta: Extra inputs are not permitted; allowed keys: name, steps (got 1.0)",
+        "studies/x.toml:11: sweep.planner.eta: Extra inputs are not permitted; allowed keys: name, steps (got -2.0)",
     ]
 
 
@@ -370,7 +374,8 @@ def test_multiple_errors_are_all_reported(reg: Registry) -> None:
         evaluation = { n = 1.5 }
         """)
     assert errors(text, reg) == [
-        "studies/x.toml:2: extra: Extra inputs are not permitted (got true)",
+        "studies/x.toml:2: extra: Extra inputs are not permitted; allowed keys: executor, name, description, seed, "
+        "defaults, runs, sweep, reference (got true)",
         "studies/x.toml:7: runs.0.seed: Input should be greater than or equal to 0 (got -3)",
         "studies/x.toml:9: runs.1.planner.eta: Input should be greater than 0 (got 0)",
         "studies/x.toml:10: runs.1.evaluation.n: Input should be a valid integer (got 1.5)",
