@@ -182,7 +182,7 @@ def results(
                 out.print(f"study {study!r}: no failed runs", markup=False)
                 return
             last = frame["error"].fillna("").map(lambda e: (e.rstrip().splitlines() or [""])[-1])
-            _print_table(frame[["key", "label", "seed"]].assign(key=frame["key"].str[:8], error=last).rename(columns={"key": "run"}))
+            _print_table(frame[["run", "label", "seed"]].assign(run=frame["run"].str[:8], error=last))
             out.print("full errors: callosum show RUN", markup=False)
         elif csv:
             sys.stdout.write(R.metrics(study, db=db, retired=retired).to_csv(index=False))

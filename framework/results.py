@@ -1,7 +1,12 @@
 """Reading results as pandas DataFrames: ``framework.results.metrics("table1")``.
 
 Param columns come from each run's stored config JSON (so numbers stay numbers), flattened
-to dotted keys in order of first appearance; a param a run lacks is missing (NaN/None).
+to dotted keys in order of first appearance; a param a run lacks is missing (NaN/None);
+a list-valued param (``architecture.hidden``, ``evaluation.lesion``) is a tuple, so that
+every param column can be grouped on, compared and hashed. Every reader names the run's
+key ``run``. Learning curves (``train_loss``, ``val_loss`` per epoch) have their own
+reader, :func:`curves`; :func:`metrics` still lists them (``step`` = epoch), but
+:func:`summary` and :func:`grouped` leave them out: the last epoch's loss is no outcome.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from framework.db import DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, fi
 
 RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
 METRIC_COLUMNS = ["name", "step", "value"]
+CURVES = ("train_loss", "val_loss")  # per-epoch metrics: see curves()
 
 
 def metrics(study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool = False,
@@ -42,22 +48,56 @@ def metrics(study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool 
 
 
 def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
-    """One row per run of any status: key, label, status, seed, timing, error, params."""
+    """One row per run of any status: ``run`` (its key), ``label, status, seed,
+    duration_s, error``, then every param as a dotted column.
+
+    >>> frame = runs("planner", db="sqlite:///results.db")             # doctest: +SKIP
+    >>> frame[frame.status == "failed"][["run", "label", "error"]]      # doctest: +SKIP
+    >>> frame.groupby("architecture.hidden").size()  # list params are tuples: groupable  # doctest: +SKIP
+    """
     rows = _runs(study, db, load_metrics=False)
     params = _params(rows)
     records = [
-        {"key": r.key, "label": r.label, "status": r.status, "seed": r.seed,
+        {"run": r.key, "label": r.label, "status": r.status, "seed": r.seed,
          "duration_s": r.duration_s, "error": r.error, **params[r.key]}
         for r in rows
     ]
-    columns = ["key", "label", "status", "seed", "duration_s", "error", *_param_columns(params)]
+    columns = ["run", "label", "status", "seed", "duration_s", "error", *_param_columns(params)]
     return pd.DataFrame(records, columns=columns)
+
+
+def curves(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
+    """Learning curves of the study's finished network runs: one row per run and epoch,
+    ``study, run, label, seed, epoch, train_loss, val_loss`` (epochs numbered on over a
+    recurrent run's relabelling rounds).
+
+    >>> c = curves("table1", db="sqlite:///results.db")                  # doctest: +SKIP
+    >>> c.pivot(index="epoch", columns="label", values="val_loss").plot(logy=True)  # doctest: +SKIP
+    """
+    tidy = metrics(study, db, retired=retired)
+    tidy = tidy[tidy["name"].isin(CURVES)]
+    frame = (tidy.pivot_table(index=["run", "step"], columns="name", values="value", sort=False)
+             .reindex(columns=list(CURVES)).reset_index().rename(columns={"step": "epoch"}))
+    frame.columns.name = None
+    per_run = tidy.drop_duplicates("run").set_index("run")
+    frame.insert(0, "study", study)
+    frame.insert(2, "label", frame["run"].map(per_run["label"]))
+    frame.insert(3, "seed", frame["run"].map(per_run["seed"]).astype("int64"))
+    position = frame["run"].map({k: i for i, k in enumerate(per_run.index)})  # the study's run order
+    frame = frame.assign(_at=position).sort_values(["_at", "epoch"], kind="stable").drop(columns="_at")
+    return frame.astype({"epoch": "int64"}).reset_index(drop=True)
 
 
 def summary(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
     """One row per finished run: ``run``, ``label``, the params that differ between runs,
-    then one column per metric holding its value at the last step."""
-    tidy = metrics(study, db, retired=retired)
+    then one column per metric holding its value at the last step (learning curves left
+    out: :func:`curves`).
+
+    >>> s = summary("planner", db="sqlite:///results.db")             # doctest: +SKIP
+    >>> s.set_index("label")[["reached", "colliding"]]                 # doctest: +SKIP
+    >>> s.sort_values("reached").tail(3)                                # doctest: +SKIP
+    """
+    tidy = _outcomes(metrics(study, db, retired=retired))
     params = [c for c in tidy.columns if c not in RUN_COLUMNS + METRIC_COLUMNS] + ["seed"]
     per_run = tidy.drop_duplicates("run").set_index("run")
     varying = [c for c in params if per_run[c].astype(str).nunique(dropna=False) > 1]
@@ -74,8 +114,14 @@ def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
     the label if it gives one. Runs share a group when they share the label and the whole
     resolved config but the seed; a label whose runs differ otherwise (e.g. a recipe
     since changed, with ``retired``) splits into one group per config, named by the label
-    and the keys that differ, e.g. ``p2p [training.epochs=30]``."""
-    tidy = metrics(study, db, retired=retired)
+    and the keys that differ, e.g. ``p2p [training.epochs=30]``. Learning curves are left
+    out (:func:`curves`).
+
+    >>> g = grouped("table1", db="sqlite:///results.db")                # doctest: +SKIP
+    >>> g[g.metric == "reached"][["group", "n", "mean", "sd", "reference"]]  # doctest: +SKIP
+    >>> g.pivot(index="group", columns="metric", values="mean")         # doctest: +SKIP
+    """
+    tidy = _outcomes(metrics(study, db, retired=retired))
     last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
     last = last.assign(group=last["run"].map(_config_groups(tidy)))
     stats = (last.groupby(["label", "group", "name"], sort=False)["value"]
@@ -84,6 +130,11 @@ def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
         ref = json.loads(session.scalar(select(StudyRow.reference).where(StudyRow.name == study)) or "{}")
     stats["reference"] = [ref.get(label, {}).get(m, float("nan")) for label, m in zip(stats["label"], stats["metric"])]
     return stats
+
+
+def _outcomes(tidy: pd.DataFrame) -> pd.DataFrame:
+    """The tidy frame less the learning curves (per-epoch losses are no outcome)."""
+    return tidy[~tidy["name"].isin(CURVES)]
 
 
 def _config_groups(tidy: pd.DataFrame) -> dict[str, str]:
@@ -232,10 +283,19 @@ def _params(rows: list[RunRow]) -> dict[str, dict[str, Any]]:
     """Each run's params by key, from its config JSON; ``seed`` is a run column already."""
     out = {}
     for r in rows:
-        params = flatten(json.loads(r.config))
+        params = {k: _hashable(v) for k, v in flatten(json.loads(r.config)).items()}
         params.pop("seed", None)
         out[r.key] = params
     return out
+
+
+def _hashable(value: Any) -> Any:
+    """Lists (JSON arrays) as tuples, all the way down: a frame's cells can be grouped on."""
+    if isinstance(value, list):
+        return tuple(_hashable(v) for v in value)
+    if isinstance(value, dict):
+        return json.dumps(value, sort_keys=True)
+    return value
 
 
 def _param_columns(params: dict[str, dict[str, Any]]) -> list[str]:

@@ -71,7 +71,7 @@ def test_run_writes_results_and_resumes(env):
 
 def test_recording_is_an_artifact_rerun_accepts(env):
     assert invoke("run", "tiny.toml").exit_code == 0
-    key = results.runs("tiny", db="sqlite:///results.db").set_index("label").loc["nf1", "key"]
+    key = results.runs("tiny", db="sqlite:///results.db").set_index("label").loc["nf1", "run"]
     (path,) = results.artifacts(key, db="sqlite:///results.db", name="rollouts")
     assert path.exists() and path.suffix == ".rrd"
     cli = Path(sys.executable).parent / "rerun"

@@ -19,7 +19,7 @@ def invoke(*args: str):
 
 def test_show_a_finished_run_in_full(tmp_path) -> None:
     db = make_db(tmp_path)
-    key = results.runs("planners", db)["key"][0]
+    key = results.runs("planners", db)["run"][0]
     out = invoke("show", key[:6], "--db", db)
     assert out.exit_code == 0, out.output
     text = out.output
@@ -31,7 +31,7 @@ def test_show_a_finished_run_in_full(tmp_path) -> None:
 def test_show_a_failed_run_prints_its_full_error(tmp_path) -> None:
     db = make_db(tmp_path)
     frame = results.runs("planners", db)
-    key = frame[frame["status"] == "failed"]["key"].item()
+    key = frame[frame["status"] == "failed"]["run"].item()
     out = invoke("show", key, "--db", db)
     assert out.exit_code == 0 and "status    failed" in out.output and "error:\n  boom" in out.output
 

@@ -107,10 +107,10 @@ def test_metrics_can_include_failed_runs(db: str) -> None:
 
 def test_runs_lists_every_run(db: str) -> None:
     frame = results.runs("planners", db)
-    assert list(frame.columns[:6]) == ["key", "label", "status", "seed", "duration_s", "error"]
+    assert list(frame.columns[:6]) == ["run", "label", "status", "seed", "duration_s", "error"]
     assert frame["status"].tolist() == ["finished", "finished", "finished", "failed"]
     assert frame["error"].tolist()[-1] == "boom" and frame["duration_s"].tolist() == [2.0] * 4
-    assert frame["key"].tolist() == [r.key for r in make_study().runs]
+    assert frame["run"].tolist() == [r.key for r in make_study().runs]
 
 
 def test_summary_pivots_varying_params_and_last_step(db: str) -> None:

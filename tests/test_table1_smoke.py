@@ -53,7 +53,7 @@ def test_table1_smoke(tmp_path, monkeypatch):
     assert rate("feedforward", "colliding") < rate("straight line", "colliding")
     # ... and not by standing still: its trajectories end far nearer their goals than they start
     assert rate("feedforward", "final_goal_error_deg") < 15.0 < rate("straight line", "mean_steps")
-    kinds = set(results.runs("table1-smoke", db="sqlite:///results.db")["key"])
+    kinds = set(results.runs("table1-smoke", db="sqlite:///results.db")["run"])
     weights = [p for k in kinds for p in results.artifacts(k, db="sqlite:///results.db", name="weights")]
     assert len(weights) == 1 and weights[0].stat().st_size < 40_000
     table = CliRunner().invoke(app, ["results", "table1-smoke"])
