@@ -236,6 +236,14 @@ def run_study(study: Study, db_url: str, artifacts: Path = DEFAULT_ARTIFACTS) ->
     """Execute every unfinished run of ``study`` not claimed by another live driver;
     returns counts by status (``elsewhere``: runs another driver computes)."""
     engine = db.connect(db_url)
+    try:
+        return _run_all(study, engine, artifacts)
+    finally:
+        engine.dispose()  # closes SQLite's last connection now: its WAL is checkpointed here
+
+
+def _run_all(study: Study, engine: Any, artifacts: Path) -> dict[str, int]:
+    """Claim, execute and record the study's runs on ``engine``, then run its probes."""
     db.register_study(engine, study)
     done = db.finished_keys(engine, study.name)
     owner = db.driver_id()

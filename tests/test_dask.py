@@ -108,3 +108,16 @@ def test_sigterm_stops_a_dask_study_and_leaves_no_process(tmp_path) -> None:
         assert wait_for(lambda: not any(alive(p) for p in spawned), 20), "dask processes left behind"
     finally:
         driver.kill()
+
+
+def test_an_existing_scheduler_is_used_and_left_running(tmp_path) -> None:
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        markers = [tmp_path / "x", tmp_path / "y"]
+        for m in markers:
+            m.touch()
+        out = dict(DaskExecutor(DaskConfig(address=cluster.scheduler_address)).map(die_once, markers))
+        assert len({out[m] for m in markers}) == 1  # both ran on the cluster's one worker
+        with Client(cluster.scheduler_address) as client:  # which is still there for others
+            assert len(client.nthreads()) == 1
