@@ -1,6 +1,17 @@
 """callosum: neural-network models of bilateral motor coordination, built from plugins."""
 
+from typing import Any
+
 import pluggy
 
 hookimpl = pluggy.HookimplMarker("callosum")
 """Decorator for plugin hook implementations: ``@hookimpl def callosum_bodies(): ...``."""
+
+
+def __getattr__(name: str) -> Any:
+    """``framework.load_network`` without importing torch on ``import framework``."""
+    if name == "load_network":
+        from framework.bridges import load_network
+
+        return load_network
+    raise AttributeError(f"module 'framework' has no attribute {name!r}")

@@ -1,0 +1,45 @@
+"""Bridges out of the framework: a trained run's network as a plain ``torch.nn.Module``.
+
+>>> from framework import load_network
+>>> net = load_network("2e10", db="sqlite:///results.db")     # doctest: +SKIP
+>>> out, state, hidden = net.step(x, net.initial_state(len(x)))  # doctest: +SKIP
+>>> net.run, list(net.blocks)                                 # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import Engine
+
+from framework.db import DEFAULT_URL
+
+
+def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = None) -> Any:
+    """The trained network of finished run ``run`` (a key or unique prefix; ``study``
+    for a key in several studies), ready to use: a :class:`framework.networks.Network`
+    (a ``torch.nn.Module``) with the run's trained weights (checked against their
+    sha256), in eval mode, its named connection blocks in ``net.blocks``, driven one step
+    at a time by ``net.step(x, state)`` (``x``: the task's input code, (batch,
+    n_inputs) float32), output in degrees by ``net.degrees(out)``. Also carries ``run``
+    (the key), ``label``, ``config`` (the resolved config), ``body`` and ``task`` (built
+    components, e.g. ``net.task.encode(q, problems, net.body)`` makes its input).
+    Raises KeyError (no such run, or it trained no network), FileNotFoundError or
+    ValueError (a missing or changed weights file)."""
+    from framework import results as R
+    from framework.networks import load_weights
+    from framework.runner import build_network
+    from framework.study import RunSpec
+
+    key, label, config = R.run_config(run, db=db, study=study)
+    spec = RunSpec.from_resolved(config, label)
+    if spec.architecture is None:
+        raise KeyError(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
+    weights = R.artifact(key, "weights", db=db, study=study)
+    body, task = spec.component("body"), spec.component("task")
+    model = build_network(spec, body, task)
+    state, _meta = load_weights(weights)
+    model.load_state_dict(state)
+    model.eval()
+    model.run, model.label, model.config, model.body, model.task = key, label, config, body, task
+    return model
