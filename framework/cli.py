@@ -17,7 +17,7 @@ from rich.table import Table
 
 from framework import hookspecs
 from framework.db import DatabaseError
-from framework.plugins import HOOKS, PluginError, registry
+from framework.plugins import HOOKS, PluginError, check_plugins, registry
 from framework.study import StudyError, load_study
 
 app = typer.Typer(help="Build, train and dissect models of bilateral motor coordination.", no_args_is_help=True)
@@ -41,9 +41,15 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def main(
+    ctx: typer.Context,
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
 ) -> None:
     """Build, train and dissect models of bilateral motor coordination."""
+    if ctx.invoked_subcommand != "plugins":  # which lists what did load, then the same lines
+        try:
+            check_plugins()
+        except PluginError as exc:
+            _fail(str(exc))
 
 
 SET_HELP = ("Override KEY=VALUE in every run (a TOML value; dotted keys), validated like the file; "
@@ -67,7 +73,10 @@ def plugins(
 
     import pandas as pd
 
-    reg = registry()
+    try:
+        reg = registry()
+    except PluginError as exc:  # a duplicate: no registry to list
+        _fail(str(exc))
     entries = sorted(reg.entries.items())
     if name is not None:
         entries = [(k, e) for k, e in entries if k[1] == name]
@@ -78,8 +87,8 @@ def plugins(
             _fail(f"no component named {name!r}{hint} (`callosum plugins` lists them)")
     rows = [(kind, n, e.provider, e.component.summary) for (kind, n), e in entries]
     _print_table(pd.DataFrame(rows, columns=["kind", "name", "provider", "summary"]))
-    for plugin, why in sorted(reg.failures.items()):
-        err.print(f"plugin {plugin!r} failed to load: {why}", markup=False)
+    for line in reg.failure_lines():
+        err.print(line, markup=False, highlight=False, soft_wrap=True)
     if docs or name is not None:
         from rich.markup import escape
 
@@ -106,6 +115,8 @@ def plugins(
         for kind, hook in HOOKS.items():
             out.print(f"\n[bold]{hook}[/bold] ({kind})")
             out.print(inspect.getdoc(getattr(hookspecs, hook)), markup=False)
+    if reg.failures:
+        raise typer.Exit(2)
 
 
 @app.command()

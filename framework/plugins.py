@@ -2,7 +2,9 @@
 
 Built-in plugins are registered first, then every entry point of the ``callosum`` group.
 A third-party plugin that fails to import is recorded in :attr:`Registry.failures` and
-skipped; two components of one kind with the same name are an error naming both.
+skipped; two components of one kind with the same name are an error naming both. The
+command line refuses both (:func:`check_plugins`): one line per plugin, naming it and
+its distribution.
 """
 
 from __future__ import annotations
@@ -60,15 +62,25 @@ class Registry:
 
     entries: dict[tuple[Kind, str], Entry] = field(default_factory=dict)
     failures: dict[str, str] = field(default_factory=dict)
+    distributions: dict[str, str] = field(default_factory=dict)  # plugin name -> its distribution
 
     def add(self, kind: Kind, component: Component, provider: str) -> None:
         key = (kind, component.name)
         if key in self.entries:
             other = self.entries[key].provider
             raise PluginError(
-                f"duplicate {kind} {component.name!r}: provided by both {other!r} and {provider!r}"
+                f"duplicate {kind} {component.name!r}: provided by both {self._plugin(other)} and "
+                f"{self._plugin(provider)}; uninstall or rename one"
             )
         self.entries[key] = Entry(kind, component, provider)
+
+    def _plugin(self, name: str) -> str:
+        dist = self.distributions.get(name)
+        return f"plugin {name!r}" + (f" (distribution {dist!r})" if dist else "")
+
+    def failure_lines(self) -> list[str]:
+        """One line per plugin that failed to import, naming it and its distribution."""
+        return [f"{self._plugin(name)} failed to import: {why}" for name, why in sorted(self.failures.items())]
 
     def names(self, kind: Kind) -> list[str]:
         return sorted(name for k, name in self.entries if k == kind)
@@ -88,21 +100,24 @@ def plugin_manager() -> tuple[pluggy.PluginManager, dict[str, str]]:
     for module in BUILTIN_PLUGINS:
         pm.register(importlib.import_module(module), name=module)
     failures: dict[str, str] = {}
+    distributions = dict.fromkeys(BUILTIN_PLUGINS, "callosum")
     for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
         if pm.get_plugin(ep.name) is not None:
             continue
+        distributions[ep.name] = ep.dist.name if ep.dist is not None else "?"
         try:
             plugin = ep.load()
         except Exception as exc:  # a broken plugin must not take the others down
             failures[ep.name] = f"{type(exc).__name__}: {exc}"
             continue
         pm.register(plugin, name=ep.name)
+    pm.callosum_distributions = distributions  # type: ignore[attr-defined]  # read by collect()
     return pm, failures
 
 
 def collect(pm: pluggy.PluginManager, failures: dict[str, str] | None = None) -> Registry:
     """Call every hook implementation separately so each component knows its provider."""
-    registry = Registry(failures=dict(failures or {}))
+    registry = Registry(failures=dict(failures or {}), distributions=getattr(pm, "callosum_distributions", {}))
     for kind, hook_name in HOOKS.items():
         for impl in getattr(pm.hook, hook_name).get_hookimpls():
             for component in impl.function() or []:
@@ -114,3 +129,14 @@ def collect(pm: pluggy.PluginManager, failures: dict[str, str] | None = None) ->
 def registry() -> Registry:
     """The process-wide registry (built once)."""
     return collect(*plugin_manager())
+
+
+def check_plugins() -> None:
+    """Raise :class:`PluginError` (one line per plugin) for a duplicate component or a
+    plugin that failed to import. Free when no third-party plugin is installed: only
+    then can either happen, and only then is the registry built here."""
+    if not any(True for _ in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)):
+        return
+    lines = registry().failure_lines()
+    if lines:
+        raise PluginError("\n".join(lines))
