@@ -109,7 +109,8 @@ def test_record_finished_run(engine, tmp_path) -> None:
         assert params == {
             "seed": "0", "body.name": "arm", "body.eta": "1.0", "task.name": "reach",
             "task.eta": "1.0", "planner.name": "nf1", "planner.eta": "0.5",
-            "evaluation.n": "1000", "evaluation.record": "20",
+            "evaluation.n": "1000", "evaluation.record": "20", "evaluation.stream": "test",
+            "evaluation.strict": "true", "evaluation.budget_factor": "2.0", "evaluation.budget_margin": "20",
         }
         assert sorted((m.name, m.step, m.value) for m in run.metrics) == [("loss", 0, 0.5), ("loss", 1, 0.25)]
         [artifact] = run.artifacts
@@ -134,7 +135,7 @@ def test_failed_run_is_retried_without_duplicates(engine) -> None:
     record_run(engine, study, spec, result=result, error=None, started_at=T0, finished_at=T1)
     assert count(engine, StudyRow) == 1
     assert count(engine, RunRow) == 1
-    assert count(engine, ParamRow) == 9
+    assert count(engine, ParamRow) == 13
     assert count(engine, MetricRow) == 2
     assert finished_keys(engine, "s") == {spec.key}
 
