@@ -1,0 +1,43 @@
+"""The claims table reads its numbers from probe rows, by label, probe, name, condition."""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+from framework.probes import claims
+
+
+def frame(rows: list[tuple]) -> pd.DataFrame:
+    return pd.DataFrame(rows, columns=["label", "probe", "name", "condition", "layer", "step", "value"])
+
+
+def test_measures_select_and_reduce_probe_rows():
+    rows = frame([
+        (claims.FIG16, "lesion", "reached", "left->right", "", 0, 0.9),
+        (claims.FIG16, "lesion", "reached", "left->right", "", 2, 0.05),
+        (claims.FIG16, "lesion", "reached", "left->right", "", 1, 0.4),
+        (claims.FIG16, "lesion", "reached", "right->left", "", 2, 0.7),
+        (claims.FF_P2P, "bimanual", "count", "exclusively-bilateral", "h1", 0, 2.0),
+        (claims.FF_P2P, "bimanual", "count", "exclusively-bilateral", "h2", 0, 1.0),
+        (claims.FF_P2P, "time-course", "change", "last danger", "h2", 0, -0.4),
+        (claims.FF_P2P, "time-course", "change", "last danger", "h1", 0, 0.1),
+    ])
+    M = claims.Measure
+    assert M("x", claims.FIG16, "lesion", "reached", "left->right", how="last").value(rows) == 0.05
+    assert M("x", claims.FIG16, "lesion", "reached", "left->right", how="first").value(rows) == 0.9
+    assert M("x", claims.FF_P2P, "bimanual", "count", "exclusively-bilateral", how="sum").value(rows) == 3.0
+    assert M("x", claims.FF_P2P, "time-course", "change", "last danger", "h2").value(rows) == -0.4
+    assert math.isnan(M("x", claims.FIG19, "lesion", "reached").value(rows))
+
+
+def test_claims_table_has_a_row_per_claim(monkeypatch):
+    from framework import results
+
+    rows = frame([(claims.FF_P2P, "bimanual", "mean_r2", "", "", 0, 0.93)])
+    monkeypatch.setattr(results, "probes", lambda study, db=None: rows.assign(study=study))
+    table = claims.claims_table("probes", "sqlite://")
+    assert len(table) == len(claims.CLAIMS)
+    weighted = table[table["dissertation says"].str.startswith("bilateral responses")].iloc[0]
+    assert "FF mean R² = 0.93" in weighted["callosum measures"] and "Fig. 16 mean R² = nan" in weighted["callosum measures"]
