@@ -17,7 +17,7 @@ import pandas as pd
 from framework.db import DEFAULT_URL
 
 FF_P2P, FF_TOUCH = "feedforward, posture-to-posture", "feedforward, self-touching"
-FIG16, FIG19 = "visual target (Fig. 16)", "dual task (Fig. 19)"
+FIG16, FIG19 = "visual target (Fig. 16)", "dual task (visual target) (Fig. 19)"
 
 
 @dataclass(frozen=True)
