@@ -62,7 +62,7 @@ def drive_from(
         _, state, _ = model.step(resting, state)
     holding = getattr(task, "holding", None) if strict else None
     held = np.ones(n, dtype=bool)
-    final = None  # each trajectory's state where it ended
+    final = state  # each trajectory's state where it ended (a tensor state is updated row by row)
     for t in range(int(allowed.max())):
         x = torch.from_numpy(task.encode(q, problems, body).astype(np.float32))
         out, state, layers = model.step(x, state)
@@ -81,13 +81,12 @@ def drive_from(
         reached = task.reached(body, q, problems, strict=strict) & held
         ended = active & ~(go & ~(~body.in_bounds(q) | reached) & (t + 1 < allowed))
         active &= ~ended
-        final = state if final is None or not torch.is_tensor(state) else torch.where(
-            torch.from_numpy(ended)[:, None], state, final)
+        final = torch.where(torch.from_numpy(ended)[:, None], state, final) if torch.is_tensor(state) else state
         if not active.any():
             break
     width = int(lengths.max())
     acts = {k: _pad_steps(np.stack(v, axis=1), width) for k, v in hidden.items()} if keep_hidden else {}
-    if torch.is_tensor(state) and active.any():
+    if torch.is_tensor(state):
         final = torch.where(torch.from_numpy(active)[:, None], state, final)
     return Trajectories(postures[:, :width], lengths, allowed), acts, final
 

@@ -102,22 +102,24 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = 
     reference = planner_reference(spec, body, task, problems)
     budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps)
     k = min(spec.evaluation.record, spec.evaluation.n)
-    t0 = time.perf_counter()
     if spec.evaluation.chain:
         require_chained(body, task, problems, "evaluation.chain")
-        ev = evaluate_chained(model, body, task, problems, spec.rollout, spec.evaluation.chain,
-                              settle=settle_steps(spec), budget=budget)
-    else:
-        ev = evaluate(model, body, task, problems, spec.rollout, keep_hidden=k, settle=settle_steps(spec),
-                      budget=budget)
+
+    def roll_out(strict: bool) -> Any:
+        """Every evaluation problem driven and scored, chained or not, loose or strict."""
+        if spec.evaluation.chain:
+            return evaluate_chained(model, body, task, problems, spec.rollout, spec.evaluation.chain,
+                                    settle=settle_steps(spec), budget=budget, strict=strict)
+        return evaluate(model, body, task, problems, spec.rollout, keep_hidden=0 if strict else k,
+                        settle=settle_steps(spec), budget=budget, strict=strict)
+
+    t0 = time.perf_counter()
+    ev = roll_out(strict=False)
     eval_s = time.perf_counter() - t0
     metrics = outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + training_metrics
     metrics += path_metrics(reference, ev.scores, ev.steps)
     if spec.evaluation.strict:  # its own rollout: the loose one stops at the first loose reach
-        strict = (evaluate_chained(model, body, task, problems, spec.rollout, spec.evaluation.chain,
-                                   settle=settle_steps(spec), budget=budget, strict=True) if spec.evaluation.chain
-                  else evaluate(model, body, task, problems, spec.rollout, settle=settle_steps(spec), budget=budget,
-                                strict=True))
+        strict = roll_out(strict=True)
         metrics += strict_metrics(strict.scores)
     low, high = ev.mean_step_ci()
     metrics += [(f"mean_step_theta{j + 1}", 0, float(v)) for j, v in enumerate(ev.mean_step)]

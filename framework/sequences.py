@@ -95,8 +95,8 @@ class TeacherSequences:
         x, y, w = (np.concatenate(p, axis=1) for p in zip(*parts))
         x = np.concatenate([x, np.repeat(x[:, -1:], seq.delay, axis=1)], 1)  # inputs go on while the answer lags
         y = np.concatenate([np.zeros((len(units), seq.delay, y.shape[-1])), y], 1)
-        w = np.concatenate([np.zeros((len(units), seq.delay)), w], 1)
-        w = np.where(np.arange(w.shape[1])[None, :] < seq.delay, 1.0 / self.cfg.loss_floor**2 / self.weight_scale, w)
+        # the lag steps ask for stillness, weighted like any zero target
+        w = np.concatenate([np.full((len(units), seq.delay), 1.0 / self.cfg.loss_floor**2 / self.weight_scale), w], 1)
         as_time_major = lambda a: torch.from_numpy(np.ascontiguousarray(np.swapaxes(a, 0, 1), dtype=np.float32))  # noqa: E731
         return Batch(as_time_major(x), as_time_major(y / self.scale), as_time_major(w))
 
