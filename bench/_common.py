@@ -22,8 +22,8 @@ if str(ROOT) not in sys.path:  # runnable as `python bench/x.py` without PYTHONP
 
 import numpy as np  # noqa: E402
 
-from plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig  # noqa: E402
-from plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig  # noqa: E402
+from callosum.plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig  # noqa: E402
+from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig  # noqa: E402
 
 
 def times(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> list[float]:
@@ -91,7 +91,7 @@ def summary(label: str, fast: float, slow: float, target: float | None = None,
 
 def free_map(body: TwoArmPlanar, resolution: int = 32) -> tuple[Any, np.ndarray]:
     """(ConfigSpaceMap, flat uint8 free mask) — built into the current cache, timed elsewhere."""
-    from framework.cmaps import config_space_map
+    from callosum.framework.plan.cmaps import config_space_map
 
     cmap = config_space_map(body, resolution)
     return cmap, np.ascontiguousarray(cmap.free.ravel().astype(np.uint8))

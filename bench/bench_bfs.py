@@ -12,8 +12,8 @@ import argparse
 import numpy as np
 
 from _common import Work, free_map, fresh_cache, median, setup, summary, timed, times
-from plugins.planners import nf1_kernels as NK
-from plugins.two_arm_planar import reference
+from callosum.plugins.planners import nf1_kernels as NK
+from callosum.plugins.two_arm_planar import reference
 
 
 def main(n_goals: int = 20, seed: int = 0) -> None:

@@ -10,9 +10,9 @@ from __future__ import annotations
 import argparse
 
 from _common import fresh_cache, timed
-from framework.datasets import teacher_dataset
-from framework.plugins import registry
-from plugins.planners.touch_data import touch_data
+from callosum.framework.learn.datasets import teacher_dataset
+from callosum.framework.plugins import registry
+from callosum.plugins.planners.touch_data import touch_data
 
 TARGET_S = 600.0
 TARGET_MB = 58.0

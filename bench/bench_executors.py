@@ -18,9 +18,9 @@ from pathlib import Path
 
 from _common import ROOT  # noqa: F401  (puts the repo on sys.path)
 
-from framework.progress import console  # noqa: E402
-from framework.runner import run_study  # noqa: E402
-from framework.study import parse_study  # noqa: E402
+from callosum.framework.progress import console  # noqa: E402
+from callosum.framework.runner import run_study  # noqa: E402
+from callosum.framework.study import parse_study  # noqa: E402
 
 STUDY = """\
 name = "bench-executors"

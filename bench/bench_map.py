@@ -11,8 +11,8 @@ import argparse
 import numpy as np
 
 from _common import fmt, fresh_cache, median, setup, summary, timed, times
-from framework.cmaps import config_space_map
-from plugins.two_arm_planar import reference
+from callosum.framework.plan.cmaps import config_space_map
+from callosum.plugins.two_arm_planar import reference
 
 
 def main(resolution: int = 32, repeats: int = 5) -> None:

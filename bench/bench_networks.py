@@ -15,13 +15,13 @@ from tempfile import TemporaryDirectory
 import torch
 
 from _common import timed
-from framework.configs import RolloutConfig, TrainingConfig
-from framework.datasets import teacher_dataset
-from framework.networks import save_weights
-from framework.plugins import registry
-from framework.rollout import evaluate
-from framework.seeds import evaluation_rng
-from framework.training import train_pairs
+from callosum.framework.configs import RolloutConfig, TrainingConfig
+from callosum.framework.learn.datasets import teacher_dataset
+from callosum.framework.learn.networks import save_weights
+from callosum.framework.plugins import registry
+from callosum.framework.drive.rollout import evaluate
+from callosum.framework.seeds import evaluation_rng
+from callosum.framework.learn.training import train_pairs
 
 TRAIN_TARGET_S, ROLLOUT_TARGET_S, REACHED = 600.0, 30.0, 0.975
 

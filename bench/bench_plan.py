@@ -16,11 +16,11 @@ import numba
 import numpy as np
 
 from _common import Work, free_map, fresh_cache, median, setup, summary, timed
-from plugins.planners import nf1_kernels as NK
-from plugins.planners.nf1 import NF1Config
-from plugins.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX
-from plugins.two_arm_planar import reference
-from plugins.two_arm_planar.kernels import PAIRS
+from callosum.plugins.planners import nf1_kernels as NK
+from callosum.plugins.planners.nf1 import NF1Config
+from callosum.plugins.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX
+from callosum.plugins.two_arm_planar import reference
+from callosum.plugins.two_arm_planar.kernels import PAIRS
 
 
 def main(n_numba: int = 200, n_numpy: int = 10, seed: int = 0) -> None:

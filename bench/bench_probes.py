@@ -19,10 +19,10 @@ from pathlib import Path
 import torch
 
 from _common import ROOT, timed
-from framework.plugins import registry
-from framework.probes.run import ProbeJob, context
-from framework.runner import build_network, trained_network
-from framework.study import load_study
+from callosum.framework.plugins import registry
+from callosum.framework.probes.run import ProbeJob, context
+from callosum.framework.runner import build_network, trained_network
+from callosum.framework.study import load_study
 
 TARGET_S = 600.0
 

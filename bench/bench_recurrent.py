@@ -5,7 +5,7 @@ through time + Adam step) at ≤ 0.5 ms per simulated step at batch 256 on this 
 (MotorNet's GRU-32 with its arm takes ~5 ms here), and 10,000 closed-loop visual-target
 rollouts. The baseline, timed in the same run, is the same network trained through
 autograd's per-step graph (the obvious implementation) instead of the hand-written
-backward pass of ``plugins.architectures.recurrent.LogisticRecurrence``.
+backward pass of ``callosum.plugins.architectures.recurrent.LogisticRecurrence``.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import numpy as np
 import torch
 
 from _common import median, times, timed
-from framework.configs import RolloutConfig
-from framework.plugins import registry
-from framework.rollout import evaluate
-from framework.seeds import evaluation_rng
+from callosum.framework.configs import RolloutConfig
+from callosum.framework.plugins import registry
+from callosum.framework.drive.rollout import evaluate
+from callosum.framework.seeds import evaluation_rng
 
 TARGET_MS = 0.5
 
@@ -67,7 +67,7 @@ def main(batch: int, steps: int, repeats: int, n_rollouts: int, threads: int, we
 
     # closed loop: a trained visual-target network (a table2 run's weights) if given
     if weights:
-        from framework.networks import load_weights
+        from callosum.framework.learn.networks import load_weights
 
         model.load_state_dict(load_weights(weights)[0])
     problems = task.sample(body, n_rollouts, evaluation_rng(0))

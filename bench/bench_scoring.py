@@ -18,8 +18,8 @@ import numba as nb
 import numpy as np
 
 from _common import median, setup, times
-from plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
-from plugins.two_arm_planar import kernels as K
+from callosum.plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
+from callosum.plugins.two_arm_planar import kernels as K
 
 
 @nb.njit(cache=True, parallel=True)

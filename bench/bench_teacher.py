@@ -16,8 +16,8 @@ import numba
 import numpy as np
 
 from _common import fmt, free_map, fresh_cache, setup, summary, timed
-from plugins.planners.nf1 import NF1Config, NF1Planner
-from plugins.two_arm_planar import reference
+from callosum.plugins.planners.nf1 import NF1Config, NF1Planner
+from callosum.plugins.two_arm_planar import reference
 
 
 def main(n: int = 45_000, threads: int = 0, n_numpy: int = 10, seed: int = 0) -> None:

@@ -24,7 +24,7 @@ from _common import ROOT  # noqa: F401  (puts the repo on sys.path)
 from sqlalchemy import func, select  # noqa: E402
 from sqlalchemy.orm import Session  # noqa: E402
 
-from framework import db, results  # noqa: E402
+from callosum.framework.store import db, results  # noqa: E402
 
 CALLOSUM = Path(sys.executable).parent / "callosum"
 STUDY = """\

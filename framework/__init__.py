@@ -9,9 +9,9 @@ hookimpl = pluggy.HookimplMarker("callosum")
 
 
 def __getattr__(name: str) -> Any:
-    """``framework.load_network`` without importing torch on ``import framework``."""
+    """``callosum.framework.load_network`` without importing torch on ``import callosum.framework``."""
     if name == "load_network":
-        from framework.bridges import load_network
+        from callosum.framework.learn.bridges import load_network
 
         return load_network
-    raise AttributeError(f"module 'framework' has no attribute {name!r}")
+    raise AttributeError(f"module 'callosum.framework' has no attribute {name!r}")

@@ -15,10 +15,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from framework import hookspecs
-from framework.db import DatabaseError
-from framework.plugins import HOOKS, PluginError, check_plugins, registry
-from framework.study import StudyError, load_study
+from callosum.framework import hookspecs
+from callosum.framework.store.db import DatabaseError
+from callosum.framework.plugins import HOOKS, PluginError, check_plugins, registry
+from callosum.framework.study import StudyError, load_study
 
 app = typer.Typer(help="Build, train and dissect models of bilateral motor coordination.", no_args_is_help=True)
 out = Console()
@@ -92,7 +92,7 @@ def plugins(
     if docs or name is not None:
         from rich.markup import escape
 
-        from framework.plugin_docs import component_rows, config_fields, summary_of
+        from callosum.framework.plugin_docs import component_rows, config_fields, summary_of
 
         for (kind, n), e in entries:
             out.print(f"\n[bold]{kind} {n}[/bold] ({e.provider}): {escape(e.component.summary)}", soft_wrap=True)
@@ -105,8 +105,8 @@ def plugins(
             else:
                 out.print("no config fields", markup=False)
     if docs:
-        from framework.configs import RolloutConfig, TrainingConfig
-        from framework.study import EvaluationConfig
+        from callosum.framework.configs import RolloutConfig, TrainingConfig
+        from callosum.framework.study import EvaluationConfig
 
         for table, model in (("training", TrainingConfig), ("rollout", RolloutConfig), ("evaluation", EvaluationConfig)):
             out.print(f"\n[bold]run table {table}[/bold]: {escape(summary_of(model))}", soft_wrap=True)
@@ -139,7 +139,7 @@ def run(
     sets: list[str] = typer.Option([], "--set", help=SET_HELP),
 ) -> None:
     """Run every unfinished run of a study and write its results to the database."""
-    from framework.runner import run_study
+    from callosum.framework.runner import run_study
 
     s = _study_or_exit(study, sets)
     signal.signal(signal.SIGTERM, _terminate)  # `kill` stops a study like Ctrl-C: workers too
@@ -181,7 +181,7 @@ def results(
     the study's published reference figures; otherwise one row per run, one column per metric.
     Only the runs of the study file as last run, unless --retired.
     """
-    from framework import results as R
+    from callosum.framework.store import results as R
 
     try:
         if study is None:
@@ -218,7 +218,7 @@ def show(
     study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
     """One run in full: label, status, resolved config, metrics, artifacts, the error of a failed run."""
-    from framework.inspection import describe_run, run_record
+    from callosum.framework.store.inspection import describe_run, run_record
 
     try:
         rec = run_record(run_key, db=db, study=study)
@@ -241,7 +241,7 @@ def diff(
     """Two runs side by side: the config values and the metrics (at their last step) that differ."""
     import pandas as pd
 
-    from framework.inspection import config_diff, metric_diff, run_record
+    from callosum.framework.store.inspection import config_diff, metric_diff, run_record
 
     try:
         a, b = (run_record(k, db=db, study=study) for k in (run_a, run_b))
@@ -287,8 +287,8 @@ def plan(
     body: str = typer.Option("two-arm-planar", "--body", help="Body plugin name."),
 ) -> None:
     """Plan teacher trajectories and score them; write them to an .npz file."""
-    from framework.atomic import check_writable
-    from framework.teacher import plan_and_score, read_problems, write_npz
+    from callosum.framework.store.atomic import check_writable
+    from callosum.framework.plan.teacher import plan_and_score, read_problems, write_npz
 
     if (n is None) == (problems is None):
         _fail("give exactly one of --n N (with --seed) or --problems FILE.npz")
@@ -328,15 +328,15 @@ def evaluate(
     study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
     """Drive the body with a trained run's network on your problems, and score it."""
-    from framework import results as R
-    from framework.networks import load_weights
-    from framework.protocol import planner_reference
-    from framework.rollout import drive
-    from framework.runner import build_network, settle_steps
-    from framework.scoring import score
-    from framework.study import RunSpec
-    from framework.atomic import check_writable
-    from framework.teacher import read_problems, trajectory_arrays, write_npz
+    from callosum.framework.store import results as R
+    from callosum.framework.learn.networks import load_weights
+    from callosum.framework.drive.protocol import planner_reference
+    from callosum.framework.drive.rollout import drive
+    from callosum.framework.runner import build_network, settle_steps
+    from callosum.framework.drive.scoring import score
+    from callosum.framework.study import RunSpec
+    from callosum.framework.store.atomic import check_writable
+    from callosum.framework.plan.teacher import read_problems, trajectory_arrays, write_npz
 
     try:
         check_writable(out_path)
@@ -370,7 +370,7 @@ def view(
     study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
     """Open a run's rerun recording in the rerun viewer."""
-    from framework import results as R
+    from callosum.framework.store import results as R
 
     try:
         path = R.artifact(run_key, "rollouts", db=db, study=study)
@@ -390,7 +390,7 @@ def probe(
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
 ) -> None:
     """Run one probe on an existing run; done once per (run, probe config)."""
-    from framework.probes.run import ProbeUsageError, probe_once
+    from callosum.framework.probes.run import ProbeUsageError, probe_once
 
     try:
         ok = probe_once(run_key, name, sets, db, say=lambda m: out.print(m, markup=False))

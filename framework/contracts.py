@@ -3,9 +3,9 @@ of component, as runtime-checkable :class:`typing.Protocol` classes.
 
 A plugin's factory returns an object satisfying the protocol of its kind (see
 :data:`CONTRACTS`); nothing needs to inherit from these classes, except that a network
-must subclass :class:`framework.networks.Network`, which implements most of
+must subclass :class:`callosum.framework.learn.networks.Network`, which implements most of
 :class:`Network` already. ``isinstance(obj, Body)`` checks that the members exist;
-:func:`framework.testing.check_component` also calls them on small inputs and says what
+:func:`callosum.framework.testing.check_component` also calls them on small inputs and says what
 is wrong. Postures are joint angles in degrees, arrays of shape (..., n_joints).
 """
 
@@ -20,9 +20,9 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     import torch
 
-    from framework.components import Kind
-    from framework.probes import ProbeContext, ProbeResult, RunShape
-    from framework.trajectories import Trajectories
+    from callosum.framework.components import Kind
+    from callosum.framework.probes import ProbeContext, ProbeResult, RunShape
+    from callosum.framework.drive.trajectories import Trajectories
 
 
 Array = NDArray[Any]
@@ -188,7 +188,7 @@ class Planner(Protocol):
 
 @runtime_checkable
 class Network(Protocol):
-    """What the framework uses on a network. Subclass :class:`framework.networks.Network`:
+    """What the framework uses on a network. Subclass :class:`callosum.framework.learn.networks.Network`:
     it provides all of this but :meth:`step` (and ``run`` for a :class:`RecurrentNetwork`)."""
 
     recurrent: bool

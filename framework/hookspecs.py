@@ -1,6 +1,6 @@
 """Plugin hooks. These docstrings are the plugin reference (``callosum plugins --docs``).
 
-Every hook returns a list of :class:`framework.components.Component` records: a ``name``
+Every hook returns a list of :class:`callosum.framework.components.Component` records: a ``name``
 unique within its kind, a ``factory`` that takes a validated config, the pydantic
 ``config`` model (unknown keys forbidden) and a one-line ``summary``. Built-in components
 under ``plugins/`` use these same hooks; third-party packages declare an entry point in
@@ -9,9 +9,9 @@ the ``callosum`` group pointing at a module that implements some of them::
     [project.entry-points.callosum]
     my_nets = "my_package.callosum_plugin"
 
-What each kind's object must provide is typed in :mod:`framework.contracts` (one
-runtime-checkable protocol per kind, and :class:`framework.contracts.Problems`);
-:func:`framework.testing.check_component` exercises a component against it, and
+What each kind's object must provide is typed in :mod:`callosum.framework.contracts` (one
+runtime-checkable protocol per kind, and :class:`callosum.framework.contracts.Problems`);
+:func:`callosum.framework.testing.check_component` exercises a component against it, and
 ``docs/plugins.md`` has a worked example per kind.
 """
 
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import pluggy
 
-from framework.components import Component
+from callosum.framework.components import Component
 
 hookspec = pluggy.HookspecMarker("callosum")
 
@@ -28,7 +28,7 @@ hookspec = pluggy.HookspecMarker("callosum")
 def callosum_bodies() -> list[Component]:
     """Bodies (effectors): kinematics, collision geometry and configuration-space maps.
 
-    Contract: :class:`framework.contracts.Body`. A body object provides ``n_joints``,
+    Contract: :class:`callosum.framework.contracts.Body`. A body object provides ``n_joints``,
     ``joint_limits``, ``length``, ``thickness``, ``params_hash()``, ``forward(q)`` →
     points (n, P, 2), ``hand_ik(tips)``, ``in_bounds(q)``, ``clearance(q)``,
     ``classify(q)`` → codes (safe/near/colliding/out of bounds),
@@ -43,9 +43,9 @@ def callosum_bodies() -> list[Component]:
 def callosum_tasks() -> list[Component]:
     """Tasks (environments): problem samplers, input codes and goal tests.
 
-    Contract: :class:`framework.contracts.Task` (optional parts: ``HoldingTask``,
+    Contract: :class:`callosum.framework.contracts.Task` (optional parts: ``HoldingTask``,
     ``SubsetTask``). A task object provides ``sample(body, n, rng)`` →
-    :class:`framework.contracts.Problems`, per-problem arrays (``start`` always; ``goal``,
+    :class:`callosum.framework.contracts.Problems`, per-problem arrays (``start`` always; ``goal``,
     ``target_pos`` (arc position, a touch goal), ``targets``/``target_mask``, ``hold`` …
     as the task needs); ``problem_keys`` and
     ``load_problems(arrays)`` for problems files; ``goal_postures(body, problems)``
@@ -64,9 +64,9 @@ def callosum_tasks() -> list[Component]:
 def callosum_planners() -> list[Component]:
     """Motion planners: teachers that turn problems into joint-space trajectories.
 
-    Contract: :class:`framework.contracts.Planner`. A planner object provides
+    Contract: :class:`callosum.framework.contracts.Planner`. A planner object provides
     ``plan(body, task, problems, progress=None)`` →
-    :class:`framework.trajectories.Trajectories` (NaN-padded postures and lengths, and
+    :class:`callosum.framework.drive.trajectories.Trajectories` (NaN-padded postures and lengths, and
     the intermediate point p at every posture, so that (q, p − q) are teacher pairs).
     """
 
@@ -75,10 +75,10 @@ def callosum_planners() -> list[Component]:
 def callosum_architectures() -> list[Component]:
     """Network architectures: PyTorch modules with named connection blocks.
 
-    Contracts: :class:`framework.contracts.ArchitectureBuilder`, ``Network`` and
+    Contracts: :class:`callosum.framework.contracts.ArchitectureBuilder`, ``Network`` and
     ``RecurrentNetwork``. The factory receives the config and returns a builder whose
     ``build(n_inputs, n_outputs, task, output_scale)`` gives a
-    :class:`framework.networks.Network`: named bias-free blocks (``"input->h1"`` …) that
+    :class:`callosum.framework.learn.networks.Network`: named bias-free blocks (``"input->h1"`` …) that
     probes can read or lesion, and ``step(x, state) → (out, state, hidden)`` exposing
     every hidden layer's activation per step. ``task.input_sides`` says which input
     units belong to which arm, for segregated architectures. A builder with
@@ -92,10 +92,10 @@ def callosum_architectures() -> list[Component]:
 def callosum_probes() -> list[Component]:
     """Neurophysiology-style probes run on a trained network (lesions, tuning, fields).
 
-    Contract: :class:`framework.contracts.Probe`. A probe object provides ``unfit(shape)`` → why it cannot run on a run of this
-    :class:`framework.probes.RunShape` (task, untrained network), or None — checked when
-    a study is validated — and ``run(context)`` → :class:`framework.probes.ProbeResult`
-    (tidy rows and artifacts) from a :class:`framework.probes.ProbeContext`, whose
+    Contract: :class:`callosum.framework.contracts.Probe`. A probe object provides ``unfit(shape)`` → why it cannot run on a run of this
+    :class:`callosum.framework.probes.RunShape` (task, untrained network), or None — checked when
+    a study is validated — and ``run(context)`` → :class:`callosum.framework.probes.ProbeResult`
+    (tidy rows and artifacts) from a :class:`callosum.framework.probes.ProbeContext`, whose
     ``collect`` records hidden activity through the ordinary rollout. Study files list
     them per run: ``probes = [{ name = "lesion", blocks = ["h1->out"] }]``.
     """
@@ -105,7 +105,7 @@ def callosum_probes() -> list[Component]:
 def callosum_executors() -> list[Component]:
     """Executors: where a study's runs execute (in-process, a process pool, a cluster).
 
-    Contract: :class:`framework.contracts.Executor`. An executor object provides ``map(fn, items)`` → iterator of ``(item, result or
+    Contract: :class:`callosum.framework.contracts.Executor`. An executor object provides ``map(fn, items)`` → iterator of ``(item, result or
     exception)`` in completion order; the driver writes each result to the database.
     ``items`` is a lazy iterator (the driver claims a run as it hands it out): take an
     item only when a worker can start it. ``fn`` and the items are picklable.

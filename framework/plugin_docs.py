@@ -1,7 +1,7 @@
 """A component's config reference, read from its pydantic model (``callosum plugins --docs``).
 
->>> from framework.plugin_docs import config_fields
->>> from framework.configs import RolloutConfig
+>>> from callosum.framework.plugin_docs import config_fields
+>>> from callosum.framework.configs import RolloutConfig
 >>> [(f.name, f.type, f.default, f.bounds) for f in config_fields(RolloutConfig)][0]
 ('eta', 'float', '1.0', '> 0')
 """

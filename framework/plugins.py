@@ -16,30 +16,30 @@ from functools import lru_cache
 
 import pluggy
 
-from framework import hookspecs
-from framework.components import KINDS, Component, Kind
+from callosum.framework import hookspecs
+from callosum.framework.components import KINDS, Component, Kind
 
 ENTRY_POINT_GROUP = "callosum"
 BUILTIN_PLUGINS = (
-    "plugins.two_arm_planar",
-    "plugins.tasks.posture_to_posture",
-    "plugins.tasks.self_touching",
-    "plugins.tasks.visual_target",
-    "plugins.tasks.dual",
-    "plugins.planners.nf1",
-    "plugins.planners.straight_line",
-    "plugins.architectures.feedforward",
-    "plugins.architectures.recurrent",
-    "plugins.executors.local",
-    "plugins.executors.dask",
-    "plugins.probes.time_course",
-    "plugins.probes.preferred_direction",
-    "plugins.probes.posture_field",
-    "plugins.probes.receptive_field",
-    "plugins.probes.bimanual",
-    "plugins.probes.collision_decoder",
-    "plugins.probes.lesion",
-    "plugins.probes.fixed_points",
+    "callosum.plugins.two_arm_planar",
+    "callosum.plugins.tasks.posture_to_posture",
+    "callosum.plugins.tasks.self_touching",
+    "callosum.plugins.tasks.visual_target",
+    "callosum.plugins.tasks.dual",
+    "callosum.plugins.planners.nf1",
+    "callosum.plugins.planners.straight_line",
+    "callosum.plugins.architectures.feedforward",
+    "callosum.plugins.architectures.recurrent",
+    "callosum.plugins.executors.local",
+    "callosum.plugins.executors.dask",
+    "callosum.plugins.probes.time_course",
+    "callosum.plugins.probes.preferred_direction",
+    "callosum.plugins.probes.posture_field",
+    "callosum.plugins.probes.receptive_field",
+    "callosum.plugins.probes.bimanual",
+    "callosum.plugins.probes.collision_decoder",
+    "callosum.plugins.probes.lesion",
+    "callosum.plugins.probes.fixed_points",
 )
 HOOKS: dict[Kind, str] = {kind: f"callosum_{kind}s" for kind in KINDS}
 HOOKS["body"] = "callosum_bodies"

@@ -19,18 +19,18 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from framework import atomic, db
-from framework.cache import cached_arrays
-from framework.datasets import teacher_dataset
-from framework.plugins import registry
-from framework.progress import console, progress_bar
-from framework.recording import record_rollouts
-from framework.scoring import score
-from framework.protocol import (
+from callosum.framework.store import atomic, db
+from callosum.framework.store.cache import cached_arrays
+from callosum.framework.learn.datasets import teacher_dataset
+from callosum.framework.plugins import registry
+from callosum.framework.progress import console, progress_bar
+from callosum.framework.drive.recording import record_rollouts
+from callosum.framework.drive.scoring import score
+from callosum.framework.drive.protocol import (
     evaluation_problems, outcome_metrics, path_metrics, planner_reference, require_chained, strict_metrics,
 )
-from framework.seeds import training_seed
-from framework.study import RunSpec, Study
+from callosum.framework.seeds import training_seed
+from callosum.framework.study import RunSpec, Study
 
 DEFAULT_ARTIFACTS = Path("runs")
 HEARTBEAT_S = 10.0  # a driver refreshes its claims this often...
@@ -86,8 +86,8 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = 
     checkpoint to ``checkpoints`` (default ``run_dir``), which outlives an attempt."""
     import torch
 
-    from framework.networks import save_weights
-    from framework.rollout import evaluate, evaluate_chained
+    from callosum.framework.learn.networks import save_weights
+    from callosum.framework.drive.rollout import evaluate, evaluate_chained
 
     # One torch thread: these networks are far too small to gain from intra-op threads,
     # and numba's OpenMP layer (planning, scoring) raises the shared OpenMP team size,
@@ -145,8 +145,8 @@ def trained_network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> tuple
     model = build_network(spec, body, task)
 
     def train() -> dict[str, np.ndarray]:
-        from framework.sequences import train_sequences
-        from framework.training import train_pairs
+        from callosum.framework.learn.sequences import train_sequences
+        from callosum.framework.learn.training import train_pairs
 
         planner = spec.component("planner")
         dataset = teacher_dataset(body, task, planner, spec.training.trajectories, spec.training.dataset_seed)
@@ -269,7 +269,7 @@ def _run_all(study: Study, engine: Any, artifacts: Path) -> dict[str, int]:
                 counts[_commit(engine, study, owner, job, out)] += 1
         finally:
             db.release_claims(engine, owner)
-    from framework.probes.run import run_probes  # after the runs: probes read the networks they saved
+    from callosum.framework.probes.run import run_probes  # after the runs: probes read the networks they saved
 
     counts |= run_probes(study, engine, executor, artifacts, say=lambda m: console.print(m, markup=False))
     return counts

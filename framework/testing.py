@@ -1,7 +1,7 @@
 """Contract checks for plugin authors, in the spirit of pytest's ``pytester``.
 
 :func:`check_component` builds a component from its default config (or ``params``) and
-calls every member of its contract (:mod:`framework.contracts`) on small inputs; the
+calls every member of its contract (:mod:`callosum.framework.contracts`) on small inputs; the
 first thing missing or wrong raises :class:`ContractError` (an ``AssertionError``) that
 names the component, the member and what was expected. In a test::
 
@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from framework.components import Component, Kind
-from framework.contracts import (
+from callosum.framework.components import Component, Kind
+from callosum.framework.contracts import (
     CONTRACTS,
     PROBLEM_FIELDS,
     Array,
@@ -42,7 +42,7 @@ from framework.contracts import (
     Task,
     missing,
 )
-from framework.plugins import registry
+from callosum.framework.plugins import registry
 
 GRID = 4  # cells per joint of the grids a body check labels (4^n_joints cells)
 
@@ -92,7 +92,7 @@ def check_component(
     built = check.call("building it from its config", comp.build, dict(params or {}))
     contract = CONTRACTS[kind]
     lacking = missing(built, contract)
-    check.expect(not lacking, f"lacks {', '.join(lacking)} (framework.contracts.{contract.__name__})")
+    check.expect(not lacking, f"lacks {', '.join(lacking)} (callosum.framework.contracts.{contract.__name__})")
     if kind == "body":
         again = comp.build(dict(params or {}))
         check.expect(
@@ -252,7 +252,7 @@ def check_task(check: _Checker, t: Task, body: str, task: str) -> None:
 
 def check_planner(check: _Checker, planner: Any, body: str, task: str) -> None:
     """Three problems planned: padded postures from each start, lengths, progress."""
-    from framework.trajectories import Trajectories
+    from callosum.framework.drive.trajectories import Trajectories
 
     b, t = _built("body", body), _built("task", task)
     n = 3
@@ -262,7 +262,7 @@ def check_planner(check: _Checker, planner: Any, body: str, task: str) -> None:
     check.expect(param is not None and param.default is None, "plan must take progress=None")
     traj = check.call("plan(body, task, problems)", planner.plan, b, t, p, progress=told.append)
     check.expect(
-        isinstance(traj, Trajectories), f"plan must return framework.trajectories.Trajectories, got {type(traj)}"
+        isinstance(traj, Trajectories), f"plan must return callosum.framework.drive.trajectories.Trajectories, got {type(traj)}"
     )
     check.expect(
         traj.postures.ndim == 3 and traj.postures.shape[0] == n and traj.postures.shape[2] == b.n_joints,
@@ -286,12 +286,12 @@ def check_architecture(check: _Checker, builder: Any, body: str, task: str) -> N
     """An untrained network stepped, run, differentiated, reloaded and lesioned."""
     import torch
 
-    from framework.networks import Network
+    from callosum.framework.learn.networks import Network
 
     b, t = _built("body", body), _built("task", task)
     n_in, n_out, batch = t.n_inputs, b.n_joints, 5
     net = check.call("build(n_inputs, n_outputs, task, 2.0)", builder.build, n_in, n_out, t, 2.0)
-    check.expect(isinstance(net, Network), f"build must return a framework.networks.Network subclass, got {type(net)}")
+    check.expect(isinstance(net, Network), f"build must return a callosum.framework.learn.networks.Network subclass, got {type(net)}")
     recurrent = bool(getattr(builder, "recurrent", False))
     check.expect(
         bool(net.recurrent) == recurrent, f"builder.recurrent is {recurrent} but network.recurrent is {net.recurrent}"
@@ -340,7 +340,7 @@ def check_architecture(check: _Checker, builder: Any, body: str, task: str) -> N
 
 def check_probe(check: _Checker, probe: Any, body: str, task: str) -> None:
     """``unfit`` on every built-in task × architecture: None or a reason, and fit somewhere."""
-    from framework.probes import RunShape
+    from callosum.framework.probes import RunShape
 
     reg, b = registry(), _built("body", body)
     fits, reasons = 0, []

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from sqlalchemy import create_engine, make_url
 
-from plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig
-from plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
+from callosum.plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig
+from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
 
 
 @pytest.fixture(scope="session", autouse=True)

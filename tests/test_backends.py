@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from typer.testing import CliRunner
 
-from framework import results
-from framework.cli import app
+from callosum.framework.store import results
+from callosum.framework.cli import app
 from test_cli import STUDY
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from framework.cli import app
+from callosum.framework.cli import app
 from test_cli import STUDY
 
 PLAN = ["plan", "--task", "posture-to-posture", "--planner", "straight-line"]

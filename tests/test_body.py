@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from plugins.two_arm_planar import reference as R
-from plugins.two_arm_planar.body import COLLIDING, NEAR, OUT_OF_BOUNDS, SAFE, TwoArmPlanar, TwoArmPlanarConfig
-from plugins.two_arm_planar.kernels import SWEEP_TOL
+from callosum.plugins.two_arm_planar import reference as R
+from callosum.plugins.two_arm_planar.body import COLLIDING, NEAR, OUT_OF_BOUNDS, SAFE, TwoArmPlanar, TwoArmPlanarConfig
+from callosum.plugins.two_arm_planar.kernels import SWEEP_TOL
 
 # Right arm leaning left so that its tip F sits at (0.1, 2 sin θ3), 0.1 from the left arm.
 LEAN = math.degrees(math.acos(0.45))

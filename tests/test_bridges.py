@@ -10,10 +10,10 @@ import torch
 from gymnasium.utils.env_checker import check_env
 from typer.testing import CliRunner
 
-import framework
-from framework import results
-from framework.cli import app
-from framework.gym_env import BodyTaskEnv
+import callosum.framework
+from callosum.framework.store import results
+from callosum.framework.cli import app
+from callosum.framework.drive.gym_env import BodyTaskEnv
 
 NET_STUDY = """\
 name = "bridge"
@@ -40,7 +40,7 @@ def test_load_network_gives_the_trained_module(tmp_path, monkeypatch) -> None:
     db = "sqlite:///results.db"
     frame = results.runs("bridge", db)
     key = frame.set_index("label").loc["net", "run"]
-    net = framework.load_network(key[:8], db=db)
+    net = callosum.framework.load_network(key[:8], db=db)
     assert isinstance(net, torch.nn.Module) and not net.training
     assert net.run == key and net.label == "net" and net.config["architecture"]["hidden"] == [6, 5]
     assert {"input->h1", "h1->h2", "h2->out"} <= set(net.blocks)
@@ -53,9 +53,9 @@ def test_load_network_gives_the_trained_module(tmp_path, monkeypatch) -> None:
     assert y.shape == (3, 4) and set(hidden) >= {"h1", "h2"}
     planner = frame.set_index("label").loc["planner", "run"]
     with pytest.raises(KeyError, match="trained no network"):
-        framework.load_network(planner, db=db)
+        callosum.framework.load_network(planner, db=db)
     with pytest.raises(KeyError, match="0 finished runs match"):
-        framework.load_network("ffff", db=db)
+        callosum.framework.load_network("ffff", db=db)
 
 
 @pytest.fixture(scope="module")

@@ -17,8 +17,10 @@ import pytest
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
-from framework import db, runner
-from framework.study import load_study
+from callosum.framework.store import db
+
+from callosum.framework import runner
+from callosum.framework.study import load_study
 from test_db import T0, T1, make_study
 
 CALLOSUM = Path(sys.executable).parent / "callosum"

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from framework import results, runner
-from framework.cli import app
+from callosum.framework.store import results
+
+from callosum.framework import runner
+from callosum.framework.cli import app
 
 STUDY = """\
 name = "tiny"
@@ -160,7 +162,7 @@ def test_plan_problems_file_with_wrong_arrays(env):
 def test_plugins_lists_components_with_providers():
     out = invoke("plugins")
     assert out.exit_code == 0
-    for text in ("two-arm-planar", "nf1", "straight-line", "posture-to-posture", "local", "plugins.planners.nf1"):
+    for text in ("two-arm-planar", "nf1", "straight-line", "posture-to-posture", "local", "callosum.plugins.planners.nf1"):
         assert text in out.output
 
 

@@ -9,8 +9,8 @@ import warnings
 import numpy as np
 import pytest
 
-from framework.cache import CacheWarning, cached_array, cached_arrays
-from framework.cmaps import config_space_map
+from callosum.framework.store.cache import CacheWarning, cached_array, cached_arrays
+from callosum.framework.plan.cmaps import config_space_map
 
 
 def test_map_labels_match_classify_at_centres(body, tmp_path):

@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 import torch
 
-from framework.components import KINDS, Component, ComponentConfig
-from framework.contracts import CONTRACTS, Body, Task, members, missing
-from framework.plugins import registry
-from framework.testing import ContractError, check_component
-from plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
-from plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig
-from plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
+from callosum.framework.components import KINDS, Component, ComponentConfig
+from callosum.framework.contracts import CONTRACTS, Body, Task, members, missing
+from callosum.framework.plugins import registry
+from callosum.framework.testing import ContractError, check_component
+from callosum.plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
+from callosum.plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig
+from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
 
 # Probes whose default config fits no run: the checker needs a config that says what to do.
 PARAMS = {("probe", "lesion"): {"blocks": ["h1->out"]}}
-BUILTINS = sorted((e.kind, name) for (_, name), e in registry().entries.items() if e.provider.startswith("plugins."))
+BUILTINS = sorted((e.kind, name) for (_, name), e in registry().entries.items() if e.provider.startswith("callosum.plugins."))
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -105,7 +105,7 @@ BROKEN = [
     ("task", _fake(BlindTask, PostureToPostureConfig), "withheld problems encode like the shown ones"),
     ("task", _fake(WrongShapeTask, PostureToPostureConfig), r"reached\(.*strict=False\) must have shape \(6, 2\), got \(6,\)"),
     ("planner", _fake(LateStart, StraightLineConfig), "trajectories must begin at the start postures"),
-    ("architecture", _fake(lambda cfg: PlainModule()), "must return a framework.networks.Network subclass"),
+    ("architecture", _fake(lambda cfg: PlainModule()), "must return a callosum.framework.learn.networks.Network subclass"),
     ("executor", _fake(lambda cfg: Unguarded()), r"map\(fn, items\) raised ValueError: math domain error"),
 ]
 

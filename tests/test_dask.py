@@ -13,15 +13,15 @@ from pathlib import Path
 
 import pytest
 
-from framework import results
-from framework.runner import run_study
-from framework.study import load_study
+from callosum.framework.store import results
+from callosum.framework.runner import run_study
+from callosum.framework.study import load_study
 from test_faults import alive, children, wait_for
 
 pytest.importorskip("distributed", reason="the dask extra is not installed: pip install 'callosum[dask]'")
 from distributed import KilledWorker  # noqa: E402
 
-from plugins.executors.dask import DaskConfig, DaskExecutor  # noqa: E402
+from callosum.plugins.executors.dask import DaskConfig, DaskExecutor  # noqa: E402
 
 CALLOSUM = Path(sys.executable).parent / "callosum"
 STUDY = """\

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from framework.datasets import teacher_dataset
-from framework.plugins import registry
+from callosum.framework.learn.datasets import teacher_dataset
+from callosum.framework.plugins import registry
 
 
 def build(kind: str, name: str, params: dict | None = None):
@@ -49,7 +49,7 @@ def test_inputs_are_encoded_per_sample(p2p_set, body):
 
 
 def test_second_request_is_a_memory_mapped_cache_hit(p2p_set, body, monkeypatch):
-    import framework.datasets as D
+    import callosum.framework.learn.datasets as D
 
     monkeypatch.setattr(D, "_generate", lambda *a: pytest.fail("regenerated a cached dataset"))
     again = teacher_dataset(body, p2p_set.task, build("planner", "nf1"), 40, seed=9)

@@ -11,8 +11,8 @@ from pydantic import Field
 from sqlalchemy import event, func, inspect, select, text
 from sqlalchemy.orm import Session
 
-from framework.components import Component, ComponentConfig
-from framework.db import (
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.store.db import (
     MetricRow,
     ParamRow,
     RunResult,
@@ -22,8 +22,8 @@ from framework.db import (
     finished_keys,
     record_run,
 )
-from framework.plugins import Registry
-from framework.study import Study, parse_study
+from callosum.framework.plugins import Registry
+from callosum.framework.study import Study, parse_study
 
 T0 = datetime(2024, 1, 1, tzinfo=timezone.utc)
 T1 = T0 + timedelta(seconds=90)

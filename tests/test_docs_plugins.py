@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from framework.plugins import HOOKS
-from framework.testing import check_component
+from callosum.framework.plugins import HOOKS
+from callosum.framework.testing import check_component
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "plugins.md"
 BLOCKS = [b for b in re.findall(r"```python\n(.*?)```", DOC.read_text(), re.S) if "@hookimpl" in b]

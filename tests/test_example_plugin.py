@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from framework import results
+from callosum.framework.store import results
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "callosum-example-nets"
 CALLOSUM = str(Path(sys.executable).with_name("callosum"))

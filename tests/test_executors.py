@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import time
 
-from plugins.executors.local import LocalConfig, LocalExecutor
+from callosum.plugins.executors.local import LocalConfig, LocalExecutor
 
 
 def _pid_or_sleep(x: int) -> int:

@@ -15,13 +15,15 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from framework import results, runner
-from framework.cli import app
+from callosum.framework.store import results
+
+from callosum.framework import runner
+from callosum.framework.cli import app
 
 CALLOSUM = Path(sys.executable).parent / "callosum"
 POOL_DRIVER = textwrap.dedent("""\
     import os, sys, time
-    from plugins.executors.local import LocalConfig, LocalExecutor
+    from callosum.plugins.executors.local import LocalConfig, LocalExecutor
 
     def work(i):
         open(os.path.join(sys.argv[1], str(os.getpid())), "w").close()
@@ -132,7 +134,7 @@ def test_a_full_disk_fails_runs_cleanly(tmp_path, tiny_disk, monkeypatch, min_fr
     monkeypatch.chdir(tmp_path)
     if min_free is not None:  # let the runs start: the recording then fills the disk
         monkeypatch.setattr(runner, "MIN_FREE_BYTES", min_free)
-    monkeypatch.setattr("framework.recording.FLUSH_TIMEOUT_S", 10.0)
+    monkeypatch.setattr("callosum.framework.drive.recording.FLUSH_TIMEOUT_S", 10.0)
     (tmp_path / "s.toml").write_text(STUDY.format(workers=1, planner="straight-line", n=400))
     t0 = time.monotonic()
     result = CliRunner().invoke(app, ["run", "s.toml", "--artifacts", str(tiny_disk)])

@@ -6,10 +6,10 @@ import re
 
 from typer.testing import CliRunner
 
-from framework import results
-from framework.cli import app
-from framework.db import RunResult, connect, record_run
-from framework.inspection import config_diff, metric_diff, run_record
+from callosum.framework.store import results
+from callosum.framework.cli import app
+from callosum.framework.store.db import RunResult, connect, record_run
+from callosum.framework.store.inspection import config_diff, metric_diff, run_record
 from test_results import T0, T1, make_db, make_study
 
 

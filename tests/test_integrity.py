@@ -12,11 +12,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from framework import cli, db
-from framework.networks import save_weights
-from framework.runner import build_network
-from framework.study import parse_study
-from framework.training import CheckpointWarning, load_checkpoint
+from callosum.framework import cli
+
+from callosum.framework.store import db
+from callosum.framework.learn.networks import save_weights
+from callosum.framework.runner import build_network
+from callosum.framework.study import parse_study
+from callosum.framework.learn.training import CheckpointWarning, load_checkpoint
 from test_networks import _train, small_set  # noqa: F401  (small_set is a fixture)
 
 NOW = datetime(2024, 1, 1, tzinfo=timezone.utc)

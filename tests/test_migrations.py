@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import create_engine, text
 
-from framework import db, results
+from callosum.framework.store import db, results
 from test_db import make_study
 
 alembic = pytest.importorskip("alembic", reason="Alembic is not installed: pip install 'callosum[postgres]'")

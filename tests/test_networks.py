@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from framework.configs import RolloutConfig, TrainingConfig
-from framework.datasets import teacher_dataset
-from framework.networks import load_weights, save_weights
-from framework.plugins import registry
-from framework.rollout import drive, evaluate
-from framework.scoring import score
-from plugins.architectures.feedforward import FeedForward
+from callosum.framework.configs import RolloutConfig, TrainingConfig
+from callosum.framework.learn.datasets import teacher_dataset
+from callosum.framework.learn.networks import load_weights, save_weights
+from callosum.framework.plugins import registry
+from callosum.framework.drive.rollout import drive, evaluate
+from callosum.framework.drive.scoring import score
+from callosum.plugins.architectures.feedforward import FeedForward
 
 BLOCKS = {"input->h1", "input->h2", "input->out", "h1->h2", "h1->out", "h2->out"}
 
@@ -63,7 +63,7 @@ def small_set(body):
 
 
 def _train(dataset, epochs: int, checkpoint, seed: int = 0):
-    from framework.training import train_pairs
+    from callosum.framework.learn.training import train_pairs
 
     torch.manual_seed(seed)
     net = FeedForward(8, 4, (16, 16), 80.0)
@@ -84,7 +84,7 @@ def test_training_lowers_the_loss_and_is_deterministic(small_set, tmp_path):
 def test_interrupted_training_resumes_from_its_checkpoint(small_set, tmp_path, monkeypatch):
     import contextlib
 
-    import framework.training as T
+    import callosum.framework.learn.training as T
 
     straight, _ = _train(small_set, 3, tmp_path / "s.pt")
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 from typer.testing import CliRunner
 
-from framework.cli import app
-from framework.study import StudyError, parse_study
+from callosum.framework.cli import app
+from callosum.framework.study import StudyError, parse_study
 
 NETS = """\
 name = "nets"
@@ -100,7 +100,7 @@ def test_cli_validate_and_run_take_set(tmp_path, monkeypatch) -> None:
     assert "Traceback" not in bad.output and not (tmp_path / "results.db").exists()
     ok = CliRunner().invoke(app, ["run", "tiny.toml", "--set", "evaluation.n=6", "--set", "evaluation.record=0"])
     assert ok.exit_code == 0, ok.output
-    from framework import results
+    from callosum.framework.store import results
 
     frame = results.runs("tiny", db="sqlite:///results.db")
     assert frame["evaluation.n"].tolist() == [6, 6] and frame["evaluation.record"].tolist() == [0, 0]

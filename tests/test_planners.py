@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from framework.scoring import score
-from plugins.planners.nf1 import NF1Config, NF1Planner
-from plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
+from callosum.framework.drive.scoring import score
+from callosum.plugins.planners.nf1 import NF1Config, NF1Planner
+from callosum.plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
 
 
 @pytest.fixture(scope="module")

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typer.testing import CliRunner
 
-from framework.cli import app
-from framework.configs import TrainingConfig
-from framework.plugin_docs import config_fields
-from framework.study import EvaluationConfig
+from callosum.framework.cli import app
+from callosum.framework.configs import TrainingConfig
+from callosum.framework.plugin_docs import config_fields
+from callosum.framework.study import EvaluationConfig
 
 
 def invoke(*args: str):

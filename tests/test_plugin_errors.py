@@ -12,8 +12,8 @@ import pytest
 from test_plugins import EXTERNAL, _install_fake_distribution
 
 DUPE = '''
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
 
 @hookimpl
 def callosum_planners():
@@ -27,7 +27,7 @@ def callosum(site, *args: str) -> subprocess.CompletedProcess:
         import sys
         sys.path.insert(0, {str(site)!r})
         sys.argv = ["callosum", *{list(args)!r}]
-        from framework.cli import app
+        from callosum.framework.cli import app
         app()
     """)
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=site, timeout=120)
@@ -40,7 +40,7 @@ def test_duplicate_component_is_one_line_everywhere(tmp_path, args) -> None:
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr
     lines = [line for line in done.stderr.splitlines() if line.strip()]
-    assert lines == ["duplicate planner 'nf1': provided by both plugin 'plugins.planners.nf1' (distribution "
+    assert lines == ["duplicate planner 'nf1': provided by both plugin 'callosum.plugins.planners.nf1' (distribution "
                      "'callosum') and plugin 'ext_dupe' (distribution 'ext_dupe_dist'); uninstall or rename one"]
 
 

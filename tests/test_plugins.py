@@ -9,14 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from framework import hookspecs
-from framework.components import KINDS
-from framework.plugins import HOOKS, PluginError, collect, plugin_manager, registry
+from callosum.framework import hookspecs
+from callosum.framework.components import KINDS
+from callosum.framework.plugins import HOOKS, PluginError, collect, plugin_manager, registry
 
 EXTERNAL = '''
 from pydantic import Field
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
 
 class WideConfig(ComponentConfig):
     units: int = Field(64, gt=0)
@@ -51,7 +51,7 @@ def test_every_builtin_kind_is_present():
     for kind in ("body", "task", "planner", "executor"):
         assert reg.names(kind), kind
     assert "two-arm-planar" in reg.names("body") and {"nf1", "straight-line"} <= set(reg.names("planner"))
-    assert all(e.provider.startswith("plugins.") for e in reg.entries.values())
+    assert all(e.provider.startswith("callosum.plugins.") for e in reg.entries.values())
 
 
 def test_every_hook_is_documented():
@@ -90,8 +90,8 @@ def test_broken_plugin_is_reported_and_others_still_load(site):
 
 def test_duplicate_name_names_both_providers(site):
     dupe = '''
-    from framework import hookimpl
-    from framework.components import Component, ComponentConfig
+    from callosum.framework import hookimpl
+    from callosum.framework.components import Component, ComponentConfig
 
     @hookimpl
     def callosum_planners():

@@ -6,7 +6,7 @@ import math
 
 import pandas as pd
 
-from framework.probes import claims
+from callosum.framework.probes import claims
 
 
 def frame(rows: list[tuple]) -> pd.DataFrame:
@@ -33,7 +33,7 @@ def test_measures_select_and_reduce_probe_rows():
 
 
 def test_claims_table_has_a_row_per_claim(monkeypatch):
-    from framework import results
+    from callosum.framework.store import results
 
     rows = frame([(claims.FF_P2P, "bimanual", "mean_r2", "", "", 0, 0.93)])
     monkeypatch.setattr(results, "probes", lambda study, db=None: rows.assign(study=study))

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-from framework.configs import RolloutConfig
-from framework.networks import Network
-from framework.plugins import registry
-from framework.probes import ProbeContext, RunShape
-from framework.probes.record import Record
-from framework.study import RunSpec
-from plugins.architectures.feedforward import FeedForward
-from plugins.architectures.recurrent import RecurrentBuilder, RecurrentConfig
+from callosum.framework.configs import RolloutConfig
+from callosum.framework.learn.networks import Network
+from callosum.framework.plugins import registry
+from callosum.framework.probes import ProbeContext, RunShape
+from callosum.framework.probes.record import Record
+from callosum.framework.study import RunSpec
+from callosum.plugins.architectures.feedforward import FeedForward
+from callosum.plugins.architectures.recurrent import RecurrentBuilder, RecurrentConfig
 
 MID, HALF = 100.0, 80.0  # the linear joint code of the default body: (q − 100) / 80
 

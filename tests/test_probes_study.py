@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from framework import results
-from framework.cli import app
-from framework.study import StudyError, parse_study
+from callosum.framework.store import results
+from callosum.framework.cli import app
+from callosum.framework.study import StudyError, parse_study
 
 DB = "sqlite:///results.db"
 STUDY = """\
@@ -85,7 +85,7 @@ def test_probe_study_end_to_end(study, monkeypatch):
     assert unknown.exit_code == 2 and "--set bogus" in unknown.output
 
     # a probe that raises is recorded as failed; the run's rows stay
-    from plugins.probes.posture_field import PostureField
+    from callosum.plugins.probes.posture_field import PostureField
 
     def boom(self, ctx):
         raise RuntimeError("probe exploded")
@@ -94,8 +94,8 @@ def test_probe_study_end_to_end(study, monkeypatch):
     failed = invoke("probe", run[:6], "posture-field", "--set", "grid=5")
     assert failed.exit_code == 1 and "probe exploded" in failed.output
     assert len(results.metrics("probe-smoke", db=DB)) > 0
-    from framework.db import connect
-    from framework.probes import store
+    from callosum.framework.store.db import connect
+    from callosum.framework.probes import store
 
     runs = store.probe_runs(connect(DB), [run])
     failures = runs[runs.status == "failed"]
@@ -138,8 +138,8 @@ def test_probes_do_not_change_the_run_key():
 def test_probe_rows_round_trip_nan(tmp_path):
     from datetime import datetime, timezone
 
-    from framework.db import connect
-    from framework.probes import store
+    from callosum.framework.store.db import connect
+    from callosum.framework.probes import store
 
     engine = connect(f"sqlite:///{tmp_path / 'r.db'}")
     now = datetime.now(timezone.utc)
@@ -161,7 +161,7 @@ def test_probe_study_reuses_the_tables_trained_networks():
     trained-network cache is keyed by everything but the evaluation (and probes)."""
     from pathlib import Path
 
-    from framework.study import load_study
+    from callosum.framework.study import load_study
 
     studies = Path(__file__).resolve().parents[1] / "studies"
     probes = load_study(studies / "probes.toml").runs
@@ -176,7 +176,7 @@ def test_probe_study_reuses_the_tables_trained_networks():
 def test_readers_find_no_probes_in_a_database_without_the_tables(tmp_path):
     from sqlalchemy import create_engine
 
-    from framework.probes import store
+    from callosum.framework.probes import store
 
     engine = create_engine(f"sqlite:///{tmp_path / 'old.db'}")  # e.g. written before the probe tables
     assert store.frame(engine, ["r"]).empty and store.finished(engine, ["r"]) == set()
@@ -213,8 +213,8 @@ def test_probes_on_a_trained_recurrent_segregated_net(tmp_path, monkeypatch):
     ran = invoke("run", "r.toml")
     assert ran.exit_code == 0, ran.output
     tidy = results.probes("probe-recurrent", db=DB)
-    from framework.db import connect
-    from framework.probes import store
+    from callosum.framework.store.db import connect
+    from callosum.framework.probes import store
 
     statuses = store.probe_runs(connect(DB), set(tidy["run"]))
     assert statuses["status"].tolist() == ["finished"] * 4, statuses["error"].dropna().tolist()

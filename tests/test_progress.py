@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 
-from framework import progress
+from callosum.framework import progress
 
 
 class Clock:

@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from framework.protocol import PlannerReference, path_metrics
-from framework.scoring import score
-from framework.seeds import dataset_rng, evaluation_rng
-from framework.trajectories import Trajectories
-from plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
-from plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
-from plugins.two_arm_planar.touch import surface_frame, touching_tip
+from callosum.framework.drive.protocol import PlannerReference, path_metrics
+from callosum.framework.drive.scoring import score
+from callosum.framework.seeds import dataset_rng, evaluation_rng
+from callosum.framework.drive.trajectories import Trajectories
+from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
+from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
+from callosum.plugins.two_arm_planar.touch import surface_frame, touching_tip
 
 
 @pytest.mark.parametrize("seed", [0, 1, 5])
@@ -81,7 +81,7 @@ def test_strict_visual_target_holds_the_idle_arm_at_every_step(body):
 
 
 def test_mean_step_bootstrap_interval_brackets_the_mean():
-    from framework.rollout import Evaluation
+    from callosum.framework.drive.rollout import Evaluation
 
     rng = np.random.default_rng(0)
     steps = rng.integers(5, 50, 3000)

@@ -1,4 +1,4 @@
-"""framework.recording: headless .rrd output that the rerun CLI accepts and that reads back."""
+"""callosum.framework.drive.recording: headless .rrd output that the rerun CLI accepts and that reads back."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ ROOT = str(Path(__file__).resolve().parents[1])
 if ROOT not in sys.path:  # the repo root holds `framework` and `plugins`
     sys.path.insert(0, ROOT)
 
-from framework.recording import record_rollouts  # noqa: E402
-from plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig  # noqa: E402
+from callosum.framework.drive.recording import record_rollouts  # noqa: E402
+from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig  # noqa: E402
 
 T = 10
 LENGTHS = np.array([10, 6, 10])

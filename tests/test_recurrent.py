@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
-from framework.datasets import teacher_dataset
-from framework.plugins import registry
-from framework.rollout import drive
-from plugins.architectures.recurrent import LogisticRecurrence
+from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
+from callosum.framework.learn.datasets import teacher_dataset
+from callosum.framework.plugins import registry
+from callosum.framework.drive.rollout import drive
+from callosum.plugins.architectures.recurrent import LogisticRecurrence
 
 SEGREGATED = ("partially-segregated", "fully-segregated")
 
@@ -142,7 +142,7 @@ def visual_set(body, visual):
 
 
 def test_sequence_training_lowers_the_loss_and_is_deterministic(visual_set, visual, tmp_path):
-    from framework.sequences import train_sequences
+    from callosum.framework.learn.sequences import train_sequences
 
     cfg = TrainingConfig(trajectories=200, target="delta", epochs=6, patience=10, lr=1e-2,
                          sequence=SequenceConfig(batch=8, noise=0.5, delay=2))
@@ -158,7 +158,7 @@ def test_sequence_training_lowers_the_loss_and_is_deterministic(visual_set, visu
 
 
 def test_sequences_settle_then_follow_the_teacher(visual_set, visual):
-    from framework.sequences import TeacherSequences
+    from callosum.framework.learn.sequences import TeacherSequences
 
     cfg = TrainingConfig(trajectories=200, target="delta", sequence=SequenceConfig(settle=3, delay=2))
     data = TeacherSequences(visual_set, cfg, 1.0)
@@ -211,7 +211,7 @@ architecture = {{ name = "{arch}" }}
 
 
 def _errors(text: str) -> str:
-    from framework.study import StudyError, parse_study
+    from callosum.framework.study import StudyError, parse_study
 
     with pytest.raises(StudyError) as info:
         parse_study(text, "studies/s.toml")
@@ -219,7 +219,7 @@ def _errors(text: str) -> str:
 
 
 def test_recurrent_runs_train_through_time_and_others_cannot():
-    from framework.study import parse_study
+    from callosum.framework.study import parse_study
 
     (spec,) = parse_study(NETWORK_RUN.format(task="visual-target", arch="recurrent", extra=""), "s.toml").runs
     assert spec.training.sequence == SequenceConfig()  # filled in: part of the run's key
@@ -240,9 +240,9 @@ def test_evaluation_subset_and_lesion_are_checked_against_the_components():
 
 
 def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, tmp_path):
-    from framework.configs import RelabelConfig
-    from framework.relabel import own_rollout_sequences
-    from framework.sequences import TeacherSequences, train_sequences
+    from callosum.framework.configs import RelabelConfig
+    from callosum.framework.learn.relabel import own_rollout_sequences
+    from callosum.framework.learn.sequences import TeacherSequences, train_sequences
 
     relabel = RelabelConfig(rounds=1, problems=40, epochs=1)
     cfg = TrainingConfig(trajectories=200, target="delta", epochs=2, patience=2, lr=1e-2,
@@ -268,9 +268,9 @@ def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, 
 
 
 def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual, tmp_path, monkeypatch):
-    import framework.relabel as relabel_module
-    from framework.configs import RelabelConfig
-    from framework.sequences import train_sequences
+    import callosum.framework.learn.relabel as relabel_module
+    from callosum.framework.configs import RelabelConfig
+    from callosum.framework.learn.sequences import train_sequences
 
     cfg = TrainingConfig(trajectories=200, target="delta", epochs=1, patience=1, lr=1e-2,
                          sequence=SequenceConfig(batch=32, relabel=RelabelConfig(rounds=1, problems=30, epochs=1)))
@@ -302,7 +302,7 @@ def chained():
 
 
 def test_chain_training_feeds_movements_in_order_with_the_state_carried(body, chained, tmp_path):
-    from framework.sequences import TeacherSequences, train_sequences
+    from callosum.framework.learn.sequences import TeacherSequences, train_sequences
 
     data_set = teacher_dataset(body, chained, build("planner", "nf1"), 60, seed=2)
     cfg = TrainingConfig(trajectories=60, target="delta", epochs=2, patience=2, lr=1e-2,
@@ -333,7 +333,7 @@ def test_chain_training_feeds_movements_in_order_with_the_state_carried(body, ch
 
 
 def test_chained_evaluation_carries_the_state_and_scores_every_movement(body, chained):
-    from framework.rollout import evaluate, evaluate_chained
+    from callosum.framework.drive.rollout import evaluate, evaluate_chained
 
     model = net("recurrent", chained)
     with torch.no_grad():

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from framework.cmaps import config_space_map
-from plugins.planners import nf1_kernels as NK
-from plugins.two_arm_planar import kernels as K
-from plugins.two_arm_planar import reference as R
+from callosum.framework.plan.cmaps import config_space_map
+from callosum.plugins.planners import nf1_kernels as NK
+from callosum.plugins.two_arm_planar import kernels as K
+from callosum.plugins.two_arm_planar import reference as R
 
 
 def test_clearance_matches_reference(body):

@@ -8,11 +8,11 @@ from datetime import datetime, timedelta, timezone
 import pytest
 from pydantic import Field
 
-from framework import results
-from framework.components import Component, ComponentConfig
-from framework.db import RunResult, connect, record_run, register_study
-from framework.plugins import Registry
-from framework.study import Study, parse_study
+from callosum.framework.store import results
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.store.db import RunResult, connect, record_run, register_study
+from callosum.framework.plugins import Registry
+from callosum.framework.study import Study, parse_study
 
 T0 = datetime(2024, 1, 1, tzinfo=timezone.utc)
 T1 = T0 + timedelta(seconds=2)

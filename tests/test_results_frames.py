@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from framework import results
-from framework.components import Component, ComponentConfig
-from framework.db import RunResult, connect, record_run
-from framework.plugins import Registry
-from framework.study import parse_study
+from callosum.framework.store import results
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.store.db import RunResult, connect, record_run
+from callosum.framework.plugins import Registry
+from callosum.framework.study import parse_study
 from test_results import T0, T1, EmptyConfig
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from framework.scoring import OUTCOMES, score
-from framework.trajectories import Trajectories
+from callosum.framework.drive.scoring import OUTCOMES, score
+from callosum.framework.drive.trajectories import Trajectories
 
 SAFE_A = [90.0, 180.0, 90.0, 180.0]
 SAFE_B = [120.0, 150.0, 120.0, 150.0]

@@ -7,9 +7,9 @@ import textwrap
 import pytest
 from pydantic import Field
 
-from framework.components import Component, ComponentConfig
-from framework.plugins import Registry
-from framework.study import RunSpec, StudyError, load_study, locate_line, parse_study
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.plugins import Registry
+from callosum.framework.study import RunSpec, StudyError, load_study, locate_line, parse_study
 
 
 class ArmConfig(ComponentConfig):

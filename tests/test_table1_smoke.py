@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from framework import results
-from framework.cli import app
-from framework.scoring import OUTCOMES
+from callosum.framework.store import results
+from callosum.framework.cli import app
+from callosum.framework.drive.scoring import OUTCOMES
 
 pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from framework import results
-from framework.cli import app
+from callosum.framework.store import results
+from callosum.framework.cli import app
 
 pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
 
@@ -83,8 +83,8 @@ def test_table2_smoke(tmp_path, monkeypatch):
 
 
 def test_dual_halves_are_scored_on_their_own_problems(body):
-    from framework.runner import evaluation_problems
-    from framework.study import parse_study
+    from callosum.framework.runner import evaluation_problems
+    from callosum.framework.study import parse_study
 
     study = parse_study(STUDY, "smoke.toml")
     visual, touch = (s for s in study.runs if s.label.startswith("dual"))

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from framework.plugins import registry
-from framework.scoring import score
-from plugins.planners.touch_data import touch_data
-from plugins.two_arm_planar.touch import touching_tip
+from callosum.framework.plugins import registry
+from callosum.framework.drive.scoring import score
+from callosum.plugins.planners.touch_data import touch_data
+from callosum.plugins.two_arm_planar.touch import touching_tip
 
 TASKS = {
     "posture-to-posture": {},

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plugins.two_arm_planar import touch as T
+from callosum.plugins.two_arm_planar import touch as T
 
 R = 1 / 6
 
@@ -115,7 +115,7 @@ def test_hand_ik_inverts_forward_kinematics(body):
 
 @pytest.mark.parametrize("sensor", [0, 20, 27, 50])
 def test_touch_grid_agrees_with_the_vectorised_test(body, sensor):
-    from framework.cmaps import config_space_map
+    from callosum.framework.plan.cmaps import config_space_map
 
     cmap = config_space_map(body, 10)
     bits = body.touch_bits(cmap.labels)

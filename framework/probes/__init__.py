@@ -6,7 +6,7 @@ provides ``unfit(shape)`` → a reason it cannot run on a run of this :class:`Ru
 (task and untrained network), or None (checked when the study is validated, so a misplaced probe
 is a ``file:line`` error, not a failure after training), and ``run(context)`` →
 :class:`ProbeResult`. Trials come from :meth:`ProbeContext.collect`, which records
-hidden activity through the ordinary rollout (:mod:`framework.probes.record`).
+hidden activity through the ordinary rollout (:mod:`callosum.framework.probes.record`).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from framework.configs import RolloutConfig
-from framework.probes.record import Record, Units, collect, units_of
+from callosum.framework.configs import RolloutConfig
+from callosum.framework.probes.record import Record, Units, collect, units_of
 
 COLUMNS = ("unit", "layer", "side", "condition", "step", "name", "value")
 """Columns of a probe's rows (the table adds run, probe and probe key). ``unit`` is the
@@ -101,10 +101,10 @@ class ProbeResult:
 class ProbeContext:
     """Everything a probe may use: the run, its trained network, and trial collection."""
 
-    spec: Any  # framework.study.RunSpec
+    spec: Any  # callosum.framework.study.RunSpec
     body: Any
     task: Any
-    model: Any  # framework.networks.Network
+    model: Any  # callosum.framework.learn.networks.Network
     rollout: RolloutConfig
     settle: int
     out_dir: Path
@@ -120,7 +120,7 @@ class ProbeContext:
         return Rows(self.units)
 
     def collect(self, problems: Mapping[str, np.ndarray], keep: bool = True, **kw: Any) -> Record:
-        """:func:`framework.probes.record.collect` with this run's network and settle;
+        """:func:`callosum.framework.probes.record.collect` with this run's network and settle;
         ``keep`` saves the record as an artifact (off for very large scans)."""
         rec = collect(self.model, self.body, self.task, problems, self.rollout, settle=self.settle, **kw)
         if keep:
@@ -129,16 +129,16 @@ class ProbeContext:
 
     def problems(self, n: int) -> dict[str, np.ndarray]:
         """``n`` problems from the run's own evaluation stream (and subset)."""
-        from framework.runner import evaluation_problems
+        from callosum.framework.runner import evaluation_problems
 
         spec = self.spec.model_copy(update={"evaluation": self.spec.evaluation.model_copy(update={"n": n})})
         return evaluation_problems(spec, self.body, self.task)
 
     def earlier(self, probe: str) -> Any:
         """Finished results of another probe on this run (a DataFrame, columns of
-        :data:`framework.probes.store.RESULT_COLUMNS`), e.g. the units it classed."""
-        from framework.db import connect
-        from framework.probes import store
+        :data:`callosum.framework.probes.store.RESULT_COLUMNS`), e.g. the units it classed."""
+        from callosum.framework.store.db import connect
+        from callosum.framework.probes import store
 
         if self.db_url is None:
             raise ValueError(f"no results database to read probe {probe!r} from")

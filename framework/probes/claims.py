@@ -1,6 +1,6 @@
 """The dissertation's claims about its networks' units, beside what the probes measure.
 
-``python -m framework.probes.claims [STUDY] [--db URL]`` reads the probe results of the
+``python -m callosum.framework.probes.claims [STUDY] [--db URL]`` reads the probe results of the
 probe study (``studies/probes.toml``) and prints one row per claim of §3.3–3.4 and
 §4.6–4.7: the claim, the network, and the measured values that answer it. The README's
 table is this command's output; nothing here is typed in by hand.
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from framework.db import DEFAULT_URL
+from callosum.framework.store.db import DEFAULT_URL
 
 FF_P2P, FF_TOUCH = "feedforward, posture-to-posture", "feedforward, self-touching"
 FIG16, FIG19 = "visual target (Fig. 16)", "dual task (visual target) (Fig. 19)"
@@ -121,7 +121,7 @@ CLAIMS: list[tuple[str, list[Measure]]] = [
 
 def claims_table(study: str = "probes", db: str = DEFAULT_URL) -> pd.DataFrame:
     """One row per claim: the claim and its measured values (``short = value`` pairs)."""
-    from framework import results
+    from callosum.framework.store import results
 
     rows = results.probes(study, db=db)
     out = []

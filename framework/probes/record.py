@@ -2,7 +2,7 @@
 
 Probes ask for trials (problems plus per-trial labels) and analyse the :class:`Record`
 this returns; none drives the body itself. The movement is the ordinary closed-loop
-rollout (:func:`framework.rollout.drive` with ``keep_hidden``); only the settle steps
+rollout (:func:`callosum.framework.drive.rollout.drive` with ``keep_hidden``); only the settle steps
 before target onset are stepped here, because ``drive`` does not keep them and they
 are what "aligned to target onset" and posture fields need (the state they end in is
 exactly the state ``drive`` starts its movement from: both step the same network on the
@@ -46,11 +46,11 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from framework.atomic import atomic_path
-from framework.configs import RolloutConfig
-from framework.networks import Network
-from framework.rollout import drive
-from framework.scoring import score
+from callosum.framework.store.atomic import atomic_path
+from callosum.framework.configs import RolloutConfig
+from callosum.framework.learn.networks import Network
+from callosum.framework.drive.rollout import drive
+from callosum.framework.drive.scoring import score
 
 HANDS = (0, 5)  # chain indices of the hand tips A (left) and F (right)
 

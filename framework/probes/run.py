@@ -17,13 +17,13 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine
 
-from framework import db
-from framework.plugins import registry
-from framework.probes import ProbeContext, RunShape, probe_key
-from framework.probes import store
-from framework.study import ComponentRef, RunSpec, Study
+from callosum.framework.store import db
+from callosum.framework.plugins import registry
+from callosum.framework.probes import ProbeContext, RunShape, probe_key
+from callosum.framework.probes import store
+from callosum.framework.study import ComponentRef, RunSpec, Study
 
-_PROBES = 0x9_0BE5  # random-stream tag of probe trials (see framework.seeds)
+_PROBES = 0x9_0BE5  # random-stream tag of probe trials (see callosum.framework.seeds)
 
 
 @dataclass(frozen=True)
@@ -54,8 +54,8 @@ class ProbeOutcome:
 def network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> Any:
     """The run's network as it was scored: its weights file, else the training cache
     with the run's lesions applied."""
-    from framework.networks import load_weights
-    from framework.runner import build_network, trained_network
+    from callosum.framework.learn.networks import load_weights
+    from callosum.framework.runner import build_network, trained_network
 
     weights = run_dir / "weights.pt"
     if weights.exists():
@@ -70,7 +70,7 @@ def network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> Any:
 
 def context(job: ProbeJob, model: Any = None) -> ProbeContext:
     """The probe's context; ``model`` (default: the run's network) for benchmarks."""
-    from framework.runner import settle_steps
+    from callosum.framework.runner import settle_steps
 
     spec = job.spec
     body, task = spec.component("body"), spec.component("task")
@@ -180,8 +180,8 @@ def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = pri
     (skipped if that config is already done there); True unless the probe failed."""
     from pydantic import ValidationError
 
-    from framework import results
-    from framework.plugins import PluginError
+    from callosum.framework.store import results
+    from callosum.framework.plugins import PluginError
 
     key, label, config = results.run_config(run, db=db_url)
     spec = RunSpec.from_resolved(config, label)

@@ -1,5 +1,5 @@
 """Writing and reading probe results (tables ``probe_runs``, ``probe_results``,
-``probe_artifacts`` of :mod:`framework.db`).
+``probe_artifacts`` of :mod:`callosum.framework.store.db`).
 
 A probe run is keyed by (run key, probe key): the same probe config on the same trained
 run is done once, whichever study (or ``callosum probe``) asked for it. Results go in
@@ -21,7 +21,7 @@ import pandas as pd
 from sqlalchemy import Engine, insert, inspect, select
 from sqlalchemy.orm import Session
 
-from framework.db import Base, ProbeArtifactRow, ProbeResultRow, ProbeRunRow
+from callosum.framework.store.db import Base, ProbeArtifactRow, ProbeResultRow, ProbeRunRow
 
 RESULT_COLUMNS = ["run", "probe", "probe_key", "unit", "layer", "side", "condition", "step", "name", "value"]
 _TABLES = [ProbeRunRow.__table__, ProbeResultRow.__table__, ProbeArtifactRow.__table__]

@@ -27,9 +27,9 @@ from typing import Any
 import torch
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.networks import Hidden, Network
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.learn.networks import Hidden, Network
 
 INITIAL_ACTIVITY = 0.5  # Fig. 30: units start near 0.5, the logistic's midpoint
 

@@ -15,9 +15,9 @@ from typing import Any, Callable, Iterable, Iterator
 
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.plugins import PluginError
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.plugins import PluginError
 
 
 class DaskConfig(ComponentConfig):

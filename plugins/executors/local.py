@@ -12,8 +12,8 @@ from typing import Any, Callable, Iterable, Iterator
 
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
 
 
 class LocalConfig(ComponentConfig):

@@ -8,13 +8,13 @@ import numba
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.cmaps import config_space_map
-from framework.components import Component, ComponentConfig
-from framework.trajectories import Trajectories
-from plugins.planners import nf1_kernels as K
-from plugins.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, touch_data
-from plugins.two_arm_planar.kernels import PAIRS
+from callosum.framework import hookimpl
+from callosum.framework.plan.cmaps import config_space_map
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.drive.trajectories import Trajectories
+from callosum.plugins.planners import nf1_kernels as K
+from callosum.plugins.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, touch_data
+from callosum.plugins.two_arm_planar.kernels import PAIRS
 
 
 class NF1Config(ComponentConfig):

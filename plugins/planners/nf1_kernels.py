@@ -12,10 +12,10 @@ import math
 import numba as nb
 import numpy as np
 
-from plugins.two_arm_planar.kernels import (
+from callosum.plugins.two_arm_planar.kernels import (
     CONTACT_EPS, LEVERS, forward_point_array, posture_clearance, segment_clear,
 )
-from plugins.two_arm_planar.touch import arc_frame, arm_ik, nearest_sensor_index, touches_point
+from callosum.plugins.two_arm_planar.touch import arc_frame, arm_ik, nearest_sensor_index, touches_point
 
 OK, NO_GOAL_CELL, NO_START_CELL, UNREACHABLE, STUCK, BUDGET = 0, 1, 2, 3, 4, 5
 STATUS_NAMES = ("ok", "no free cell visible from goal", "no free cell visible from start",

@@ -8,12 +8,12 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.trajectories import Trajectories
-from plugins.planners.nf1_kernels import nearest_touch_goals
-from plugins.planners.touch_data import touch_data
-from plugins.two_arm_planar.kernels import PAIRS
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.drive.trajectories import Trajectories
+from callosum.plugins.planners.nf1_kernels import nearest_touch_goals
+from callosum.plugins.planners.touch_data import touch_data
+from callosum.plugins.two_arm_planar.kernels import PAIRS
 
 
 class StraightLineConfig(ComponentConfig):

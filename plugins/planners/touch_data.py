@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from framework.cache import cached_array
-from framework.cmaps import ConfigSpaceMap, config_space_map
-from plugins.planners import nf1_kernels as K
+from callosum.framework.store.cache import cached_array
+from callosum.framework.plan.cmaps import ConfigSpaceMap, config_space_map
+from callosum.plugins.planners import nf1_kernels as K
 
 FORMAT = 1
 

@@ -18,11 +18,11 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component
-from framework.probes import ProbeContext, ProbeResult, RunShape
-from plugins.probes import stats
-from plugins.probes.preferred_direction import (
+from callosum.framework import hookimpl
+from callosum.framework.components import Component
+from callosum.framework.probes import ProbeContext, ProbeResult, RunShape
+from callosum.plugins.probes import stats
+from callosum.plugins.probes.preferred_direction import (
     DirectionTrialsConfig, direction_battery, grid_starts, hand_target_unfit, responses,
 )
 

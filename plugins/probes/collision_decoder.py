@@ -20,12 +20,12 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from framework import hookimpl
-from framework.cmaps import config_space_map
-from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
-from plugins.tasks.sampling import HardSamplerConfig
-from plugins.two_arm_planar.body import SAFE, COLLIDING
+from callosum.framework import hookimpl
+from callosum.framework.plan.cmaps import config_space_map
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
+from callosum.plugins.tasks.sampling import HardSamplerConfig
+from callosum.plugins.two_arm_planar.body import SAFE, COLLIDING
 
 
 class CollisionDecoderConfig(ComponentConfig):

@@ -20,10 +20,10 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, RunShape
-from plugins.probes import trials
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.probes import ProbeContext, ProbeResult, RunShape
+from callosum.plugins.probes import trials
 
 Input = Literal["withheld", "target", "goal"]
 CLASSES = ("stable", "saddle", "unstable")

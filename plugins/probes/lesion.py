@@ -21,12 +21,12 @@ import numpy as np
 import torch
 from pydantic import Field, field_validator
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
-from framework.rollout import evaluate
-from framework.scoring import OUTCOMES
-from plugins.probes import stats
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
+from callosum.framework.drive.rollout import evaluate
+from callosum.framework.drive.scoring import OUTCOMES
+from callosum.plugins.probes import stats
 
 
 class UnitSelection(ComponentConfig):

@@ -16,10 +16,10 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, RunShape, unit_panels
-from plugins.probes import stats, trials
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, unit_panels
+from callosum.plugins.probes import stats, trials
 
 SIDES = ("left", "right")
 

@@ -25,11 +25,11 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
-from plugins.probes import stats, trials
-from plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
+from callosum.plugins.probes import stats, trials
+from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 
 Condition = Literal["left", "right", "parallel", "opposite", "symmetric", "interactive"]
 CONDITIONS: tuple[Condition, ...] = ("left", "right", "parallel", "opposite", "symmetric", "interactive")

@@ -21,11 +21,11 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
-from plugins.probes import stats, trials
-from plugins.two_arm_planar.touch import ARC_LENGTH, surface_frame
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
+from callosum.plugins.probes import stats, trials
+from callosum.plugins.two_arm_planar.touch import ARC_LENGTH, surface_frame
 
 Kind = Literal["somatotopic", "visual"]
 

@@ -17,9 +17,9 @@ import warnings
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
 
 
 class TimeCourseConfig(ComponentConfig):
@@ -105,7 +105,7 @@ class TimeCourse:
         """Layer means as rerun scalars on a ``step`` timeline (onset-aligned and end-aligned)."""
         import rerun as rr
 
-        from framework.atomic import atomic_path
+        from callosum.framework.store.atomic import atomic_path
 
         path = ctx.path("time_course.rrd")
         with atomic_path(path) as tmp:

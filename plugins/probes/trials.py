@@ -11,8 +11,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from framework.probes.record import HANDS
-from plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
+from callosum.framework.probes.record import HANDS
+from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 
 
 def states_hand_targets(task: Any) -> bool:

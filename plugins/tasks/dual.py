@@ -6,12 +6,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from plugins.tasks.codes import posture_and_code
-from plugins.tasks.problems import require_arrays
-from plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
-from plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.plugins.tasks.codes import posture_and_code
+from callosum.plugins.tasks.problems import require_arrays
+from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
+from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
 
 
 class DualConfig(ComponentConfig):

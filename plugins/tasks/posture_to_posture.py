@@ -7,11 +7,11 @@ from typing import Any, Mapping
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from plugins.tasks.codes import broadcast_rows, linear_code
-from plugins.tasks.problems import require_arrays
-from plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, chain_starts, holds, sample_safe_postures
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.plugins.tasks.codes import broadcast_rows, linear_code
+from callosum.plugins.tasks.problems import require_arrays
+from callosum.plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, chain_starts, holds, sample_safe_postures
 
 
 class PostureToPostureConfig(ComponentConfig):

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from framework.components import ComponentConfig
+from callosum.framework.components import ComponentConfig
 
 
 class HardSamplerConfig(ComponentConfig):

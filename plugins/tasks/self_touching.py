@@ -7,12 +7,12 @@ from typing import Any, Mapping
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from plugins.tasks.codes import broadcast_rows, place_code_1d, posture_and_code
-from plugins.tasks.problems import require_arrays
-from plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
-from plugins.two_arm_planar.touch import ARC_LENGTH, touching_tip
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.plugins.tasks.codes import broadcast_rows, place_code_1d, posture_and_code
+from callosum.plugins.tasks.problems import require_arrays
+from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
+from callosum.plugins.two_arm_planar.touch import ARC_LENGTH, touching_tip
 
 
 class SelfTouchingConfig(ComponentConfig):

@@ -7,11 +7,11 @@ from typing import Any, Literal, Mapping
 import numpy as np
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from plugins.tasks.codes import broadcast_rows, place_code_2d, posture_and_code
-from plugins.tasks.problems import require_arrays
-from plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, holds, sample_safe_postures
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.plugins.tasks.codes import broadcast_rows, place_code_2d, posture_and_code
+from callosum.plugins.tasks.problems import require_arrays
+from callosum.plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, holds, sample_safe_postures
 
 HANDS = (0, 5)  # chain indices of the hand tips A (left) and F (right)
 

@@ -1,8 +1,8 @@
 """Built-in body plugin ``two-arm-planar`` (DESIGN §1)."""
 
-from framework import hookimpl
-from framework.components import Component
-from plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
+from callosum.framework import hookimpl
+from callosum.framework.components import Component
+from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
 
 
 @hookimpl

@@ -8,9 +8,9 @@ import json
 import numpy as np
 from pydantic import Field, model_validator
 
-from framework.components import ComponentConfig
-from plugins.two_arm_planar import kernels as K
-from plugins.two_arm_planar import touch
+from callosum.framework.components import ComponentConfig
+from callosum.plugins.two_arm_planar import kernels as K
+from callosum.plugins.two_arm_planar import touch
 
 SAFE, NEAR, COLLIDING, OUT_OF_BOUNDS = K.SAFE, K.NEAR, K.COLLIDING, K.OUT_OF_BOUNDS
 LABELS = ("safe", "near", "colliding", "out of bounds")

@@ -17,7 +17,7 @@ import math
 import numba as nb
 import numpy as np
 
-from plugins.two_arm_planar.kernels import forward_point_array
+from callosum.plugins.two_arm_planar.kernels import forward_point_array
 
 N_SIDES = 7
 PER_SIDE = 8

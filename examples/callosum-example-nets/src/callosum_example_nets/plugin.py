@@ -1,6 +1,6 @@
 """Architecture ``one-hidden-mlp``: inputs → one logistic hidden layer → linear outputs.
 
-Subclassing :class:`framework.networks.Network` gives the named blocks, the per-layer
+Subclassing :class:`callosum.framework.learn.networks.Network` gives the named blocks, the per-layer
 biases, output scaling and lesions; the subclass only wires its layers in ``step``.
 """
 
@@ -11,10 +11,10 @@ from typing import Any
 import torch
 from pydantic import Field
 
-from framework import hookimpl
-from framework.components import Component, ComponentConfig
-from framework.contracts import Task
-from framework.networks import Hidden, Network
+from callosum.framework import hookimpl
+from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.contracts import Task
+from callosum.framework.learn.networks import Hidden, Network
 
 
 class MLPConfig(ComponentConfig):

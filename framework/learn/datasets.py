@@ -21,13 +21,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel
 
-from framework.cache import cached_arrays
-from framework.progress import progress_bar
-from framework.seeds import dataset_rng
+from callosum.framework.store.cache import cached_arrays
+from callosum.framework.progress import progress_bar
+from callosum.framework.seeds import dataset_rng
 
 if TYPE_CHECKING:
-    from framework.contracts import Body, Planner, Task
-    from framework.trajectories import Trajectories
+    from callosum.framework.contracts import Body, Planner, Task
+    from callosum.framework.drive.trajectories import Trajectories
 
 FORMAT = 2
 CHUNK = 2048  # trajectories planned per call: bounds the padded trajectory buffers

@@ -6,7 +6,7 @@ then the teacher's postures in order (teacher forcing) with the teacher's output
 targets, then ``hold`` steps resting at the final posture (output 0); with a training
 ``delay`` d, the output d steps later answers each input.
 Trajectories are batched with others of similar length (little padding). The shared
-epoch loop (:func:`framework.training.fit`) does the rest: early stopping on held-out
+epoch loop (:func:`callosum.framework.learn.training.fit`) does the rest: early stopping on held-out
 trajectories, checkpoints, resume.
 """
 
@@ -19,14 +19,14 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 import torch
 
-from framework.atomic import atomic_path
-from framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
-from framework.datasets import TeacherDataset
-from framework.protocol import require_chained
-from framework.training import Objective, TrainResult, fit, load_checkpoint, validation_trajectories
+from callosum.framework.store.atomic import atomic_path
+from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
+from callosum.framework.learn.datasets import TeacherDataset
+from callosum.framework.drive.protocol import require_chained
+from callosum.framework.learn.training import Objective, TrainResult, fit, load_checkpoint, validation_trajectories
 
 if TYPE_CHECKING:
-    from framework.contracts import Planner
+    from callosum.framework.contracts import Planner
 
 POOL = 16  # batches whose trajectories are sorted by length together
 
@@ -158,9 +158,9 @@ def train_sequences(
 ) -> TrainResult:
     """Backpropagation through time over teacher trajectories (see :func:`fit`), then,
     with ``sequence.relabel``, rounds on the network's own rollouts continued by
-    ``planner`` (:mod:`framework.relabel`). Each phase's result is kept beside
+    ``planner`` (:mod:`callosum.framework.learn.relabel`). Each phase's result is kept beside
     ``checkpoint`` until training ends, so an interrupted run resumes phase by phase."""
-    from framework.relabel import own_rollout_sequences
+    from callosum.framework.learn.relabel import own_rollout_sequences
 
     data = TeacherSequences(dataset, cfg, float(model.output_scale))
     if data.chain > 1:

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from framework.atomic import atomic_path
+from callosum.framework.store.atomic import atomic_path
 
 if TYPE_CHECKING:
-    from framework.contracts import Body
+    from callosum.framework.contracts import Body
 
 TIMELINE = "step"
 LEFT, TORSO, RIGHT = (66, 135, 245), (150, 150, 150), (245, 110, 66)

@@ -1,6 +1,6 @@
 """One run in full, and two runs side by side: ``callosum show`` and ``callosum diff``.
 
->>> from framework.inspection import run_record, diff_runs
+>>> from callosum.framework.store.inspection import run_record, diff_runs
 >>> rec = run_record("2e10", db="sqlite:///results.db")          # doctest: +SKIP
 >>> rec.label, rec.status, rec.config["planner"]["name"]          # doctest: +SKIP
 ('p2p nf1', 'finished', 'nf1')
@@ -17,7 +17,7 @@ from typing import Any
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
-from framework.db import DEFAULT_URL, RunRow, StudyRow, flatten
+from callosum.framework.store.db import DEFAULT_URL, RunRow, StudyRow, flatten
 
 _MISSING = "—"
 
@@ -52,7 +52,7 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
     """The run whose key starts with ``run`` (in ``study``, if given), of any status.
     Raises KeyError naming the candidates when none or several match, or when the key
     is in several studies and ``study`` is not given."""
-    from framework.results import _describe, _engine
+    from callosum.framework.store.results import _describe, _engine
 
     with _engine(db) as engine, Session(engine) as session:
         query = (select(RunRow, StudyRow.name).join(StudyRow).where(RunRow.key.startswith(run))

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from framework.atomic import atomic_path
+from callosum.framework.store.atomic import atomic_path
 
 Hidden = dict[str, torch.Tensor]
 

@@ -18,11 +18,11 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from framework.atomic import atomic_path
-from framework.configs import TrainingConfig
-from framework.datasets import TeacherDataset
-from framework.networks import Network
-from framework.progress import console, progress_bar
+from callosum.framework.store.atomic import atomic_path
+from callosum.framework.configs import TrainingConfig
+from callosum.framework.learn.datasets import TeacherDataset
+from callosum.framework.learn.networks import Network
+from callosum.framework.progress import console, progress_bar
 
 ENCODE_CHUNK = 500_000
 

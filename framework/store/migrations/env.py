@@ -1,4 +1,4 @@
-"""Alembic environment: migrate the connection ``framework.db.migrate`` hands over."""
+"""Alembic environment: migrate the connection ``callosum.framework.store.db.migrate`` hands over."""
 
 from alembic import context
 

@@ -8,10 +8,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from framework.cache import cached_array
+from callosum.framework.store.cache import cached_array
 
 if TYPE_CHECKING:
-    from framework.contracts import Body
+    from callosum.framework.contracts import Body
 
 MAP_FORMAT = 1  # bump when the meaning of stored labels changes
 

@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from framework.atomic import atomic_path
+from callosum.framework.store.atomic import atomic_path
 
 DEFAULT_DIR = Path(".callosum") / "cache"
 

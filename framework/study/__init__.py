@@ -23,9 +23,9 @@ from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
-from framework.components import Kind
-from framework.configs import RolloutConfig, TrainingConfig
-from framework.plugins import PluginError, Registry, registry as default_registry
+from callosum.framework.components import Kind
+from callosum.framework.configs import RolloutConfig, TrainingConfig
+from callosum.framework.plugins import PluginError, Registry, registry as default_registry
 
 COMPONENT_FIELDS: dict[str, Kind] = {
     "body": "body", "task": "task", "planner": "planner", "architecture": "architecture",
@@ -539,7 +539,7 @@ def _probe_fits(data: dict[str, Any], reg: Registry) -> list[Problem]:
                  "'architecture'", p.name) for i, p in enumerate(probes)]
     if not (isinstance(body, ComponentRef) and isinstance(task, ComponentRef)):
         return []
-    from framework.probes import RunShape
+    from callosum.framework.probes import RunShape
 
     built_task = reg.get("task", task.name).build(task.params)
     joints = reg.get("body", body.name).build(body.params).n_joints

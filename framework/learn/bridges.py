@@ -1,6 +1,6 @@
 """Bridges out of the framework: a trained run's network as a plain ``torch.nn.Module``.
 
->>> from framework import load_network
+>>> from callosum.framework import load_network
 >>> net = load_network("2e10", db="sqlite:///results.db")     # doctest: +SKIP
 >>> out, state, hidden = net.step(x, net.initial_state(len(x)))  # doctest: +SKIP
 >>> net.run, list(net.blocks)                                 # doctest: +SKIP
@@ -12,12 +12,12 @@ from typing import Any
 
 from sqlalchemy import Engine
 
-from framework.db import DEFAULT_URL
+from callosum.framework.store.db import DEFAULT_URL
 
 
 def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = None) -> Any:
     """The trained network of finished run ``run`` (a key or unique prefix; ``study``
-    for a key in several studies), ready to use: a :class:`framework.networks.Network`
+    for a key in several studies), ready to use: a :class:`callosum.framework.learn.networks.Network`
     (a ``torch.nn.Module``) with the run's trained weights (checked against their
     sha256), in eval mode, its named connection blocks in ``net.blocks``, driven one step
     at a time by ``net.step(x, state)`` (``x``: the task's input code, (batch,
@@ -26,10 +26,10 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     components, e.g. ``net.task.encode(q, problems, net.body)`` makes its input).
     Raises KeyError (no such run, or it trained no network), FileNotFoundError or
     ValueError (a missing or changed weights file)."""
-    from framework import results as R
-    from framework.networks import load_weights
-    from framework.runner import build_network
-    from framework.study import RunSpec
+    from callosum.framework.store import results as R
+    from callosum.framework.learn.networks import load_weights
+    from callosum.framework.runner import build_network
+    from callosum.framework.study import RunSpec
 
     key, label, config = R.run_config(run, db=db, study=study)
     spec = RunSpec.from_resolved(config, label)

@@ -15,14 +15,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from framework.configs import RelabelConfig, RolloutConfig
-from framework.datasets import trajectory_samples
-from framework.rollout import drive
-from framework.scoring import score
+from callosum.framework.configs import RelabelConfig, RolloutConfig
+from callosum.framework.learn.datasets import trajectory_samples
+from callosum.framework.drive.rollout import drive
+from callosum.framework.drive.scoring import score
 
 if TYPE_CHECKING:
-    from framework.contracts import Planner, RecurrentNetwork
-    from framework.sequences import TeacherSequences
+    from callosum.framework.contracts import Planner, RecurrentNetwork
+    from callosum.framework.learn.sequences import TeacherSequences
 
 
 def own_rollout_sequences(
@@ -30,7 +30,7 @@ def own_rollout_sequences(
     teacher_ids: np.ndarray, rng: np.random.Generator,
 ) -> np.ndarray:
     """Append relabelled sequences for ``cfg.problems`` of ``teacher_ids`` to ``data``
-    (a :class:`framework.sequences.TeacherSequences`); returns their ids."""
+    (a :class:`callosum.framework.learn.sequences.TeacherSequences`); returns their ids."""
     body, task = data.dataset.body, data.dataset.task
     chosen = rng.choice(teacher_ids, size=min(cfg.problems, len(teacher_ids)), replace=False)
     problems = {k: v[chosen] for k, v in data.problems.items()}

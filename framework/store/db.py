@@ -51,13 +51,13 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
 
-from framework.study import RunSpec, Study
+from callosum.framework.study import RunSpec, Study
 
 DEFAULT_URL = "sqlite:///results.db"
 STATUSES = ("running", "finished", "failed")
 BUSY_TIMEOUT_MS = 30_000  # SQLite waits this long for a lock before the retry loop takes over
 WRITE_RETRY_S = 3600.0  # and the retry loop this long, backing off, before it gives up
-REVISIONS = ("0001", "0002", "0003")  # framework/migrations/versions, oldest first
+REVISIONS = ("0001", "0002", "0003")  # framework/store/migrations/versions, oldest first
 T = TypeVar("T")
 
 
@@ -345,7 +345,7 @@ def migrate(engine: Engine) -> None:
             raise DatabaseError(f"{_shown(engine.url)} has schema revision {found or 'from before migrations'}; "
                                 "upgrading it needs Alembic: pip install 'callosum[postgres]'") from None
         config = Config()
-        config.set_main_option("script_location", "framework:migrations")
+        config.set_main_option("script_location", "callosum.framework.store:migrations")
         config.attributes["connection"] = connection
         command.upgrade(config, "head")
 

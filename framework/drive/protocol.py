@@ -12,9 +12,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from framework.cache import cached_arrays
-from framework.scoring import Scores, score
-from framework.seeds import evaluation_rng
+from callosum.framework.store.cache import cached_arrays
+from callosum.framework.drive.scoring import Scores, score
+from callosum.framework.seeds import evaluation_rng
 
 Metric = tuple[str, int, float]
 

@@ -13,14 +13,14 @@ from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from framework.atomic import atomic_path
-from framework.progress import progress_bar
-from framework.scoring import score
+from callosum.framework.store.atomic import atomic_path
+from callosum.framework.progress import progress_bar
+from callosum.framework.drive.scoring import score
 
 if TYPE_CHECKING:
-    from framework.contracts import Body, Planner, Task
-    from framework.scoring import Scores
-    from framework.trajectories import Trajectories
+    from callosum.framework.contracts import Body, Planner, Task
+    from callosum.framework.drive.scoring import Scores
+    from callosum.framework.drive.trajectories import Trajectories
 
 
 def read_problems(task: Task, body: Body, path: Path) -> dict[str, np.ndarray]:

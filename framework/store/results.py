@@ -1,4 +1,4 @@
-"""Reading results as pandas DataFrames: ``framework.results.metrics("table1")``.
+"""Reading results as pandas DataFrames: ``callosum.framework.store.results.metrics("table1")``.
 
 Param columns come from each run's stored config JSON (so numbers stay numbers), flattened
 to dotted keys in order of first appearance; a param a run lacks is missing (NaN/None);
@@ -21,7 +21,7 @@ import pandas as pd
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
-from framework.db import DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, file_sha256, flatten
+from callosum.framework.store.db import DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, file_sha256, flatten
 
 RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
 METRIC_COLUMNS = ["name", "step", "value"]
@@ -245,7 +245,7 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
 @contextmanager
 def _engine(db: str | Engine) -> Iterator[Engine]:
     """The engine for ``db``; a URL is opened for this call only, for reading: a missing
-    SQLite file is not created, a read-only one works (:func:`framework.db.connect`)."""
+    SQLite file is not created, a read-only one works (:func:`callosum.framework.store.db.connect`)."""
     if isinstance(db, Engine):
         yield db
         return
@@ -310,7 +310,7 @@ def probes(study: str, probe: str | None = None, db: str | Engine = DEFAULT_URL)
     """Tidy probe results of the study's current runs: ``study, run, label``, then
     ``probe, probe_key, unit, layer, side, condition, step, name, value`` (finished
     probe runs only; optionally one probe)."""
-    from framework.probes import store
+    from callosum.framework.probes import store
 
     rows = _runs(study, db, load_metrics=False)
     labels = {r.key: r.label for r in rows}

@@ -2,7 +2,7 @@
 
 q(t+1) = q(t) + η·out/|out| if |out| > η, else q(t) + out. A trajectory ends when it
 reaches its goal, leaves the joint limits or stops (|out| < ``stop``), or when the step
-budget runs out; collisions are left to :func:`framework.scoring.score`, which checks
+budget runs out; collisions are left to :func:`callosum.framework.drive.scoring.score`, which checks
 every step continuously, exactly as it does for planners. A recurrent network first
 settles for ``settle`` steps at the start posture with the target withheld (§4.7).
 """
@@ -15,10 +15,10 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from framework.configs import RolloutConfig
-from framework.networks import Network
-from framework.scoring import Scores, score
-from framework.trajectories import Trajectories
+from callosum.framework.configs import RolloutConfig
+from callosum.framework.learn.networks import Network
+from callosum.framework.drive.scoring import Scores, score
+from callosum.framework.drive.trajectories import Trajectories
 
 
 def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:

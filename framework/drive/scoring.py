@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from framework.trajectories import Trajectories
+from callosum.framework.drive.trajectories import Trajectories
 
 OUTCOMES = ("reached", "colliding", "stopped", "out of bounds", "oscillating")
 

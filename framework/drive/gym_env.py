@@ -12,7 +12,7 @@ posture and problem (what a network of the task sees), float32. The reward is 1 
 reaching, −1 on colliding or leaving the limits, else ``−step_cost``. ``info`` holds
 ``outcome`` (None while the episode runs), ``posture``, ``steps`` and the ``problem``.
 
->>> from framework.gym_env import BodyTaskEnv
+>>> from callosum.framework.drive.gym_env import BodyTaskEnv
 >>> env = BodyTaskEnv(task="posture-to-posture")
 >>> obs, info = env.reset(seed=0)
 >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -25,10 +25,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from framework.configs import RolloutConfig
-from framework.plugins import registry
-from framework.scoring import score
-from framework.trajectories import Trajectories
+from callosum.framework.configs import RolloutConfig
+from callosum.framework.plugins import registry
+from callosum.framework.drive.scoring import score
+from callosum.framework.drive.trajectories import Trajectories
 
 
 class BodyTaskEnv(gym.Env):

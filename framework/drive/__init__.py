@@ -1,0 +1,1 @@
+"""Driving the body: closed-loop rollouts, scoring, the evaluation protocol and recordings."""

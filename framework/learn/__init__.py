@@ -1,0 +1,1 @@
+"""Learning to emulate the planner: teacher datasets, networks, training, sequences and relabelling."""
