@@ -21,7 +21,7 @@ import torch
 from _common import ROOT, timed
 from callosum.framework.plugins import registry
 from callosum.framework.probes.run import ProbeJob, context
-from callosum.framework.runner import build_network, trained_network
+from callosum.framework.learn.trained import build_network, trained_network
 from callosum.framework.study import load_study
 
 TARGET_S = 600.0

@@ -15,24 +15,29 @@ import traceback
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import TYPE_CHECKING, Any, Iterator
 
 import numpy as np
 
-from callosum.framework.store import atomic, db
-from callosum.framework.store.cache import cached_arrays
-from callosum.framework.learn.datasets import teacher_dataset
-from callosum.framework.plugins import registry
-from callosum.framework.progress import console, progress_bar
-from callosum.framework.drive.recording import record_rollouts
-from callosum.framework.drive.scoring import score
 from callosum.framework.drive.protocol import (
     evaluation_problems, outcome_metrics, path_metrics, planner_reference, require_chained, strict_metrics,
 )
-from callosum.framework.seeds import training_seed
+from callosum.framework.drive.recording import record_rollouts
+from callosum.framework.drive.scoring import Scores, score
+from callosum.framework.learn.trained import settle_steps, trained_network
+from callosum.framework.plugins import registry
+from callosum.framework.progress import console, progress_bar
+from callosum.framework.resolve import RunComponents, resolve
+from callosum.framework.store import atomic, db
+from callosum.framework.store.db import DEFAULT_ARTIFACTS
+from callosum.framework.store.metric import Metric
 from callosum.framework.study import RunSpec, Study
 
-DEFAULT_ARTIFACTS = Path("runs")
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Problems
+    from callosum.framework.drive.rollout import Evaluation
+    from callosum.framework.drive.trajectories import Trajectories
+
 HEARTBEAT_S = 10.0  # a driver refreshes its claims this often...
 STALE_AFTER_S = 60.0  # ...and a claim not refreshed for this long is taken over
 MIN_FREE_BYTES = 64 << 20  # a run does not start with less free space for its artifacts
@@ -62,9 +67,38 @@ class Outcome:
     finished_at: datetime
 
 
-def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
+@dataclass(frozen=True)
+class RunContext:
+    """One run being computed: its spec, its components (built once), the folder its
+    artifacts go to and the folder its training checkpoint lives in (which outlives an
+    attempt)."""
+
+    spec: RunSpec
+    parts: RunComponents
+    out_dir: Path
+    checkpoints: Path
+
+    def record(self, problems: Problems, traj: Trajectories, scores: Scores,
+               hidden: dict[str, np.ndarray] | None = None) -> list[tuple[str, Path]]:
+        """The first ``evaluation.record`` rollouts as a rerun recording (an artifact)."""
+        spec, body, task = self.spec, self.parts.body, self.parts.task
+        k = min(spec.evaluation.record, len(traj))
+        if not k:
+            return []
+        goals = task.goal_postures(body, problems)[:k]
+        goals = np.where(np.isnan(goals), traj.final()[:k], goals)  # touch tasks: the posture found
+        targets = problems.get("targets")
+        path = record_rollouts(
+            self.out_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k], goals, list(scores.outcome[:k]),
+            targets=None if targets is None else np.nan_to_num(targets[:k], nan=-9.0),
+            activations={name: acts[:k] for name, acts in (hidden or {}).items()} or None,
+        )
+        return [("rollouts", path)]
+
+
+def evaluate_planner(ctx: RunContext) -> db.RunResult:
     """Plan ``evaluation.n`` sampled problems, score them and record sample rollouts."""
-    body, task, planner = (spec.component(f) for f in ("body", "task", "planner"))
+    spec, body, task, planner = ctx.spec, ctx.parts.body, ctx.parts.task, ctx.parts.planner
     problems = evaluation_problems(spec, body, task)
     t0 = time.perf_counter()
     with progress_bar(spec.evaluation.n, f"planning ({spec.planner.name})") as advance:
@@ -74,30 +108,28 @@ def evaluate_planner(spec: RunSpec, run_dir: Path) -> db.RunResult:
     metrics = outcome_metrics(scores, traj.final(), traj.steps, task.goal_postures(body, problems))
     if spec.evaluation.strict:  # a planner's path does not depend on the reading: re-read it
         metrics += strict_metrics(score(body, task, problems, traj, strict=True))
-    metrics += [("plan_ms_per_task", 0, 1000 * plan_s / len(traj))]
-    artifacts = _record(spec, run_dir, body, task, problems, traj, scores)
-    return db.RunResult(metrics=metrics, artifacts=artifacts)
+    metrics += [Metric("plan_ms_per_task", 0, 1000 * plan_s / len(traj))]
+    return db.RunResult(metrics=metrics, artifacts=ctx.record(problems, traj, scores))
 
 
-def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = None) -> db.RunResult:
+def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     """Train the run's network on its planner's teacher set (or reuse the identical
     training of another run), then drive the body with it on ``evaluation.n`` novel
-    problems and score every trajectory. Artifacts go to ``run_dir``, the training
-    checkpoint to ``checkpoints`` (default ``run_dir``), which outlives an attempt."""
+    problems and score every trajectory."""
     import torch
 
-    from callosum.framework.learn.networks import save_weights
     from callosum.framework.drive.rollout import evaluate, evaluate_chained
+    from callosum.framework.learn.networks import save_weights
 
     # One torch thread: these networks are far too small to gain from intra-op threads,
     # and numba's OpenMP layer (planning, scoring) raises the shared OpenMP team size,
     # which in a pool of workers oversubscribed the cores and made training 4x slower.
     torch.set_num_threads(1)
-    body, task = spec.component("body"), spec.component("task")
-    model, training_metrics = trained_network(spec, body, task, checkpoints or run_dir)
+    spec, body, task = ctx.spec, ctx.parts.body, ctx.parts.task
+    model, training_metrics = trained_network(spec, body, task, ctx.checkpoints, ctx.parts.planner)
     for block in spec.evaluation.lesion or ():
         model.lesion(block)
-    weights = save_weights(run_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
+    weights = save_weights(ctx.out_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
     problems = evaluation_problems(spec, body, task)
     reference = planner_reference(spec, body, task, problems)
     budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps)
@@ -105,7 +137,7 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = 
     if spec.evaluation.chain:
         require_chained(body, task, problems, "evaluation.chain")
 
-    def roll_out(strict: bool) -> Any:
+    def roll_out(strict: bool) -> Evaluation:
         """Every evaluation problem driven and scored, chained or not, loose or strict."""
         if spec.evaluation.chain:
             return evaluate_chained(model, body, task, problems, spec.rollout, spec.evaluation.chain,
@@ -122,87 +154,17 @@ def train_and_evaluate(spec: RunSpec, run_dir: Path, checkpoints: Path | None = 
         strict = roll_out(strict=True)
         metrics += strict_metrics(strict.scores)
     low, high = ev.mean_step_ci()
-    metrics += [(f"mean_step_theta{j + 1}", 0, float(v)) for j, v in enumerate(ev.mean_step)]
-    metrics += [(f"mean_step_theta{j + 1}_ci{end}", 0, float(v)) for end, bound in (("_lo", low), ("_hi", high))
+    metrics += [Metric(f"mean_step_theta{j + 1}", 0, float(v)) for j, v in enumerate(ev.mean_step)]
+    metrics += [Metric(f"mean_step_theta{j + 1}_ci{end}", 0, float(v)) for end, bound in (("_lo", low), ("_hi", high))
                 for j, v in enumerate(bound)]
     metrics += [
-        ("evaluation_seconds", 0, eval_s),
-        ("rollouts_per_s", 0, spec.evaluation.n / eval_s),
-        ("weights_bytes", 0, float(weights.stat().st_size)),
-        ("parameters", 0, float(model.n_parameters())),
+        Metric("evaluation_seconds", 0, eval_s),
+        Metric("rollouts_per_s", 0, spec.evaluation.n / eval_s),
+        Metric("weights_bytes", 0, float(weights.stat().st_size)),
+        Metric("parameters", 0, float(model.n_parameters())),
     ]
-    artifacts = [("weights", weights)]
-    artifacts += _record(spec, run_dir, body, task, problems, ev.first, ev.scores, ev.hidden)
+    artifacts = [("weights", weights)] + ctx.record(problems, ev.first, ev.scores, ev.hidden)
     return db.RunResult(metrics=metrics, artifacts=artifacts)
-
-
-def trained_network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> tuple[Any, list[tuple[str, int, float]]]:
-    """The run's trained network and its training metrics. Trained weights are cached
-    by everything but the evaluation, so runs that only score the same network
-    differently (e.g. the dual task's two halves) train it once."""
-    import torch
-
-    model = build_network(spec, body, task)
-
-    def train() -> dict[str, np.ndarray]:
-        from callosum.framework.learn.sequences import train_sequences
-        from callosum.framework.learn.training import train_pairs
-
-        planner = spec.component("planner")
-        dataset = teacher_dataset(body, task, planner, spec.training.trajectories, spec.training.dataset_seed)
-        checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
-        if spec.training.sequence is None:
-            result = train_pairs(model, dataset, spec.training, checkpoint, seed)
-        else:
-            result = train_sequences(model, dataset, spec.training, checkpoint, seed, planner=planner,
-                                     rollout=spec.rollout)
-        names, steps, values = zip(*result.metrics)
-        arrays = {f"param.{k}": v.numpy() for k, v in model.state_dict().items()}
-        return arrays | {"metric.name": np.array(names), "metric.step": np.array(steps), "metric.value": np.array(values)}
-
-    meta = {"format": 1, "run": {k: v for k, v in spec.resolved().items() if k != "evaluation"}}
-    arrays = cached_arrays("network", meta, train)
-    model.load_state_dict({k[len("param."):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
-                           if k.startswith("param.")})
-    metrics = list(zip(arrays["metric.name"].tolist(), arrays["metric.step"].tolist(), arrays["metric.value"].tolist()))
-    return model, metrics
-
-
-def settle_steps(spec: RunSpec) -> int:
-    """Steps a recurrent network rests at the start posture before the target shows."""
-    return spec.training.sequence.settle if spec.training and spec.training.sequence else 0
-
-
-def build_network(spec: RunSpec, body: Any, task: Any) -> Any:
-    """The run's untrained network, initialised from the run's training seed."""
-    import torch
-
-    torch.manual_seed(training_seed(spec.seed))
-    return spec.component("architecture").build(task.n_inputs, body.n_joints, task, output_scale(spec, body))
-
-
-def output_scale(spec: RunSpec, body: Any) -> float:
-    """Degrees per output unit, so that teacher outputs are O(1): the joints' half-range
-    for −∇V = p − q (tens of degrees), the step length η for the next-step form."""
-    lo, hi = body.joint_limits
-    return (hi - lo) / 2 if spec.training.target == "gradient" else spec.rollout.eta
-
-
-def _record(spec: RunSpec, run_dir: Path, body: Any, task: Any, problems: dict, traj: Any, scores: Any,
-            hidden: dict | None = None) -> list[tuple[str, Path]]:
-    """The first ``evaluation.record`` rollouts as a rerun recording (an artifact)."""
-    k = min(spec.evaluation.record, len(traj))
-    if not k:
-        return []
-    goals = task.goal_postures(body, problems)[:k]
-    goals = np.where(np.isnan(goals), traj.final()[:k], goals)  # touch tasks: the posture found
-    targets = problems.get("targets")
-    path = record_rollouts(
-        run_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k], goals, list(scores.outcome[:k]),
-        targets=None if targets is None else np.nan_to_num(targets[:k], nan=-9.0),
-        activations={name: acts[:k] for name, acts in (hidden or {}).items()} or None,
-    )
-    return [("rollouts", path)]
 
 
 def execute(job: Job) -> Outcome:
@@ -212,10 +174,8 @@ def execute(job: Job) -> Outcome:
         if job.spec.planner is None:
             raise ValueError("this run names no planner: nothing to evaluate")
         check_writable(job.out_dir)
-        if job.spec.architecture is None:
-            result = evaluate_planner(job.spec, job.out_dir)
-        else:
-            result = train_and_evaluate(job.spec, job.out_dir, checkpoints=job.run_dir)
+        ctx = RunContext(job.spec, resolve(job.spec), job.out_dir, job.run_dir)
+        result = evaluate_planner(ctx) if job.spec.architecture is None else train_and_evaluate(ctx)
         error = None
     except Exception:
         result, error = None, traceback.format_exc(limit=8)

@@ -14,7 +14,7 @@ from callosum.framework.components import KINDS, Component, ComponentConfig
 from callosum.framework.contracts import CONTRACTS, Body, Task, members, missing
 from callosum.framework.plugins import registry
 from callosum.framework.testing import ContractError, check_component
-from callosum.plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
+from callosum.plugins.two_arm_planar.planners.straight_line import StraightLineConfig, StraightLinePlanner
 from callosum.plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig
 from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
 
@@ -100,7 +100,7 @@ def _fake(factory: Callable[[Any], Any], config: type[ComponentConfig] = Compone
 
 
 BROKEN = [
-    ("body", _fake(Lacking), r"body 'broken': lacks length, thickness, .*in_bounds.* \(framework\.contracts\.Body\)"),
+    ("body", _fake(Lacking), r"body 'broken': lacks length, thickness, .*in_bounds.* \(callosum\.framework\.contracts\.Body\)"),
     ("body", _fake(NoLimits, TwoArmPlanarConfig), "in_bounds is True for a posture outside the joint limits"),
     ("task", _fake(BlindTask, PostureToPostureConfig), "withheld problems encode like the shown ones"),
     ("task", _fake(WrongShapeTask, PostureToPostureConfig), r"reached\(.*strict=False\) must have shape \(6, 2\), got \(6,\)"),

@@ -16,7 +16,7 @@ from callosum.framework import cli
 
 from callosum.framework.store import db
 from callosum.framework.learn.networks import save_weights
-from callosum.framework.runner import build_network
+from callosum.framework.learn.trained import build_network
 from callosum.framework.study import parse_study
 from callosum.framework.learn.training import CheckpointWarning, load_checkpoint
 from test_networks import _train, small_set  # noqa: F401  (small_set is a fixture)

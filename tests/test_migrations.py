@@ -28,7 +28,7 @@ NOW = datetime(2024, 1, 1, tzinfo=timezone.utc)
 
 def alembic_config(connection) -> Config:
     config = Config()
-    config.set_main_option("script_location", "framework:migrations")
+    config.set_main_option("script_location", "callosum.framework.store:migrations")
     config.attributes["connection"] = connection
     return config
 

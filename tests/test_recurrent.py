@@ -250,7 +250,10 @@ def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, 
     planner, roll = build("planner", "nf1"), RolloutConfig(max_steps=120)
     model = net("recurrent", visual)
     data = TeacherSequences(visual_set, cfg, 1.0)
-    ids = own_rollout_sequences(model, data, planner, roll, relabel, np.arange(100), np.random.default_rng(0))
+    new = own_rollout_sequences(model, visual_set.body, visual_set.task, data.problems, planner, roll, relabel,
+                                settle=data.seq.settle, target=cfg.target, teacher_ids=np.arange(100),
+                                rng=np.random.default_rng(0))
+    ids = data.extend(new)
     assert len(ids) > 0 and len(data) == 200 + len(ids)
     for i in ids[:10]:
         rows = slice(data.starts[i], data.starts[i] + data.lengths[i])
@@ -268,7 +271,7 @@ def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, 
 
 
 def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual, tmp_path, monkeypatch):
-    import callosum.framework.learn.relabel as relabel_module
+    import callosum.framework.learn.sequences as sequences_module
     from callosum.framework.configs import RelabelConfig
     from callosum.framework.learn.sequences import train_sequences
 
@@ -278,18 +281,18 @@ def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual,
     whole = net("recurrent", visual)
     train_sequences(whole, visual_set, cfg, tmp_path / "a" / "c.pt", 0, planner=planner, rollout=roll)
 
-    real = relabel_module.own_rollout_sequences
+    real = sequences_module.own_rollout_sequences
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(relabel_module, "own_rollout_sequences", interrupted)
+    monkeypatch.setattr(sequences_module, "own_rollout_sequences", interrupted)
     (tmp_path / "b").mkdir()
     with pytest.raises(KeyboardInterrupt):
         train_sequences(net("recurrent", visual), visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner,
                         rollout=roll)
     assert (tmp_path / "b" / "c.phase0.pt").exists()  # the finished phase is kept
-    monkeypatch.setattr(relabel_module, "own_rollout_sequences", real)
+    monkeypatch.setattr(sequences_module, "own_rollout_sequences", real)
     resumed = net("recurrent", visual)
     train_sequences(resumed, visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner, rollout=roll)
     for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):

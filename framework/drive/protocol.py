@@ -15,8 +15,8 @@ import numpy as np
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.seeds import evaluation_rng
+from callosum.framework.store.metric import Metric
 
-Metric = tuple[str, int, float]
 
 
 def evaluation_problems(spec: Any, body: Any, task: Any) -> dict[str, np.ndarray]:
@@ -75,15 +75,15 @@ def metric_name(outcome: str) -> str:
 def outcome_metrics(scores: Scores, finals: np.ndarray, steps: np.ndarray, goals: np.ndarray) -> list[Metric]:
     """Outcome rates, mean steps, and how far from the goal posture trajectories end
     (degrees, Euclidean; NaN for touch goals, which have no single goal posture)."""
-    metrics = [(metric_name(k), 0, v) for k, v in scores.rates().items()]
+    metrics = [Metric(metric_name(k), 0, v) for k, v in scores.rates().items()]
     error = np.linalg.norm(finals - goals, axis=1)
     final = float(np.nanmean(error)) if np.isfinite(error).any() else float("nan")
-    return metrics + [("mean_steps", 0, float(np.mean(steps))), ("final_goal_error_deg", 0, final)]
+    return metrics + [Metric("mean_steps", 0, float(np.mean(steps))), Metric("final_goal_error_deg", 0, final)]
 
 
 def strict_metrics(scores: Scores) -> list[Metric]:
     """Outcome rates under the task's strict reading of "reached", as ``<outcome>_strict``."""
-    return [(f"{metric_name(k)}_strict", 0, v) for k, v in scores.rates().items() if k != "thick contact"]
+    return [Metric(f"{metric_name(k)}_strict", 0, v) for k, v in scores.rates().items() if k != "thick contact"]
 
 
 def path_metrics(reference: PlannerReference, scores: Scores, steps: np.ndarray) -> list[Metric]:
@@ -93,7 +93,7 @@ def path_metrics(reference: PlannerReference, scores: Scores, steps: np.ndarray)
     ref_steps, ref_reached = reference.steps[:len(steps)], reference.reached[:len(steps)]  # whole chains only
     both = (scores.outcome == "reached") & ref_reached & (ref_steps > 0)
     ratio = float(np.mean(steps[both] / ref_steps[both])) if both.any() else float("nan")
-    return [("planner_mean_steps", 0, float(np.mean(ref_steps))), ("path_ratio", 0, ratio)]
+    return [Metric("planner_mean_steps", 0, float(np.mean(ref_steps))), Metric("path_ratio", 0, ratio)]
 
 
 def require_chained(body: Any, task: Any, problems: Mapping[str, np.ndarray], what: str) -> None:

@@ -28,7 +28,7 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     ValueError (a missing or changed weights file)."""
     from callosum.framework.store import results as R
     from callosum.framework.learn.networks import load_weights
-    from callosum.framework.runner import build_network
+    from callosum.framework.learn.trained import build_network
     from callosum.framework.study import RunSpec
 
     key, label, config = R.run_config(run, db=db, study=study)

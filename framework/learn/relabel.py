@@ -11,6 +11,7 @@ where the network actually goes.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -21,20 +22,32 @@ from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Planner, RecurrentNetwork
-    from callosum.framework.learn.sequences import TeacherSequences
+    from callosum.framework.contracts import Body, Planner, RecurrentNetwork, Task
+
+
+@dataclass(frozen=True)
+class Relabelled:
+    """New training sequences, samples in order: ``lengths[i]`` samples for sequence i,
+    ``scored`` False on the network's own prefix; ``problems`` one row per sequence."""
+
+    posture: np.ndarray
+    target: np.ndarray
+    scored: np.ndarray
+    lengths: np.ndarray
+    problems: dict[str, np.ndarray]
 
 
 def own_rollout_sequences(
-    model: RecurrentNetwork, data: TeacherSequences, planner: Planner, rollout: RolloutConfig, cfg: RelabelConfig,
-    teacher_ids: np.ndarray, rng: np.random.Generator,
-) -> np.ndarray:
-    """Append relabelled sequences for ``cfg.problems`` of ``teacher_ids`` to ``data``
-    (a :class:`callosum.framework.learn.sequences.TeacherSequences`); returns their ids."""
-    body, task = data.dataset.body, data.dataset.task
+    model: RecurrentNetwork, body: Body, task: Task, teacher_problems: dict[str, np.ndarray], planner: Planner,
+    rollout: RolloutConfig, cfg: RelabelConfig, *, settle: int, target: str, teacher_ids: np.ndarray,
+    rng: np.random.Generator,
+) -> Relabelled | None:
+    """Relabelled sequences for ``cfg.problems`` of the teacher tasks ``teacher_ids``
+    (``target``: the teacher output field, as in the teacher data); None when the
+    planner reached the goal from none of the branch points."""
     chosen = rng.choice(teacher_ids, size=min(cfg.problems, len(teacher_ids)), replace=False)
-    problems = {k: v[chosen] for k, v in data.problems.items()}
-    own, _ = drive(model, body, task, problems, rollout, settle=data.seq.settle)
+    problems = {k: v[chosen] for k, v in teacher_problems.items()}
+    own, _ = drive(model, body, task, problems, rollout, settle=settle)
     last = own.lengths - 1
     branch = np.minimum(rng.integers(1, np.maximum(last, 1) + 1), last)
     q = own.postures[np.arange(len(chosen)), branch]
@@ -44,7 +57,7 @@ def own_rollout_sequences(
     plan = planner.plan(body, task, onward)
     good = score(body, task, onward, plan).outcome == "reached"
     if not good.any():
-        return np.arange(0)
+        return None
     prefix_q, branch = own.postures[ok][good], branch[ok][good]
     on = trajectory_samples(plan.subset(good), np.zeros(int(good.sum()), dtype=np.int64), 0)
     # prefix samples (network's postures before b), then the planner's, per sequence
@@ -53,7 +66,7 @@ def own_rollout_sequences(
     part = np.concatenate([np.zeros(int(before.sum()), dtype=np.int64), np.ones(len(on["trajectory"]), dtype=np.int64)])
     order = np.lexsort((part, seq_of))  # stable within each part: steps stay in order
     posture = np.concatenate([prefix_q[before], on["posture"]])[order]
-    target = np.concatenate([np.zeros((int(before.sum()), q.shape[-1])), on[data.cfg.target]])[order]
+    teacher = np.concatenate([np.zeros((int(before.sum()), q.shape[-1])), on[target]])[order]
     scored = part[order].astype(bool)
     lengths = np.bincount(seq_of, minlength=len(branch))
-    return data.extend(posture, target, scored, lengths, {k: v[good] for k, v in rows.items()})
+    return Relabelled(posture, teacher, scored, lengths, {k: v[good] for k, v in rows.items()})

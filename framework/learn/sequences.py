@@ -12,6 +12,7 @@ trajectories, checkpoints, resume.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -22,6 +23,7 @@ import torch
 from callosum.framework.store.atomic import atomic_path
 from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from callosum.framework.learn.datasets import TeacherDataset
+from callosum.framework.learn.relabel import Relabelled, own_rollout_sequences
 from callosum.framework.drive.protocol import require_chained
 from callosum.framework.learn.training import Objective, TrainResult, fit, load_checkpoint, validation_trajectories
 
@@ -61,9 +63,9 @@ class TeacherSequences:
     def __len__(self) -> int:
         return len(self.lengths)
 
-    def extend(self, posture: np.ndarray, target: np.ndarray, scored: np.ndarray, lengths: np.ndarray,
-               problems: dict[str, np.ndarray]) -> np.ndarray:
-        """Append sequences (samples in order, ``lengths`` each); returns their ids."""
+    def extend(self, new: Relabelled) -> np.ndarray:
+        """Append sequences (samples in order, ``new.lengths`` each); returns their ids."""
+        posture, target, scored, lengths, problems = new.posture, new.target, new.scored, new.lengths, new.problems
         ids = np.arange(len(self), len(self) + len(lengths))
         self.starts = np.concatenate([self.starts, len(self.posture) + np.cumsum(lengths) - lengths])
         self.lengths = np.concatenate([self.lengths, lengths])
@@ -160,8 +162,6 @@ def train_sequences(
     with ``sequence.relabel``, rounds on the network's own rollouts continued by
     ``planner`` (:mod:`callosum.framework.learn.relabel`). Each phase's result is kept beside
     ``checkpoint`` until training ends, so an interrupted run resumes phase by phase."""
-    from callosum.framework.learn.relabel import own_rollout_sequences
-
     data = TeacherSequences(dataset, cfg, float(model.output_scale))
     if data.chain > 1:
         require_chained(dataset.body, dataset.task, data.problems, "training.sequence.chain")
@@ -198,11 +198,13 @@ def train_sequences(
         if planner is None or rollout is None:
             raise ValueError("training.sequence.relabel needs the run's planner and rollout config")
         rng = np.random.default_rng([seed, 10**6 + number])
-        extra = own_rollout_sequences(model, data, planner, rollout, relabel, teacher_ids, rng)
+        new = own_rollout_sequences(model, dataset.body, dataset.task, data.problems, planner, rollout, relabel,
+                                    settle=data.seq.settle, target=cfg.target, teacher_ids=teacher_ids, rng=rng)
+        extra = np.arange(0) if new is None else data.extend(new)
         train_ids = np.concatenate([train_ids, extra])
         phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
         phases.append(_phase(model, objective(train_ids), phase_cfg, checkpoint, number, generator, None))
-        phases[-1].metrics.append(("relabelled_sequences", number, float(len(extra))))
+        phases[-1].relabelled.append(len(extra))
     for number in range(len(phases)):
         _phase_file(checkpoint, number).unlink(missing_ok=True)
     return _merge(phases)
@@ -217,34 +219,23 @@ def _phase(model: torch.nn.Module, objective: Objective, cfg: TrainingConfig, ch
     """One training phase, or its stored result when an earlier attempt finished it."""
     done = _phase_file(checkpoint, number)
     saved = load_checkpoint(done)
-    if saved is not None:
+    if saved is not None and "result" in saved:  # (a phase file of an older version: trained again)
         model.load_state_dict(saved["model"])
         generator.set_state(saved["generator"])
-        return TrainResult([tuple(m) for m in saved["metrics"]])
+        return TrainResult(**saved["result"])
     working = checkpoint.with_name(f"{checkpoint.stem}.{number}{checkpoint.suffix}")
     result = fit(model, objective, cfg, working, generator, on_epoch)
     with atomic_path(done) as tmp:
         torch.save({"model": model.state_dict(), "generator": generator.get_state(),
-                    "metrics": [list(m) for m in result.metrics]}, tmp)
+                    "result": dataclasses.asdict(result)}, tmp)
     return result
 
 
 def _merge(phases: list[TrainResult]) -> TrainResult:
-    """One result for all phases: epochs numbered on, times and epochs summed."""
-    out: list[tuple[str, int, float]] = []
-    offset, totals = 0, {"train_seconds": 0.0, "epochs": 0.0, "samples": 0.0}
-    for phase in phases:
-        values = {name: value for name, _, value in phase.metrics if name in ("train_seconds", "epochs", "train_samples")}
-        curves = [(n, s + offset, v) for n, s, v in phase.metrics if n in ("train_loss", "val_loss")]
-        out += curves + [m for m in phase.metrics if m[0] == "relabelled_sequences"]
-        offset += int(values["epochs"])
-        totals["train_seconds"] += values["train_seconds"]
-        totals["epochs"] += values["epochs"]
-        totals["samples"] += values["epochs"] * values["train_samples"]
-    last = {name: value for name, _, value in phases[-1].metrics}
-    return TrainResult(out + [
-        ("train_seconds", 0, totals["train_seconds"]),
-        ("samples_per_s", 0, totals["samples"] / max(totals["train_seconds"], 1e-9)),
-        ("epochs", 0, totals["epochs"]),
-        ("train_samples", 0, last["train_samples"]),
-    ])
+    """One result for all phases: curves and relabelling rounds in order, times, epochs
+    and samples seen summed."""
+    return TrainResult(
+        [v for p in phases for v in p.train_loss], [v for p in phases for v in p.val_loss],
+        sum((p.seconds for p in phases), 0.0), sum(p.epochs for p in phases), phases[-1].samples,
+        sum((float(p.epochs) * p.samples for p in phases), 0.0), [n for p in phases for n in p.relabelled],
+    )

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,13 +23,36 @@ from callosum.framework.configs import TrainingConfig
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.networks import Network
 from callosum.framework.progress import console, progress_bar
+from callosum.framework.store.metric import Metric
 
 ENCODE_CHUNK = 500_000
 
 
 @dataclass
 class TrainResult:
-    metrics: list[tuple[str, int, float]]
+    """A training's learning curves (one value per epoch, all phases in order) and totals;
+    ``relabelled``: sequences added by each relabelling round (round 1 first)."""
+
+    train_loss: list[float]
+    val_loss: list[float]
+    seconds: float
+    epochs: int
+    samples: int  # training samples per epoch (of the last phase)
+    samples_seen: float  # samples over all epochs
+    relabelled: list[int] = field(default_factory=list)
+
+    @property
+    def metrics(self) -> list[Metric]:
+        """As the database stores them: curves by epoch, then the totals."""
+        out = [Metric("train_loss", e, v) for e, v in enumerate(self.train_loss)]
+        out += [Metric("val_loss", e, v) for e, v in enumerate(self.val_loss)]
+        out += [Metric("relabelled_sequences", r + 1, float(n)) for r, n in enumerate(self.relabelled)]
+        return out + [
+            Metric("train_seconds", 0, self.seconds),
+            Metric("samples_per_s", 0, self.samples_seen / max(self.seconds, 1e-9)),
+            Metric("epochs", 0, float(self.epochs)),
+            Metric("train_samples", 0, float(self.samples)),
+        ]
 
 
 def goal_samples(dataset: TeacherDataset, cfg: TrainingConfig, seed: int) -> dict[str, np.ndarray]:
@@ -192,16 +215,9 @@ def fit(
                 break
     model.load_state_dict(state["best_state"])
     checkpoint.unlink(missing_ok=True)
-    metrics = [("train_loss", e, t) for e, (t, _) in enumerate(state["history"])]
-    metrics += [("val_loss", e, v) for e, (_, v) in enumerate(state["history"])]
     epochs = state["epoch"]
-    metrics += [
-        ("train_seconds", 0, state["seconds"]),
-        ("samples_per_s", 0, epochs * objective.samples / max(state["seconds"], 1e-9)),
-        ("epochs", 0, float(epochs)),
-        ("train_samples", 0, float(objective.samples)),
-    ]
-    return TrainResult(metrics)
+    return TrainResult([t for t, _ in state["history"]], [v for _, v in state["history"]], state["seconds"], epochs,
+                       objective.samples, epochs * objective.samples)
 
 
 def train_pairs(

@@ -55,7 +55,7 @@ def network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> Any:
     """The run's network as it was scored: its weights file, else the training cache
     with the run's lesions applied."""
     from callosum.framework.learn.networks import load_weights
-    from callosum.framework.runner import build_network, trained_network
+    from callosum.framework.learn.trained import build_network, trained_network
 
     weights = run_dir / "weights.pt"
     if weights.exists():
@@ -70,7 +70,7 @@ def network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> Any:
 
 def context(job: ProbeJob, model: Any = None) -> ProbeContext:
     """The probe's context; ``model`` (default: the run's network) for benchmarks."""
-    from callosum.framework.runner import settle_steps
+    from callosum.framework.learn.trained import settle_steps
 
     spec = job.spec
     body, task = spec.component("body"), spec.component("task")

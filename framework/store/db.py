@@ -52,8 +52,10 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, rela
 from sqlalchemy.types import TypeDecorator
 
 from callosum.framework.study import RunSpec, Study
+from callosum.framework.store.metric import Metric
 
 DEFAULT_URL = "sqlite:///results.db"
+DEFAULT_ARTIFACTS = Path("runs")  # recordings and weights, one folder per study and run
 STATUSES = ("running", "finished", "failed")
 BUSY_TIMEOUT_MS = 30_000  # SQLite waits this long for a lock before the retry loop takes over
 WRITE_RETRY_S = 3600.0  # and the retry loop this long, backing off, before it gives up
@@ -249,7 +251,7 @@ class ProbeArtifactRow(Base):
 class RunResult:
     """What a worker returns: metrics as (name, step, value), artifacts as (name, path)."""
 
-    metrics: list[tuple[str, int, float]] = field(default_factory=list)
+    metrics: list[Metric] = field(default_factory=list)
     artifacts: list[tuple[str, Path]] = field(default_factory=list)
 
 

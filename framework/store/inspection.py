@@ -18,6 +18,7 @@ from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
 from callosum.framework.store.db import DEFAULT_URL, RunRow, StudyRow, flatten
+from callosum.framework.store.metric import Metric
 
 _MISSING = "—"
 
@@ -36,7 +37,7 @@ class RunRecord:
     started_at: datetime | None
     finished_at: datetime | None
     duration_s: float | None
-    metrics: list[tuple[str, int, float]] = field(default_factory=list)
+    metrics: list[Metric] = field(default_factory=list)
     artifacts: list[tuple[str, str, str, int]] = field(default_factory=list)  # name, path, sha256, bytes
 
     def last_metrics(self) -> dict[str, float]:
@@ -73,7 +74,7 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
             study=study_name, key=row.key, label=row.label, status=row.status, seed=row.seed,
             config=json.loads(row.config), error=row.error, started_at=row.started_at,
             finished_at=row.finished_at, duration_s=row.duration_s,
-            metrics=[(m.name, m.step, m.value) for m in sorted(row.metrics, key=lambda m: m.id)],
+            metrics=[Metric(m.name, m.step, m.value) for m in sorted(row.metrics, key=lambda m: m.id)],
             artifacts=[(a.name, a.path, a.sha256, a.bytes) for a in row.artifacts],
         )
 

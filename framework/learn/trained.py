@@ -1,0 +1,76 @@
+"""A run's trained network: built from its architecture, trained on its planner's teacher
+set, or loaded from the cache when an identical training ran before. One home for the
+runner, ``callosum evaluate``, the probes and :func:`callosum.load_network`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from callosum.framework.learn.datasets import teacher_dataset
+from callosum.framework.seeds import training_seed
+from callosum.framework.store.cache import cached_arrays
+from callosum.framework.store.metric import Metric
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Planner, Task
+    from callosum.framework.learn.networks import Network
+    from callosum.framework.study import RunSpec
+
+NETWORK_FORMAT = 1  # bump when the meaning of cached network arrays changes
+
+
+def trained_network(spec: RunSpec, body: Body, task: Task, run_dir: Path,
+                    planner: Planner | None = None) -> tuple[Network, list[Metric]]:
+    """The run's trained network and its training metrics (``run_dir`` holds the training
+    checkpoint; ``planner`` the run's built planner, built here when not given). Weights
+    are cached by everything but the evaluation, so runs that only score the same
+    network differently (the dual task's two halves, lesions) train it once."""
+    import torch
+
+    model = build_network(spec, body, task)
+
+    def train() -> dict[str, np.ndarray]:
+        from callosum.framework.learn.sequences import train_sequences
+        from callosum.framework.learn.training import train_pairs
+
+        teacher = planner if planner is not None else spec.component("planner")
+        dataset = teacher_dataset(body, task, teacher, spec.training.trajectories, spec.training.dataset_seed)
+        checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
+        if spec.training.sequence is None:
+            result = train_pairs(model, dataset, spec.training, checkpoint, seed)
+        else:
+            result = train_sequences(model, dataset, spec.training, checkpoint, seed, planner=teacher,
+                                     rollout=spec.rollout)
+        names, steps, values = zip(*result.metrics)
+        arrays = {f"param.{k}": v.numpy() for k, v in model.state_dict().items()}
+        return arrays | {"metric.name": np.array(names), "metric.step": np.array(steps), "metric.value": np.array(values)}
+
+    meta = {"format": NETWORK_FORMAT, "run": {k: v for k, v in spec.resolved().items() if k != "evaluation"}}
+    arrays = cached_arrays("network", meta, train)
+    model.load_state_dict({k[len("param."):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
+                           if k.startswith("param.")})
+    columns = (arrays["metric.name"].tolist(), arrays["metric.step"].tolist(), arrays["metric.value"].tolist())
+    return model, [Metric(*m) for m in zip(*columns)]
+
+
+def build_network(spec: RunSpec, body: Body, task: Task) -> Network:
+    """The run's untrained network, initialised from the run's training seed."""
+    import torch
+
+    torch.manual_seed(training_seed(spec.seed))
+    return spec.component("architecture").build(task.n_inputs, body.n_joints, task, output_scale(spec, body))
+
+
+def settle_steps(spec: RunSpec) -> int:
+    """Steps a recurrent network rests at the start posture before the target shows."""
+    return spec.training.sequence.settle if spec.training and spec.training.sequence else 0
+
+
+def output_scale(spec: RunSpec, body: Body) -> float:
+    """Degrees per output unit, so that teacher outputs are O(1): the joints' half-range
+    for −∇V = p − q (tens of degrees), the step length η for the next-step form."""
+    lo, hi = body.joint_limits
+    return (hi - lo) / 2 if spec.training.target == "gradient" else spec.rollout.eta
