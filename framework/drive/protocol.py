@@ -8,7 +8,7 @@ the probes all score by the same rules.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
@@ -17,9 +17,12 @@ from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store.metric import Metric
 
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
+    from callosum.framework.study import RunSpec
 
 
-def evaluation_problems(spec: Any, body: Any, task: Any) -> dict[str, np.ndarray]:
+def evaluation_problems(spec: RunSpec, body: Body, task: Task) -> dict[str, np.ndarray]:
     """``evaluation.n`` novel problems from the run's evaluation stream (``test`` or
     ``tune``); with a ``subset``, the first n of that kind."""
     rng, n = evaluation_rng(spec.seed, spec.evaluation.stream), spec.evaluation.n
@@ -39,7 +42,7 @@ class PlannerReference:
     """The run's planner on the run's own evaluation problems: its steps per task and
     whether it reached (the yardstick of a network's step budget and path length)."""
 
-    steps: np.ndarray    # (n,) int
+    steps: np.ndarray  # (n,) int
     reached: np.ndarray  # (n,) bool
 
     def budget(self, factor: float, margin: int, cap: int) -> np.ndarray:
@@ -49,11 +52,13 @@ class PlannerReference:
         return np.where(self.reached, np.minimum(scaled, cap), cap)
 
 
-def planner_reference(spec: Any, body: Any, task: Any, problems: Mapping[str, np.ndarray],
-                      cache: bool = True) -> PlannerReference:
+def planner_reference(
+    spec: RunSpec, body: Body, task: Task, problems: Mapping[str, np.ndarray], cache: bool = True
+) -> PlannerReference:
     """Plan the problems with the run's planner. The run's own evaluation problems are
     planned once (cached by everything that determines them); ``cache=False`` for
     problems from elsewhere (``callosum evaluate --problems``)."""
+
     def plan() -> dict[str, np.ndarray]:
         traj = spec.component("planner").plan(body, task, problems)
         return {"steps": traj.steps, "reached": score(body, task, problems, traj).outcome == "reached"}
@@ -62,8 +67,11 @@ def planner_reference(spec: Any, body: Any, task: Any, problems: Mapping[str, np
         arrays = plan()
         return PlannerReference(arrays["steps"], arrays["reached"])
     resolved = spec.resolved()
-    meta = {"format": 1, **{k: resolved[k] for k in ("body", "task", "planner", "seed")},
-            "evaluation": {k: resolved["evaluation"].get(k) for k in ("n", "stream", "subset")}}
+    meta = {
+        "format": 1,
+        **{k: resolved[k] for k in ("body", "task", "planner", "seed")},
+        "evaluation": {k: resolved["evaluation"].get(k) for k in ("n", "stream", "subset")},
+    }
     arrays = cached_arrays("planner-reference", meta, plan)
     return PlannerReference(np.asarray(arrays["steps"]), np.asarray(arrays["reached"]))
 
@@ -90,13 +98,13 @@ def path_metrics(reference: PlannerReference, scores: Scores, steps: np.ndarray)
     """The planner's mean steps on the same tasks, and ``path_ratio``: the mean over tasks
     both reached of network steps / planner steps (1 = as direct as the teacher; a net
     that wanders before it arrives shows here, not in ``reached``)."""
-    ref_steps, ref_reached = reference.steps[:len(steps)], reference.reached[:len(steps)]  # whole chains only
+    ref_steps, ref_reached = reference.steps[: len(steps)], reference.reached[: len(steps)]  # whole chains only
     both = (scores.outcome == "reached") & ref_reached & (ref_steps > 0)
     ratio = float(np.mean(steps[both] / ref_steps[both])) if both.any() else float("nan")
     return [Metric("planner_mean_steps", 0, float(np.mean(ref_steps))), Metric("path_ratio", 0, ratio)]
 
 
-def require_chained(body: Any, task: Any, problems: Mapping[str, np.ndarray], what: str) -> None:
+def require_chained(body: Body, task: Task, problems: Mapping[str, np.ndarray], what: str) -> None:
     """Refuse chains of problems that do not chain: each goal must be the next start."""
     goals = task.goal_postures(body, problems)
     if len(goals) > 1 and not np.allclose(goals[:-1], np.asarray(problems["start"])[1:], equal_nan=True):

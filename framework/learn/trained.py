@@ -22,8 +22,9 @@ if TYPE_CHECKING:
 NETWORK_FORMAT = 1  # bump when the meaning of cached network arrays changes
 
 
-def trained_network(spec: RunSpec, body: Body, task: Task, run_dir: Path,
-                    planner: Planner | None = None) -> tuple[Network, list[Metric]]:
+def trained_network(
+    spec: RunSpec, body: Body, task: Task, run_dir: Path, planner: Planner | None = None
+) -> tuple[Network, list[Metric]]:
     """The run's trained network and its training metrics (``run_dir`` holds the training
     checkpoint; ``planner`` the run's built planner, built here when not given). Weights
     are cached by everything but the evaluation, so runs that only score the same
@@ -42,16 +43,22 @@ def trained_network(spec: RunSpec, body: Body, task: Task, run_dir: Path,
         if spec.training.sequence is None:
             result = train_pairs(model, dataset, spec.training, checkpoint, seed)
         else:
-            result = train_sequences(model, dataset, spec.training, checkpoint, seed, planner=teacher,
-                                     rollout=spec.rollout)
+            result = train_sequences(
+                model, dataset, spec.training, checkpoint, seed, planner=teacher, rollout=spec.rollout
+            )
         names, steps, values = zip(*result.metrics)
         arrays = {f"param.{k}": v.numpy() for k, v in model.state_dict().items()}
-        return arrays | {"metric.name": np.array(names), "metric.step": np.array(steps), "metric.value": np.array(values)}
+        return arrays | {
+            "metric.name": np.array(names),
+            "metric.step": np.array(steps),
+            "metric.value": np.array(values),
+        }
 
     meta = {"format": NETWORK_FORMAT, "run": {k: v for k, v in spec.resolved().items() if k != "evaluation"}}
     arrays = cached_arrays("network", meta, train)
-    model.load_state_dict({k[len("param."):]: torch.from_numpy(np.array(v)) for k, v in arrays.items()
-                           if k.startswith("param.")})
+    model.load_state_dict(
+        {k[len("param.") :]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("param.")}
+    )
     columns = (arrays["metric.name"].tolist(), arrays["metric.step"].tolist(), arrays["metric.value"].tolist())
     return model, [Metric(*m) for m in zip(*columns)]
 

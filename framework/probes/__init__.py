@@ -15,12 +15,17 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
 from callosum.framework.configs import RolloutConfig
 from callosum.framework.probes.record import Record, Units, collect, units_of
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
+    from callosum.framework.study import RunSpec
+    from callosum.framework.learn.networks import Network
 
 COLUMNS = ("unit", "layer", "side", "condition", "step", "name", "value")
 """Columns of a probe's rows (the table adds run, probe and probe key). ``unit`` is the
@@ -41,8 +46,9 @@ class Rows:
         self.units = units
         self._parts: list[dict[str, np.ndarray]] = []
 
-    def per_unit(self, name: str, values: np.ndarray, condition: Any = "", step: Any = 0,
-                 units: np.ndarray | None = None) -> None:
+    def per_unit(
+        self, name: str, values: np.ndarray, condition: Any = "", step: Any = 0, units: np.ndarray | None = None
+    ) -> None:
         """Rows for ``values`` (unit[, k]) of the units ``units`` (default: all), each
         column k labelled by ``condition[k]`` and ``step[k]`` (scalars broadcast)."""
         idx = np.arange(len(self.units)) if units is None else np.asarray(units)
@@ -52,22 +58,35 @@ class Rows:
         k = v.shape[1]
         cond = np.broadcast_to(np.asarray(condition, dtype=str), (k,))
         stp = np.broadcast_to(np.asarray(step, dtype=np.int64), (k,))
-        self._parts.append({
-            "unit": np.repeat(idx, k), "layer": np.repeat(self.units.layer[idx], k),
-            "side": np.repeat(self.units.side[idx], k), "condition": np.tile(cond, len(idx)),
-            "step": np.tile(stp, len(idx)), "name": np.full(len(idx) * k, name), "value": v.ravel(),
-        })
+        self._parts.append(
+            {
+                "unit": np.repeat(idx, k),
+                "layer": np.repeat(self.units.layer[idx], k),
+                "side": np.repeat(self.units.side[idx], k),
+                "condition": np.tile(cond, len(idx)),
+                "step": np.tile(stp, len(idx)),
+                "name": np.full(len(idx) * k, name),
+                "value": v.ravel(),
+            }
+        )
 
-    def population(self, name: str, values: Any, condition: Any = "", step: Any = 0, layer: str = "",
-                   side: str = "") -> None:
+    def population(
+        self, name: str, values: Any, condition: Any = "", step: Any = 0, layer: str = "", side: str = ""
+    ) -> None:
         """Rows about the population (or a layer or side of it): unit −1."""
         v = np.atleast_1d(np.asarray(values, dtype=float)).ravel()
         n = len(v)
-        self._parts.append({
-            "unit": np.full(n, -1), "layer": np.full(n, layer), "side": np.full(n, side),
-            "condition": np.broadcast_to(np.asarray(condition, dtype=str), (n,)),
-            "step": np.broadcast_to(np.asarray(step, dtype=np.int64), (n,)), "name": np.full(n, name), "value": v,
-        })
+        self._parts.append(
+            {
+                "unit": np.full(n, -1),
+                "layer": np.full(n, layer),
+                "side": np.full(n, side),
+                "condition": np.broadcast_to(np.asarray(condition, dtype=str), (n,)),
+                "step": np.broadcast_to(np.asarray(step, dtype=np.int64), (n,)),
+                "name": np.full(n, name),
+                "value": v,
+            }
+        )
 
     def columns(self) -> dict[str, np.ndarray]:
         if not self._parts:
@@ -83,7 +102,7 @@ class RunShape:
     """What a study check knows of a run before training: its task and its network
     (built, untrained), enough to tell whether a probe fits."""
 
-    task: Any
+    task: Task
     network: Any
 
     @property
@@ -101,10 +120,10 @@ class ProbeResult:
 class ProbeContext:
     """Everything a probe may use: the run, its trained network, and trial collection."""
 
-    spec: Any  # callosum.framework.study.RunSpec
-    body: Any
-    task: Any
-    model: Any  # callosum.framework.learn.networks.Network
+    spec: RunSpec
+    body: Body
+    task: Task
+    model: Network
     rollout: RolloutConfig
     settle: int
     out_dir: Path
@@ -178,10 +197,11 @@ def unit_panels(names: list[str], size: tuple[float, float] = (1.6, 1.6), **kw: 
     plt = pyplot()
     cols = int(np.ceil(np.sqrt(len(names))))
     rows = int(np.ceil(len(names) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(size[0] * cols, size[1] * rows + 0.4), squeeze=False,
-                             layout="constrained", **kw)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(size[0] * cols, size[1] * rows + 0.4), squeeze=False, layout="constrained", **kw
+    )
     panels = list(axes.ravel())
-    for ax in panels[len(names):]:
+    for ax in panels[len(names) :]:
         ax.set_axis_off()
     for ax, name in zip(panels, names):
         ax.set_title(name, fontsize=7)

@@ -41,7 +41,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 import torch
@@ -51,6 +51,9 @@ from callosum.framework.configs import RolloutConfig
 from callosum.framework.learn.networks import Network
 from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
 
 HANDS = (0, 5)  # chain indices of the hand tips A (left) and F (right)
 
@@ -139,21 +142,31 @@ class NoisyInput:
     """A task whose encoded input gets Gaussian noise of sd ``noise`` (trial variability
     for deterministic networks); everything else is the wrapped task's."""
 
-    def __init__(self, task: Any, noise: float, rng: np.random.Generator) -> None:
+    def __init__(self, task: Task, noise: float, rng: np.random.Generator) -> None:
         self._task, self._noise, self._rng = task, noise, rng
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._task, name)
 
-    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
+    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Body) -> np.ndarray:
         x = self._task.encode(q, problems, body)
         return x + self._rng.normal(0.0, self._noise, size=x.shape)
 
 
 def collect(
-    model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], rollout: RolloutConfig, *,
-    settle: int = 0, steps: int | None = None, condition: np.ndarray | str = "", direction: np.ndarray | None = None,
-    noise: float = 0.0, rng: np.random.Generator | None = None, scored: bool = True,
+    model: Network,
+    body: Body,
+    task: Task,
+    problems: Mapping[str, np.ndarray],
+    rollout: RolloutConfig,
+    *,
+    settle: int = 0,
+    steps: int | None = None,
+    condition: np.ndarray | str = "",
+    direction: np.ndarray | None = None,
+    noise: float = 0.0,
+    rng: np.random.Generator | None = None,
+    scored: bool = True,
 ) -> Record:
     """Drive the network on every problem and record its hidden activity.
 
@@ -199,17 +212,18 @@ def replace_steps(rollout: RolloutConfig, steps: int) -> RolloutConfig:
 
 
 @torch.no_grad()
-def _settle_activity(model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], settle: int,
-                     width: int) -> np.ndarray:
+def _settle_activity(
+    model: Network, body: Body, task: Task, problems: Mapping[str, np.ndarray], settle: int, width: int
+) -> np.ndarray:
     """(trial, settle, unit) activity while resting at the start with the target withheld."""
     n = len(problems["start"])
     if not settle:
         return np.zeros((n, 0, width))
-    resting = torch.from_numpy(task.encode(np.asarray(problems["start"], dtype=float), task.withheld(problems),
-                                           body).astype(np.float32))
+    resting = torch.from_numpy(
+        task.encode(np.asarray(problems["start"], dtype=float), task.withheld(problems), body).astype(np.float32)
+    )
     state, out = model.initial_state(n), []
     for _ in range(settle):
         _, state, layers = model.step(resting, state)
         out.append(torch.cat(list(layers.values()), dim=-1).numpy())
     return np.stack(out, axis=1)
-

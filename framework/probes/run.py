@@ -12,7 +12,7 @@ import traceback
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from sqlalchemy import Engine
@@ -22,6 +22,10 @@ from callosum.framework.plugins import registry
 from callosum.framework.probes import ProbeContext, RunShape, probe_key
 from callosum.framework.probes import store
 from callosum.framework.study import ComponentRef, RunSpec, Study
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
+    from callosum.framework.learn.networks import Network
 
 _PROBES = 0x9_0BE5  # random-stream tag of probe trials (see callosum.framework.seeds)
 
@@ -51,7 +55,7 @@ class ProbeOutcome:
         return 0 if self.columns is None else len(self.columns["value"])
 
 
-def network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> Any:
+def network(spec: RunSpec, body: Body, task: Task, run_dir: Path) -> Any:
     """The run's network as it was scored: its weights file, else the training cache
     with the run's lesions applied."""
     from callosum.framework.learn.networks import load_weights
@@ -68,7 +72,7 @@ def network(spec: RunSpec, body: Any, task: Any, run_dir: Path) -> Any:
     return model
 
 
-def context(job: ProbeJob, model: Any = None) -> ProbeContext:
+def context(job: ProbeJob, model: Network = None) -> ProbeContext:
     """The probe's context; ``model`` (default: the run's network) for benchmarks."""
     from callosum.framework.learn.trained import settle_steps
 
@@ -76,10 +80,17 @@ def context(job: ProbeJob, model: Any = None) -> ProbeContext:
     body, task = spec.component("body"), spec.component("task")
     rng = np.random.default_rng([spec.seed, _PROBES, int(job.key[:12], 16)])
     model = network(spec, body, task, job.run_dir) if model is None else model
-    return ProbeContext(spec=spec, body=body, task=task, model=model,
-                        rollout=spec.rollout, settle=settle_steps(spec),
-                        out_dir=job.run_dir / "probes" / f"{job.probe.name}-{job.key[:8]}", rng=rng,
-                        db_url=job.db_url)
+    return ProbeContext(
+        spec=spec,
+        body=body,
+        task=task,
+        model=model,
+        rollout=spec.rollout,
+        settle=settle_steps(spec),
+        out_dir=job.run_dir / "probes" / f"{job.probe.name}-{job.key[:8]}",
+        rng=rng,
+        db_url=job.db_url,
+    )
 
 
 def execute_probe(job: ProbeJob) -> ProbeOutcome:
@@ -92,17 +103,27 @@ def execute_probe(job: ProbeJob) -> ProbeOutcome:
         ctx = context(job)
         probe = registry().get("probe", job.probe.name).build(job.probe.params)
         result = probe.run(ctx)
-        artifacts = result.artifacts + [(f"record-{i}", r.save(ctx.path(f"record-{i}.npz")))
-                                        for i, r in enumerate(ctx.records)]
+        artifacts = result.artifacts + [
+            (f"record-{i}", r.save(ctx.path(f"record-{i}.npz"))) for i, r in enumerate(ctx.records)
+        ]
         return ProbeOutcome(result.rows.columns(), artifacts, None, started, datetime.now(timezone.utc))
     except Exception:
         return ProbeOutcome(None, [], traceback.format_exc(limit=8), started, datetime.now(timezone.utc))
 
 
 def record(engine: Engine, job: ProbeJob, out: ProbeOutcome) -> None:
-    store.record_probe(engine, job.spec.key, job.probe.name, job.key, job.probe.params, columns=out.columns,
-                       artifacts=out.artifacts, error=out.error, started_at=out.started_at,
-                       finished_at=out.finished_at)
+    store.record_probe(
+        engine,
+        job.spec.key,
+        job.probe.name,
+        job.key,
+        job.probe.params,
+        columns=out.columns,
+        artifacts=out.artifacts,
+        error=out.error,
+        started_at=out.started_at,
+        finished_at=out.finished_at,
+    )
 
 
 def pending(study: Study, engine: Engine, artifacts: Path) -> list[ProbeJob]:
@@ -110,8 +131,12 @@ def pending(study: Study, engine: Engine, artifacts: Path) -> list[ProbeJob]:
     finished_runs = db.finished_keys(engine, study.name)
     done = store.finished(engine, finished_runs)
     url = engine.url.render_as_string(hide_password=False)
-    jobs = [ProbeJob(spec, ref, artifacts / study.name / spec.key, url)
-            for spec in study.runs if spec.key in finished_runs for ref in spec.probes]
+    jobs = [
+        ProbeJob(spec, ref, artifacts / study.name / spec.key, url)
+        for spec in study.runs
+        if spec.key in finished_runs
+        for ref in spec.probes
+    ]
     unique = {(j.spec.key, j.key): j for j in jobs if (j.spec.key, j.key) not in done}
     return list(unique.values())
 
@@ -146,7 +171,6 @@ def shape(spec: RunSpec) -> RunShape:
     body, task = spec.component("body"), spec.component("task")
     builder = spec.component("architecture")
     return RunShape(task, builder.build(task.n_inputs, body.n_joints, task, 1.0))
-
 
 
 class ProbeUsageError(Exception):
