@@ -5,12 +5,14 @@ reaches its goal, leaves the joint limits or stops (|out| < ``stop``), or when t
 budget runs out; collisions are left to :func:`callosum.framework.drive.scoring.score`, which checks
 every step continuously, exactly as it does for planners. A recurrent network first
 settles for ``settle`` steps at the start posture with the target withheld (§4.7).
+An evaluation shows its progress (tasks driven to their end) as planning and training
+do: a bar on a terminal, off one a plain line every few seconds (:mod:`callosum.framework.progress`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
@@ -19,6 +21,7 @@ from callosum.framework.configs import RolloutConfig
 from callosum.framework.learn.networks import Network
 from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.drive.trajectories import Trajectories
+from callosum.framework.progress import progress_bar
 
 
 def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -28,13 +31,15 @@ def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.
 def drive(
     model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
     keep_hidden: int = 0, settle: int = 0, budget: np.ndarray | None = None, strict: bool = False,
+    progress: Callable[[int], None] | None = None,
 ) -> tuple[Trajectories, dict[str, np.ndarray]]:
     """Roll the network out on every problem; also return the hidden activations of the
     first ``keep_hidden`` trajectories, {layer: (k, T, units)}, for recordings (the
     movement steps; the settle steps before them are not kept). ``budget`` (n,) gives
     each task its own step allowance (at most ``cfg.max_steps``); ``strict`` stops a
-    trajectory where it is reached under the task's strict reading (``scoring.reached_along``)."""
-    traj, acts, _ = drive_from(model, body, task, problems, cfg, None, keep_hidden, settle, budget, strict)
+    trajectory where it is reached under the task's strict reading (``scoring.reached_along``).
+    ``progress(k)`` is told each step how many more trajectories ended."""
+    traj, acts, _ = drive_from(model, body, task, problems, cfg, None, keep_hidden, settle, budget, strict, progress)
     return traj, acts
 
 
@@ -42,7 +47,7 @@ def drive(
 def drive_from(
     model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
     state: Any = None, keep_hidden: int = 0, settle: int = 0, budget: np.ndarray | None = None,
-    strict: bool = False,
+    strict: bool = False, progress: Callable[[int], None] | None = None,
 ) -> tuple[Trajectories, dict[str, np.ndarray], Any]:
     """:func:`drive` from a given network ``state`` (None: the initial one), also
     returning each trajectory's state at its last step (continuous movement carries it on)."""
@@ -81,9 +86,13 @@ def drive_from(
         reached = task.reached(body, q, problems, strict=strict) & held
         ended = active & ~(go & ~(~body.in_bounds(q) | reached) & (t + 1 < allowed))
         active &= ~ended
+        if progress is not None and ended.any():
+            progress(int(ended.sum()))
         final = torch.where(torch.from_numpy(ended)[:, None], state, final) if torch.is_tensor(state) else state
         if not active.any():
             break
+    if progress is not None and active.any():  # none is left once the budget is spent; to be sure
+        progress(int(active.sum()))
     width = int(lengths.max())
     acts = {k: _pad_steps(np.stack(v, axis=1), width) for k, v in hidden.items()} if keep_hidden else {}
     if torch.is_tensor(state):
@@ -135,13 +144,14 @@ def evaluate(
     n = len(problems["start"])
     parts: list[tuple[np.ndarray, Scores, Trajectories]] = []
     first: tuple[Trajectories, dict[str, np.ndarray]] | None = None
-    for lo in range(0, n, cfg.chunk):
-        rows = np.arange(lo, min(lo + cfg.chunk, n))
-        part = _rows(problems, rows)
-        traj, acts = drive(model, body, task, part, cfg, keep_hidden if lo == 0 else 0, settle,
-                           None if budget is None else budget[rows], strict)
-        parts.append((rows, score(body, task, part, traj, strict), traj))
-        first = first or (traj, acts)
+    with progress_bar(n, "evaluating (strict)" if strict else "evaluating") as bar:
+        for lo in range(0, n, cfg.chunk):
+            rows = np.arange(lo, min(lo + cfg.chunk, n))
+            part = _rows(problems, rows)
+            traj, acts = drive(model, body, task, part, cfg, keep_hidden if lo == 0 else 0, settle,
+                               None if budget is None else budget[rows], strict, progress=bar)
+            parts.append((rows, score(body, task, part, traj, strict), traj))
+            first = first or (traj, acts)
     assert first is not None
     return _gather(parts, n, *first)
 
@@ -159,20 +169,22 @@ def evaluate_chained(
     n_chains = len(problems["start"]) // chain
     parts: list[tuple[np.ndarray, Scores, Trajectories]] = []
     first: Trajectories | None = None
-    for lo in range(0, n_chains, max(1, cfg.chunk // chain)):
-        chains = np.arange(lo, min(lo + max(1, cfg.chunk // chain), n_chains))
-        state, previous = None, None
-        for j in range(chain):
-            rows = chains * chain + j
-            part = _rows(problems, rows)
-            if previous is not None:
-                ended, reached = previous[1].final(), previous[0].outcome == "reached"
-                part["start"] = np.where(reached[:, None], ended, part["start"])
-            traj, _, state = drive_from(model, body, task, part, cfg, state, settle=settle if j == 0 else 0,
-                                        budget=None if budget is None else budget[rows], strict=strict)
-            previous = (score(body, task, part, traj, strict), traj)
-            parts.append((rows, *previous))
-            first = first or traj
+    with progress_bar(n_chains * chain, "evaluating chains (strict)" if strict else "evaluating chains") as bar:
+        for lo in range(0, n_chains, max(1, cfg.chunk // chain)):
+            chains = np.arange(lo, min(lo + max(1, cfg.chunk // chain), n_chains))
+            state, previous = None, None
+            for j in range(chain):
+                rows = chains * chain + j
+                part = _rows(problems, rows)
+                if previous is not None:
+                    ended, reached = previous[1].final(), previous[0].outcome == "reached"
+                    part["start"] = np.where(reached[:, None], ended, part["start"])
+                traj, _, state = drive_from(model, body, task, part, cfg, state, settle=settle if j == 0 else 0,
+                                            budget=None if budget is None else budget[rows], strict=strict,
+                                            progress=bar)
+                previous = (score(body, task, part, traj, strict), traj)
+                parts.append((rows, *previous))
+                first = first or traj
     assert first is not None
     return _gather(parts, n_chains * chain, first, {})
 
