@@ -87,7 +87,8 @@ def test_claims_skip_live_drivers_and_take_over_stale_ones(db_url, tmp_path) -> 
     assert (place / "rollouts.rrd").read_bytes() == b"mine" and _claims(engine) == []
     with Session(engine) as session:
         (artifact,) = session.scalars(select(db.ArtifactRow))
-        assert artifact.path == str(place / "rollouts.rrd")
+        # stored relative to a SQLite database's folder, absolute on a server
+        assert artifact.path == ("run/rollouts.rrd" if engine.dialect.name == "sqlite" else str(place / "rollouts.rrd"))
         assert artifact.sha256 == db.file_sha256(place / "rollouts.rrd")
     assert db.claim_run(engine, study, spec, "C", stale_after_s=60) is None  # finished
     engine.dispose()

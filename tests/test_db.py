@@ -114,7 +114,8 @@ def test_record_finished_run(engine, tmp_path) -> None:
         }
         assert sorted((m.name, m.step, m.value) for m in run.metrics) == [("loss", 0, 0.5), ("loss", 1, 0.25)]
         [artifact] = run.artifacts
-        assert artifact.path == str(weights) and artifact.bytes == 10
+        assert artifact.path == ("weights.bin" if engine.dialect.name == "sqlite" else str(weights))  # not cwd-relative
+        assert artifact.bytes == 10
         assert artifact.sha256 == hashlib.sha256(b"0123456789").hexdigest()
     assert finished_keys(engine, "s") == {spec.key}
     assert finished_keys(engine, "other") == set()

@@ -21,7 +21,9 @@ import pandas as pd
 from sqlalchemy import Engine, insert, inspect, select
 from sqlalchemy.orm import Session
 
-from callosum.framework.store.db import Base, ProbeArtifactRow, ProbeResultRow, ProbeRunRow
+from callosum.framework.store.db import (
+    Base, ProbeArtifactRow, ProbeResultRow, ProbeRunRow, artifact_root, path_resolver, stored_path,
+)
 
 RESULT_COLUMNS = ["run", "probe", "probe_key", "unit", "layer", "side", "condition", "step", "name", "value"]
 _TABLES = [ProbeRunRow.__table__, ProbeResultRow.__table__, ProbeArtifactRow.__table__]
@@ -57,7 +59,8 @@ def record_probe(
     """Write one probe run (failed when ``error`` is set) and its rows in one
     transaction; a finished one is never replaced (:class:`ValueError`)."""
     ensure_tables(engine)
-    files = [(name, Path(path), *_checksum(Path(path))) for name, path in artifacts]
+    root = artifact_root(engine)  # paths stored relative to a SQLite database's folder, else absolute
+    files = [(name, stored_path(path, root), *_checksum(Path(path))) for name, path in artifacts]
     with Session(engine) as session, session.begin():
         old = session.scalar(select(ProbeRunRow).where(ProbeRunRow.run_key == run_key, ProbeRunRow.key == key))
         if old is not None:
@@ -69,7 +72,7 @@ def record_probe(
             run_key=run_key, probe=probe, key=key, config=json.dumps(dict(params)),
             status="failed" if error is not None else "finished", error=error, started_at=started_at,
             finished_at=finished_at, duration_s=(finished_at - started_at).total_seconds(),
-            artifacts=[ProbeArtifactRow(name=n, path=str(p), sha256=sha, bytes=size) for n, p, sha, size in files],
+            artifacts=[ProbeArtifactRow(name=n, path=p, sha256=sha, bytes=size) for n, p, sha, size in files],
         )
         session.add(row)
         session.flush()
@@ -117,13 +120,14 @@ def probe_runs(engine: Engine, run_keys: Iterable[str]) -> pd.DataFrame:
 
 
 def artifacts(engine: Engine, run_key: str, key: str) -> list[tuple[str, Path, str]]:
-    """(name, path, sha256) of one probe run's artifacts."""
+    """(name, path, sha256) of one probe run's artifacts (absolute paths)."""
     if not _readable(engine):
         return []
+    resolve = path_resolver(engine)
     query = (select(ProbeArtifactRow.name, ProbeArtifactRow.path, ProbeArtifactRow.sha256).join(ProbeRunRow)
              .where(ProbeRunRow.run_key == run_key, ProbeRunRow.key == key))
     with Session(engine) as session:
-        return [(n, Path(p), s) for n, p, s in session.execute(query)]
+        return [(n, resolve(p), s) for n, p, s in session.execute(query)]
 
 
 def _checksum(path: Path) -> tuple[str, int]:

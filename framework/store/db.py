@@ -59,7 +59,8 @@ DEFAULT_ARTIFACTS = Path("runs")  # recordings and weights, one folder per study
 STATUSES = ("running", "finished", "failed")
 BUSY_TIMEOUT_MS = 30_000  # SQLite waits this long for a lock before the retry loop takes over
 WRITE_RETRY_S = 3600.0  # and the retry loop this long, backing off, before it gives up
-REVISIONS = ("0001", "0002", "0003")  # framework/store/migrations/versions, oldest first
+REVISIONS = ("0001", "0002", "0003", "0004")  # framework/store/migrations/versions, oldest first
+DB_RELATIVE_SINCE = "0004"  # from this revision on, a relative artifact path is relative to the database
 T = TypeVar("T")
 
 
@@ -555,6 +556,7 @@ def record_run(
         raise ValueError("record_run needs a result or an error")
     result = result or RunResult()
     moves = [(Path(path), Path(place) / Path(path).name if place else Path(path)) for _, path in result.artifacts]
+    root = artifact_root(engine)
     artifacts = [(name, _checksum(src if src.exists() else dst), dst)
                  for (name, _), (src, dst) in zip(result.artifacts, moves)]
     duration = (finished_at - started_at).total_seconds() if started_at and finished_at else None
@@ -583,7 +585,7 @@ def record_run(
                            started_at=started_at)
             run.finished_at, run.duration_s, run.error = finished_at, duration, error
             run.metrics = [MetricRow(name=n, step=int(s), value=float(v)) for n, s, v in result.metrics]
-            run.artifacts = [ArtifactRow(name=name, path=str(dst), sha256=sha, bytes=size)
+            run.artifacts = [ArtifactRow(name=name, path=stored_path(dst, root), sha256=sha, bytes=size)
                              for name, (sha, size), dst in artifacts]
             session.add(run)
             session.flush()
@@ -634,6 +636,58 @@ def _upsert_study(session: Session, study: Study) -> StudyRow:
     if [c.key for c in sorted(row.current, key=lambda c: c.position)] != keys:
         row.current = [CurrentRunRow(key=k, position=i) for i, k in enumerate(keys)]
     return row
+
+
+def artifact_root(db: Engine | Any) -> Path | None:
+    """The folder relative artifact paths are stored against: a SQLite file database's own
+    folder (absolute), so that the database and its ``runs/`` move together and read the
+    same from any working directory; None for other databases (PostgreSQL, in memory),
+    which store absolute paths."""
+    url = db.url if isinstance(db, Engine) else make_url(db) if isinstance(db, str) else db
+    if url.get_backend_name() != "sqlite":
+        return None
+    database = url.database or ""
+    if database.startswith("file:"):
+        database = database[len("file:"):]
+    if database in ("", ":memory:") or url.query.get("mode") == "memory":
+        return None
+    return Path(os.path.abspath(database)).parent
+
+
+def stored_path(path: Path | str, root: Path | None) -> str:
+    """How an artifact's path is stored: relative to ``root`` (:func:`artifact_root`) when
+    the file lies under it, else absolute; never relative to the working directory."""
+    absolute = Path(os.path.abspath(path))
+    if root is not None:
+        try:
+            return absolute.relative_to(root).as_posix()
+        except ValueError:
+            pass
+    return str(absolute)
+
+
+def artifact_base(engine: Engine) -> Path:
+    """The folder relative stored artifact paths are read against: the SQLite database's
+    folder; the working directory for a database not yet at revision 0004 (or one that is
+    no SQLite file, where only such old rows are relative)."""
+    root = artifact_root(engine)
+    with engine.connect() as connection:
+        found = schema_revision(connection)
+    legacy = found is None or (found in REVISIONS and REVISIONS.index(found) < REVISIONS.index(DB_RELATIVE_SINCE))
+    return Path.cwd() if legacy or root is None else root
+
+
+def path_resolver(engine: Engine) -> Callable[[str], Path]:
+    """Stored artifact path → usable path: an absolute one as is, a relative one under the
+    database's folder; in a database not yet migrated to revision 0004 (a reader does not
+    migrate), a relative path keeps its old meaning, relative to the working directory."""
+    base = artifact_base(engine)
+
+    def resolve(stored: str) -> Path:
+        path = Path(stored)
+        return path if path.is_absolute() else base / path
+
+    return resolve
 
 
 def _param_text(value: Any) -> str:

@@ -17,7 +17,7 @@ from typing import Any
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
-from callosum.framework.store.db import DEFAULT_URL, RunRow, StudyRow, flatten
+from callosum.framework.store.db import DEFAULT_URL, RunRow, StudyRow, flatten, path_resolver
 from callosum.framework.store.metric import Metric
 
 _MISSING = "—"
@@ -56,6 +56,7 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
     from callosum.framework.store.results import _describe, _engine
 
     with _engine(db) as engine, Session(engine) as session:
+        resolve = path_resolver(engine)  # artifacts' paths, absolute (stored relative to the database)
         query = (select(RunRow, StudyRow.name).join(StudyRow).where(RunRow.key.startswith(run))
                  .options(selectinload(RunRow.metrics), selectinload(RunRow.artifacts)))
         if study is not None:
@@ -75,7 +76,7 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
             config=json.loads(row.config), error=row.error, started_at=row.started_at,
             finished_at=row.finished_at, duration_s=row.duration_s,
             metrics=[Metric(m.name, m.step, m.value) for m in sorted(row.metrics, key=lambda m: m.id)],
-            artifacts=[(a.name, a.path, a.sha256, a.bytes) for a in row.artifacts],
+            artifacts=[(a.name, str(resolve(a.path)), a.sha256, a.bytes) for a in row.artifacts],
         )
 
 

@@ -21,7 +21,9 @@ import pandas as pd
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
-from callosum.framework.store.db import DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, file_sha256, flatten
+from callosum.framework.store.db import (
+    DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, file_sha256, flatten, path_resolver,
+)
 
 RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
 METRIC_COLUMNS = ["name", "step", "value"]
@@ -207,14 +209,17 @@ def run_config(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
 def artifacts(run: str, db: str | Engine = DEFAULT_URL, *, name: str | None = None,
               study: str | None = None) -> list[Path]:
     """Paths of a run's artifacts (``run`` may be a unique key prefix), optionally by name
-    and study. Unverified: :func:`artifact` checks the file against its checksum."""
+    and study, absolute: stored relative to a SQLite database's folder (or absolute), they
+    read the same from any working directory. Unverified: :func:`artifact` checks the file
+    against its checksum."""
     with _engine(db) as engine, Session(engine) as session:
+        resolve = path_resolver(engine)
         query = select(ArtifactRow.path).join(RunRow).join(StudyRow).where(RunRow.key.startswith(run))
         if name is not None:
             query = query.where(ArtifactRow.name == name)
         if study is not None:
             query = query.where(StudyRow.name == study)
-        return [Path(p) for p in session.scalars(query)]
+        return [resolve(p) for p in session.scalars(query)]
 
 
 def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str | None = None) -> Path:
@@ -223,6 +228,7 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
     studies needs ``study``. Raises KeyError (no such artifact, or ambiguous),
     FileNotFoundError, or ValueError (checksum mismatch), each naming run and file."""
     with _engine(db) as engine, Session(engine) as session:
+        resolve = path_resolver(engine)
         query = (select(ArtifactRow, StudyRow.name).join(RunRow, ArtifactRow.run_id == RunRow.id).join(StudyRow)
                  .where(RunRow.key.startswith(run), ArtifactRow.name == name))
         rows = session.execute(query if study is None else query.where(StudyRow.name == study)).all()
@@ -232,7 +238,7 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
         studies = ", ".join(sorted({s for _, s in rows}))
         raise KeyError(f"run {run!r} has a {name!r} artifact in several studies ({studies}): choose one with --study")
     row = rows[0][0]
-    path = Path(row.path)
+    path = resolve(row.path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: the {name} artifact of run {run!r} is missing")
     found = file_sha256(path)
