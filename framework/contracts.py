@@ -240,6 +240,17 @@ class ArchitectureBuilder(Protocol):
 
 
 @runtime_checkable
+class NamedBlocksBuilder(ArchitectureBuilder, Protocol):
+    """Optional: a builder that names its networks' blocks without building one, so that
+    validating a study's ``evaluation.lesion`` costs no network (a builder without it
+    has one built to check)."""
+
+    def block_names(self) -> Sequence[str]:
+        """The blocks of every network :meth:`build` gives, in the network's order."""
+        ...
+
+
+@runtime_checkable
 class Probe(Protocol):
     """A measurement on a trained network."""
 

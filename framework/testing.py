@@ -13,7 +13,8 @@ entry point, so any project with callosum installed has it.
 
 What is exercised per kind: a body's geometry on random postures and a 4-per-joint grid;
 a task on 6 problems of the chosen body; a planner on 3 problems of the chosen task; an
-architecture by stepping, running, lesioning and reloading an untrained network; a
+architecture by stepping, running, lesioning and reloading an untrained network (and
+comparing its ``block_names()``, if it has them, with the network's blocks); a
 probe's ``unfit`` on every built-in task × architecture (``run`` needs a trained network:
 exercise it with ``callosum probe``); an executor by mapping ``math.sqrt`` over a lazy
 iterator with one failing item.
@@ -36,6 +37,7 @@ from callosum.framework.contracts import (
     Array,
     Body,
     HoldingTask,
+    NamedBlocksBuilder,
     Problems,
     RecurrentNetwork,
     SubsetTask,
@@ -299,6 +301,12 @@ def check_architecture(check: _Checker, builder: Any, body: str, task: str) -> N
     check.expect(
         len(net.blocks) and all(name.count("->") == 1 for name in net.blocks), "blocks must be named 'source->target'"
     )
+    if isinstance(builder, NamedBlocksBuilder):
+        named = list(check.call("block_names()", builder.block_names))
+        check.expect(
+            named == list(net.blocks),
+            f"block_names() gives {named}, but the built network's blocks are {list(net.blocks)}",
+        )
     x = torch.randn(batch, n_in)
     out, _, hidden = check.call("step(x, initial_state(B))", net.step, x, net.initial_state(batch))
     check.expect(

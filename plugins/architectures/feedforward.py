@@ -17,6 +17,10 @@ class FeedForwardConfig(ComponentConfig):
     hidden: tuple[int, int] = Field((16, 16), description="units in hidden layers h1 and h2")
 
 
+LAYERS = ("input", "h1", "h2", "out")
+BLOCKS = [(a, b) for i, a in enumerate(LAYERS) for b in LAYERS[i + 1 :]]  # every layer to every later one
+
+
 class FeedForward(Network):
     """Blocks input→h1, input→h2, input→out, h1→h2, h1→out, h2→out (Fig. 6).
 
@@ -25,10 +29,8 @@ class FeedForward(Network):
     """
 
     def __init__(self, n_inputs: int, n_outputs: int, hidden: tuple[int, int], output_scale: float) -> None:
-        sizes = {"input": n_inputs, "h1": hidden[0], "h2": hidden[1], "out": n_outputs}
-        layers = list(sizes)
-        blocks = [(a, b) for i, a in enumerate(layers) for b in layers[i + 1:]]
-        super().__init__(sizes, blocks, output_scale)
+        sizes = dict(zip(LAYERS, (n_inputs, *hidden, n_outputs), strict=True))
+        super().__init__(sizes, BLOCKS, output_scale)
 
     def step(self, x: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any, Hidden]:
         h1 = torch.sigmoid(self.into("h1", {"input": x}))
@@ -46,6 +48,9 @@ class FeedForwardBuilder:
 
     def build(self, n_inputs: int, n_outputs: int, task: Any, output_scale: float) -> FeedForward:
         return FeedForward(n_inputs, n_outputs, self.config.hidden, output_scale)
+
+    def block_names(self) -> list[str]:
+        return [f"{a}->{b}" for a, b in BLOCKS]
 
 
 @hookimpl

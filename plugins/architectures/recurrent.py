@@ -22,6 +22,7 @@ step costs one or two small matrix products whatever the wiring.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -41,6 +42,10 @@ class RecurrentConfig(ComponentConfig):
 class SegregatedConfig(ComponentConfig):
     hidden: int = Field(16, ge=1, description="logistic units in each of the left and right layers")
     detach_commissure: bool = Field(False, description="commissure passes activity forward but no error back")
+
+
+SIDES = ("left", "right")  # the segregated layers, one per arm
+LATERAL = tuple((a, b) for a in SIDES for b in SIDES)  # recurrent within each, the commissure across
 
 
 def _halves(n: int) -> dict[str, tuple[int, ...]]:
@@ -82,6 +87,20 @@ class LogisticRecurrence(torch.autograd.Function):
         return grad_pre, carry, grad_w, grad_w if ctx.has_comm else None
 
 
+def wiring(
+    inputs: Mapping[str, object], lateral: Sequence[tuple[str, str]], outputs: Mapping[str, object]
+) -> list[tuple[str, str]]:
+    """A :class:`RecurrentNet`'s blocks in order, from its layers alone (no sizes): each
+    layer's input block (``input->layer`` when ``inputs[layer]`` is None, i.e. it sees every
+    input unit, else ``input_<layer>->layer``), the ``lateral`` blocks, then each output
+    layer's block (``layer->out`` for a single one, else ``layer->out_<layer>``)."""
+    return [
+        *(("input" if units is None else f"input_{layer}", layer) for layer, units in inputs.items()),
+        *lateral,
+        *((layer, "out" if len(outputs) == 1 else f"out_{layer}") for layer in outputs),
+    ]
+
+
 class RecurrentNet(Network):
     """Logistic hidden layers run in a fixed order; every block a bias-free linear map.
 
@@ -95,25 +114,20 @@ class RecurrentNet(Network):
 
     def __init__(
         self, n_inputs: int, n_outputs: int, hidden: dict[str, int], inputs: dict[str, tuple[int, ...] | None],
-        lateral: list[tuple[str, str]], outputs: dict[str, tuple[int, ...]], commissure: tuple[str, ...],
+        lateral: Sequence[tuple[str, str]], outputs: dict[str, tuple[int, ...]], commissure: tuple[str, ...],
         detach_commissure: bool, output_scale: float,
     ) -> None:
         sizes = {"input": n_inputs, **hidden}
-        blocks: list[tuple[str, str]] = []
+        blocks = wiring(inputs, lateral, outputs)
         self.input_units: dict[str, tuple[int, ...]] = {}
-        for layer, units in inputs.items():
-            source = "input" if units is None else f"input_{layer}"
+        for (source, _), units in zip(blocks, inputs.values()):
             if units is not None:
                 sizes[source] = len(units)
             self.input_units[source] = tuple(range(n_inputs)) if units is None else tuple(units)
-            blocks.append((source, layer))
-        blocks += lateral
         self.output_units: dict[str, tuple[int, ...]] = {}
-        for layer, units in outputs.items():
-            target = "out" if len(outputs) == 1 else f"out_{layer}"
+        for (_, target), units in zip(blocks[len(blocks) - len(outputs) :], outputs.values()):
             sizes[target] = len(units)
             self.output_units[target] = tuple(units)
-            blocks.append((layer, target))
         super().__init__(sizes, blocks, output_scale)
         self.hidden_layers = tuple(hidden)
         self.n_inputs, self.n_outputs = n_inputs, n_outputs
@@ -182,6 +196,9 @@ class RecurrentBuilder:
             {"hidden": tuple(range(n_outputs))}, (), False, output_scale,
         )
 
+    def block_names(self) -> list[str]:
+        return [f"{a}->{b}" for a, b in wiring({"hidden": None}, [("hidden", "hidden")], {"hidden": ()})]
+
 
 class SegregatedBuilder:
     """Left and right layers; ``full`` also splits the inputs by ``task.input_sides``."""
@@ -192,16 +209,18 @@ class SegregatedBuilder:
         self.config, self.full = config, full
 
     def build(self, n_inputs: int, n_outputs: int, task: Any, output_scale: float) -> RecurrentNet:
-        sides = ("left", "right")
         if self.full:
-            inputs = {side: tuple(task.input_sides[side]) for side in sides}
+            inputs = {side: tuple(task.input_sides[side]) for side in SIDES}
         else:
-            inputs = dict.fromkeys(sides)
-        lateral = [(a, b) for a in sides for b in sides]
+            inputs = dict.fromkeys(SIDES)
         return RecurrentNet(
-            n_inputs, n_outputs, dict.fromkeys(sides, self.config.hidden), inputs, lateral, _halves(n_outputs),
+            n_inputs, n_outputs, dict.fromkeys(SIDES, self.config.hidden), inputs, LATERAL, _halves(n_outputs),
             ("left->right", "right->left"), self.config.detach_commissure, output_scale,
         )
+
+    def block_names(self) -> list[str]:
+        own: tuple[int, ...] | None = () if self.full else None  # only the names matter: own inputs, or all
+        return [f"{a}->{b}" for a, b in wiring(dict.fromkeys(SIDES, own), LATERAL, dict.fromkeys(SIDES))]
 
 
 @hookimpl

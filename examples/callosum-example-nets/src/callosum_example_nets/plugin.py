@@ -21,12 +21,15 @@ class MLPConfig(ComponentConfig):
     hidden: int = Field(32, ge=1, description="logistic units in the hidden layer")
 
 
+BLOCKS = [("input", "hidden"), ("hidden", "out")]
+
+
 class OneHiddenMLP(Network):
     """Blocks ``input->hidden`` and ``hidden->out``; feedforward, so the state is None."""
 
     def __init__(self, n_inputs: int, n_outputs: int, hidden: int, output_scale: float) -> None:
         sizes = {"input": n_inputs, "hidden": hidden, "out": n_outputs}
-        super().__init__(sizes, [("input", "hidden"), ("hidden", "out")], output_scale)
+        super().__init__(sizes, BLOCKS, output_scale)
 
     def step(self, x: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any, Hidden]:
         hidden = torch.sigmoid(self.into("hidden", {"input": x}))
@@ -44,6 +47,11 @@ class MLPBuilder:
 
     def build(self, n_inputs: int, n_outputs: int, task: Task, output_scale: float) -> OneHiddenMLP:
         return OneHiddenMLP(n_inputs, n_outputs, self.config.hidden, output_scale)
+
+    def block_names(self) -> list[str]:
+        """Optional: the blocks ``build`` wires, so validating a study's ``evaluation.lesion``
+        needs no network (the contract checker compares them with a built one)."""
+        return [f"{a}->{b}" for a, b in BLOCKS]
 
 
 @hookimpl

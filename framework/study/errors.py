@@ -1,0 +1,111 @@
+"""Study errors: every problem in a file, each as ``FILE:LINE: dotted.key: message (got
+VALUE)``, collected so that one pass reports them all; pydantic's errors translated to
+that form, an unknown key's message listing the keys its table allows."""
+
+from __future__ import annotations
+
+import difflib
+import re
+from collections.abc import Callable, Sequence
+from typing import Any, get_args
+
+from pydantic import BaseModel, ValidationError
+
+from callosum.framework.study.toml_lines import locate_line
+
+Loc = tuple[str | int, ...]  # a location in the file or a run, as pydantic reports it
+Problem = tuple[Loc, str, Any]  # (loc, message, input value)
+_MISSING = object()  # a problem's value when there is none to show
+
+
+class StudyError(Exception):
+    """A study file the user must fix; ``messages`` holds every problem, one per line."""
+
+    def __init__(self, messages: list[str]) -> None:
+        self.messages = messages
+        super().__init__("\n".join(messages))
+
+
+def _problems(exc: ValidationError, model: type[BaseModel], top: Sequence[str] = ()) -> list[Problem]:
+    """A validation error's (loc, msg, input) problems; an unknown key's message lists the
+    keys its table allows, closest to the one written first (``top``: keys the table
+    allows besides the model's fields, e.g. a component's ``name``)."""
+    found: list[Problem] = []
+    for e in exc.errors():
+        loc, msg = tuple(e["loc"]), e["msg"]
+        if e["type"] == "extra_forbidden" and loc:
+            allowed = _allowed_keys(model, loc[:-1])
+            if allowed is not None:
+                allowed = [*top, *allowed] if len(loc) == 1 else allowed
+                close = difflib.get_close_matches(str(loc[-1]), allowed, n=len(allowed), cutoff=0.6)
+                msg += f"; allowed keys: {', '.join(close + [k for k in allowed if k not in close])}"
+        found.append((loc, msg, e["input"]))
+    return found
+
+
+def _allowed_keys(model: type[BaseModel], loc: Loc) -> list[str] | None:
+    """The field names of the (nested) model at ``loc`` in ``model``, None if unknown."""
+    for part in loc:
+        if isinstance(part, int):
+            continue  # an item of a list or tuple of models
+        field = model.model_fields.get(str(part))
+        inner = _model_in(field.annotation) if field is not None else None
+        if inner is None:
+            return None
+        model = inner
+    return list(model.model_fields)
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in get_args(annotation):
+        if (found := _model_in(arg)) is not None:
+            return found
+    return None
+
+
+class _Errors:
+    """Collects ``FILE:LINE: key: message (got VALUE)`` lines, each once, in line order."""
+
+    def __init__(self, path: str, text: str) -> None:
+        self.path, self.text = path, text
+        self._found: dict[str, int] = {}  # message -> line
+
+    @property
+    def messages(self) -> list[str]:
+        return sorted(self._found, key=self._found.__getitem__)
+
+    def _emit(self, line: int, key: str, msg: str) -> None:
+        self._found.setdefault(f"{self.path}:{line}: {key}: {msg}", line)
+
+    def add(self, loc: Loc, msg: str, value: Any) -> None:
+        """An error about the value written at file location ``loc``."""
+        if value is not _MISSING and not isinstance(value, (dict, list, tuple)):
+            msg = f"{msg} (got {_show(value)})"
+        if loc and loc[0] == "--set":  # a command-line override: no file line to name
+            inner = ".".join(map(str, loc[2:]))  # where in the run, if not the key set itself
+            shown = "" if inner in ("", str(loc[1]).partition("=")[0].strip()) else f"{inner}: "
+            self._found.setdefault(f"--set {loc[1]}: {shown}{msg}", 0)
+            return
+        self._emit(locate_line(self.text, loc), ".".join(map(str, loc)), msg)
+
+    def add_all(self, errs: list[Problem], where: Callable[[Loc], Loc]) -> None:
+        """Add (loc, msg, input) errors; ``where`` maps a loc to its file location."""
+        for loc, msg, value in errs:
+            self.add(where(loc), msg, value)
+
+    def syntax(self, msg: str) -> None:
+        match = re.search(r"at line (\d+)", msg)
+        line = int(match.group(1)) if match else max(1, len(self.text.splitlines()))
+        self._emit(line, "syntax", msg)
+
+    def at(self, loc: Loc, msg: str) -> None:
+        """A message about ``loc`` as a whole, with no value to show."""
+        self.add(loc, msg, _MISSING)
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, str) else str(value)

@@ -1,0 +1,136 @@
+"""Reading a study: the file's top-level shape, then each run expanded (:mod:`.expand`),
+resolved against the plugins (:mod:`.checks`) and de-duplicated by key, every problem
+collected (:mod:`.errors`) before one :class:`StudyError` reports them all."""
+
+from __future__ import annotations
+
+import itertools
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from callosum.framework.plugins import Registry, registry as default_registry
+from callosum.framework.study.checks import _resolve_component, _resolve_run
+from callosum.framework.study.errors import Loc, StudyError, _Errors, _problems
+from callosum.framework.study.expand import (
+    _NETWORK_ONLY,
+    _merge,
+    _override,
+    _override_entries,
+    _set_path,
+    _site_name,
+    _sweep_entries,
+)
+from callosum.framework.study.spec import ComponentRef, RunSpec, Study
+
+
+class _StudyFile(BaseModel):
+    """The top-level shape of a study file; runs are validated separately, once expanded."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
+    description: str = ""
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    executor: dict[str, Any] = {}
+    defaults: dict[str, Any] = {}
+    runs: list[dict[str, Any]] = []
+    sweep: dict[str, Any] = {}
+    reference: dict[str, dict[str, float]] = Field(
+        default_factory=dict, description="published figures by run label, shown beside results"
+    )
+
+
+def load_study(path: str | Path, registry: Registry | None = None, overrides: Sequence[str] = ()) -> Study:
+    """Read and validate a study file; raises :class:`StudyError` listing every problem.
+    ``overrides`` are ``--set KEY=VALUE`` pairs (see :func:`parse_study`)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise StudyError([f"{path}: file not found"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StudyError([f"{path}: cannot read: {exc}"]) from None
+    return parse_study(text, path, registry, overrides)
+
+
+def parse_study(text: str, path: str | Path, registry: Registry | None = None, overrides: Sequence[str] = ()) -> Study:
+    """Validate study ``text`` (``path`` is used in messages); see :func:`load_study`.
+
+    Each override ``"dotted.key=VALUE"`` (VALUE read as a TOML value, else as a bare
+    string) is set in every run over everything the file says, sweeps included (a sweep
+    of that key or below it is dropped); it is validated like the file, its errors named
+    ``--set dotted.key=VALUE: message``, and it is part of the run's resolved config."""
+    reg = registry or default_registry()
+    errors = _Errors(str(path), text)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        errors.syntax(str(exc))
+        raise StudyError(errors.messages) from None
+
+    try:
+        header = _StudyFile.model_validate(raw)
+    except ValidationError as exc:
+        header = None
+        errors.add_all(_problems(exc, _StudyFile), lambda loc: loc)
+
+    defaults = raw.get("defaults") if isinstance(raw.get("defaults"), dict) else {}
+    runs = raw.get("runs") if isinstance(raw.get("runs"), list) else []
+    seed = raw.get("seed", 0)
+    sweep = _sweep_entries(raw.get("sweep"), errors)
+    sets = _override_entries(overrides, errors)
+    sweep = [e for e in sweep if not any(e[0][: len(parts)] == parts for parts, _, _ in sets)]
+
+    executor: Any = raw.get("executor", {"name": "local"})
+    if isinstance(executor, dict):  # otherwise the header reports it
+        executor = _resolve_component("executor", executor, reg)
+        if isinstance(executor, list):
+            errors.add_all(executor, lambda loc: ("executor", *loc))
+
+    specs: list[RunSpec] = []
+    used: set[Loc] = set()  # overrides that some run took
+    seen: dict[str, str] = {}  # run key -> name of the first run with it
+    sites = [(("runs", i), run) for i, run in enumerate(runs) if isinstance(run, dict)]
+    for site, run in sites or [(("defaults",), {})]:
+        for combo in itertools.product(*(values for _, _, values in sweep)):
+            data, prov = _merge(defaults, run, site, seed)
+            for (parts, origin, _), value in zip(sweep, combo):
+                if not _set_path(data, prov, parts, value, origin):
+                    errors.at(origin, "cannot set a key inside a value that is not a table")
+            for parts, origin, value in sets:
+                if parts[0] in _NETWORK_ONLY and not data.get("architecture"):
+                    continue  # a planner run has no training or rollout to override
+                used.add(origin)
+                if not _override(data, prov, parts, value, origin):
+                    errors.at(origin, "cannot set a key inside a value that is not a table")
+            spec = _resolve_run(data, prov, site, reg, errors)
+            if spec is None:
+                continue
+            name = _site_name(site, sweep, combo)
+            if spec.key in seen:
+                errors.at(
+                    site,
+                    f"duplicate run: {name} has the same resolved config as "
+                    f"{seen[spec.key]} (key {spec.key}){' after --set' if sets else ''}",
+                )
+            else:
+                seen[spec.key] = name
+                specs.append(spec)
+
+    for _, origin, _ in sets:
+        if origin not in used:
+            errors.at(origin, "no run of the study trains a network ('architecture'): nothing to override")
+    if errors.messages:
+        raise StudyError(errors.messages)
+    assert header is not None and isinstance(executor, ComponentRef)
+    return Study(
+        name=header.name,
+        description=header.description,
+        reference=header.reference,
+        path=Path(path),
+        executor=executor,
+        runs=specs,
+    )

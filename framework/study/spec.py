@@ -1,0 +1,182 @@
+"""The values a study file resolves to: components by name with full params, a run's
+evaluation settings, one fully resolved run (hashed into its key) and the study.
+
+Nothing here validates against the plugins: that is :mod:`.checks`' job, so these models
+can be rebuilt from a database row or a results table without the components installed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from callosum.framework.components import Kind
+from callosum.framework.configs import RolloutConfig, TrainingConfig
+
+if TYPE_CHECKING:
+    from callosum.framework.plugins import Registry
+
+COMPONENT_FIELDS: dict[str, Kind] = {
+    "body": "body",
+    "task": "task",
+    "planner": "planner",
+    "architecture": "architecture",
+}
+"""Run fields that name a component, mapped to the component kind they look up."""
+
+
+class ComponentRef(BaseModel):
+    """A component by name with its *full* params (defaults filled), JSON-able."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str
+    params: dict[str, Any] = {}
+
+    def table(self) -> dict[str, Any]:
+        """The flat ``{name, **params}`` form used in study files and resolved configs."""
+        return {"name": self.name, **self.params}
+
+
+class EvaluationConfig(BaseModel):
+    """How a run is evaluated: ``n`` test problems, ``record`` of them to the recording,
+    optionally all of one ``subset`` of the task's problems, optionally with named
+    blocks of the trained network lesioned (the training is shared with the intact run)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    n: Annotated[int, Field(strict=True, gt=0)] = 1000
+    record: Annotated[int, Field(strict=True, ge=0)] = 20
+    subset: str | None = Field(
+        None, description="score only this kind of the task's problems (e.g. the dual task's 'visual' or 'touch' half)"
+    )
+    lesion: tuple[str, ...] | None = Field(
+        None, description="connection blocks zeroed in the trained network before it is scored (e.g. the commissure)"
+    )
+    stream: Literal["test", "tune"] = Field(
+        "test",
+        description="problem stream: 'test' for reported results, 'tune' for choosing recipes "
+        "(the two never share a problem; docs/decisions.md)",
+    )
+    budget_factor: Annotated[float, Field(gt=0)] = Field(
+        2.0,
+        description="network runs: each task's step budget is this × the planner's own steps on it "
+        "plus budget_margin (DESIGN §7), at most rollout.max_steps",
+    )
+    budget_margin: Annotated[int, Field(strict=True, ge=0)] = Field(20, description="steps added to the budget")
+    strict: bool = Field(
+        True,
+        description="network runs: also score a second rollout under the task's strict "
+        "'reached' reading (metrics *_strict)",
+    )
+    chain: Annotated[int, Field(strict=True, ge=2)] | None = Field(
+        None,
+        description="network runs: drive chains of this many consecutive problems (the task's "
+        "continuous sampler), the network state never reset, scored movement by movement",
+    )
+
+
+class RunSpec(BaseModel):
+    """One fully resolved run of a study."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    label: str | None = None
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    body: ComponentRef
+    task: ComponentRef
+    planner: ComponentRef | None = None
+    architecture: ComponentRef | None = None
+    training: TrainingConfig | None = None
+    rollout: RolloutConfig | None = None
+    evaluation: EvaluationConfig = EvaluationConfig()
+    probes: tuple[ComponentRef, ...] = Field(
+        (),
+        description="probes run on the trained network; not part of "
+        "the run's key (results are keyed by run and probe config)",
+    )
+
+    @model_validator(mode="after")
+    def _network_run(self) -> "RunSpec":
+        """A run with an architecture trains it on its planner's trajectories: it needs
+        the planner, and gets full training and rollout configs (defaults filled in, so
+        they are part of the key); without one, those tables make no sense."""
+        if self.architecture is None:
+            for field in ("training", "rollout"):
+                if getattr(self, field) is not None:
+                    raise ValueError(f"'{field}' needs an 'architecture' to train and drive")
+            if self.evaluation.lesion is not None:
+                raise ValueError("'evaluation.lesion' needs an 'architecture': a planner has no blocks to lesion")
+            return self
+        if self.planner is None:
+            raise ValueError("a network run needs a 'planner' to generate its teacher data")
+        for field, default in (("training", TrainingConfig), ("rollout", RolloutConfig)):
+            if getattr(self, field) is None:
+                object.__setattr__(self, field, default())
+        return self
+
+    def resolved(self) -> dict[str, Any]:
+        """The canonical config: every field but ``label``, components as flat tables.
+
+        Unset optional components are omitted rather than ``null`` so that adding a new
+        optional component field to :class:`RunSpec` leaves existing run keys unchanged.
+        """
+        out: dict[str, Any] = {}
+        for field in type(self).model_fields:
+            value = getattr(self, field)
+            if field in ("label", "probes") or value is None:
+                continue
+            if isinstance(value, ComponentRef):
+                out[field] = value.table()
+            elif isinstance(value, BaseModel):  # unset options (None) omitted, as above
+                out[field] = value.model_dump(mode="json", exclude_none=True)
+            else:
+                out[field] = value
+        return out
+
+    @property
+    def key(self) -> str:
+        """Hash of :meth:`resolved`. The label is excluded: it is a display name, and
+        renaming a run must not make a finished run look new and run it again."""
+        text = json.dumps(self.resolved(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_resolved(cls, config: dict[str, Any], label: str | None = None) -> "RunSpec":
+        """Rebuild a run from its stored :meth:`resolved` config (the inverse map)."""
+        data: dict[str, Any] = {"label": label}
+        for field, value in config.items():
+            if field in COMPONENT_FIELDS:
+                data[field] = ComponentRef(name=value["name"], params={k: v for k, v in value.items() if k != "name"})
+            else:
+                data[field] = value
+        return cls.model_validate(data)
+
+    def component(self, field: str, registry: Registry | None = None) -> Any:
+        """Build the component named by ``field`` (e.g. ``"planner"``) from its params.
+
+        The one member that needs the plugins: it imports the registry when called, so a
+        spec stays a plain value that loads and hashes without them."""
+        from callosum.framework.plugins import registry as default_registry
+
+        ref = getattr(self, field)
+        if ref is None:
+            raise ValueError(f"run {self.key} has no {field}")
+        return (registry or default_registry()).get(COMPONENT_FIELDS[field], ref.name).build(ref.params)
+
+
+class Study(BaseModel):
+    """A validated study: its executor and its expanded runs, in deterministic order."""
+
+    model_config = ConfigDict(frozen=True)
+
+    name: str
+    description: str = ""
+    path: Path
+    executor: ComponentRef
+    runs: list[RunSpec]
+    reference: dict[str, dict[str, float]] = {}
