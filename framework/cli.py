@@ -15,12 +15,13 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from callosum.framework import hookspecs
+from callosum.framework import cli_tools, hookspecs
 from callosum.framework.store.db import DatabaseError
 from callosum.framework.plugins import HOOKS, PluginError, check_plugins, registry
 from callosum.framework.study import StudyError, load_study
 
 app = typer.Typer(help="Build, train and dissect models of bilateral motor coordination.", no_args_is_help=True)
+app.add_typer(cli_tools.cache_app, name="cache")
 out = Console()
 err = Console(stderr=True)
 DEFAULT_DB = "sqlite:///results.db"
@@ -137,14 +138,19 @@ def run(
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
     artifacts: Path = typer.Option(Path("runs"), "--artifacts", help="Folder for recordings and weights."),
     sets: list[str] = typer.Option([], "--set", help=SET_HELP),
+    no_cache: bool = typer.Option(False, "--no-cache", help="Rebuild maps, teacher sets and networks cached before."),
 ) -> None:
     """Run every unfinished run of a study and write its results to the database."""
+    from contextlib import nullcontext
+
     from callosum.framework.runner import run_study
+    from callosum.framework.store.cache import refreshing
 
     s = _study_or_exit(study, sets)
     signal.signal(signal.SIGTERM, _terminate)  # `kill` stops a study like Ctrl-C: workers too
     try:
-        counts = run_study(s, db, artifacts)
+        with refreshing() if no_cache else nullcontext():
+            counts = run_study(s, db, artifacts)
     except PluginError as exc:
         _fail(f"{study}: {exc}")
     except DatabaseError as exc:

@@ -6,6 +6,10 @@ with a warning, never trusted and never fatal. Writes are atomic (temp file + re
 so an interrupted build leaves no half-written entry behind. Builders of one entry in
 parallel processes (two runs sharing a teacher set or a trained network) take a file
 lock, so the second waits and then loads what the first built instead of redoing it.
+
+``callosum cache ls`` / ``clear`` list and remove entries (:func:`entries`, :func:`clear`);
+``callosum run --no-cache`` rebuilds every entry built before it started
+(:func:`refreshing`: an environment setting, so worker processes see it too).
 """
 
 from __future__ import annotations
@@ -14,7 +18,10 @@ import contextlib
 import hashlib
 import json
 import os
+import re
+import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,6 +30,7 @@ import numpy as np
 from callosum.framework.store.atomic import atomic_path
 
 DEFAULT_DIR = Path(".callosum") / "cache"
+REFRESH_ENV = "CALLOSUM_CACHE_REFRESH"  # epoch seconds: entries built before then are rebuilt
 
 
 class CacheWarning(UserWarning):
@@ -85,7 +93,10 @@ def cached_arrays(
     directory = Path(directory or cache_dir())
     record_path, array_path = _paths(directory, kind, meta)
     with _build_lock(record_path.with_suffix(".lock")):
-        if record_path.exists():
+        refresh = _refresh_after()
+        if record_path.exists() and refresh > float("-inf") and _built_at(record_path) < refresh:
+            pass  # --no-cache: built before this command started, so rebuilt (and replaced)
+        elif record_path.exists():
             try:
                 return _load_verified(record_path, array_path, meta, mmap)
             except Exception as exc:  # corrupt, truncated, stale: rebuild rather than crash
@@ -113,7 +124,7 @@ def _build_lock(path: Path):
 def _build(record_path: Path, array_path: Callable[[str], Path], meta: dict[str, Any],
            build: Callable[[], dict[str, np.ndarray]], mmap: bool) -> dict[str, np.ndarray]:
     arrays = {name: np.ascontiguousarray(a) for name, a in build().items()}
-    record: dict[str, Any] = {"meta": meta, "arrays": {}}
+    record: dict[str, Any] = {"meta": meta, "arrays": {}, "built_at": time.time()}
     for name, array in arrays.items():
         with atomic_path(array_path(name)) as tmp, open(tmp, "wb") as fh:
             np.save(fh, array, allow_pickle=False)
@@ -130,3 +141,181 @@ def cached_array(kind: str, meta: dict[str, Any], build: Callable[[], np.ndarray
                  directory: Path | None = None, mmap: bool = False) -> np.ndarray:
     """One cached array (see :func:`cached_arrays`)."""
     return cached_arrays(kind, meta, lambda: {"array": build()}, directory=directory, mmap=mmap)["array"]
+
+
+def _refresh_after() -> float:
+    """Entries built before this instant are rebuilt (``$CALLOSUM_CACHE_REFRESH``, set by
+    :func:`refreshing`); -inf when unset: every valid entry is used."""
+    try:
+        return float(os.environ.get(REFRESH_ENV, "-inf"))
+    except ValueError:
+        return float("-inf")
+
+
+def _built_at(record_path: Path) -> float:
+    """When the entry was built: its record's ``built_at``, else (older records) its mtime."""
+    try:
+        built = json.loads(record_path.read_text()).get("built_at")
+    except (OSError, ValueError, AttributeError):
+        built = None
+    return float(built) if isinstance(built, (int, float)) else record_path.stat().st_mtime
+
+
+@contextlib.contextmanager
+def refreshing():
+    """Within the block, every cache entry built before it began is rebuilt on first use
+    and replaced; entries built inside it are reused (runs sharing a map, a teacher set or
+    a trained network still build it once). Set in the environment, so that worker
+    processes started inside the block (a pool, a local dask cluster) do the same."""
+    before = os.environ.get(REFRESH_ENV)
+    os.environ[REFRESH_ENV] = repr(time.time())
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(REFRESH_ENV, None)
+        else:
+            os.environ[REFRESH_ENV] = before
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One cache entry: its record and array files (or, ``complete`` False, the files an
+    interrupted build left without a record), what kind it is, its size and its age."""
+
+    stem: str
+    kind: str
+    files: tuple[Path, ...]
+    bytes: int
+    built_at: float
+    complete: bool
+
+    @property
+    def only_lock(self) -> bool:
+        """Only the lock file of an entry since removed (``ls`` leaves these out)."""
+        return all(f.suffix == ".lock" for f in self.files)
+
+    def age_s(self, now: float | None = None) -> float:
+        return max(0.0, (time.time() if now is None else now) - self.built_at)
+
+
+_STEM = re.compile(r"^(?P<kind>.+)-(?P<key>[0-9a-f]{24})$")
+
+
+def _stem_of(path: Path) -> str | None:
+    """The entry a file belongs to: ``kind-key`` from ``kind-key.json``, ``kind-key.NAME.npy``,
+    ``kind-key.lock`` or an atomic write's ``.kind-key….tmp``; None for other files."""
+    name = path.name
+    if name.startswith(".") and name.endswith(".tmp"):
+        name = name[1:]
+    head = name.split(".", 1)[0]
+    return head if _STEM.match(head) else None
+
+
+def entries(directory: Path | None = None) -> list[Entry]:
+    """Every entry in the cache folder, oldest first (none when the folder is missing)."""
+    directory = Path(directory or cache_dir())
+    if not directory.is_dir():
+        return []
+    groups: dict[str, list[Path]] = {}
+    for path in directory.iterdir():
+        stem = _stem_of(path)
+        if stem is not None and path.is_file():
+            groups.setdefault(stem, []).append(path)
+    found = []
+    for stem, files in groups.items():
+        record = directory / f"{stem}.json"
+        complete = record in files
+        sizes, times = [], []
+        for f in files:
+            try:
+                st = f.stat()
+            except FileNotFoundError:  # removed meanwhile
+                continue
+            sizes.append(st.st_size)
+            times.append(st.st_mtime)
+        if not times:
+            continue
+        try:
+            built = _built_at(record) if complete else max(times)
+        except FileNotFoundError:
+            built, complete = max(times), False
+        found.append(Entry(stem, _STEM.match(stem)["kind"], tuple(sorted(files)), sum(sizes), built, complete))
+    return sorted(found, key=lambda e: (e.built_at, e.stem))
+
+
+def clear(directory: Path | None = None, older_than_s: float | None = None) -> tuple[list[Entry], list[Entry]]:
+    """Remove every entry (``older_than_s``: only those built longer ago than that);
+    returns (removed, skipped: in use by a builder right now). Each entry goes under its
+    build lock, record first: a reader sees the whole entry or none of it, and a
+    half-removed entry (no record) is simply rebuilt, like an interrupted build."""
+    directory = Path(directory or cache_dir())
+    now = time.time()
+    removed, busy = [], []
+    for entry in entries(directory):
+        if older_than_s is not None and entry.age_s(now) <= older_than_s:
+            continue
+        lock = directory / f"{entry.stem}.lock"
+        with _try_lock(lock) as held:
+            if not held:
+                busy.append(entry)
+                continue
+            record = directory / f"{entry.stem}.json"
+            record.unlink(missing_ok=True)
+            for f in entry.files:
+                if f != lock:
+                    f.unlink(missing_ok=True)
+            # last, while held: a builder that opened the lock file before waits on it, then
+            # finds no record and rebuilds; at worst two builders race, and loads still verify
+            lock.unlink(missing_ok=True)
+        removed.append(entry)
+    return removed, busy
+
+
+@contextlib.contextmanager
+def _try_lock(path: Path):
+    """Yield True holding ``path``'s build lock, False when a builder holds it now."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield True
+        return
+    with open(path, "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+_UNITS = {"s": 1, "m": 60, "h": 3600, "d": 86400, "w": 7 * 86400}
+
+
+def parse_duration(text: str) -> float:
+    """``"7d"``, ``"12h"``, ``"1d12h"``, ``"90m"``, ``"30s"``, ``"2w"`` → seconds."""
+    parts = re.findall(r"(\d+(?:\.\d+)?)\s*([smhdw])", text.strip().lower())
+    if not parts or re.sub(r"(\d+(?:\.\d+)?)\s*([smhdw])|\s", "", text.strip().lower()):
+        raise ValueError(f"{text!r} is no duration (e.g. 7d, 12h, 1d12h, 90m, 30s, 2w)")
+    return sum(float(n) * _UNITS[u] for n, u in parts)
+
+
+def human_bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"  # pragma: no cover
+
+
+def human_age(seconds: float) -> str:
+    """``12s``, ``7m03s``, ``5h12m``, ``3d04h``."""
+    s = int(seconds)
+    if s >= 86400:
+        return f"{s // 86400}d{s % 86400 // 3600:02d}h"
+    if s >= 3600:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"

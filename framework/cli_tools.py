@@ -1,0 +1,74 @@
+"""Housekeeping commands of the ``callosum`` command line: ``cache ls|clear``,
+``export mlflow`` and ``serve`` (their logic lives in :mod:`callosum.framework.store`).
+:mod:`callosum.framework.cli` mounts them."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+cache_app = typer.Typer(
+    help="List or clear the on-disk cache (maps, teacher sets, trained networks).", no_args_is_help=True
+)
+
+
+def _cli():  # the shared console, table printer and exit helper (imported late: cli imports this module)
+    from callosum.framework import cli
+
+    return cli
+
+
+@cache_app.command("ls")
+def cache_ls() -> None:
+    """Every cache entry: kind, size, age (``$CALLOSUM_CACHE``, else .callosum/cache)."""
+    import pandas as pd
+
+    from callosum.framework.store.cache import cache_dir, entries, human_age, human_bytes
+
+    cli, directory = _cli(), cache_dir()
+    found = [e for e in entries(directory) if not e.only_lock]
+    if not found:
+        cli.out.print(f"cache {directory}: empty", markup=False, highlight=False, soft_wrap=True)
+        return
+    rows = [
+        (e.stem, e.kind, human_bytes(e.bytes), human_age(e.age_s()), "ok" if e.complete else "partial") for e in found
+    ]
+    cli._print_table(pd.DataFrame(rows, columns=["entry", "kind", "size", "age", "state"]))
+    total = sum(e.bytes for e in found)
+    cli.out.print(
+        f"cache {directory}: {len(found)} entries, {human_bytes(total)}", markup=False, highlight=False, soft_wrap=True
+    )
+
+
+@cache_app.command("clear")
+def cache_clear(
+    older_than: Optional[str] = typer.Option(None, "--older-than", help="Only entries built longer ago, e.g. 7d, 12h."),
+) -> None:
+    """Remove cache entries (all, or those older than --older-than); prints what it freed."""
+    from callosum.framework.store.cache import cache_dir, clear, human_bytes, parse_duration
+
+    cli = _cli()
+    try:
+        seconds = None if older_than is None else parse_duration(older_than)
+    except ValueError as exc:
+        cli._fail(f"--older-than: {exc}")
+    directory = cache_dir()
+    removed, busy = clear(directory, seconds)
+    shown = [e for e in removed if not e.only_lock]
+    freed = sum(e.bytes for e in removed)
+    kinds = {}
+    for e in shown:
+        kinds[e.kind] = kinds.get(e.kind, 0) + 1
+    by_kind = f" ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else ""
+    cli.out.print(
+        f"cache {directory}: removed {len(shown)} entries{by_kind}, freed {human_bytes(freed)}",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
+    if busy:
+        cli.out.print(
+            f"{len(busy)} entries in use by a running build were kept", markup=False, highlight=False, soft_wrap=True
+        )
+
