@@ -78,8 +78,9 @@ def fmt(seconds: float, unit: str = "s") -> str:
     return f"{value:.3g} {unit}"
 
 
-def summary(label: str, fast: float, slow: float, target: float | None = None,
-            unit: str = "s", slow_note: str = "numpy") -> str:
+def summary(
+    label: str, fast: float, slow: float, target: float | None = None, unit: str = "s", slow_note: str = "numpy"
+) -> str:
     """One-line verdict, e.g. ``map build: 0.021 s (numba) vs 3.1 s (numpy): 148x faster;
     target <= 0.1 s: PASS``. ``fast`` / ``slow`` / ``target`` are in seconds."""
     line = f"{label}: {fmt(fast, unit)} (numba) vs {fmt(slow, unit)} ({slow_note}): {slow / fast:.0f}x faster"
@@ -98,7 +99,7 @@ def free_map(body: TwoArmPlanar, resolution: int = 32) -> tuple[Any, np.ndarray]
 
 
 class Work:
-    """The per-thread work arrays of ``nf1_kernels`` (reused across calls via tags),
+    """The per-thread work arrays of the nf1 kernels (``NK.Work``, reused across calls via tags),
     allocated once so single-task timings measure planning, not 1 M-cell allocations."""
 
     def __init__(self, cells: int, max_steps: int = 2000) -> None:

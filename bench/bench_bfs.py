@@ -12,7 +12,7 @@ import argparse
 import numpy as np
 
 from _common import Work, free_map, fresh_cache, median, setup, summary, timed, times
-from callosum.plugins.planners import nf1_kernels as NK
+from callosum.plugins.two_arm_planar.planners import nf1_kernels as NK
 from callosum.plugins.two_arm_planar import reference
 
 

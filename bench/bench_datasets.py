@@ -12,7 +12,7 @@ import argparse
 from _common import fresh_cache, timed
 from callosum.framework.learn.datasets import teacher_dataset
 from callosum.framework.plugins import registry
-from callosum.plugins.planners.touch_data import touch_data
+from callosum.plugins.two_arm_planar.planners.touch_data import touch_data
 
 TARGET_S = 600.0
 TARGET_MB = 58.0

@@ -2,8 +2,9 @@
 
 Why: the teacher set is tens of thousands of plans (DESIGN §4, §9: the dissertation's
 planner took 220 ms); the target is ≤ 10 ms median per plan. The numba figure is
-``nf1_kernels.plan_one`` called once per task on one thread with reused work arrays;
-the numpy one is ``reference.plan_one`` on the first few of the same tasks.
+``two_arm_planar.planners.nf1_kernels.plan_one`` called once per task on one thread
+with reused work arrays; the numpy one is ``reference.plan_one`` on the first few of
+the same tasks.
 Run: ``.venv/bin/python bench/bench_plan.py``.
 """
 
@@ -16,11 +17,10 @@ import numba
 import numpy as np
 
 from _common import Work, free_map, fresh_cache, median, setup, summary, timed
-from callosum.plugins.planners import nf1_kernels as NK
-from callosum.plugins.planners.nf1 import NF1Config
-from callosum.plugins.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX
+from callosum.plugins.two_arm_planar.planners import nf1_kernels as NK
+from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config
+from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX
 from callosum.plugins.two_arm_planar import reference
-from callosum.plugins.two_arm_planar.kernels import PAIRS
 
 
 def main(n_numba: int = 200, n_numpy: int = 10, seed: int = 0) -> None:
@@ -31,12 +31,14 @@ def main(n_numba: int = 200, n_numpy: int = 10, seed: int = 0) -> None:
     with fresh_cache():
         cmap, free = free_map(body, cfg.resolution)
     w = Work(free.size, cfg.max_steps)
+    grid, geom = NK.grid_of(cmap), NK.geometry_of(body)
+    touch, walk = NK.Touch(EMPTY_FIELDS, EMPTY_INDEX, 0.0, 0.0), NK.Steps(cfg.eta, cfg.cell_step, cfg.max_steps)
+    work = NK.Work(w.value, w.stamp, w.entry, w.queue, w.path)
 
     def numba_plan(i: int) -> tuple[int, int]:
-        return NK.plan_one(problems["start"][i], problems["goal"][i], np.nan, free, EMPTY_FIELDS,
-                           EMPTY_INDEX, w.tag(), cmap.lo, cmap.width, cmap.resolution, cfg.eta,
-                           cfg.cell_step, body.length, PAIRS, 0.0, 0.0, cfg.max_steps, w.value,
-                           w.stamp, w.entry, w.queue, w.path, w.out_q, w.out_p)
+        return NK.plan_one(
+            problems["start"][i], problems["goal"][i], np.nan, w.tag(), grid, geom, touch, walk, work, w.out_q, w.out_p
+        )
 
     numba_plan(0)  # load / compile
     numba_s, status, steps = [], Counter(), []
@@ -47,14 +49,26 @@ def main(n_numba: int = 200, n_numpy: int = 10, seed: int = 0) -> None:
         steps.append(n_pts - 1)
     numpy_s, numpy_status = [], Counter()
     for i in range(n_numpy):
-        (_, _, st), dt = timed(lambda: reference.plan_one(
-            problems["start"][i], problems["goal"][i], cmap.free, cmap.lo, cmap.width,
-            cfg.eta, cfg.cell_step, body.length, cfg.max_steps))
+        (_, _, st), dt = timed(
+            lambda: reference.plan_one(
+                problems["start"][i],
+                problems["goal"][i],
+                cmap.free,
+                cmap.lo,
+                cmap.width,
+                cfg.eta,
+                cfg.cell_step,
+                body.length,
+                cfg.max_steps,
+            )
+        )
         numpy_s.append(dt)
         numpy_status[NK.STATUS_NAMES[st]] += 1
-    print(f"numba: {n_numba} hard tasks, 1 thread, status {dict(status)}, median {median(steps):.0f} steps, "
-          f"p90 {np.percentile(numba_s, 90) * 1000:.3g} ms; numpy: first {n_numpy} tasks, "
-          f"status {dict(numpy_status)}")
+    print(
+        f"numba: {n_numba} hard tasks, 1 thread, status {dict(status)}, median {median(steps):.0f} steps, "
+        f"p90 {np.percentile(numba_s, 90) * 1000:.3g} ms; numpy: first {n_numpy} tasks, "
+        f"status {dict(numpy_status)}"
+    )
     summary("p2p NF1 plan, median per plan", median(numba_s), median(numpy_s), target=0.010, unit="ms")
 
 

@@ -18,7 +18,7 @@ import numba as nb
 import numpy as np
 
 from _common import median, setup, times
-from callosum.plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
+from callosum.plugins.two_arm_planar.planners.straight_line import StraightLineConfig, StraightLinePlanner
 from callosum.plugins.two_arm_planar import kernels as K
 
 

@@ -16,7 +16,7 @@ import numba
 import numpy as np
 
 from _common import fmt, free_map, fresh_cache, setup, summary, timed
-from callosum.plugins.planners.nf1 import NF1Config, NF1Planner
+from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config, NF1Planner
 from callosum.plugins.two_arm_planar import reference
 
 

@@ -123,6 +123,20 @@ class Body(Protocol):
 
 
 @runtime_checkable
+class TouchBody(Body, Protocol):
+    """Optional: a body with a touch-sensitive surface, walked by arc position
+    s ∈ [0, ``arc_length``] (what self-touch tasks ask of a body)."""
+
+    arc_length: float  # length of the touch surface, in arc-position units
+
+    def touching_tip(self, q: Array, s: Array, radius: float) -> Array:
+        """Per posture q (..., n_joints) and arc position s (...,): the index into the
+        points of :meth:`forward` of the hand tip inside the touch half-disc of
+        ``radius`` at s on that posture's own surface, or -1 (int, shape (...,))."""
+        ...
+
+
+@runtime_checkable
 class Task(Protocol):
     """An environment: problem samplers, the network's input code and the goal test."""
 

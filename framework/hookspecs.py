@@ -35,7 +35,8 @@ def callosum_bodies() -> list[Component]:
     ``polyline_check(traj, lengths)`` and ``segment_clear(qa, qb)`` for continuous checks
     of joint-space paths, ``cell_centres``/``grid_labels(resolution)``/``touch_bits`` for
     configuration-space maps, ``side_joints`` and ``segments`` (index pairs into the
-    points, for drawing).
+    points, for drawing); optionally (``TouchBody``, for self-touch tasks) a touch
+    surface: ``arc_length`` and ``touching_tip(q, s, radius)``.
     """
 
 

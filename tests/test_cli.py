@@ -162,7 +162,7 @@ def test_plan_problems_file_with_wrong_arrays(env):
 def test_plugins_lists_components_with_providers():
     out = invoke("plugins")
     assert out.exit_code == 0
-    for text in ("two-arm-planar", "nf1", "straight-line", "posture-to-posture", "local", "callosum.plugins.planners.nf1"):
+    for text in ("two-arm-planar", "nf1", "straight-line", "posture-to-posture", "local", "callosum.plugins.two_arm_planar.planners.nf1"):
         assert text in out.output
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from callosum.framework.drive.scoring import score
-from callosum.plugins.planners.nf1 import NF1Config, NF1Planner
-from callosum.plugins.planners.straight_line import StraightLineConfig, StraightLinePlanner
+from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config, NF1Planner
+from callosum.plugins.two_arm_planar.planners.straight_line import StraightLineConfig, StraightLinePlanner
 
 
 @pytest.fixture(scope="module")

@@ -40,7 +40,7 @@ def test_duplicate_component_is_one_line_everywhere(tmp_path, args) -> None:
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr
     lines = [line for line in done.stderr.splitlines() if line.strip()]
-    assert lines == ["duplicate planner 'nf1': provided by both plugin 'callosum.plugins.planners.nf1' (distribution "
+    assert lines == ["duplicate planner 'nf1': provided by both plugin 'callosum.plugins.two_arm_planar.planners.nf1' (distribution "
                      "'callosum') and plugin 'ext_dupe' (distribution 'ext_dupe_dist'); uninstall or rename one"]
 
 

@@ -98,7 +98,7 @@ def test_duplicate_name_names_both_providers(site):
         return [Component("nf1", lambda cfg: None, ComponentConfig, "An impostor.")]
     '''
     _install_fake_distribution(site, "ext_dupe_dist", {"ext_dupe": "ext_dupe"}, {"ext_dupe": dupe})
-    with pytest.raises(PluginError, match=r"duplicate planner 'nf1'.*plugins\.planners\.nf1.*ext_dupe"):
+    with pytest.raises(PluginError, match=r"duplicate planner 'nf1'.*two_arm_planar\.planners\.nf1.*ext_dupe"):
         collect(*plugin_manager())
 
 

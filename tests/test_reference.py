@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from callosum.framework.plan.cmaps import config_space_map
-from callosum.plugins.planners import nf1_kernels as NK
+from callosum.plugins.two_arm_planar.planners import nf1_kernels as NK
 from callosum.plugins.two_arm_planar import kernels as K
 from callosum.plugins.two_arm_planar import reference as R
 

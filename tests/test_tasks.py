@@ -7,7 +7,7 @@ import pytest
 
 from callosum.framework.plugins import registry
 from callosum.framework.drive.scoring import score
-from callosum.plugins.planners.touch_data import touch_data
+from callosum.plugins.two_arm_planar.planners.touch_data import touch_data
 from callosum.plugins.two_arm_planar.touch import touching_tip
 
 TASKS = {

@@ -124,3 +124,19 @@ def test_touch_grid_agrees_with_the_vectorised_test(body, sensor):
     s = np.full(len(q), T.sensor_arcs()[sensor])
     expected = (T.touching_tip(body.forward(q), s, R) >= 0) & (cmap.labels.ravel() != 2)
     np.testing.assert_array_equal((bits >> np.uint64(sensor)) & np.uint64(1), expected.astype(np.uint64))
+
+
+def test_the_body_serves_its_touch_surface(body):
+    """Tasks ask the body (``TouchBody``), not ``two_arm_planar.touch``: same answers."""
+    from callosum.framework.contracts import TouchBody
+    from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
+
+    assert isinstance(body, TouchBody) and body.arc_length == T.ARC_LENGTH
+    rng = np.random.default_rng(0)
+    q = rng.uniform(20, 180, size=(50, 4))
+    s = rng.uniform(0, T.ARC_LENGTH, size=50)
+    for radius in (R, R / 2, 1.0):
+        np.testing.assert_array_equal(body.touching_tip(q, s, radius), T.touching_tip(body.forward(q), s, radius))
+    task = SelfTouching(SelfTouchingConfig(arc_length=6.0))
+    with pytest.raises(ValueError, match="touch surface is 7 long but the task's arc_length is 6"):
+        task.sample(body, 3, rng)

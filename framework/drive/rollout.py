@@ -55,7 +55,7 @@ def drive_from(
     start = np.asarray(problems["start"], dtype=float)
     n = len(start)
     allowed = np.full(n, cfg.max_steps) if budget is None else np.minimum(budget, cfg.max_steps).astype(np.int64)
-    postures = np.full((n, int(allowed.max()) + 1, 4), np.nan)
+    postures = np.full((n, int(allowed.max()) + 1, body.n_joints), np.nan)
     postures[:, 0] = start
     q = start.copy()
     lengths = np.ones(n, dtype=np.int64)

@@ -96,7 +96,8 @@ def trajectory_samples(traj: Trajectories, hold: np.ndarray, first_id: int) -> d
     trajectory ids start at ``first_id``."""
     n, width = traj.lengths.shape[0], traj.postures.shape[1]
     q, p = traj.postures, traj.targets
-    nxt = np.concatenate([q[:, 1:], np.full((n, 1, 4), np.nan)], axis=1)
+    joints = q.shape[-1]
+    nxt = np.concatenate([q[:, 1:], np.full((n, 1, joints), np.nan)], axis=1)
     last = np.arange(width)[None, :] == (traj.lengths - 1)[:, None]
     delta = np.where(last[..., None], 0.0, nxt - q)
     final = traj.final()
@@ -105,8 +106,8 @@ def trajectory_samples(traj: Trajectories, hold: np.ndarray, first_id: int) -> d
     valid = np.arange(width)[None, :] < traj.lengths[:, None]
     index = np.broadcast_to(np.arange(width), (n, width))
     posture = np.concatenate([q[valid], np.repeat(final, hold, axis=0)])
-    gradient = np.concatenate([(p - q)[valid], np.zeros((int(hold.sum()), 4))])
-    deltas = np.concatenate([delta[valid], np.zeros((int(hold.sum()), 4))])
+    gradient = np.concatenate([(p - q)[valid], np.zeros((int(hold.sum()), joints))])
+    deltas = np.concatenate([delta[valid], np.zeros((int(hold.sum()), joints))])
     ids = np.broadcast_to(np.arange(n)[:, None], (n, width))
     hold_ids = np.broadcast_to(np.arange(n)[:, None], held.shape)[held]
     hold_index = (traj.lengths[:, None] + np.arange(held.shape[1])[None, :])[held]

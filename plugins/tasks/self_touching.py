@@ -12,53 +12,71 @@ from callosum.framework.components import Component, ComponentConfig
 from callosum.plugins.tasks.codes import broadcast_rows, place_code_1d, posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
-from callosum.plugins.two_arm_planar.touch import ARC_LENGTH, touching_tip
 
 
 class SelfTouchingConfig(ComponentConfig):
     sampler: HardSamplerConfig = HardSamplerConfig()
     units: int = Field(16, ge=2, description="somatotopic place-code units along the surface")
     width: float | None = Field(None, gt=0, description="tuning width (arc units); default = unit spacing")
+    arc_length: float = Field(
+        7.0, gt=0, description="length of the surface that targets and place code span: the body's arc_length"
+    )
 
 
 class SelfTouching:
     """Input: current q (4) + a Gaussian place code of the target's arc position.
 
-    Targets are uniform in arc length over the reachable surface s ∈ [0, 7]. The place
-    code's units sit at evenly spaced arc positions from end to end; the units nearer
-    the left arm (s < 3.5) count as left-side inputs for segregated networks.
+    Targets are uniform in arc length over the body's reachable surface s ∈ [0,
+    ``arc_length``] (two-arm-planar: [0, 7]). The place code's units sit at evenly spaced
+    arc positions from end to end; the units nearer the left arm (s < ``arc_length``/2)
+    count as left-side inputs for segregated networks. The code is fixed before any body
+    is seen, so ``arc_length`` is configured and must equal the body's; the body must
+    have a touch surface (``callosum.framework.contracts.TouchBody``).
     """
 
     problem_keys = ("start", "target_pos")
 
     def __init__(self, config: SelfTouchingConfig) -> None:
         self.config = config
-        self.centres = np.linspace(0.0, ARC_LENGTH, config.units)
+        arc = config.arc_length
+        self.centres = np.linspace(0.0, arc, config.units)
         self.width = config.width or float(self.centres[1] - self.centres[0])
         self.n_inputs = 4 + config.units
         code = np.arange(4, self.n_inputs)
         self.input_sides = {
-            "left": (0, 1, *code[self.centres < ARC_LENGTH / 2].tolist()),
-            "right": (2, 3, *code[self.centres >= ARC_LENGTH / 2].tolist()),
+            "left": (0, 1, *code[self.centres < arc / 2].tolist()),
+            "right": (2, 3, *code[self.centres >= arc / 2].tolist()),
         }
+
+    def _surface(self, body: Any) -> float:
+        """The body's surface length, checked against the configured one."""
+        arc = getattr(body, "arc_length", None)
+        if arc is None or not callable(getattr(body, "touching_tip", None)):
+            raise ValueError("self-touching needs a body with a touch surface (arc_length, touching_tip)")
+        if arc != self.config.arc_length:
+            raise ValueError(
+                f"the body's touch surface is {arc:g} long but the task's arc_length is "
+                f"{self.config.arc_length:g}; set the task's arc_length to the body's"
+            )
+        return float(arc)
 
     def sample(self, body: Any, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         start = sample_safe_postures(body, n, rng, self.config.sampler)
-        return {"start": start, "target_pos": rng.uniform(0.0, ARC_LENGTH, size=n)}
+        return {"start": start, "target_pos": rng.uniform(0.0, self._surface(body), size=n)}
 
     def load_problems(self, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """A problems file's ``start`` (n, 4) degrees and ``target_pos`` (n,) arc positions."""
         problems = require_arrays(arrays, {"start": (4,), "target_pos": ()})
-        if ((problems["target_pos"] < 0) | (problems["target_pos"] > ARC_LENGTH)).any():
-            raise ValueError(f"target_pos must lie on the surface, in [0, {ARC_LENGTH:g}]")
+        arc = self.config.arc_length
+        if ((problems["target_pos"] < 0) | (problems["target_pos"] > arc)).any():
+            raise ValueError(f"target_pos must lie on the surface, in [0, {arc:g}]")
         return problems
 
     def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """No goal posture: the planner finds a touching one (NaN rows)."""
         return np.full((len(problems["start"]), 4), np.nan)
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
-                strict: bool = False) -> np.ndarray:
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
         """(n, T) bool: the contact tip lies inside the target's semicircle (``strict``:
         inside the half-radius one, nearer the target than the 1/8 sensor spacing).
 
@@ -69,7 +87,8 @@ class SelfTouching:
         ok = np.isfinite(q).all(-1) & np.isfinite(s)
         tip = np.full(q.shape[:-1], -1)
         radius = body.config.sensor_radius * (0.5 if strict else 1.0)
-        tip[ok] = touching_tip(body.forward(q[ok]), s[ok], radius)
+        self._surface(body)
+        tip[ok] = body.touching_tip(q[ok], s[ok], radius)
         return tip >= 0
 
     def target_code(self, target_pos: np.ndarray) -> np.ndarray:

@@ -37,6 +37,7 @@ class TwoArmPlanar:
     point_names = ("A", "B", "C", "D", "E", "F")
     segments = ((0, 1), (1, 2), (2, 3), (3, 4), (4, 5))  # AB, BC, CD, DE, EF
     side_joints = {"left": (0, 1), "right": (2, 3)}
+    arc_length = touch.ARC_LENGTH  # the touch surface: arc positions s ∈ [0, arc_length] (DESIGN §3)
 
     def __init__(self, config: TwoArmPlanarConfig) -> None:
         self.config = config
@@ -100,9 +101,7 @@ class TwoArmPlanar:
         codes = np.where(c <= K.CONTACT_EPS, COLLIDING, np.where(c < self.thickness, NEAR, SAFE))
         return np.where(self.in_bounds(q), codes, OUT_OF_BOUNDS).astype(np.uint8)
 
-    def polyline_check(
-        self, traj: np.ndarray, lengths: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def polyline_check(self, traj: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Certified continuous check of joint-space polylines (conservative advancement).
 
         traj (n, T, 4) NaN-padded, lengths (n,). Returns per path the smallest clearance
@@ -132,6 +131,12 @@ class TwoArmPlanar:
         """Per cell of a labelled grid, a 56-bit mask of the sensors its centre touches."""
         centres = self.cell_centres(labels.shape[0])
         return touch.touch_grid(centres, labels, self.length, self.config.sensor_radius)
+
+    def touching_tip(self, q: np.ndarray, s: np.ndarray, radius: float) -> np.ndarray:
+        """Which hand tip of postures q (..., 4), A = 0 or F = 5 (indices into ``forward``'s
+        points), lies inside the half-disc of ``radius`` at arc position s (...,), or -1.
+        The target rides on the body: it is placed on each posture's own segments."""
+        return touch.touching_tip(self.forward(q), s, radius)
 
     def grid_labels(self, resolution: int) -> np.ndarray:
         """Label every cell of an r⁴ grid over the joint limits by its centre posture."""

@@ -1,7 +1,7 @@
 """Plain-numpy reference versions of the body geometry and the NF1 planner (no numba).
 
 Why this exists: it is written independently from DESIGN §1–§4, not from the numba
-kernels, so the tests can use it as an oracle for ``kernels.py`` / ``nf1_kernels.py``,
+kernels, so the tests can use it as an oracle for ``kernels.py`` / ``planners/nf1_kernels/``,
 and the benchmarks under ``bench/`` use it as the baseline the numba code is measured
 against. It favours clarity over speed; nothing in the library imports it.
 
@@ -194,7 +194,7 @@ def _samples(q: np.ndarray, p: np.ndarray, step: float) -> np.ndarray:
 
 def visible(q: np.ndarray, p: np.ndarray, free_flat: np.ndarray, allowed: tuple[int, ...],
             lo: float, width: float, r: int, step: float, length: float, grid: bool = True) -> bool:
-    """Is the segment q→p in the safe set? (same rule as ``nf1_kernels.visible``)."""
+    """Is the segment q→p in the safe set? (same rule as ``nf1_kernels.visible``; ``grid=False``: ``joined``)."""
     if grid:
         c = _cells(_samples(q, p, step), lo, width, r)
         if not np.all(free_flat[c] | np.isin(c, allowed)):

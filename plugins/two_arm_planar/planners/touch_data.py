@@ -1,4 +1,5 @@
-"""Self-touch planning data, built once per body and resolution and cached on disk."""
+"""Self-touch planning data of the two-arm planar body, built once per body and
+resolution and cached on disk."""
 
 from __future__ import annotations
 
@@ -7,9 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from callosum.framework.store.cache import cached_array
 from callosum.framework.plan.cmaps import ConfigSpaceMap, config_space_map
-from callosum.plugins.planners import nf1_kernels as K
+from callosum.framework.store.cache import cached_array
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.touch import touch_fields
+from callosum.plugins.two_arm_planar.touch import N_SENSORS
 
 FORMAT = 1
 
@@ -19,13 +21,13 @@ class TouchData:
     """Per cell, the sensors its centre touches; per sensor, one NF1 field.
 
     Fields are stored only at *plannable* cells (free, or touching some sensor): 56
-    uint8 fields over ~0.55 M cells instead of 56 full 1 M-cell maps.
+    (``N_SENSORS``) uint8 fields over ~0.55 M cells instead of 56 full 1 M-cell maps.
     """
 
     cmap: ConfigSpaceMap
-    bits: np.ndarray    # (cells,) uint64, bit k = touches sensor k
-    index: np.ndarray   # (cells,) int32: cell → column of fields, −1 if not plannable
-    fields: np.ndarray  # (56, n_plannable) uint8, 255 = unreachable
+    bits: np.ndarray  # (cells,) uint64, bit k = touches sensor k
+    index: np.ndarray  # (cells,) int32: cell → column of fields, −1 if not plannable
+    fields: np.ndarray  # (N_SENSORS, n_plannable) uint8, 255 = unreachable
 
     @property
     def nbytes(self) -> int:
@@ -33,8 +35,8 @@ class TouchData:
         return self.bits.nbytes + self.index.nbytes + self.fields.nbytes
 
     def sensor_cells(self) -> tuple[np.ndarray, np.ndarray]:
-        """Touching cells of every sensor, concatenated, with offsets (57,)."""
-        lists = [np.flatnonzero(self.bits & np.uint64(1 << k)) for k in range(56)]
+        """Touching cells of every sensor, concatenated, with offsets (N_SENSORS + 1,)."""
+        lists = [np.flatnonzero(self.bits & np.uint64(1 << k)) for k in range(N_SENSORS)]
         offsets = np.concatenate([[0], np.cumsum([len(c) for c in lists])])
         return np.concatenate(lists).astype(np.int64), offsets.astype(np.int64)
 
@@ -53,7 +55,7 @@ def touch_data(body: Any, resolution: int) -> TouchData:
     index = np.where(plannable, np.cumsum(plannable) - 1, -1).astype(np.int32)
 
     def build() -> np.ndarray:
-        fields, overflow = K.touch_fields(free, bits, index, int(plannable.sum()), resolution)
+        fields, overflow = touch_fields(free, bits, index, int(plannable.sum()), resolution)
         if overflow.any():
             raise ValueError(f"NF1 values above 254 for sensors {np.flatnonzero(overflow).tolist()}")
         return fields

@@ -1,8 +1,11 @@
-"""Planner ``straight-line``: straight to the goal in joint space, blind to collisions."""
+"""Planner ``straight-line``: straight to the goal in joint space, blind to collisions.
+
+Its touch goals come from the nf1 kernels, numba code specialised to the two-arm planar
+body: for touch targets it plans for ``two-arm-planar`` and bodies derived from it.
+"""
 
 from __future__ import annotations
 
-import math
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -11,9 +14,8 @@ from pydantic import Field
 from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.drive.trajectories import Trajectories
-from callosum.plugins.planners.nf1_kernels import nearest_touch_goals
-from callosum.plugins.planners.touch_data import touch_data
-from callosum.plugins.two_arm_planar.kernels import PAIRS
+from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
+from callosum.plugins.two_arm_planar.planners.touch_data import touch_data
 
 
 class StraightLineConfig(ComponentConfig):
@@ -61,16 +63,19 @@ class StraightLinePlanner:
             progress(len(start))
         return Trajectories(q, lengths, int(steps.max()), targets)
 
-
     def _touch_goals(self, body: Any, start: np.ndarray, arcs: np.ndarray) -> np.ndarray:
         data = touch_data(body, self.config.resolution)
         cells, offsets = data.sensor_cells()
-        free = np.ascontiguousarray(data.cmap.free.ravel().astype(np.uint8))
         radius = body.config.sensor_radius
-        return nearest_touch_goals(
-            np.ascontiguousarray(start), np.ascontiguousarray(arcs), cells, offsets, free,
-            data.cmap.lo, data.cmap.width, data.cmap.resolution, math.inf, body.length, PAIRS,  # no grid samples here
-            radius, self.config.touch_offset * radius,
+        touch = K.Touch(data.fields, data.index, radius, self.config.touch_offset * radius)
+        return K.nearest_touch_goals(
+            np.ascontiguousarray(start),
+            np.ascontiguousarray(arcs),
+            cells,
+            offsets,
+            K.grid_of(data.cmap),
+            K.geometry_of(body),
+            touch,
         )
 
 

@@ -1,4 +1,8 @@
-"""Planner ``nf1``: the dissertation's NF1 wavefront planner with line-of-sight smoothing."""
+"""Planner ``nf1``: the dissertation's NF1 wavefront planner with line-of-sight smoothing.
+
+Numba code specialised to the two-arm planar body (its four joints, segment pairs and
+touch surface): it plans for ``two-arm-planar`` and bodies derived from it.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +13,11 @@ import numpy as np
 from pydantic import Field
 
 from callosum.framework import hookimpl
-from callosum.framework.plan.cmaps import config_space_map
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.drive.trajectories import Trajectories
-from callosum.plugins.planners import nf1_kernels as K
-from callosum.plugins.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, touch_data
-from callosum.plugins.two_arm_planar.kernels import PAIRS
+from callosum.framework.plan.cmaps import config_space_map
+from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
+from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, touch_data
 
 
 class NF1Config(ComponentConfig):
@@ -22,7 +25,9 @@ class NF1Config(ComponentConfig):
     resolution: int = Field(32, ge=4, le=64, description="map cells per joint")
     max_steps: int = Field(2000, gt=0, description="step budget per trajectory")
     chunk: int = Field(256, gt=0, description="tasks per parallel batch (bounds memory)")
-    cell_step: float = Field(0.25, gt=0, le=5, description="spacing of the free-cell samples along a line of sight, degrees")
+    cell_step: float = Field(
+        0.25, gt=0, le=5, description="spacing of the free-cell samples along a line of sight, degrees"
+    )
     touch_offset: float = Field(0.25, ge=0, lt=1, description="self-touch aim off the surface, × sensor radius")
 
 
@@ -50,8 +55,7 @@ class NF1Planner:
         progress: Callable[[int], None] | None = None,
     ) -> Trajectories:
         cfg = self.config
-        cmap = config_space_map(body, cfg.resolution)
-        free = np.ascontiguousarray(cmap.free.ravel().astype(np.uint8))
+        grid = K.grid_of(config_space_map(body, cfg.resolution))
         starts = np.ascontiguousarray(problems["start"], dtype=float)
         goals = np.ascontiguousarray(task.goal_postures(body, problems), dtype=float)
         arcs = np.ascontiguousarray(problems.get("target_pos", np.full(len(starts), np.nan)), dtype=float)
@@ -60,13 +64,13 @@ class NF1Planner:
             touch = touch_data(body, cfg.resolution)
             fields, index = touch.fields, touch.index
         radius = body.config.sensor_radius
+        touch = K.Touch(fields, index, radius, cfg.touch_offset * radius)
+        geom, steps = K.geometry_of(body), K.Steps(cfg.eta, cfg.cell_step, cfg.max_steps)
         parts = []
         for lo in range(0, len(starts), cfg.chunk):
             hi = min(lo + cfg.chunk, len(starts))
             q, p, lengths, _status = K.plan_batch(
-                starts[lo:hi], goals[lo:hi], arcs[lo:hi], free, fields, index,
-                cmap.lo, cmap.width, cmap.resolution, cfg.eta, cfg.cell_step, body.length, PAIRS,
-                radius, cfg.touch_offset * radius, cfg.max_steps, numba.get_num_threads(),
+                starts[lo:hi], goals[lo:hi], arcs[lo:hi], grid, geom, touch, steps, numba.get_num_threads()
             )
             width = int(lengths.max())
             parts.append(Trajectories(q[:, :width], lengths, cfg.max_steps, p[:, :width]))

@@ -1,0 +1,130 @@
+"""NF1 wavefront over the free cells, its fixed-order descent, and the cell path to a goal posture.
+
+The work arrays are per thread and reused across tasks with a *tag* per task
+(``stamp[c] == tag`` means "labelled in this task"), so no 1 M-cell reset is paid per plan.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.grid import cell
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.status import NO_GOAL_CELL, NO_START_CELL, OK, UNREACHABLE
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.visibility import linked_cells
+
+
+class Work(NamedTuple):
+    """One thread's work arrays, one entry per cell (valid where ``stamp == tag``)."""
+
+    value: np.ndarray  # int32 NF1 values
+    stamp: np.ndarray  # int32 tag of the task that labelled the cell
+    entry: np.ndarray  # int32: == tag marks the cells the start posture reaches
+    queue: np.ndarray  # int64 breadth-first queue
+    path: np.ndarray  # int64 descent cells
+
+
+@nb.njit(cache=True)
+def work_arrays(cells):
+    """Fresh :class:`Work` for a grid of ``cells`` cells (tags start at 1)."""
+    return Work(
+        np.zeros(cells, dtype=np.int32),
+        np.zeros(cells, dtype=np.int32),
+        np.zeros(cells, dtype=np.int32),
+        np.empty(cells, dtype=np.int64),
+        np.empty(cells, dtype=np.int64),
+    )
+
+
+@nb.njit(cache=True)
+def wavefront(free, seeds, n_seeds, entry, tag, r, value, stamp, queue, stop_early):
+    """Breadth-first NF1 values from the seed cells over free cells (8 face neighbours).
+
+    With ``stop_early`` it stops at the first cell with ``entry[c] == tag`` and returns
+    it (the reachable entry with the lowest value); otherwise labels the whole component
+    and returns -1. Cells with ``stamp == tag`` hold valid ``value``s.
+    """
+    head = 0
+    tail = 0
+    for s in range(n_seeds):
+        c = seeds[s]
+        if stamp[c] != tag:
+            stamp[c] = tag
+            value[c] = 0
+            queue[tail] = c
+            tail += 1
+    stride = np.array([r * r * r, r * r, r, 1])
+    while head < tail:
+        c = queue[head]
+        head += 1
+        if stop_early and entry[c] == tag:
+            return c
+        v = value[c] + 1
+        for k in range(4):
+            i = (c // stride[k]) % r
+            if i > 0:
+                nb_ = c - stride[k]
+                if free[nb_] != 0 and stamp[nb_] != tag:
+                    stamp[nb_] = tag
+                    value[nb_] = v
+                    queue[tail] = nb_
+                    tail += 1
+            if i < r - 1:
+                nb_ = c + stride[k]
+                if free[nb_] != 0 and stamp[nb_] != tag:
+                    stamp[nb_] = tag
+                    value[nb_] = v
+                    queue[tail] = nb_
+                    tail += 1
+    return -1
+
+
+@nb.njit(cache=True)
+def descend(start_cell, tag, r, value, stamp, path):
+    """Cells from ``start_cell`` down to a value-0 cell, trying joints 0..3, − before +."""
+    stride = np.array([r * r * r, r * r, r, 1])
+    c = start_cell
+    n = 0
+    path[n] = c
+    n += 1
+    while value[c] > 0:
+        v = value[c] - 1
+        moved = False
+        for k in range(4):
+            i = (c // stride[k]) % r
+            for d in (-1, 1):
+                if (d < 0 and i == 0) or (d > 0 and i == r - 1):
+                    continue
+                nb_ = c + d * stride[k]
+                if stamp[nb_] == tag and value[nb_] == v:
+                    c = nb_
+                    moved = True
+                    break
+            if moved:
+                break
+        path[n] = c
+        n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def posture_path(start, goal, tag, grid, geom, work, final, scratch):
+    """NF1 cell path from the start to the goal posture, into ``work.path``; returns
+    (cells, status, goal cell) and puts the exact goal in ``final``."""
+    pts, x, cen, cand = scratch
+    n_goal = linked_cells(goal, grid, geom, pts, x, cen, cand)
+    if n_goal == 0:
+        return 0, NO_GOAL_CELL, -1
+    seeds = cand[:n_goal].copy()
+    n_start = linked_cells(start, grid, geom, pts, x, cen, cand)
+    if n_start == 0:
+        return 0, NO_START_CELL, -1
+    for s in range(n_start):
+        work.entry[cand[s]] = tag
+    first = wavefront(grid.free, seeds, n_goal, work.entry, tag, grid.r, work.value, work.stamp, work.queue, True)
+    if first < 0:
+        return 0, UNREACHABLE, -1
+    final[:] = goal
+    return descend(first, tag, grid.r, work.value, work.stamp, work.path), OK, cell(goal, grid)
