@@ -8,9 +8,12 @@ from typing import Optional
 
 import typer
 
+from callosum.framework.store.db import DEFAULT_URL
+
 cache_app = typer.Typer(
     help="List or clear the on-disk cache (maps, teacher sets, trained networks).", no_args_is_help=True
 )
+DB_HELP = "SQLAlchemy URL of the results database."
 
 
 def _cli():  # the shared console, table printer and exit helper (imported late: cli imports this module)
@@ -72,3 +75,21 @@ def cache_clear(
             f"{len(busy)} entries in use by a running build were kept", markup=False, highlight=False, soft_wrap=True
         )
 
+
+def serve(
+    db: str = typer.Option(DEFAULT_URL, "--db", help=DB_HELP + " (a SQLite file)"),
+    port: int = typer.Option(8001, "--port", min=0, max=65535, help="Port to listen on."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on (loopback by default)."),
+) -> None:
+    """Open the results database in Datasette: outcome tables beside their references, runs, links to their files."""
+    from callosum.framework.store.db import DatabaseError
+    from callosum.framework.store.serve import ServeError, serve as run_serve
+
+    cli = _cli()
+    try:
+        code = run_serve(db, host, port, say=lambda m: cli.err.print(m, markup=False, highlight=False, soft_wrap=True))
+    except ServeError as exc:
+        cli._fail(str(exc))
+    except DatabaseError as exc:
+        cli._fail(f"--db {db}: {exc}", exc.exit_code)
+    raise typer.Exit(code)
