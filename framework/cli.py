@@ -23,6 +23,7 @@ from callosum.framework.study import StudyError, load_study
 app = typer.Typer(help="Build, train and dissect models of bilateral motor coordination.", no_args_is_help=True)
 app.add_typer(cli_tools.cache_app, name="cache")
 app.command("serve")(cli_tools.serve)
+app.add_typer(cli_tools.export_app, name="export")
 out = Console()
 err = Console(stderr=True)
 DEFAULT_DB = "sqlite:///results.db"

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Optional
 
 import typer
@@ -13,6 +14,7 @@ from callosum.framework.store.db import DEFAULT_URL
 cache_app = typer.Typer(
     help="List or clear the on-disk cache (maps, teacher sets, trained networks).", no_args_is_help=True
 )
+export_app = typer.Typer(help="Export a study's runs to another tool.", no_args_is_help=True)
 DB_HELP = "SQLAlchemy URL of the results database."
 
 
@@ -93,3 +95,31 @@ def serve(
     except DatabaseError as exc:
         cli._fail(f"--db {db}: {exc}", exc.exit_code)
     raise typer.Exit(code)
+
+
+@export_app.command("mlflow")
+def export_mlflow(
+    study: str = typer.Argument(..., help="Study name."),
+    to: Path = typer.Option(..., "--to", help="MLflow tracking directory (file store) to write into."),
+    db: str = typer.Option(DEFAULT_URL, "--db", help=DB_HELP),
+) -> None:
+    """Write each run of a study as an MLflow run: params = resolved config, metrics, tags."""
+    from callosum.framework.store.db import DatabaseError
+    from callosum.framework.store.mlflow_export import ExportError, export
+
+    cli = _cli()
+    try:
+        experiment, n, replaced = export(study, to, db)
+    except ExportError as exc:
+        cli._fail(str(exc))
+    except DatabaseError as exc:
+        cli._fail(f"--db {db}: {exc}", exc.exit_code)
+    except (KeyError, FileNotFoundError) as exc:
+        cli._fail(str(exc.args[0]))
+    again = f" ({replaced} exported before, replaced)" if replaced else ""
+    cli.out.print(
+        f"study {study!r}: {n} runs written to {to} as MLflow experiment {study!r} (id {experiment}){again}",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
