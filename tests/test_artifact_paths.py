@@ -150,7 +150,7 @@ def test_revision_0004_rewrites_working_directory_paths(tmp_path, monkeypatch) -
     db.connect(url).dispose()  # the first writer migrates, here in work/
     engine = create_engine(url)
     with engine.connect() as connection:
-        assert db.schema_revision(connection) == "0004"
+        assert db.schema_revision(connection) == db.REVISIONS[-1]  # 0004 and any later
     assert stored(engine) == [
         str(work / "runs/old/k1/a.pt"),
         "runs/old/k1/b.pt",
