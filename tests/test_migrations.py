@@ -105,7 +105,7 @@ def test_a_newer_schema_is_refused(db_url) -> None:
         connection.execute(text("UPDATE alembic_version SET version_num = '0999'"))
     engine.dispose()
     for write in (True, False):
-        with pytest.raises(db.DatabaseError, match="has schema revision 0999, newer than this callosum's 0004: upgrade"):
+        with pytest.raises(db.DatabaseError, match=f"has schema revision 0999, newer than this callosum's {db.REVISIONS[-1]}: upgrade"):
             db.connect(db_url, write=write)
 
 

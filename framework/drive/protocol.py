@@ -72,6 +72,9 @@ def planner_reference(
         **{k: resolved[k] for k in ("body", "task", "planner", "seed")},
         "evaluation": {k: resolved["evaluation"].get(k) for k in ("n", "stream", "subset")},
     }
+    code = {k: v for k, v in spec.code.items() if k in ("body", "task", "planner")}
+    if code:  # the code that samples and plans the problems
+        meta["code"] = code
     arrays = cached_arrays("planner-reference", meta, plan)
     return PlannerReference(np.asarray(arrays["steps"]), np.asarray(arrays["reached"]))
 

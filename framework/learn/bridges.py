@@ -29,10 +29,9 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     from callosum.framework.store import results as R
     from callosum.framework.learn.networks import load_weights
     from callosum.framework.learn.trained import build_network
-    from callosum.framework.study import RunSpec
 
-    key, label, config = R.run_config(run, db=db, study=study)
-    spec = RunSpec.from_resolved(config, label)
+    spec = R.run_spec(run, db=db, study=study)
+    key, label, config = spec.key, spec.label, spec.resolved()
     if spec.architecture is None:
         raise KeyError(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
     weights = R.artifact(key, "weights", db=db, study=study)

@@ -24,6 +24,7 @@ from pydantic import BaseModel
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.progress import progress_bar
 from callosum.framework.seeds import dataset_rng
+from callosum.framework.provenance import code_of
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Body, Planner, Task
@@ -59,9 +60,10 @@ class TeacherDataset:
 
 
 def component_id(obj: Any) -> dict[str, Any]:
-    """What identifies a built component in a cache key: its class and full config."""
+    """What identifies a built component in a cache key: its class, its code id
+    (:func:`callosum.framework.provenance.code_of`) and full config."""
     config = obj.config.model_dump(mode="json") if isinstance(obj.config, BaseModel) else obj.config
-    return {"class": f"{type(obj).__module__}.{type(obj).__qualname__}", "config": config}
+    return {"class": f"{type(obj).__module__}.{type(obj).__qualname__}", "code": code_of(obj), "config": config}
 
 
 def teacher_dataset(body: Body, task: Task, planner: Planner, n: int, seed: int) -> TeacherDataset:
@@ -69,7 +71,7 @@ def teacher_dataset(body: Body, task: Task, planner: Planner, n: int, seed: int)
     if n < 1:
         raise ValueError(f"a teacher dataset needs at least one trajectory (got n={n})")
     meta = {
-        "format": FORMAT, "n": n, "seed": seed, "body": body.params_hash(),
+        "format": FORMAT, "n": n, "seed": seed, "body": body.params_hash(), "body_code": code_of(body),
         "task": component_id(task), "planner": component_id(planner),
     }
     arrays = cached_arrays("teacher", meta, lambda: _generate(body, task, planner, n, seed), mmap=True)

@@ -55,6 +55,8 @@ def trained_network(
         }
 
     meta = {"format": NETWORK_FORMAT, "run": {k: v for k, v in spec.resolved().items() if k != "evaluation"}}
+    if spec.code:  # the code that trains it: an edited component trains anew
+        meta["code"] = spec.code
     arrays = cached_arrays("network", meta, train)
     model.load_state_dict(
         {k[len("param.") :]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("param.")}

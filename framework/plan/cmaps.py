@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from callosum.framework.store.cache import cached_array
+from callosum.framework.provenance import code_of
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Body
@@ -50,7 +51,7 @@ def config_space_map(body: Body, resolution: int = 32, cache_dir: Path | None = 
     """The body's map at ``resolution`` cells per joint, from the verified cache or built."""
     if resolution < 2:
         raise ValueError(f"resolution must be at least 2 (got {resolution})")
-    meta = {"body": body.params_hash(), "resolution": resolution, "format": MAP_FORMAT}
+    meta = {"body": body.params_hash(), "code": code_of(body), "resolution": resolution, "format": MAP_FORMAT}
     labels = cached_array("cmap", meta, lambda: body.grid_labels(resolution), directory=cache_dir)
     lo, hi = body.joint_limits
     return ConfigSpaceMap(labels=labels, lo=lo, hi=hi)

@@ -33,9 +33,10 @@ unit's index in the record's unit axis (−1 for population rows); ``step`` inde
 within a condition (a start location, a time step, a lesion fraction …)."""
 
 
-def probe_key(name: str, params: Mapping[str, Any]) -> str:
-    """Hash of a probe's name and full params: results are keyed by (run, this)."""
-    text = json.dumps({"probe": name, "params": dict(params)}, sort_keys=True)
+def probe_key(name: str, params: Mapping[str, Any], code: str = "") -> str:
+    """Hash of a probe's name, full params and code id: results are keyed by (run, this)."""
+    blob: dict[str, Any] = {"probe": name, "params": dict(params)} | ({"code": code} if code else {})
+    text = json.dumps(blob, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

@@ -22,6 +22,7 @@ from callosum.framework.plugins import registry
 from callosum.framework.probes import ProbeContext, RunShape, probe_key
 from callosum.framework.probes import store
 from callosum.framework.study import ComponentRef, RunSpec, Study
+from callosum.framework.provenance import code_of
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Body, Task
@@ -39,7 +40,7 @@ class ProbeJob:
 
     @property
     def key(self) -> str:
-        return probe_key(self.probe.name, self.probe.params)
+        return probe_key(self.probe.name, self.probe.params, self.probe.code)
 
 
 @dataclass
@@ -207,8 +208,8 @@ def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = pri
     from callosum.framework.store import results
     from callosum.framework.plugins import PluginError
 
-    key, label, config = results.run_config(run, db=db_url)
-    spec = RunSpec.from_resolved(config, label)
+    spec = results.run_spec(run, db=db_url)
+    key = spec.key
     if spec.architecture is None:
         raise ProbeUsageError(f"run {key} trained no network: probes need one")
     weights = results.artifacts(key, db=db_url, name="weights")
@@ -221,7 +222,8 @@ def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = pri
         raise ProbeUsageError(str(exc)) from None
     except ValidationError as exc:
         raise ProbeUsageError("\n".join(f"--set {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()))
-    job = ProbeJob(spec, ComponentRef(name=name, params=params), weights[0].parent, db_url)
+    job = ProbeJob(spec, ComponentRef(name=name, params=params, code=code_of(component.factory)), weights[0].parent,
+                   db_url)
     reason = component.build(params).unfit(shape(spec))
     if reason:
         raise ProbeUsageError(f"probe {name!r} does not fit run {key}: {reason}")

@@ -52,6 +52,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, rela
 from sqlalchemy.types import TypeDecorator
 
 from callosum.framework.study import RunSpec, Study
+from callosum.framework.provenance import environment
 from callosum.framework.store.metric import Metric
 
 DEFAULT_URL = "sqlite:///results.db"
@@ -59,7 +60,7 @@ DEFAULT_ARTIFACTS = Path("runs")  # recordings and weights, one folder per study
 STATUSES = ("running", "finished", "failed")
 BUSY_TIMEOUT_MS = 30_000  # SQLite waits this long for a lock before the retry loop takes over
 WRITE_RETRY_S = 3600.0  # and the retry loop this long, backing off, before it gives up
-REVISIONS = ("0001", "0002", "0003", "0004")  # framework/store/migrations/versions, oldest first
+REVISIONS = ("0001", "0002", "0003", "0004", "0005")  # framework/store/migrations/versions, oldest first
 DB_RELATIVE_SINCE = "0004"  # from this revision on, a relative artifact path is relative to the database
 T = TypeVar("T")
 
@@ -157,6 +158,7 @@ class RunRow(Base):
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
     duration_s: Mapped[float | None] = mapped_column(Float)
     error: Mapped[str | None] = mapped_column(Text)
+    provenance: Mapped[str | None] = mapped_column(Text)  # JSON: code ids, packages, git commit, Python, platform
 
     study: Mapped[StudyRow] = relationship(back_populates="runs")
     params: Mapped[list[ParamRow]] = relationship(cascade="all, delete-orphan")
@@ -604,6 +606,7 @@ def _run_row(study_id: int, spec: RunSpec, *, status: str, started_at: datetime 
         seed=spec.seed,
         config=json.dumps(config),  # field order, for readable param columns
         started_at=started_at,
+        provenance=json.dumps({"code": spec.code, **environment(spec.code)}),
         params=[ParamRow(key=k, value=_param_text(v)) for k, v in flatten(config).items()],
     )
 

@@ -39,6 +39,7 @@ class RunRecord:
     duration_s: float | None
     metrics: list[Metric] = field(default_factory=list)
     artifacts: list[tuple[str, str, str, int]] = field(default_factory=list)  # name, path, sha256, bytes
+    provenance: dict[str, Any] = field(default_factory=dict)  # code ids, packages, git, python, platform
 
     def last_metrics(self) -> dict[str, float]:
         """Each metric's value at its last step (a learning curve's last epoch)."""
@@ -77,13 +78,15 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
             finished_at=row.finished_at, duration_s=row.duration_s,
             metrics=[Metric(m.name, m.step, m.value) for m in sorted(row.metrics, key=lambda m: m.id)],
             artifacts=[(a.name, str(resolve(a.path)), a.sha256, a.bytes) for a in row.artifacts],
+            provenance=json.loads(row.provenance) if row.provenance else {},
         )
 
 
 def config_diff(a: RunRecord, b: RunRecord) -> list[tuple[str, Any, Any]]:
-    """(dotted key, value in a, value in b) for every resolved-config value that differs;
-    a key one run lacks shows as ``—``."""
-    fa, fb = flatten(a.config), flatten(b.config)
+    """(dotted key, value in a, value in b) for every resolved-config value and component
+    code id (``code.<field>``) that differs; a key one run lacks shows as ``—``."""
+    code = lambda rec: {f"code.{k}": v for k, v in rec.provenance.get("code", {}).items()}
+    fa, fb = flatten(a.config) | code(a), flatten(b.config) | code(b)
     keys = list(dict.fromkeys([*fa, *fb]))
     return [(k, fa.get(k, _MISSING), fb.get(k, _MISSING)) for k in keys if fa.get(k, _MISSING) != fb.get(k, _MISSING)]
 
@@ -116,6 +119,11 @@ def describe_run(rec: RunRecord) -> list[str]:
         lines.append(f"duration  {rec.duration_s:.1f} s")
     lines += ["", "config (resolved):"]
     lines += [f"  {k} = {json.dumps(v)}" for k, v in flatten(rec.config).items()]
+    if rec.provenance:
+        lines += ["", "provenance:"]
+        lines += [f"  code.{k} = {v}" for k, v in rec.provenance.get("code", {}).items()]
+        lines += [f"  packages.{k} = {v}" for k, v in rec.provenance.get("packages", {}).items()]
+        lines += [f"  {k} = {rec.provenance[k]}" for k in ("git", "python", "platform") if k in rec.provenance]
     last = rec.last_metrics()
     steps = {}
     for name, step, _ in rec.metrics:

@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session, selectinload
 from callosum.framework.store.db import (
     DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, file_sha256, flatten, path_resolver,
 )
+from callosum.framework.study import RunSpec
 
 RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
 METRIC_COLUMNS = ["name", "step", "value"]
@@ -204,6 +205,19 @@ def run_config(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
             raise KeyError(f"run {run!r}: {len(keys)} finished runs match in {_describe(db)}"
                            + (f" study {study!r}" if study else "") + (f" ({', '.join(keys[:5])})" if keys else ""))
         return rows[0].key, rows[0].label, json.loads(rows[0].config)
+
+
+def run_spec(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = None) -> RunSpec:
+    """The :class:`RunSpec` of the one finished run whose key starts with ``run``, rebuilt
+    from its stored config and code ids, so that its key is the stored one."""
+    with _engine(db) as engine, Session(engine) as session:
+        key, _, _ = run_config(run, engine, study=study)
+        row = session.scalars(select(RunRow).where(RunRow.key == key, RunRow.status == "finished")).first()
+        code = json.loads(row.provenance).get("code", {}) if row.provenance else {}
+        spec = RunSpec.from_resolved(json.loads(row.config), row.label, code)
+    if spec.key != key:
+        raise KeyError(f"run {key}: its stored config and code give key {spec.key} (recorded by another callosum)")
+    return spec
 
 
 def artifacts(run: str, db: str | Engine = DEFAULT_URL, *, name: str | None = None,

@@ -20,6 +20,7 @@ from callosum.framework.plugins import PluginError, Registry
 from callosum.framework.study.errors import _MISSING, Loc, Problem, _Errors, _problems
 from callosum.framework.study.expand import Prov
 from callosum.framework.study.spec import COMPONENT_FIELDS, ComponentRef, RunSpec
+from callosum.framework.provenance import code_of
 
 
 class _Named(BaseModel):
@@ -42,7 +43,7 @@ def _resolve_component(kind: Kind, table: dict[str, Any], reg: Registry) -> Comp
         config = component.config(**params)
     except ValidationError as exc:
         return _problems(exc, component.config, top=("name",))
-    return ComponentRef(name=name, params=config.model_dump(mode="json"))
+    return ComponentRef(name=name, params=config.model_dump(mode="json"), code=code_of(component.factory))
 
 
 def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, errors: _Errors) -> RunSpec | None:

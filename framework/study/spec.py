@@ -30,12 +30,16 @@ COMPONENT_FIELDS: dict[str, Kind] = {
 
 
 class ComponentRef(BaseModel):
-    """A component by name with its *full* params (defaults filled), JSON-able."""
+    """A component by name with its *full* params (defaults filled), JSON-able, and the
+    id of the code that implements it (:func:`callosum.framework.provenance.code_id`:
+    distribution, version, source hash; empty when not known). The code id is part of
+    a run's key but not of its config."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: str
     params: dict[str, Any] = {}
+    code: str = ""
 
     def table(self) -> dict[str, Any]:
         """The flat ``{name, **params}`` form used in study files and resolved configs."""
@@ -139,19 +143,30 @@ class RunSpec(BaseModel):
         return out
 
     @property
+    def code(self) -> dict[str, str]:
+        """The code id of each of the run's components that has one, by field."""
+        refs = {field: getattr(self, field) for field in COMPONENT_FIELDS}
+        return {field: ref.code for field, ref in refs.items() if ref is not None and ref.code}
+
+    @property
     def key(self) -> str:
-        """Hash of :meth:`resolved`. The label is excluded: it is a display name, and
-        renaming a run must not make a finished run look new and run it again."""
-        text = json.dumps(self.resolved(), sort_keys=True)
+        """Hash of :meth:`resolved` and :attr:`code`: a run is its config run by its code,
+        so editing a component's source makes its runs new. The label is excluded: it is
+        a display name, and renaming a run must not make a finished run look new."""
+        code = self.code
+        text = json.dumps({"config": self.resolved(), "code": code} if code else self.resolved(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     @classmethod
-    def from_resolved(cls, config: dict[str, Any], label: str | None = None) -> "RunSpec":
-        """Rebuild a run from its stored :meth:`resolved` config (the inverse map)."""
+    def from_resolved(cls, config: dict[str, Any], label: str | None = None,
+                      code: dict[str, str] | None = None) -> "RunSpec":
+        """Rebuild a run from its stored :meth:`resolved` config (the inverse map) and,
+        for the same key, its stored :attr:`code`."""
         data: dict[str, Any] = {"label": label}
         for field, value in config.items():
             if field in COMPONENT_FIELDS:
-                data[field] = ComponentRef(name=value["name"], params={k: v for k, v in value.items() if k != "name"})
+                params = {k: v for k, v in value.items() if k != "name"}
+                data[field] = ComponentRef(name=value["name"], params=params, code=(code or {}).get(field, ""))
             else:
                 data[field] = value
         return cls.model_validate(data)
