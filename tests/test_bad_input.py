@@ -135,3 +135,23 @@ def test_a_database_on_a_read_only_file_system(env, tmp_path) -> None:
         refused(["run", "tiny.toml", "--db", url], "results.db is read-only")
     finally:
         subprocess.run(["umount", str(mount)])
+
+
+ETA = """\
+name = "eta"
+[[runs]]
+body = {{ name = "two-arm-planar" }}
+task = {{ name = "posture-to-posture" }}
+planner = {{ name = "nf1", eta = 0.5 }}
+architecture = {{ name = "feedforward" }}
+{rollout}
+"""
+
+
+@pytest.mark.parametrize("rollout, field", [("", "runs.0.planner.eta"), ("rollout = { eta = 2.0 }", "runs.0.rollout.eta")])
+def test_one_step_length_for_teacher_and_rollout(env, rollout, field) -> None:
+    (env / "eta.toml").write_text(ETA.format(rollout=rollout))
+    line = refused(["validate", "eta.toml"], "eta.toml:", field, "differs from planner.eta = 0.5")
+    assert "rollout.eta = " in line
+    (env / "eta.toml").write_text(ETA.format(rollout="rollout = { eta = 0.5 }"))
+    assert CliRunner().invoke(app, ["validate", "eta.toml"]).exit_code == 0

@@ -21,6 +21,7 @@ from callosum.framework.study.errors import _MISSING, Loc, Problem, _Errors, _pr
 from callosum.framework.study.expand import Prov
 from callosum.framework.study.spec import COMPONENT_FIELDS, ComponentRef, RunSpec
 from callosum.framework.provenance import code_of
+from callosum.framework.configs import RolloutConfig
 
 
 class _Named(BaseModel):
@@ -70,7 +71,7 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
             data[field] = ref
     failed = _resolve_probes(data, reg, errors, where) or failed
     if not failed:
-        problems = _network_options(data, reg) + _probe_fits(data, reg)
+        problems = _network_options(data, reg) + _one_eta(data) + _probe_fits(data, reg)
         errors.add_all(problems, where)
         failed = bool(problems)
     try:
@@ -79,6 +80,23 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
         errors.add_all(_problems(exc, RunSpec), where)
         return None
     return None if failed else spec
+
+
+def _one_eta(data: dict[str, Any]) -> list[Problem]:
+    """One step length: a network run drives the body η degrees a step (eq. 2,
+    ``rollout.eta``) and learns from a planner that stepped its own ``eta``; the two must
+    agree, or the network is taught steps of one length and scored taking another."""
+    planner, rollout = data.get("planner"), data.get("rollout")
+    if data.get("architecture") is None or not isinstance(planner, ComponentRef) or "eta" not in planner.params:
+        return []
+    rollout = rollout if isinstance(rollout, dict) else {}
+    driven = rollout.get("eta", RolloutConfig.model_fields["eta"].default)
+    if not isinstance(driven, (int, float)) or driven == planner.params["eta"]:
+        return []  # (a malformed value is the run model's to report)
+    where = ("rollout", "eta") if "eta" in rollout else ("planner", "eta")
+    return [(where, f"rollout.eta = {driven} differs from planner.eta = {planner.params['eta']}: the network "
+             "would be scored taking steps of another length than its teacher's (set both to one value)",
+             _MISSING)]
 
 
 def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
