@@ -391,6 +391,26 @@ def view(
 
 
 @app.command()
+def plot(
+    target: str = typer.Argument(..., help="A study name, or a finished run's key (or a unique prefix)."),
+    kind: str = typer.Argument(..., help="trajectories, outcomes, curves, cmap or probes."),
+    out_path: Path = typer.Option(..., "--out", help="Figure file to write (.png; also .pdf, .svg)."),
+    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+    study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
+) -> None:
+    """Draw a figure of a run or a study (see callosum.framework.figures.plot)."""
+    from callosum.framework.figures.plot import PlotError, plot as draw
+
+    try:
+        path = draw(target, kind, out_path, db, study)
+    except PlotError as exc:
+        _fail(str(exc))
+    except DatabaseError as exc:
+        _fail(f"--db {db}: {exc}", exc.exit_code)
+    out.print(f"{path}: {kind} of {target}", markup=False, highlight=False)
+
+
+@app.command()
 def probe(
     run_key: str = typer.Argument(..., help="A finished network run's key (or a unique prefix)."),
     name: str = typer.Argument(..., help="Probe name (`callosum plugins` lists them)."),

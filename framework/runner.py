@@ -80,20 +80,32 @@ class RunContext:
 
     def record(self, problems: Problems, traj: Trajectories, scores: Scores,
                hidden: dict[str, np.ndarray] | None = None) -> list[tuple[str, Path]]:
-        """The first ``evaluation.record`` rollouts as a rerun recording (an artifact)."""
+        """The first ``evaluation.record`` rollouts as a rerun recording (an artifact) and,
+        for a network run, as a trajectories figure (``trajectories.png``, ~0.3 s)."""
         spec, body, task = self.spec, self.parts.body, self.parts.task
         k = min(spec.evaluation.record, len(traj))
         if not k:
             return []
-        goals = task.goal_postures(body, problems)[:k]
+        # a chained evaluation's trajectories are the chains' first movements: problems 0, c, 2c …
+        chain = (spec.evaluation.chain or 1) if spec.architecture is not None else 1
+        rows = np.arange(k) * chain
+        shown = {name: np.asarray(v)[rows] for name, v in problems.items()}
+        outcomes = [str(o) for o in scores.outcome[rows]]
+        goals = task.goal_postures(body, shown)
         goals = np.where(np.isnan(goals), traj.final()[:k], goals)  # touch tasks: the posture found
-        targets = problems.get("targets")
         path = record_rollouts(
-            self.out_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k], goals, list(scores.outcome[:k]),
-            targets=None if targets is None else np.nan_to_num(targets[:k], nan=-9.0),
+            self.out_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k], goals, outcomes,
+            targets=shown.get("targets"),  # NaN where absent: left out of the recording
             activations={name: acts[:k] for name, acts in (hidden or {}).items()} or None,
+            run=spec.key, label=spec.label, config=spec.resolved(),
         )
-        return [("rollouts", path)]
+        artifacts = [("rollouts", path)]
+        if spec.architecture is not None:
+            from callosum.framework.figures import rollouts as figure
+
+            sample = figure.sample_of(spec.label or spec.key[:8], body, task, shown, traj, outcomes)
+            artifacts.append((figure.ARTIFACT, figure.write_figure(self.out_dir / "trajectories.png", sample)))
+        return artifacts
 
 
 def evaluate_planner(ctx: RunContext) -> db.RunResult:
