@@ -1,0 +1,93 @@
+"""Smoke runs of the issue-14 studies visual_to_touch, bilateral_search and cspace: each
+real study file shrunk to tiny sizes (60 trajectories, one epoch, 30 tasks, seed 0,
+small probe batteries, coarse maps) through the real pipeline and the report scripts."""
+
+from __future__ import annotations
+
+import re
+import runpy
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from callosum.framework.cli import app
+from callosum.framework.store import results
+
+pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
+
+DB = "sqlite:///results.db"
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def shrunk(name: str, keep: tuple[str, ...] | None = None) -> str:
+    text = (ROOT / "studies" / f"{name}.toml").read_text()
+    text = re.sub(r"trajectories = \d+", "trajectories = 60", text)
+    text = re.sub(r"epochs = \d+", "epochs = 1", text)
+    text = re.sub(r"n = \d+, record = \d+", "n = 30, record = 0", text)
+    text = re.sub(r"sequence = \{ batch = \d+ \}", "sequence = { batch = 16, settle = 3 }", text)
+    text = re.sub(r"seed\" = \[[0-9, ]+\]", 'seed" = [0]', text)
+    text = re.sub(r"resolution = (\d+)", lambda m: f"resolution = {int(m.group(1)) // 4}", text)
+    text = text.replace(
+        '{ name = "receptive-field" }',
+        '{ name = "receptive-field", postures = 1, arc = 8, grid = 2, shuffles = 20, figures = false }',
+    )
+    text = text.replace('{ name = "bimanual" }', '{ name = "bimanual", grid = 2, directions = 2, shuffles = 20 }')
+    if keep is not None:
+        head, *runs = text.split("[[runs]]")
+        runs = [r for r in runs if re.search(r'label = "([^"]*)"', r).group(1) in keep]
+        text = "[[runs]]".join([head, *runs])
+    return text.replace(f'name = "{name}"', f'name = "{name}-smoke"', 1)
+
+
+def run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, keep: tuple[str, ...] | None = None):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "study.toml").write_text(shrunk(name, keep))
+    out = CliRunner().invoke(app, ["run", "study.toml"])
+    assert out.exit_code == 0, out.output
+    runs = results.runs(f"{name}-smoke", db=DB)
+    assert set(runs.status) == {"finished"}, runs[["label", "status", "error"]]
+    return runs
+
+
+def report(name: str, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> str:
+    monkeypatch.setattr(sys, "argv", [name, "--study", f"{name}-smoke"])
+    runpy.run_path(str(ROOT / "reports" / f"{name}.py"), run_name="__main__")
+    return capsys.readouterr().out
+
+
+def test_visual_to_touch_smoke(tmp_path, monkeypatch, capsys):
+    runs = run(tmp_path, monkeypatch, "visual_to_touch")
+    assert len(runs) == 4
+    fields = results.probes("visual_to_touch-smoke", probe="receptive-field", db=DB)
+    assert set(fields.label) == {"dual task (visual target)", "visual-to-touch (visual trials)"}
+    assert {"mean_coherence", "bimodal_fraction"} <= set(fields.name)
+    out = report("visual_to_touch", capsys, monkeypatch)
+    assert "| visual-to-touch (visual trials) |" in out and "| dual task (visual target) |" in out
+
+
+def test_bilateral_search_smoke(tmp_path, monkeypatch, capsys):
+    labels = ("fully-segregated, detached commissure", "segregated-subcortical 16+16, k = 4", "layered (p2p)")
+    text = (ROOT / "studies" / "bilateral_search.toml").read_text()
+    assert all(f'label = "{label}"' in text for label in labels)
+    run(tmp_path, monkeypatch, "bilateral_search", labels)
+    counts = results.probes("bilateral_search-smoke", probe="bimanual", db=DB)
+    assert set(counts.label) == set(labels)
+    assert "exclusively-bilateral" in set(counts[counts.name == "count"].condition)
+    out = report("bilateral_search", capsys, monkeypatch)
+    assert out.count("| layered (p2p) | 0 |") == 1 and "first configuration with any:" in out
+
+
+def test_bilateral_search_validates_whole(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    out = CliRunner().invoke(app, ["validate", str(ROOT / "studies" / "bilateral_search.toml")])
+    assert out.exit_code == 0, out.output
+    assert "with 32 run(s)" in " ".join(out.output.split())
+
+
+def test_cspace_smoke(tmp_path, monkeypatch):
+    runs = run(tmp_path, monkeypatch, "cspace")
+    assert len(runs) == 3
+    summary = results.summary("cspace-smoke", db=DB)
+    assert (summary["reached"] > 0.5).all()
