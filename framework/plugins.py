@@ -26,6 +26,7 @@ BUILTIN_PLUGINS = (
     "callosum.plugins.tasks.self_touching",
     "callosum.plugins.tasks.visual_target",
     "callosum.plugins.tasks.dual",
+    "callosum.plugins.tasks.visual_to_touch",
     "callosum.plugins.two_arm_planar.planners.nf1",
     "callosum.plugins.two_arm_planar.planners.straight_line",
     "callosum.plugins.architectures.feedforward",
