@@ -16,7 +16,7 @@ from rich.console import Console
 from rich.table import Table
 
 from callosum.framework import cli_tools, hookspecs
-from callosum.framework.store.db import DatabaseError
+from callosum.framework.store.db import DEFAULT_ARTIFACTS, DEFAULT_URL, DatabaseError
 from callosum.framework.plugins import HOOKS, PluginError, check_plugins, registry
 from callosum.framework.study import StudyError, load_study
 
@@ -26,7 +26,7 @@ app.command("serve")(cli_tools.serve)
 app.add_typer(cli_tools.export_app, name="export")
 out = Console()
 err = Console(stderr=True)
-DEFAULT_DB = "sqlite:///results.db"
+DEFAULT_DB = DEFAULT_URL  # the store's one default, shown in every --db help
 
 
 def _fail(message: str, code: int = 2) -> None:
@@ -138,7 +138,7 @@ def validate(
 def run(
     study: Path = typer.Argument(..., help="Study file (TOML)."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
-    artifacts: Path = typer.Option(Path("runs"), "--artifacts", help="Folder for recordings and weights."),
+    artifacts: Path = typer.Option(DEFAULT_ARTIFACTS, "--artifacts", help="Folder for recordings and weights."),
     sets: list[str] = typer.Option([], "--set", help=SET_HELP),
     no_cache: bool = typer.Option(False, "--no-cache", help="Rebuild maps, teacher sets and networks cached before."),
 ) -> None:
@@ -340,7 +340,7 @@ def evaluate(
     from callosum.framework.learn.networks import load_weights
     from callosum.framework.drive.protocol import planner_reference
     from callosum.framework.drive.rollout import drive
-    from callosum.framework.runner import build_network, settle_steps
+    from callosum.framework.learn.trained import build_network, settle_steps
     from callosum.framework.drive.scoring import score
     from callosum.framework.study import RunSpec
     from callosum.framework.store.atomic import check_writable

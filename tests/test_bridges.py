@@ -42,7 +42,7 @@ def test_load_network_gives_the_trained_module(tmp_path, monkeypatch) -> None:
     key = frame.set_index("label").loc["net", "run"]
     net = callosum.framework.load_network(key[:8], db=db)
     assert isinstance(net, torch.nn.Module) and not net.training
-    assert net.run == key and net.label == "net" and net.config["architecture"]["hidden"] == [6, 5]
+    assert net.run_key == key and net.label == "net" and net.config["architecture"]["hidden"] == [6, 5]
     assert {"input->h1", "h1->h2", "h2->out"} <= set(net.blocks)
     saved = torch.load(tmp_path / "runs" / "bridge" / key / "weights.pt", weights_only=True)["state"]
     for name, value in net.state_dict().items():
@@ -56,6 +56,21 @@ def test_load_network_gives_the_trained_module(tmp_path, monkeypatch) -> None:
         callosum.framework.load_network(planner, db=db)
     with pytest.raises(KeyError, match="0 finished runs match"):
         callosum.framework.load_network("ffff", db=db)
+
+
+def test_a_loaded_recurrent_network_keeps_its_run_method(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    study = NET_STUDY.replace('name = "bridge"', 'name = "bridge-rnn"').replace(
+        'architecture = { name = "feedforward", hidden = [6, 5] }', 'architecture = { name = "recurrent", hidden = 6 }'
+    ).replace("batch_size = 256", "target = \"delta\"")
+    (tmp_path / "rnn.toml").write_text(study)
+    out = CliRunner().invoke(app, ["run", "rnn.toml"])
+    assert out.exit_code == 0, out.output
+    key = results.runs("bridge-rnn", "sqlite:///results.db").set_index("label").loc["net", "run"]
+    net = callosum.framework.load_network(key, db="sqlite:///results.db")
+    assert net.run_key == key and callable(net.run)  # the key does not shadow the sequence method
+    outputs, hidden = net.run(torch.zeros(3, 2, net.sizes["input"]), net.initial_state(2))  # (T, B, inputs)
+    assert outputs.shape == (3, 2, 4) and hidden.shape == (3, 2, 6)
 
 
 @pytest.fixture(scope="module")

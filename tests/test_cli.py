@@ -85,10 +85,10 @@ def test_recording_is_an_artifact_rerun_accepts(env):
 def test_failed_run_is_recorded_and_study_goes_on(env, monkeypatch):
     real = runner.evaluate_planner
 
-    def flaky(spec, run_dir):
-        if spec.label == "nf1":
+    def flaky(ctx):
+        if ctx.spec.label == "nf1":
             raise RuntimeError("boom")
-        return real(spec, run_dir)
+        return real(ctx)
 
     monkeypatch.setattr(runner, "evaluate_planner", flaky)
     out = invoke("run", "tiny.toml")
@@ -105,10 +105,10 @@ def test_failed_run_is_recorded_and_study_goes_on(env, monkeypatch):
 def test_interrupted_study_keeps_finished_runs(env, monkeypatch):
     real = runner.evaluate_planner
 
-    def interrupt(spec, run_dir):
-        if spec.label == "straight":
+    def interrupt(ctx):
+        if ctx.spec.label == "straight":
             raise KeyboardInterrupt
-        return real(spec, run_dir)
+        return real(ctx)
 
     monkeypatch.setattr(runner, "evaluate_planner", interrupt)
     invoke("run", "tiny.toml")

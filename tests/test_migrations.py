@@ -98,6 +98,20 @@ def test_a_database_at_an_older_revision_is_upgraded(db_url) -> None:
     assert schema_differences(db_url) == []
 
 
+def test_readers_read_an_older_revision_without_migrating_it(db_url) -> None:
+    from callosum.framework.store.inspection import run_record
+
+    make_old_database(db_url)
+    engine = create_engine(db_url)
+    with engine.begin() as connection:
+        command.upgrade(alembic_config(connection), "0004")  # before runs.provenance
+    engine.dispose()
+    assert results.runs("old", db=db_url)["run"].tolist() == ["k1"]
+    assert run_record("k1", db=db_url).provenance == {}  # recorded before provenance was
+    with create_engine(db_url).connect() as connection:
+        assert db.schema_revision(connection) == "0004"  # a reader leaves it as it is
+
+
 def test_a_newer_schema_is_refused(db_url) -> None:
     db.connect(db_url).dispose()
     engine = create_engine(db_url)

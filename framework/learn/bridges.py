@@ -3,7 +3,7 @@
 >>> from callosum.framework import load_network
 >>> net = load_network("2e10", db="sqlite:///results.db")     # doctest: +SKIP
 >>> out, state, hidden = net.step(x, net.initial_state(len(x)))  # doctest: +SKIP
->>> net.run, list(net.blocks)                                 # doctest: +SKIP
+>>> net.run_key, list(net.blocks)                             # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     (a ``torch.nn.Module``) with the run's trained weights (checked against their
     sha256), in eval mode, its named connection blocks in ``net.blocks``, driven one step
     at a time by ``net.step(x, state)`` (``x``: the task's input code, (batch,
-    n_inputs) float32), output in degrees by ``net.degrees(out)``. Also carries ``run``
-    (the key), ``label``, ``config`` (the resolved config), ``body`` and ``task`` (built
+    n_inputs) float32), output in degrees by ``net.degrees(out)``. Also carries ``run_key``
+    (not ``run``: a recurrent network's ``run`` is its sequence method), ``label``, ``config`` (the resolved config), ``body`` and ``task`` (built
     components, e.g. ``net.task.encode(q, problems, net.body)`` makes its input).
     Raises KeyError (no such run, or it trained no network), FileNotFoundError or
     ValueError (a missing or changed weights file)."""
@@ -40,5 +40,5 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     state, _meta = load_weights(weights)
     model.load_state_dict(state)
     model.eval()
-    model.run, model.label, model.config, model.body, model.task = key, label, config, body, task
+    model.run_key, model.label, model.config, model.body, model.task = key, label, config, body, task
     return model

@@ -158,7 +158,9 @@ class RunRow(Base):
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
     duration_s: Mapped[float | None] = mapped_column(Float)
     error: Mapped[str | None] = mapped_column(Text)
-    provenance: Mapped[str | None] = mapped_column(Text)  # JSON: code ids, packages, git commit, Python, platform
+    # JSON: code ids, packages, git commit, Python, platform (revision 0005). Deferred, so
+    # that readers, which never migrate, still read a database of an older revision.
+    provenance: Mapped[str | None] = mapped_column(Text, deferred=True)
 
     study: Mapped[StudyRow] = relationship(back_populates="runs")
     params: Mapped[list[ParamRow]] = relationship(cascade="all, delete-orphan")
@@ -594,6 +596,15 @@ def record_run(
             return run.id
 
     return retrying(write)
+
+
+def run_provenance(session: Session, run: RunRow) -> dict[str, Any]:
+    """A run's recorded provenance; empty for runs recorded before it was (and for a
+    database whose schema is older than revision 0005, which readers leave as it is)."""
+    if "provenance" not in {c["name"] for c in inspect(session.get_bind()).get_columns("runs")}:
+        return {}
+    text_ = session.scalar(select(RunRow.provenance).where(RunRow.id == run.id))
+    return json.loads(text_) if text_ else {}
 
 
 def _run_row(study_id: int, spec: RunSpec, *, status: str, started_at: datetime | None) -> RunRow:

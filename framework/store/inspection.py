@@ -17,7 +17,7 @@ from typing import Any
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
-from callosum.framework.store.db import DEFAULT_URL, RunRow, StudyRow, flatten, path_resolver
+from callosum.framework.store.db import DEFAULT_URL, RunRow, StudyRow, flatten, path_resolver, run_provenance
 from callosum.framework.store.metric import Metric
 
 _MISSING = "—"
@@ -78,7 +78,7 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
             finished_at=row.finished_at, duration_s=row.duration_s,
             metrics=[Metric(m.name, m.step, m.value) for m in sorted(row.metrics, key=lambda m: m.id)],
             artifacts=[(a.name, str(resolve(a.path)), a.sha256, a.bytes) for a in row.artifacts],
-            provenance=json.loads(row.provenance) if row.provenance else {},
+            provenance=run_provenance(session, row),
         )
 
 

@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session, selectinload
 
 from callosum.framework.store.db import (
     DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, file_sha256, flatten, path_resolver,
+    run_provenance,
 )
 from callosum.framework.study import RunSpec
 
@@ -213,7 +214,7 @@ def run_spec(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = No
     with _engine(db) as engine, Session(engine) as session:
         key, _, _ = run_config(run, engine, study=study)
         row = session.scalars(select(RunRow).where(RunRow.key == key, RunRow.status == "finished")).first()
-        code = json.loads(row.provenance).get("code", {}) if row.provenance else {}
+        code = run_provenance(session, row).get("code", {})
         spec = RunSpec.from_resolved(json.loads(row.config), row.label, code)
     if spec.key != key:
         raise KeyError(f"run {key}: its stored config and code give key {spec.key} (recorded by another callosum)")
