@@ -82,3 +82,38 @@ def test_table1_smoke(tmp_path, monkeypatch):
 
     paths = {str(chunk.entity_path) for chunk in RrdReader(str(rrd)).stream()}
     assert any("/activations/h1/" in p for p in paths) and any("/activations/h2/" in p for p in paths)
+
+
+RECIPE = """\
+name = "table1-recipe-smoke"
+seed = 0
+
+[defaults]
+body = { name = "two-arm-planar" }
+task = { name = "posture-to-posture" }
+evaluation = { n = 2000, record = 0 }
+
+[[runs]]
+label = "feedforward"
+planner = { name = "nf1" }
+architecture = { name = "feedforward" }
+training = { trajectories = 20000, loss_floor = 10.0, goal_samples = 16, epochs = 15, patience = 15 }
+
+[[runs]]
+label = "straight line"
+planner = { name = "straight-line" }
+"""
+
+
+def test_the_table1_recipe_reaches_well_above_the_straight_line(tmp_path, monkeypatch):
+    """Table 1's p2p recipe (studies/table1.toml) on under half its teacher set and a third
+    of its epochs (about 2 CPU minutes): the network already reaches far more goals than
+    the straight line and collides far less, on 2,000 novel tasks of the test stream."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "recipe.toml").write_text(RECIPE)
+    run = CliRunner().invoke(app, ["run", "recipe.toml"])
+    assert run.exit_code == 0, run.output
+    tidy = results.metrics("table1-recipe-smoke", db="sqlite:///results.db")
+    rate = lambda label, name: float(tidy[(tidy.label == label) & (tidy.name == name)]["value"].iloc[0])
+    assert rate("feedforward", "reached") > rate("straight line", "reached") + 0.10
+    assert rate("feedforward", "colliding") < 0.5 * rate("straight line", "colliding")
