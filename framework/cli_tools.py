@@ -62,7 +62,7 @@ def cache_clear(
     removed, busy = clear(directory, seconds)
     shown = [e for e in removed if not e.only_lock]
     freed = sum(e.bytes for e in removed)
-    kinds = {}
+    kinds: dict[str, int] = {}
     for e in shown:
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
     by_kind = f" ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else ""

@@ -13,7 +13,8 @@ import json
 import types
 import typing
 from dataclasses import dataclass
-from typing import Any, Literal, get_args, get_origin
+from collections.abc import Callable
+from typing import Any, Literal, cast, get_args, get_origin
 
 import annotated_types as at
 from pydantic import BaseModel
@@ -42,7 +43,7 @@ def config_fields(model: type[BaseModel], prefix: str = "") -> list[FieldDoc]:
         if field.is_required():
             default = "required"
         elif field.default_factory is not None:
-            default = _show(field.default_factory())
+            default = _show(cast(Callable[[], Any], field.default_factory)())  # no factory here takes the data
         else:
             default = _show(field.default)
         out.append(FieldDoc(prefix + name, _type_name(annotation), default, bounds, field.description or ""))

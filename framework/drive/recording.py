@@ -98,7 +98,7 @@ def _send_properties(
     if config is not None:
         about["config"] = json.dumps(config, sort_keys=True)
     if about:
-        rec.send_property("run", rr.AnyValues(**about))
+        rec.send_property("run", rr.AnyValues(**about))  # type: ignore[arg-type]  # mypy: a key could be drop_untyped_nones
     if config:
         rec.send_property("config", rr.AnyValues(**_flat(config)))
     if run is not None or label is not None:
@@ -205,7 +205,7 @@ def record_rollouts(
 
     with atomic_path(path) as tmp:
         rec = rr.RecordingStream(application_id)
-        stream = rec.binary_stream()  # not rec.save(): its file sink only logs a failed write
+        stream = rec.binary_stream()  # type: ignore[misc]  # rerun binds a module function; not rec.save(): its file sink only logs a failed write
         _send_properties(rec, run, label, config)
         for i in range(n):
             p, L = f"rollouts/{i:03d}", int(lengths[i])
@@ -234,6 +234,7 @@ def record_rollouts(
                     columns=rr.TextLog.columns(text=[str(outcomes[i])], level=[level]),
                 )
             if len(shown):  # absent targets are left out, not drawn off-screen
+                assert targets is not None  # shown is empty without targets
                 rec.log(
                     f"{p}/targets",
                     rr.Points2D(targets[i, shown], radii=0.05, colors=[TARGET_COLORS[j % 2] for j in shown]),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -36,7 +37,7 @@ class Trajectories:
     def subset(self, rows: np.ndarray) -> "Trajectories":
         """The trajectories selected by ``rows`` (a mask or indices)."""
         targets = None if self.targets is None else self.targets[rows]
-        budget = self.budget[rows] if np.ndim(self.budget) else self.budget
+        budget = cast(np.ndarray, self.budget)[rows] if np.ndim(self.budget) else self.budget  # np.ndim does not narrow
         return Trajectories(self.postures[rows], self.lengths[rows], budget, targets)
 
     @staticmethod
@@ -48,7 +49,7 @@ class Trajectories:
             out[:, : a.shape[1]] = a
             return out
 
-        targets = None if any(p.targets is None for p in parts) else np.concatenate([pad(p.targets) for p in parts])
+        targets = None if any(p.targets is None for p in parts) else np.concatenate([pad(cast(np.ndarray, p.targets)) for p in parts])
         return Trajectories(
             postures=np.concatenate([pad(p.postures) for p in parts]),
             lengths=np.concatenate([p.lengths for p in parts]),

@@ -8,7 +8,7 @@ contract). Nothing here knows how many arms or joints a body has.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,7 +45,7 @@ def segment_lines(body: Any, q: np.ndarray) -> np.ndarray:
     return pts[:, np.asarray(body.segments), :]
 
 
-def draw_postures(ax: Any, body: Any, q: np.ndarray, color: str, alphas: Sequence[float], **style: Any) -> None:
+def draw_postures(ax: Any, body: Any, q: np.ndarray, color: str, alphas: Iterable[float], **style: Any) -> None:
     """Postures q (m, n_joints) of ``body`` on ``ax``, posture j with opacity alphas[j]:
     one line collection of every segment, the chain points as dots."""
     from matplotlib.collections import LineCollection
@@ -56,7 +56,7 @@ def draw_postures(ax: Any, body: Any, q: np.ndarray, color: str, alphas: Sequenc
     rgba = np.array([to_rgba(color, float(np.clip(a, 0.0, 1.0))) for a in alphas])
     ax.add_collection(
         LineCollection(
-            lines.reshape(m * n_seg, 2, 2),
+            lines.reshape(m * n_seg, 2, 2),  # type: ignore[arg-type]  # matplotlib's stubs want a Sequence
             colors=np.repeat(rgba, n_seg, axis=0),
             linewidths=style.get("linewidth", 2.0),
             linestyles=style.get("linestyle", "-"),

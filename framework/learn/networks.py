@@ -10,7 +10,7 @@ report every hidden layer's activation at each step.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -24,6 +24,7 @@ class Network(nn.Module):
     """Base class: named blocks, per-layer biases, output scaling, lesions."""
 
     recurrent = False
+    output_scale: torch.Tensor  # a buffer, registered in __init__
 
     def __init__(self, sizes: dict[str, int], blocks: list[tuple[str, str]], output_scale: float) -> None:
         super().__init__()
@@ -34,7 +35,7 @@ class Network(nn.Module):
         self.register_buffer("output_scale", torch.tensor(float(output_scale)))
 
     def block(self, source: str, target: str) -> nn.Linear:
-        return self.blocks[f"{source}->{target}"]
+        return cast(nn.Linear, self.blocks[f"{source}->{target}"])  # ModuleDict items are typed Module
 
     def into(self, target: str, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
         """Net input of layer ``target``: its bias plus every block arriving from ``inputs``."""
@@ -63,7 +64,7 @@ class Network(nn.Module):
             raise KeyError(f"no block {block!r}; blocks: {', '.join(self.blocks)}")
         if not 0.0 <= fraction <= 1.0:
             raise ValueError(f"lesion fraction must be in [0, 1] (got {fraction})")
-        weight = self.blocks[block].weight
+        weight = cast(nn.Linear, self.blocks[block]).weight
         k = round(fraction * weight.numel())
         order = torch.randperm(weight.numel(), generator=generator)[:k]
         weight.view(-1)[order] = 0.0

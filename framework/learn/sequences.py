@@ -150,7 +150,7 @@ class TeacherSequences:
 
 
 def sequence_loss(model: torch.nn.Module, batch: Batch) -> torch.Tensor:
-    out, _ = model.run(batch.x, model.initial_state(batch.x.shape[1]))
+    out, _ = model.run(batch.x, model.initial_state(batch.x.shape[1]))  # type: ignore[operator]  # nn.Module types attributes as Tensor | Module
     return (batch.w[..., None] * (out - batch.y) ** 2).sum() / (batch.w.gt(0).sum() * batch.y.shape[-1])
 
 
@@ -162,7 +162,7 @@ def train_sequences(
     with ``sequence.relabel``, rounds on the network's own rollouts continued by
     ``planner`` (:mod:`callosum.framework.learn.relabel`). Each phase's result is kept beside
     ``checkpoint`` until training ends, so an interrupted run resumes phase by phase."""
-    data = TeacherSequences(dataset, cfg, float(model.output_scale))
+    data = TeacherSequences(dataset, cfg, float(model.output_scale))  # type: ignore[arg-type]  # a buffer, typed Tensor | Module
     if data.chain > 1:
         require_chained(dataset.body, dataset.task, data.problems, "training.sequence.chain")
     generator = torch.Generator().manual_seed(seed)

@@ -99,4 +99,4 @@ def trajectory_arrays(body: Body, task: Task, problems: Mapping[str, np.ndarray]
 def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     """Write atomically: an interrupted write never leaves a truncated file behind."""
     with atomic_path(Path(path)) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
+        np.savez(fh, **arrays)  # type: ignore[arg-type]  # mypy: a key could be allow_pickle; keys are array names

@@ -179,8 +179,8 @@ def collect(
         raise ValueError("input noise needs an rng")
     # the settle pass gets a copy of the noise stream: its first draw is then the same
     # resting input that drive's own settle loop sees first, so both end in one state
-    seen = NoisyInput(task, noise, rng) if noise else task
-    resting = NoisyInput(task, noise, copy.deepcopy(rng)) if noise else task
+    seen = NoisyInput(task, noise, rng) if noise and rng is not None else task  # rng: checked above
+    resting = NoisyInput(task, noise, copy.deepcopy(rng)) if noise and rng is not None else task
     cfg = rollout if steps is None else replace_steps(rollout, steps)
     units = units_of(model, task.n_inputs)
     model.eval()

@@ -240,7 +240,9 @@ def entries(directory: Path | None = None) -> list[Entry]:
             built = _built_at(record) if complete else max(times)
         except FileNotFoundError:
             built, complete = max(times), False
-        found.append(Entry(stem, _STEM.match(stem)["kind"], tuple(sorted(files)), sum(sizes), built, complete))
+        match = _STEM.match(stem)
+        assert match is not None  # _stem_of keeps only the stems that match
+        found.append(Entry(stem, match["kind"], tuple(sorted(files)), sum(sizes), built, complete))
     return sorted(found, key=lambda e: (e.built_at, e.stem))
 
 

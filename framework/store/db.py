@@ -28,7 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from sqlalchemy import (
     CheckConstraint,
@@ -48,6 +48,7 @@ from sqlalchemy import (
     text,
     update,
 )
+from sqlalchemy.engine import CursorResult
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
 
@@ -515,7 +516,9 @@ def heartbeat(engine: Engine, owner: str) -> int:
     """Say that ``owner`` is alive: refresh every claim it holds; returns how many."""
     with Session(engine) as session, session.begin():
         now = datetime.now(timezone.utc)
-        return session.execute(update(ClaimRow).where(ClaimRow.owner == owner).values(heartbeat_at=now)).rowcount
+        # an UPDATE's result is a CursorResult (with rowcount); Session.execute is typed Result
+        result = session.execute(update(ClaimRow).where(ClaimRow.owner == owner).values(heartbeat_at=now))
+        return cast("CursorResult[Any]", result).rowcount
 
 
 def release_claims(engine: Engine, owner: str) -> None:

@@ -125,7 +125,7 @@ def describe_run(rec: RunRecord) -> list[str]:
         lines += [f"  packages.{k} = {v}" for k, v in rec.provenance.get("packages", {}).items()]
         lines += [f"  {k} = {rec.provenance[k]}" for k in ("git", "python", "platform") if k in rec.provenance]
     last = rec.last_metrics()
-    steps = {}
+    steps: dict[str, int] = {}
     for name, step, _ in rec.metrics:
         steps[name] = steps.get(name, 0) + 1
     if last:

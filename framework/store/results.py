@@ -214,6 +214,7 @@ def run_spec(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = No
     with _engine(db) as engine, Session(engine) as session:
         key, _, _ = run_config(run, engine, study=study)
         row = session.scalars(select(RunRow).where(RunRow.key == key, RunRow.status == "finished")).first()
+        assert row is not None  # run_config found this finished run
         code = run_provenance(session, row).get("code", {})
         spec = RunSpec.from_resolved(json.loads(row.config), row.label, code)
     if spec.key != key:

@@ -78,7 +78,7 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None, o
         errors.add_all(_problems(exc, _StudyFile), lambda loc: loc)
 
     defaults = raw.get("defaults") if isinstance(raw.get("defaults"), dict) else {}
-    runs = raw.get("runs") if isinstance(raw.get("runs"), list) else []
+    runs: list[Any] = raw["runs"] if isinstance(raw.get("runs"), list) else []
     seed = raw.get("seed", 0)
     sweep = _sweep_entries(raw.get("sweep"), errors)
     sets = _override_entries(overrides, errors)
@@ -93,7 +93,7 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None, o
     specs: list[RunSpec] = []
     used: set[Loc] = set()  # overrides that some run took
     seen: dict[str, str] = {}  # run key -> name of the first run with it
-    sites = [(("runs", i), run) for i, run in enumerate(runs) if isinstance(run, dict)]
+    sites: list[tuple[Loc, dict[str, Any]]] = [(("runs", i), run) for i, run in enumerate(runs) if isinstance(run, dict)]
     for site, run in sites or [(("defaults",), {})]:
         for combo in itertools.product(*(values for _, _, values in sweep)):
             data, prov = _merge(defaults, run, site, seed)

@@ -192,7 +192,9 @@ class _Scanner:
         elif c in ("'", '"'):
             self.string()
         else:
-            end = self._SCALAR.match(self.text, self.pos).end()
+            scalar = self._SCALAR.match(self.text, self.pos)
+            assert scalar is not None  # the pattern matches the empty string
+            end = scalar.end()
             if end == self.pos:
                 raise ValueError
             self.pos = end

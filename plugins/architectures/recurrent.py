@@ -23,7 +23,7 @@ step costs one or two small matrix products whatever the wiring.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, TypedDict
 
 import torch
 from pydantic import Field
@@ -101,6 +101,17 @@ def wiring(
     ]
 
 
+class Matrices(TypedDict):
+    """:meth:`RecurrentNet.matrices`: the blocks as whole-network matrices and biases."""
+
+    w_in: torch.Tensor
+    w_rec: torch.Tensor
+    w_comm: torch.Tensor | None  # the detached commissure's blocks, else None (they are in w_rec)
+    w_out: torch.Tensor
+    b_hidden: torch.Tensor
+    b_out: torch.Tensor
+
+
 class RecurrentNet(Network):
     """Logistic hidden layers run in a fixed order; every block a bias-free linear map.
 
@@ -139,7 +150,7 @@ class RecurrentNet(Network):
         self.offsets, self.n_hidden = offsets, total
 
     # -- assembly ----------------------------------------------------------------------
-    def matrices(self) -> dict[str, torch.Tensor | None]:
+    def matrices(self) -> Matrices:
         """The blocks as whole-network matrices (differentiable; lesions show through)."""
         w = self.blocks[next(iter(self.blocks))].weight
         zeros = lambda *shape: torch.zeros(*shape, dtype=w.dtype)  # noqa: E731
@@ -169,7 +180,7 @@ class RecurrentNet(Network):
         """Whole-network activity (..., units) → {layer: activity}."""
         return {layer: h[..., self.offsets[layer]] for layer in self.hidden_layers}
 
-    def run(self, x: torch.Tensor, h: torch.Tensor, m: dict[str, Any] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def run(self, x: torch.Tensor, h: torch.Tensor, m: Matrices | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Inputs (T, B, n_inputs) from state ``h`` (B, units) → outputs (T, B, n_outputs)
         and hidden activity (T, B, units). The input projection and the outputs are one
         product each over all steps; only the recurrence loops."""
@@ -210,7 +221,7 @@ class SegregatedBuilder:
 
     def build(self, n_inputs: int, n_outputs: int, task: Any, output_scale: float) -> RecurrentNet:
         if self.full:
-            inputs = {side: tuple(task.input_sides[side]) for side in SIDES}
+            inputs: dict[str, tuple[int, ...] | None] = {side: tuple(task.input_sides[side]) for side in SIDES}
         else:
             inputs = dict.fromkeys(SIDES)
         return RecurrentNet(

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import uuid
+from collections.abc import Hashable
 from typing import Any, Callable, Iterable, Iterator
 
 from pydantic import Field
@@ -34,7 +35,7 @@ def run_in_worker(fn: Callable[[Any], Any], threads: int, item: Any) -> Any:
     import numba
     import torch
 
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]  # set at import
     torch.set_num_threads(threads)
     return fn(item)
 
@@ -61,7 +62,7 @@ class DaskExecutor:
             client = Client(cluster if cluster is not None else cfg.address)
         try:
             slots = sum(client.nthreads().values()) or 1  # a scheduler may still be waiting for workers
-            owners: dict[str, tuple[Any, int]] = {}  # future key -> (item, worker deaths so far)
+            owners: dict[Hashable, tuple[Any, int]] = {}  # future key -> (item, worker deaths so far)
             futures = as_completed()
 
             def submit(item: Any, deaths: int) -> None:

@@ -26,7 +26,7 @@ def share_cores(workers: int) -> None:
     import numba
 
     threads = max(1, (os.cpu_count() or 1) // workers)
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]  # set at import
 
 
 class LocalExecutor:
@@ -59,8 +59,8 @@ class LocalExecutor:
                 done, _ = wait(futures, return_when=FIRST_COMPLETED)
                 for future in done:
                     item = futures.pop(future)
-                    exc = future.exception()
-                    yield item, exc if exc is not None else future.result()
+                    error = future.exception()
+                    yield item, error if error is not None else future.result()
                     futures.update({pool.submit(fn, nxt): nxt for nxt in itertools.islice(pending, 1)})
         except BaseException:  # interrupted (or the consumer stopped): no orphaned workers
             for process in list(getattr(pool, "_processes", {}).values()):  # the stdlib has no public

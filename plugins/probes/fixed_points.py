@@ -41,7 +41,7 @@ class FixedPointsConfig(ComponentConfig):
 
 def fixed_map(model: torch.nn.Module, x: torch.Tensor) -> tuple:
     """F(h) for inputs x (B, n_inputs) from the network's assembled matrices."""
-    m = model.matrices()
+    m = model.matrices()  # type: ignore[operator]  # nn.Module types attributes as Tensor | Module; unfit() checks matrices
     w = m["w_rec"] if m["w_comm"] is None else m["w_rec"] + m["w_comm"]
     drive = m["b_hidden"] + x @ m["w_in"].T
     return (lambda h: torch.sigmoid(drive + h @ w.T)), w, m

@@ -16,6 +16,8 @@ never does).
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -27,6 +29,9 @@ from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplo
 from callosum.framework.drive.rollout import evaluate
 from callosum.framework.drive.scoring import OUTCOMES
 from callosum.plugins.probes import stats
+
+if TYPE_CHECKING:
+    from callosum.framework.learn.networks import Network
 
 
 class UnitSelection(ComponentConfig):
@@ -59,7 +64,7 @@ class LesionConfig(ComponentConfig):
         return tuple(sorted(set(v)))
 
 
-def silence(model: torch.nn.Module, units: list[tuple[str, int]]) -> None:
+def silence(model: Network, units: list[tuple[str, int]]) -> None:
     """Zero every weight that carries these units' activity out of their layer."""
     with torch.no_grad():
         for name, linear in model.blocks.items():
@@ -143,7 +148,9 @@ class Lesion:
                 samples = np.stack([intact if f == 0.0 else scored(self._lesioned(ctx, target, f, gen, sets))
                                     for _ in range(draws)])
                 m, lo, hi = stats.mean_ci(samples)
-                means.append(m), los.append(lo), his.append(hi)
+                means.append(m)
+                los.append(lo)
+                his.append(hi)
             mean, lo, hi = np.array(means), np.array(los), np.array(his)
             steps = np.arange(len(cfg.fractions))
             rows.population("fraction", cfg.fractions, target, steps)
@@ -160,7 +167,7 @@ class Lesion:
             artifacts.append(self._figure(ctx, curves))
         return ProbeResult(rows, artifacts)
 
-    def _figure(self, ctx: ProbeContext, curves: dict[str, tuple[np.ndarray, ...]]) -> tuple[str, object]:
+    def _figure(self, ctx: ProbeContext, curves: Mapping[str, tuple[np.ndarray, ...]]) -> tuple[str, object]:
         plt = pyplot()
         fig, ax = plt.subplots(figsize=(5, 3.5))
         for target, (m, lo, hi) in curves.items():

@@ -21,7 +21,7 @@ from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, unit_panels
 from callosum.plugins.probes import stats, trials
 
-SIDES = ("left", "right")
+SIDES: tuple[Literal["left", "right"], ...] = ("left", "right")
 
 
 class PostureFieldConfig(ComponentConfig):

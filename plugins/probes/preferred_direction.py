@@ -133,6 +133,7 @@ class PreferredDirection:
         near = sample_safe_postures(ctx.body, 4000, ctx.rng, HardSamplerConfig())
         clearance = ctx.body.clearance(near)
         near = near[np.argsort(clearance)][: max(len(start), 1)][np.sort(clearance)[: max(len(start), 1)] < cfg.near]
+        blocks: dict[str, tuple[np.ndarray, np.ndarray]]  # condition -> (starts, hand directions)
         blocks = {c: (near if c == "interactive" else start, np.broadcast_to(hand_directions(c, theta),
                       (len(near if c == "interactive" else start), cfg.directions, 2)))
                   for c in cfg.conditions}

@@ -79,7 +79,7 @@ def hand_box(body: Any, rng: np.random.Generator, side: int, lo: float = 15.0, h
 
 def grid_points(box: np.ndarray, n: int) -> np.ndarray:
     """(n·n, 2) points of an n × n grid over ``box`` (x inner)."""
-    gx, gy = np.linspace(*box[0], n), np.linspace(*box[1], n)
+    gx, gy = np.linspace(box[0][0], box[0][1], n), np.linspace(box[1][0], box[1][1], n)
     x, y = np.meshgrid(gx, gy)
     return np.stack([x.ravel(), y.ravel()], -1)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal, Mapping
+from typing import Any, Literal, Mapping, cast
 
 import numpy as np
 from pydantic import Field
@@ -117,7 +117,7 @@ class VisualTarget:
         posture rule is the same under ``strict``; what strict adds is ``holding`` at every
         step on the way (the scorer and the rollout apply it)."""
         mask, near, still = self._arms(body, q, problems)
-        return np.where(mask, near, still).all(-1)
+        return cast(np.ndarray, np.where(mask, near, still).all(-1))  # numpy types .all(axis) as bool | array
 
     def holding(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """(n, T) bool: every arm without a target within its ``idle`` tolerance of its start."""

@@ -11,6 +11,7 @@ Angles are degrees, segment length ``length`` (default 1). Points are A..F (DESI
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
@@ -178,7 +179,7 @@ def wavefront(free: np.ndarray, seeds: np.ndarray, stop_at: np.ndarray | None = 
 def _cells(x: np.ndarray, lo: float, width: float, r: int) -> np.ndarray:
     """Flat cell index of postures (..., 4), clipped to the grid."""
     idx = np.clip(np.floor((x - lo) / width).astype(np.int64), 0, r - 1)
-    return np.ravel_multi_index(np.moveaxis(idx, -1, 0), (r,) * 4)
+    return cast(np.ndarray, np.ravel_multi_index(np.moveaxis(idx, -1, 0), (r,) * 4))  # numpy: intp for array input
 
 
 def _centres(cells: np.ndarray, lo: float, width: float, r: int) -> np.ndarray:

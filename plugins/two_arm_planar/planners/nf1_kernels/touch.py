@@ -27,7 +27,8 @@ class Touch(NamedTuple):
     """The touch data and the aim of the final adjustment, read-only in every kernel."""
 
     fields: np.ndarray  # (n_sensors, n_plannable) uint8 NF1 fields, 255 = unreachable (may be empty)
-    index: np.ndarray  # (cells,) int32: cell → column of fields, −1 if not plannable (may be empty)
+    # (cells,) int32: cell → column of fields, −1 if not plannable (may be empty)
+    index: np.ndarray  # type: ignore[assignment]  # the field shadows tuple.index
     radius: float  # sensor radius
     offset: float  # aim this far off the surface, along its normal
 
