@@ -106,8 +106,9 @@ def callosum_probes() -> list[Component]:
 def callosum_executors() -> list[Component]:
     """Executors: where a study's runs execute (in-process, a process pool, a cluster).
 
-    Contract: :class:`callosum.framework.contracts.Executor`. An executor object provides ``map(fn, items)`` → iterator of ``(item, result or
-    exception)`` in completion order; the driver writes each result to the database.
+    Contract: :class:`callosum.framework.contracts.Executor`. An executor object
+    provides ``map(fn, items)`` → iterator of ``(item, result or exception)`` in
+    completion order; the driver writes each result to the database.
     ``items`` is a lazy iterator (the driver claims a run as it hands it out): take an
     item only when a worker can start it. ``fn`` and the items are picklable.
     """

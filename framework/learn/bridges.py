@@ -21,8 +21,9 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     (a ``torch.nn.Module``) with the run's trained weights (checked against their
     sha256), in eval mode, its named connection blocks in ``net.blocks``, driven one step
     at a time by ``net.step(x, state)`` (``x``: the task's input code, (batch,
-    n_inputs) float32), output in degrees by ``net.degrees(out)``. Also carries ``run_key``
-    (not ``run``: a recurrent network's ``run`` is its sequence method), ``label``, ``config`` (the resolved config), ``body`` and ``task`` (built
+    n_inputs) float32), output in degrees by ``net.degrees(out)``. Also carries
+    ``run_key`` (not ``run``: a recurrent network's ``run`` is its sequence method),
+    ``label``, ``config`` (the resolved config), ``body`` and ``task`` (built
     components, e.g. ``net.task.encode(q, problems, net.body)`` makes its input).
     Raises KeyError (no such run, or it trained no network), FileNotFoundError or
     ValueError (a missing or changed weights file)."""
