@@ -31,6 +31,8 @@ BUILTIN_PLUGINS = (
     "callosum.plugins.two_arm_planar.planners.straight_line",
     "callosum.plugins.architectures.feedforward",
     "callosum.plugins.architectures.recurrent",
+    "callosum.plugins.architectures.subcortical",
+    "callosum.plugins.architectures.layered",
     "callosum.plugins.executors.local",
     "callosum.plugins.executors.dask",
     "callosum.plugins.probes.time_course",
@@ -41,6 +43,7 @@ BUILTIN_PLUGINS = (
     "callosum.plugins.probes.collision_decoder",
     "callosum.plugins.probes.lesion",
     "callosum.plugins.probes.fixed_points",
+    "callosum.plugins.probes.gate_clearance",
 )
 HOOKS: dict[Kind, str] = {kind: f"callosum_{kind}s" for kind in KINDS}
 HOOKS["body"] = "callosum_bodies"
