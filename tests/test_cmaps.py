@@ -11,6 +11,7 @@ import pytest
 
 from callosum.framework.store.cache import CacheWarning, cached_array, cached_arrays
 from callosum.framework.plan.cmaps import config_space_map
+from callosum.framework.provenance import code_of
 
 
 def test_map_labels_match_classify_at_centres(body, tmp_path):
@@ -33,7 +34,8 @@ def test_default_map_has_all_three_labels(body, tmp_path):
 def test_cache_hit_does_not_rebuild(body, tmp_path):
     first = config_space_map(body, 8, cache_dir=tmp_path)
     calls = []
-    again = cached_array("cmap", {"body": body.params_hash(), "resolution": 8, "format": 1},
+    meta = {"body": body.params_hash(), "code": code_of(body), "resolution": 8, "format": 1}
+    again = cached_array("cmap", meta,
                          lambda: calls.append(1) or first.labels, directory=tmp_path)
     assert calls == [] and np.array_equal(again, first.labels)
 
