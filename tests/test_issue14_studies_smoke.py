@@ -91,3 +91,11 @@ def test_cspace_smoke(tmp_path, monkeypatch):
     assert len(runs) == 3
     summary = results.summary("cspace-smoke", db=DB)
     assert (summary["reached"] > 0.5).all()
+
+
+def test_bilateral_followup_smoke(tmp_path, monkeypatch, capsys):
+    runs = run(tmp_path, monkeypatch, "bilateral_followup")
+    assert len(runs) == 2
+    monkeypatch.setattr(sys, "argv", ["bilateral_search", "--study", "bilateral_followup-smoke"])
+    runpy.run_path(str(ROOT / "reports" / "bilateral_search.py"), run_name="__main__")
+    assert "first configuration with any:" in capsys.readouterr().out
