@@ -138,7 +138,9 @@ class TouchBody(Body, Protocol):
 
 @runtime_checkable
 class Task(Protocol):
-    """An environment: problem samplers, the network's input code and the goal test."""
+    """An environment: problem samplers, the network's input code and the goal test.
+
+    Every method that needs the body takes it first: ``(body, q, problems, …)``."""
 
     config: Any  # the validated config model (part of cache keys)
     n_inputs: int
@@ -165,7 +167,7 @@ class Task(Protocol):
         """The same problems with the target not shown yet (what a settling network sees)."""
         ...
 
-    def encode(self, q: Array, problems: Problems, body: Body) -> Array:
+    def encode(self, body: Body, q: Array, problems: Problems) -> Array:
         """Network input (n, ..., n_inputs) for postures q (n, ..., n_joints)."""
         ...
 

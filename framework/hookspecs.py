@@ -51,7 +51,7 @@ def callosum_tasks() -> list[Component]:
     as the task needs); ``problem_keys`` and
     ``load_problems(arrays)`` for problems files; ``goal_postures(body, problems)``
     (NaN rows where the goal is a touch target); ``reached(body, q, problems,
-    strict=False)`` → bool per posture; ``encode(q, problems, body)`` → network input of ``n_inputs`` units;
+    strict=False)`` → bool per posture; ``encode(body, q, problems)`` → network input of ``n_inputs`` units;
     ``input_sides`` ({"left": units, "right": units}) for segregated networks;
     ``withheld(problems)`` → the same problems with the target not yet shown (what a
     recurrent network sees while it settles at the start posture; the teacher output

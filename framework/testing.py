@@ -233,12 +233,12 @@ def check_task(check: _Checker, t: Task, body: str, task: str) -> None:
         "withheld must keep every problem array, n rows each",
     )
     x = check.shape(
-        "encode(q (6, n_joints), problems, body)", check.call("encode", t.encode, p["start"], p, b), (n, t.n_inputs)
+        "encode(body, q (6, n_joints), problems)", check.call("encode", t.encode, b, p["start"], p), (n, t.n_inputs)
     )
     check.expect(np.isfinite(x).all(), "encode gives non-finite inputs")
-    steps = check.shape("encode(q (6, 2, n_joints), …)", t.encode(q, p, b), (n, 2, t.n_inputs))
+    steps = check.shape("encode(body, q (6, 2, n_joints), …)", t.encode(b, q, p), (n, 2, t.n_inputs))
     check.expect(np.allclose(steps[:, 0], x), "encode of q (n, T, joints) disagrees with encode of its first step")
-    check.expect(not np.allclose(t.encode(p["start"], hidden, b), x), "withheld problems encode like the shown ones")
+    check.expect(not np.allclose(t.encode(b, p["start"], hidden), x), "withheld problems encode like the shown ones")
     units = {side: set(u) for side, u in t.input_sides.items()}
     check.expect(
         set(units) == {"left", "right"} and units["left"] | units["right"] <= set(range(t.n_inputs)),

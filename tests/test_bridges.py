@@ -48,7 +48,7 @@ def test_load_network_gives_the_trained_module(tmp_path, monkeypatch) -> None:
     for name, value in net.state_dict().items():
         torch.testing.assert_close(value, saved[name])  # the trained weights, not a fresh init
     problems = net.task.sample(net.body, 3, np.random.default_rng(0))
-    x = torch.from_numpy(net.task.encode(problems["start"], problems, net.body).astype(np.float32))
+    x = torch.from_numpy(net.task.encode(net.body, problems["start"], problems).astype(np.float32))
     y, _, hidden = net.step(x, net.initial_state(3))
     assert y.shape == (3, 4) and set(hidden) >= {"h1", "h2"}
     planner = frame.set_index("label").loc["planner", "run"]

@@ -66,7 +66,7 @@ class NoLimits(TwoArmPlanar):
 class BlindTask(PostureToPosture):
     """Its input never shows the goal."""
 
-    def encode(self, q: np.ndarray, problems: Any, body: Any) -> np.ndarray:
+    def encode(self, body: Any, q: np.ndarray, problems: Any) -> np.ndarray:
         return np.concatenate([q, np.zeros_like(q)], axis=-1) / 100.0
 
 

@@ -42,8 +42,8 @@ def test_inputs_are_encoded_per_sample(p2p_set, body):
     rows = np.array([0, 5, len(p2p_set) - 1])
     x = p2p_set.inputs(rows)
     traj = p2p_set.arrays["trajectory"][rows]
-    expected = p2p_set.task.encode(p2p_set.arrays["posture"][rows].astype(float),
-                                   {k: v[traj] for k, v in p2p_set.problems.items()}, body)
+    expected = p2p_set.task.encode(body,
+                                   p2p_set.arrays["posture"][rows].astype(float), {k: v[traj] for k, v in p2p_set.problems.items()})
     assert x.dtype == np.float32 and x.shape == (3, 8)
     np.testing.assert_allclose(x, expected, atol=1e-6)
 

@@ -349,7 +349,7 @@ def test_record_settle_steps_end_in_the_state_drive_moves_from(tmp_path):
         # one more step at the same posture from the settled state ≈ the first movement response
         m = net.matrices()
         with torch.no_grad():
-            x = torch.as_tensor(ctx.task.encode(problems["start"], problems, ctx.body), dtype=torch.float32)
+            x = torch.as_tensor(ctx.task.encode(ctx.body, problems["start"], problems), dtype=torch.float32)
             h = torch.sigmoid(m["b_hidden"] + x @ m["w_in"].T + torch.as_tensor(rec.activity[:, 3]) @ m["w_rec"].T)
         tol = 1e-5 if noise == 0 else 0.05
         assert np.allclose(h.numpy(), rec.activity[:, 4], atol=tol)

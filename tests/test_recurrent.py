@@ -192,7 +192,7 @@ def test_rollout_settles_at_the_start_posture(body, visual):
 def test_withheld_targets_encode_as_no_target(body, name, params):
     task = build("task", name, params)
     problems = task.sample(body, 10, np.random.default_rng(2))
-    x = task.encode(problems["start"], task.withheld(problems), body)
+    x = task.encode(body, problems["start"], task.withheld(problems))
     if name == "posture-to-posture":
         np.testing.assert_allclose(x[:, 4:], x[:, :4])  # goal = where the arms are
     else:
@@ -321,8 +321,8 @@ def test_chain_training_feeds_movements_in_order_with_the_state_carried(body, ch
     second = 2 + int(data.lengths[members[:, 0]].max())
     second_start = data.posture[data.starts[1]]
     np.testing.assert_allclose(batch.x[second, 0, :4].numpy(),
-                               chained.encode(second_start[None], {k: v[1:2] for k, v in data.problems.items()},
-                                              body)[0, :4], atol=1e-6)
+                               chained.encode(body, second_start[None],
+                                              {k: v[1:2] for k, v in data.problems.items()})[0, :4], atol=1e-6)
     goal0 = chained.goal_postures(body, {k: v[:1] for k, v in data.problems.items()})[0]
     np.testing.assert_allclose(data.posture[data.starts[1]], goal0, atol=1e-9)
     model = net("recurrent", chained)

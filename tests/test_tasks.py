@@ -35,10 +35,10 @@ def test_samples_are_safe_deterministic_and_encodable(body, sampled):
     again = task.sample(body, 120, np.random.default_rng(5))
     for key, value in problems.items():
         np.testing.assert_array_equal(np.nan_to_num(value), np.nan_to_num(again[key]))
-    x = task.encode(problems["start"], problems, body)
+    x = task.encode(body, problems["start"], problems)
     assert x.shape == (120, task.n_inputs) and np.isfinite(x).all()
     traj_like = np.repeat(problems["start"][:, None], 3, axis=1)
-    np.testing.assert_allclose(task.encode(traj_like, problems, body)[:, 1], x)
+    np.testing.assert_allclose(task.encode(body, traj_like, problems)[:, 1], x)
     sides = task.input_sides
     assert sorted(sides["left"] + sides["right"]) == list(range(task.n_inputs))
     assert task.load_problems({k: problems[k] for k in task.problem_keys}).keys() == set(task.problem_keys)
@@ -99,7 +99,7 @@ def test_one_target_keeps_the_other_arm_at_its_start(body):
     left_only = mask[:, 0] & ~mask[:, 1]
     np.testing.assert_array_equal(goal[left_only, 2:], problems["start"][left_only, 2:])
     assert np.isnan(problems["targets"][~mask]).all()
-    x = task.encode(problems["start"], problems, body)
+    x = task.encode(body, problems["start"], problems)
     assert (x[left_only, 20:] == 0).all() and (x[left_only, 4:20] > 0).any()
     assert (body.classify(goal) == 0).all()
 
@@ -127,7 +127,7 @@ def test_dual_alternates_tasks_and_silences_the_inactive_code(body):
     problems = task.sample(body, 40, np.random.default_rng(0))
     touch = np.isfinite(problems["target_pos"])
     assert touch.tolist() == [i % 2 == 1 for i in range(40)]
-    x = task.encode(problems["start"], problems, body)
+    x = task.encode(body, problems["start"], problems)
     assert (x[touch, 4:36] == 0).all() and (x[~touch, 36:] == 0).all()
     assert (x[touch, 36:] > 0).any(1).all() and (x[~touch, 4:36] > 0).any(1).all()
 

@@ -64,7 +64,7 @@ def test_a_target_on_a_site_names_that_site(task, body):
 
 
 def test_code_shows_only_the_stimulus(task, body, sampled):
-    x = task.encode(sampled["start"], sampled, body)
+    x = task.encode(body, sampled["start"], sampled)
     assert x.shape == (400, 52) and np.isfinite(x).all()
     visual = task.is_visual(sampled)
     soma, vis = x[:, 36:], x[:, 4:36]
@@ -72,7 +72,7 @@ def test_code_shows_only_the_stimulus(task, body, sampled):
     assert (vis[~visual] == 0).all() and (vis[visual] > 0).any(-1).all()
     left = sampled["target_mask"][:, 0]
     assert (vis[left, 16:] == 0).all() and (vis[visual & ~left, :16] == 0).all()  # the hand's own grid
-    w = task.encode(sampled["start"], task.withheld(sampled), body)
+    w = task.encode(body, sampled["start"], task.withheld(sampled))
     assert (w[:, 4:] == 0).all()
     assert task.subsets["visual"](sampled).sum() == 200
 

@@ -59,7 +59,7 @@ class BodyTaskEnv(gym.Env):
         self.outcome: str | None = None
 
     def _obs(self) -> np.ndarray:
-        return self.task.encode(self.q[None], self.problem, self.body)[0].astype(np.float32)
+        return self.task.encode(self.body, self.q[None], self.problem)[0].astype(np.float32)
 
     def _info(self) -> dict[str, Any]:
         problem = {k: np.array(v) for k, v in self.problem.items()}  # the caller's own copy

@@ -62,14 +62,14 @@ def drive_from(
     active = np.ones(n, dtype=bool)
     hidden: dict[str, list[np.ndarray]] = {}
     state = model.initial_state(n) if state is None else state
-    resting = torch.from_numpy(task.encode(start, task.withheld(problems), body).astype(np.float32)) if settle else None
+    resting = torch.from_numpy(task.encode(body, start, task.withheld(problems)).astype(np.float32)) if settle else None
     for _ in range(settle):
         _, state, _ = model.step(resting, state)
     holding = getattr(task, "holding", None) if strict else None
     held = np.ones(n, dtype=bool)
     final = state  # each trajectory's state where it ended (a tensor state is updated row by row)
     for t in range(int(allowed.max())):
-        x = torch.from_numpy(task.encode(q, problems, body).astype(np.float32))
+        x = torch.from_numpy(task.encode(body, q, problems).astype(np.float32))
         out, state, layers = model.step(x, state)
         for name, act in layers.items():
             hidden.setdefault(name, []).append(act[:keep_hidden].numpy().copy())

@@ -24,7 +24,7 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     n_inputs) float32), output in degrees by ``net.degrees(out)``. Also carries
     ``run_key`` (not ``run``: a recurrent network's ``run`` is its sequence method),
     ``label``, ``config`` (the resolved config), ``body`` and ``task`` (built
-    components, e.g. ``net.task.encode(q, problems, net.body)`` makes its input).
+    components, e.g. ``net.task.encode(net.body, q, problems)`` makes its input).
     Raises KeyError (no such run, or it trained no network), FileNotFoundError or
     ValueError (a missing or changed weights file)."""
     from callosum.framework.store import results as R

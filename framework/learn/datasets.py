@@ -56,7 +56,7 @@ class TeacherDataset:
         q = np.asarray(self.arrays["posture"][rows], dtype=float)
         traj = self.arrays["trajectory"][rows]
         problems = {k: v[traj] for k, v in self.problems.items()}
-        return self.task.encode(q, problems, self.body).astype(np.float32)
+        return self.task.encode(self.body, q, problems).astype(np.float32)
 
 
 def component_id(obj: Any) -> dict[str, Any]:

@@ -119,10 +119,10 @@ class TeacherSequences:
             offset = self._offsets(rng, q.shape)
             q, y = q + offset, np.where(valid[..., None], y - offset, 0.0)
         problems = {k: v[trajectories] for k, v in self.problems.items()}
-        x = task.encode(q, problems, body)
+        x = task.encode(body, q, problems)
         if settle:
             start = np.repeat(self.posture[self.starts[trajectories]][:, None], seq.settle, axis=1)
-            x = np.concatenate([task.encode(start, task.withheld(problems), body), x], 1)
+            x = np.concatenate([task.encode(body, start, task.withheld(problems)), x], 1)
             y = np.concatenate([np.zeros((len(trajectories), seq.settle, y.shape[-1])), y], 1)
             valid = np.concatenate([np.ones((len(trajectories), seq.settle), dtype=bool), valid], 1)
         w = 1.0 / np.maximum(np.linalg.norm(y, axis=-1), self.cfg.loss_floor) ** 2 / self.weight_scale

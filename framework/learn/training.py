@@ -88,7 +88,7 @@ def dataset_tensors(
     raw = np.asarray(dataset.arrays[cfg.target], dtype=np.float32)
     if extra is not None:
         problems = {k: v[extra["trajectory"]] for k, v in dataset.problems.items()}
-        x[n:] = torch.from_numpy(dataset.task.encode(extra["posture"], problems, dataset.body).astype(np.float32))
+        x[n:] = torch.from_numpy(dataset.task.encode(dataset.body, extra["posture"], problems).astype(np.float32))
         raw = np.concatenate([raw, extra[cfg.target].astype(np.float32)])
     y = torch.from_numpy(raw / output_scale)
     w = torch.from_numpy(1.0 / np.maximum(np.linalg.norm(raw, axis=1), cfg.loss_floor) ** 2)

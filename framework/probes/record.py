@@ -148,8 +148,8 @@ class NoisyInput:
     def __getattr__(self, name: str) -> Any:
         return getattr(self._task, name)
 
-    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Body) -> np.ndarray:
-        x = self._task.encode(q, problems, body)
+    def encode(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+        x = self._task.encode(body, q, problems)
         return x + self._rng.normal(0.0, self._noise, size=x.shape)
 
 
@@ -220,7 +220,7 @@ def _settle_activity(
     if not settle:
         return np.zeros((n, 0, width))
     resting = torch.from_numpy(
-        task.encode(np.asarray(problems["start"], dtype=float), task.withheld(problems), body).astype(np.float32)
+        task.encode(body, np.asarray(problems["start"], dtype=float), task.withheld(problems)).astype(np.float32)
     )
     state, out = model.initial_state(n), []
     for _ in range(settle):

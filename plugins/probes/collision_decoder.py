@@ -83,7 +83,7 @@ class CollisionDecoder:
         rows = np.arange(len(q)) % len(template["start"])
         problems = {k: v[rows] for k, v in template.items()} | {"start": q}
         rec = ctx.collect(problems, keep=False, steps=1, scored=False)
-        return rec.activity[:, rec.onset], ctx.task.encode(q, problems, ctx.body)
+        return rec.activity[:, rec.onset], ctx.task.encode(ctx.body, q, problems)
 
     def run(self, ctx: ProbeContext) -> ProbeResult:
         cfg = self.config

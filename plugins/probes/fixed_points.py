@@ -102,9 +102,9 @@ class FixedPoints:
         start = np.asarray(problems["start"], dtype=float)
         settled = rec.activity[:, rec.onset - 1] if rec.onset else None
         inputs = {
-            "withheld": ctx.task.encode(start, trials.resting_problems(ctx.task, start), ctx.body),
-            "target": ctx.task.encode(start, problems, ctx.body),
-            "goal": ctx.task.encode(np.nan_to_num(goals), problems, ctx.body),
+            "withheld": ctx.task.encode(ctx.body, start, trials.resting_problems(ctx.task, start)),
+            "target": ctx.task.encode(ctx.body, start, problems),
+            "goal": ctx.task.encode(ctx.body, np.nan_to_num(goals), problems),
         }
         rows = ctx.rows()
         _, _, m = fixed_map(ctx.model, torch.zeros(1, ctx.task.n_inputs))

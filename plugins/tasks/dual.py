@@ -100,7 +100,7 @@ class Dual:
         """No target of either task yet: all target units 0."""
         return self.touch.withheld(self.visual.withheld(problems))
 
-    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
+    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         visual = self.visual.target_code(body, problems["targets"], problems["target_mask"])
         soma = np.nan_to_num(self.touch.target_code(problems["target_pos"]))
         return posture_and_code(q, np.concatenate([visual, soma], -1), body)

@@ -61,7 +61,7 @@ class PostureToPosture:
         """No target yet: the goal is the start posture itself (a "hold" command)."""
         return {**problems, "goal": problems["start"]}
 
-    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
+    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         goal = np.broadcast_to(broadcast_rows(problems["goal"], q), q.shape)
         return np.concatenate([linear_code(q, body), linear_code(goal, body)], axis=-1)
 

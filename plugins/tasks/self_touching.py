@@ -98,7 +98,7 @@ class SelfTouching:
         """No target yet: an absent (NaN) arc position, whose code is all 0."""
         return {**problems, "target_pos": np.full(len(problems["start"]), np.nan)}
 
-    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
+    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return posture_and_code(q, self.target_code(problems["target_pos"]), body)
 
 

@@ -165,7 +165,7 @@ class VisualTarget:
         """No target yet: both targets absent (their units 0)."""
         return {**problems, "target_mask": np.zeros_like(problems["target_mask"], dtype=bool)}
 
-    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
+    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return posture_and_code(q, self.target_code(body, problems["targets"], problems["target_mask"]), body)
 
 

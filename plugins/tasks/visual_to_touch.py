@@ -225,7 +225,7 @@ class VisualToTouch:
         """No target of either kind yet: every target unit 0."""
         return {**self.visual.withheld(problems), "target_pos": np.full(len(problems["start"]), np.nan)}
 
-    def encode(self, q: np.ndarray, problems: Mapping[str, np.ndarray], body: Any) -> np.ndarray:
+    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """Visual rows show their visual target only; touch rows their somatotopic target."""
         visual = self.is_visual(problems)
         vcode = self.visual.target_code(body, problems["targets"], problems["target_mask"])
