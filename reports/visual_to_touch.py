@@ -1,7 +1,7 @@
 """The README's "Visual→somatotopic task" table: receptive-field probe results of
 studies/visual_to_touch.toml, one row per probed network, beside its reached rate.
 
-    python reports/visual_to_touch.py [--db URL]
+    python reports/visual_to_touch.py [--db URL] [--figure PNG]
 
 Columns (the `receptive-field` probe's population rows; docs/decisions.md, "Probes"):
 reached / reached_strict on the run's evaluation half; the share of units with a
@@ -9,7 +9,8 @@ significant somatotopic field, and with a significant visual field for each hand
 `bimodal` the share of (unit, posture) pairs significant in both; `coherence r` the mean,
 over bimodal pairs, of the correlation between a unit's somatotopic field and its
 response to a visual target on the same surface points; `coherent` the share of bimodal
-pairs with r > 0.5; `median r` over bimodal pairs (from the per-unit rows).
+pairs with r > 0.5; `median r` over bimodal pairs (from the per-unit rows). ``--figure``
+also draws each network's distribution of r over its bimodal pairs.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--db", default="sqlite:///results.db")
     parser.add_argument("--study", default=STUDY)
+    parser.add_argument("--figure", help="write the coherence histograms to this PNG")
     args = parser.parse_args()
+    coherence: dict[str, np.ndarray] = {}
     summary = results.summary(args.study, db=args.db).set_index("label")
     df = results.probes(args.study, probe="receptive-field", db=args.db)
     pop = df[df.unit == -1]
@@ -42,6 +45,7 @@ def main() -> None:
         bim = units[(units.name == "bimodal") & (units.condition == "bimodal")].set_index(["unit", "step"]).value
         coh = units[(units.name == "coherence") & (units.condition == "bimodal")].set_index(["unit", "step"]).value
         r = coh[bim.reindex(coh.index).fillna(0) > 0]
+        coherence[label] = r.to_numpy(dtype=float)
         run = summary.loc[label]
         print(
             f"| {label} | {100 * run['reached']:.2f} | {100 * run['reached_strict']:.2f} "
@@ -51,6 +55,37 @@ def main() -> None:
             f"| {value('bimodal_fraction', 'bimodal'):.3f} | {value('mean_coherence', 'bimodal'):.3f} "
             f"| {np.nanmedian(r) if len(r) else float('nan'):.3f} | {value('coherent_fraction', 'bimodal'):.3f} |"
         )
+
+    if args.figure:
+        figure(coherence, args.figure)
+
+
+def figure(coherence: dict[str, np.ndarray], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.2))
+    bins = np.linspace(-1, 1, 21)
+    for label, r in coherence.items():
+        ax.hist(
+            r[np.isfinite(r)],
+            bins=bins,
+            histtype="step",
+            lw=1.5,
+            density=True,
+            label=f"{label} (mean {np.nanmean(r):.2f})",
+        )
+    ax.axvline(0.5, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("coherence r (somatotopic field vs visual response on the same surface points)")
+    ax.set_ylabel("density over bimodal (unit, posture) pairs")
+    ax.legend(fontsize=7, loc="upper left")
+    ax.tick_params(labelsize=7)
+    ax.xaxis.label.set_size(7)
+    ax.yaxis.label.set_size(7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
 
 
 if __name__ == "__main__":
