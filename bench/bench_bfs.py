@@ -37,8 +37,7 @@ def main(n_goals: int = 20, seed: int = 0) -> None:
         values, dt = timed(lambda: reference.wavefront(cmap.free, np.array([c])))
         numpy_s.append(dt)
         same &= bool(np.array_equal(nb_values, values.ravel()))
-    print(f"{len(goals)} goal cells, {int(cmap.free.sum()):,} free cells of {free.size:,}; "
-          f"values identical: {same}")
+    print(f"{len(goals)} goal cells, {int(cmap.free.sum()):,} free cells of {free.size:,}; values identical: {same}")
     summary("full NF1 wavefront (32^4)", median(numba_s), median(numpy_s), unit="ms")
 
 

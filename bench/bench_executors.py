@@ -69,8 +69,10 @@ def main() -> None:
         print(f"{name}: {wall[name]:.1f} s for 8 runs of {args.n} nf1 plans")
     one, pool, dask = wall["local, 1 worker"], wall["local, 2 workers"], wall["dask, 2 workers"]
     overhead = (dask - pool) / 8
-    print(f"local 2 workers vs 1 worker: {one / pool:.2f}x speed-up; dask 2 workers vs local 2 workers: "
-          f"{dask / pool:.2f}x the time, {overhead:+.2f} s per run; target ≤ 1 s: {'PASS' if overhead <= 1 else 'FAIL'}")
+    print(
+        f"local 2 workers vs 1 worker: {one / pool:.2f}x speed-up; dask 2 workers vs local 2 workers: "
+        f"{dask / pool:.2f}x the time, {overhead:+.2f} s per run; target ≤ 1 s: {'PASS' if overhead <= 1 else 'FAIL'}"
+    )
 
 
 if __name__ == "__main__":

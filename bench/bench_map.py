@@ -21,16 +21,20 @@ def main(resolution: int = 32, repeats: int = 5) -> None:
     numba_s = median(times(lambda: body.grid_labels(resolution), repeats, warmup=1))
     numba_labels = body.grid_labels(resolution)
     numpy_labels, numpy_s = timed(
-        lambda: reference.grid_labels(body.cell_centres(resolution), body.length, body.thickness))
+        lambda: reference.grid_labels(body.cell_centres(resolution), body.length, body.thickness)
+    )
     same = bool(np.array_equal(numba_labels, numpy_labels))
     with fresh_cache() as d:
         _, first_s = timed(lambda: config_space_map(body, resolution, d))  # build + store
         load_s = median(times(lambda: config_space_map(body, resolution, d), repeats, warmup=0))
-    print(f"resolution {resolution} ({resolution ** 4:,} cells); labels identical: {same}; "
-          f"numba median of {repeats} after warm-up, numpy 1 run")
+    print(
+        f"resolution {resolution} ({resolution**4:,} cells); labels identical: {same}; "
+        f"numba median of {repeats} after warm-up, numpy 1 run"
+    )
     summary(f"map build ({resolution}^4)", numba_s, numpy_s, target=0.1)
-    print(f"map cached load: {fmt(load_s)} (median of {repeats}, sha256-verified); "
-          f"first call build+store {fmt(first_s)}")
+    print(
+        f"map cached load: {fmt(load_s)} (median of {repeats}, sha256-verified); first call build+store {fmt(first_s)}"
+    )
 
 
 if __name__ == "__main__":

@@ -42,8 +42,9 @@ def main(n_eval: int, n_check: int, max_epochs: int, n_planner: int) -> None:
 
     def on_epoch(epoch: int, seconds: float) -> bool:
         rate = evaluate(model, body, task, check, roll).scores.rates()["reached"]
-        print(f"  epoch {epoch}: {seconds:.0f} s of training, {100 * rate:.2f} % reached on {n_check:,} tasks",
-              flush=True)
+        print(
+            f"  epoch {epoch}: {seconds:.0f} s of training, {100 * rate:.2f} % reached on {n_check:,} tasks", flush=True
+        )
         if rate >= REACHED:
             reached_at.append((epoch, seconds, rate))
         return bool(reached_at)
@@ -54,8 +55,10 @@ def main(n_eval: int, n_check: int, max_epochs: int, n_planner: int) -> None:
     rate = dict((m[0], m[2]) for m in result.metrics)["samples_per_s"]
     if reached_at:
         epoch, seconds, got = reached_at[0]
-        print(f"training to >= {100 * REACHED:.1f} % reached: {seconds:.0f} s ({epoch} epochs, {got:.2%}; "
-              f"{rate:,.0f} samples/s); target <= {TRAIN_TARGET_S:.0f} s: {'PASS' if seconds <= TRAIN_TARGET_S else 'FAIL'}")
+        print(
+            f"training to >= {100 * REACHED:.1f} % reached: {seconds:.0f} s ({epoch} epochs, {got:.2%}; "
+            f"{rate:,.0f} samples/s); target <= {TRAIN_TARGET_S:.0f} s: {'PASS' if seconds <= TRAIN_TARGET_S else 'FAIL'}"
+        )
     else:
         print(f"training: {REACHED:.1%} reached not met in {max_epochs} epochs ({rate:,.0f} samples/s): FAIL")
     print(f"saved network: {size / 1024:.1f} KB, {model.n_parameters()} parameters (dissertation: ~20 KB)")
@@ -66,10 +69,12 @@ def main(n_eval: int, n_check: int, max_epochs: int, n_planner: int) -> None:
     planner.plan(body, task, {k: v[:8] for k, v in sub.items()})  # load the map
     _, plan_s = timed(lambda: planner.plan(body, task, sub))
     per_net, per_plan = 1000 * net_s / n_eval, 1000 * plan_s / n_planner
-    print(f"rollout + scoring of {n_eval:,} p2p tasks: {net_s:.1f} s ({per_net:.3f} ms/task) vs nf1 planner "
-          f"{per_plan:.2f} ms/task on {n_planner:,} of them: {per_plan / per_net:.0f}x faster; "
-          f"target <= {ROLLOUT_TARGET_S:.0f} s: {'PASS' if net_s <= ROLLOUT_TARGET_S else 'FAIL'} "
-          f"(reached {ev.scores.rates()['reached']:.2%})")
+    print(
+        f"rollout + scoring of {n_eval:,} p2p tasks: {net_s:.1f} s ({per_net:.3f} ms/task) vs nf1 planner "
+        f"{per_plan:.2f} ms/task on {n_planner:,} of them: {per_plan / per_net:.0f}x faster; "
+        f"target <= {ROLLOUT_TARGET_S:.0f} s: {'PASS' if net_s <= ROLLOUT_TARGET_S else 'FAIL'} "
+        f"(reached {ev.scores.rates()['reached']:.2%})"
+    )
 
 
 if __name__ == "__main__":

@@ -42,8 +42,7 @@ def main() -> None:
             if args.runs is not None and i not in args.runs:
                 continue
             body, task = spec.component("body"), spec.component("task")
-            model = (trained_network(spec, body, task, Path(tmp))[0] if args.trained
-                     else build_network(spec, body, task))
+            model = trained_network(spec, body, task, Path(tmp))[0] if args.trained else build_network(spec, body, task)
             for ref in spec.probes:
                 if args.only is not None and ref.name not in args.only:
                     continue

@@ -61,9 +61,12 @@ def main(batch: int, steps: int, repeats: int, n_rollouts: int, threads: int, we
     fast = step_ms(model, lambda m, x, h: m.run(x, h)[0], batch, steps, repeats)
     slow = step_ms(model, autograd_run, batch, steps, repeats)
     verdict = "PASS" if fast <= TARGET_MS else "FAIL"
-    print(f"BPTT train step, recurrent 32, batch {batch}, {steps}-step sequences, {threads} thread(s): "
-          f"{fast:.3f} ms per simulated step (hand-written backward) vs {slow:.3f} ms (autograd per step): "
-          f"{slow / fast:.1f}x faster; target <= {TARGET_MS} ms: {verdict}", flush=True)
+    print(
+        f"BPTT train step, recurrent 32, batch {batch}, {steps}-step sequences, {threads} thread(s): "
+        f"{fast:.3f} ms per simulated step (hand-written backward) vs {slow:.3f} ms (autograd per step): "
+        f"{slow / fast:.1f}x faster; target <= {TARGET_MS} ms: {verdict}",
+        flush=True,
+    )
 
     # closed loop: a trained visual-target network (a table2 run's weights) if given
     if weights:
@@ -73,10 +76,13 @@ def main(batch: int, steps: int, repeats: int, n_rollouts: int, threads: int, we
     problems = task.sample(body, n_rollouts, evaluation_rng(0))
     ev, seconds = timed(lambda: evaluate(model, body, task, problems, RolloutConfig(), settle=10))
     simulated = int(ev.steps.sum()) + 10 * n_rollouts
-    print(f"closed-loop rollouts: {n_rollouts:,} visual-target tasks in {seconds:.1f} s "
-          f"({n_rollouts / seconds:,.0f} tasks/s; {simulated:,} simulated steps incl. 10 settle steps each, "
-          f"{1e6 * seconds / simulated:.2f} us per task-step; mean {np.mean(ev.steps):.0f} steps; "
-          f"{'trained' if weights else 'untrained'} net, reached {ev.scores.rates()['reached']:.1%})", flush=True)
+    print(
+        f"closed-loop rollouts: {n_rollouts:,} visual-target tasks in {seconds:.1f} s "
+        f"({n_rollouts / seconds:,.0f} tasks/s; {simulated:,} simulated steps incl. 10 settle steps each, "
+        f"{1e6 * seconds / simulated:.2f} us per task-step; mean {np.mean(ev.steps):.0f} steps; "
+        f"{'trained' if weights else 'untrained'} net, reached {ev.scores.rates()['reached']:.1%})",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -45,7 +45,9 @@ def sampled_check(traj, lengths, max_step, length, pairs):
                     traj[i, t, 1] + f * (traj[i, t + 1, 1] - traj[i, t, 1]),
                     traj[i, t, 2] + f * (traj[i, t + 1, 2] - traj[i, t, 2]),
                     traj[i, t, 3] + f * (traj[i, t + 1, 3] - traj[i, t, 3]),
-                    length, pairs, pts,
+                    length,
+                    pairs,
+                    pts,
                 )
                 best = min(best, c)
                 if c <= K.CONTACT_EPS and first_hit[i] < 0:
@@ -69,8 +71,10 @@ def main(n: int = 10_000, seed: int = 1999, repeats: int = 5) -> None:
     t_cert = median(times(lambda: body.polyline_check(q, lengths), repeats))
     t_samp = median(times(lambda: sampled_check(q, lengths, 0.25, body.length, K.PAIRS), repeats))
     ratio = t_cert / t_samp
-    print(f"continuous check of {n:,} trajectories: certified {t_cert * 1000:.3g} ms vs sampled at 0.25° "
-          f"{t_samp * 1000:.3g} ms: {ratio:.2f}x the sampled cost; target <= 2x: {'PASS' if ratio <= 2 else 'FAIL'}")
+    print(
+        f"continuous check of {n:,} trajectories: certified {t_cert * 1000:.3g} ms vs sampled at 0.25° "
+        f"{t_samp * 1000:.3g} ms: {ratio:.2f}x the sampled cost; target <= 2x: {'PASS' if ratio <= 2 else 'FAIL'}"
+    )
 
 
 if __name__ == "__main__":

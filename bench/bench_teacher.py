@@ -35,18 +35,37 @@ def main(n: int = 45_000, threads: int = 0, n_numpy: int = 10, seed: int = 0) ->
     _, hit, _ = body.polyline_check(traj.postures, traj.lengths)
     numpy_each = []
     for i in range(n_numpy):
-        _, dt = timed(lambda: reference.plan_one(
-            problems["start"][i], problems["goal"][i], cmap.free, cmap.lo, cmap.width,
-            planner.config.eta, planner.config.cell_step, body.length, planner.config.max_steps))
+        _, dt = timed(
+            lambda: reference.plan_one(
+                problems["start"][i],
+                problems["goal"][i],
+                cmap.free,
+                cmap.lo,
+                cmap.width,
+                planner.config.eta,
+                planner.config.cell_step,
+                body.length,
+                planner.config.max_steps,
+            )
+        )
         numpy_each.append(dt)
     numpy_total = float(np.mean(numpy_each)) * n
-    print(f"{n:,} hard p2p tasks, {threads} numba threads: reached {reached:.2%}, "
-          f"colliding {int(np.sum(hit >= 0))}, "
-          f"{int(traj.steps.sum()):,} teacher steps; map build (fresh cache) {fmt(map_s)}")
-    print(f"numpy baseline: reference.plan_one, mean {np.mean(numpy_each) * 1000:.3g} ms/plan over "
-          f"{n_numpy} tasks, one process, extrapolated x{n:,} = {numpy_total:.0f} s")
-    summary(f"teacher set ({n:,} trajectories, {n / wall:,.0f} traj/s)", wall, numpy_total,
-            target=300.0, slow_note="numpy, extrapolated")
+    print(
+        f"{n:,} hard p2p tasks, {threads} numba threads: reached {reached:.2%}, "
+        f"colliding {int(np.sum(hit >= 0))}, "
+        f"{int(traj.steps.sum()):,} teacher steps; map build (fresh cache) {fmt(map_s)}"
+    )
+    print(
+        f"numpy baseline: reference.plan_one, mean {np.mean(numpy_each) * 1000:.3g} ms/plan over "
+        f"{n_numpy} tasks, one process, extrapolated x{n:,} = {numpy_total:.0f} s"
+    )
+    summary(
+        f"teacher set ({n:,} trajectories, {n / wall:,.0f} traj/s)",
+        wall,
+        numpy_total,
+        target=300.0,
+        slow_note="numpy, extrapolated",
+    )
 
 
 if __name__ == "__main__":

@@ -44,8 +44,13 @@ TIMINGS = {"plan_ms_per_task"}
 
 
 def driver(folder: Path, url: str) -> subprocess.Popen:
-    return subprocess.Popen([str(CALLOSUM), "run", "soak.toml", "--db", url], cwd=folder,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [str(CALLOSUM), "run", "soak.toml", "--db", url],
+        cwd=folder,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def tidy(url: str):
@@ -65,8 +70,14 @@ def main() -> None:
         folder = Path(tmp)
         (folder / "soak.toml").write_text(STUDY.replace("N", str(args.n)))
         clean = f"sqlite:///{folder / 'clean.db'}"
-        assert subprocess.run([str(CALLOSUM), "run", "soak.toml", "--db", clean, "--artifacts", "clean"],
-                              cwd=folder, capture_output=True).returncode == 0
+        assert (
+            subprocess.run(
+                [str(CALLOSUM), "run", "soak.toml", "--db", clean, "--artifacts", "clean"],
+                cwd=folder,
+                capture_output=True,
+            ).returncode
+            == 0
+        )
         url = args.db or f"sqlite:///{folder / 'soak.db'}"
         drivers, kills, bad_exits, busy = [driver(folder, url), driver(folder, url)], 0, [], 0
         t0 = time.monotonic()
@@ -90,10 +101,14 @@ def main() -> None:
         engine = db.connect(url)
         with Session(engine) as session:
             runs = list(session.scalars(select(db.RunRow)))
-            duplicates = session.scalar(select(func.count()).select_from(
-                select(db.MetricRow.run_id, db.MetricRow.name, db.MetricRow.step)
-                .group_by(db.MetricRow.run_id, db.MetricRow.name, db.MetricRow.step)
-                .having(func.count() > 1).subquery()))
+            duplicates = session.scalar(
+                select(func.count()).select_from(
+                    select(db.MetricRow.run_id, db.MetricRow.name, db.MetricRow.step)
+                    .group_by(db.MetricRow.run_id, db.MetricRow.name, db.MetricRow.step)
+                    .having(func.count() > 1)
+                    .subquery()
+                )
+            )
             artifacts = list(session.scalars(select(db.ArtifactRow)))
             claims = session.scalar(select(func.count()).select_from(db.ClaimRow))
         verified = sum(db.file_sha256(folder / a.path) == a.sha256 for a in artifacts if (folder / a.path).exists())
@@ -101,11 +116,13 @@ def main() -> None:
         identical = tidy(url).equals(tidy(clean))
         engine.dispose()
         finished = sum(r.status == "finished" for r in runs)
-        print(f"kills survived: {kills}; runs finished {finished}/8, rows {len(runs)} (duplicate metric rows "
-              f"{duplicates}); failed runs {sum(r.status == 'failed' for r in runs)}; failed transactions / bad "
-              f"driver exits {len(bad_exits)} {bad_exits or ''}; checksums verified {verified}/{len(artifacts)}; "
-              f"claims left {claims}; attempt folders left {len(leftovers)}; lock waits retried {busy}; metrics "
-              f"identical to an undisturbed run: {identical}; {wall:.0f} s")
+        print(
+            f"kills survived: {kills}; runs finished {finished}/8, rows {len(runs)} (duplicate metric rows "
+            f"{duplicates}); failed runs {sum(r.status == 'failed' for r in runs)}; failed transactions / bad "
+            f"driver exits {len(bad_exits)} {bad_exits or ''}; checksums verified {verified}/{len(artifacts)}; "
+            f"claims left {claims}; attempt folders left {len(leftovers)}; lock waits retried {busy}; metrics "
+            f"identical to an undisturbed run: {identical}; {wall:.0f} s"
+        )
 
 
 if __name__ == "__main__":

@@ -45,7 +45,9 @@ def _version(value: bool) -> None:
 @app.callback()
 def main(
     ctx: typer.Context,
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
 ) -> None:
     """Build, train and dissect models of bilateral motor coordination."""
     if ctx.invoked_subcommand != "plugins":  # which lists what did load, then the same lines
@@ -55,8 +57,10 @@ def main(
             _fail(str(exc))
 
 
-SET_HELP = ("Override KEY=VALUE in every run (a TOML value; dotted keys), validated like the file; "
-            "repeatable. training.*/rollout.* apply to network runs only.")
+SET_HELP = (
+    "Override KEY=VALUE in every run (a TOML value; dotted keys), validated like the file; "
+    "repeatable. training.*/rollout.* apply to network runs only."
+)
 
 
 def _study_or_exit(path: Path, sets: list[str] | None = None):
@@ -103,18 +107,26 @@ def plugins(
                 out.print(about, markup=False)
             fields = config_fields(e.component.config)
             if fields:
-                _print_table(pd.DataFrame(component_rows(fields),
-                                          columns=["field", "type", "default", "bounds", "description"]))
+                _print_table(
+                    pd.DataFrame(component_rows(fields), columns=["field", "type", "default", "bounds", "description"])
+                )
             else:
                 out.print("no config fields", markup=False)
     if docs:
         from callosum.framework.configs import RolloutConfig, TrainingConfig
         from callosum.framework.study import EvaluationConfig
 
-        for table, model in (("training", TrainingConfig), ("rollout", RolloutConfig), ("evaluation", EvaluationConfig)):
+        for table, model in (
+            ("training", TrainingConfig),
+            ("rollout", RolloutConfig),
+            ("evaluation", EvaluationConfig),
+        ):
             out.print(f"\n[bold]run table {table}[/bold]: {escape(summary_of(model))}", soft_wrap=True)
-            _print_table(pd.DataFrame(component_rows(config_fields(model)),
-                                      columns=["field", "type", "default", "bounds", "description"]))
+            _print_table(
+                pd.DataFrame(
+                    component_rows(config_fields(model)), columns=["field", "type", "default", "bounds", "description"]
+                )
+            )
         for kind, hook in HOOKS.items():
             out.print(f"\n[bold]{hook}[/bold] ({kind})")
             out.print(inspect.getdoc(getattr(hookspecs, hook)), markup=False)
@@ -161,16 +173,16 @@ def run(
         code = 128 + (exc.args[0] if exc.args else signal.SIGINT)
         _fail("interrupted: finished runs are saved; the run in progress was not recorded", code)
     elsewhere = f", {counts['elsewhere']} run by another driver" if counts["elsewhere"] else ""
-    out.print(f"study {s.name!r}: {counts['finished']} finished, {counts['failed']} failed, "
-              f"{counts['skipped']} already done{elsewhere}")
+    out.print(
+        f"study {s.name!r}: {counts['finished']} finished, {counts['failed']} failed, "
+        f"{counts['skipped']} already done{elsewhere}"
+    )
     if counts["failed"]:
         raise typer.Exit(1)
 
 
 def _terminate(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(signum)
-
-
 
 
 @app.command()
@@ -258,8 +270,11 @@ def diff(
     except (KeyError, FileNotFoundError) as exc:
         _fail(str(exc.args[0]))
     ka, kb = a.key[:8], b.key[:8]
-    out.print(f"{ka} {a.label or ''} ({a.study}, {a.status})  vs  {kb} {b.label or ''} ({b.study}, {b.status})",
-              markup=False, highlight=False)
+    out.print(
+        f"{ka} {a.label or ''} ({a.study}, {a.status})  vs  {kb} {b.label or ''} ({b.study}, {b.status})",
+        markup=False,
+        highlight=False,
+    )
     config = config_diff(a, b) + ([("seed", a.seed, b.seed)] if a.seed != b.seed and "seed" not in a.config else [])
     if config:
         _print_table(pd.DataFrame([(k, str(va), str(vb)) for k, va, vb in config], columns=["config", ka, kb]))

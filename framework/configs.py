@@ -40,22 +40,29 @@ class SequenceConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     settle: Annotated[int, Field(strict=True, ge=0)] = Field(
-        10, description="steps at the start posture before the target appears (§4.7, Fig. 30), "
-        "in training and in every rollout")
+        10,
+        description="steps at the start posture before the target appears (§4.7, Fig. 30), "
+        "in training and in every rollout",
+    )
     delay: Annotated[int, Field(strict=True, ge=0)] = Field(
-        0, description="training delay: the output d steps later answers each input (dissertation: 4)")
+        0, description="training delay: the output d steps later answers each input (dissertation: 4)"
+    )
     hold: Annotated[int, Field(strict=True, ge=0)] = Field(
-        0, description="steps resting at the final posture after each trajectory (output 0)")
+        0, description="steps resting at the final posture after each trajectory (output 0)"
+    )
     batch: Count = Field(128, description="trajectories per minibatch")
     noise: Annotated[float, Field(ge=0)] = Field(0.0, description="sd of the posture-input offset ε, degrees")
     noise_correlation: Annotated[float, Field(ge=0, lt=1)] = Field(
-        0.9, description="AR(1) coefficient of ε from step to step (0 = independent)")
+        0.9, description="AR(1) coefficient of ε from step to step (0 = independent)"
+    )
     clip: Annotated[float, Field(gt=0)] = Field(1.0, description="gradient-norm clip per minibatch")
     relabel: RelabelConfig | None = Field(None, description="then train on the network's own rollouts")
     chain: Annotated[int, Field(strict=True, ge=2)] | None = Field(
-        None, description="continuous movement (§4.1): train on chains of this many consecutive teacher "
+        None,
+        description="continuous movement (§4.1): train on chains of this many consecutive teacher "
         "trajectories (the task's continuous sampler: each goal is the next start, with its holds), the "
-        "state carried from one movement to the next; settle only before the first")
+        "state carried from one movement to the next; settle only before the first",
+    )
 
     @model_validator(mode="after")
     def _chain_alone(self) -> "SequenceConfig":
@@ -73,16 +80,20 @@ class TrainingConfig(BaseModel):
     dataset_seed: Annotated[int, Field(strict=True, ge=0)] = 0
     target: Literal["gradient", "delta"] = "gradient"
     loss_floor: Annotated[float, Field(gt=0)] = Field(
-        5.0, description="degrees: each sample's squared error is divided by max(|target|, floor)², "
+        5.0,
+        description="degrees: each sample's squared error is divided by max(|target|, floor)², "
         "so far-off targets count for their direction and near goals for their exact vector "
-        "(a huge floor is plain MSE)")
+        "(a huge floor is plain MSE)",
+    )
     optimizer: Literal["adam", "momentum"] = "adam"
     lr: Annotated[float, Field(gt=0)] = 3e-3
     momentum: Annotated[float, Field(ge=0, lt=1)] = 0.9
     layer_lr: dict[str, Annotated[float, Field(gt=0)]] = Field(
-        default_factory=dict, description="per-block learning-rate multipliers, e.g. {'input->h1': 4}")
+        default_factory=dict, description="per-block learning-rate multipliers, e.g. {'input->h1': 4}"
+    )
     goal_samples: Annotated[int, Field(strict=True, ge=0)] = Field(
-        8, description="extra samples per trajectory near its final posture (see docs/decisions.md)")
+        8, description="extra samples per trajectory near its final posture (see docs/decisions.md)"
+    )
     goal_spread: Annotated[float, Field(gt=0)] = Field(2.0, description="their per-joint sd, degrees")
     batch_size: Count = 1024
     epochs: Count = 30
@@ -90,8 +101,10 @@ class TrainingConfig(BaseModel):
     validation: Annotated[float, Field(gt=0, lt=0.5)] = 0.05
     lr_decay: Annotated[float, Field(gt=0, le=1)] = 0.92
     sequence: SequenceConfig | None = Field(
-        None, description="train through time on sequences (filled in for recurrent architectures; "
-        "goal_samples and batch_size then do not apply)")
+        None,
+        description="train through time on sequences (filled in for recurrent architectures; "
+        "goal_samples and batch_size then do not apply)",
+    )
 
 
 class RolloutConfig(BaseModel):

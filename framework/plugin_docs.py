@@ -20,9 +20,15 @@ import annotated_types as at
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
-_BOUNDS = ((at.Gt, "gt", ">"), (at.Ge, "ge", "≥"), (at.Lt, "lt", "<"), (at.Le, "le", "≤"),
-           (at.MinLen, "min_length", "length ≥"), (at.MaxLen, "max_length", "length ≤"),
-           (at.MultipleOf, "multiple_of", "multiple of"))
+_BOUNDS = (
+    (at.Gt, "gt", ">"),
+    (at.Ge, "ge", "≥"),
+    (at.Lt, "lt", "<"),
+    (at.Le, "le", "≤"),
+    (at.MinLen, "min_length", "length ≥"),
+    (at.MaxLen, "max_length", "length ≤"),
+    (at.MultipleOf, "multiple_of", "multiple of"),
+)
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,13 @@ from typing import Iterator
 
 from rich.console import Console
 from rich.progress import (
-    BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn, TimeRemainingColumn,
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
 )
 
 console = Console(stderr=True)
@@ -61,15 +67,19 @@ class LogBar:
             left = f", about {_clock(elapsed * (self.total - self.done) / self.done)} left"
         status = f"; {self.text}" if self.text else ""
         verb = "done, " if end else ""
-        sys.stderr.write(f"{self.description}: {self.done}/{self.total}{share}, {verb}{_clock(elapsed)} "
-                         f"elapsed{left}{status}\n")
+        sys.stderr.write(
+            f"{self.description}: {self.done}/{self.total}{share}, {verb}{_clock(elapsed)} elapsed{left}{status}\n"
+        )
         sys.stderr.flush()
 
 
 def _clock(seconds: float) -> str:
     s = int(round(seconds))
-    return f"{s // 3600}h{s % 3600 // 60:02d}m{s % 60:02d}s" if s >= 3600 else (
-        f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
+    return (
+        f"{s // 3600}h{s % 3600 // 60:02d}m{s % 60:02d}s"
+        if s >= 3600
+        else (f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s")
+    )
 
 
 def _period() -> float:
@@ -90,8 +100,13 @@ def progress_bar(total: int, description: str) -> Iterator[Bar | LogBar]:
             bar.say(end=True)
         return
     with Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[note]}"),
-        console=console, transient=False,
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[note]}"),
+        console=console,
+        transient=False,
     ) as progress:
         yield Bar(progress, progress.add_task(description, total=total, note=""))

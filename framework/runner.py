@@ -20,7 +20,12 @@ from typing import TYPE_CHECKING, Any, Iterator
 import numpy as np
 
 from callosum.framework.drive.protocol import (
-    evaluation_problems, outcome_metrics, path_metrics, planner_reference, require_chained, strict_metrics,
+    evaluation_problems,
+    outcome_metrics,
+    path_metrics,
+    planner_reference,
+    require_chained,
+    strict_metrics,
 )
 from callosum.framework.drive.recording import record_rollouts
 from callosum.framework.drive.scoring import Scores, score
@@ -78,8 +83,9 @@ class RunContext:
     out_dir: Path
     checkpoints: Path
 
-    def record(self, problems: Problems, traj: Trajectories, scores: Scores,
-               hidden: dict[str, np.ndarray] | None = None) -> list[tuple[str, Path]]:
+    def record(
+        self, problems: Problems, traj: Trajectories, scores: Scores, hidden: dict[str, np.ndarray] | None = None
+    ) -> list[tuple[str, Path]]:
         """The first ``evaluation.record`` rollouts as a rerun recording (an artifact) and,
         for a network run, as a trajectories figure (``trajectories.png``, ~0.3 s)."""
         spec, body, task = self.spec, self.parts.body, self.parts.task
@@ -94,10 +100,17 @@ class RunContext:
         goals = task.goal_postures(body, shown)
         goals = np.where(np.isnan(goals), traj.final()[:k], goals)  # touch tasks: the posture found
         path = record_rollouts(
-            self.out_dir / "rollouts.rrd", body, traj.postures[:k], traj.lengths[:k], goals, outcomes,
+            self.out_dir / "rollouts.rrd",
+            body,
+            traj.postures[:k],
+            traj.lengths[:k],
+            goals,
+            outcomes,
             targets=shown.get("targets"),  # NaN where absent: left out of the recording
             activations={name: acts[:k] for name, acts in (hidden or {}).items()} or None,
-            run=spec.key, label=spec.label, config=spec.resolved(),
+            run=spec.key,
+            label=spec.label,
+            config=spec.resolved(),
         )
         artifacts = [("rollouts", path)]
         if spec.architecture is not None:
@@ -152,10 +165,28 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     def roll_out(strict: bool) -> Evaluation:
         """Every evaluation problem driven and scored, chained or not, loose or strict."""
         if spec.evaluation.chain:
-            return evaluate_chained(model, body, task, problems, spec.rollout, spec.evaluation.chain,
-                                    settle=settle_steps(spec), budget=budget, strict=strict)
-        return evaluate(model, body, task, problems, spec.rollout, keep_hidden=0 if strict else k,
-                        settle=settle_steps(spec), budget=budget, strict=strict)
+            return evaluate_chained(
+                model,
+                body,
+                task,
+                problems,
+                spec.rollout,
+                spec.evaluation.chain,
+                settle=settle_steps(spec),
+                budget=budget,
+                strict=strict,
+            )
+        return evaluate(
+            model,
+            body,
+            task,
+            problems,
+            spec.rollout,
+            keep_hidden=0 if strict else k,
+            settle=settle_steps(spec),
+            budget=budget,
+            strict=strict,
+        )
 
     t0 = time.perf_counter()
     ev = roll_out(strict=False)
@@ -167,8 +198,11 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
         metrics += strict_metrics(strict.scores)
     low, high = ev.mean_step_ci()
     metrics += [Metric(f"mean_step_theta{j + 1}", 0, float(v)) for j, v in enumerate(ev.mean_step)]
-    metrics += [Metric(f"mean_step_theta{j + 1}_ci{end}", 0, float(v)) for end, bound in (("_lo", low), ("_hi", high))
-                for j, v in enumerate(bound)]
+    metrics += [
+        Metric(f"mean_step_theta{j + 1}_ci{end}", 0, float(v))
+        for end, bound in (("_lo", low), ("_hi", high))
+        for j, v in enumerate(bound)
+    ]
     metrics += [
         Metric("evaluation_seconds", 0, eval_s),
         Metric("rollouts_per_s", 0, spec.evaluation.n / eval_s),
@@ -226,8 +260,9 @@ def _run_all(study: Study, engine: Any, artifacts: Path) -> dict[str, int]:
 
     def claimed() -> Iterator[Job]:  # lazily: executors ask for a run when a worker is free
         for spec in study.runs:
-            attempt = None if spec.key in done else db.claim_run(engine, study, spec, owner,
-                                                                 stale_after_s=STALE_AFTER_S)
+            attempt = (
+                None if spec.key in done else db.claim_run(engine, study, spec, owner, stale_after_s=STALE_AFTER_S)
+            )
             if attempt is not None:
                 job = Job(spec, artifacts / study.name / spec.key, attempt)
                 _clear_other_attempts(job)
@@ -253,8 +288,17 @@ def _commit(engine: Any, study: Study, owner: str, job: Job, out: Any) -> str:
         now = datetime.now(timezone.utc)
         out = Outcome(None, f"{type(out).__name__}: {out}", now, now)
     try:
-        db.record_run(engine, study, job.spec, result=out.result, error=out.error, started_at=out.started_at,
-                      finished_at=out.finished_at, owner=owner, place=job.run_dir)
+        db.record_run(
+            engine,
+            study,
+            job.spec,
+            result=out.result,
+            error=out.error,
+            started_at=out.started_at,
+            finished_at=out.finished_at,
+            owner=owner,
+            place=job.run_dir,
+        )
     except db.ClaimLost as lost:
         console.print(f"run {job.spec.key} {job.spec.label or ''}: not recorded ({lost})", markup=False)
         return "elsewhere"

@@ -264,7 +264,8 @@ def check_planner(check: _Checker, planner: Any, body: str, task: str) -> None:
     check.expect(param is not None and param.default is None, "plan must take progress=None")
     traj = check.call("plan(body, task, problems)", planner.plan, b, t, p, progress=told.append)
     check.expect(
-        isinstance(traj, Trajectories), f"plan must return callosum.framework.drive.trajectories.Trajectories, got {type(traj)}"
+        isinstance(traj, Trajectories),
+        f"plan must return callosum.framework.drive.trajectories.Trajectories, got {type(traj)}",
     )
     check.expect(
         traj.postures.ndim == 3 and traj.postures.shape[0] == n and traj.postures.shape[2] == b.n_joints,
@@ -293,7 +294,10 @@ def check_architecture(check: _Checker, builder: Any, body: str, task: str) -> N
     b, t = _built("body", body), _built("task", task)
     n_in, n_out, batch = t.n_inputs, b.n_joints, 5
     net = check.call("build(n_inputs, n_outputs, task, 2.0)", builder.build, n_in, n_out, t, 2.0)
-    check.expect(isinstance(net, Network), f"build must return a callosum.framework.learn.networks.Network subclass, got {type(net)}")
+    check.expect(
+        isinstance(net, Network),
+        f"build must return a callosum.framework.learn.networks.Network subclass, got {type(net)}",
+    )
     recurrent = bool(getattr(builder, "recurrent", False))
     check.expect(
         bool(net.recurrent) == recurrent, f"builder.recurrent is {recurrent} but network.recurrent is {net.recurrent}"

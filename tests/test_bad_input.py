@@ -48,24 +48,33 @@ def test_a_good_problems_file_plans(env) -> None:
     assert result.exit_code == 0, result.output
 
 
-@pytest.mark.parametrize("arrays, needles", [
-    ({"goal": [[100.0, 80.0, 100.0, 80.0]]}, ["p.npz: 'goal' row 0: (100, 80, 100, 80) is a colliding posture"]),
-    ({"start": [[500.0, 87.0, 126.0, 99.0]]}, ["p.npz: 'start' row 0: (500, 87, 126, 99) lies outside the joint limits"]),
-    ({"start": np.zeros((0, 4)), "goal": np.zeros((0, 4))}, ["p.npz: no problems"]),
-    ({"start": [["a", "b", "c", "d"]]}, ["p.npz: array 'start' holds <U1 values"]),
-    ({"goal": [[72.0, 63.0, 155.0]]}, ["p.npz: array 'goal' must have shape"]),
-])
+@pytest.mark.parametrize(
+    "arrays, needles",
+    [
+        ({"goal": [[100.0, 80.0, 100.0, 80.0]]}, ["p.npz: 'goal' row 0: (100, 80, 100, 80) is a colliding posture"]),
+        (
+            {"start": [[500.0, 87.0, 126.0, 99.0]]},
+            ["p.npz: 'start' row 0: (500, 87, 126, 99) lies outside the joint limits"],
+        ),
+        ({"start": np.zeros((0, 4)), "goal": np.zeros((0, 4))}, ["p.npz: no problems"]),
+        ({"start": [["a", "b", "c", "d"]]}, ["p.npz: array 'start' holds <U1 values"]),
+        ({"goal": [[72.0, 63.0, 155.0]]}, ["p.npz: array 'goal' must have shape"]),
+    ],
+)
 def test_bad_problems_files_are_refused(env, arrays, needles) -> None:
     path = _problems(env / "p.npz", **arrays)
     refused([*PLAN, "--problems", str(path), "--out", "o.npz"], *needles)
     assert not (env / "o.npz").exists()
 
 
-@pytest.mark.parametrize("write", [
-    lambda p: np.save(open(p, "wb"), np.zeros((3, 4))),  # an .npy under an .npz name
-    lambda p: p.write_bytes(os.urandom(300)),
-    lambda p: p.write_text("start,goal\n1,2\n"),
-])
+@pytest.mark.parametrize(
+    "write",
+    [
+        lambda p: np.save(open(p, "wb"), np.zeros((3, 4))),  # an .npy under an .npz name
+        lambda p: p.write_bytes(os.urandom(300)),
+        lambda p: p.write_text("start,goal\n1,2\n"),
+    ],
+)
 def test_files_that_are_not_npz_archives_are_refused(env, write) -> None:
     path = env / "p.npz"
     write(path)
@@ -80,13 +89,16 @@ def test_plan_out_unwritable_fails_before_planning(env) -> None:
     refused([*PLAN, "--n", "5", "--out", "dir.npz"], "dir.npz: is a directory")
 
 
-@pytest.mark.parametrize("url, needles", [
-    ("notaurl", ["malformed database URL 'notaurl'"]),
-    ("foo://x/y", ["unknown database dialect 'foo'"]),
-    ("mysql://u@localhost/d", ["database driver 'MySQLdb'", "not installed"]),
-    ("sqlite:///nowhere/results.db", ["nowhere/results.db: no such directory nowhere"]),
-    ("sqlite:///.", ["is a directory"]),
-])
+@pytest.mark.parametrize(
+    "url, needles",
+    [
+        ("notaurl", ["malformed database URL 'notaurl'"]),
+        ("foo://x/y", ["unknown database dialect 'foo'"]),
+        ("mysql://u@localhost/d", ["database driver 'MySQLdb'", "not installed"]),
+        ("sqlite:///nowhere/results.db", ["nowhere/results.db: no such directory nowhere"]),
+        ("sqlite:///.", ["is a directory"]),
+    ],
+)
 def test_unusable_database_urls_are_refused_by_every_command(env, url, needles) -> None:
     for args in (["run", "tiny.toml"], ["results"], ["results", "tiny"], ["view", "abc"]):
         refused([*args, "--db", url], f"--db {url}", *needles)
@@ -148,7 +160,9 @@ architecture = {{ name = "feedforward" }}
 """
 
 
-@pytest.mark.parametrize("rollout, field", [("", "runs.0.planner.eta"), ("rollout = { eta = 2.0 }", "runs.0.rollout.eta")])
+@pytest.mark.parametrize(
+    "rollout, field", [("", "runs.0.planner.eta"), ("rollout = { eta = 2.0 }", "runs.0.rollout.eta")]
+)
 def test_one_step_length_for_teacher_and_rollout(env, rollout, field) -> None:
     (env / "eta.toml").write_text(ETA.format(rollout=rollout))
     line = refused(["validate", "eta.toml"], "eta.toml:", field, "differs from planner.eta = 0.5")

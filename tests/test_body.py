@@ -98,10 +98,10 @@ GRAZE = np.array([107.99215914635303, 102.00784085364697, 80.0, 160.0])
 
 
 def test_glancing_contact_a_sampler_misses_is_caught(body):
-    assert R.pair_distances(GRAZE)[2] < 1e-12          # AB–EF touch at the graze
+    assert R.pair_distances(GRAZE)[2] < 1e-12  # AB–EF touch at the graze
     a, b = GRAZE + [0, -0.15, 0, 0], GRAZE + [0, 0.35, 0, 0]
     sampled = np.vstack([a, R._samples(a, b, 0.25)])  # what the 0.25° sampler looked at
-    assert R.clearance(sampled).min() > 1e-6          # ... and it saw no contact
+    assert R.clearance(sampled).min() > 1e-6  # ... and it saw no contact
     _, hit, _ = body.polyline_check(np.stack([a, b])[None], np.array([2]))
     assert hit[0] == 1
     assert not body.segment_clear(a, b)[0] and not R.segment_clear(a, b)

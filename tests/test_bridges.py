@@ -60,9 +60,14 @@ def test_load_network_gives_the_trained_module(tmp_path, monkeypatch) -> None:
 
 def test_a_loaded_recurrent_network_keeps_its_run_method(tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
-    study = NET_STUDY.replace('name = "bridge"', 'name = "bridge-rnn"').replace(
-        'architecture = { name = "feedforward", hidden = [6, 5] }', 'architecture = { name = "recurrent", hidden = 6 }'
-    ).replace("batch_size = 256", "target = \"delta\"")
+    study = (
+        NET_STUDY.replace('name = "bridge"', 'name = "bridge-rnn"')
+        .replace(
+            'architecture = { name = "feedforward", hidden = [6, 5] }',
+            'architecture = { name = "recurrent", hidden = 6 }',
+        )
+        .replace("batch_size = 256", 'target = "delta"')
+    )
     (tmp_path / "rnn.toml").write_text(study)
     out = CliRunner().invoke(app, ["run", "rnn.toml"])
     assert out.exit_code == 0, out.output

@@ -77,13 +77,13 @@ def test_claims_skip_live_drivers_and_take_over_stale_ones(db_url, tmp_path) -> 
         (place / attempt / "rollouts.rrd").write_bytes(payload)
     late = db.RunResult([("x", 0, 1.0)], [("rollouts", place / first / "rollouts.rrd")])
     with pytest.raises(db.ClaimLost, match="taken over by B"):
-        db.record_run(engine, study, spec, result=late, error=None, started_at=T0, finished_at=T1,
-                      owner="A", place=place)
+        db.record_run(
+            engine, study, spec, result=late, error=None, started_at=T0, finished_at=T1, owner="A", place=place
+        )
     assert not (place / "rollouts.rrd").exists() and _status(engine, spec.key) == "running"
 
     mine = db.RunResult([("x", 0, 2.0)], [("rollouts", place / second / "rollouts.rrd")])
-    db.record_run(engine, study, spec, result=mine, error=None, started_at=T0, finished_at=T1,
-                  owner="B", place=place)
+    db.record_run(engine, study, spec, result=mine, error=None, started_at=T0, finished_at=T1, owner="B", place=place)
     assert (place / "rollouts.rrd").read_bytes() == b"mine" and _claims(engine) == []
     with Session(engine) as session:
         (artifact,) = session.scalars(select(db.ArtifactRow))
@@ -118,8 +118,9 @@ def test_a_lock_held_past_the_busy_timeout_is_waited_out(tmp_path, capsys) -> No
     release = threading.Timer(1.5, holder.execute, args=("COMMIT",))
     release.start()
     t0 = time.monotonic()
-    db.record_run(engine, study, study.runs[0], result=db.RunResult([("x", 0, 1.0)]), error=None,
-                  started_at=T0, finished_at=T1)
+    db.record_run(
+        engine, study, study.runs[0], result=db.RunResult([("x", 0, 1.0)]), error=None, started_at=T0, finished_at=T1
+    )
     assert time.monotonic() - t0 >= 1.4
     assert "database busy (database is locked); retrying" in capsys.readouterr().err
     assert db.finished_keys(engine, "s") == {study.runs[0].key}
@@ -146,16 +147,24 @@ def test_a_stale_claim_is_taken_over_and_a_live_one_left_alone(tmp_path, monkeyp
     assert (counts["finished"], counts["failed"], counts["elsewhere"]) == (1, 0, 1)
     assert _status(engine, dead.key) == "finished" and _status(engine, live.key) == "running"
     assert list((tmp_path / "runs" / "pair" / dead.key).iterdir()) == [
-        tmp_path / "runs" / "pair" / dead.key / "rollouts.rrd"]  # the dead attempt's folder is gone
+        tmp_path / "runs" / "pair" / dead.key / "rollouts.rrd"
+    ]  # the dead attempt's folder is gone
     engine.dispose()
 
 
 def test_two_drivers_share_one_study(db_url, tmp_path) -> None:
     seeds = list(range(6))
     (tmp_path / "pair.toml").write_text(STUDY.format(seeds=seeds))
-    drivers = [subprocess.Popen([str(CALLOSUM), "run", "pair.toml", "--db", db_url], cwd=tmp_path,
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-               for _ in range(2)]
+    drivers = [
+        subprocess.Popen(
+            [str(CALLOSUM), "run", "pair.toml", "--db", db_url],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for _ in range(2)
+    ]
     outputs = [d.communicate(timeout=300)[0] for d in drivers]
     assert [d.returncode for d in drivers] == [0, 0], outputs
     assert all("Traceback" not in out for out in outputs), outputs
@@ -182,8 +191,9 @@ def test_a_claim_of_a_dead_process_on_this_host_is_taken_over_at_once(db_url) ->
     engine = db.connect(db_url)
     study = make_study()
     db.register_study(engine, study)
-    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
-                          text=True).stdout.strip()  # a pid that no longer runs (kill -9)
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()  # a pid that no longer runs (kill -9)
     host = os.uname().nodename
     assert db.claim_run(engine, study, study.runs[0], f"{host}:{gone}:dead", stale_after_s=60)
     assert db.claim_run(engine, study, study.runs[1], f"{host}:{os.getpid()}:alive", stale_after_s=60)

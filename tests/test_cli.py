@@ -119,8 +119,9 @@ def test_interrupted_study_keeps_finished_runs(env, monkeypatch):
 
 
 def test_plan_sampled_and_from_problems_file(env):
-    out = invoke("plan", "--task", "posture-to-posture", "--planner", "nf1", "--n", "25", "--seed", "4",
-                 "--out", "teach.npz")
+    out = invoke(
+        "plan", "--task", "posture-to-posture", "--planner", "nf1", "--n", "25", "--seed", "4", "--out", "teach.npz"
+    )
     assert out.exit_code == 0, out.output
     with np.load(env / "teach.npz") as data:
         assert {"start", "goal", "trajectories", "lengths", "outcome", "thick_contact"} <= set(data.files)
@@ -128,22 +129,26 @@ def test_plan_sampled_and_from_problems_file(env):
         assert n == 25 and data["lengths"].max() == width
         assert (data["outcome"] == "reached").all()
         i = int(np.argmin(data["lengths"]))
-        assert np.isnan(data["trajectories"][i, data["lengths"][i]:]).all()
+        assert np.isnan(data["trajectories"][i, data["lengths"][i] :]).all()
         np.savez(env / "problems.npz", start=data["start"][:5], goal=data["goal"][:5])
         first_five = data["trajectories"][:5]
-    out = invoke("plan", "--task", "posture-to-posture", "--planner", "nf1", "--problems", "problems.npz",
-                 "--out", "again.npz")
+    out = invoke(
+        "plan", "--task", "posture-to-posture", "--planner", "nf1", "--problems", "problems.npz", "--out", "again.npz"
+    )
     assert out.exit_code == 0, out.output
     with np.load(env / "again.npz") as data:
         w = data["trajectories"].shape[1]
         np.testing.assert_array_equal(np.nan_to_num(data["trajectories"]), np.nan_to_num(first_five[:, :w]))
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--n", "5", "--problems", "p.npz"], "exactly one of"),
-    (["--problems", "missing.npz"], "cannot read problems file"),
-    (["--n", "5", "--planner", "nf9"], "unknown planner 'nf9'"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--n", "5", "--problems", "p.npz"], "exactly one of"),
+        (["--problems", "missing.npz"], "cannot read problems file"),
+        (["--n", "5", "--planner", "nf9"], "unknown planner 'nf9'"),
+    ],
+)
 def test_plan_bad_input(env, args, message):
     base = {"--task": "posture-to-posture", "--planner": "nf1", "--out": "x.npz"}
     for flag, value in zip(args[::2], args[1::2]):
@@ -162,16 +167,31 @@ def test_plan_problems_file_with_wrong_arrays(env):
 def test_plugins_lists_components_with_providers():
     out = invoke("plugins")
     assert out.exit_code == 0
-    for text in ("two-arm-planar", "nf1", "straight-line", "posture-to-posture", "local", "callosum.plugins.two_arm_planar.planners.nf1"):
+    for text in (
+        "two-arm-planar",
+        "nf1",
+        "straight-line",
+        "posture-to-posture",
+        "local",
+        "callosum.plugins.two_arm_planar.planners.nf1",
+    ):
         assert text in out.output
 
 
-@pytest.mark.parametrize("task, problems", [
-    ("self-touching", {"start": [[90, 180, 90, 180], [100, 100, 120, 140]], "target_pos": [2.5, 5.2]}),
-    ("visual-target", {"start": [[90, 180, 90, 180], [90, 180, 90, 180]],
-                       "targets": [[[0.5, 1.2], [1.2, 1.5]], [[0.2, 1.4], [np.nan, np.nan]]],
-                       "target_mask": [[True, True], [True, False]]}),
-])
+@pytest.mark.parametrize(
+    "task, problems",
+    [
+        ("self-touching", {"start": [[90, 180, 90, 180], [100, 100, 120, 140]], "target_pos": [2.5, 5.2]}),
+        (
+            "visual-target",
+            {
+                "start": [[90, 180, 90, 180], [90, 180, 90, 180]],
+                "targets": [[[0.5, 1.2], [1.2, 1.5]], [[0.2, 1.4], [np.nan, np.nan]]],
+                "target_mask": [[True, True], [True, False]],
+            },
+        ),
+    ],
+)
 def test_plan_every_task_from_a_problems_file(env, task, problems):
     np.savez(env / "p.npz", **{k: np.array(v) for k, v in problems.items()})
     out = invoke("plan", "--task", task, "--planner", "nf1", "--problems", "p.npz", "--out", "t.npz")

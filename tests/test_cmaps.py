@@ -35,8 +35,7 @@ def test_cache_hit_does_not_rebuild(body, tmp_path):
     first = config_space_map(body, 8, cache_dir=tmp_path)
     calls = []
     meta = {"body": body.params_hash(), "code": code_of(body), "resolution": 8, "format": 1}
-    again = cached_array("cmap", meta,
-                         lambda: calls.append(1) or first.labels, directory=tmp_path)
+    again = cached_array("cmap", meta, lambda: calls.append(1) or first.labels, directory=tmp_path)
     assert calls == [] and np.array_equal(again, first.labels)
 
 

@@ -20,7 +20,9 @@ from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfi
 
 # Probes whose default config fits no run: the checker needs a config that says what to do.
 PARAMS = {("probe", "lesion"): {"blocks": ["h1->out"]}}
-BUILTINS = sorted((e.kind, name) for (_, name), e in registry().entries.items() if e.provider.startswith("callosum.plugins."))
+BUILTINS = sorted(
+    (e.kind, name) for (_, name), e in registry().entries.items() if e.provider.startswith("callosum.plugins.")
+)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -100,12 +102,24 @@ def _fake(factory: Callable[[Any], Any], config: type[ComponentConfig] = Compone
 
 
 BROKEN = [
-    ("body", _fake(Lacking), r"body 'broken': lacks length, thickness, .*in_bounds.* \(callosum\.framework\.contracts\.Body\)"),
+    (
+        "body",
+        _fake(Lacking),
+        r"body 'broken': lacks length, thickness, .*in_bounds.* \(callosum\.framework\.contracts\.Body\)",
+    ),
     ("body", _fake(NoLimits, TwoArmPlanarConfig), "in_bounds is True for a posture outside the joint limits"),
     ("task", _fake(BlindTask, PostureToPostureConfig), "withheld problems encode like the shown ones"),
-    ("task", _fake(WrongShapeTask, PostureToPostureConfig), r"reached\(.*strict=False\) must have shape \(6, 2\), got \(6,\)"),
+    (
+        "task",
+        _fake(WrongShapeTask, PostureToPostureConfig),
+        r"reached\(.*strict=False\) must have shape \(6, 2\), got \(6,\)",
+    ),
     ("planner", _fake(LateStart, StraightLineConfig), "trajectories must begin at the start postures"),
-    ("architecture", _fake(lambda cfg: PlainModule()), "must return a callosum.framework.learn.networks.Network subclass"),
+    (
+        "architecture",
+        _fake(lambda cfg: PlainModule()),
+        "must return a callosum.framework.learn.networks.Network subclass",
+    ),
     ("executor", _fake(lambda cfg: Unguarded()), r"map\(fn, items\) raised ValueError: math domain error"),
 ]
 

@@ -96,8 +96,9 @@ def test_a_killed_worker_is_retried_and_then_fails_with_the_cause(tmp_path) -> N
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
 def test_sigterm_stops_a_dask_study_and_leaves_no_process(tmp_path) -> None:
     (tmp_path / "s.toml").write_text(STUDY.format(executor='{ name = "dask", workers = 2 }', n=20000))
-    driver = subprocess.Popen([str(CALLOSUM), "run", "s.toml"], cwd=tmp_path, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True)
+    driver = subprocess.Popen(
+        [str(CALLOSUM), "run", "s.toml"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     try:
         assert wait_for(lambda: len(descendants(driver.pid)) >= 2, 90), "the cluster never started"
         time.sleep(3)  # the workers are planning

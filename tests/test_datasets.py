@@ -42,8 +42,9 @@ def test_inputs_are_encoded_per_sample(p2p_set, body):
     rows = np.array([0, 5, len(p2p_set) - 1])
     x = p2p_set.inputs(rows)
     traj = p2p_set.arrays["trajectory"][rows]
-    expected = p2p_set.task.encode(body,
-                                   p2p_set.arrays["posture"][rows].astype(float), {k: v[traj] for k, v in p2p_set.problems.items()})
+    expected = p2p_set.task.encode(
+        body, p2p_set.arrays["posture"][rows].astype(float), {k: v[traj] for k, v in p2p_set.problems.items()}
+    )
     assert x.dtype == np.float32 and x.shape == (3, 8)
     np.testing.assert_allclose(x, expected, atol=1e-6)
 
@@ -70,7 +71,7 @@ def test_holds_append_still_samples(body):
     a, hold = ds.arrays, ds.problems["hold"]
     for t in np.flatnonzero(hold > 0)[:5]:
         rows = np.flatnonzero(a["trajectory"] == t)
-        tail = rows[-(hold[t] + 1):]
+        tail = rows[-(hold[t] + 1) :]
         assert (a["delta"][tail] == 0).all() and (a["gradient"][tail] == 0).all()
         assert np.ptp(a["posture"][tail], axis=0).max() == 0
     np.testing.assert_allclose(ds.problems["start"][1:], ds.problems["goal"][:-1])

@@ -107,10 +107,19 @@ def test_record_finished_run(engine, tmp_path) -> None:
         assert run.study.name == "s" and run.study.path == "s.toml"
         params = {p.key: p.value for p in run.params}
         assert params == {
-            "seed": "0", "body.name": "arm", "body.eta": "1.0", "task.name": "reach",
-            "task.eta": "1.0", "planner.name": "nf1", "planner.eta": "0.5",
-            "evaluation.n": "1000", "evaluation.record": "20", "evaluation.stream": "test",
-            "evaluation.strict": "true", "evaluation.budget_factor": "2.0", "evaluation.budget_margin": "20",
+            "seed": "0",
+            "body.name": "arm",
+            "body.eta": "1.0",
+            "task.name": "reach",
+            "task.eta": "1.0",
+            "planner.name": "nf1",
+            "planner.eta": "0.5",
+            "evaluation.n": "1000",
+            "evaluation.record": "20",
+            "evaluation.stream": "test",
+            "evaluation.strict": "true",
+            "evaluation.budget_factor": "2.0",
+            "evaluation.budget_margin": "20",
         }
         assert sorted((m.name, m.step, m.value) for m in run.metrics) == [("loss", 0, 0.5), ("loss", 1, 0.25)]
         [artifact] = run.artifacts

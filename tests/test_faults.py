@@ -99,8 +99,9 @@ def test_pool_workers_exit_when_their_driver_is_killed(tmp_path) -> None:
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
 def test_sigterm_exits_143_and_leaves_no_process(tmp_path) -> None:
     (tmp_path / "s.toml").write_text(STUDY.format(workers=2, planner="nf1", n=20000))
-    driver = subprocess.Popen([str(CALLOSUM), "run", "s.toml"], cwd=tmp_path, stdout=subprocess.PIPE,
-                              stderr=subprocess.STDOUT, text=True)
+    driver = subprocess.Popen(
+        [str(CALLOSUM), "run", "s.toml"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     try:
         assert wait_for(lambda: len(children(driver.pid)) >= 2, 60), "the pool never started"
         time.sleep(2)  # the workers are planning

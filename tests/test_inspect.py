@@ -47,8 +47,9 @@ def test_a_key_in_two_studies_needs_study(tmp_path) -> None:
     db = make_db(tmp_path)
     other = make_study().model_copy(update={"name": "copy"})
     engine = connect(db)
-    record_run(engine, other, other.runs[0], result=RunResult([("success", 0, 0.5)]), error=None,
-               started_at=T0, finished_at=T1)
+    record_run(
+        engine, other, other.runs[0], result=RunResult([("success", 0, 0.5)]), error=None, started_at=T0, finished_at=T1
+    )
     engine.dispose()
     key = other.runs[0].key
     out = invoke("show", key, "--db", db)

@@ -52,11 +52,20 @@ def make_old_database(url: str) -> None:
             command.upgrade(alembic_config(connection), "0001")
             connection.execute(text("DROP TABLE alembic_version"))
     with engine.begin() as connection:
-        connection.execute(text("INSERT INTO studies (id, name, description, path, reference, created_at) "
-                                "VALUES (1, 'old', '', 'old.toml', '{}', :t)"), {"t": NOW})
+        connection.execute(
+            text(
+                "INSERT INTO studies (id, name, description, path, reference, created_at) "
+                "VALUES (1, 'old', '', 'old.toml', '{}', :t)"
+            ),
+            {"t": NOW},
+        )
         connection.execute(text("INSERT INTO study_runs VALUES (1, 'k1', 0)"))
-        connection.execute(text("INSERT INTO runs (id, study_id, key, label, status, seed, config) "
-                                "VALUES (1, 1, 'k1', 'a', 'finished', 3, '{\"seed\": 3}')"))
+        connection.execute(
+            text(
+                "INSERT INTO runs (id, study_id, key, label, status, seed, config) "
+                "VALUES (1, 1, 'k1', 'a', 'finished', 3, '{\"seed\": 3}')"
+            )
+        )
         connection.execute(text("INSERT INTO metrics (run_id, name, step, value) VALUES (1, 'reached', 0, 0.5)"))
     engine.dispose()
 
@@ -83,8 +92,16 @@ def test_a_database_from_before_migrations_is_upgraded(db_url) -> None:
     study = make_study("new")  # and the upgraded database takes new runs and claims
     db.register_study(engine, study)
     assert db.claim_run(engine, study, study.runs[0], "me", stale_after_s=60)
-    db.record_run(engine, study, study.runs[0], result=db.RunResult([("x", 0, 1.0)]), error=None,
-                  started_at=NOW, finished_at=NOW, owner="me")
+    db.record_run(
+        engine,
+        study,
+        study.runs[0],
+        result=db.RunResult([("x", 0, 1.0)]),
+        error=None,
+        started_at=NOW,
+        finished_at=NOW,
+        owner="me",
+    )
     assert db.finished_keys(engine, "new") == {study.runs[0].key}
     engine.dispose()
 
@@ -119,7 +136,9 @@ def test_a_newer_schema_is_refused(db_url) -> None:
         connection.execute(text("UPDATE alembic_version SET version_num = '0999'"))
     engine.dispose()
     for write in (True, False):
-        with pytest.raises(db.DatabaseError, match=f"has schema revision 0999, newer than this callosum's {db.REVISIONS[-1]}: upgrade"):
+        with pytest.raises(
+            db.DatabaseError, match=f"has schema revision 0999, newer than this callosum's {db.REVISIONS[-1]}: upgrade"
+        ):
             db.connect(db_url, write=write)
 
 

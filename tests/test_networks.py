@@ -130,7 +130,7 @@ def test_rollout_outcomes(body, task):
     class Scripted(FeedForward):
         def step(self, x, state=None):
             out = (x[:, 4:] - x[:, :4]).clone()
-            out[1] = 0.0                      # row 1 stops at once
+            out[1] = 0.0  # row 1 stops at once
             out[2] = torch.tensor([1.0, 0, 0, 0])  # row 2 swings the left arm out past 180°
             return out, None, {}
 

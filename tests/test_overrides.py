@@ -37,7 +37,7 @@ architecture = {}
 
 
 def nets(*sets: str):
-    text = NETS.replace('architecture = {}\n', "").replace('[[runs]]\nlabel = "planner only"\n', "")
+    text = NETS.replace("architecture = {}\n", "").replace('[[runs]]\nlabel = "planner only"\n', "")
     return parse_study(text, "nets.toml", overrides=sets)
 
 
@@ -58,14 +58,17 @@ def test_override_values_are_toml_or_bare_words() -> None:
     assert {s.training.target for s in study.runs} == {"delta"}
 
 
-@pytest.mark.parametrize("pair, message", [
-    ("training.epochs=-1", "--set training.epochs=-1: Input should be greater than 0 (got -1)"),
-    ("training.epochz=5", "--set training.epochz=5: Extra inputs are not permitted"),
-    ("architecture.hidden=[32]", "--set architecture.hidden=[32]: "),
-    ("planner.name=nf9", "--set planner.name=nf9: unknown planner 'nf9'"),
-    ("training", "--set training: expected KEY=VALUE"),
-    ("body.name.x=1", "--set body.name.x=1: cannot set a key inside a value that is not a table"),
-])
+@pytest.mark.parametrize(
+    "pair, message",
+    [
+        ("training.epochs=-1", "--set training.epochs=-1: Input should be greater than 0 (got -1)"),
+        ("training.epochz=5", "--set training.epochz=5: Extra inputs are not permitted"),
+        ("architecture.hidden=[32]", "--set architecture.hidden=[32]: "),
+        ("planner.name=nf9", "--set planner.name=nf9: unknown planner 'nf9'"),
+        ("training", "--set training: expected KEY=VALUE"),
+        ("body.name.x=1", "--set body.name.x=1: cannot set a key inside a value that is not a table"),
+    ],
+)
 def test_a_bad_override_is_named(pair: str, message: str) -> None:
     with pytest.raises(StudyError) as info:
         nets(pair)
@@ -73,8 +76,9 @@ def test_a_bad_override_is_named(pair: str, message: str) -> None:
 
 
 def test_training_overrides_skip_planner_runs_but_not_all() -> None:
-    planner_only = NETS.split("architecture = { name = \"feedforward\" }\ntraining")[0].replace(
-        'planner = { name = "nf1" }\n', 'planner = { name = "nf1" }\n[[runs]]\n')
+    planner_only = NETS.split('architecture = { name = "feedforward" }\ntraining')[0].replace(
+        'planner = { name = "nf1" }\n', 'planner = { name = "nf1" }\n[[runs]]\n'
+    )
     with pytest.raises(StudyError, match="--set training.epochs=5: no run of the study trains a network"):
         parse_study(planner_only, "p.toml", overrides=["training.epochs=5"])
 

@@ -46,9 +46,11 @@ def test_unknown_component_name_suggests_the_closest() -> None:
 
 
 def test_unknown_key_lists_the_tables_keys_closest_first(tmp_path) -> None:
-    (tmp_path / "s.toml").write_text('name = "s"\n[defaults]\nbody = { name = "two-arm-planar" }\n'
-                                     'task = { name = "posture-to-posture" }\nplanner = { name = "nf1", etta = 2 }\n'
-                                     'evaluation = { nn = 5 }\n')
+    (tmp_path / "s.toml").write_text(
+        'name = "s"\n[defaults]\nbody = { name = "two-arm-planar" }\n'
+        'task = { name = "posture-to-posture" }\nplanner = { name = "nf1", etta = 2 }\n'
+        "evaluation = { nn = 5 }\n"
+    )
     out = invoke("validate", str(tmp_path / "s.toml"))
     assert out.exit_code == 2
     assert "s.toml:5: defaults.planner.etta: Extra inputs are not permitted; allowed keys: eta, name" in out.output

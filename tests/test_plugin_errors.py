@@ -11,14 +11,14 @@ import pytest
 
 from test_plugins import EXTERNAL, _install_fake_distribution
 
-DUPE = '''
+DUPE = """
 from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 
 @hookimpl
 def callosum_planners():
     return [Component("nf1", lambda cfg: None, ComponentConfig, "An impostor.")]
-'''
+"""
 
 
 def callosum(site, *args: str) -> subprocess.CompletedProcess:
@@ -40,15 +40,23 @@ def test_duplicate_component_is_one_line_everywhere(tmp_path, args) -> None:
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr
     lines = [line for line in done.stderr.splitlines() if line.strip()]
-    assert lines == ["duplicate planner 'nf1': provided by both plugin 'callosum.plugins.two_arm_planar.planners.nf1' (distribution "
-                     "'callosum') and plugin 'ext_dupe' (distribution 'ext_dupe_dist'); uninstall or rename one"]
+    assert lines == [
+        "duplicate planner 'nf1': provided by both plugin 'callosum.plugins.two_arm_planar.planners.nf1' (distribution "
+        "'callosum') and plugin 'ext_dupe' (distribution 'ext_dupe_dist'); uninstall or rename one"
+    ]
 
 
 def test_broken_plugin_is_one_line_and_plugins_lists_the_rest(tmp_path) -> None:
-    _install_fake_distribution(tmp_path, "ext_mixed", {"ext_broken": "ext_broken", "ext_wide": "ext_wide"},
-                               {"ext_broken": "import no_such_module_anywhere\n", "ext_wide": EXTERNAL})
-    line = ("plugin 'ext_broken' (distribution 'ext_mixed') failed to import: "
-            "ModuleNotFoundError: No module named 'no_such_module_anywhere'")
+    _install_fake_distribution(
+        tmp_path,
+        "ext_mixed",
+        {"ext_broken": "ext_broken", "ext_wide": "ext_wide"},
+        {"ext_broken": "import no_such_module_anywhere\n", "ext_wide": EXTERNAL},
+    )
+    line = (
+        "plugin 'ext_broken' (distribution 'ext_mixed') failed to import: "
+        "ModuleNotFoundError: No module named 'no_such_module_anywhere'"
+    )
     done = callosum(tmp_path, "validate", "missing.toml")
     assert done.returncode == 2 and done.stderr.strip() == line
     listed = callosum(tmp_path, "plugins")

@@ -13,7 +13,7 @@ from callosum.framework import hookspecs
 from callosum.framework.components import KINDS
 from callosum.framework.plugins import HOOKS, PluginError, collect, plugin_manager, registry
 
-EXTERNAL = '''
+EXTERNAL = """
 from pydantic import Field
 from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
@@ -24,7 +24,7 @@ class WideConfig(ComponentConfig):
 @hookimpl
 def callosum_architectures():
     return [Component("wide-net", lambda cfg: cfg.units, WideConfig, "An external test architecture.")]
-'''
+"""
 
 
 def _install_fake_distribution(root: Path, dist: str, entry_points: dict[str, str], modules: dict[str, str]) -> None:
@@ -80,7 +80,9 @@ def test_external_plugin_discovered_through_entry_point(site):
 
 def test_broken_plugin_is_reported_and_others_still_load(site):
     _install_fake_distribution(
-        site, "ext_mixed", {"ext_broken": "ext_broken", "ext_wide": "ext_wide"},
+        site,
+        "ext_mixed",
+        {"ext_broken": "ext_broken", "ext_wide": "ext_wide"},
         {"ext_broken": "import no_such_module_anywhere\n", "ext_wide": EXTERNAL},
     )
     reg = collect(*plugin_manager())
@@ -89,14 +91,14 @@ def test_broken_plugin_is_reported_and_others_still_load(site):
 
 
 def test_duplicate_name_names_both_providers(site):
-    dupe = '''
+    dupe = """
     from callosum.framework import hookimpl
     from callosum.framework.components import Component, ComponentConfig
 
     @hookimpl
     def callosum_planners():
         return [Component("nf1", lambda cfg: None, ComponentConfig, "An impostor.")]
-    '''
+    """
     _install_fake_distribution(site, "ext_dupe_dist", {"ext_dupe": "ext_dupe"}, {"ext_dupe": dupe})
     with pytest.raises(PluginError, match=r"duplicate planner 'nf1'.*two_arm_planar\.planners\.nf1.*ext_dupe"):
         collect(*plugin_manager())

@@ -14,16 +14,18 @@ def frame(rows: list[tuple]) -> pd.DataFrame:
 
 
 def test_measures_select_and_reduce_probe_rows():
-    rows = frame([
-        (claims.FIG16, "lesion", "reached", "left->right", "", 0, 0.9),
-        (claims.FIG16, "lesion", "reached", "left->right", "", 2, 0.05),
-        (claims.FIG16, "lesion", "reached", "left->right", "", 1, 0.4),
-        (claims.FIG16, "lesion", "reached", "right->left", "", 2, 0.7),
-        (claims.FF_P2P, "bimanual", "count", "exclusively-bilateral", "h1", 0, 2.0),
-        (claims.FF_P2P, "bimanual", "count", "exclusively-bilateral", "h2", 0, 1.0),
-        (claims.FF_P2P, "time-course", "change", "last danger", "h2", 0, -0.4),
-        (claims.FF_P2P, "time-course", "change", "last danger", "h1", 0, 0.1),
-    ])
+    rows = frame(
+        [
+            (claims.FIG16, "lesion", "reached", "left->right", "", 0, 0.9),
+            (claims.FIG16, "lesion", "reached", "left->right", "", 2, 0.05),
+            (claims.FIG16, "lesion", "reached", "left->right", "", 1, 0.4),
+            (claims.FIG16, "lesion", "reached", "right->left", "", 2, 0.7),
+            (claims.FF_P2P, "bimanual", "count", "exclusively-bilateral", "h1", 0, 2.0),
+            (claims.FF_P2P, "bimanual", "count", "exclusively-bilateral", "h2", 0, 1.0),
+            (claims.FF_P2P, "time-course", "change", "last danger", "h2", 0, -0.4),
+            (claims.FF_P2P, "time-course", "change", "last danger", "h1", 0, 0.1),
+        ]
+    )
     M = claims.Measure
     assert M("x", claims.FIG16, "lesion", "reached", "left->right", how="last").value(rows) == 0.05
     assert M("x", claims.FIG16, "lesion", "reached", "left->right", how="first").value(rows) == 0.9
@@ -40,4 +42,7 @@ def test_claims_table_has_a_row_per_claim(monkeypatch):
     table = claims.claims_table("probes", "sqlite://")
     assert len(table) == len(claims.CLAIMS)
     weighted = table[table["dissertation says"].str.startswith("bilateral responses")].iloc[0]
-    assert "FF mean R² = 0.93" in weighted["callosum measures"] and "Fig. 16 mean R² = nan" in weighted["callosum measures"]
+    assert (
+        "FF mean R² = 0.93" in weighted["callosum measures"]
+        and "Fig. 16 mean R² = nan" in weighted["callosum measures"]
+    )

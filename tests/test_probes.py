@@ -32,19 +32,27 @@ def _one_thread():
 class HandNet(Network):
     """Hidden units and output given as numpy functions of the input (degrees out)."""
 
-    def __init__(self, n_inputs: int, units: Callable[[np.ndarray], np.ndarray], width: int,
-                 move: Callable[[np.ndarray], np.ndarray]) -> None:
+    def __init__(
+        self,
+        n_inputs: int,
+        units: Callable[[np.ndarray], np.ndarray],
+        width: int,
+        move: Callable[[np.ndarray], np.ndarray],
+    ) -> None:
         super().__init__({"input": n_inputs, "h": width, "out": 4}, [("input", "h"), ("h", "out")], 1.0)
         self.units, self.move = units, move
 
     def step(self, x: torch.Tensor, state: object) -> tuple[torch.Tensor, object, dict[str, torch.Tensor]]:
         xn = x.double().numpy()
-        return (torch.from_numpy(self.move(xn)).float(), state,
-                {"h": torch.from_numpy(np.asarray(self.units(xn), dtype=float)).float()})
+        return (
+            torch.from_numpy(self.move(xn)).float(),
+            state,
+            {"h": torch.from_numpy(np.asarray(self.units(xn), dtype=float)).float()},
+        )
 
 
 def posture(x: np.ndarray, at: int = 0) -> np.ndarray:
-    return x[:, at:at + 4] * HALF + MID
+    return x[:, at : at + 4] * HALF + MID
 
 
 def to_goal(x: np.ndarray) -> np.ndarray:
@@ -57,13 +65,26 @@ def still(x: np.ndarray) -> np.ndarray:
 
 
 def context(model: Network, tmp_path, task: dict, settle: int = 0, max_steps: int = 80) -> ProbeContext:
-    spec = RunSpec.model_validate({
-        "body": {"name": "two-arm-planar"}, "task": {"name": task["name"], "params": task.get("params", {})},
-        "planner": {"name": "nf1"}, "architecture": {"name": "feedforward"}, "evaluation": {"n": 10},
-    })
+    spec = RunSpec.model_validate(
+        {
+            "body": {"name": "two-arm-planar"},
+            "task": {"name": task["name"], "params": task.get("params", {})},
+            "planner": {"name": "nf1"},
+            "architecture": {"name": "feedforward"},
+            "evaluation": {"n": 10},
+        }
+    )
     body, built = spec.component("body"), spec.component("task")
-    return ProbeContext(spec=spec, body=body, task=built, model=model, rollout=RolloutConfig(max_steps=max_steps),
-                        settle=settle, out_dir=tmp_path / "probe", rng=np.random.default_rng(0))
+    return ProbeContext(
+        spec=spec,
+        body=body,
+        task=built,
+        model=model,
+        rollout=RolloutConfig(max_steps=max_steps),
+        settle=settle,
+        out_dir=tmp_path / "probe",
+        rng=np.random.default_rng(0),
+    )
 
 
 def run_probe(name: str, ctx: ProbeContext, **params):
@@ -113,8 +134,17 @@ def cosine_net(body, pd_deg: float) -> HandNet:
 
 def test_preferred_direction_recovers_a_wired_cosine_unit(body, tmp_path):
     ctx = context(cosine_net(body, 30.0), tmp_path, P2P)
-    frame, artifacts = run_probe("preferred-direction", ctx, grid=2, repeats=2, initial=1, steps=3, shuffles=200,
-                                 bootstrap=50, conditions=("left", "right", "parallel"))
+    frame, artifacts = run_probe(
+        "preferred-direction",
+        ctx,
+        grid=2,
+        repeats=2,
+        initial=1,
+        steps=3,
+        shuffles=200,
+        bootstrap=50,
+        conditions=("left", "right", "parallel"),
+    )
     pd, r2, p = (value(frame, f"{n}_initial", "left", unit=0) for n in ("pd", "r2", "p"))
     assert len(pd) >= 2
     assert np.all(np.abs(pd - 30.0) <= 1.0) and np.all(r2 > 0.99) and np.all(p < 0.05)
@@ -136,8 +166,18 @@ def test_pd_change_of_a_unit_that_turns_between_conditions(body, tmp_path):
         return np.where(right_moves[:, None], together.units(x), alone.units(x))
 
     ctx = context(HandNet(8, units, 2, to_goal), tmp_path, P2P)
-    frame, _ = run_probe("preferred-direction", ctx, grid=2, repeats=3, initial=1, steps=3, shuffles=50,
-                         bootstrap=100, conditions=("left", "parallel"), figures=False)
+    frame, _ = run_probe(
+        "preferred-direction",
+        ctx,
+        grid=2,
+        repeats=3,
+        initial=1,
+        steps=3,
+        shuffles=50,
+        bootstrap=100,
+        conditions=("left", "parallel"),
+        figures=False,
+    )
     change = value(frame, "pd_change_initial", "left>parallel", unit=0)
     lo = value(frame, "pd_change_lo_initial", "left>parallel", unit=0)
     assert np.all(np.abs(change - 90.0) < 2.0) and np.all(lo > 0)
@@ -179,8 +219,15 @@ def linear_ff(task) -> FeedForward:
 
 def test_lesion_of_a_block_the_output_never_uses_changes_nothing(task, tmp_path):
     ctx = context(linear_ff(task), tmp_path, P2P)
-    frame, artifacts = run_probe("lesion", ctx, blocks=("h1->h2", "input->out"), units={"h2": ("h2:0", "h2:5")},
-                                 fractions=(0.0, 0.5, 1.0), draws=2, n=60)
+    frame, artifacts = run_probe(
+        "lesion",
+        ctx,
+        blocks=("h1->h2", "input->out"),
+        units={"h2": ("h2:0", "h2:5")},
+        fractions=(0.0, 0.5, 1.0),
+        draws=2,
+        n=60,
+    )
     for target in ("h1->h2", "h2"):
         reached = value(frame, "reached", target)
         assert len(reached) == 3 and np.all(reached == reached[0]) and reached[0] > 0.3

@@ -55,8 +55,12 @@ def test_probe_study_end_to_end(study, monkeypatch):
     assert len(reached) == 2
 
     # adding a probe to the finished study runs only the new probe
-    study.write_text(STUDY.replace('  { name = "time-course", n = 10 },',
-                                   '  { name = "time-course", n = 10 },\n  { name = "posture-field", grid = 4 },'))
+    study.write_text(
+        STUDY.replace(
+            '  { name = "time-course", n = 10 },',
+            '  { name = "time-course", n = 10 },\n  { name = "posture-field", grid = 4 },',
+        )
+    )
     again = invoke("run", str(study))
     assert again.exit_code == 0, again.output
     assert again.output.count("probe ") == 1 and "posture-field" in again.output
@@ -65,15 +69,31 @@ def test_probe_study_end_to_end(study, monkeypatch):
 
     # one probe on an existing run from the command line, then the same config again
     run = tidy["run"].iloc[0]
-    one = invoke("probe", run[:6], "lesion", "--set", "blocks=['h2->out']", "--set", "fractions=[0, 1]",
-                 "--set", "n=10")
+    one = invoke(
+        "probe", run[:6], "lesion", "--set", "blocks=['h2->out']", "--set", "fractions=[0, 1]", "--set", "n=10"
+    )
     assert one.exit_code == 0, one.output
     assert "lesion" in one.output and "rows" in one.output
-    assert "already done" in invoke("probe", run[:6], "lesion", "--set", "blocks=['h2->out']", "--set",
-                                    "fractions=[0, 1]", "--set", "n=10").output
+    assert (
+        "already done"
+        in invoke(
+            "probe", run[:6], "lesion", "--set", "blocks=['h2->out']", "--set", "fractions=[0, 1]", "--set", "n=10"
+        ).output
+    )
     # a unit set chosen by an earlier probe's rows: every unit posture-field fitted
-    chosen = invoke("probe", run[:6], "lesion", "--set", 'selected={ fitted = { probe = "posture-field", name = "r2" } }',
-                    "--set", "fractions=[0, 1]", "--set", "n=10", "--set", "figures=false")
+    chosen = invoke(
+        "probe",
+        run[:6],
+        "lesion",
+        "--set",
+        'selected={ fitted = { probe = "posture-field", name = "r2" } }',
+        "--set",
+        "fractions=[0, 1]",
+        "--set",
+        "n=10",
+        "--set",
+        "figures=false",
+    )
     assert chosen.exit_code == 0, chosen.output
     lesion = results.probes("probe-smoke", probe="lesion", db=DB)
     assert lesion[(lesion.name == "units") & (lesion.condition == "fitted")]["value"].tolist() == [32]
@@ -101,7 +121,9 @@ def test_probe_study_end_to_end(study, monkeypatch):
     failures = runs[runs.status == "failed"]
     assert set(failures["probe"]) == {"lesion", "posture-field"}  # the selection that found nothing, and boom
     assert "probe exploded" in failures[failures.probe == "posture-field"]["error"].iloc[0]
-    figures = [p for key in runs[runs.status == "finished"]["probe_key"] for _, p, _ in store.artifacts(connect(DB), run, key)]
+    figures = [
+        p for key in runs[runs.status == "finished"]["probe_key"] for _, p, _ in store.artifacts(connect(DB), run, key)
+    ]
     assert any(p.suffix == ".png" and p.exists() for p in figures) and any(p.suffix == ".npz" for p in figures)
 
 
@@ -113,25 +135,34 @@ def errors(text: str) -> list[str]:
 
 def test_probe_validation_errors_name_the_probe_and_line():
     extra = errors(STUDY.replace("fractions = [0.0, 1.0], n = 20", "fractions = [0.0, 1.0], n = 20, frobs = 3"))
-    assert extra == ["s.toml:12: defaults.probes.0.frobs: Extra inputs are not permitted; allowed keys: name, "
-                     "blocks, units, selected, fractions, draws, n, figures (got 3)"]
+    assert extra == [
+        "s.toml:12: defaults.probes.0.frobs: Extra inputs are not permitted; allowed keys: name, "
+        "blocks, units, selected, fractions, draws, n, figures (got 3)"
+    ]
     unfit = errors(STUDY.replace('{ name = "time-course", n = 10 }', '{ name = "fixed-points" }'))
-    assert unfit == ["s.toml:13: defaults.probes.1.name: probe 'fixed-points' does not fit this run: "
-                     "fixed points need a recurrent network (got 'fixed-points')"]
+    assert unfit == [
+        "s.toml:13: defaults.probes.1.name: probe 'fixed-points' does not fit this run: "
+        "fixed points need a recurrent network (got 'fixed-points')"
+    ]
     touch = errors(STUDY + 'probes = [{ name = "receptive-field", fields = ["somatotopic"] }]\n')
-    assert len(touch) == 1 and touch[0].startswith("s.toml:18: runs.0.probes.0.name: probe 'receptive-field' "
-                                                   "does not fit this run: somatotopic fields need")
+    assert len(touch) == 1 and touch[0].startswith(
+        "s.toml:18: runs.0.probes.0.name: probe 'receptive-field' does not fit this run: somatotopic fields need"
+    )
     unknown = errors(STUDY.replace('name = "time-course"', 'name = "time-curse"'))
     assert len(unknown) == 1 and unknown[0].startswith("s.toml:13: defaults.probes.1.name: unknown probe 'time-curse'")
-    planner_only = errors(STUDY.replace('architecture = { name = "feedforward" }\n', "")
-                          .replace("training = { trajectories = 150, epochs = 2, patience = 2 }\n", ""))
+    planner_only = errors(
+        STUDY.replace('architecture = { name = "feedforward" }\n', "").replace(
+            "training = { trajectories = 150, epochs = 2, patience = 2 }\n", ""
+        )
+    )
     assert "needs a trained network" in planner_only[0]
 
 
 def test_probes_do_not_change_the_run_key():
     with_probes = parse_study(STUDY, "s.toml").runs[0]
-    without = parse_study(STUDY.replace("probes = [", "unused = [").split("unused")[0] + "\n[[runs]]\nlabel = \"ff\"\n",
-                          "s.toml").runs[0]
+    without = parse_study(
+        STUDY.replace("probes = [", "unused = [").split("unused")[0] + '\n[[runs]]\nlabel = "ff"\n', "s.toml"
+    ).runs[0]
     assert with_probes.key == without.key and len(with_probes.probes) == 2
 
 
@@ -143,17 +174,34 @@ def test_probe_rows_round_trip_nan(tmp_path):
 
     engine = connect(f"sqlite:///{tmp_path / 'r.db'}")
     now = datetime.now(timezone.utc)
-    columns = {"unit": np.array([0, -1]), "layer": np.array(["h1", ""]), "side": np.array(["both", ""]),
-               "condition": np.array(["left", ""]), "step": np.array([3, 0]), "name": np.array(["pd", "x"]),
-               "value": np.array([np.nan, 1.5])}
-    store.record_probe(engine, "run1", "p", "k1", {"a": 1}, columns=columns, artifacts=[], error=None,
-                       started_at=now, finished_at=now)
+    columns = {
+        "unit": np.array([0, -1]),
+        "layer": np.array(["h1", ""]),
+        "side": np.array(["both", ""]),
+        "condition": np.array(["left", ""]),
+        "step": np.array([3, 0]),
+        "name": np.array(["pd", "x"]),
+        "value": np.array([np.nan, 1.5]),
+    }
+    store.record_probe(
+        engine, "run1", "p", "k1", {"a": 1}, columns=columns, artifacts=[], error=None, started_at=now, finished_at=now
+    )
     back = store.frame(engine, ["run1"])
     assert back[["unit", "layer", "step", "name"]].values.tolist() == [[0, "h1", 3, "pd"], [-1, "", 0, "x"]]
     assert np.isnan(back["value"].iloc[0]) and back["value"].iloc[1] == 1.5
     with pytest.raises(ValueError, match="already finished"):
-        store.record_probe(engine, "run1", "p", "k1", {"a": 1}, columns=columns, artifacts=[], error=None,
-                           started_at=now, finished_at=now)
+        store.record_probe(
+            engine,
+            "run1",
+            "p",
+            "k1",
+            {"a": 1},
+            columns=columns,
+            artifacts=[],
+            error=None,
+            started_at=now,
+            finished_at=now,
+        )
 
 
 def test_probe_study_reuses_the_tables_trained_networks():

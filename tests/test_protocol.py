@@ -17,8 +17,10 @@ from callosum.plugins.two_arm_planar.touch import surface_frame, touching_tip
 
 @pytest.mark.parametrize("seed", [0, 1, 5])
 def test_test_tune_and_teacher_streams_never_share_a_problem(body, task, seed):
-    draws = [task.sample(body, 5000, rng) for rng in
-             (evaluation_rng(seed, "test"), evaluation_rng(seed, "tune"), dataset_rng(seed))]
+    draws = [
+        task.sample(body, 5000, rng)
+        for rng in (evaluation_rng(seed, "test"), evaluation_rng(seed, "tune"), dataset_rng(seed))
+    ]
     rows = [{tuple(r) for r in np.round(np.hstack([d["start"], d["goal"]]), 9)} for d in draws]
     assert all(len(r) == 5000 for r in rows)
     assert not (rows[0] & rows[1]) and not (rows[0] & rows[2]) and not (rows[1] & rows[2])
@@ -68,13 +70,13 @@ def test_strict_visual_target_holds_the_idle_arm_at_every_step(body):
     task = VisualTarget(VisualTargetConfig(targets="one-or-two"))
     problems = task.sample(body, 400, np.random.default_rng(1))
     row = int(np.flatnonzero(problems["target_mask"][:, 0] & ~problems["target_mask"][:, 1])[0])
-    one = {k: v[row:row + 1] for k, v in problems.items()}
+    one = {k: v[row : row + 1] for k, v in problems.items()}
     start, goal = one["start"][0], task.goal_postures(body, one)[0]
     t = np.linspace(0, 1, 41)[:, None]
     path = start + t * (goal - start)
-    path[:, 2] += 10 * np.sin(np.pi * t[:, 0])      # the idle right arm swings out and back
+    path[:, 2] += 10 * np.sin(np.pi * t[:, 0])  # the idle right arm swings out and back
     traj = Trajectories(path[None], np.array([41]), 400)
-    assert score(body, task, one, traj).outcome[0] == "reached"            # the loose reading
+    assert score(body, task, one, traj).outcome[0] == "reached"  # the loose reading
     assert score(body, task, one, traj, strict=True).outcome[0] != "reached"
     still = start + t * (goal - start)
     assert score(body, task, one, Trajectories(still[None], np.array([41]), 400), strict=True).outcome[0] == "reached"

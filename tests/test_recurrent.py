@@ -70,8 +70,8 @@ def test_hand_written_bptt_matches_autograd(comm):
         return torch.stack(out)
 
     g = torch.randn(T, B, H, dtype=torch.double)
-    mine = torch.autograd.grad((LogisticRecurrence.apply(d, h0, w, c if comm else None) * g).sum(), leaves[:3 + comm])
-    ref = torch.autograd.grad((reference() * g).sum(), leaves[:3 + comm])
+    mine = torch.autograd.grad((LogisticRecurrence.apply(d, h0, w, c if comm else None) * g).sum(), leaves[: 3 + comm])
+    ref = torch.autograd.grad((reference() * g).sum(), leaves[: 3 + comm])
     for a, b in zip(mine, ref):
         torch.testing.assert_close(a, b)
 
@@ -144,8 +144,14 @@ def visual_set(body, visual):
 def test_sequence_training_lowers_the_loss_and_is_deterministic(visual_set, visual, tmp_path):
     from callosum.framework.learn.sequences import train_sequences
 
-    cfg = TrainingConfig(trajectories=200, target="delta", epochs=6, patience=10, lr=1e-2,
-                         sequence=SequenceConfig(batch=8, noise=0.5, delay=2))
+    cfg = TrainingConfig(
+        trajectories=200,
+        target="delta",
+        epochs=6,
+        patience=10,
+        lr=1e-2,
+        sequence=SequenceConfig(batch=8, noise=0.5, delay=2),
+    )
     runs = []
     for name in ("a", "b"):
         model = net("fully-segregated", visual)
@@ -171,7 +177,7 @@ def test_sequences_settle_then_follow_the_teacher(visual_set, visual):
     first = data.starts[0]
     torch.testing.assert_close(batch.y[5, 0], torch.tensor(visual_set.arrays["delta"][first]))
     padded = batch.w[:, int(np.argmin(data.lengths[ids]))]
-    assert (padded[5 + int(data.lengths[ids].min()):] == 0).all() and (padded[:5] > 0).all()
+    assert (padded[5 + int(data.lengths[ids].min()) :] == 0).all() and (padded[:5] > 0).all()
 
 
 def test_rollout_settles_at_the_start_posture(body, visual):
@@ -186,9 +192,15 @@ def test_rollout_settles_at_the_start_posture(body, visual):
     assert np.nanmax(np.abs(settled.postures[:, 1:] - plain.postures[:, 1:])) > 0
 
 
-@pytest.mark.parametrize("name, params", [
-    ("posture-to-posture", {}), ("self-touching", {}), ("visual-target", {}), ("dual", {}),
-])
+@pytest.mark.parametrize(
+    "name, params",
+    [
+        ("posture-to-posture", {}),
+        ("self-touching", {}),
+        ("visual-target", {}),
+        ("dual", {}),
+    ],
+)
 def test_withheld_targets_encode_as_no_target(body, name, params):
     task = build("task", name, params)
     problems = task.sample(body, 10, np.random.default_rng(2))
@@ -233,7 +245,9 @@ def test_recurrent_runs_train_through_time_and_others_cannot():
 def test_evaluation_subset_and_lesion_are_checked_against_the_components():
     text = NETWORK_RUN.format(task="visual-target", arch="recurrent", extra='evaluation = { subset = "touch" }')
     assert "evaluation.subset: task 'visual-target' has no subset of that name (subsets: none)" in _errors(text)
-    text = NETWORK_RUN.format(task="visual-target", arch="fully-segregated", extra='evaluation = { lesion = ["left->rigth"] }')
+    text = NETWORK_RUN.format(
+        task="visual-target", arch="fully-segregated", extra='evaluation = { lesion = ["left->rigth"] }'
+    )
     message = _errors(text)
     assert "evaluation.lesion: architecture 'fully-segregated' has no block 'left->rigth'" in message
     assert "left->right" in message  # the blocks it does have are listed
@@ -245,14 +259,30 @@ def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, 
     from callosum.framework.learn.sequences import TeacherSequences, train_sequences
 
     relabel = RelabelConfig(rounds=1, problems=40, epochs=1)
-    cfg = TrainingConfig(trajectories=200, target="delta", epochs=2, patience=2, lr=1e-2,
-                         sequence=SequenceConfig(batch=16, relabel=relabel))
+    cfg = TrainingConfig(
+        trajectories=200,
+        target="delta",
+        epochs=2,
+        patience=2,
+        lr=1e-2,
+        sequence=SequenceConfig(batch=16, relabel=relabel),
+    )
     planner, roll = build("planner", "nf1"), RolloutConfig(max_steps=120)
     model = net("recurrent", visual)
     data = TeacherSequences(visual_set, cfg, 1.0)
-    new = own_rollout_sequences(model, visual_set.body, visual_set.task, data.problems, planner, roll, relabel,
-                                settle=data.seq.settle, target=cfg.target, teacher_ids=np.arange(100),
-                                rng=np.random.default_rng(0))
+    new = own_rollout_sequences(
+        model,
+        visual_set.body,
+        visual_set.task,
+        data.problems,
+        planner,
+        roll,
+        relabel,
+        settle=data.seq.settle,
+        target=cfg.target,
+        teacher_ids=np.arange(100),
+        rng=np.random.default_rng(0),
+    )
     ids = data.extend(new)
     assert len(ids) > 0 and len(data) == 200 + len(ids)
     for i in ids[:10]:
@@ -264,7 +294,9 @@ def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, 
         assert np.abs(np.diff(q[b:], axis=0)).max() <= 1.0 + 1e-6  # planner steps of at most eta
         np.testing.assert_allclose(data.target[rows][b:-1], np.diff(q[b:], axis=0), atol=1e-4)  # float32 storage
     # whole training with a relabel round; a rerun after the end finds nothing to resume
-    result = train_sequences(net("recurrent", visual), visual_set, cfg, tmp_path / "c.pt", 0, planner=planner, rollout=roll)
+    result = train_sequences(
+        net("recurrent", visual), visual_set, cfg, tmp_path / "c.pt", 0, planner=planner, rollout=roll
+    )
     names = [m[0] for m in result.metrics]
     assert names.count("val_loss") == 3 and ("relabelled_sequences" in names)
     assert list(tmp_path.iterdir()) == []
@@ -275,8 +307,14 @@ def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual,
     from callosum.framework.configs import RelabelConfig
     from callosum.framework.learn.sequences import train_sequences
 
-    cfg = TrainingConfig(trajectories=200, target="delta", epochs=1, patience=1, lr=1e-2,
-                         sequence=SequenceConfig(batch=32, relabel=RelabelConfig(rounds=1, problems=30, epochs=1)))
+    cfg = TrainingConfig(
+        trajectories=200,
+        target="delta",
+        epochs=1,
+        patience=1,
+        lr=1e-2,
+        sequence=SequenceConfig(batch=32, relabel=RelabelConfig(rounds=1, problems=30, epochs=1)),
+    )
     planner, roll = build("planner", "nf1"), RolloutConfig(max_steps=100)
     whole = net("recurrent", visual)
     train_sequences(whole, visual_set, cfg, tmp_path / "a" / "c.pt", 0, planner=planner, rollout=roll)
@@ -289,8 +327,9 @@ def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual,
     monkeypatch.setattr(sequences_module, "own_rollout_sequences", interrupted)
     (tmp_path / "b").mkdir()
     with pytest.raises(KeyboardInterrupt):
-        train_sequences(net("recurrent", visual), visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner,
-                        rollout=roll)
+        train_sequences(
+            net("recurrent", visual), visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner, rollout=roll
+        )
     assert (tmp_path / "b" / "c.phase0.pt").exists()  # the finished phase is kept
     monkeypatch.setattr(sequences_module, "own_rollout_sequences", real)
     resumed = net("recurrent", visual)
@@ -308,8 +347,14 @@ def test_chain_training_feeds_movements_in_order_with_the_state_carried(body, ch
     from callosum.framework.learn.sequences import TeacherSequences, train_sequences
 
     data_set = teacher_dataset(body, chained, build("planner", "nf1"), 60, seed=2)
-    cfg = TrainingConfig(trajectories=60, target="delta", epochs=2, patience=2, lr=1e-2,
-                         sequence=SequenceConfig(batch=4, settle=2, chain=3))
+    cfg = TrainingConfig(
+        trajectories=60,
+        target="delta",
+        epochs=2,
+        patience=2,
+        lr=1e-2,
+        sequence=SequenceConfig(batch=4, settle=2, chain=3),
+    )
     data = TeacherSequences(data_set, cfg, 1.0)
     assert data.n_units == 20
     batch = data.batch(np.array([0, 5]))
@@ -320,9 +365,11 @@ def test_chain_training_feeds_movements_in_order_with_the_state_carried(body, ch
     # batch's longest) from the first movement's goal: the teacher chain, in order
     second = 2 + int(data.lengths[members[:, 0]].max())
     second_start = data.posture[data.starts[1]]
-    np.testing.assert_allclose(batch.x[second, 0, :4].numpy(),
-                               chained.encode(body, second_start[None],
-                                              {k: v[1:2] for k, v in data.problems.items()})[0, :4], atol=1e-6)
+    np.testing.assert_allclose(
+        batch.x[second, 0, :4].numpy(),
+        chained.encode(body, second_start[None], {k: v[1:2] for k, v in data.problems.items()})[0, :4],
+        atol=1e-6,
+    )
     goal0 = chained.goal_postures(body, {k: v[:1] for k, v in data.problems.items()})[0]
     np.testing.assert_allclose(data.posture[data.starts[1]], goal0, atol=1e-9)
     model = net("recurrent", chained)
@@ -331,8 +378,9 @@ def test_chain_training_feeds_movements_in_order_with_the_state_carried(body, ch
     # independent (reset) problems cannot be trained as chains
     reset = teacher_dataset(body, build("task", "posture-to-posture"), build("planner", "nf1"), 30, seed=2)
     with pytest.raises(ValueError, match="chained problems"):
-        train_sequences(net("recurrent", chained), reset, cfg.model_copy(update={"trajectories": 30}),
-                        tmp_path / "d.pt", seed=0)
+        train_sequences(
+            net("recurrent", chained), reset, cfg.model_copy(update={"trajectories": 30}), tmp_path / "d.pt", seed=0
+        )
 
 
 def test_chained_evaluation_carries_the_state_and_scores_every_movement(body, chained):
@@ -345,8 +393,13 @@ def test_chained_evaluation_carries_the_state_and_scores_every_movement(body, ch
     cfg = RolloutConfig(max_steps=6)
     reset = evaluate(model, body, chained, problems, cfg, settle=2)
     carried = evaluate_chained(model, body, chained, problems, cfg, chain=3, settle=2)
-    assert len(carried.steps) == 12 and set(carried.scores.outcome) <= {"reached", "colliding", "stopped",
-                                                                         "out of bounds", "oscillating"}
+    assert len(carried.steps) == 12 and set(carried.scores.outcome) <= {
+        "reached",
+        "colliding",
+        "stopped",
+        "out of bounds",
+        "oscillating",
+    }
     # the first movement of each chain is the same as with resets; later ones start from
     # the carried state and differ
     first = np.arange(0, 12, 3)

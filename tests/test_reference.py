@@ -13,11 +13,13 @@ from callosum.plugins.two_arm_planar import reference as R
 
 def test_clearance_matches_reference(body):
     rng = np.random.default_rng(7)
-    q = np.vstack([
-        [[100, 80, 100, 80], [90, 180, 90, 180]],
-        rng.uniform(20, 180, (19_000, 4)),
-        rng.normal((100, 80, 100, 80), 20, (1_000, 4)),  # the hard region, many contacts
-    ])
+    q = np.vstack(
+        [
+            [[100, 80, 100, 80], [90, 180, 90, 180]],
+            rng.uniform(20, 180, (19_000, 4)),
+            rng.normal((100, 80, 100, 80), 20, (1_000, 4)),  # the hard region, many contacts
+        ]
+    )
     numba_c = K.clearance_batch(np.ascontiguousarray(q), body.length, K.PAIRS)
     np.testing.assert_allclose(numba_c, R.clearance(q), rtol=0, atol=1e-9)
     np.testing.assert_allclose(R.clearance(q[:2]), [0.0, 1.0], atol=1e-12)
@@ -26,11 +28,11 @@ def test_clearance_matches_reference(body):
 
 def test_reference_segment_distance_cases():
     p = lambda *xy: np.array(xy, dtype=float)  # noqa: E731
-    assert R.segment_distance(p(0, 0), p(2, 0), p(1, -1), p(1, 1)) == 0.0          # crossing
-    assert R.segment_distance(p(0, 0), p(2, 0), p(1, 0), p(3, 0)) == 0.0           # collinear overlap
+    assert R.segment_distance(p(0, 0), p(2, 0), p(1, -1), p(1, 1)) == 0.0  # crossing
+    assert R.segment_distance(p(0, 0), p(2, 0), p(1, 0), p(3, 0)) == 0.0  # collinear overlap
     assert R.segment_distance(p(0, 0), p(1, 0), p(2, 0), p(3, 0)) == pytest.approx(1.0)  # collinear apart
     assert R.segment_distance(p(0, 0), p(1, 0), p(0.5, 0.3), p(0.5, 2)) == pytest.approx(0.3)  # T, apart
-    assert R.segment_distance(p(0, 0), p(1, 0), p(0.5, 0.0), p(0.5, 2)) == 0.0     # T, touching
+    assert R.segment_distance(p(0, 0), p(1, 0), p(0.5, 0.0), p(0.5, 2)) == 0.0  # T, touching
 
 
 @pytest.mark.parametrize("resolution", [12, 32])

@@ -75,8 +75,7 @@ def make_db(folder) -> str:
     for spec, success in [(nf1_0, 0.9), (nf1_1, 0.8), (line_0, math.nan)]:
         metrics = [("success", 0, success), ("collisions", 0, 0.0), ("loss", 0, 2.0), ("loss", 5, 1.0)]
         record_run(engine, study, spec, result=RunResult(metrics), error=None, started_at=T0, finished_at=T1)
-    record_run(engine, study, line_1, result=RunResult([("loss", 0, 9.0)]), error="boom",
-               started_at=T0, finished_at=T1)
+    record_run(engine, study, line_1, result=RunResult([("loss", 0, 9.0)]), error="boom", started_at=T0, finished_at=T1)
     engine.dispose()
     return url
 
@@ -84,11 +83,25 @@ def make_db(folder) -> str:
 def test_metrics_is_tidy_with_params_as_columns(db: str) -> None:
     frame = results.metrics("planners", db)
     assert list(frame.columns) == [
-        "study", "run", "label", "status", "seed",
-        "body.name", "task.name", "planner.name", "planner.eta",
-        "evaluation.n", "evaluation.record", "evaluation.stream", "evaluation.budget_factor",
-        "evaluation.budget_margin", "evaluation.strict", "planner.steps",
-        "name", "step", "value",
+        "study",
+        "run",
+        "label",
+        "status",
+        "seed",
+        "body.name",
+        "task.name",
+        "planner.name",
+        "planner.eta",
+        "evaluation.n",
+        "evaluation.record",
+        "evaluation.stream",
+        "evaluation.budget_factor",
+        "evaluation.budget_margin",
+        "evaluation.strict",
+        "planner.steps",
+        "name",
+        "step",
+        "value",
     ]
     assert len(frame) == 3 * 4 and set(frame["status"]) == {"finished"}
     nf1 = frame[(frame["label"] == "nf1") & (frame["seed"] == 1) & (frame["name"] == "success")]
@@ -116,8 +129,15 @@ def test_runs_lists_every_run(db: str) -> None:
 def test_summary_pivots_varying_params_and_last_step(db: str) -> None:
     table = results.summary("planners", db)
     assert list(table.columns) == [
-        "run", "label", "planner.name", "planner.eta", "planner.steps", "seed",
-        "success", "collisions", "loss",
+        "run",
+        "label",
+        "planner.name",
+        "planner.eta",
+        "planner.steps",
+        "seed",
+        "success",
+        "collisions",
+        "loss",
     ]
     assert table["label"].tolist() == ["nf1", "nf1", "line"]
     assert table["seed"].tolist() == [0, 1, 0]
@@ -167,13 +187,16 @@ def test_grouped_pools_seeds_but_splits_configs_sharing_a_label(tmp_path) -> Non
     make_study()
     study = parse_study(text, "planners.toml", make_study.registry)
     for spec, success in zip(study.runs, [0.9, 0.8, 0.5, 0.7]):
-        record_run(engine, study, spec, result=RunResult([("success", 0, success)]), error=None,
-                   started_at=T0, finished_at=T1)
+        record_run(
+            engine, study, spec, result=RunResult([("success", 0, success)]), error=None, started_at=T0, finished_at=T1
+        )
     engine.dispose()
     stats = results.grouped("planners", url)
     rows = stats[stats["metric"] == "success"].set_index("group")
     assert sorted(rows.index) == ["nf1 [planner.eta=1.0]", "nf1 [planner.eta=2.0]"]
-    assert rows.at["nf1 [planner.eta=1.0]", "n"] == 2 and rows.at["nf1 [planner.eta=1.0]", "mean"] == pytest.approx(0.85)
+    assert rows.at["nf1 [planner.eta=1.0]", "n"] == 2 and rows.at["nf1 [planner.eta=1.0]", "mean"] == pytest.approx(
+        0.85
+    )
     assert rows.at["nf1 [planner.eta=2.0]", "mean"] == pytest.approx(0.6)
     # one config per label: the group is the label itself
     stats = results.grouped("planners", make_db(tmp_path / "one"))

@@ -37,15 +37,21 @@ architecture = { name = "net", hidden = [32, 32] }
 
 def make_db(tmp_path) -> tuple[str, list]:
     reg = Registry()
-    for kind, name, config in [("body", "arm", EmptyConfig), ("task", "reach", EmptyConfig),
-                               ("planner", "p", EmptyConfig), ("architecture", "net", NetConfig),
-                               ("executor", "local", EmptyConfig)]:
+    for kind, name, config in [
+        ("body", "arm", EmptyConfig),
+        ("task", "reach", EmptyConfig),
+        ("planner", "p", EmptyConfig),
+        ("architecture", "net", NetConfig),
+        ("executor", "local", EmptyConfig),
+    ]:
         reg.add(kind, Component(name, lambda cfg: cfg, config, "a fake"), "tests")
     study = parse_study(STUDY, "nets.toml", reg)
     url = f"sqlite:///{tmp_path / 'results.db'}"
     engine = connect(url)
     for i, spec in enumerate(study.runs):
-        curve = [(name, e, 1.0 / (e + 1) + off) for e in range(3) for name, off in (("train_loss", 0), ("val_loss", .5))]
+        curve = [
+            (name, e, 1.0 / (e + 1) + off) for e in range(3) for name, off in (("train_loss", 0), ("val_loss", 0.5))
+        ]
         metrics = [("reached", 0, 0.5 + 0.1 * i), ("epochs", 0, 3.0), *curve]
         record_run(engine, study, spec, result=RunResult(metrics), error=None, started_at=T0, finished_at=T1)
     engine.dispose()
@@ -65,8 +71,12 @@ def test_list_params_are_tuples_that_group(tmp_path) -> None:
 def test_every_reader_names_the_run_column_run(tmp_path) -> None:
     url, specs = make_db(tmp_path)
     keys = [s.key for s in specs]
-    for frame in (results.runs("nets", url), results.metrics("nets", url), results.summary("nets", url),
-                  results.curves("nets", url)):
+    for frame in (
+        results.runs("nets", url),
+        results.metrics("nets", url),
+        results.summary("nets", url),
+        results.curves("nets", url),
+    ):
         assert "run" in frame.columns and "key" not in frame.columns
         assert list(dict.fromkeys(frame["run"])) == keys
 

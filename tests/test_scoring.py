@@ -26,10 +26,10 @@ def _goals(n: int) -> dict[str, np.ndarray]:
 def test_each_outcome(body, task):
     line = np.linspace(SAFE_A, SAFE_B, 6).tolist()
     paths = [
-        line,                                                   # reached
-        [SAFE_A, [120, 60, 100, 110], [100, 110, 120, 60]],     # colliding (forearms cross)
-        line[:3],                                               # stopped short of the goal
-        [SAFE_A, [90, 180, 90, 185]],                           # out of bounds
+        line,  # reached
+        [SAFE_A, [120, 60, 100, 110], [100, 110, 120, 60]],  # colliding (forearms cross)
+        line[:3],  # stopped short of the goal
+        [SAFE_A, [90, 180, 90, 185]],  # out of bounds
         [SAFE_A, [91, 180, 90, 180], SAFE_A, [91, 180, 90, 180]],  # oscillating: budget used
     ]
     s = score(body, task, _goals(5), _batch(paths, budget=3))

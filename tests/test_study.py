@@ -95,7 +95,12 @@ def test_valid_study_expands_defaults_runs_and_sweep(reg: Registry) -> None:
     assert study.name == "planner" and study.description == "compare planners"
     assert study.executor.name == "local" and study.executor.params == {"workers": 2}
     assert [(r.label, r.seed) for r in study.runs] == [
-        ("nf1", 0), ("nf1", 1), ("nf1", 2), ("line", 0), ("line", 1), ("line", 2)
+        ("nf1", 0),
+        ("nf1", 1),
+        ("nf1", 2),
+        ("line", 0),
+        ("line", 1),
+        ("line", 2),
     ]
     first, line = study.runs[0], study.runs[3]
     assert first.resolved() == {
@@ -103,8 +108,14 @@ def test_valid_study_expands_defaults_runs_and_sweep(reg: Registry) -> None:
         "body": {"name": "arm", "length": 1.0},
         "task": {"name": "reach", "targets": 2},
         "planner": {"name": "nf1", "eta": 1.0},
-        "evaluation": {"n": 100, "record": 20, "stream": "test", "budget_factor": 2.0, "budget_margin": 20,
-                       "strict": True},
+        "evaluation": {
+            "n": 100,
+            "record": 20,
+            "stream": "test",
+            "budget_factor": 2.0,
+            "budget_margin": 20,
+            "strict": True,
+        },
     }
     assert line.planner.params == {"steps": 50}
     assert line.evaluation.n == 100 and line.evaluation.record == 0  # deep-merged
@@ -137,7 +148,12 @@ def test_sweep_product_order_is_file_order(reg: Registry) -> None:
     runs = parse_study(text, "x.toml", reg).runs
     assert len(runs) == 2 * 2 * 3
     assert [(r.label, r.seed, r.planner.params["eta"]) for r in runs[:6]] == [
-        ("a", 0, 0.5), ("a", 0, 1.0), ("a", 0, 2.0), ("a", 1, 0.5), ("a", 1, 1.0), ("a", 1, 2.0)
+        ("a", 0, 0.5),
+        ("a", 0, 1.0),
+        ("a", 0, 2.0),
+        ("a", 1, 0.5),
+        ("a", 1, 1.0),
+        ("a", 1, 2.0),
     ]
     assert runs[6].label == "b"
 
@@ -171,7 +187,8 @@ def test_changing_component_name_replaces_default_params(reg: Registry) -> None:
     ]
     study = parse_study(text.replace("planner = { steps = 1 }", "planner = { eta = 2.0 }"), "x.toml", reg)
     assert [r.planner.table() for r in study.runs] == [
-        {"name": "straight-line", "steps": 50}, {"name": "nf1", "eta": 2.0}
+        {"name": "straight-line", "steps": 50},
+        {"name": "nf1", "eta": 2.0},
     ]
 
 
@@ -202,9 +219,7 @@ def test_bad_value_in_a_run(reg: Registry) -> None:
         label = "x"
         planner = { name = "nf1", eta = -5 }
         """)
-    assert errors(text, reg) == [
-        "studies/x.toml:9: runs.1.planner.eta: Input should be greater than 0 (got -5)"
-    ]
+    assert errors(text, reg) == ["studies/x.toml:9: runs.1.planner.eta: Input should be greater than 0 (got -5)"]
 
 
 def test_unknown_keys(reg: Registry) -> None:
@@ -235,8 +250,7 @@ def test_unknown_component(reg: Registry) -> None:
         planner = { name = "nf2" }
         """)
     assert errors(text, reg) == [
-        "studies/x.toml:6: runs.0.planner.name: unknown planner 'nf2' "
-        "(known: nf1, straight-line) (got 'nf2')"
+        "studies/x.toml:6: runs.0.planner.name: unknown planner 'nf2' (known: nf1, straight-line) (got 'nf2')"
     ]
 
 
@@ -356,8 +370,9 @@ def test_duplicate_runs_name_both(reg: Registry) -> None:
     # the sweep overrides run b's seed, so both runs expand to the same two configs
     messages = errors(text, reg)
     assert len(messages) == 2
-    assert messages[0].startswith("studies/x.toml:7: runs.1: duplicate run: runs.1 (seed=0) "
-                                  "has the same resolved config as runs.0 (seed=0) (key ")
+    assert messages[0].startswith(
+        "studies/x.toml:7: runs.1: duplicate run: runs.1 (seed=0) has the same resolved config as runs.0 (seed=0) (key "
+    )
 
 
 def test_multiple_errors_are_all_reported(reg: Registry) -> None:

@@ -132,11 +132,14 @@ def test_dual_alternates_tasks_and_silences_the_inactive_code(body):
     assert (x[touch, 36:] > 0).any(1).all() and (x[~touch, 4:36] > 0).any(1).all()
 
 
-@pytest.mark.parametrize("name, params", [
-    ("posture-to-posture", {"continuous": {"enabled": True}}),
-    ("visual-target", {"continuous": {"enabled": True}}),
-    ("visual-target", {"continuous": {"enabled": True, "hold_max": 3}, "targets": "one-or-two"}),
-])
+@pytest.mark.parametrize(
+    "name, params",
+    [
+        ("posture-to-posture", {"continuous": {"enabled": True}}),
+        ("visual-target", {"continuous": {"enabled": True}}),
+        ("visual-target", {"continuous": {"enabled": True, "hold_max": 3}, "targets": "one-or-two"}),
+    ],
+)
 def test_continuous_movement_chains_goals_to_starts(body, name, params):
     task = build("task", name, params)
     problems = task.sample(body, 50, np.random.default_rng(4))
@@ -146,12 +149,18 @@ def test_continuous_movement_chains_goals_to_starts(body, name, params):
     assert problems["hold"].min() >= 0 and problems["hold"].max() <= hold_max and problems["hold"].any()
 
 
-@pytest.mark.parametrize("name, bad, message", [
-    ("self-touching", {"start": np.zeros((3, 4)), "target_pos": np.array([1.0, 9.0, 2.0])}, "target_pos"),
-    ("visual-target", {"start": np.zeros((2, 4)), "targets": np.zeros((2, 2)), "target_mask": np.ones((2, 2))},
-     "targets"),
-    ("posture-to-posture", {"start": np.zeros((2, 4)), "goal": np.full((2, 4), np.nan)}, "finite"),
-])
+@pytest.mark.parametrize(
+    "name, bad, message",
+    [
+        ("self-touching", {"start": np.zeros((3, 4)), "target_pos": np.array([1.0, 9.0, 2.0])}, "target_pos"),
+        (
+            "visual-target",
+            {"start": np.zeros((2, 4)), "targets": np.zeros((2, 2)), "target_mask": np.ones((2, 2))},
+            "targets",
+        ),
+        ("posture-to-posture", {"start": np.zeros((2, 4)), "goal": np.full((2, 4), np.nan)}, "finite"),
+    ],
+)
 def test_bad_problems_are_rejected_with_the_array_named(name, bad, message):
     with pytest.raises(ValueError, match=message):
         build("task", name).load_problems(bad)

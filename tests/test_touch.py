@@ -31,12 +31,12 @@ def test_surface_walk_with_straight_arms(body):
     # Arms straight ahead: A=(0,2) B=(0,1) C=(0,0) D=(1,0) E=(1,1) F=(1,2).
     pts = body.forward(np.array([90, 180, 90, 180.0]))
     cases = {  # s: (point, outward normal)
-        0.5: ((0, 1.5), (-1, 0)),   # outer AB, halfway from B to A, faces away from the midline
+        0.5: ((0, 1.5), (-1, 0)),  # outer AB, halfway from B to A, faces away from the midline
         1.25: ((0, 1.75), (1, 0)),  # inner AB walked from A back to B
-        2.5: ((0, 0.5), (1, 0)),    # inner BC faces the midline
-        3.5: ((0.5, 0), (0, 1)),    # front of CD
-        4.5: ((1, 0.5), (-1, 0)),   # inner DE
-        5.5: ((1, 1.5), (-1, 0)),   # inner EF from E to F
+        2.5: ((0, 0.5), (1, 0)),  # inner BC faces the midline
+        3.5: ((0.5, 0), (0, 1)),  # front of CD
+        4.5: ((1, 0.5), (-1, 0)),  # inner DE
+        5.5: ((1, 1.5), (-1, 0)),  # inner EF from E to F
         6.25: ((1, 1.75), (1, 0)),  # outer EF walked from F back to E
     }
     s = np.array(list(cases))
@@ -51,7 +51,7 @@ def test_sensor_table(body):
     assert (table["segment"] == "CD").sum() == 8 and (table["segment"] == "AB").sum() == 16
     assert (table["side"] == "outer").sum() == 16  # both forearms' outer sides only
     np.testing.assert_allclose(table["centre"][24], [1 / 16, 0], atol=1e-12)  # first CD sensor
-    np.testing.assert_allclose(table["normal"][24], [0, 1], atol=1e-12)       # faces the front
+    np.testing.assert_allclose(table["normal"][24], [0, 1], atol=1e-12)  # faces the front
     np.testing.assert_allclose(np.linalg.norm(table["normal"], axis=1), 1)
 
 
@@ -73,7 +73,7 @@ def test_touch_from_below_does_not_count(body):
     assert abs(pts[0, 1, 1] - pts[0, 0, 1]) < 1e-12  # forearm horizontal
     a_x, b_x = pts[0, 0, 0], pts[0, 1, 0]
     below_target = np.array([1 + (a_x - 0.33)])  # inner AB (walked A→B) right above the tip
-    above_target = np.array([0.33 - b_x])        # outer AB (walked B→A) at the same place
+    above_target = np.array([0.33 - b_x])  # outer AB (walked B→A) at the same place
     assert T.touching_tip(pts, below_target, R).tolist() == [5]
     assert T.touching_tip(pts, above_target, R).tolist() == [-1]  # from below: not a touch
 
@@ -81,7 +81,7 @@ def test_touch_from_below_does_not_count(body):
 def test_body_segment_may_be_touched_by_either_hand(body):
     q, valid = body.hand_ik(np.array([[[0.5, 0.08], [0.5, 0.08]]]))
     assert valid.all()
-    left_touch = np.array([[*q[0, :2], 90.0, 180.0]])   # left hand just in front of CD's middle
+    left_touch = np.array([[*q[0, :2], 90.0, 180.0]])  # left hand just in front of CD's middle
     right_touch = np.array([[90.0, 180.0, *q[0, 2:]]])  # the mirror image
     s = np.array([3.5])
     assert body.clearance(np.concatenate([left_touch, right_touch])).min() > 0

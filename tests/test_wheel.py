@@ -23,8 +23,11 @@ def wheel(tmp_path_factory) -> Path:
         shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out),
-                    str(src)], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out), str(src)],
+        check=True,
+        capture_output=True,
+    )
     (found,) = out.glob("callosum-*.whl")
     return found
 
@@ -44,10 +47,12 @@ def test_wheel_imports_in_a_clean_venv(wheel, tmp_path):
     subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)], check=True)
     # dependencies from this test environment, appended after the clean venv's own site-packages
     env = {"PYTHONPATH": sysconfig.get_paths()["purelib"], "PATH": "/usr/bin:/bin"}
-    code = ("import callosum, callosum.framework.cli, callosum.plugins.architectures.recurrent\n"
-            "from callosum import hookimpl\n"
-            "from callosum.framework.plugins import registry\n"
-            "print(callosum.__file__); print(sorted({k for k, _ in registry().entries}))")
+    code = (
+        "import callosum, callosum.framework.cli, callosum.plugins.architectures.recurrent\n"
+        "from callosum import hookimpl\n"
+        "from callosum.framework.plugins import registry\n"
+        "print(callosum.__file__); print(sorted({k for k, _ in registry().entries}))"
+    )
     run = subprocess.run([str(py), "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     where, kinds = run.stdout.splitlines()

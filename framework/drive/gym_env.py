@@ -38,10 +38,19 @@ class BodyTaskEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, body: str = "two-arm-planar", task: str = "posture-to-posture", *,
-                 body_params: dict[str, Any] | None = None, task_params: dict[str, Any] | None = None,
-                 eta: float = RolloutConfig().eta, stop: float = RolloutConfig().stop,
-                 max_steps: int = RolloutConfig().max_steps, step_cost: float = 0.0, strict: bool = False) -> None:
+    def __init__(
+        self,
+        body: str = "two-arm-planar",
+        task: str = "posture-to-posture",
+        *,
+        body_params: dict[str, Any] | None = None,
+        task_params: dict[str, Any] | None = None,
+        eta: float = RolloutConfig().eta,
+        stop: float = RolloutConfig().stop,
+        max_steps: int = RolloutConfig().max_steps,
+        step_cost: float = 0.0,
+        strict: bool = False,
+    ) -> None:
         RolloutConfig(eta=eta, stop=stop, max_steps=max_steps)  # the same bounds as a study's
         reg = registry()
         self.body = reg.get("body", body).build(body_params)
@@ -71,8 +80,10 @@ class BodyTaskEnv(gym.Env):
         super().reset(seed=seed)
         given = (options or {}).get("problem")
         if given is not None:
-            self.problem = {k: np.asarray(v)[None] if np.ndim(v) < 2 and k in ("start", "goal") else np.asarray(v)
-                            for k, v in given.items()}
+            self.problem = {
+                k: np.asarray(v)[None] if np.ndim(v) < 2 and k in ("start", "goal") else np.asarray(v)
+                for k, v in given.items()
+            }
         else:
             self.problem = self.task.sample(self.body, 1, self.np_random)
         self.q = np.asarray(self.problem["start"], dtype=float)[0].copy()

@@ -29,8 +29,15 @@ def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.
 
 
 def drive(
-    model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
-    keep_hidden: int = 0, settle: int = 0, budget: np.ndarray | None = None, strict: bool = False,
+    model: Network,
+    body: Any,
+    task: Any,
+    problems: Mapping[str, np.ndarray],
+    cfg: RolloutConfig,
+    keep_hidden: int = 0,
+    settle: int = 0,
+    budget: np.ndarray | None = None,
+    strict: bool = False,
     progress: Callable[[int], None] | None = None,
 ) -> tuple[Trajectories, dict[str, np.ndarray]]:
     """Roll the network out on every problem; also return the hidden activations of the
@@ -45,9 +52,17 @@ def drive(
 
 @torch.no_grad()
 def drive_from(
-    model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
-    state: Any = None, keep_hidden: int = 0, settle: int = 0, budget: np.ndarray | None = None,
-    strict: bool = False, progress: Callable[[int], None] | None = None,
+    model: Network,
+    body: Any,
+    task: Any,
+    problems: Mapping[str, np.ndarray],
+    cfg: RolloutConfig,
+    state: Any = None,
+    keep_hidden: int = 0,
+    settle: int = 0,
+    budget: np.ndarray | None = None,
+    strict: bool = False,
+    progress: Callable[[int], None] | None = None,
 ) -> tuple[Trajectories, dict[str, np.ndarray], Any]:
     """:func:`drive` from a given network ``state`` (None: the initial one), also
     returning each trajectory's state at its last step (continuous movement carries it on)."""
@@ -136,8 +151,15 @@ class Evaluation:
 
 
 def evaluate(
-    model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
-    keep_hidden: int = 0, settle: int = 0, budget: np.ndarray | None = None, strict: bool = False,
+    model: Network,
+    body: Any,
+    task: Any,
+    problems: Mapping[str, np.ndarray],
+    cfg: RolloutConfig,
+    keep_hidden: int = 0,
+    settle: int = 0,
+    budget: np.ndarray | None = None,
+    strict: bool = False,
 ) -> Evaluation:
     """Drive and score in chunks of ``cfg.chunk`` tasks (bounds the trajectory buffers);
     ``budget`` and ``strict`` as for :func:`drive`, and the scoring reads "reached" the same way."""
@@ -148,8 +170,18 @@ def evaluate(
         for lo in range(0, n, cfg.chunk):
             rows = np.arange(lo, min(lo + cfg.chunk, n))
             part = _rows(problems, rows)
-            traj, acts = drive(model, body, task, part, cfg, keep_hidden if lo == 0 else 0, settle,
-                               None if budget is None else budget[rows], strict, progress=bar)
+            traj, acts = drive(
+                model,
+                body,
+                task,
+                part,
+                cfg,
+                keep_hidden if lo == 0 else 0,
+                settle,
+                None if budget is None else budget[rows],
+                strict,
+                progress=bar,
+            )
             parts.append((rows, score(body, task, part, traj, strict), traj))
             first = first or (traj, acts)
     assert first is not None
@@ -157,8 +189,15 @@ def evaluate(
 
 
 def evaluate_chained(
-    model: Network, body: Any, task: Any, problems: Mapping[str, np.ndarray], cfg: RolloutConfig,
-    chain: int, settle: int = 0, budget: np.ndarray | None = None, strict: bool = False,
+    model: Network,
+    body: Any,
+    task: Any,
+    problems: Mapping[str, np.ndarray],
+    cfg: RolloutConfig,
+    chain: int,
+    settle: int = 0,
+    budget: np.ndarray | None = None,
+    strict: bool = False,
 ) -> Evaluation:
     """Continuous movement, evaluated as continuous (§4.1): problems ``c·chain … c·chain +
     chain − 1`` form chain c (the task's continuous sampler makes each goal the next
@@ -179,9 +218,18 @@ def evaluate_chained(
                 if previous is not None:
                     ended, reached = previous[1].final(), previous[0].outcome == "reached"
                     part["start"] = np.where(reached[:, None], ended, part["start"])
-                traj, _, state = drive_from(model, body, task, part, cfg, state, settle=settle if j == 0 else 0,
-                                            budget=None if budget is None else budget[rows], strict=strict,
-                                            progress=bar)
+                traj, _, state = drive_from(
+                    model,
+                    body,
+                    task,
+                    part,
+                    cfg,
+                    state,
+                    settle=settle if j == 0 else 0,
+                    budget=None if budget is None else budget[rows],
+                    strict=strict,
+                    progress=bar,
+                )
                 previous = (score(body, task, part, traj, strict), traj)
                 parts.append((rows, *previous))
                 first = first or traj
@@ -189,12 +237,14 @@ def evaluate_chained(
     return _gather(parts, n_chains * chain, first, {})
 
 
-def _gather(parts: list[tuple[np.ndarray, Scores, Trajectories]], n: int, first: Trajectories,
-            hidden: dict[str, np.ndarray]) -> Evaluation:
+def _gather(
+    parts: list[tuple[np.ndarray, Scores, Trajectories]], n: int, first: Trajectories, hidden: dict[str, np.ndarray]
+) -> Evaluation:
     """One :class:`Evaluation` in problem order from scored parts (rows, scores, trajectories)."""
     order = np.argsort(np.concatenate([rows for rows, _, _ in parts]), kind="stable")
-    scores = Scores(*(np.concatenate([getattr(sc, f) for _, sc, _ in parts])[order]
-                      for f in Scores.__dataclass_fields__))
+    scores = Scores(
+        *(np.concatenate([getattr(sc, f) for _, sc, _ in parts])[order] for f in Scores.__dataclass_fields__)
+    )
     finals = np.concatenate([t.final() for _, _, t in parts])[order]
     steps = np.concatenate([t.steps for _, _, t in parts])[order]
     moved = np.concatenate([np.nansum(np.diff(t.postures, axis=1), axis=1) for _, _, t in parts])[order]

@@ -49,7 +49,11 @@ class Trajectories:
             out[:, : a.shape[1]] = a
             return out
 
-        targets = None if any(p.targets is None for p in parts) else np.concatenate([pad(cast(np.ndarray, p.targets)) for p in parts])
+        targets = (
+            None
+            if any(p.targets is None for p in parts)
+            else np.concatenate([pad(cast(np.ndarray, p.targets)) for p in parts])
+        )
         return Trajectories(
             postures=np.concatenate([pad(p.postures) for p in parts]),
             lengths=np.concatenate([p.lengths for p in parts]),

@@ -49,7 +49,7 @@ class TeacherDataset:
 
     @property
     def problems(self) -> dict[str, np.ndarray]:
-        return {k[len("problem."):]: v for k, v in self.arrays.items() if k.startswith("problem.")}
+        return {k[len("problem.") :]: v for k, v in self.arrays.items() if k.startswith("problem.")}
 
     def inputs(self, rows: np.ndarray | slice) -> np.ndarray:
         """Network inputs (m, n_inputs) for samples ``rows``, encoded on the fly."""
@@ -71,8 +71,13 @@ def teacher_dataset(body: Body, task: Task, planner: Planner, n: int, seed: int)
     if n < 1:
         raise ValueError(f"a teacher dataset needs at least one trajectory (got n={n})")
     meta = {
-        "format": FORMAT, "n": n, "seed": seed, "body": body.params_hash(), "body_code": code_of(body),
-        "task": component_id(task), "planner": component_id(planner),
+        "format": FORMAT,
+        "n": n,
+        "seed": seed,
+        "body": body.params_hash(),
+        "body_code": code_of(body),
+        "task": component_id(task),
+        "planner": component_id(planner),
     }
     arrays = cached_arrays("teacher", meta, lambda: _generate(body, task, planner, n, seed), mmap=True)
     return TeacherDataset(body, task, arrays)

@@ -38,8 +38,17 @@ class Relabelled:
 
 
 def own_rollout_sequences(
-    model: RecurrentNetwork, body: Body, task: Task, teacher_problems: dict[str, np.ndarray], planner: Planner,
-    rollout: RolloutConfig, cfg: RelabelConfig, *, settle: int, target: str, teacher_ids: np.ndarray,
+    model: RecurrentNetwork,
+    body: Body,
+    task: Task,
+    teacher_problems: dict[str, np.ndarray],
+    planner: Planner,
+    rollout: RolloutConfig,
+    cfg: RelabelConfig,
+    *,
+    settle: int,
+    target: str,
+    teacher_ids: np.ndarray,
     rng: np.random.Generator,
 ) -> Relabelled | None:
     """Relabelled sequences for ``cfg.problems`` of the teacher tasks ``teacher_ids``

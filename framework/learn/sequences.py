@@ -102,8 +102,9 @@ class TeacherSequences:
         as_time_major = lambda a: torch.from_numpy(np.ascontiguousarray(np.swapaxes(a, 0, 1), dtype=np.float32))  # noqa: E731
         return Batch(as_time_major(x), as_time_major(y / self.scale), as_time_major(w))
 
-    def _segment(self, trajectories: np.ndarray, rng: np.random.Generator | None,
-                 settle: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _segment(
+        self, trajectories: np.ndarray, rng: np.random.Generator | None, settle: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Inputs, targets and loss weights (B, T, ·) of one movement per sequence: the
         settle steps (if asked), the teacher's postures, then ``hold`` steps at the end.
         Shorter trajectories wait at their final posture, unscored, for the longest."""
@@ -143,9 +144,9 @@ class TeacherSequences:
         order = trajectories[torch.randperm(len(trajectories), generator=generator).numpy()]
         groups: list[np.ndarray] = []
         for lo in range(0, len(order), size * POOL):
-            pool = order[lo:lo + size * POOL]
+            pool = order[lo : lo + size * POOL]
             pool = pool[np.argsort(self.unit_lengths(pool), kind="stable")]
-            groups += [pool[i:i + size] for i in range(0, len(pool), size)]
+            groups += [pool[i : i + size] for i in range(0, len(pool), size)]
         return [groups[i] for i in torch.randperm(len(groups), generator=generator).tolist()]
 
 
@@ -155,8 +156,14 @@ def sequence_loss(model: torch.nn.Module, batch: Batch) -> torch.Tensor:
 
 
 def train_sequences(
-    model: torch.nn.Module, dataset: TeacherDataset, cfg: TrainingConfig, checkpoint: Path, seed: int,
-    on_epoch: Callable[[int, float], bool] | None = None, planner: Planner | None = None, rollout: RolloutConfig | None = None,
+    model: torch.nn.Module,
+    dataset: TeacherDataset,
+    cfg: TrainingConfig,
+    checkpoint: Path,
+    seed: int,
+    on_epoch: Callable[[int, float], bool] | None = None,
+    planner: Planner | None = None,
+    rollout: RolloutConfig | None = None,
 ) -> TrainResult:
     """Backpropagation through time over teacher trajectories (see :func:`fit`), then,
     with ``sequence.relabel``, rounds on the network's own rollouts continued by
@@ -171,7 +178,7 @@ def train_sequences(
 
     @torch.no_grad()
     def validate() -> float:
-        chunks = [val_ids[i:i + 1024] for i in range(0, len(val_ids), 1024)]
+        chunks = [val_ids[i : i + 1024] for i in range(0, len(val_ids), 1024)]
         return sum(float(sequence_loss(model, data.batch(ids))) * len(ids) for ids in chunks) / len(val_ids)
 
     def objective(train_ids: np.ndarray) -> Objective:
@@ -187,8 +194,9 @@ def train_sequences(
                 total, weight = total + loss.item() * len(ids), weight + len(ids)
             return total / weight
 
-        steps = int((data.unit_lengths(train_ids) + data.seq.settle + data.seq.delay
-                     + data.chain * data.seq.hold).sum())
+        steps = int(
+            (data.unit_lengths(train_ids) + data.seq.settle + data.seq.delay + data.chain * data.seq.hold).sum()
+        )
         return Objective(epoch, validate, steps)
 
     phases = [_phase(model, objective(teacher_ids), cfg, checkpoint, 0, generator, on_epoch)]
@@ -198,8 +206,19 @@ def train_sequences(
         if planner is None or rollout is None:
             raise ValueError("training.sequence.relabel needs the run's planner and rollout config")
         rng = np.random.default_rng([seed, 10**6 + number])
-        new = own_rollout_sequences(model, dataset.body, dataset.task, data.problems, planner, rollout, relabel,
-                                    settle=data.seq.settle, target=cfg.target, teacher_ids=teacher_ids, rng=rng)
+        new = own_rollout_sequences(
+            model,
+            dataset.body,
+            dataset.task,
+            data.problems,
+            planner,
+            rollout,
+            relabel,
+            settle=data.seq.settle,
+            target=cfg.target,
+            teacher_ids=teacher_ids,
+            rng=rng,
+        )
         extra = np.arange(0) if new is None else data.extend(new)
         train_ids = np.concatenate([train_ids, extra])
         phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
@@ -214,8 +233,15 @@ def _phase_file(checkpoint: Path, number: int) -> Path:
     return checkpoint.with_name(f"{checkpoint.stem}.phase{number}{checkpoint.suffix}")
 
 
-def _phase(model: torch.nn.Module, objective: Objective, cfg: TrainingConfig, checkpoint: Path, number: int,
-           generator: torch.Generator, on_epoch: Callable[[int, float], bool] | None) -> TrainResult:
+def _phase(
+    model: torch.nn.Module,
+    objective: Objective,
+    cfg: TrainingConfig,
+    checkpoint: Path,
+    number: int,
+    generator: torch.Generator,
+    on_epoch: Callable[[int, float], bool] | None,
+) -> TrainResult:
     """One training phase, or its stored result when an earlier attempt finished it."""
     done = _phase_file(checkpoint, number)
     saved = load_checkpoint(done)
@@ -226,8 +252,9 @@ def _phase(model: torch.nn.Module, objective: Objective, cfg: TrainingConfig, ch
     working = checkpoint.with_name(f"{checkpoint.stem}.{number}{checkpoint.suffix}")
     result = fit(model, objective, cfg, working, generator, on_epoch)
     with atomic_path(done) as tmp:
-        torch.save({"model": model.state_dict(), "generator": generator.get_state(),
-                    "result": dataclasses.asdict(result)}, tmp)
+        torch.save(
+            {"model": model.state_dict(), "generator": generator.get_state(), "result": dataclasses.asdict(result)}, tmp
+        )
     return result
 
 
@@ -235,7 +262,11 @@ def _merge(phases: list[TrainResult]) -> TrainResult:
     """One result for all phases: curves and relabelling rounds in order, times, epochs
     and samples seen summed."""
     return TrainResult(
-        [v for p in phases for v in p.train_loss], [v for p in phases for v in p.val_loss],
-        sum((p.seconds for p in phases), 0.0), sum(p.epochs for p in phases), phases[-1].samples,
-        sum((float(p.epochs) * p.samples for p in phases), 0.0), [n for p in phases for n in p.relabelled],
+        [v for p in phases for v in p.train_loss],
+        [v for p in phases for v in p.val_loss],
+        sum((p.seconds for p in phases), 0.0),
+        sum(p.epochs for p in phases),
+        phases[-1].samples,
+        sum((float(p.epochs) * p.samples for p in phases), 0.0),
+        [n for p in phases for n in p.relabelled],
     )

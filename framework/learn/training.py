@@ -107,7 +107,9 @@ def validation_trajectories(n_traj: int, fraction: float, generator: torch.Gener
     return is_val
 
 
-def split_by_trajectory(dataset: TeacherDataset, fraction: float, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+def split_by_trajectory(
+    dataset: TeacherDataset, fraction: float, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample indices of training and validation sets; whole trajectories go to one side."""
     is_val = validation_trajectories(dataset.n_trajectories, fraction, generator)
     sample_val = is_val[torch.from_numpy(np.asarray(dataset.arrays["trajectory"], dtype=np.int64))]
@@ -129,7 +131,7 @@ def _mean_loss(model: Network, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor
     total = 0.0
     with torch.no_grad():
         for lo in range(0, len(rows), 65536):
-            idx = rows[lo:lo + 65536]
+            idx = rows[lo : lo + 65536]
             total += float(weighted_mse(model(x[idx]), y[idx], w[idx])) * len(idx)
     return total / max(1, len(rows))
 
@@ -158,14 +160,21 @@ def load_checkpoint(path: Path) -> dict[str, Any] | None:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        warnings.warn(f"checkpoint {path} is unreadable ({reason}); discarded, training starts over",
-                      CheckpointWarning, stacklevel=2)
+        warnings.warn(
+            f"checkpoint {path} is unreadable ({reason}); discarded, training starts over",
+            CheckpointWarning,
+            stacklevel=2,
+        )
         path.unlink(missing_ok=True)
         return None
 
 
 def fit(
-    model: Network, objective: Objective, cfg: TrainingConfig, checkpoint: Path, generator: torch.Generator,
+    model: Network,
+    objective: Objective,
+    cfg: TrainingConfig,
+    checkpoint: Path,
+    generator: torch.Generator,
     on_epoch: Callable[[int, float], bool] | None = None,
 ) -> TrainResult:
     """The epoch loop every training shares: lr decay, early stopping on the validation
@@ -206,9 +215,17 @@ def fit(
             else:
                 state["bad"] += 1
             with atomic_path(checkpoint) as tmp:
-                torch.save({"config": config, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                            "scheduler": scheduler.state_dict(), "generator": generator.get_state(),
-                            "state": state}, tmp)
+                torch.save(
+                    {
+                        "config": config,
+                        "model": model.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "scheduler": scheduler.state_dict(),
+                        "generator": generator.get_state(),
+                        "state": state,
+                    },
+                    tmp,
+                )
             bar(1)
             bar.note(f"train {train:.3g}  val {val:.3g}")
             if on_epoch is not None and on_epoch(state["epoch"], state["seconds"]):
@@ -216,12 +233,22 @@ def fit(
     model.load_state_dict(state["best_state"])
     checkpoint.unlink(missing_ok=True)
     epochs = state["epoch"]
-    return TrainResult([t for t, _ in state["history"]], [v for _, v in state["history"]], state["seconds"], epochs,
-                       objective.samples, epochs * objective.samples)
+    return TrainResult(
+        [t for t, _ in state["history"]],
+        [v for _, v in state["history"]],
+        state["seconds"],
+        epochs,
+        objective.samples,
+        epochs * objective.samples,
+    )
 
 
 def train_pairs(
-    model: Network, dataset: TeacherDataset, cfg: TrainingConfig, checkpoint: Path, seed: int,
+    model: Network,
+    dataset: TeacherDataset,
+    cfg: TrainingConfig,
+    checkpoint: Path,
+    seed: int,
     on_epoch: Callable[[int, float], bool] | None = None,
 ) -> TrainResult:
     """Train a stateless network on shuffled (input, teacher) pairs (see :func:`fit`)."""
@@ -234,7 +261,7 @@ def train_pairs(
         order = train_rows[torch.randperm(len(train_rows), generator=generator)]
         running = 0.0
         for lo in range(0, len(order), cfg.batch_size):
-            idx = order[lo:lo + cfg.batch_size]
+            idx = order[lo : lo + cfg.batch_size]
             loss = weighted_mse(model(x[idx]), y[idx], w[idx])
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -242,5 +269,11 @@ def train_pairs(
             running += loss.item() * len(idx)
         return running / len(order)
 
-    return fit(model, Objective(epoch, lambda: _mean_loss(model, x, y, w, val_rows), len(train_rows)),
-               cfg, checkpoint, generator, on_epoch)
+    return fit(
+        model,
+        Objective(epoch, lambda: _mean_loss(model, x, y, w, val_rows), len(train_rows)),
+        cfg,
+        checkpoint,
+        generator,
+        on_epoch,
+    )

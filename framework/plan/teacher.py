@@ -63,8 +63,9 @@ def _check_postures(body: Body, q: np.ndarray, where: str) -> None:
     outside = np.flatnonzero(~body.in_bounds(q))
     if len(outside):
         i = outside[0]
-        raise ValueError(f"{where} row {i}: {_show(q[i])} lies outside the joint limits [{lo:g}, {hi:g}]"
-                         f" ({len(outside)} row(s))")
+        raise ValueError(
+            f"{where} row {i}: {_show(q[i])} lies outside the joint limits [{lo:g}, {hi:g}] ({len(outside)} row(s))"
+        )
     _, contact, _ = body.polyline_check(q[:, None, :], np.ones(len(q), dtype=np.int64))
     touching = np.flatnonzero(contact >= 0)
     if len(touching):
@@ -76,15 +77,18 @@ def _show(q: np.ndarray) -> str:
     return "(" + ", ".join(f"{v:g}" for v in q) + ")"
 
 
-def plan_and_score(body: Body, task: Task, planner: Planner, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+def plan_and_score(
+    body: Body, task: Task, planner: Planner, problems: Mapping[str, np.ndarray]
+) -> dict[str, np.ndarray]:
     n = len(next(iter(problems.values())))
     with progress_bar(n, "planning") as advance:
         traj = planner.plan(body, task, problems, progress=advance)
     return trajectory_arrays(body, task, problems, traj, score(body, task, problems, traj))
 
 
-def trajectory_arrays(body: Body, task: Task, problems: Mapping[str, np.ndarray], traj: Trajectories,
-                      scores: Scores) -> dict[str, np.ndarray]:
+def trajectory_arrays(
+    body: Body, task: Task, problems: Mapping[str, np.ndarray], traj: Trajectories, scores: Scores
+) -> dict[str, np.ndarray]:
     """The output-file arrays of any trajectory source (planner or network)."""
     return {
         **problems,

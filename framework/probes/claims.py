@@ -48,74 +48,133 @@ class Measure:
 
 
 CLAIMS: list[tuple[str, list[Measure]]] = [
-    ("FF hidden layer 2 falls to a low constant once the danger of collision has passed", [
-        Measure("h2 change after last danger", FF_P2P, "time-course", "change", "last danger", "h2"),
-        Measure("h2 after", FF_P2P, "time-course", "after", "last danger", "h2"),
-        Measure("h1 change", FF_P2P, "time-course", "change", "last danger", "h1"),
-    ]),
-    ("collision status is decodable from FF hidden units, not explicitly from recurrent ones", [
-        Measure("FF hidden", FF_P2P, "collision-decoder", "accuracy", "hidden"),
-        Measure("FF input", FF_P2P, "collision-decoder", "accuracy", "input"),
-        Measure("FF majority", FF_P2P, "collision-decoder", "majority_accuracy"),
-        Measure("Fig. 16 hidden", FIG16, "collision-decoder", "accuracy", "hidden"),
-        Measure("Fig. 16 input", FIG16, "collision-decoder", "accuracy", "input"),
-    ]),
-    ("PDs depend strongly on the starting posture, some by 180°", [
-        Measure("FF units with PD range > 90°", FF_P2P, "preferred-direction", "fraction_pd_range_over_90_initial", "left"),
-        Measure("FF max range", FF_P2P, "preferred-direction", "max_pd_range_initial", "left"),
-        Measure("Fig. 16 > 90°", FIG16, "preferred-direction", "fraction_pd_range_over_90_initial", "left"),
-        Measure("Fig. 16 max", FIG16, "preferred-direction", "max_pd_range_initial", "left"),
-    ]),
-    ("most units have PDs for either arm", [
-        Measure("FF", FF_P2P, "preferred-direction", "fraction_tuned_both_arms_initial"),
-        Measure("Fig. 16", FIG16, "preferred-direction", "fraction_tuned_both_arms_initial"),
-    ]),
-    ("left and right PDs are uncorrelated", [
-        Measure("FF circular r", FF_P2P, "preferred-direction", "left_right_circular_corr_initial"),
-        Measure("Fig. 16 circular r", FIG16, "preferred-direction", "left_right_circular_corr_initial"),
-    ]),
-    ("some PDs change by > 45° between conditions", [
-        Measure("FF, left vs parallel", FF_P2P, "preferred-direction", "fraction_change_over_45_initial", "left>parallel"),
-        Measure("Fig. 16, left vs parallel", FIG16, "preferred-direction", "fraction_change_over_45_initial",
-                "left>parallel"),
-    ]),
-    ("bilateral responses are weighted sums of unilateral ones", [
-        Measure("FF mean R²", FF_P2P, "bimanual", "mean_r2"),
-        Measure("Fig. 16 mean R²", FIG16, "bimanual", "mean_r2"),
-    ]),
-    ("no exclusively bilateral units", [
-        Measure("FF count", FF_P2P, "bimanual", "count", "exclusively-bilateral", how="sum"),
-        Measure("Fig. 16 count", FIG16, "bimanual", "count", "exclusively-bilateral", how="sum"),
-    ]),
-    ("posture fields are sharply bounded", [
-        Measure("FF saturated share", FF_P2P, "posture-field", "saturated"),
-        Measure("FF planar R² (left)", FF_P2P, "posture-field", "mean_r2", "left"),
-        Measure("Fig. 16 saturated", FIG16, "posture-field", "saturated"),
-    ]),
-    ("somatotopic fields are bilateral and patch-like", [
-        Measure("FF touch bilateral share", FF_TOUCH, "receptive-field", "bilateral_fraction", "somatotopic"),
-        Measure("FF touch patches", FF_TOUCH, "receptive-field", "mean_patches", "somatotopic"),
-        Measure("Fig. 19 bilateral", FIG19, "receptive-field", "bilateral_fraction", "somatotopic"),
-    ]),
-    ("bimodal fields are not coherent", [
-        Measure("Fig. 19 bimodal share", FIG19, "receptive-field", "bimodal_fraction", "bimodal"),
-        Measure("mean coherence r", FIG19, "receptive-field", "mean_coherence", "bimodal"),
-        Measure("coherent share", FIG19, "receptive-field", "coherent_fraction", "bimodal"),
-    ]),
-    ("commissural lesion is catastrophic", [
-        Measure("Fig. 16 reached, left->right cut", FIG16, "lesion", "reached", "left->right", how="last"),
-        Measure("right->left cut", FIG16, "lesion", "reached", "right->left", how="last"),
-        Measure("half-intact fraction (left->right)", FIG16, "lesion", "half_intact_fraction", "left->right"),
-    ]),
-    ("direct input→output lesion is disastrous for FF self-touching", [
-        Measure("reached, input->out cut", FF_TOUCH, "lesion", "reached", "input->out", how="last"),
-        Measure("intact", FF_TOUCH, "lesion", "reached", "input->out", how="first"),
-        Measure("h2->out cut", FF_TOUCH, "lesion", "reached", "h2->out", how="last"),
-    ]),
-    ("(beyond) the settled state sits at a stable fixed point", [
-        Measure("Fig. 16 stable points", FIG16, "fixed-points", "n_stable", "withheld"),
-        Measure("settled distance", FIG16, "fixed-points", "settled_distance", "withheld"),
-    ]),
+    (
+        "FF hidden layer 2 falls to a low constant once the danger of collision has passed",
+        [
+            Measure("h2 change after last danger", FF_P2P, "time-course", "change", "last danger", "h2"),
+            Measure("h2 after", FF_P2P, "time-course", "after", "last danger", "h2"),
+            Measure("h1 change", FF_P2P, "time-course", "change", "last danger", "h1"),
+        ],
+    ),
+    (
+        "collision status is decodable from FF hidden units, not explicitly from recurrent ones",
+        [
+            Measure("FF hidden", FF_P2P, "collision-decoder", "accuracy", "hidden"),
+            Measure("FF input", FF_P2P, "collision-decoder", "accuracy", "input"),
+            Measure("FF majority", FF_P2P, "collision-decoder", "majority_accuracy"),
+            Measure("Fig. 16 hidden", FIG16, "collision-decoder", "accuracy", "hidden"),
+            Measure("Fig. 16 input", FIG16, "collision-decoder", "accuracy", "input"),
+        ],
+    ),
+    (
+        "PDs depend strongly on the starting posture, some by 180°",
+        [
+            Measure(
+                "FF units with PD range > 90°",
+                FF_P2P,
+                "preferred-direction",
+                "fraction_pd_range_over_90_initial",
+                "left",
+            ),
+            Measure("FF max range", FF_P2P, "preferred-direction", "max_pd_range_initial", "left"),
+            Measure("Fig. 16 > 90°", FIG16, "preferred-direction", "fraction_pd_range_over_90_initial", "left"),
+            Measure("Fig. 16 max", FIG16, "preferred-direction", "max_pd_range_initial", "left"),
+        ],
+    ),
+    (
+        "most units have PDs for either arm",
+        [
+            Measure("FF", FF_P2P, "preferred-direction", "fraction_tuned_both_arms_initial"),
+            Measure("Fig. 16", FIG16, "preferred-direction", "fraction_tuned_both_arms_initial"),
+        ],
+    ),
+    (
+        "left and right PDs are uncorrelated",
+        [
+            Measure("FF circular r", FF_P2P, "preferred-direction", "left_right_circular_corr_initial"),
+            Measure("Fig. 16 circular r", FIG16, "preferred-direction", "left_right_circular_corr_initial"),
+        ],
+    ),
+    (
+        "some PDs change by > 45° between conditions",
+        [
+            Measure(
+                "FF, left vs parallel",
+                FF_P2P,
+                "preferred-direction",
+                "fraction_change_over_45_initial",
+                "left>parallel",
+            ),
+            Measure(
+                "Fig. 16, left vs parallel",
+                FIG16,
+                "preferred-direction",
+                "fraction_change_over_45_initial",
+                "left>parallel",
+            ),
+        ],
+    ),
+    (
+        "bilateral responses are weighted sums of unilateral ones",
+        [
+            Measure("FF mean R²", FF_P2P, "bimanual", "mean_r2"),
+            Measure("Fig. 16 mean R²", FIG16, "bimanual", "mean_r2"),
+        ],
+    ),
+    (
+        "no exclusively bilateral units",
+        [
+            Measure("FF count", FF_P2P, "bimanual", "count", "exclusively-bilateral", how="sum"),
+            Measure("Fig. 16 count", FIG16, "bimanual", "count", "exclusively-bilateral", how="sum"),
+        ],
+    ),
+    (
+        "posture fields are sharply bounded",
+        [
+            Measure("FF saturated share", FF_P2P, "posture-field", "saturated"),
+            Measure("FF planar R² (left)", FF_P2P, "posture-field", "mean_r2", "left"),
+            Measure("Fig. 16 saturated", FIG16, "posture-field", "saturated"),
+        ],
+    ),
+    (
+        "somatotopic fields are bilateral and patch-like",
+        [
+            Measure("FF touch bilateral share", FF_TOUCH, "receptive-field", "bilateral_fraction", "somatotopic"),
+            Measure("FF touch patches", FF_TOUCH, "receptive-field", "mean_patches", "somatotopic"),
+            Measure("Fig. 19 bilateral", FIG19, "receptive-field", "bilateral_fraction", "somatotopic"),
+        ],
+    ),
+    (
+        "bimodal fields are not coherent",
+        [
+            Measure("Fig. 19 bimodal share", FIG19, "receptive-field", "bimodal_fraction", "bimodal"),
+            Measure("mean coherence r", FIG19, "receptive-field", "mean_coherence", "bimodal"),
+            Measure("coherent share", FIG19, "receptive-field", "coherent_fraction", "bimodal"),
+        ],
+    ),
+    (
+        "commissural lesion is catastrophic",
+        [
+            Measure("Fig. 16 reached, left->right cut", FIG16, "lesion", "reached", "left->right", how="last"),
+            Measure("right->left cut", FIG16, "lesion", "reached", "right->left", how="last"),
+            Measure("half-intact fraction (left->right)", FIG16, "lesion", "half_intact_fraction", "left->right"),
+        ],
+    ),
+    (
+        "direct input→output lesion is disastrous for FF self-touching",
+        [
+            Measure("reached, input->out cut", FF_TOUCH, "lesion", "reached", "input->out", how="last"),
+            Measure("intact", FF_TOUCH, "lesion", "reached", "input->out", how="first"),
+            Measure("h2->out cut", FF_TOUCH, "lesion", "reached", "h2->out", how="last"),
+        ],
+    ),
+    (
+        "(beyond) the settled state sits at a stable fixed point",
+        [
+            Measure("Fig. 16 stable points", FIG16, "fixed-points", "n_stable", "withheld"),
+            Measure("settled distance", FIG16, "fixed-points", "settled_distance", "withheld"),
+        ],
+    ),
 ]
 
 

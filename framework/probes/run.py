@@ -222,8 +222,9 @@ def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = pri
         raise ProbeUsageError(str(exc)) from None
     except ValidationError as exc:
         raise ProbeUsageError("\n".join(f"--set {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()))
-    job = ProbeJob(spec, ComponentRef(name=name, params=params, code=code_of(component.factory)), weights[0].parent,
-                   db_url)
+    job = ProbeJob(
+        spec, ComponentRef(name=name, params=params, code=code_of(component.factory)), weights[0].parent, db_url
+    )
     reason = component.build(params).unfit(shape(spec))
     if reason:
         raise ProbeUsageError(f"probe {name!r} does not fit run {key}: {reason}")

@@ -22,7 +22,13 @@ from sqlalchemy import Engine, insert, inspect, select
 from sqlalchemy.orm import Session
 
 from callosum.framework.store.db import (
-    Base, ProbeArtifactRow, ProbeResultRow, ProbeRunRow, artifact_root, path_resolver, stored_path,
+    Base,
+    ProbeArtifactRow,
+    ProbeResultRow,
+    ProbeRunRow,
+    artifact_root,
+    path_resolver,
+    stored_path,
 )
 
 RESULT_COLUMNS = ["run", "probe", "probe_key", "unit", "layer", "side", "condition", "step", "name", "value"]
@@ -45,16 +51,25 @@ def finished(engine: Engine, run_keys: Iterable[str]) -> set[tuple[str, str]]:
     keys = list(run_keys)
     if not keys or not _readable(engine):
         return set()
-    query = select(ProbeRunRow.run_key, ProbeRunRow.key).where(ProbeRunRow.run_key.in_(keys),
-                                                               ProbeRunRow.status == "finished")
+    query = select(ProbeRunRow.run_key, ProbeRunRow.key).where(
+        ProbeRunRow.run_key.in_(keys), ProbeRunRow.status == "finished"
+    )
     with Session(engine) as session:
         return {(r, k) for r, k in session.execute(query)}
 
 
 def record_probe(
-    engine: Engine, run_key: str, probe: str, key: str, params: Mapping[str, Any], *,
-    columns: Mapping[str, np.ndarray] | None, artifacts: list[tuple[str, Path]], error: str | None,
-    started_at: datetime, finished_at: datetime,
+    engine: Engine,
+    run_key: str,
+    probe: str,
+    key: str,
+    params: Mapping[str, Any],
+    *,
+    columns: Mapping[str, np.ndarray] | None,
+    artifacts: list[tuple[str, Path]],
+    error: str | None,
+    started_at: datetime,
+    finished_at: datetime,
 ) -> int:
     """Write one probe run (failed when ``error`` is set) and its rows in one
     transaction; a finished one is never replaced (:class:`ValueError`)."""
@@ -69,9 +84,15 @@ def record_probe(
             session.delete(old)
             session.flush()
         row = ProbeRunRow(
-            run_key=run_key, probe=probe, key=key, config=json.dumps(dict(params)),
-            status="failed" if error is not None else "finished", error=error, started_at=started_at,
-            finished_at=finished_at, duration_s=(finished_at - started_at).total_seconds(),
+            run_key=run_key,
+            probe=probe,
+            key=key,
+            config=json.dumps(dict(params)),
+            status="failed" if error is not None else "finished",
+            error=error,
+            started_at=started_at,
+            finished_at=finished_at,
+            duration_s=(finished_at - started_at).total_seconds(),
             artifacts=[ProbeArtifactRow(name=n, path=p, sha256=sha, bytes=size) for n, p, sha, size in files],
         )
         session.add(row)
@@ -94,11 +115,23 @@ def frame(engine: Engine, run_keys: Iterable[str], probe: str | None = None) -> 
     """Tidy rows of the finished probe runs on these runs (columns :data:`RESULT_COLUMNS`)."""
     if not _readable(engine):
         return pd.DataFrame(columns=RESULT_COLUMNS).astype({"unit": "int64", "step": "int64", "value": "float64"})
-    query = (select(ProbeResultRow.run_key, ProbeResultRow.probe, ProbeResultRow.probe_key, ProbeResultRow.unit,
-                    ProbeResultRow.layer, ProbeResultRow.side, ProbeResultRow.condition, ProbeResultRow.step,
-                    ProbeResultRow.name, ProbeResultRow.value)
-             .join(ProbeRunRow).where(ProbeRunRow.status == "finished", ProbeRunRow.run_key.in_(list(run_keys)))
-             .order_by(ProbeResultRow.id))
+    query = (
+        select(
+            ProbeResultRow.run_key,
+            ProbeResultRow.probe,
+            ProbeResultRow.probe_key,
+            ProbeResultRow.unit,
+            ProbeResultRow.layer,
+            ProbeResultRow.side,
+            ProbeResultRow.condition,
+            ProbeResultRow.step,
+            ProbeResultRow.name,
+            ProbeResultRow.value,
+        )
+        .join(ProbeRunRow)
+        .where(ProbeRunRow.status == "finished", ProbeRunRow.run_key.in_(list(run_keys)))
+        .order_by(ProbeResultRow.id)
+    )
     if probe is not None:
         query = query.where(ProbeRunRow.probe == probe)
     with Session(engine) as session:
@@ -114,8 +147,7 @@ def probe_runs(engine: Engine, run_keys: Iterable[str]) -> pd.DataFrame:
         return pd.DataFrame(columns=columns)
     query = select(ProbeRunRow).where(ProbeRunRow.run_key.in_(list(run_keys))).order_by(ProbeRunRow.id)
     with Session(engine) as session:
-        rows = [(r.run_key, r.probe, r.key, r.status, r.duration_s, r.error, r.config)
-                for r in session.scalars(query)]
+        rows = [(r.run_key, r.probe, r.key, r.status, r.duration_s, r.error, r.config) for r in session.scalars(query)]
     return pd.DataFrame(rows, columns=columns)
 
 
@@ -124,8 +156,11 @@ def artifacts(engine: Engine, run_key: str, key: str) -> list[tuple[str, Path, s
     if not _readable(engine):
         return []
     resolve = path_resolver(engine)
-    query = (select(ProbeArtifactRow.name, ProbeArtifactRow.path, ProbeArtifactRow.sha256).join(ProbeRunRow)
-             .where(ProbeRunRow.run_key == run_key, ProbeRunRow.key == key))
+    query = (
+        select(ProbeArtifactRow.name, ProbeArtifactRow.path, ProbeArtifactRow.sha256)
+        .join(ProbeRunRow)
+        .where(ProbeRunRow.run_key == run_key, ProbeRunRow.key == key)
+    )
     with Session(engine) as session:
         return [(n, resolve(p), s) for n, p, s in session.execute(query)]
 

@@ -60,8 +60,9 @@ def _paths(directory: Path, kind: str, meta: dict[str, Any]) -> tuple[Path, Call
     return directory / f"{stem}.json", lambda name: directory / f"{stem}.{name}.npy"
 
 
-def _load_verified(record_path: Path, array_path: Callable[[str], Path], meta: dict[str, Any],
-                   mmap: bool) -> dict[str, np.ndarray]:
+def _load_verified(
+    record_path: Path, array_path: Callable[[str], Path], meta: dict[str, Any], mmap: bool
+) -> dict[str, np.ndarray]:
     record = json.loads(record_path.read_text())
     if record.get("meta") != meta:
         raise ValueError("stale: built from different parameters")
@@ -121,15 +122,23 @@ def _build_lock(path: Path):
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-def _build(record_path: Path, array_path: Callable[[str], Path], meta: dict[str, Any],
-           build: Callable[[], dict[str, np.ndarray]], mmap: bool) -> dict[str, np.ndarray]:
+def _build(
+    record_path: Path,
+    array_path: Callable[[str], Path],
+    meta: dict[str, Any],
+    build: Callable[[], dict[str, np.ndarray]],
+    mmap: bool,
+) -> dict[str, np.ndarray]:
     arrays = {name: np.ascontiguousarray(a) for name, a in build().items()}
     record: dict[str, Any] = {"meta": meta, "arrays": {}, "built_at": time.time()}
     for name, array in arrays.items():
         with atomic_path(array_path(name)) as tmp, open(tmp, "wb") as fh:
             np.save(fh, array, allow_pickle=False)
-        record["arrays"][name] = {"sha256": _sha256(array_path(name)), "shape": list(array.shape),
-                                  "dtype": str(array.dtype)}
+        record["arrays"][name] = {
+            "sha256": _sha256(array_path(name)),
+            "shape": list(array.shape),
+            "dtype": str(array.dtype),
+        }
     with atomic_path(record_path) as tmp:
         tmp.write_text(json.dumps(record, sort_keys=True))
     if mmap:
@@ -137,8 +146,14 @@ def _build(record_path: Path, array_path: Callable[[str], Path], meta: dict[str,
     return arrays
 
 
-def cached_array(kind: str, meta: dict[str, Any], build: Callable[[], np.ndarray], *,
-                 directory: Path | None = None, mmap: bool = False) -> np.ndarray:
+def cached_array(
+    kind: str,
+    meta: dict[str, Any],
+    build: Callable[[], np.ndarray],
+    *,
+    directory: Path | None = None,
+    mmap: bool = False,
+) -> np.ndarray:
     """One cached array (see :func:`cached_arrays`)."""
     return cached_arrays(kind, meta, lambda: {"array": build()}, directory=directory, mmap=mmap)["array"]
 

@@ -282,8 +282,10 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
     except exc.NoSuchModuleError:
         raise DatabaseError(f"unknown database dialect {parsed.drivername!r} in {_shown(parsed)}") from None
     except ImportError as error:
-        raise DatabaseError(f"database driver {error.name or parsed.get_driver_name()!r} for {_shown(parsed)} is "
-                            "not installed (PostgreSQL: pip install 'callosum[postgres]')") from None
+        raise DatabaseError(
+            f"database driver {error.name or parsed.get_driver_name()!r} for {_shown(parsed)} is "
+            "not installed (PostgreSQL: pip install 'callosum[postgres]')"
+        ) from None
     if engine.dialect.name == "sqlite":
         timeout = BUSY_TIMEOUT_MS if busy_timeout_ms is None else busy_timeout_ms
 
@@ -309,8 +311,10 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
                 raise DatabaseError(f"{_shown(parsed)} holds no callosum results (no runs table)")
             found = schema_revision(connection)
         if found is not None and found not in REVISIONS:
-            raise DatabaseError(f"{_shown(parsed)} has schema revision {found}, newer than this callosum's "
-                                f"{REVISIONS[-1]}: upgrade callosum to use it")
+            raise DatabaseError(
+                f"{_shown(parsed)} has schema revision {found}, newer than this callosum's "
+                f"{REVISIONS[-1]}: upgrade callosum to use it"
+            )
         if write and found != REVISIONS[-1]:
             retrying(lambda: migrate(engine))
     except exc.DBAPIError as error:
@@ -350,8 +354,10 @@ def migrate(engine: Engine) -> None:
                 connection.execute(text("CREATE TABLE alembic_version (version_num VARCHAR(32) PRIMARY KEY)"))
                 connection.execute(text("INSERT INTO alembic_version VALUES (:v)"), {"v": REVISIONS[-1]})
                 return
-            raise DatabaseError(f"{_shown(engine.url)} has schema revision {found or 'from before migrations'}; "
-                                "upgrading it needs Alembic: pip install 'callosum[postgres]'") from None
+            raise DatabaseError(
+                f"{_shown(engine.url)} has schema revision {found or 'from before migrations'}; "
+                "upgrading it needs Alembic: pip install 'callosum[postgres]'"
+            ) from None
         config = Config()
         config.set_main_option("script_location", "callosum.framework.store:migrations")
         config.attributes["connection"] = connection
@@ -369,7 +375,7 @@ def _sqlite_url(url: Any, write: bool) -> Any:
     database, query = url.database, url.query
     if database in (None, "", ":memory:") or query.get("mode") == "memory":
         return url
-    path = Path(database[len("file:"):] if database.startswith("file:") else database)
+    path = Path(database[len("file:") :] if database.startswith("file:") else database)
     if path.is_dir():
         raise DatabaseError(f"{path} is a directory, not a database file")
     if not path.parent.is_dir():
@@ -448,11 +454,7 @@ def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def finished_keys(engine: Engine, study_name: str) -> set[str]:
     """Keys of the study's finished runs: the runs a resumed study skips."""
-    query = (
-        select(RunRow.key)
-        .join(StudyRow)
-        .where(StudyRow.name == study_name, RunRow.status == "finished")
-    )
+    query = select(RunRow.key).join(StudyRow).where(StudyRow.name == study_name, RunRow.status == "finished")
     with Session(engine) as session:
         return set(session.scalars(query))
 
@@ -474,7 +476,8 @@ def claim_run(engine: Engine, study: Study, spec: RunSpec, owner: str, *, stale_
             if study_id is None:
                 raise ValueError(f"study {study.name!r} is not registered")
             run = session.scalar(
-                select(RunRow).where(RunRow.study_id == study_id, RunRow.key == spec.key).with_for_update())
+                select(RunRow).where(RunRow.study_id == study_id, RunRow.key == spec.key).with_for_update()
+            )
             if run is not None and run.status == "finished":
                 return None
             now = datetime.now(timezone.utc)
@@ -528,8 +531,11 @@ def release_claims(engine: Engine, owner: str) -> None:
     def release() -> None:
         with Session(engine) as session, session.begin():
             for claim in session.scalars(select(ClaimRow).where(ClaimRow.owner == owner)).all():
-                run = session.scalar(select(RunRow).where(RunRow.study_id == claim.study_id, RunRow.key == claim.key,
-                                                          RunRow.status == "running"))
+                run = session.scalar(
+                    select(RunRow).where(
+                        RunRow.study_id == claim.study_id, RunRow.key == claim.key, RunRow.status == "running"
+                    )
+                )
                 if run is not None:
                     session.delete(run)  # with its params (an ORM cascade)
                 session.delete(claim)
@@ -564,8 +570,9 @@ def record_run(
     result = result or RunResult()
     moves = [(Path(path), Path(place) / Path(path).name if place else Path(path)) for _, path in result.artifacts]
     root = artifact_root(engine)
-    artifacts = [(name, _checksum(src if src.exists() else dst), dst)
-                 for (name, _), (src, dst) in zip(result.artifacts, moves)]
+    artifacts = [
+        (name, _checksum(src if src.exists() else dst), dst) for (name, _), (src, dst) in zip(result.artifacts, moves)
+    ]
     duration = (finished_at - started_at).total_seconds() if started_at and finished_at else None
 
     def write() -> int:
@@ -588,12 +595,15 @@ def record_run(
             if old is not None:
                 session.delete(old)
                 session.flush()
-            run = _run_row(study_row.id, spec, status="failed" if error is not None else "finished",
-                           started_at=started_at)
+            run = _run_row(
+                study_row.id, spec, status="failed" if error is not None else "finished", started_at=started_at
+            )
             run.finished_at, run.duration_s, run.error = finished_at, duration, error
             run.metrics = [MetricRow(name=n, step=int(s), value=float(v)) for n, s, v in result.metrics]
-            run.artifacts = [ArtifactRow(name=name, path=stored_path(dst, root), sha256=sha, bytes=size)
-                             for name, (sha, size), dst in artifacts]
+            run.artifacts = [
+                ArtifactRow(name=name, path=stored_path(dst, root), sha256=sha, bytes=size)
+                for name, (sha, size), dst in artifacts
+            ]
             session.add(run)
             session.flush()
             return run.id
@@ -665,7 +675,7 @@ def artifact_root(db: Engine | Any) -> Path | None:
         return None
     database = url.database or ""
     if database.startswith("file:"):
-        database = database[len("file:"):]
+        database = database[len("file:") :]
     if database in ("", ":memory:") or url.query.get("mode") == "memory":
         return None
     return Path(os.path.abspath(database)).parent

@@ -58,24 +58,37 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
 
     with _engine(db) as engine, Session(engine) as session:
         resolve = path_resolver(engine)  # artifacts' paths, absolute (stored relative to the database)
-        query = (select(RunRow, StudyRow.name).join(StudyRow).where(RunRow.key.startswith(run))
-                 .options(selectinload(RunRow.metrics), selectinload(RunRow.artifacts)))
+        query = (
+            select(RunRow, StudyRow.name)
+            .join(StudyRow)
+            .where(RunRow.key.startswith(run))
+            .options(selectinload(RunRow.metrics), selectinload(RunRow.artifacts))
+        )
         if study is not None:
             query = query.where(StudyRow.name == study)
         rows = session.execute(query).all()
         keys = sorted({r.key for r, _ in rows})
         where = f"{_describe(db)}" + (f" study {study!r}" if study else "")
         if len(keys) != 1:
-            raise KeyError(f"run {run!r}: {len(keys)} runs match in {where}"
-                           + (f" ({', '.join(k[:12] for k in keys[:5])})" if keys else ""))
+            raise KeyError(
+                f"run {run!r}: {len(keys)} runs match in {where}"
+                + (f" ({', '.join(k[:12] for k in keys[:5])})" if keys else "")
+            )
         if len(rows) > 1:
             studies = ", ".join(sorted(s for _, s in rows))
             raise KeyError(f"run {run!r} is in several studies ({studies}): choose one with --study")
         row, study_name = rows[0]
         return RunRecord(
-            study=study_name, key=row.key, label=row.label, status=row.status, seed=row.seed,
-            config=json.loads(row.config), error=row.error, started_at=row.started_at,
-            finished_at=row.finished_at, duration_s=row.duration_s,
+            study=study_name,
+            key=row.key,
+            label=row.label,
+            status=row.status,
+            seed=row.seed,
+            config=json.loads(row.config),
+            error=row.error,
+            started_at=row.started_at,
+            finished_at=row.finished_at,
+            duration_s=row.duration_s,
             metrics=[Metric(m.name, m.step, m.value) for m in sorted(row.metrics, key=lambda m: m.id)],
             artifacts=[(a.name, str(resolve(a.path)), a.sha256, a.bytes) for a in row.artifacts],
             provenance=run_provenance(session, row),

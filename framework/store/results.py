@@ -22,7 +22,14 @@ from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
 from callosum.framework.store.db import (
-    DEFAULT_URL, ArtifactRow, RunRow, StudyRow, connect, file_sha256, flatten, path_resolver,
+    DEFAULT_URL,
+    ArtifactRow,
+    RunRow,
+    StudyRow,
+    connect,
+    file_sha256,
+    flatten,
+    path_resolver,
     run_provenance,
 )
 from callosum.framework.study import RunSpec
@@ -32,8 +39,9 @@ METRIC_COLUMNS = ["name", "step", "value"]
 CURVES = ("train_loss", "val_loss")  # per-epoch metrics: see curves()
 
 
-def metrics(study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool = False,
-            retired: bool = False) -> pd.DataFrame:
+def metrics(
+    study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool = False, retired: bool = False
+) -> pd.DataFrame:
     """One row per metric value: ``study, run, label, status, seed``, the params, then
     ``name, step, value``. Finished runs of the study file as last run, unless
     ``include_failed`` (failed ones too) or ``retired`` (runs since edited out, too)."""
@@ -62,8 +70,15 @@ def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     rows = _runs(study, db, load_metrics=False)
     params = _params(rows)
     records = [
-        {"run": r.key, "label": r.label, "status": r.status, "seed": r.seed,
-         "duration_s": r.duration_s, "error": r.error, **params[r.key]}
+        {
+            "run": r.key,
+            "label": r.label,
+            "status": r.status,
+            "seed": r.seed,
+            "duration_s": r.duration_s,
+            "error": r.error,
+            **params[r.key],
+        }
         for r in rows
     ]
     columns = ["run", "label", "status", "seed", "duration_s", "error", *_param_columns(params)]
@@ -80,8 +95,12 @@ def curves(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False)
     """
     tidy = metrics(study, db, retired=retired)
     tidy = tidy[tidy["name"].isin(CURVES)]
-    frame = (tidy.pivot_table(index=["run", "step"], columns="name", values="value", sort=False)
-             .reindex(columns=list(CURVES)).reset_index().rename(columns={"step": "epoch"}))
+    frame = (
+        tidy.pivot_table(index=["run", "step"], columns="name", values="value", sort=False)
+        .reindex(columns=list(CURVES))
+        .reset_index()
+        .rename(columns={"step": "epoch"})
+    )
     frame.columns.name = None
     per_run = tidy.drop_duplicates("run").set_index("run")
     frame.insert(0, "study", study)
@@ -128,8 +147,12 @@ def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
     tidy = _outcomes(metrics(study, db, retired=retired))
     last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
     last = last.assign(group=last["run"].map(_config_groups(tidy)))
-    stats = (last.groupby(["label", "group", "name"], sort=False)["value"]
-             .agg(n="count", mean="mean", sd="std").reset_index().rename(columns={"name": "metric"}))
+    stats = (
+        last.groupby(["label", "group", "name"], sort=False)["value"]
+        .agg(n="count", mean="mean", sd="std")
+        .reset_index()
+        .rename(columns={"name": "metric"})
+    )
     with _engine(db) as engine, Session(engine) as session:
         ref = json.loads(session.scalar(select(StudyRow.reference).where(StudyRow.name == study)) or "{}")
     stats["reference"] = [ref.get(label, {}).get(m, float("nan")) for label, m in zip(stats["label"], stats["metric"])]
@@ -178,8 +201,11 @@ def outcome_table(stats: pd.DataFrame) -> pd.DataFrame:
 
         rows.append({"": f"{group} (n = {n})", **{m: cell(m) for m in shown}})
         if by["reference"].notna().any():
-            ref = {m: f"{100 * by.at[m, 'reference']:.3g}" for m in shown
-                   if m in by.index and pd.notna(by.at[m, "reference"])}
+            ref = {
+                m: f"{100 * by.at[m, 'reference']:.3g}"
+                for m in shown
+                if m in by.index and pd.notna(by.at[m, "reference"])
+            }
             rows.append({"": "  dissertation", **{m: ref.get(m, "") for m in shown}})
     return pd.DataFrame(rows, columns=["", *shown]).rename(columns=lambda c: f"{c} %" if c in RATES else c)
 
@@ -188,14 +214,20 @@ def studies(db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     """One row per study: name, description, number of runs, how many finished."""
     with _engine(db) as engine, Session(engine) as session:
         records = [
-            {"study": s.name, "description": s.description, "runs": len(s.runs),
-             "finished": sum(r.status == "finished" for r in s.runs)}
+            {
+                "study": s.name,
+                "description": s.description,
+                "runs": len(s.runs),
+                "finished": sum(r.status == "finished" for r in s.runs),
+            }
             for s in session.scalars(select(StudyRow).order_by(StudyRow.name).options(selectinload(StudyRow.runs)))
         ]
     return pd.DataFrame(records, columns=["study", "description", "runs", "finished"])
 
 
-def run_config(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = None) -> tuple[str, str | None, dict[str, Any]]:
+def run_config(
+    run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = None
+) -> tuple[str, str | None, dict[str, Any]]:
     """(key, label, resolved config) of the one finished run whose key starts with ``run``
     (in ``study``, if given)."""
     with _engine(db) as engine, Session(engine) as session:
@@ -203,8 +235,11 @@ def run_config(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
         rows = list(session.scalars(query if study is None else query.where(StudyRow.name == study)))
         keys = sorted({r.key for r in rows})
         if len(keys) != 1:
-            raise KeyError(f"run {run!r}: {len(keys)} finished runs match in {_describe(db)}"
-                           + (f" study {study!r}" if study else "") + (f" ({', '.join(keys[:5])})" if keys else ""))
+            raise KeyError(
+                f"run {run!r}: {len(keys)} finished runs match in {_describe(db)}"
+                + (f" study {study!r}" if study else "")
+                + (f" ({', '.join(keys[:5])})" if keys else "")
+            )
         return rows[0].key, rows[0].label, json.loads(rows[0].config)
 
 
@@ -222,8 +257,9 @@ def run_spec(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = No
     return spec
 
 
-def artifacts(run: str, db: str | Engine = DEFAULT_URL, *, name: str | None = None,
-              study: str | None = None) -> list[Path]:
+def artifacts(
+    run: str, db: str | Engine = DEFAULT_URL, *, name: str | None = None, study: str | None = None
+) -> list[Path]:
     """Paths of a run's artifacts (``run`` may be a unique key prefix), optionally by name
     and study, absolute: stored relative to a SQLite database's folder (or absolute), they
     read the same from any working directory. Unverified: :func:`artifact` checks the file
@@ -245,11 +281,17 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
     FileNotFoundError, or ValueError (checksum mismatch), each naming run and file."""
     with _engine(db) as engine, Session(engine) as session:
         resolve = path_resolver(engine)
-        query = (select(ArtifactRow, StudyRow.name).join(RunRow, ArtifactRow.run_id == RunRow.id).join(StudyRow)
-                 .where(RunRow.key.startswith(run), ArtifactRow.name == name))
+        query = (
+            select(ArtifactRow, StudyRow.name)
+            .join(RunRow, ArtifactRow.run_id == RunRow.id)
+            .join(StudyRow)
+            .where(RunRow.key.startswith(run), ArtifactRow.name == name)
+        )
         rows = session.execute(query if study is None else query.where(StudyRow.name == study)).all()
     if not rows:
-        raise KeyError(f"run {run!r}{f' of study {study!r}' if study else ''} has no {name!r} artifact in {_describe(db)}")
+        raise KeyError(
+            f"run {run!r}{f' of study {study!r}' if study else ''} has no {name!r} artifact in {_describe(db)}"
+        )
     if len(rows) > 1:
         studies = ", ".join(sorted({s for _, s in rows}))
         raise KeyError(f"run {run!r} has a {name!r} artifact in several studies ({studies}): choose one with --study")
@@ -259,8 +301,10 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
         raise FileNotFoundError(f"{path}: the {name} artifact of run {run!r} is missing")
     found = file_sha256(path)
     if found != row.sha256:
-        raise ValueError(f"{path}: checksum mismatch, the file changed after run {run!r} recorded it "
-                         f"(sha256 {found[:12]}…, recorded {row.sha256[:12]}…); rerun the run to rebuild it")
+        raise ValueError(
+            f"{path}: checksum mismatch, the file changed after run {run!r} recorded it "
+            f"(sha256 {found[:12]}…, recorded {row.sha256[:12]}…); rerun the run to rebuild it"
+        )
     return path
 
 

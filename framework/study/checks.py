@@ -94,9 +94,14 @@ def _one_eta(data: dict[str, Any]) -> list[Problem]:
     if not isinstance(driven, (int, float)) or driven == planner.params["eta"]:
         return []  # (a malformed value is the run model's to report)
     where = ("rollout", "eta") if "eta" in rollout else ("planner", "eta")
-    return [(where, f"rollout.eta = {driven} differs from planner.eta = {planner.params['eta']}: the network "
-             "would be scored taking steps of another length than its teacher's (set both to one value)",
-             _MISSING)]
+    return [
+        (
+            where,
+            f"rollout.eta = {driven} differs from planner.eta = {planner.params['eta']}: the network "
+            "would be scored taking steps of another length than its teacher's (set both to one value)",
+            _MISSING,
+        )
+    ]
 
 
 def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:

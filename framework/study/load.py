@@ -93,7 +93,9 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None, o
     specs: list[RunSpec] = []
     used: set[Loc] = set()  # overrides that some run took
     seen: dict[str, str] = {}  # run key -> name of the first run with it
-    sites: list[tuple[Loc, dict[str, Any]]] = [(("runs", i), run) for i, run in enumerate(runs) if isinstance(run, dict)]
+    sites: list[tuple[Loc, dict[str, Any]]] = [
+        (("runs", i), run) for i, run in enumerate(runs) if isinstance(run, dict)
+    ]
     for site, run in sites or [(("defaults",), {})]:
         for combo in itertools.product(*(values for _, _, values in sweep)):
             data, prov = _merge(defaults, run, site, seed)

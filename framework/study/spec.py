@@ -158,8 +158,9 @@ class RunSpec(BaseModel):
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     @classmethod
-    def from_resolved(cls, config: dict[str, Any], label: str | None = None,
-                      code: dict[str, str] | None = None) -> "RunSpec":
+    def from_resolved(
+        cls, config: dict[str, Any], label: str | None = None, code: dict[str, str] | None = None
+    ) -> "RunSpec":
         """Rebuild a run from its stored :meth:`resolved` config (the inverse map) and,
         for the same key, its stored :attr:`code`."""
         data: dict[str, Any] = {"label": label}

@@ -61,8 +61,9 @@ class LogisticRecurrence(torch.autograd.Function):
     forward, its error does not go back into the sending layer."""
 
     @staticmethod
-    def forward(ctx: Any, drive: torch.Tensor, h0: torch.Tensor, w_rec: torch.Tensor,
-                w_comm: torch.Tensor | None) -> torch.Tensor:
+    def forward(
+        ctx: Any, drive: torch.Tensor, h0: torch.Tensor, w_rec: torch.Tensor, w_comm: torch.Tensor | None
+    ) -> torch.Tensor:
         w = w_rec if w_comm is None else w_rec + w_comm
         hs = torch.empty_like(drive)
         h = h0
@@ -124,9 +125,16 @@ class RecurrentNet(Network):
     recurrent = True
 
     def __init__(
-        self, n_inputs: int, n_outputs: int, hidden: dict[str, int], inputs: dict[str, tuple[int, ...] | None],
-        lateral: Sequence[tuple[str, str]], outputs: dict[str, tuple[int, ...]], commissure: tuple[str, ...],
-        detach_commissure: bool, output_scale: float,
+        self,
+        n_inputs: int,
+        n_outputs: int,
+        hidden: dict[str, int],
+        inputs: dict[str, tuple[int, ...] | None],
+        lateral: Sequence[tuple[str, str]],
+        outputs: dict[str, tuple[int, ...]],
+        commissure: tuple[str, ...],
+        detach_commissure: bool,
+        output_scale: float,
     ) -> None:
         sizes = {"input": n_inputs, **hidden}
         blocks = wiring(inputs, lateral, outputs)
@@ -154,8 +162,11 @@ class RecurrentNet(Network):
         """The blocks as whole-network matrices (differentiable; lesions show through)."""
         w = self.blocks[next(iter(self.blocks))].weight
         zeros = lambda *shape: torch.zeros(*shape, dtype=w.dtype)  # noqa: E731
-        w_in, w_rec, w_out = zeros(self.n_hidden, self.n_inputs), zeros(self.n_hidden, self.n_hidden), \
-            zeros(self.n_outputs, self.n_hidden)
+        w_in, w_rec, w_out = (
+            zeros(self.n_hidden, self.n_inputs),
+            zeros(self.n_hidden, self.n_hidden),
+            zeros(self.n_outputs, self.n_hidden),
+        )
         w_comm = zeros(self.n_hidden, self.n_hidden) if self.detach_commissure and self.commissure else None
         b_out = zeros(self.n_outputs)
         for name, linear in self.blocks.items():
@@ -203,8 +214,15 @@ class RecurrentBuilder:
 
     def build(self, n_inputs: int, n_outputs: int, task: Any, output_scale: float) -> RecurrentNet:
         return RecurrentNet(
-            n_inputs, n_outputs, {"hidden": self.config.hidden}, {"hidden": None}, [("hidden", "hidden")],
-            {"hidden": tuple(range(n_outputs))}, (), False, output_scale,
+            n_inputs,
+            n_outputs,
+            {"hidden": self.config.hidden},
+            {"hidden": None},
+            [("hidden", "hidden")],
+            {"hidden": tuple(range(n_outputs))},
+            (),
+            False,
+            output_scale,
         )
 
     def block_names(self) -> list[str]:
@@ -225,8 +243,15 @@ class SegregatedBuilder:
         else:
             inputs = dict.fromkeys(SIDES)
         return RecurrentNet(
-            n_inputs, n_outputs, dict.fromkeys(SIDES, self.config.hidden), inputs, LATERAL, _halves(n_outputs),
-            ("left->right", "right->left"), self.config.detach_commissure, output_scale,
+            n_inputs,
+            n_outputs,
+            dict.fromkeys(SIDES, self.config.hidden),
+            inputs,
+            LATERAL,
+            _halves(n_outputs),
+            ("left->right", "right->left"),
+            self.config.detach_commissure,
+            output_scale,
         )
 
     def block_names(self) -> list[str]:

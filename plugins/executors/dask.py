@@ -57,8 +57,13 @@ class DaskExecutor:
         # A worker death is this executor's retry, not the scheduler's (its default is 3).
         with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
             if cfg.address is None:
-                cluster = LocalCluster(n_workers=cfg.workers, threads_per_worker=cfg.threads_per_worker,
-                                       memory_limit=cfg.memory_limit, processes=True, dashboard_address=None)
+                cluster = LocalCluster(
+                    n_workers=cfg.workers,
+                    threads_per_worker=cfg.threads_per_worker,
+                    memory_limit=cfg.memory_limit,
+                    processes=True,
+                    dashboard_address=None,
+                )
             client = Client(cluster if cluster is not None else cfg.address)
         try:
             slots = sum(client.nthreads().values()) or 1  # a scheduler may still be waiting for workers
@@ -66,8 +71,9 @@ class DaskExecutor:
             futures = as_completed()
 
             def submit(item: Any, deaths: int) -> None:
-                future = client.submit(run_in_worker, fn, cfg.threads_per_worker, item,
-                                       key=f"callosum-run-{uuid.uuid4().hex}", pure=False)
+                future = client.submit(
+                    run_in_worker, fn, cfg.threads_per_worker, item, key=f"callosum-run-{uuid.uuid4().hex}", pure=False
+                )
                 owners[future.key] = (item, deaths)
                 futures.add(future)
 

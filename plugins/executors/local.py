@@ -50,8 +50,9 @@ class LocalExecutor:
                     yield item, exc
             return
         ctx = multiprocessing.get_context("spawn")
-        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=start_worker,
-                                   initargs=(self.workers, os.getpid()))
+        pool = ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=ctx, initializer=start_worker, initargs=(self.workers, os.getpid())
+        )
         try:
             pending = iter(items)
             futures = {pool.submit(fn, item): item for item in itertools.islice(pending, self.workers)}

@@ -23,7 +23,11 @@ from callosum.framework.components import Component
 from callosum.framework.probes import ProbeContext, ProbeResult, RunShape
 from callosum.plugins.probes import stats
 from callosum.plugins.probes.preferred_direction import (
-    DirectionTrialsConfig, direction_battery, grid_starts, hand_target_unfit, responses,
+    DirectionTrialsConfig,
+    direction_battery,
+    grid_starts,
+    hand_target_unfit,
+    responses,
 )
 
 CLASSES = ("none", "left-only", "right-only", "both", "exclusively-bilateral")
@@ -119,6 +123,12 @@ class Bimanual:
 
 @hookimpl
 def callosum_probes() -> list[Component]:
-    return [Component("bimanual", Bimanual, BimanualConfig,
-                      "Bilateral responses regressed on unilateral ones; left/right/both/exclusively-bilateral "
-                      "classes (Figs. 32–33).")]
+    return [
+        Component(
+            "bimanual",
+            Bimanual,
+            BimanualConfig,
+            "Bilateral responses regressed on unilateral ones; left/right/both/exclusively-bilateral "
+            "classes (Figs. 32–33).",
+        )
+    ]

@@ -46,7 +46,9 @@ def readout(features: np.ndarray, labels: np.ndarray, cfg: CollisionDecoderConfi
     x = torch.as_tensor(features, dtype=torch.float32)
     y = torch.as_tensor(labels, dtype=torch.float32)
     mean, sd = x.mean(0), x.std(0).clamp_min(1e-6)
-    net = torch.nn.Sequential(torch.nn.Linear(x.shape[1], cfg.hidden), torch.nn.Sigmoid(), torch.nn.Linear(cfg.hidden, 1))
+    net = torch.nn.Sequential(
+        torch.nn.Linear(x.shape[1], cfg.hidden), torch.nn.Sigmoid(), torch.nn.Linear(cfg.hidden, 1)
+    )
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     loss = torch.nn.BCEWithLogitsLoss()
     z = (x - mean) / sd
@@ -77,7 +79,9 @@ class CollisionDecoder:
     def _label(self, codes: np.ndarray) -> np.ndarray:
         return (codes == COLLIDING) if self.config.status == "colliding" else (codes != SAFE)
 
-    def _features(self, ctx: ProbeContext, q: np.ndarray, template: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    def _features(
+        self, ctx: ProbeContext, q: np.ndarray, template: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Hidden activity (n, units) and raw input (n, inputs) at postures q, each with
         the goal of template row i mod len(template)."""
         rows = np.arange(len(q)) % len(template["start"])
@@ -103,7 +107,7 @@ class CollisionDecoder:
         prob = {name: np.zeros(len(grid)) for name in decoders}
         cells = np.repeat(np.arange(len(grid)), cfg.goals)
         for lo_i in range(0, len(cells), cfg.chunk):  # bounded memory: the scan is cells × goals trials
-            c = cells[lo_i:lo_i + cfg.chunk]
+            c = cells[lo_i : lo_i + cfg.chunk]
             h, x = self._features(ctx, grid[c], {k: np.roll(v, -(lo_i % cfg.goals), 0) for k, v in goal_rows.items()})
             with torch.no_grad():
                 for name, feats in (("hidden", h), ("input", x)):
@@ -115,8 +119,12 @@ class CollisionDecoder:
         for name, p in prob.items():
             pred = p > 0.5
             rows.population("accuracy", (pred == truth).mean(), name)
-            for label, cell in (("tn", ~truth & ~pred), ("fp", ~truth & pred), ("fn", truth & ~pred),
-                                ("tp", truth & pred)):
+            for label, cell in (
+                ("tn", ~truth & ~pred),
+                ("fp", ~truth & pred),
+                ("fn", truth & ~pred),
+                ("tp", truth & pred),
+            ):
                 rows.population(label, cell.mean(), name)
             with torch.no_grad():
                 feats = hidden if name == "hidden" else raw
@@ -145,5 +153,11 @@ class CollisionDecoder:
 
 @hookimpl
 def callosum_probes() -> list[Component]:
-    return [Component("collision-decoder", CollisionDecoder, CollisionDecoderConfig,
-                      "Readout of posture collision status from frozen hidden units vs the true map (Figs. 9–10).")]
+    return [
+        Component(
+            "collision-decoder",
+            CollisionDecoder,
+            CollisionDecoderConfig,
+            "Readout of posture collision status from frozen hidden units vs the true map (Figs. 9–10).",
+        )
+    ]

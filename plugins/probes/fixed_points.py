@@ -47,8 +47,9 @@ def fixed_map(model: torch.nn.Module, x: torch.Tensor) -> tuple:
     return (lambda h: torch.sigmoid(drive + h @ w.T)), w, m
 
 
-def minimise(model: torch.nn.Module, x: torch.Tensor, h0: torch.Tensor, cfg: FixedPointsConfig
-             ) -> tuple[torch.Tensor, torch.Tensor]:
+def minimise(
+    model: torch.nn.Module, x: torch.Tensor, h0: torch.Tensor, cfg: FixedPointsConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Minimise q(h) = ½‖F(x, h) − h‖² for every row (input x[i], start h0[i]) at once."""
     with torch.no_grad():
         F, _, _ = fixed_map(model, x)
@@ -114,11 +115,16 @@ class FixedPoints:
             if not len(rowsel):
                 continue
             x = torch.as_tensor(np.repeat(inputs[name][rowsel], k, 0), dtype=torch.float32)
-            h0 = np.concatenate([visited[ctx.rng.integers(0, len(visited), (len(rowsel), k // 2))],
-                                 ctx.rng.random((len(rowsel), k - k // 2, visited.shape[1]))], 1)
+            h0 = np.concatenate(
+                [
+                    visited[ctx.rng.integers(0, len(visited), (len(rowsel), k // 2))],
+                    ctx.rng.random((len(rowsel), k - k // 2, visited.shape[1])),
+                ],
+                1,
+            )
             h, q = minimise(ctx.model, x, torch.as_tensor(h0.reshape(-1, h0.shape[-1]), dtype=torch.float32), cfg)
             for j, i in enumerate(rowsel):  # per problem: dedupe and classify its own points
-                hi, qi = h[j * k:(j + 1) * k], q[j * k:(j + 1) * k]
+                hi, qi = h[j * k : (j + 1) * k], q[j * k : (j + 1) * k]
                 good = hi[qi < cfg.tolerance]
                 points = good[dedupe(good, cfg.dedupe)]
                 cls, radius = classify(ctx.model, x[j * k], points)
@@ -140,5 +146,11 @@ class FixedPoints:
 
 @hookimpl
 def callosum_probes() -> list[Component]:
-    return [Component("fixed-points", FixedPoints, FixedPointsConfig,
-                      "Fixed points of the recurrent dynamics per input, classed by Jacobian eigenvalues (§4.7).")]
+    return [
+        Component(
+            "fixed-points",
+            FixedPoints,
+            FixedPointsConfig,
+            "Fixed points of the recurrent dynamics per input, classed by Jacobian eigenvalues (§4.7).",
+        )
+    ]

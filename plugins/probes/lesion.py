@@ -48,9 +48,11 @@ class UnitSelection(ComponentConfig):
 class LesionConfig(ComponentConfig):
     blocks: tuple[str, ...] = Field((), description="connection blocks to lesion, e.g. 'left->right'")
     units: dict[str, tuple[str, ...]] = Field(
-        default_factory=dict, description="named unit sets, e.g. {bilateral = ['left:3', 'right:7']}")
+        default_factory=dict, description="named unit sets, e.g. {bilateral = ['left:3', 'right:7']}"
+    )
     selected: dict[str, UnitSelection] = Field(
-        default_factory=dict, description="named unit sets chosen by an earlier probe's results")
+        default_factory=dict, description="named unit sets chosen by an earlier probe's results"
+    )
     fractions: tuple[float, ...] = Field((0.0, 0.25, 0.5, 0.75, 1.0), min_length=1)
     draws: int = Field(3, ge=1, description="random draws per fraction (one where the lesion is deterministic)")
     n: int = Field(500, ge=1, description="evaluation problems re-scored per lesion")
@@ -113,8 +115,9 @@ class Lesion:
             sets[set_name] = tuple(names[u] for u in sorted(set(rows[keep]["unit"])))
         return sets
 
-    def _lesioned(self, ctx: ProbeContext, target: str, fraction: float, gen: torch.Generator,
-                  sets: dict[str, tuple[str, ...]]) -> torch.nn.Module:
+    def _lesioned(
+        self, ctx: ProbeContext, target: str, fraction: float, gen: torch.Generator, sets: dict[str, tuple[str, ...]]
+    ) -> torch.nn.Module:
         model = copy.deepcopy(ctx.model)
         if target in self.config.blocks:
             model.lesion(target, fraction, gen)
@@ -145,8 +148,9 @@ class Lesion:
             means, los, his = [], [], []
             for f in cfg.fractions:
                 draws = 1 if f in (0.0, 1.0) else cfg.draws
-                samples = np.stack([intact if f == 0.0 else scored(self._lesioned(ctx, target, f, gen, sets))
-                                    for _ in range(draws)])
+                samples = np.stack(
+                    [intact if f == 0.0 else scored(self._lesioned(ctx, target, f, gen, sets)) for _ in range(draws)]
+                )
                 m, lo, hi = stats.mean_ci(samples)
                 means.append(m)
                 los.append(lo)
@@ -193,5 +197,11 @@ def half_point(fractions: np.ndarray, reached: np.ndarray, intact: float) -> flo
 
 @hookimpl
 def callosum_probes() -> list[Component]:
-    return [Component("lesion", Lesion, LesionConfig,
-                      "Graded lesions of blocks or unit sets, re-scored: outcome curves with CIs, mean step (§4.6).")]
+    return [
+        Component(
+            "lesion",
+            Lesion,
+            LesionConfig,
+            "Graded lesions of blocks or unit sets, re-scored: outcome curves with CIs, mean step (§4.6).",
+        )
+    ]

@@ -27,8 +27,9 @@ SIDES: tuple[Literal["left", "right"], ...] = ("left", "right")
 class PostureFieldConfig(ComponentConfig):
     hands: tuple[Literal["left", "right"], ...] = Field(SIDES, min_length=1, description="which hands to move")
     grid: int = Field(15, ge=3, description="grid points per workspace axis")
-    other: tuple[float, float, float, float] = Field((100.0, 80.0, 100.0, 80.0),
-                                                     description="posture of the arm held still (degrees)")
+    other: tuple[float, float, float, float] = Field(
+        (100.0, 80.0, 100.0, 80.0), description="posture of the arm held still (degrees)"
+    )
     figures: bool = True
 
 
@@ -77,5 +78,11 @@ class PostureField:
 
 @hookimpl
 def callosum_probes() -> list[Component]:
-    return [Component("posture-field", PostureField, PostureFieldConfig,
-                      "Activity vs one hand's workspace position, planar gain-field fit R² (Figs. 12, 34).")]
+    return [
+        Component(
+            "posture-field",
+            PostureField,
+            PostureFieldConfig,
+            "Activity vs one hand's workspace position, planar gain-field fit R² (Figs. 12, 34).",
+        )
+    ]

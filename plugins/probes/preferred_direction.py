@@ -40,11 +40,20 @@ GAP = 0.25  # segment units between the left hand and the midline at grid starts
 def hand_directions(condition: str, theta: np.ndarray) -> np.ndarray:
     """(k, 2) movement direction of each hand (NaN = no target) for reference angles θ."""
     nan = np.full_like(theta, np.nan)
-    return np.stack({
-        "left": (theta, nan), "right": (nan, theta), "parallel": (theta, theta),
-        "opposite": (theta, theta + 180.0), "symmetric": (theta, 180.0 - theta),
-        "interactive": (theta, theta + 180.0),
-    }[condition], -1) % 360.0
+    return (
+        np.stack(
+            {
+                "left": (theta, nan),
+                "right": (nan, theta),
+                "parallel": (theta, theta),
+                "opposite": (theta, theta + 180.0),
+                "symmetric": (theta, 180.0 - theta),
+                "interactive": (theta, theta + 180.0),
+            }[condition],
+            -1,
+        )
+        % 360.0
+    )
 
 
 class DirectionTrialsConfig(ComponentConfig):
@@ -85,8 +94,9 @@ def grid_starts(ctx: ProbeContext, cfg: DirectionTrialsConfig) -> tuple[np.ndarr
     return q[ok], trials.hands(ctx.body, q[ok])
 
 
-def direction_battery(ctx: ProbeContext, cfg: DirectionTrialsConfig, blocks: dict[str, tuple[np.ndarray, np.ndarray]]
-                      ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
+def direction_battery(
+    ctx: ProbeContext, cfg: DirectionTrialsConfig, blocks: dict[str, tuple[np.ndarray, np.ndarray]]
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Trials for named blocks {name: (starts (S, 4), hand directions (S, K, 2))}: each
     start × direction pair × repeat, starts jittered and targets moved with the
     hands (so every trial's direction is exact); starts whose nominal targets are not
@@ -111,11 +121,18 @@ def direction_battery(ctx: ProbeContext, cfg: DirectionTrialsConfig, blocks: dic
     return trials.stack(parts), {"direction": np.concatenate(dirs), "condition": np.concatenate(labels)}, kept
 
 
-def responses(ctx: ProbeContext, cfg: DirectionTrialsConfig, problems: dict[str, np.ndarray],
-              labels: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def responses(
+    ctx: ProbeContext, cfg: DirectionTrialsConfig, problems: dict[str, np.ndarray], labels: dict[str, np.ndarray]
+) -> dict[str, np.ndarray]:
     """Record the battery; {window: (trial, unit) response}."""
-    rec = ctx.collect(problems, steps=cfg.steps, condition=labels["condition"], direction=labels["direction"],
-                      noise=cfg.noise, rng=ctx.rng)
+    rec = ctx.collect(
+        problems,
+        steps=cfg.steps,
+        condition=labels["condition"],
+        direction=labels["direction"],
+        noise=cfg.noise,
+        rng=ctx.rng,
+    )
     return {"initial": rec.window(0, cfg.initial), "movement": rec.window(0)}
 
 
@@ -134,9 +151,15 @@ class PreferredDirection:
         clearance = ctx.body.clearance(near)
         near = near[np.argsort(clearance)][: max(len(start), 1)][np.sort(clearance)[: max(len(start), 1)] < cfg.near]
         blocks: dict[str, tuple[np.ndarray, np.ndarray]]  # condition -> (starts, hand directions)
-        blocks = {c: (near if c == "interactive" else start, np.broadcast_to(hand_directions(c, theta),
-                      (len(near if c == "interactive" else start), cfg.directions, 2)))
-                  for c in cfg.conditions}
+        blocks = {
+            c: (
+                near if c == "interactive" else start,
+                np.broadcast_to(
+                    hand_directions(c, theta), (len(near if c == "interactive" else start), cfg.directions, 2)
+                ),
+            )
+            for c in cfg.conditions
+        }
         blocks = {c: b for c, b in blocks.items() if len(b[0])}
         problems, labels, kept = direction_battery(ctx, cfg, blocks)
         blocks = {c: b for c, b in blocks.items() if len(kept[c])}  # every start's targets out of reach
@@ -164,8 +187,11 @@ class PreferredDirection:
             self._fit_rows(rows, window, fits)
             self._summaries(rows, ctx, window, fits, kept)
             if cfg.figures and window == "initial":
-                artifacts += [self._figure(ctx, c, fits[c][2], trials.hands(ctx.body, blocks[c][0][kept[c]]))
-                              for c in blocks if c in fits and len(kept[c])]
+                artifacts += [
+                    self._figure(ctx, c, fits[c][2], trials.hands(ctx.body, blocks[c][0][kept[c]]))
+                    for c in blocks
+                    if c in fits and len(kept[c])
+                ]
         return ProbeResult(rows, artifacts)
 
     def _fit_rows(self, rows: Rows, window: str, fits: dict[str, Any]) -> None:
@@ -174,8 +200,9 @@ class PreferredDirection:
             for name in ("pd", "b0", "b", "r2", "p"):
                 rows.per_unit(f"{name}_{window}", fit[name], label, steps)
 
-    def _summaries(self, rows: Rows, ctx: ProbeContext, window: str, fits: dict[str, Any],
-                   kept: dict[str, np.ndarray]) -> None:
+    def _summaries(
+        self, rows: Rows, ctx: ProbeContext, window: str, fits: dict[str, Any], kept: dict[str, np.ndarray]
+    ) -> None:
         cfg = self.config
         sig = {label: fit["p"] < cfg.alpha for label, (_, _, fit) in fits.items()}
         for label, (_, _, fit) in fits.items():
@@ -188,13 +215,15 @@ class PreferredDirection:
             pd = np.where(sig[label], fit["pd"], np.nan)
             spread = np.abs(stats.angle_diff(pd[:, :, None], pd[:, None, :]))
             with np.errstate(invalid="ignore"):
-                widest = np.where(np.isfinite(spread).any((1, 2)), np.nanmax(np.nan_to_num(spread, nan=-1.0), (1, 2)),
-                                  np.nan)
+                widest = np.where(
+                    np.isfinite(spread).any((1, 2)), np.nanmax(np.nan_to_num(spread, nan=-1.0), (1, 2)), np.nan
+                )
             widest[widest < 0] = np.nan
             rows.per_unit(f"pd_range_{window}", widest, label)
             ok = np.isfinite(widest)
-            rows.population(f"fraction_pd_range_over_90_{window}", (widest[ok] > 90).mean() if ok.any() else np.nan,
-                            label)
+            rows.population(
+                f"fraction_pd_range_over_90_{window}", (widest[ok] > 90).mean() if ok.any() else np.nan, label
+            )
             rows.population(f"max_pd_range_{window}", widest[ok].max() if ok.any() else np.nan, label)
         if "left" in fits and "right" in fits:
             either = sig["left"].any(1) | sig["right"].any(1)
@@ -202,8 +231,10 @@ class PreferredDirection:
             rows.population(f"fraction_tuned_both_arms_{window}", both[either].mean() if either.any() else np.nan)
             if np.array_equal(kept["left"], kept["right"]):
                 pair = sig["left"] & sig["right"]
-                rows.population(f"left_right_circular_corr_{window}",
-                                stats.circular_corr(fits["left"][2]["pd"][pair], fits["right"][2]["pd"][pair]))
+                rows.population(
+                    f"left_right_circular_corr_{window}",
+                    stats.circular_corr(fits["left"][2]["pd"][pair], fits["right"][2]["pd"][pair]),
+                )
         for ref, hand in (("left", ""), ("right", "@right")):
             for c in ("parallel", "opposite", "symmetric"):
                 other = c + hand
@@ -231,7 +262,9 @@ class PreferredDirection:
         rows.population(f"fraction_change_over_45_{window}", changed[both].mean() if both.any() else np.nan, label)
         rows.population(f"max_abs_change_{window}", np.abs(delta[both]).max() if both.any() else np.nan, label)
 
-    def _figure(self, ctx: ProbeContext, condition: str, fit: dict[str, np.ndarray], hand: np.ndarray) -> tuple[str, Any]:
+    def _figure(
+        self, ctx: ProbeContext, condition: str, fit: dict[str, np.ndarray], hand: np.ndarray
+    ) -> tuple[str, Any]:
         """Fig. 22–28 style: one panel per unit, an arrow per start location pointing
         along its PD, length ∝ depth b; grey where the fit is not significant."""
         fig, panels = unit_panels(ctx.units.names())
@@ -241,8 +274,17 @@ class PreferredDirection:
             ax.set_axis_off()
             rad = np.radians(fit["pd"][u])
             colour = np.where(fit["p"][u] < self.config.alpha, "k", "0.75")
-            ax.quiver(hand[:, h, 0], hand[:, h, 1], scale * fit["b"][u] * np.cos(rad), scale * fit["b"][u] * np.sin(rad),
-                      color=colour, angles="xy", scale_units="xy", scale=1, width=0.02)
+            ax.quiver(
+                hand[:, h, 0],
+                hand[:, h, 1],
+                scale * fit["b"][u] * np.cos(rad),
+                scale * fit["b"][u] * np.sin(rad),
+                color=colour,
+                angles="xy",
+                scale_units="xy",
+                scale=1,
+                width=0.02,
+            )
             ax.set_aspect("equal")
             ax.set_xlim(hand[:, h, 0].min() - 0.3, hand[:, h, 0].max() + 0.3)
             ax.set_ylim(hand[:, h, 1].min() - 0.3, hand[:, h, 1].max() + 0.3)
@@ -252,5 +294,11 @@ class PreferredDirection:
 
 @hookimpl
 def callosum_probes() -> list[Component]:
-    return [Component("preferred-direction", PreferredDirection, PreferredDirectionConfig,
-                      "Cosine tuning (θpd, b0, b, R², p) per unit × start × movement condition (Figs. 22–29).")]
+    return [
+        Component(
+            "preferred-direction",
+            PreferredDirection,
+            PreferredDirectionConfig,
+            "Cosine tuning (θpd, b0, b, R², p) per unit × start × movement condition (Figs. 22–29).",
+        )
+    ]

@@ -45,8 +45,14 @@ class ReceptiveFieldConfig(ComponentConfig):
 
 
 def kinds_of(task: object) -> tuple[str, ...]:
-    return tuple(k for k, ok in (("somatotopic", trials.states_touch_targets(task)),
-                                 ("visual", "targets" in getattr(task, "problem_keys", ()))) if ok)
+    return tuple(
+        k
+        for k, ok in (
+            ("somatotopic", trials.states_touch_targets(task)),
+            ("visual", "targets" in getattr(task, "problem_keys", ())),
+        )
+        if ok
+    )
 
 
 class ReceptiveField:
@@ -69,8 +75,12 @@ class ReceptiveField:
         arc = np.linspace(0.0, ARC_LENGTH, cfg.arc)
         blocks: dict[str, tuple[dict, int]] = {}  # condition → (problems, positions)
         grids: dict[str, np.ndarray] = {}  # visual condition → its target points
-        jit = lambda k: trials.jittered(np.repeat(start, k, 0).reshape(p, k, 4), cfg.repeats, cfg.jitter,  # noqa: E731
-                                        ctx.rng).reshape(-1, 4)
+        jit = lambda k: trials.jittered(
+            np.repeat(start, k, 0).reshape(p, k, 4),
+            cfg.repeats,
+            cfg.jitter,  # noqa: E731
+            ctx.rng,
+        ).reshape(-1, 4)
         per = lambda values: np.repeat(np.tile(values, (p,) + (1,) * (values.ndim - 1)), cfg.repeats, 0)  # noqa: E731
         if "somatotopic" in want:
             blocks["somatotopic"] = (trials.touch_problems(ctx.task, jit(cfg.arc), per(arc)), cfg.arc)
@@ -80,15 +90,19 @@ class ReceptiveField:
                 tgt = np.full((len(pts), 2, 2), np.nan)
                 tgt[:, h] = pts
                 grids[f"visual-{side}"] = pts
-                blocks[f"visual-{side}"] = (trials.hand_problems(ctx.task, ctx.body, jit(len(pts)), per(tgt))[0],
-                                            len(pts))
+                blocks[f"visual-{side}"] = (
+                    trials.hand_problems(ctx.task, ctx.body, jit(len(pts)), per(tgt))[0],
+                    len(pts),
+                )
         if len(want) == 2:  # visual targets on the surface points the touch targets name
             surface, _ = surface_frame(np.repeat(ctx.body.forward(start), cfg.arc, 0), np.tile(arc, p))
             tgt = np.full((p * cfg.arc, 2, 2), np.nan)
             right = np.tile(arc < ARC_LENGTH / 2, p)  # the left arm's surface is touched by the right hand
             tgt[right, 1], tgt[~right, 0] = surface[right], surface[~right]
-            blocks["coherence"] = (trials.hand_problems(ctx.task, ctx.body, jit(cfg.arc),
-                                                        np.repeat(tgt, cfg.repeats, 0))[0], cfg.arc)
+            blocks["coherence"] = (
+                trials.hand_problems(ctx.task, ctx.body, jit(cfg.arc), np.repeat(tgt, cfg.repeats, 0))[0],
+                cfg.arc,
+            )
         problems = trials.stack([b[0] for b in blocks.values()])
         labels = np.concatenate([np.full(len(b[0]["start"]), c) for c, b in blocks.items()])
         rec = ctx.collect(problems, steps=cfg.initial, condition=labels)
@@ -100,8 +114,9 @@ class ReceptiveField:
             fields[c] = y.mean(-1)
             if c == "coherence":
                 continue
-            f, pval = stats.anova_pvalue(y.reshape(*y.shape[:2], -1), np.repeat(np.arange(k), cfg.repeats), k,
-                                         ctx.rng, cfg.shuffles)
+            f, pval = stats.anova_pvalue(
+                y.reshape(*y.shape[:2], -1), np.repeat(np.arange(k), cfg.repeats), k, ctx.rng, cfg.shuffles
+            )
             depth = fields[c].max(-1) - fields[c].min(-1)
             sig[c] = (pval < cfg.alpha) & (depth >= cfg.depth)
             for name, v in (("p", pval), ("depth", depth), ("significant", sig[c].astype(float))):
@@ -166,6 +181,11 @@ class ReceptiveField:
 
 @hookimpl
 def callosum_probes() -> list[Component]:
-    return [Component("receptive-field", ReceptiveField, ReceptiveFieldConfig,
-                      "Somatotopic, visual and bimodal fields; coherence of visual and touch fields "
-                      "(Figs. 11, 20, 35, 36).")]
+    return [
+        Component(
+            "receptive-field",
+            ReceptiveField,
+            ReceptiveFieldConfig,
+            "Somatotopic, visual and bimodal fields; coherence of visual and touch fields (Figs. 11, 20, 35, 36).",
+        )
+    ]

@@ -42,7 +42,9 @@ def cosine_pd(theta_deg: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(coef[..., 2], coef[..., 1])) % 360.0
 
 
-def cosine_fit(theta_deg: np.ndarray, y: np.ndarray, rng: np.random.Generator, shuffles: int = 500) -> dict[str, np.ndarray]:
+def cosine_fit(
+    theta_deg: np.ndarray, y: np.ndarray, rng: np.random.Generator, shuffles: int = 500
+) -> dict[str, np.ndarray]:
     """Fit y = b0 + b·cos(θ − θpd) by regression on [1, cos θ, sin θ] over the last axis.
 
     Returns b0, b (≥ 0), pd (degrees in [0, 360)), r2 and p, the permutation p-value of
@@ -53,8 +55,11 @@ def cosine_fit(theta_deg: np.ndarray, y: np.ndarray, rng: np.random.Generator, s
     perms = permutations(rng, shuffles, len(design))
     _, null = _r2(y[..., perms], design)
     return {
-        "b0": coef[..., 0], "b": np.hypot(coef[..., 1], coef[..., 2]),
-        "pd": np.degrees(np.arctan2(coef[..., 2], coef[..., 1])) % 360.0, "r2": r2, "p": perm_pvalue(r2, null),
+        "b0": coef[..., 0],
+        "b": np.hypot(coef[..., 1], coef[..., 2]),
+        "pd": np.degrees(np.arctan2(coef[..., 2], coef[..., 1])) % 360.0,
+        "r2": r2,
+        "p": perm_pvalue(r2, null),
     }
 
 
@@ -76,8 +81,9 @@ def anova_f(y: np.ndarray, groups: np.ndarray, n_groups: int) -> np.ndarray:
     return between / np.maximum(within, 1e-12)
 
 
-def anova_pvalue(y: np.ndarray, groups: np.ndarray, n_groups: int, rng: np.random.Generator,
-                 shuffles: int = 500) -> tuple[np.ndarray, np.ndarray]:
+def anova_pvalue(
+    y: np.ndarray, groups: np.ndarray, n_groups: int, rng: np.random.Generator, shuffles: int = 500
+) -> tuple[np.ndarray, np.ndarray]:
     """F and its permutation p-value (responses shuffled across trials and groups)."""
     f = anova_f(y, groups, n_groups)
     null = anova_f(y[..., permutations(rng, shuffles, len(groups))], groups, n_groups)

@@ -114,9 +114,11 @@ class TimeCourse:
             for layer, (rel, on, rel_end, off) in series.items():
                 for name, t, v in (("onset", rel, on), ("end", rel_end, off)):
                     keep = np.isfinite(v)
-                    rec.send_columns(f"probes/time_course/{layer}/{name}",
-                                     indexes=[rr.TimeColumn("step", sequence=t[keep])],
-                                     columns=rr.Scalars.columns(scalars=v[keep]))
+                    rec.send_columns(
+                        f"probes/time_course/{layer}/{name}",
+                        indexes=[rr.TimeColumn("step", sequence=t[keep])],
+                        columns=rr.Scalars.columns(scalars=v[keep]),
+                    )
             rec.flush()
             rec.disconnect()
         return "time_course_rrd", path
@@ -137,5 +139,11 @@ class TimeCourse:
 
 @hookimpl
 def callosum_probes() -> list[Component]:
-    return [Component("time-course", TimeCourse, TimeCourseConfig,
-                      "Layer activity over time (onset- and end-aligned); change after the last collision danger.")]
+    return [
+        Component(
+            "time-course",
+            TimeCourse,
+            TimeCourseConfig,
+            "Layer activity over time (onset- and end-aligned); change after the last collision danger.",
+        )
+    ]

@@ -37,7 +37,9 @@ def _template(task: Any, n: int) -> dict[str, np.ndarray]:
     return out
 
 
-def hand_problems(task: Any, body: Any, start: np.ndarray, targets: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
+def hand_problems(
+    task: Any, body: Any, start: np.ndarray, targets: np.ndarray
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Problems moving each hand to ``targets`` (n, 2, 2; NaN rows = that arm has no
     target and holds still), and which rows are feasible (every present target within
     reach and the joint limits). Posture-to-posture gets the targets' IK as its goal."""
@@ -55,8 +57,10 @@ def hand_problems(task: Any, body: Any, start: np.ndarray, targets: np.ndarray) 
 
 def touch_problems(task: Any, start: np.ndarray, target_pos: np.ndarray) -> dict[str, np.ndarray]:
     """Problems touching arc positions ``target_pos`` from ``start``."""
-    return _template(task, len(start)) | {"start": np.asarray(start, dtype=float),
-                                          "target_pos": np.asarray(target_pos, dtype=float)}
+    return _template(task, len(start)) | {
+        "start": np.asarray(start, dtype=float),
+        "target_pos": np.asarray(target_pos, dtype=float),
+    }
 
 
 def resting_problems(task: Any, start: np.ndarray) -> dict[str, np.ndarray]:

@@ -75,18 +75,16 @@ class Dual:
         goal[self.is_touch(problems)] = np.nan
         return goal
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
-                strict: bool = False) -> np.ndarray:
-        return self._per_kind(q, problems, lambda task, qq, pp: task.reached(body, qq, pp, strict=strict),
-                              False)
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
+        return self._per_kind(q, problems, lambda task, qq, pp: task.reached(body, qq, pp, strict=strict), False)
 
     def holding(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """Visual rows: the visual task's idle-arm rule; touch rows hold trivially."""
-        return self._per_kind(q, problems, lambda task, qq, pp: task.holding(body, qq, pp), True,
-                              touch_rule=False)
+        return self._per_kind(q, problems, lambda task, qq, pp: task.holding(body, qq, pp), True, touch_rule=False)
 
-    def _per_kind(self, q: np.ndarray, problems: Mapping[str, np.ndarray], rule: Any, fill: bool,
-                  touch_rule: bool = True) -> np.ndarray:
+    def _per_kind(
+        self, q: np.ndarray, problems: Mapping[str, np.ndarray], rule: Any, fill: bool, touch_rule: bool = True
+    ) -> np.ndarray:
         """``rule(task, q, problems)`` on each kind's rows; rows without the rule get ``fill``."""
         touch = self.is_touch(problems)
         out = np.full(q.shape[:-1], fill, dtype=bool)

@@ -11,7 +11,13 @@ from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 from callosum.plugins.tasks.codes import broadcast_rows, linear_code
 from callosum.plugins.tasks.problems import require_arrays
-from callosum.plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, chain_starts, holds, sample_safe_postures
+from callosum.plugins.tasks.sampling import (
+    ContinuousConfig,
+    HardSamplerConfig,
+    chain_starts,
+    holds,
+    sample_safe_postures,
+)
 
 
 class PostureToPostureConfig(ComponentConfig):
@@ -50,8 +56,7 @@ class PostureToPosture:
     def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return problems["goal"]
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
-                strict: bool = False) -> np.ndarray:
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
         """(n, T) bool: posture within ``tolerance`` of the goal on every joint (already
         strict: ``strict`` changes nothing)."""
         with np.errstate(invalid="ignore"):

@@ -23,8 +23,10 @@ class VisualTargetConfig(ComponentConfig):
     width: float | None = Field(None, gt=0, description="tuning width (segment units); default = grid spacing")
     tolerance: float = Field(0.05, gt=0, description="reached = each present target within this distance")
     idle: Literal["hand", "joints"] = Field(
-        "hand", description="an arm without a target holds its position: its hand stays within `tolerance` "
-        "of where it started ('hand'), or every joint within `joint_tolerance` of its start ('joints')")
+        "hand",
+        description="an arm without a target holds its position: its hand stays within `tolerance` "
+        "of where it started ('hand'), or every joint within `joint_tolerance` of its start ('joints')",
+    )
     joint_tolerance: float = Field(1.0, gt=0, description="degrees, for idle = 'joints'")
     continuous: ContinuousConfig = ContinuousConfig()
 
@@ -91,8 +93,9 @@ class VisualTarget:
 
     def load_problems(self, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """``start`` (n, 4), ``targets`` (n, 2, 2) hand points, ``target_mask`` (n, 2) bool."""
-        problems = require_arrays(arrays, {"start": (4,), "targets": (2, 2), "target_mask": (2,)},
-                                  allow_nan=("targets",))
+        problems = require_arrays(
+            arrays, {"start": (4,), "targets": (2, 2), "target_mask": (2,)}, allow_nan=("targets",)
+        )
         problems["target_mask"] = problems["target_mask"].astype(bool)
         if not np.isfinite(problems["targets"][problems["target_mask"]]).all():
             raise ValueError("targets marked present in target_mask must be finite")
@@ -110,8 +113,7 @@ class VisualTarget:
         goal[(mask & ~valid).any(1)] = np.nan
         return goal
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray],
-                strict: bool = False) -> np.ndarray:
+    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
         """(n, T) bool: every present target under its hand (within ``tolerance``) and every
         arm without a target holding its position (see ``idle``; docs/decisions.md). The
         posture rule is the same under ``strict``; what strict adds is ``holding`` at every

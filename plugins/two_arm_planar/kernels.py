@@ -86,9 +86,7 @@ def segment_distance(ax, ay, bx, by, cx, cy, dx, dy):
     d2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
     d3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
     d4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
-    if ((d1 > 0.0 and d2 < 0.0) or (d1 < 0.0 and d2 > 0.0)) and (
-        (d3 > 0.0 and d4 < 0.0) or (d3 < 0.0 and d4 > 0.0)
-    ):
+    if ((d1 > 0.0 and d2 < 0.0) or (d1 < 0.0 and d2 > 0.0)) and ((d3 > 0.0 and d4 < 0.0) or (d3 < 0.0 and d4 > 0.0)):
         return 0.0
     best = _point_segment_sq(ax, ay, cx, cy, dx, dy)
     best = min(best, _point_segment_sq(bx, by, cx, cy, dx, dy))
@@ -104,8 +102,14 @@ def points_clearance(pts, pairs):
     for k in range(pairs.shape[0]):
         i0, i1, j0, j1 = pairs[k, 0], pairs[k, 1], pairs[k, 2], pairs[k, 3]
         d = segment_distance(
-            pts[i0, 0], pts[i0, 1], pts[i1, 0], pts[i1, 1],
-            pts[j0, 0], pts[j0, 1], pts[j1, 0], pts[j1, 1],
+            pts[i0, 0],
+            pts[i0, 1],
+            pts[i1, 0],
+            pts[i1, 1],
+            pts[j0, 0],
+            pts[j0, 1],
+            pts[j1, 0],
+            pts[j1, 1],
         )
         if d < best:
             best = d
@@ -149,7 +153,7 @@ def grid_labels(centres, length, thickness, pairs):
     """
     r = centres.shape[0]
     m = r * r
-    left = np.empty((m, 3, 2))   # A, B, C
+    left = np.empty((m, 3, 2))  # A, B, C
     right = np.empty((m, 3, 2))  # D, E, F
     left_self = np.empty(m)
     right_self = np.empty(m)
@@ -162,14 +166,16 @@ def grid_labels(centres, length, thickness, pairs):
         for k in range(3):
             left[i, k, 0] = pts[k, 0]
             left[i, k, 1] = pts[k, 1]
-        left_self[i] = segment_distance(pts[0, 0], pts[0, 1], pts[1, 0], pts[1, 1],
-                                        pts[2, 0], pts[2, 1], pts[3, 0], pts[3, 1])
+        left_self[i] = segment_distance(
+            pts[0, 0], pts[0, 1], pts[1, 0], pts[1, 1], pts[2, 0], pts[2, 1], pts[3, 0], pts[3, 1]
+        )
         forward_point_array(90.0, 180.0, a, b, length, pts)
         for k in range(3):
             right[i, k, 0] = pts[k + 3, 0]
             right[i, k, 1] = pts[k + 3, 1]
-        right_self[i] = segment_distance(pts[2, 0], pts[2, 1], pts[3, 0], pts[3, 1],
-                                         pts[4, 0], pts[4, 1], pts[5, 0], pts[5, 1])
+        right_self[i] = segment_distance(
+            pts[2, 0], pts[2, 1], pts[3, 0], pts[3, 1], pts[4, 0], pts[4, 1], pts[5, 0], pts[5, 1]
+        )
         lbox[i, 0] = min(left[i, 0, 0], left[i, 1, 0], left[i, 2, 0])
         lbox[i, 1] = max(left[i, 0, 0], left[i, 1, 0], left[i, 2, 0])
         lbox[i, 2] = min(left[i, 0, 1], left[i, 1, 1], left[i, 2, 1])
@@ -182,15 +188,22 @@ def grid_labels(centres, length, thickness, pairs):
     for i in nb.prange(m):
         for j in range(m):
             c = min(left_self[i], right_self[j])
-            gap = max(lbox[i, 0] - rbox[j, 1], rbox[j, 0] - lbox[i, 1],
-                      lbox[i, 2] - rbox[j, 3], rbox[j, 2] - lbox[i, 3])
+            gap = max(
+                lbox[i, 0] - rbox[j, 1], rbox[j, 0] - lbox[i, 1], lbox[i, 2] - rbox[j, 3], rbox[j, 2] - lbox[i, 3]
+            )
             if gap < thickness and c > CONTACT_EPS:
                 # cross pairs: (A,B)-(D,E), (A,B)-(E,F), (B,C)-(D,E), (B,C)-(E,F)
                 for s in range(2):
                     for t in range(2):
                         d = segment_distance(
-                            left[i, s, 0], left[i, s, 1], left[i, s + 1, 0], left[i, s + 1, 1],
-                            right[j, t, 0], right[j, t, 1], right[j, t + 1, 0], right[j, t + 1, 1],
+                            left[i, s, 0],
+                            left[i, s, 1],
+                            left[i, s + 1, 0],
+                            left[i, s + 1, 1],
+                            right[j, t, 0],
+                            right[j, t, 1],
+                            right[j, t + 1, 0],
+                            right[j, t + 1, 1],
                         )
                         if d < c:
                             c = d
@@ -206,8 +219,14 @@ def pair_distances(q0, q1, q2, q3, length, pairs, pts, out):
     for k in range(pairs.shape[0]):
         i0, i1, j0, j1 = pairs[k, 0], pairs[k, 1], pairs[k, 2], pairs[k, 3]
         out[k] = segment_distance(
-            pts[i0, 0], pts[i0, 1], pts[i1, 0], pts[i1, 1],
-            pts[j0, 0], pts[j0, 1], pts[j1, 0], pts[j1, 1],
+            pts[i0, 0],
+            pts[i0, 1],
+            pts[i1, 0],
+            pts[i1, 1],
+            pts[j0, 0],
+            pts[j0, 1],
+            pts[j1, 0],
+            pts[j1, 1],
         )
         if out[k] < best:
             best = out[k]

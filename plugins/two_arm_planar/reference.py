@@ -17,11 +17,9 @@ import numpy as np
 
 # Non-adjacent segment pairs as point indices (p0, p1, q0, q1), DESIGN §1:
 # AB–CD, AB–DE, AB–EF, BC–DE, BC–EF, CD–EF.
-CHECKED_PAIRS = np.array(
-    [[0, 1, 2, 3], [0, 1, 3, 4], [0, 1, 4, 5], [1, 2, 3, 4], [1, 2, 4, 5], [2, 3, 4, 5]]
-)
+CHECKED_PAIRS = np.array([[0, 1, 2, 3], [0, 1, 3, 4], [0, 1, 4, 5], [1, 2, 3, 4], [1, 2, 4, 5], [2, 3, 4, 5]])
 CONTACT_EPS = 1e-12  # clearance at or below this counts as an intersection
-SWEEP_TOL = 1e-9     # a path within this of contact counts as in contact
+SWEEP_TOL = 1e-9  # a path within this of contact counts as in contact
 # Joint lever arms (segment lengths per radian of θ1..θ4) of each checked pair's two segments.
 SWEEP_LEVERS = np.array([[2, 1, 0, 0], [2, 1, 1, 0], [2, 1, 2, 1], [1, 0, 1, 0], [1, 0, 2, 1], [0, 0, 2, 1]], float)
 SAFE, NEAR, COLLIDING = 0, 1, 2
@@ -38,14 +36,14 @@ def forward(q: np.ndarray, length: float = 1.0) -> np.ndarray:
     fore_l = t1 + t2 - math.pi  # direction of B→A
     fore_r = t3 + t4 - math.pi  # mirrored direction of E→F
     pts = np.zeros(q.shape[:-1] + (6, 2))
-    pts[..., 1, 0] = length * np.cos(t1)                        # B
+    pts[..., 1, 0] = length * np.cos(t1)  # B
     pts[..., 1, 1] = length * np.sin(t1)
-    pts[..., 0, 0] = pts[..., 1, 0] + length * np.cos(fore_l)   # A
+    pts[..., 0, 0] = pts[..., 1, 0] + length * np.cos(fore_l)  # A
     pts[..., 0, 1] = pts[..., 1, 1] + length * np.sin(fore_l)
-    pts[..., 3, 0] = length                                     # D (C stays at the origin)
-    pts[..., 4, 0] = length - length * np.cos(t3)               # E
+    pts[..., 3, 0] = length  # D (C stays at the origin)
+    pts[..., 4, 0] = length - length * np.cos(t3)  # E
     pts[..., 4, 1] = length * np.sin(t3)
-    pts[..., 5, 0] = pts[..., 4, 0] - length * np.cos(fore_r)   # F
+    pts[..., 5, 0] = pts[..., 4, 0] - length * np.cos(fore_r)  # F
     pts[..., 5, 1] = pts[..., 4, 1] + length * np.sin(fore_r)
     return pts
 
@@ -89,8 +87,7 @@ def pair_distances(q: np.ndarray, length: float = 1.0) -> np.ndarray:
     """Distance of each of the six checked pairs of postures (..., 4) → (..., 6)."""
     pts = forward(q, length)
     p = CHECKED_PAIRS
-    return segment_distance(pts[..., p[:, 0], :], pts[..., p[:, 1], :],
-                            pts[..., p[:, 2], :], pts[..., p[:, 3], :])
+    return segment_distance(pts[..., p[:, 0], :], pts[..., p[:, 1], :], pts[..., p[:, 2], :], pts[..., p[:, 3], :])
 
 
 def clearance(q: np.ndarray, length: float = 1.0) -> np.ndarray:
@@ -122,8 +119,7 @@ def classify_clearance(c: np.ndarray, thickness: float) -> np.ndarray:
     return np.where(c <= CONTACT_EPS, COLLIDING, np.where(c < thickness, NEAR, SAFE)).astype(np.uint8)
 
 
-def grid_labels(centres: np.ndarray, length: float = 1.0, thickness: float = 1 / 6,
-                chunk: int = 1 << 16) -> np.ndarray:
+def grid_labels(centres: np.ndarray, length: float = 1.0, thickness: float = 1 / 6, chunk: int = 1 << 16) -> np.ndarray:
     """Label every cell of the r⁴ grid by its centre posture → (r, r, r, r) uint8.
 
     Brute force on purpose (all six pairs for every cell): it is the baseline. Cells are
@@ -131,12 +127,12 @@ def grid_labels(centres: np.ndarray, length: float = 1.0, thickness: float = 1 /
     """
     centres = np.asarray(centres, dtype=float)
     r = len(centres)
-    n = r ** 4
+    n = r**4
     out = np.empty(n, dtype=np.uint8)
     for lo in range(0, n, chunk):
         idx = np.arange(lo, min(lo + chunk, n))
         q = centres[np.stack(np.unravel_index(idx, (r,) * 4), axis=-1)]
-        out[lo:lo + len(idx)] = classify_clearance(clearance(q, length), thickness)
+        out[lo : lo + len(idx)] = classify_clearance(clearance(q, length), thickness)
     return out.reshape((r,) * 4)
 
 
@@ -193,8 +189,18 @@ def _samples(q: np.ndarray, p: np.ndarray, step: float) -> np.ndarray:
     return q + f * (p - q)
 
 
-def visible(q: np.ndarray, p: np.ndarray, free_flat: np.ndarray, allowed: tuple[int, ...],
-            lo: float, width: float, r: int, step: float, length: float, grid: bool = True) -> bool:
+def visible(
+    q: np.ndarray,
+    p: np.ndarray,
+    free_flat: np.ndarray,
+    allowed: tuple[int, ...],
+    lo: float,
+    width: float,
+    r: int,
+    step: float,
+    length: float,
+    grid: bool = True,
+) -> bool:
     """Is the segment q→p in the safe set? (same rule as ``nf1_kernels.visible``; ``grid=False``: ``joined``)."""
     if grid:
         c = _cells(_samples(q, p, step), lo, width, r)
@@ -203,8 +209,9 @@ def visible(q: np.ndarray, p: np.ndarray, free_flat: np.ndarray, allowed: tuple[
     return segment_clear(q, p, length)
 
 
-def _linked_cells(q: np.ndarray, free_flat: np.ndarray, lo: float, width: float, r: int,
-                  step: float, length: float) -> np.ndarray:
+def _linked_cells(
+    q: np.ndarray, free_flat: np.ndarray, lo: float, width: float, r: int, step: float, length: float
+) -> np.ndarray:
     """Free cells in q's (2ρ+1)⁴ neighbourhood (ρ = 1, 2, 3; first ρ with any) whose
     centre q reaches by an exactly collision-free straight line."""
     base = np.clip(np.floor((q - lo) / width).astype(np.int64), 0, r - 1)
@@ -215,8 +222,10 @@ def _linked_cells(q: np.ndarray, free_flat: np.ndarray, lo: float, width: float,
         idx = idx[np.all((idx >= 0) & (idx < r), axis=1)]
         cells = np.ravel_multi_index(idx.T, (r,) * 4)
         cells = cells[free_flat[cells]]
-        ok = [visible(q, cen, free_flat, (), lo, width, r, step, length, grid=False)
-              for cen in _centres(cells, lo, width, r)]
+        ok = [
+            visible(q, cen, free_flat, (), lo, width, r, step, length, grid=False)
+            for cen in _centres(cells, lo, width, r)
+        ]
         if any(ok):
             return cells[np.array(ok)]
     return np.empty(0, dtype=np.int64)
@@ -224,7 +233,7 @@ def _linked_cells(q: np.ndarray, free_flat: np.ndarray, lo: float, width: float,
 
 def _descend(start_cell: int, value_flat: np.ndarray, r: int) -> list[int]:
     """Cells from start_cell down to value 0, trying joints 0..3, − before +."""
-    stride = (r ** 3, r ** 2, r, 1)
+    stride = (r**3, r**2, r, 1)
     path = [start_cell]
     c = start_cell
     while value_flat[c] > 0:
@@ -241,9 +250,17 @@ def _descend(start_cell: int, value_flat: np.ndarray, r: int) -> list[int]:
     return path
 
 
-def plan_one(start: np.ndarray, goal: np.ndarray, free: np.ndarray, lo: float, width: float,
-             eta: float = 1.0, step: float = 0.25, length: float = 1.0,
-             max_steps: int = 2000) -> tuple[np.ndarray, np.ndarray, int]:
+def plan_one(
+    start: np.ndarray,
+    goal: np.ndarray,
+    free: np.ndarray,
+    lo: float,
+    width: float,
+    eta: float = 1.0,
+    step: float = 0.25,
+    length: float = 1.0,
+    max_steps: int = 2000,
+) -> tuple[np.ndarray, np.ndarray, int]:
     """One NF1 posture-to-posture plan in numpy/Python: the timing baseline of
     ``nf1_kernels.plan_one`` (same seeds, BFS, descent order, visibility and smoothing).
 

@@ -26,8 +26,15 @@ ARC_LENGTH = float(N_SIDES)
 A, F = 0, 5
 # side j: (walk from, walk to, chain-direction from, chain-direction to, inner?)
 SIDES = np.array(
-    [[1, 0, 0, 1, 0], [0, 1, 0, 1, 1], [1, 2, 1, 2, 1], [2, 3, 2, 3, 1],
-     [3, 4, 3, 4, 1], [4, 5, 4, 5, 1], [5, 4, 4, 5, 0]],
+    [
+        [1, 0, 0, 1, 0],
+        [0, 1, 0, 1, 1],
+        [1, 2, 1, 2, 1],
+        [2, 3, 2, 3, 1],
+        [3, 4, 3, 4, 1],
+        [4, 5, 4, 5, 1],
+        [5, 4, 4, 5, 0],
+    ],
     dtype=np.int64,
 )
 # Contact hand per side: targets on the left arm (0-2) are touched by the right hand F,
@@ -176,8 +183,9 @@ def touch_grid(centres, labels, length, radius):
             continue
         pts = np.empty((6, 2))
         frame = np.empty(4)
-        forward_point_array(centres[c // (r * r * r)], centres[(c // (r * r)) % r],
-                            centres[(c // r) % r], centres[c % r], length, pts)
+        forward_point_array(
+            centres[c // (r * r * r)], centres[(c // (r * r)) % r], centres[(c // r) % r], centres[c % r], length, pts
+        )
         bits = np.uint64(0)
         for k in range(N_SENSORS):
             if touches_point(pts, arcs[k], radius, frame) >= 0:
