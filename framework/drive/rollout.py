@@ -12,7 +12,7 @@ do: a bar on a terminal, off one a plain line every few seconds (:mod:`callosum.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -23,6 +23,9 @@ from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.drive.trajectories import Trajectories
 from callosum.framework.progress import progress_bar
 
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
+
 
 def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
     return {k: v[rows] for k, v in problems.items()}
@@ -30,8 +33,8 @@ def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.
 
 def drive(
     model: Network,
-    body: Any,
-    task: Any,
+    body: Body,
+    task: Task,
     problems: Mapping[str, np.ndarray],
     cfg: RolloutConfig,
     keep_hidden: int = 0,
@@ -53,8 +56,8 @@ def drive(
 @torch.no_grad()
 def drive_from(
     model: Network,
-    body: Any,
-    task: Any,
+    body: Body,
+    task: Task,
     problems: Mapping[str, np.ndarray],
     cfg: RolloutConfig,
     state: Any = None,
@@ -152,8 +155,8 @@ class Evaluation:
 
 def evaluate(
     model: Network,
-    body: Any,
-    task: Any,
+    body: Body,
+    task: Task,
     problems: Mapping[str, np.ndarray],
     cfg: RolloutConfig,
     keep_hidden: int = 0,
@@ -190,8 +193,8 @@ def evaluate(
 
 def evaluate_chained(
     model: Network,
-    body: Any,
-    task: Any,
+    body: Body,
+    task: Task,
     problems: Mapping[str, np.ndarray],
     cfg: RolloutConfig,
     chain: int,

@@ -9,16 +9,19 @@ next two joints (any further joint at its middle cell).
 from __future__ import annotations
 
 from itertools import product
-from typing import Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
 
 from callosum.framework.figures import pyplot
 
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
+
 CODES = (("safe", "#f4f4f4"), ("near", "#f2c14e"), ("colliding", "#d62728"))
 
 
-def slice_joints(body: Any) -> tuple[int, int]:
+def slice_joints(body: Body) -> tuple[int, int]:
     """The two joints a slice spans: an arm's, when the body names one of two joints."""
     for joints in getattr(body, "side_joints", {}).values():
         if len(joints) == 2:
@@ -26,7 +29,7 @@ def slice_joints(body: Any) -> tuple[int, int]:
     return 0, 1
 
 
-def cmap_slices(body: Any, cmap: Any, title: str = "", steps: int = 3) -> Any:
+def cmap_slices(body: Body, cmap: Any, title: str = "", steps: int = 3) -> Any:
     """Panels of the map ``cmap`` (:class:`~callosum.framework.plan.cmaps.ConfigSpaceMap`
     of ``body``): rows and columns step through ``steps`` cells of the two joints not drawn."""
     from matplotlib.colors import ListedColormap

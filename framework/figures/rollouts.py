@@ -10,11 +10,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
 
 from callosum.framework.figures.workspace import RolloutSample
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
 
 ARTIFACT = "trajectories"  # the network run's figure artifact: trajectories.png
 SAMPLES = 8  # rollouts drawn for one run
@@ -22,8 +25,8 @@ SAMPLES = 8  # rollouts drawn for one run
 
 def sample_of(
     label: str,
-    body: Any,
-    task: Any,
+    body: Body,
+    task: Task,
     problems: Mapping[str, np.ndarray],
     traj: Any,
     outcomes: Sequence[str],

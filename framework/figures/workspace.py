@@ -10,11 +10,14 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TYPE_CHECKING
 
 import numpy as np
 
 from callosum.framework.figures import OUTCOME_COLORS, outcome_color, pyplot
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 POSES = 5  # postures drawn along each path, start to end
 GOAL_COLOR = "#9a9a9a"
@@ -27,7 +30,7 @@ class RolloutSample:
     """Sample rollouts of one run, what drawing them needs."""
 
     label: str
-    body: Any
+    body: Body
     postures: np.ndarray  # (k, T, n_joints) degrees, NaN past lengths[i]
     lengths: np.ndarray  # (k,) valid postures (the first is the start)
     outcomes: Sequence[str]  # (k,)
@@ -38,14 +41,14 @@ class RolloutSample:
         return len(self.lengths)
 
 
-def segment_lines(body: Any, q: np.ndarray) -> np.ndarray:
+def segment_lines(body: Body, q: np.ndarray) -> np.ndarray:
     """The body's segments at postures q (m, n_joints) as lines (m, n_segments, 2, 2),
     from its chain points and segment index pairs."""
     pts = np.asarray(body.forward(np.asarray(q, dtype=float)), dtype=float)
     return pts[:, np.asarray(body.segments), :]
 
 
-def draw_postures(ax: Any, body: Any, q: np.ndarray, color: str, alphas: Iterable[float], **style: Any) -> None:
+def draw_postures(ax: Any, body: Body, q: np.ndarray, color: str, alphas: Iterable[float], **style: Any) -> None:
     """Postures q (m, n_joints) of ``body`` on ``ax``, posture j with opacity alphas[j]:
     one line collection of every segment, the chain points as dots."""
     from matplotlib.collections import LineCollection

@@ -3,7 +3,7 @@ every later one, linear outputs."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TYPE_CHECKING
 
 import torch
 from pydantic import Field
@@ -11,6 +11,9 @@ from pydantic import Field
 from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.learn.networks import Hidden, Network
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Task
 
 
 class FeedForwardConfig(ComponentConfig):
@@ -46,7 +49,7 @@ class FeedForwardBuilder:
     def __init__(self, config: FeedForwardConfig) -> None:
         self.config = config
 
-    def build(self, n_inputs: int, n_outputs: int, task: Any, output_scale: float) -> FeedForward:
+    def build(self, n_inputs: int, n_outputs: int, task: Task, output_scale: float) -> FeedForward:
         return FeedForward(n_inputs, n_outputs, self.config.hidden, output_scale)
 
     def block_names(self) -> list[str]:

@@ -23,7 +23,7 @@ step costs one or two small matrix products whatever the wiring.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, TypedDict
+from typing import Any, TYPE_CHECKING, TypedDict
 
 import torch
 from pydantic import Field
@@ -31,6 +31,9 @@ from pydantic import Field
 from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.learn.networks import Hidden, Network
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Task
 
 INITIAL_ACTIVITY = 0.5  # Fig. 30: units start near 0.5, the logistic's midpoint
 
@@ -212,7 +215,7 @@ class RecurrentBuilder:
     def __init__(self, config: RecurrentConfig) -> None:
         self.config = config
 
-    def build(self, n_inputs: int, n_outputs: int, task: Any, output_scale: float) -> RecurrentNet:
+    def build(self, n_inputs: int, n_outputs: int, task: Task, output_scale: float) -> RecurrentNet:
         return RecurrentNet(
             n_inputs,
             n_outputs,
@@ -237,7 +240,7 @@ class SegregatedBuilder:
     def __init__(self, config: SegregatedConfig, full: bool) -> None:
         self.config, self.full = config, full
 
-    def build(self, n_inputs: int, n_outputs: int, task: Any, output_scale: float) -> RecurrentNet:
+    def build(self, n_inputs: int, n_outputs: int, task: Task, output_scale: float) -> RecurrentNet:
         if self.full:
             inputs: dict[str, tuple[int, ...] | None] = {side: tuple(task.input_sides[side]) for side in SIDES}
         else:

@@ -7,25 +7,28 @@ stream), so every array a task expects is there; only start and target change.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Mapping, TYPE_CHECKING
 
 import numpy as np
 
 from callosum.framework.probes.record import HANDS
 from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
 
-def states_hand_targets(task: Any) -> bool:
+
+def states_hand_targets(task: Task) -> bool:
     """Visual-target tasks take hand targets directly, posture-to-posture through IK."""
     keys = getattr(task, "problem_keys", ())
     return "targets" in keys or "goal" in keys
 
 
-def states_touch_targets(task: Any) -> bool:
+def states_touch_targets(task: Task) -> bool:
     return "target_pos" in getattr(task, "problem_keys", ())
 
 
-def _template(task: Any, n: int) -> dict[str, np.ndarray]:
+def _template(task: Task, n: int) -> dict[str, np.ndarray]:
     keys = getattr(task, "problem_keys", ())
     out = {"start": np.zeros((n, 4)), "hold": np.zeros(n, dtype=np.int64)}
     if "targets" in keys:
@@ -38,7 +41,7 @@ def _template(task: Any, n: int) -> dict[str, np.ndarray]:
 
 
 def hand_problems(
-    task: Any, body: Any, start: np.ndarray, targets: np.ndarray
+    task: Task, body: Body, start: np.ndarray, targets: np.ndarray
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Problems moving each hand to ``targets`` (n, 2, 2; NaN rows = that arm has no
     target and holds still), and which rows are feasible (every present target within
@@ -55,7 +58,7 @@ def hand_problems(
     return out, feasible
 
 
-def touch_problems(task: Any, start: np.ndarray, target_pos: np.ndarray) -> dict[str, np.ndarray]:
+def touch_problems(task: Task, start: np.ndarray, target_pos: np.ndarray) -> dict[str, np.ndarray]:
     """Problems touching arc positions ``target_pos`` from ``start``."""
     return _template(task, len(start)) | {
         "start": np.asarray(start, dtype=float),
@@ -63,17 +66,17 @@ def touch_problems(task: Any, start: np.ndarray, target_pos: np.ndarray) -> dict
     }
 
 
-def resting_problems(task: Any, start: np.ndarray) -> dict[str, np.ndarray]:
+def resting_problems(task: Task, start: np.ndarray) -> dict[str, np.ndarray]:
     """The network at ``start`` with no target shown (posture fields, fixed points)."""
     return task.withheld(_template(task, len(start)) | {"start": np.asarray(start, dtype=float)})
 
 
-def hands(body: Any, q: np.ndarray) -> np.ndarray:
+def hands(body: Body, q: np.ndarray) -> np.ndarray:
     """Left and right hand tips (n, 2, 2) of postures (n, 4)."""
     return body.forward(q)[:, HANDS]
 
 
-def hand_box(body: Any, rng: np.random.Generator, side: int, lo: float = 15.0, hi: float = 85.0) -> np.ndarray:
+def hand_box(body: Body, rng: np.random.Generator, side: int, lo: float = 15.0, hi: float = 85.0) -> np.ndarray:
     """The central region (percentiles ``lo``…``hi`` per axis) of where hand ``side``
     is in random-but-hard safe postures: ((x0, x1), (y0, y1))."""
     q = sample_safe_postures(body, 2000, rng, HardSamplerConfig())
@@ -88,7 +91,7 @@ def grid_points(box: np.ndarray, n: int) -> np.ndarray:
     return np.stack([x.ravel(), y.ravel()], -1)
 
 
-def mirrored_starts(body: Any, left_hand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def mirrored_starts(body: Body, left_hand: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Postures with the left hand at ``left_hand`` (m, 2) and the right hand at its
     mirror image about the body midline; and which are valid and safe."""
     length = body.length
@@ -99,7 +102,7 @@ def mirrored_starts(body: Any, left_hand: np.ndarray) -> tuple[np.ndarray, np.nd
     return q, ok
 
 
-def one_hand_postures(body: Any, side: int, points: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def one_hand_postures(body: Body, side: int, points: np.ndarray, other: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Postures with hand ``side`` at ``points`` (m, 2), the other arm at ``other`` (4,);
     and which are valid and safe."""
     tips = np.zeros((len(points), 2, 2))

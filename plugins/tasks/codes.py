@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
-def linear_code(q: np.ndarray, body: Any) -> np.ndarray:
+
+def linear_code(q: np.ndarray, body: Body) -> np.ndarray:
     """One unit per joint angle, (q − mid-range) / half-range: −1 … 1 over the limits."""
     lo, hi = body.joint_limits
     return (np.asarray(q, dtype=float) - (lo + hi) / 2) / ((hi - lo) / 2)
@@ -34,7 +37,7 @@ def broadcast_rows(values: np.ndarray, like: np.ndarray) -> np.ndarray:
     return values.reshape(values.shape[:1] + (1,) * extra + values.shape[1:])
 
 
-def posture_and_code(q: np.ndarray, code: np.ndarray, body: Any) -> np.ndarray:
+def posture_and_code(q: np.ndarray, code: np.ndarray, body: Body) -> np.ndarray:
     """Network input: the linear code of q (n, [T,] 4) then the per-problem target code
     (n, units), repeated over the step axis."""
     code = broadcast_rows(code, q)

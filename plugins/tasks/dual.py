@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Mapping, TYPE_CHECKING
 
 import numpy as np
 
@@ -12,6 +12,9 @@ from callosum.plugins.tasks.codes import posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
 from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 
 class DualConfig(ComponentConfig):
@@ -48,7 +51,7 @@ class Dual:
     def is_touch(problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return np.isfinite(problems["target_pos"])
 
-    def sample(self, body: Any, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, body: Body, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         touch = np.arange(n) % 2 == 1
         visual = self.visual.sample(body, n, rng)
         soma = self.touch.sample(body, n, rng)
@@ -70,15 +73,17 @@ class Dual:
             raise ValueError("a row with a finite target_pos (self-touching) must have no visual targets")
         return problems
 
-    def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def goal_postures(self, body: Body, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         goal = self.visual.goal_postures(body, problems)
         goal[self.is_touch(problems)] = np.nan
         return goal
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
+    def reached(
+        self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False
+    ) -> np.ndarray:
         return self._per_kind(q, problems, lambda task, qq, pp: task.reached(body, qq, pp, strict=strict), False)
 
-    def holding(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def holding(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """Visual rows: the visual task's idle-arm rule; touch rows hold trivially."""
         return self._per_kind(q, problems, lambda task, qq, pp: task.holding(body, qq, pp), True, touch_rule=False)
 
@@ -98,7 +103,7 @@ class Dual:
         """No target of either task yet: all target units 0."""
         return self.touch.withheld(self.visual.withheld(problems))
 
-    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def encode(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         visual = self.visual.target_code(body, problems["targets"], problems["target_mask"])
         soma = np.nan_to_num(self.touch.target_code(problems["target_pos"]))
         return posture_and_code(q, np.concatenate([visual, soma], -1), body)

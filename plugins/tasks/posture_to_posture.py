@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Mapping, TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field
@@ -18,6 +18,9 @@ from callosum.plugins.tasks.sampling import (
     holds,
     sample_safe_postures,
 )
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 
 class PostureToPostureConfig(ComponentConfig):
@@ -39,7 +42,7 @@ class PostureToPosture:
     def __init__(self, config: PostureToPostureConfig) -> None:
         self.config = config
 
-    def sample(self, body: Any, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, body: Body, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         cfg = self.config
         if cfg.continuous.enabled:
             postures = sample_safe_postures(body, n + 1, rng, cfg.sampler)
@@ -53,10 +56,12 @@ class PostureToPosture:
         """A problems file's ``start`` and ``goal``, both (n, 4) degrees."""
         return require_arrays(arrays, {"start": (4,), "goal": (4,)})
 
-    def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def goal_postures(self, body: Body, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return problems["goal"]
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
+    def reached(
+        self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False
+    ) -> np.ndarray:
         """(n, T) bool: posture within ``tolerance`` of the goal on every joint (already
         strict: ``strict`` changes nothing)."""
         with np.errstate(invalid="ignore"):
@@ -66,7 +71,7 @@ class PostureToPosture:
         """No target yet: the goal is the start posture itself (a "hold" command)."""
         return {**problems, "goal": problems["start"]}
 
-    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def encode(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         goal = np.broadcast_to(broadcast_rows(problems["goal"], q), q.shape)
         return np.concatenate([linear_code(q, body), linear_code(goal, body)], axis=-1)
 

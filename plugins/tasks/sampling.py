@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field
 
 from callosum.framework.components import ComponentConfig
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 
 class HardSamplerConfig(ComponentConfig):
@@ -22,7 +25,7 @@ class ContinuousConfig(ComponentConfig):
     hold_max: int = Field(10, ge=0, le=100, description="hold 0…hold_max steps at each goal")
 
 
-def sample_safe_postures(body: Any, n: int, rng: np.random.Generator, cfg: HardSamplerConfig) -> np.ndarray:
+def sample_safe_postures(body: Body, n: int, rng: np.random.Generator, cfg: HardSamplerConfig) -> np.ndarray:
     """n postures ~ N(mean, sd²) per joint, keeping only in-range *safe* ones.
 
     Rejection runs in vectorised batches; the draw order depends only on ``rng``, so a

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Mapping, TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field
@@ -12,6 +12,9 @@ from callosum.framework.components import Component, ComponentConfig
 from callosum.plugins.tasks.codes import broadcast_rows, place_code_1d, posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 
 class SelfTouchingConfig(ComponentConfig):
@@ -48,7 +51,7 @@ class SelfTouching:
             "right": (2, 3, *code[self.centres >= arc / 2].tolist()),
         }
 
-    def _surface(self, body: Any) -> float:
+    def _surface(self, body: Body) -> float:
         """The body's surface length, checked against the configured one."""
         arc = getattr(body, "arc_length", None)
         if arc is None or not callable(getattr(body, "touching_tip", None)):
@@ -60,7 +63,7 @@ class SelfTouching:
             )
         return float(arc)
 
-    def sample(self, body: Any, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, body: Body, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         start = sample_safe_postures(body, n, rng, self.config.sampler)
         return {"start": start, "target_pos": rng.uniform(0.0, self._surface(body), size=n)}
 
@@ -72,11 +75,13 @@ class SelfTouching:
             raise ValueError(f"target_pos must lie on the surface, in [0, {arc:g}]")
         return problems
 
-    def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def goal_postures(self, body: Body, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """No goal posture: the planner finds a touching one (NaN rows)."""
         return np.full((len(problems["start"]), 4), np.nan)
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
+    def reached(
+        self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False
+    ) -> np.ndarray:
         """(n, T) bool: the contact tip lies inside the target's semicircle (``strict``:
         inside the half-radius one, nearer the target than the 1/8 sensor spacing).
 
@@ -98,7 +103,7 @@ class SelfTouching:
         """No target yet: an absent (NaN) arc position, whose code is all 0."""
         return {**problems, "target_pos": np.full(len(problems["start"]), np.nan)}
 
-    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def encode(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return posture_and_code(q, self.target_code(problems["target_pos"]), body)
 
 

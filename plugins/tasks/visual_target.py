@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal, Mapping, cast
+from typing import Literal, Mapping, TYPE_CHECKING, cast
 
 import numpy as np
 from pydantic import Field
@@ -12,6 +12,9 @@ from callosum.framework.components import Component, ComponentConfig
 from callosum.plugins.tasks.codes import broadcast_rows, place_code_2d, posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, holds, sample_safe_postures
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 HANDS = (0, 5)  # chain indices of the hand tips A (left) and F (right)
 
@@ -56,7 +59,7 @@ class VisualTarget:
             return np.ones((n, 2), dtype=bool)
         return np.array([[True, True], [True, False], [False, True]])[rng.integers(0, 3, size=n)]
 
-    def _goals(self, body: Any, start: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def _goals(self, body: Body, start: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Safe goal postures and masks for these starts, redrawing unsafe combinations."""
         n = len(start)
         goal, mask = np.empty((n, 4)), np.empty((n, 2), dtype=bool)
@@ -71,7 +74,7 @@ class VisualTarget:
             todo = todo[~ok]
         return goal, mask
 
-    def sample(self, body: Any, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, body: Body, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         cfg = self.config
         if cfg.continuous.enabled and cfg.targets == "one-or-two":
             # each goal depends on the previous one (the idle arm stays put): chain in order
@@ -102,7 +105,7 @@ class VisualTarget:
         return problems
 
     # -- goals and scoring ----------------------------------------------------------------
-    def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def goal_postures(self, body: Body, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """IK of the present targets; an arm without a target keeps its start posture.
 
         A row whose present target is out of reach is NaN (planners then fail it).
@@ -113,7 +116,9 @@ class VisualTarget:
         goal[(mask & ~valid).any(1)] = np.nan
         return goal
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
+    def reached(
+        self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False
+    ) -> np.ndarray:
         """(n, T) bool: every present target under its hand (within ``tolerance``) and every
         arm without a target holding its position (see ``idle``; docs/decisions.md). The
         posture rule is the same under ``strict``; what strict adds is ``holding`` at every
@@ -121,12 +126,12 @@ class VisualTarget:
         mask, near, still = self._arms(body, q, problems)
         return cast(np.ndarray, np.where(mask, near, still).all(-1))  # numpy types .all(axis) as bool | array
 
-    def holding(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def holding(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """(n, T) bool: every arm without a target within its ``idle`` tolerance of its start."""
         mask, _, still = self._arms(body, q, problems)
         return (mask | still).all(-1)
 
-    def _arms(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+    def _arms(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> tuple[np.ndarray, ...]:
         """Per arm (…, 2): has a target, its hand is on it, it is still where it started."""
         cfg = self.config
         hands = body.forward(q)[..., HANDS, :]
@@ -142,7 +147,7 @@ class VisualTarget:
         return np.broadcast_to(mask, near.shape), near, still
 
     # -- input code -----------------------------------------------------------------------
-    def _grid(self, body: Any, hand: int) -> tuple[np.ndarray, np.ndarray, float]:
+    def _grid(self, body: Body, hand: int) -> tuple[np.ndarray, np.ndarray, float]:
         """Place-code centres spanning the bounding box of one hand's reachable workspace."""
         key = f"{body.params_hash()}-{hand}"
         if key not in self._grids:
@@ -158,7 +163,7 @@ class VisualTarget:
             self._grids[key] = (gx, gy, width)
         return self._grids[key]
 
-    def target_code(self, body: Any, targets: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    def target_code(self, body: Body, targets: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(n, 2·grid²): each hand's target on its own grid, zeros where absent."""
         codes = [place_code_2d(targets[:, h], *self._grid(body, h)) * mask[:, h, None] for h in (0, 1)]
         return np.nan_to_num(np.concatenate(codes, -1))
@@ -167,7 +172,7 @@ class VisualTarget:
         """No target yet: both targets absent (their units 0)."""
         return {**problems, "target_mask": np.zeros_like(problems["target_mask"], dtype=bool)}
 
-    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def encode(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return posture_and_code(q, self.target_code(body, problems["targets"], problems["target_mask"]), body)
 
 

@@ -40,7 +40,7 @@ from DESIGN §3's arc walk over the chain points of ``body.forward`` (the same w
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Mapping, TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field
@@ -51,6 +51,9 @@ from callosum.plugins.tasks.codes import posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
 from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 N_SIDES = 7  # DESIGN §3: the reachable surface, one unit of arc per side, s ∈ [0, 7]
 ARC = float(N_SIDES)
@@ -85,7 +88,7 @@ def design_surface_frame(points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray,
     return p + f * (q - p), sign * np.stack([-d[..., 1], d[..., 0]], -1)
 
 
-def surface_points(body: Any, q: np.ndarray, s: np.ndarray, lift: float = 0.0) -> np.ndarray:
+def surface_points(body: Body, q: np.ndarray, s: np.ndarray, lift: float = 0.0) -> np.ndarray:
     """Workspace points (n, k, 2) of arc positions s (k,) or (n, k) on postures q (n, 4),
     moved ``lift`` along the outward normal (0: on the segment itself)."""
     pts = body.forward(np.asarray(q, dtype=float))  # (n, 6, 2)
@@ -95,7 +98,7 @@ def surface_points(body: Any, q: np.ndarray, s: np.ndarray, lift: float = 0.0) -
     return point + lift * normal
 
 
-def site_lift(body: Any) -> float:
+def site_lift(body: Body) -> float:
     """Where a sensor site sits off its segment: the centroid of its half-disc of radius
     r, 4r/3π along the outward normal, so that the two sides of a segment (AB and EF
     have sensors on both) are different points."""
@@ -147,7 +150,7 @@ class VisualToTouch:
         return np.asarray(problems["target_mask"], dtype=bool).any(-1)
 
     # -- the definition -------------------------------------------------------------------
-    def nearest_site(self, body: Any, start: np.ndarray, targets: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    def nearest_site(self, body: Body, start: np.ndarray, targets: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Arc position (n,) of the site nearest to each row's visual target, among those
         its hand can touch, on the start posture; NaN for rows without a visual target."""
         start, mask = np.asarray(start, dtype=float), np.asarray(mask, dtype=bool)
@@ -162,7 +165,7 @@ class VisualToTouch:
             out[rows] = sites[np.argmin(d, axis=1)]
         return out
 
-    def resolved(self, body: Any, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def resolved(self, body: Body, problems: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The problems with ``target_pos`` = the nearest site on every visual row (probe
         trials state only the visual target)."""
         visual = self.is_visual(problems)
@@ -175,7 +178,7 @@ class VisualToTouch:
         return {**problems, "target_pos": pos}
 
     # -- sampling -------------------------------------------------------------------------
-    def sample(self, body: Any, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, body: Body, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         cfg = self.config
         soma = self.touch.sample(body, n, rng)
         start = soma["start"]
@@ -213,11 +216,13 @@ class VisualToTouch:
         return problems
 
     # -- goals and scoring ----------------------------------------------------------------
-    def goal_postures(self, body: Any, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def goal_postures(self, body: Body, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """No goal posture: every row is a touch of ``target_pos`` (NaN rows)."""
         return np.full((len(problems["start"]), 4), np.nan)
 
-    def reached(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False) -> np.ndarray:
+    def reached(
+        self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False
+    ) -> np.ndarray:
         """The self-touching rule at ``target_pos`` (the nearest site on visual rows)."""
         return self.touch.reached(body, q, self.resolved(body, problems), strict=strict)
 
@@ -225,7 +230,7 @@ class VisualToTouch:
         """No target of either kind yet: every target unit 0."""
         return {**self.visual.withheld(problems), "target_pos": np.full(len(problems["start"]), np.nan)}
 
-    def encode(self, body: Any, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def encode(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """Visual rows show their visual target only; touch rows their somatotopic target."""
         visual = self.is_visual(problems)
         vcode = self.visual.target_code(body, problems["targets"], problems["target_mask"])

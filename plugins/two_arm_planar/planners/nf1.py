@@ -6,7 +6,7 @@ touch surface): it plans for ``two-arm-planar`` and bodies derived from it.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from typing import Callable, Mapping, TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -18,6 +18,9 @@ from callosum.framework.drive.trajectories import Trajectories
 from callosum.framework.plan.cmaps import config_space_map
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, touch_data
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
 
 
 class NF1Config(ComponentConfig):
@@ -49,8 +52,8 @@ class NF1Planner:
 
     def plan(
         self,
-        body: Any,
-        task: Any,
+        body: Body,
+        task: Task,
         problems: Mapping[str, np.ndarray],
         progress: Callable[[int], None] | None = None,
     ) -> Trajectories:

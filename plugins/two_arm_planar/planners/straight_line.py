@@ -6,7 +6,7 @@ body: for touch targets it plans for ``two-arm-planar`` and bodies derived from 
 
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from typing import Callable, Mapping, TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field
@@ -16,6 +16,9 @@ from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.drive.trajectories import Trajectories
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.touch_data import touch_data
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body, Task
 
 
 class StraightLineConfig(ComponentConfig):
@@ -37,8 +40,8 @@ class StraightLinePlanner:
 
     def plan(
         self,
-        body: Any,
-        task: Any,
+        body: Body,
+        task: Task,
         problems: Mapping[str, np.ndarray],
         progress: Callable[[int], None] | None = None,
     ) -> Trajectories:
@@ -63,7 +66,7 @@ class StraightLinePlanner:
             progress(len(start))
         return Trajectories(q, lengths, int(steps.max()), targets)
 
-    def _touch_goals(self, body: Any, start: np.ndarray, arcs: np.ndarray) -> np.ndarray:
+    def _touch_goals(self, body: Body, start: np.ndarray, arcs: np.ndarray) -> np.ndarray:
         data = touch_data(body, self.config.resolution)
         cells, offsets = data.sensor_cells()
         radius = body.config.sensor_radius

@@ -4,7 +4,7 @@ resolution and cached on disk."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -12,6 +12,9 @@ from callosum.framework.plan.cmaps import ConfigSpaceMap, config_space_map
 from callosum.framework.store.cache import cached_array
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.touch import touch_fields
 from callosum.plugins.two_arm_planar.touch import N_SENSORS
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 FORMAT = 1
 
@@ -45,7 +48,7 @@ EMPTY_FIELDS = np.zeros((0, 0), dtype=np.uint8)
 EMPTY_INDEX = np.zeros(0, dtype=np.int32)
 
 
-def touch_data(body: Any, resolution: int) -> TouchData:
+def touch_data(body: Body, resolution: int) -> TouchData:
     """The body's touch data at ``resolution``, from the verified cache or built."""
     cmap = config_space_map(body, resolution)
     meta = {"body": body.params_hash(), "resolution": resolution, "format": FORMAT}

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple, TYPE_CHECKING
 
 import numba as nb
 import numpy as np
 
 from callosum.plugins.two_arm_planar.kernels import LEVERS, PAIRS, segment_clear
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.grid import cell, centre
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Body
 
 
 class Geometry(NamedTuple):
@@ -19,7 +22,7 @@ class Geometry(NamedTuple):
     pairs: np.ndarray  # (n_pairs, 4) checked segment pairs (``kernels.PAIRS``)
 
 
-def geometry_of(body: Any) -> Geometry:
+def geometry_of(body: Body) -> Geometry:
     """The kernels' :class:`Geometry` of a two-arm-planar body."""
     return Geometry(body.length, PAIRS)
 
