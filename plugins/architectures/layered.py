@@ -72,7 +72,8 @@ def base_spec(base: BaseRun) -> Any:
     from callosum.framework.provenance import code_of
     from callosum.framework.study import ComponentRef, RunSpec
 
-    reg, data = registry(), {"seed": base.seed, "label": "base"}
+    reg = registry()
+    data: dict[str, Any] = {"seed": base.seed, "label": "base"}
     for field, kind in COMPONENTS.items():
         table = dict(getattr(base, field))
         if "name" not in table:

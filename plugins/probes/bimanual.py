@@ -72,8 +72,8 @@ class Bimanual:
         rows = ctx.rows()
         sig = {c: self._modulated(ctx, v) for c, v in y.items()}
         cls = np.select([sig["left"] & sig["right"], sig["left"], sig["right"], sig["bilateral"]], [3, 1, 2, 4], 0)
-        for c, label in enumerate(CLASSES):
-            rows.per_unit("class", cls[cls == c], label, units=np.flatnonzero(cls == c))
+        for index, label in enumerate(CLASSES):
+            rows.per_unit("class", cls[cls == index], label, units=np.flatnonzero(cls == index))
         for c in y:
             rows.per_unit("modulated", sig[c].astype(float), c)
         w = self._regression(y)
@@ -84,8 +84,8 @@ class Bimanual:
         for lay in dict.fromkeys(layer):
             for sd in dict.fromkeys(side[layer == lay]):
                 sel = (layer == lay) & (side == sd)
-                for c, label in enumerate(CLASSES):
-                    rows.population("count", (cls[sel] == c).sum(), label, layer=lay, side=sd)
+                for index, label in enumerate(CLASSES):
+                    rows.population("count", (cls[sel] == index).sum(), label, layer=lay, side=sd)
         rows.population("starts", len(common))
         return ProbeResult(rows)
 

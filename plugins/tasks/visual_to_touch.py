@@ -147,7 +147,7 @@ class VisualToTouch:
 
     @staticmethod
     def is_visual(problems: Mapping[str, np.ndarray]) -> np.ndarray:
-        return np.asarray(problems["target_mask"], dtype=bool).any(-1)
+        return np.asarray(np.asarray(problems["target_mask"], dtype=bool).any(-1))
 
     # -- the definition -------------------------------------------------------------------
     def nearest_site(self, body: Body, start: np.ndarray, targets: np.ndarray, mask: np.ndarray) -> np.ndarray:
