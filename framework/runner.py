@@ -151,7 +151,9 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     # which in a pool of workers oversubscribed the cores and made training 4x slower.
     torch.set_num_threads(1)
     spec, body, task = ctx.spec, ctx.parts.body, ctx.parts.task
-    model, training_metrics = trained_network(spec, body, task, ctx.checkpoints, ctx.parts.planner)
+    model, training_metrics = trained_network(
+        spec, body, task, ctx.checkpoints, ctx.parts.planner, ctx.parts.architecture
+    )
     for block in spec.evaluation.lesion or ():
         model.lesion(block)
     weights = save_weights(ctx.out_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})

@@ -15,7 +15,7 @@ from callosum.framework.store.cache import cached_arrays
 from callosum.framework.store.metric import Metric
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Planner, Task
+    from callosum.framework.contracts import ArchitectureBuilder, Body, Planner, Task
     from callosum.framework.learn.networks import Network
     from callosum.framework.study import RunSpec
 
@@ -23,15 +23,21 @@ NETWORK_FORMAT = 1  # bump when the meaning of cached network arrays changes
 
 
 def trained_network(
-    spec: RunSpec, body: Body, task: Task, run_dir: Path, planner: Planner | None = None
+    spec: RunSpec,
+    body: Body,
+    task: Task,
+    run_dir: Path,
+    planner: Planner | None = None,
+    builder: ArchitectureBuilder | None = None,
 ) -> tuple[Network, list[Metric]]:
     """The run's trained network and its training metrics (``run_dir`` holds the training
-    checkpoint; ``planner`` the run's built planner, built here when not given). Weights
-    are cached by everything but the evaluation, so runs that only score the same
-    network differently (the dual task's two halves, lesions) train it once."""
+    checkpoint; ``planner`` and ``builder`` the run's built planner and architecture, built
+    here when not given). Weights are cached by everything but the evaluation, so runs
+    that only score the same network differently (the dual task's two halves, lesions)
+    train it once."""
     import torch
 
-    model = build_network(spec, body, task)
+    model = build_network(spec, body, task, builder)
 
     def train() -> dict[str, np.ndarray]:
         from callosum.framework.learn.sequences import train_sequences
@@ -65,12 +71,14 @@ def trained_network(
     return model, [Metric(*m) for m in zip(*columns)]
 
 
-def build_network(spec: RunSpec, body: Body, task: Task) -> Network:
-    """The run's untrained network, initialised from the run's training seed."""
+def build_network(spec: RunSpec, body: Body, task: Task, builder: ArchitectureBuilder | None = None) -> Network:
+    """The run's untrained network (from ``builder``, the run's built architecture, or
+    one built here), initialised from the run's training seed."""
     import torch
 
+    builder = builder if builder is not None else spec.component("architecture")
     torch.manual_seed(training_seed(spec.seed))
-    return spec.component("architecture").build(task.n_inputs, body.n_joints, task, output_scale(spec, body))
+    return builder.build(task.n_inputs, body.n_joints, task, output_scale(spec, body))
 
 
 def settle_steps(spec: RunSpec) -> int:
