@@ -56,6 +56,10 @@ PROBLEM_FIELDS: dict[str, tuple[int | str, ...]] = {
 """Per-problem shape of each declared :class:`Problems` field (after the leading n)."""
 
 
+SAFE, NEAR, COLLIDING, OUT_OF_BOUNDS = 0, 1, 2, 3
+"""The codes of :meth:`Body.classify`."""
+
+
 @runtime_checkable
 class Body(Protocol):
     """An effector: kinematics, collision geometry and configuration-space grids.
@@ -133,6 +137,11 @@ class TouchBody(Body, Protocol):
         """Per posture q (..., n_joints) and arc position s (...,): the index into the
         points of :meth:`forward` of the hand tip inside the touch half-disc of
         ``radius`` at s on that posture's own surface, or -1 (int, shape (...,))."""
+        ...
+
+    def surface_frame(self, points: Array, s: Array) -> tuple[Array, Array]:
+        """Surface point (..., 2) and outward unit normal (..., 2) at arc positions s
+        (...,) on chain points (..., P, 2) of :meth:`forward`."""
         ...
 
 

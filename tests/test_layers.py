@@ -21,9 +21,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"framework": "callosum.framework", "plugins": "callosum.plugins"}
 BODY = "callosum.plugins.two_arm_planar"
-# Folders whose modules must not reach into the body. (plugins/probes is not listed:
-# receptive_field still reads two_arm_planar.touch directly.)
-BODY_FREE = ("plugins/tasks", "plugins/planners")
+# Folders whose modules must not reach into the body: they ask it (contracts.TouchBody).
+BODY_FREE = ("plugins/tasks", "plugins/planners", "plugins/probes")
 JOINTS, SENSORS = 4, 56
 
 

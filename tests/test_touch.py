@@ -137,6 +137,8 @@ def test_the_body_serves_its_touch_surface(body):
     s = rng.uniform(0, T.ARC_LENGTH, size=50)
     for radius in (R, R / 2, 1.0):
         np.testing.assert_array_equal(body.touching_tip(q, s, radius), T.touching_tip(body.forward(q), s, radius))
+    for mine, theirs in zip(body.surface_frame(body.forward(q), s), T.surface_frame(body.forward(q), s)):
+        np.testing.assert_array_equal(mine, theirs)
     task = SelfTouching(SelfTouchingConfig(arc_length=6.0))
     with pytest.raises(ValueError, match="touch surface is 7 long but the task's arc_length is 6"):
         task.sample(body, 3, rng)

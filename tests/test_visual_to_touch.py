@@ -7,7 +7,7 @@ import pytest
 
 from callosum.framework.drive.scoring import score
 from callosum.framework.plugins import registry
-from callosum.plugins.tasks.visual_to_touch import design_surface_frame, site_lift, surface_points
+from callosum.plugins.tasks.visual_to_touch import site_lift, surface_points
 from callosum.plugins.two_arm_planar.touch import CONTACT, N_SENSORS, PER_SIDE, sensor_arcs, surface_frame
 
 
@@ -23,15 +23,6 @@ def task():
 @pytest.fixture(scope="module")
 def sampled(task, body):
     return task.sample(body, 400, np.random.default_rng(3))
-
-
-def test_surface_walk_is_the_bodys(body):
-    rng = np.random.default_rng(0)
-    q = rng.uniform(*body.joint_limits, size=(50, 4))
-    s = rng.uniform(0, 7, size=50)
-    pts = body.forward(q)
-    for mine, theirs in zip(design_surface_frame(pts, s), surface_frame(pts, s)):
-        np.testing.assert_allclose(mine, theirs, atol=1e-12)
 
 
 def test_answer_is_the_nearest_site_the_hand_can_touch(task, body, sampled):

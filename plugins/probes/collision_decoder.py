@@ -25,7 +25,7 @@ from callosum.framework.plan.cmaps import config_space_map
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
 from callosum.plugins.tasks.sampling import HardSamplerConfig
-from callosum.plugins.two_arm_planar.body import SAFE, COLLIDING
+from callosum.framework.contracts import COLLIDING, SAFE
 
 
 class CollisionDecoderConfig(ComponentConfig):

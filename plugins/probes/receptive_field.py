@@ -25,7 +25,6 @@ from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
 from callosum.plugins.probes import stats, trials
-from callosum.plugins.two_arm_planar.touch import ARC_LENGTH, surface_frame
 
 Kind = Literal["somatotopic", "visual"]
 
@@ -72,7 +71,7 @@ class ReceptiveField:
         want = cfg.fields or kinds_of(ctx.task)
         start = np.asarray(ctx.problems(cfg.postures)["start"], dtype=float)
         p = len(start)
-        arc = np.linspace(0.0, ARC_LENGTH, cfg.arc)
+        arc = np.linspace(0.0, ctx.body.arc_length, cfg.arc)
         blocks: dict[str, tuple[dict, int]] = {}  # condition → (problems, positions)
         grids: dict[str, np.ndarray] = {}  # visual condition → its target points
         jit = lambda k: trials.jittered(
@@ -95,9 +94,9 @@ class ReceptiveField:
                     len(pts),
                 )
         if len(want) == 2:  # visual targets on the surface points the touch targets name
-            surface, _ = surface_frame(np.repeat(ctx.body.forward(start), cfg.arc, 0), np.tile(arc, p))
+            surface, _ = ctx.body.surface_frame(np.repeat(ctx.body.forward(start), cfg.arc, 0), np.tile(arc, p))
             tgt = np.full((p * cfg.arc, 2, 2), np.nan)
-            right = np.tile(arc < ARC_LENGTH / 2, p)  # the left arm's surface is touched by the right hand
+            right = np.tile(arc < ctx.body.arc_length / 2, p)  # the left arm's surface is touched by the right hand
             tgt[right, 1], tgt[~right, 0] = surface[right], surface[~right]
             blocks["coherence"] = (
                 trials.hand_problems(ctx.task, ctx.body, jit(cfg.arc), np.repeat(tgt, cfg.repeats, 0))[0],

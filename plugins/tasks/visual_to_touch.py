@@ -33,9 +33,8 @@ so the dual task's architectures and probes apply unchanged (the receptive-field
 probe's coherence block shows a visual target on a surface point to the hand that
 would touch it — for this task exactly a visual trial whose answer is that point).
 
-Surface points come from the body's ``surface_frame(points, s)`` when it has one, else
-from DESIGN §3's arc walk over the chain points of ``body.forward`` (the same walk;
-``tests/test_visual_to_touch.py`` checks the two agree).
+Surface points come from the body (``TouchBody.surface_frame`` over the chain points of
+``body.forward``).
 """
 
 from __future__ import annotations
@@ -53,48 +52,20 @@ from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfi
 from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body
+    from callosum.framework.contracts import Body, TouchBody
 
 N_SIDES = 7  # DESIGN §3: the reachable surface, one unit of arc per side, s ∈ [0, 7]
 ARC = float(N_SIDES)
-# side j: (walk from, walk to) chain-point indices, and the chain direction's (from, to)
-# with whether the sensors face "inner" (the left of the chain direction A→…→F)
-WALK = np.array(
-    [
-        [1, 0, 0, 1, 0],
-        [0, 1, 0, 1, 1],
-        [1, 2, 1, 2, 1],
-        [2, 3, 2, 3, 1],
-        [3, 4, 3, 4, 1],
-        [4, 5, 4, 5, 1],
-        [5, 4, 4, 5, 0],
-    ]
-)
 # sides each hand can touch (slot 0 = left hand A, slot 1 = right hand F): the other arm and CD
 HAND_SIDES = ((3, 4, 5, 6), (0, 1, 2, 3))
 
 
-def design_surface_frame(points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Surface point (..., 2) and outward normal (..., 2) at arc positions s (...,), by
-    DESIGN §3's walk over chain points (..., 6, 2)."""
-    s = np.asarray(s, dtype=float)
-    j = np.clip(np.floor(s), 0, N_SIDES - 1).astype(np.int64)
-    f = (s - j)[..., None]
-    side = WALK[j]
-    take = lambda idx: np.take_along_axis(points, idx[..., None, None].repeat(2, -1), -2)[..., 0, :]  # noqa: E731
-    p, q, c0, c1 = (take(side[..., i]) for i in range(4))
-    d = (c1 - c0) / np.linalg.norm(c1 - c0, axis=-1, keepdims=True)
-    sign = np.where(side[..., 4] == 1, 1.0, -1.0)[..., None]
-    return p + f * (q - p), sign * np.stack([-d[..., 1], d[..., 0]], -1)
-
-
-def surface_points(body: Body, q: np.ndarray, s: np.ndarray, lift: float = 0.0) -> np.ndarray:
+def surface_points(body: TouchBody, q: np.ndarray, s: np.ndarray, lift: float = 0.0) -> np.ndarray:
     """Workspace points (n, k, 2) of arc positions s (k,) or (n, k) on postures q (n, 4),
     moved ``lift`` along the outward normal (0: on the segment itself)."""
     pts = body.forward(np.asarray(q, dtype=float))  # (n, 6, 2)
     s = np.broadcast_to(np.asarray(s, dtype=float), (len(pts), np.shape(s)[-1]))
-    frame = getattr(body, "surface_frame", None) or design_surface_frame
-    point, normal = frame(np.repeat(pts[:, None], s.shape[1], 1), s)
+    point, normal = body.surface_frame(np.repeat(pts[:, None], s.shape[1], 1), s)
     return point + lift * normal
 
 

@@ -138,6 +138,11 @@ class TwoArmPlanar:
         The target rides on the body: it is placed on each posture's own segments."""
         return touch.touching_tip(self.forward(q), s, radius)
 
+    def surface_frame(self, points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Surface point (..., 2) and outward unit normal (..., 2) at arc positions s (...,)
+        on chain points (..., 6, 2) of :meth:`forward` (DESIGN §3's walk)."""
+        return touch.surface_frame(points, s)
+
     def grid_labels(self, resolution: int) -> np.ndarray:
         """Label every cell of an r⁴ grid over the joint limits by its centre posture."""
         return K.grid_labels(self.cell_centres(resolution), self.length, self.thickness, K.PAIRS)
