@@ -17,7 +17,8 @@ class RelabelConfig(BaseModel):
     epochs, each round rolls the network out closed-loop on ``problems`` training tasks,
     branches each rollout at a random step, asks the planner for the way on from there,
     and trains ``epochs`` more epochs (at ``lr``) on the teacher data plus these
-    sequences — the network's own prefix (no loss) then the planner's continuation."""
+    sequences — for a recurrent network the network's own prefix (no loss) then the
+    planner's continuation; for a stateless one the continuation's pairs alone."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -104,6 +105,11 @@ class TrainingConfig(BaseModel):
         None,
         description="train through time on sequences (filled in for recurrent architectures; "
         "goal_samples and batch_size then do not apply)",
+    )
+    relabel: RelabelConfig | None = Field(
+        None,
+        description="then train on the network's own rollouts (stateless networks; recurrent ones "
+        "take sequence.relabel)",
     )
 
 

@@ -108,6 +108,43 @@ def test_interrupted_training_resumes_from_its_checkpoint(small_set, tmp_path, m
         torch.testing.assert_close(a, b)
 
 
+def test_relabelling_a_feedforward_net_adds_the_planners_way_on_from_its_own_rollouts(small_set, body, tmp_path):
+    """training.relabel for a stateless net: each round rolls it out on training tasks,
+    the planner's continuation from a branch point joins the pairs (all scored), and the
+    run is deterministic and leaves no checkpoint behind."""
+    from callosum.framework.configs import RelabelConfig
+    from callosum.framework.learn.relabel import own_rollout_sequences
+    from callosum.framework.learn.training import train_pairs
+
+    relabel = RelabelConfig(rounds=2, problems=60, epochs=1)
+    cfg = TrainingConfig(trajectories=150, epochs=2, patience=50, batch_size=256, relabel=relabel)
+    planner, roll = build("planner", "nf1"), RolloutConfig(max_steps=120)
+
+    def trained(folder: str) -> tuple[FeedForward, object]:
+        torch.manual_seed(0)
+        net = FeedForward(8, 4, (16, 16), 80.0)
+        (tmp_path / folder).mkdir()
+        result = train_pairs(net, small_set, cfg, tmp_path / folder / "c.pt", 0, planner=planner, rollout=roll)
+        assert list((tmp_path / folder).iterdir()) == []
+        return net, result
+
+    net, result = trained("a")
+    names = [m[0] for m in result.metrics]
+    added = [v for name, _, v in result.metrics if name == "relabelled_sequences"]
+    assert names.count("val_loss") == 2 + 2 and len(added) == 2 and min(added) > 0
+    # what a round adds: the planner's way on, scored, from postures the net visited
+    new = own_rollout_sequences(
+        net, body, small_set.task, small_set.problems, planner, roll, relabel,
+        settle=0, target="gradient", teacher_ids=np.arange(150), rng=np.random.default_rng(1),
+    )  # fmt: skip
+    assert new is not None and new.scored.sum() > 0
+    again, _ = trained("b")
+    for a, b in zip(net.state_dict().values(), again.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="training.relabel needs the run's planner"):
+        train_pairs(FeedForward(8, 4, (16, 16), 80.0), small_set, cfg, tmp_path / "c.pt", 0)
+
+
 class GoalMinusQ(FeedForward):
     """out = goal − q, the straight-line field, from the p2p linear input code."""
 

@@ -240,6 +240,10 @@ def test_recurrent_runs_train_through_time_and_others_cannot():
     assert ff.training.sequence is None and "sequence" not in ff.resolved()["training"]
     text = NETWORK_RUN.format(task="posture-to-posture", arch="feedforward", extra="training = { sequence = {} }")
     assert "studies/s.toml:7: runs.0.training.sequence: architecture 'feedforward' is not recurrent" in _errors(text)
+    text = NETWORK_RUN.format(task="visual-target", arch="recurrent", extra="training = { relabel = {} }")
+    assert "runs.0.training.relabel: architecture 'recurrent' is recurrent: its own-rollout rounds are" in _errors(text)
+    text = NETWORK_RUN.format(task="posture-to-posture", arch="feedforward", extra="training = { relabel = {} }")
+    assert parse_study(text, "s.toml").runs[0].training.relabel is not None
 
 
 def test_evaluation_subset_and_lesion_are_checked_against_the_components():
@@ -303,7 +307,7 @@ def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, 
 
 
 def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual, tmp_path, monkeypatch):
-    import callosum.framework.learn.sequences as sequences_module
+    import callosum.framework.learn.training as training_module
     from callosum.framework.configs import RelabelConfig
     from callosum.framework.learn.sequences import train_sequences
 
@@ -319,19 +323,19 @@ def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual,
     whole = net("recurrent", visual)
     train_sequences(whole, visual_set, cfg, tmp_path / "a" / "c.pt", 0, planner=planner, rollout=roll)
 
-    real = sequences_module.own_rollout_sequences
+    real = training_module.own_rollout_sequences
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(sequences_module, "own_rollout_sequences", interrupted)
+    monkeypatch.setattr(training_module, "own_rollout_sequences", interrupted)
     (tmp_path / "b").mkdir()
     with pytest.raises(KeyboardInterrupt):
         train_sequences(
             net("recurrent", visual), visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner, rollout=roll
         )
     assert (tmp_path / "b" / "c.phase0.pt").exists()  # the finished phase is kept
-    monkeypatch.setattr(sequences_module, "own_rollout_sequences", real)
+    monkeypatch.setattr(training_module, "own_rollout_sequences", real)
     resumed = net("recurrent", visual)
     train_sequences(resumed, visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner, rollout=roll)
     for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):

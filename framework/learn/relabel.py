@@ -22,7 +22,8 @@ from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Planner, RecurrentNetwork, Task
+    from callosum.framework.contracts import Body, Planner, Task
+    from callosum.framework.learn.networks import Network
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ class Relabelled:
 
 
 def own_rollout_sequences(
-    model: RecurrentNetwork,
+    model: Network,
     body: Body,
     task: Task,
     teacher_problems: dict[str, np.ndarray],

@@ -12,7 +12,6 @@ trajectories, checkpoints, resume.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
@@ -20,12 +19,18 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 import torch
 
-from callosum.framework.store.atomic import atomic_path
 from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from callosum.framework.learn.datasets import TeacherDataset
-from callosum.framework.learn.relabel import Relabelled, own_rollout_sequences
+from callosum.framework.learn.relabel import Relabelled
 from callosum.framework.drive.protocol import require_chained
-from callosum.framework.learn.training import Objective, TrainResult, fit, load_checkpoint, validation_trajectories
+from callosum.framework.learn.training import (
+    Objective,
+    Relabelling,
+    TrainResult,
+    loss_weights,
+    phased_training,
+    validation_trajectories,
+)
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Planner
@@ -57,8 +62,7 @@ class TeacherSequences:
         self.target = np.asarray(dataset.arrays[cfg.target], dtype=float)
         self.scored = np.ones(len(ids), dtype=bool)
         self.problems = {k: np.asarray(v) for k, v in dataset.problems.items()}
-        norms = np.linalg.norm(self.target, axis=1)
-        self.weight_scale = float(np.mean(1.0 / np.maximum(norms, cfg.loss_floor) ** 2))
+        self.weight_scale = float(np.mean(loss_weights(self.target, cfg.loss_floor)))
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -126,7 +130,7 @@ class TeacherSequences:
             x = np.concatenate([task.encode(body, start, task.withheld(problems)), x], 1)
             y = np.concatenate([np.zeros((len(trajectories), seq.settle, y.shape[-1])), y], 1)
             valid = np.concatenate([np.ones((len(trajectories), seq.settle), dtype=bool), valid], 1)
-        w = 1.0 / np.maximum(np.linalg.norm(y, axis=-1), self.cfg.loss_floor) ** 2 / self.weight_scale
+        w = loss_weights(y, self.cfg.loss_floor) / self.weight_scale
         return x, y, w * valid
 
     def _offsets(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
@@ -199,74 +203,24 @@ def train_sequences(
         )
         return Objective(epoch, validate, steps)
 
-    phases = [_phase(model, objective(teacher_ids), cfg, checkpoint, 0, generator, on_epoch)]
-    relabel = data.seq.relabel
     train_ids = teacher_ids
-    for number in range(1, 1 + (relabel.rounds if relabel else 0)):
-        if planner is None or rollout is None:
-            raise ValueError("training.sequence.relabel needs the run's planner and rollout config")
-        rng = np.random.default_rng([seed, 10**6 + number])
-        new = own_rollout_sequences(
-            model,
-            dataset.body,
-            dataset.task,
-            data.problems,
-            planner,
-            rollout,
-            relabel,
-            settle=data.seq.settle,
-            target=cfg.target,
-            teacher_ids=teacher_ids,
-            rng=rng,
-        )
-        extra = np.arange(0) if new is None else data.extend(new)
+
+    def grow(new: Relabelled) -> int:
+        nonlocal train_ids
+        extra = data.extend(new)
         train_ids = np.concatenate([train_ids, extra])
-        phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
-        phases.append(_phase(model, objective(train_ids), phase_cfg, checkpoint, number, generator, None))
-        phases[-1].relabelled.append(len(extra))
-    for number in range(len(phases)):
-        _phase_file(checkpoint, number).unlink(missing_ok=True)
-    return _merge(phases)
+        return len(extra)
 
-
-def _phase_file(checkpoint: Path, number: int) -> Path:
-    return checkpoint.with_name(f"{checkpoint.stem}.phase{number}{checkpoint.suffix}")
-
-
-def _phase(
-    model: torch.nn.Module,
-    objective: Objective,
-    cfg: TrainingConfig,
-    checkpoint: Path,
-    number: int,
-    generator: torch.Generator,
-    on_epoch: Callable[[int, float], bool] | None,
-) -> TrainResult:
-    """One training phase, or its stored result when an earlier attempt finished it."""
-    done = _phase_file(checkpoint, number)
-    saved = load_checkpoint(done)
-    if saved is not None and "result" in saved:  # (a phase file of an older version: trained again)
-        model.load_state_dict(saved["model"])
-        generator.set_state(saved["generator"])
-        return TrainResult(**saved["result"])
-    working = checkpoint.with_name(f"{checkpoint.stem}.{number}{checkpoint.suffix}")
-    result = fit(model, objective, cfg, working, generator, on_epoch)
-    with atomic_path(done) as tmp:
-        torch.save(
-            {"model": model.state_dict(), "generator": generator.get_state(), "result": dataclasses.asdict(result)}, tmp
-        )
-    return result
-
-
-def _merge(phases: list[TrainResult]) -> TrainResult:
-    """One result for all phases: curves and relabelling rounds in order, times, epochs
-    and samples seen summed."""
-    return TrainResult(
-        [v for p in phases for v in p.train_loss],
-        [v for p in phases for v in p.val_loss],
-        sum((p.seconds for p in phases), 0.0),
-        sum(p.epochs for p in phases),
-        phases[-1].samples,
-        sum((float(p.epochs) * p.samples for p in phases), 0.0),
-        [n for p in phases for n in p.relabelled],
+    return phased_training(
+        model,
+        lambda: objective(train_ids),
+        grow,
+        cfg,
+        data.seq.relabel,
+        Relabelling(
+            dataset, planner, rollout, teacher_ids, seed, settle=data.seq.settle, field="training.sequence.relabel"
+        ),
+        checkpoint,
+        generator,
+        on_epoch,
     )

@@ -47,7 +47,7 @@ def trained_network(
         dataset = teacher_dataset(body, task, teacher, spec.training.trajectories, spec.training.dataset_seed)
         checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
         if spec.training.sequence is None:
-            result = train_pairs(model, dataset, spec.training, checkpoint, seed)
+            result = train_pairs(model, dataset, spec.training, checkpoint, seed, planner=teacher, rollout=spec.rollout)
         else:
             result = train_sequences(
                 model, dataset, spec.training, checkpoint, seed, planner=teacher, rollout=spec.rollout

@@ -8,22 +8,27 @@ so an interrupted run resumes where it stopped. Deterministic for a seed on a ma
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import torch
 
 from callosum.framework.store.atomic import atomic_path
-from callosum.framework.configs import TrainingConfig
+from callosum.framework.configs import RelabelConfig, RolloutConfig, TrainingConfig
 from callosum.framework.learn.datasets import TeacherDataset
+from callosum.framework.learn.relabel import Relabelled, own_rollout_sequences
 from callosum.framework.learn.networks import Network
 from callosum.framework.progress import console, progress_bar
 from callosum.framework.store.metric import Metric
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Planner
 
 ENCODE_CHUNK = 500_000
 
@@ -73,9 +78,33 @@ def goal_samples(dataset: TeacherDataset, cfg: TrainingConfig, seed: int) -> dic
     return {"posture": q[keep], "trajectory": traj[keep], "gradient": g, "delta": delta}
 
 
-def dataset_tensors(
-    dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float, seed: int = 0
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+@dataclass
+class Pairs:
+    """(input, scaled teacher output, loss weight) rows of a stateless training; rows
+    appended later (:meth:`append`) are weighted on the teacher set's scale."""
+
+    x: torch.Tensor
+    y: torch.Tensor
+    w: torch.Tensor
+    output_scale: float
+    loss_floor: float
+    weight_mean: float
+
+    def append(self, x: np.ndarray, raw: np.ndarray) -> torch.Tensor:
+        """Add rows (inputs, teacher outputs in output units); returns their indices."""
+        start = len(self.x)
+        self.x = torch.cat([self.x, torch.from_numpy(x.astype(np.float32))])
+        self.y = torch.cat([self.y, torch.from_numpy((raw / self.output_scale).astype(np.float32))])
+        self.w = torch.cat([self.w, torch.from_numpy(loss_weights(raw, self.loss_floor) / self.weight_mean)])
+        return torch.arange(start, len(self.x))
+
+
+def loss_weights(raw: np.ndarray, floor: float) -> np.ndarray:
+    """1 / max(|teacher output|, floor)², unnormalised (see ``TrainingConfig.loss_floor``)."""
+    return 1.0 / np.maximum(np.linalg.norm(raw, axis=-1), floor) ** 2
+
+
+def dataset_tensors(dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float, seed: int = 0) -> Pairs:
     """All inputs (encoded in chunks to bound memory), scaled teacher outputs, and the
     per-sample loss weights; goal samples, if asked for, come after the dataset's."""
     n = len(dataset)
@@ -91,8 +120,9 @@ def dataset_tensors(
         x[n:] = torch.from_numpy(dataset.task.encode(dataset.body, extra["posture"], problems).astype(np.float32))
         raw = np.concatenate([raw, extra[cfg.target].astype(np.float32)])
     y = torch.from_numpy(raw / output_scale)
-    w = torch.from_numpy(1.0 / np.maximum(np.linalg.norm(raw, axis=1), cfg.loss_floor) ** 2)
-    return x, y, w / w.mean()
+    w = torch.from_numpy(loss_weights(raw, cfg.loss_floor))
+    mean = float(w.mean())
+    return Pairs(x, y, w / w.mean(), output_scale, cfg.loss_floor, mean)
 
 
 def weighted_mse(out: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -250,30 +280,153 @@ def train_pairs(
     checkpoint: Path,
     seed: int,
     on_epoch: Callable[[int, float], bool] | None = None,
+    planner: Planner | None = None,
+    rollout: RolloutConfig | None = None,
 ) -> TrainResult:
-    """Train a stateless network on shuffled (input, teacher) pairs (see :func:`fit`)."""
-    x, y, w = dataset_tensors(dataset, cfg, float(model.output_scale), seed)
+    """Train a stateless network on shuffled (input, teacher) pairs (see :func:`fit`),
+    then, with ``training.relabel``, rounds on the network's own rollouts: the planner's
+    way on from a random point of each rollout joins the pairs (its own prefix is not
+    needed: a stateless network's output depends on the posture alone)."""
+    pairs = dataset_tensors(dataset, cfg, float(model.output_scale), seed)
     generator = torch.Generator().manual_seed(seed)
     train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
-    train_rows = torch.cat([train_rows, torch.arange(len(dataset), len(x))])  # goal samples: training only
+    traj = np.asarray(dataset.arrays["trajectory"], dtype=np.int64)
+    teacher_ids = np.unique(traj[train_rows.numpy()])
+    rows = torch.cat([train_rows, torch.arange(len(dataset), len(pairs.x))])  # goal samples: training only
 
-    def epoch(optimizer: torch.optim.Optimizer, generator: torch.Generator, _: int) -> float:
-        order = train_rows[torch.randperm(len(train_rows), generator=generator)]
-        running = 0.0
-        for lo in range(0, len(order), cfg.batch_size):
-            idx = order[lo : lo + cfg.batch_size]
-            loss = weighted_mse(model(x[idx]), y[idx], w[idx])
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            running += loss.item() * len(idx)
-        return running / len(order)
+    def objective() -> Objective:
+        def epoch(optimizer: torch.optim.Optimizer, generator: torch.Generator, _: int) -> float:
+            order = rows[torch.randperm(len(rows), generator=generator)]
+            running = 0.0
+            for lo in range(0, len(order), cfg.batch_size):
+                idx = order[lo : lo + cfg.batch_size]
+                loss = weighted_mse(model(pairs.x[idx]), pairs.y[idx], pairs.w[idx])
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+                running += loss.item() * len(idx)
+            return running / len(order)
 
-    return fit(
+        return Objective(epoch, lambda: _mean_loss(model, pairs.x, pairs.y, pairs.w, val_rows), len(rows))
+
+    def grow(new: Relabelled) -> int:
+        nonlocal rows
+        keep = new.scored
+        of = np.repeat(np.arange(len(new.lengths)), new.lengths)[keep]
+        problems = {k: v[of] for k, v in new.problems.items()}
+        x = dataset.task.encode(dataset.body, new.posture[keep], problems)
+        rows = torch.cat([rows, pairs.append(x, new.target[keep].astype(np.float32))])
+        return len(new.lengths)
+
+    return phased_training(
         model,
-        Objective(epoch, lambda: _mean_loss(model, x, y, w, val_rows), len(train_rows)),
+        objective,
+        grow,
         cfg,
+        cfg.relabel,
+        Relabelling(dataset, planner, rollout, teacher_ids, seed, settle=0, field="training.relabel"),
         checkpoint,
         generator,
         on_epoch,
+    )
+
+
+@dataclass(frozen=True)
+class Relabelling:
+    """What a relabelling round needs besides the network: the teacher set, the planner
+    that continues each branch, the rollout rule, the training trajectories to roll out,
+    and the run's seed; ``field`` names the config option in errors."""
+
+    dataset: TeacherDataset
+    planner: Planner | None
+    rollout: RolloutConfig | None
+    teacher_ids: np.ndarray
+    seed: int
+    settle: int
+    field: str
+
+
+def phased_training(
+    model: torch.nn.Module,
+    objective: Callable[[], Objective],
+    grow: Callable[[Relabelled], int],
+    cfg: TrainingConfig,
+    relabel: RelabelConfig | None,
+    source: Relabelling,
+    checkpoint: Path,
+    generator: torch.Generator,
+    on_epoch: Callable[[int, float], bool] | None,
+) -> TrainResult:
+    """Phase 0 on the teacher data, then one phase per relabelling round: the network is
+    rolled out on training tasks and the planner's continuations are added (``grow``
+    adds them to the training data and returns how many sequences it took; ``objective``
+    is the training over the data as it stands). Each phase's result is kept beside
+    ``checkpoint`` until the end, so an interrupted training resumes phase by phase."""
+    phases = [train_phase(model, objective(), cfg, checkpoint, 0, generator, on_epoch)]
+    for number in range(1, 1 + (relabel.rounds if relabel else 0)):
+        assert relabel is not None
+        if source.planner is None or source.rollout is None:
+            raise ValueError(f"{source.field} needs the run's planner and rollout config")
+        new = own_rollout_sequences(
+            model,
+            source.dataset.body,
+            source.dataset.task,
+            source.dataset.problems,
+            source.planner,
+            source.rollout,
+            relabel,
+            settle=source.settle,
+            target=cfg.target,
+            teacher_ids=source.teacher_ids,
+            rng=np.random.default_rng([source.seed, 10**6 + number]),
+        )
+        added = 0 if new is None else grow(new)
+        phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
+        phases.append(train_phase(model, objective(), phase_cfg, checkpoint, number, generator, None))
+        phases[-1].relabelled.append(added)
+    for number in range(len(phases)):
+        phase_file(checkpoint, number).unlink(missing_ok=True)
+    return merge_phases(phases)
+
+
+def phase_file(checkpoint: Path, number: int) -> Path:
+    return checkpoint.with_name(f"{checkpoint.stem}.phase{number}{checkpoint.suffix}")
+
+
+def train_phase(
+    model: torch.nn.Module,
+    objective: Objective,
+    cfg: TrainingConfig,
+    checkpoint: Path,
+    number: int,
+    generator: torch.Generator,
+    on_epoch: Callable[[int, float], bool] | None,
+) -> TrainResult:
+    """One training phase, or its stored result when an earlier attempt finished it."""
+    done = phase_file(checkpoint, number)
+    saved = load_checkpoint(done)
+    if saved is not None and "result" in saved:  # (a phase file of an older version: trained again)
+        model.load_state_dict(saved["model"])
+        generator.set_state(saved["generator"])
+        return TrainResult(**saved["result"])
+    working = checkpoint if number == 0 else checkpoint.with_name(f"{checkpoint.stem}.{number}{checkpoint.suffix}")
+    result = fit(model, objective, cfg, working, generator, on_epoch)
+    with atomic_path(done) as tmp:
+        torch.save(
+            {"model": model.state_dict(), "generator": generator.get_state(), "result": dataclasses.asdict(result)}, tmp
+        )
+    return result
+
+
+def merge_phases(phases: list[TrainResult]) -> TrainResult:
+    """One result for all phases: curves and relabelling rounds in order, times, epochs
+    and samples seen summed."""
+    return TrainResult(
+        [v for p in phases for v in p.train_loss],
+        [v for p in phases for v in p.val_loss],
+        sum((p.seconds for p in phases), 0.0),
+        sum(p.epochs for p in phases),
+        phases[-1].samples,
+        sum((float(p.epochs) * p.samples for p in phases), 0.0),
+        [n for p in phases for n in p.relabelled],
     )

@@ -115,6 +115,14 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
     if isinstance(arch, ComponentRef):
         builder = reg.get("architecture", arch.name).build(arch.params)
         recurrent = getattr(builder, "recurrent", False)
+        if recurrent and isinstance(training, dict) and training.get("relabel") is not None:
+            found.append(
+                (
+                    ("training", "relabel"),
+                    f"architecture {arch.name!r} is recurrent: its own-rollout rounds are training.sequence.relabel",
+                    _MISSING,
+                )
+            )
         if recurrent and (training is None or isinstance(training, dict)):
             data["training"] = {"sequence": {}, **(training or {})}
         elif isinstance(training, dict) and training.get("sequence") is not None and not recurrent:
