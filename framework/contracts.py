@@ -255,6 +255,24 @@ class RecurrentNetwork(Network, Protocol):
 
 
 @runtime_checkable
+class AuxiliaryNetwork(Network, Protocol):
+    """Optional, for a network trained on pairs: an auxiliary target beside the movement
+    (e.g. the ``modular`` net's danger readout trained on the body's clearance). The
+    training adds ``auxiliary_loss`` on each minibatch to the movement loss; a network
+    whose ``auxiliary_targets`` gives None is trained exactly as one without these
+    (:mod:`callosum.framework.learn.auxiliary`)."""
+
+    def auxiliary_targets(self, body: Body, postures: Array) -> Array | None:
+        """One target row per training posture (n, k), computed once before training, or
+        None for no auxiliary loss."""
+        ...
+
+    def auxiliary_loss(self, x: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """The weighted auxiliary loss (a scalar) of inputs ``x`` against their target rows."""
+        ...
+
+
+@runtime_checkable
 class ArchitectureBuilder(Protocol):
     """What an architecture factory returns. ``recurrent = True`` (optional, default
     False) makes runs train it through time; its networks are then :class:`RecurrentNetwork`."""

@@ -85,7 +85,11 @@ def callosum_architectures() -> list[Component]:
     units belong to which arm, for segregated architectures. A builder with
     ``recurrent = True`` is trained through time (``training.sequence``): its network
     also provides ``initial_state(batch)`` and ``run(x, h)`` over a whole sequence,
-    inputs (T, B, n_inputs) → outputs (T, B, n_outputs) and hidden activity.
+    inputs (T, B, n_inputs) → outputs (T, B, n_outputs) and hidden activity. Optionally
+    (``AuxiliaryNetwork``) a network trained on pairs provides ``auxiliary_targets(body,
+    postures)`` (a target row per training posture, or None) and ``auxiliary_loss(x,
+    targets)``, a loss added to the movement loss on every minibatch (the ``modular``
+    net's clearance-trained danger readout).
     """
 
 

@@ -77,13 +77,24 @@ def test_modular_smoke(tmp_path, monkeypatch):
     tidy = run(tmp_path, monkeypatch, "modular")
     assert value(tidy, "modular, frozen straight-line goal module (709 parameters)", "parameters") == 709
     assert value(tidy, "modular, all modules trained jointly (693 parameters)", "parameters") == 693
+    frozen, joint = (
+        "modular, frozen goal module, clearance-trained avoidance (747 parameters)",
+        "modular, trained jointly, clearance-trained avoidance (731 parameters)",
+    )
+    assert value(tidy, frozen, "parameters") == 747 and value(tidy, joint, "parameters") == 731
+    for cut in ("avoidance module cut (avoid->avoid_out)", "gate's danger input cut (danger->gate)"):
+        lesioned = f"modular, frozen goal, clearance-trained avoidance, {cut}"
+        assert value(tidy, lesioned, "train_seconds") == value(tidy, frozen, "train_seconds")
     gate = results.probes("modular-smoke", probe="gate-clearance", db=DB)
     assert set(gate.label) == {
         "modular, frozen straight-line goal module (709 parameters)",
         "modular, all modules trained jointly (693 parameters)",
+        frozen,
+        joint,
     }
     rows = gate[gate.name == "pearson_r"]
-    assert len(rows) == 2 and np.all(np.abs(rows.value) <= 1)
+    assert len(rows) == 4 and np.all(np.abs(rows.value) <= 1)
+    assert set(gate[gate.name == "danger_r"].label) == {frozen, joint}  # only the nets with a readout
 
 
 def test_agenesis_smoke(tmp_path, monkeypatch):

@@ -21,6 +21,7 @@ import torch
 
 from callosum.framework.store.atomic import atomic_path
 from callosum.framework.configs import RelabelConfig, RolloutConfig, TrainingConfig
+from callosum.framework.learn.auxiliary import auxiliary_loss, auxiliary_targets
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.relabel import Relabelled, own_rollout_sequences
 from callosum.framework.learn.networks import Network
@@ -288,6 +289,7 @@ def train_pairs(
     way on from a random point of each rollout joins the pairs (its own prefix is not
     needed: a stateless network's output depends on the posture alone)."""
     pairs = dataset_tensors(dataset, cfg, float(model.output_scale), seed)
+    aux = auxiliary_targets(model, dataset, cfg, seed)  # None: no auxiliary loss (framework/learn/auxiliary.py)
     generator = torch.Generator().manual_seed(seed)
     train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
     traj = np.asarray(dataset.arrays["trajectory"], dtype=np.int64)
@@ -301,6 +303,8 @@ def train_pairs(
             for lo in range(0, len(order), cfg.batch_size):
                 idx = order[lo : lo + cfg.batch_size]
                 loss = weighted_mse(model(pairs.x[idx]), pairs.y[idx], pairs.w[idx])
+                if aux is not None:
+                    loss = loss + auxiliary_loss(model, aux, pairs.x, idx)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()

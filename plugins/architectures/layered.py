@@ -25,8 +25,19 @@ removes the top layer exactly and leaves the base driving the body alone.
 ``avoid->avoid_out``; no output bias, so cutting ``avoid->avoid_out`` silences it) and a
 gating module (``input->gate_h``, ``gate_h->gate``: one logistic unit ``g`` that weighs the
 two by context): ``out = (1 − g)·goal + g·avoid``. The modules are trained jointly on the
-planner's teacher set (no auxiliary target). The gate's activity is reported as hidden
-layer ``gate``, so probes (``gate-clearance``) can read it along trajectories.
+planner's teacher set. The gate's activity is reported as hidden layer ``gate``, so
+probes (``gate-clearance``) can read it along trajectories.
+
+With ``clearance_weight > 0`` the avoidance module is also trained on the body's
+clearance: a logistic readout ``danger`` (``avoid->danger``) learns the danger signal
+d = exp(−clearance / ``clearance_scale``) (1 in contact, 1/e at ``clearance_scale``
+segment lengths, → 0 far apart) of every training posture, an auxiliary loss
+``clearance_weight · mean((danger − d)²)`` beside the movement loss
+(:mod:`callosum.framework.learn.auxiliary`); with ``danger_to_gate`` the gate unit reads
+the readout too (``danger->gate``: the explicit danger signal, which the gate may use or
+not — nothing trains the gate on danger). The new blocks come after the others, so
+every shared parameter starts as in the net without them; ``clearance_weight = 0``
+builds exactly the net without them, trained exactly as before.
 
 Both are feedforward (trained on (input, output) pairs); the base must be too.
 """
@@ -37,6 +48,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from pydantic import Field, model_validator
 
@@ -223,6 +235,16 @@ class ModularConfig(ComponentConfig):
     goal_hidden: int = Field(8, ge=1, description="logistic units of the jointly trained goal module")
     avoid: int = Field(36, ge=1, description="logistic units of the collision-avoidance module")
     gate: int = Field(8, ge=1, description="logistic units of the gating module's hidden layer")
+    clearance_weight: float = Field(
+        0.0,
+        ge=0,
+        description="weight of the auxiliary loss training the avoidance module's danger readout "
+        "(avoid->danger) on exp(-clearance/clearance_scale); 0: no readout, movements alone",
+    )
+    clearance_scale: float = Field(
+        1 / 3, gt=0, description="clearance (segment lengths) at which the danger target has fallen to 1/e"
+    )
+    danger_to_gate: bool = Field(True, description="with a danger readout, the gate unit reads it (danger->gate)")
 
 
 class ModularNet(FrozenBaseNet):
@@ -234,8 +256,24 @@ class ModularNet(FrozenBaseNet):
         if base is None:
             sizes |= {"goal": cfg.goal_hidden, "goal_out": n_outputs}
             blocks = [("input", "goal"), ("goal", "goal_out"), ("input", "goal_out"), *blocks]
+        if cfg.clearance_weight > 0:  # appended: the other blocks' initial weights are unchanged
+            sizes["danger"] = 1
+            blocks += [("avoid", "danger")] + ([("danger", "gate")] if cfg.danger_to_gate else [])
         super().__init__(sizes, blocks, output_scale, base, cfg.goal if base is not None else None)
         self.biases["avoid_out"].requires_grad_(False)  # zero: a cut avoidance module adds nothing
+        self.clearance_weight, self.clearance_scale = cfg.clearance_weight, cfg.clearance_scale
+
+    def auxiliary_targets(self, body: Any, postures: np.ndarray) -> np.ndarray | None:
+        """The danger target of each training posture (None without a danger readout)."""
+        if not self.clearance_weight:
+            return None
+        return danger_signal(body.clearance(postures), self.clearance_scale)[:, None]
+
+    def auxiliary_loss(self, x: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """``clearance_weight`` × the danger readout's mean squared error."""
+        avoid = torch.sigmoid(self.into("avoid", {"input": x}))
+        danger = torch.sigmoid(self.into("danger", {"avoid": avoid}))
+        return self.clearance_weight * ((danger - targets) ** 2).mean()
 
     def step(self, x: torch.Tensor, state: Any = None) -> tuple[torch.Tensor, Any, Hidden]:
         hidden: Hidden = {}
@@ -246,9 +284,18 @@ class ModularNet(FrozenBaseNet):
             goal = self.into("goal_out", {"input": x, "goal": hidden["goal"]})
         hidden["avoid"] = torch.sigmoid(self.into("avoid", {"input": x}))
         avoid = self.into("avoid_out", {"avoid": hidden["avoid"]})
+        if "danger" in self.sizes:
+            hidden["danger"] = torch.sigmoid(self.into("danger", {"avoid": hidden["avoid"]}))
         hidden["gate_h"] = torch.sigmoid(self.into("gate_h", {"input": x}))
-        hidden["gate"] = g = torch.sigmoid(self.into("gate", {"gate_h": hidden["gate_h"]}))
+        hidden["gate"] = g = torch.sigmoid(
+            self.into("gate", {k: hidden[k] for k in ("gate_h", "danger") if k in hidden})
+        )
         return (1.0 - g) * goal + g * avoid, None, hidden
+
+
+def danger_signal(clearance: np.ndarray, scale: float) -> np.ndarray:
+    """exp(−clearance / scale): 1 in contact, falling to 1/e at ``scale`` segment lengths."""
+    return np.exp(-np.maximum(np.asarray(clearance, dtype=float), 0.0) / scale)
 
 
 class ModularBuilder:

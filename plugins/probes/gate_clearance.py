@@ -11,7 +11,15 @@ distance between the arms' segments, 0 in contact). Population rows:
 - ``within_trial_r``: the mean of each trajectory's own Pearson r (trials with at least
   ``min_steps`` steps and a gate that varies);
 - ``gate_near``, ``gate_far``: mean gate weight at clearance below / above ``danger``;
-  ``share_near``: the share of samples below it; ``samples``, ``trials``.
+  ``share_near``: the share of samples below it; ``samples``, ``trials``;
+- with a danger readout (hidden layer ``danger``, the ``modular`` net's clearance-trained
+  avoidance module): ``danger_r`` (its Pearson r with clearance: does the readout still
+  track clearance along the net's own trajectories) and ``gate_danger_r`` (gate with
+  readout);
+- condition ``binned``, step k = clearance bin k of ``bins`` equal bins over [0, 1]
+  (clearance ≥ 1 in the last): ``bin_clearance`` (the bin's mean clearance),
+  ``gate_by_clearance`` (its mean gate weight), ``danger_by_clearance`` (with a readout),
+  ``bin_samples`` — the binned curve of gate weight against clearance.
 """
 
 from __future__ import annotations
@@ -29,6 +37,8 @@ class GateClearanceConfig(ComponentConfig):
     layer: str = Field("gate", description="the hidden layer whose first unit is the gate weight")
     danger: float = Field(1 / 3, gt=0, description="near-collision: clearance below this (segment units)")
     min_steps: int = Field(5, ge=2, description="steps a trial needs for its own correlation")
+    bins: int = Field(10, ge=1, description="clearance bins over [0, 1] for the binned curve")
+    danger_layer: str = Field("danger", description="the danger readout's hidden layer, if the net has one")
     figures: bool = True
 
 
@@ -92,6 +102,20 @@ class GateClearance:
         rows.population("share_near", near.mean() if len(near) else np.nan, layer=cfg.layer)
         rows.population("samples", len(gate), layer=cfg.layer)
         rows.population("trials", len(within), layer=cfg.layer)
+        danger = None
+        if cfg.danger_layer in set(rec.units.layer):
+            danger = gate_and_clearance(ctx.body, rec, cfg.danger_layer)[0]
+            rows.population("danger_r", _pearson(danger, clear), layer=cfg.danger_layer)
+            rows.population("gate_danger_r", _pearson(gate, danger), layer=cfg.layer)
+        which = np.minimum((np.clip(clear, 0.0, None) * cfg.bins).astype(int), cfg.bins - 1)
+        count = np.bincount(which, minlength=cfg.bins)
+        mean = lambda v: np.bincount(which, v, minlength=cfg.bins) / np.where(count, count, np.nan)  # noqa: E731
+        steps = np.arange(cfg.bins)
+        rows.population("bin_clearance", mean(clear), "binned", steps, layer=cfg.layer)
+        rows.population("gate_by_clearance", mean(gate), "binned", steps, layer=cfg.layer)
+        if danger is not None:
+            rows.population("danger_by_clearance", mean(danger), "binned", steps, layer=cfg.danger_layer)
+        rows.population("bin_samples", count, "binned", steps, layer=cfg.layer)
         artifacts = [self._figure(ctx, gate, clear)] if cfg.figures and len(gate) else []
         return ProbeResult(rows, artifacts)
 
