@@ -1,7 +1,7 @@
 """The README's "Exclusively bilateral units" table: `bimanual` probe class counts of
 studies/bilateral_search.toml per configuration and seed, beside each net's reached rate.
 
-    python reports/bilateral_search.py [--db URL]
+    python reports/bilateral_search.py [--db URL] [--figure PNG]
 
 Classes (plugins/probes/bimanual.py; docs/decisions.md, "Exclusively bilateral units"):
 a unit is *modulated* in a condition (left hand alone, right hand alone, both hands)
@@ -10,6 +10,8 @@ directions (pairs, for both hands), F summed over the grid starts, gives p < 0.0
 range of its direction means is at least 0.02; `excl. bilateral` = modulated with both
 hands moving but in neither unilateral condition. The last line names the first
 configuration, in study order, with an exclusively bilateral unit in any seed.
+``--figure`` draws the class counts as stacked bars, one per network (configuration and
+seed), as shares of its units.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--db", default="sqlite:///results.db")
     parser.add_argument("--study", default=STUDY)
+    parser.add_argument("--figure", help="write the units per class per network to this PNG")
     args = parser.parse_args()
     runs = results.summary(args.study, db=args.db).set_index("run")
     seeds = results.runs(args.study, db=args.db).set_index("run")["seed"]
@@ -34,8 +37,10 @@ def main() -> None:
     print("| configuration | seed | units | reached % | none | left-only | right-only | both | excl. bilateral |")
     print("|---|---|---|---|---|---|---|---|---|")
     first, total = None, 0
+    shares: list[tuple[str, dict[str, int]]] = []
     for (label, run), rows in counts.groupby(["label", "run"], sort=False):
         n = {c: int(rows[rows.condition == c].value.sum()) for c in CLASSES}
+        shares.append((f"{label}, seed {seeds.get(run, '?')}", n))
         total += n["exclusively-bilateral"]
         if n["exclusively-bilateral"] and first is None:
             first = label
@@ -51,6 +56,41 @@ def main() -> None:
         f"exclusively bilateral units: {total} in {n_nets} networks; first configuration with any: "
         f"{first if first else 'none'}"
     )
+    if args.figure:
+        figure(shares, args.figure)
+
+
+COLORS = {
+    "none": "#dddddd",
+    "left-only": "#1f77b4",
+    "right-only": "#ff7f0e",
+    "both": "#7f7f7f",
+    "exclusively-bilateral": "#d62728",
+}
+
+
+def figure(nets: list[tuple[str, dict[str, int]]], path: str) -> None:
+    """One stacked bar per network: the share of its units in each class, the count of
+    exclusively bilateral units written beside any bar that has some."""
+    from callosum.framework.figures import pyplot, save
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 0.17 * len(nets) + 1.2), layout="constrained")
+    y = list(range(len(nets)))[::-1]
+    left = [0.0] * len(nets)
+    for c in CLASSES:
+        share = [n[c] / max(1, sum(n.values())) for _, n in nets]
+        ax.barh(y, share, left=left, height=0.8, color=COLORS[c], label=c)
+        left = [a + b for a, b in zip(left, share)]
+    for yy, (_, n) in zip(y, nets):
+        if n["exclusively-bilateral"]:
+            ax.text(1.01, yy, f"{n['exclusively-bilateral']} excl.", va="center", fontsize=6, color=COLORS[c])
+    ax.set_yticks(y, [f"{name} ({sum(n.values())})" for name, n in nets], fontsize=6)
+    ax.set_xlim(0, 1.1)
+    ax.set_xlabel("share of the network's units (units in brackets)", fontsize=7)
+    ax.tick_params(axis="x", labelsize=7)
+    fig.legend(fontsize=6.5, ncol=len(CLASSES), loc="outside upper center", frameon=False)
+    save(fig, path, dpi=130)
 
 
 if __name__ == "__main__":

@@ -1,5 +1,7 @@
 """Outcome bars per label of a study, each beside the study's ``[reference]`` figure:
-the data of ``callosum results STUDY`` (:func:`callosum.framework.store.results.grouped`)."""
+the data of ``callosum results STUDY`` (:func:`callosum.framework.store.results.grouped`),
+with one dot per run (e.g. per seed) where the group has several
+(:func:`callosum.framework.store.results.run_values`)."""
 
 from __future__ import annotations
 
@@ -18,10 +20,14 @@ def _color(metric: str) -> str:
     return outcome_color(metric.removesuffix("_strict").replace("_", " "))
 
 
-def outcomes(stats: pd.DataFrame, title: str = "", metrics: tuple[str, ...] = RATES) -> Any:
+def outcomes(
+    stats: pd.DataFrame, title: str = "", metrics: tuple[str, ...] = RATES, runs: pd.DataFrame | None = None
+) -> Any:
     """One panel per outcome rate, one pair of bars per group of ``stats`` (the frame
     of :func:`~callosum.framework.store.results.grouped`: ``group, metric, n, mean, sd,
-    reference``): the mean in % with ± sd over its runs, and the reference below it."""
+    reference``): the mean in % with ± sd over its runs, and the reference below it;
+    ``runs`` (``group, metric, value`` per run: :func:`~callosum.framework.store.results.run_values`)
+    adds each run of a group of several as a dot on its bar."""
     plt = pyplot()
     shown = [m for m in metrics if m in set(stats["metric"])]
     if not shown:
@@ -55,6 +61,12 @@ def outcomes(stats: pd.DataFrame, title: str = "", metrics: tuple[str, ...] = RA
             xerr=spread if spread.any() else None,
             error_kw={"elinewidth": 0.8, "capsize": 2},
         )
+        if runs is not None:
+            for yy, group, count in zip(top, groups, n):
+                values = runs[(runs["group"] == group) & (runs["metric"] == metric)]["value"].to_numpy(dtype=float)
+                if count > 1 and len(values):
+                    offsets = np.linspace(-0.25, 0.25, len(values)) * bar
+                    ax.scatter(100 * values, yy + offsets, s=7, color="black", zorder=3, linewidths=0)
         if has_reference:
             ax.barh(
                 y - bar / 2,

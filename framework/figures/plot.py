@@ -4,7 +4,7 @@ a study in the results database, draw it and save it.
 | KIND | of a run | of a study |
 |---|---|---|
 | ``trajectories`` | its first 8 rollouts, redone exactly | 4 rollouts of one run per label, a row each |
-| ``outcomes`` | its outcome rates beside its label's reference | every label's (``callosum results STUDY``) |
+| ``outcomes`` | its outcome rates beside its label's reference | every label's (``callosum results STUDY``), a dot per run |
 | ``curves`` | its learning curves | every network run's, coloured by label |
 | ``cmap`` | its body's configuration-space map | the first run's body's |
 | ``probes`` | every probe figure saved for it | every run's |
@@ -123,7 +123,9 @@ def _outcomes(named: Named, db: Any) -> Any:
     from callosum.framework.store import results as R
 
     stats = R.grouped(named.study, db=db)
+    runs = R.run_values(named.study, db=db)  # a dot per run on its group's bar
     if named.run is not None:
+        runs = None
         last = pd.DataFrame(_last_metrics(named.run.key, db, named.study), columns=["metric", "mean"])
         ref = stats[stats["label"] == named.run.label].drop_duplicates("metric").set_index("metric")["reference"]
         stats = last.assign(
@@ -134,7 +136,7 @@ def _outcomes(named: Named, db: Any) -> Any:
             reference=last["metric"].map(ref),
         )
     try:
-        return outcomes(stats, title=f"{named.title}: outcomes")
+        return outcomes(stats, title=f"{named.title}: outcomes", runs=runs)
     except ValueError:
         raise PlotError(f"{named.title}: no outcome rates to show") from None
 

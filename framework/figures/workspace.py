@@ -8,6 +8,8 @@ contract). Nothing here knows how many arms or joints a body has.
 
 from __future__ import annotations
 
+import textwrap
+
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, TYPE_CHECKING
@@ -23,6 +25,7 @@ POSES = 5  # postures drawn along each path, start to end
 GOAL_COLOR = "#9a9a9a"
 TARGET_COLOR = "#111111"
 PANEL_IN = 2.3  # panel width, inches
+LABEL_CHARS = 34  # a row label wraps at this width
 
 
 @dataclass(frozen=True)
@@ -137,7 +140,8 @@ def trajectories(samples: Sequence[RolloutSample], cols: int = 4, title: str | N
         cells = [(r, i, s, i) for r, s in enumerate(samples) for i in range(min(cols, len(s)))]
     xlim, ylim = _extent(samples)
     ratio = (ylim[1] - ylim[0]) / (xlim[1] - xlim[0])
-    label_in = 0.3 if len(samples) > 1 else 0.0
+    names = [textwrap.fill(s.label, LABEL_CHARS) for s in samples]  # long labels wrap: a line each
+    label_in = 0.15 + 0.15 * max(n.count("\n") + 1 for n in names) if len(samples) > 1 else 0.0
     width, height = PANEL_IN * cols + label_in, (PANEL_IN * ratio + 0.3) * rows + 0.75
     fig, axes = plt.subplots(rows, cols, figsize=(width, height), squeeze=False)
     fig.subplots_adjust(
@@ -156,7 +160,7 @@ def trajectories(samples: Sequence[RolloutSample], cols: int = 4, title: str | N
         draw_rollout(ax, sample, i)
         ax.set(xlim=xlim, ylim=ylim, aspect="equal", xticks=[], yticks=[])
         if len(samples) > 1 and c == 0:
-            ax.set_ylabel(sample.label, fontsize=8)
+            ax.set_ylabel(names[r], fontsize=8)
     seen = {sample.outcomes[i] for _, _, sample, i in cells}
     handles = [plt.Line2D([], [], color=c, linewidth=3, label=o) for o, c in OUTCOME_COLORS.items() if o in seen]
     handles.append(plt.Line2D([], [], color=GOAL_COLOR, linestyle="--", label="goal posture"))

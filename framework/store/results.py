@@ -144,19 +144,26 @@ def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
     >>> g[g.metric == "reached"][["group", "n", "mean", "sd", "reference"]]  # doctest: +SKIP
     >>> g.pivot(index="group", columns="metric", values="mean")         # doctest: +SKIP
     """
-    tidy = _outcomes(metrics(study, db, retired=retired))
-    last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
-    last = last.assign(group=last["run"].map(_config_groups(tidy)))
     stats = (
-        last.groupby(["label", "group", "name"], sort=False)["value"]
+        run_values(study, db, retired=retired)
+        .groupby(["label", "group", "metric"], sort=False)["value"]
         .agg(n="count", mean="mean", sd="std")
         .reset_index()
-        .rename(columns={"name": "metric"})
     )
     with _engine(db) as engine, Session(engine) as session:
         ref = json.loads(session.scalar(select(StudyRow.reference).where(StudyRow.name == study)) or "{}")
     stats["reference"] = [ref.get(label, {}).get(m, float("nan")) for label, m in zip(stats["label"], stats["metric"])]
     return stats
+
+
+def run_values(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
+    """Each finished run's last value of every metric, in the groups of :func:`grouped`:
+    ``run, label, seed, group, metric, value`` (what :func:`grouped` aggregates; the
+    outcome figure's dots, one per run)."""
+    tidy = _outcomes(metrics(study, db, retired=retired))
+    last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
+    last = last.assign(group=last["run"].map(_config_groups(tidy))).rename(columns={"name": "metric"})
+    return last[["run", "label", "seed", "group", "metric", "value"]].reset_index(drop=True)
 
 
 def _outcomes(tidy: pd.DataFrame) -> pd.DataFrame:

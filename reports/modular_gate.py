@@ -1,0 +1,78 @@
+"""The README's "Modular net with a gate" gate-clearance table: the `gate-clearance`
+probe's rows of studies/modular.toml, one row per probed network.
+
+    python reports/modular_gate.py [--db URL] [--study NAME] [--figure PNG]
+
+Columns (plugins/probes/gate_clearance.py): `pearson_r`, `spearman_r` of the gate weight
+with the body's clearance over all (trial, step) samples; `within_trial_r` the mean of
+each trajectory's own r; `gate_near` / `gate_far` the mean gate weight below / above a
+clearance of 1/3 segment, `share_near` the share of samples below it; with a danger
+readout (the clearance-trained avoidance module), `danger_r` (readout vs clearance) and
+`gate_danger_r` (gate vs readout). ``--figure`` draws the binned curves: mean gate weight
+(solid) and danger readout (dashed) per clearance bin, one line per network, a colour
+per label.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pandas as pd
+
+from callosum.framework.store import results
+
+STUDY = "modular"
+PROBE = "gate-clearance"
+
+
+def table(df: pd.DataFrame) -> pd.DataFrame:
+    """The probe's population rows, one row per (label, run), one column per name."""
+    scalar = df[(df.unit == -1) & (df.condition != "binned")]
+    return scalar.pivot_table(index=["label", "run"], columns="name", values="value", sort=False).round(3)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--db", default="sqlite:///results.db")
+    parser.add_argument("--study", default=STUDY)
+    parser.add_argument("--figure", help="write the binned gate-against-clearance curves to this PNG")
+    args = parser.parse_args()
+    df = results.probes(args.study, probe=PROBE, db=args.db)
+    print(table(df).to_string())
+    if args.figure:
+        figure(df, args.figure)
+
+
+def figure(df: pd.DataFrame, path: str) -> None:
+    from callosum.framework.figures import pyplot, save
+
+    plt = pyplot()
+    binned = df[(df.unit == -1) & (df.condition == "binned")]
+    if not len(binned):
+        raise SystemExit("no binned gate-clearance rows to draw (a probe run of an older version?)")
+    fig, ax = plt.subplots(figsize=(6.2, 3.6), layout="constrained")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, (label, rows) in enumerate(binned.groupby("label", sort=False)):
+        color = colors[k % len(colors)]
+        for i, (_, run) in enumerate(rows.groupby("run", sort=False)):
+            by = run.pivot_table(index="step", columns="name", values="value")
+            keep = by["bin_samples"] >= 20  # bins with too few samples say nothing
+            x = by["bin_clearance"][keep]
+            ax.plot(x, by["gate_by_clearance"][keep], "-o", ms=2.5, color=color, label=label if i == 0 else None)
+            if "danger_by_clearance" in by:
+                ax.plot(x, by["danger_by_clearance"][keep], "--", lw=1, color=color)
+    ax.axvline(1 / 3, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel("clearance (segment lengths; 0 = contact)", fontsize=8)
+    ax.set_ylabel("mean gate weight g (solid)\nmean danger readout (dashed)", fontsize=8)
+    ax.set_ylim(0, 1)
+    ax.tick_params(labelsize=7)
+    ax.grid(linewidth=0.4, alpha=0.5)
+    ax.legend(fontsize=6.5, loc="upper right", frameon=False)
+    ax.set_title("gate weight against clearance along each net's closed-loop trajectories", fontsize=8.5)
+    save(fig, path, dpi=130)
+
+
+if __name__ == "__main__":
+    np.seterr(invalid="ignore")
+    main()
