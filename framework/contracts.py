@@ -121,8 +121,9 @@ class Body(Protocol):
         ...
 
     def touch_bits(self, labels: Array) -> Array:
-        """Per cell of a labelled grid, flattened row-major (cells,), the uint64 bit mask of
-        the touch sensors its centre posture touches (self-touch planning)."""
+        """Per cell of a labelled grid, flattened row-major, the bit mask of the touch
+        sensors its centre posture touches (self-touch planning): (cells, words) uint64,
+        bit k % 64 of word k // 64 for sensor k, words = ceil(sensors / 64)."""
         ...
 
 

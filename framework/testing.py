@@ -188,7 +188,11 @@ def check_body(check: _Checker, b: Body, body: str, task: str) -> None:
     check.expect(
         np.array_equal(labels.ravel(), b.classify(grid)), "grid_labels disagree with classify at the cell centres"
     )
-    check.shape("touch_bits(labels)", check.call("touch_bits(labels)", b.touch_bits, labels), (labels.size,))
+    bits = np.asarray(check.call("touch_bits(labels)", b.touch_bits, labels))
+    check.expect(
+        bits.ndim == 2 and bits.shape[0] == labels.size and bits.shape[1] >= 1 and bits.dtype == np.uint64,
+        f"touch_bits(labels) must be (cells, words) uint64 with cells = {labels.size}, got {bits.shape} {bits.dtype}",
+    )
 
 
 def _same(a: Mapping[str, Any], b: Mapping[str, Any], keys: Any) -> bool:

@@ -88,9 +88,10 @@ def test_bilateral_search_validates_whole(tmp_path, monkeypatch):
 
 def test_cspace_smoke(tmp_path, monkeypatch):
     runs = run(tmp_path, monkeypatch, "cspace")
-    assert len(runs) == 3
+    assert len(runs) == 7  # 32, 48, 64 cells per joint (here 8, 12, 16) × 56 and 112 sensors; radius 1/12
     summary = results.summary("cspace-smoke", db=DB)
-    assert (summary["reached"] > 0.5).all()
+    same_task = ~summary.label.str.contains("radius 1/12")  # the scaled radius is a harder task
+    assert (summary["reached"][same_task] > 0.5).all() and summary["reached"][~same_task].notna().all()
 
 
 def test_bilateral_followup_smoke(tmp_path, monkeypatch, capsys):

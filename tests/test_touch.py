@@ -123,7 +123,8 @@ def test_touch_grid_agrees_with_the_vectorised_test(body, sensor):
     q = cmap.centre(idx)
     s = np.full(len(q), T.sensor_arcs()[sensor])
     expected = (T.touching_tip(body.forward(q), s, R) >= 0) & (cmap.labels.ravel() != 2)
-    np.testing.assert_array_equal((bits >> np.uint64(sensor)) & np.uint64(1), expected.astype(np.uint64))
+    assert bits.shape == (10**4, 1)  # 56 sensors: one mask word per cell
+    np.testing.assert_array_equal((bits[:, 0] >> np.uint64(sensor)) & np.uint64(1), expected.astype(np.uint64))
 
 
 def test_the_body_serves_its_touch_surface(body):

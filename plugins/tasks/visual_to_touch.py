@@ -87,7 +87,9 @@ class VisualToTouchConfig(ComponentConfig):
     spread: float = Field(
         0.25, ge=0, description="sd of the visual target's offset from its surface point, segment units"
     )
-    per_side: int = Field(8, ge=1, description="sensor sites per side (the body's: 8 for its 56 sensors)")
+    per_side: int = Field(
+        8, ge=1, description="sensor sites per side: the body's sensors_per_side (8 for its default 56 sensors)"
+    )
 
 
 class VisualToTouch:
@@ -125,6 +127,12 @@ class VisualToTouch:
         """Arc position (n,) of the site nearest to each row's visual target, among those
         its hand can touch, on the start posture; NaN for rows without a visual target."""
         start, mask = np.asarray(start, dtype=float), np.asarray(mask, dtype=bool)
+        body_m = getattr(body, "sensors_per_side", self.config.per_side)
+        if body_m != self.config.per_side:
+            raise ValueError(
+                f"the body has {body_m} sensors per side but the task's per_side is "
+                f"{self.config.per_side}; set the task's per_side to the body's sensors_per_side"
+            )
         out = np.full(len(start), np.nan)
         for h in (0, 1):
             rows = np.flatnonzero(mask[:, h])

@@ -6,7 +6,7 @@ import hashlib
 import json
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, SerializerFunctionWrapHandler, model_serializer, model_validator
 
 from callosum.framework.components import ComponentConfig
 from callosum.plugins.two_arm_planar import kernels as K
@@ -14,6 +14,7 @@ from callosum.plugins.two_arm_planar import touch
 
 SAFE, NEAR, COLLIDING, OUT_OF_BOUNDS = K.SAFE, K.NEAR, K.COLLIDING, K.OUT_OF_BOUNDS
 LABELS = ("safe", "near", "colliding", "out of bounds")
+MAX_PER_SIDE = 64  # 448 sensors, 7 mask words per cell: spacing 1/64, far below the 1/6 radius
 
 
 class TwoArmPlanarConfig(ComponentConfig):
@@ -22,12 +23,29 @@ class TwoArmPlanarConfig(ComponentConfig):
     joint_min: float = Field(20.0, ge=0, lt=360, description="lower joint limit, degrees")
     joint_max: float = Field(180.0, gt=0, le=360, description="upper joint limit, degrees")
     sensor_radius: float = Field(1 / 6, gt=0, description="touch-sensor half-disc radius")
+    sensors_per_side: int = Field(
+        touch.PER_SIDE,
+        ge=1,
+        le=MAX_PER_SIDE,
+        description="touch sensors per side of the surface (7 sides; 8 = DESIGN's 56 sensors), "
+        "spaced 1/sensors_per_side apart; the radius stays sensor_radius",
+    )
 
     @model_validator(mode="after")
     def _limits_ordered(self) -> "TwoArmPlanarConfig":
         if self.joint_min >= self.joint_max:
             raise ValueError(f"joint_min ({self.joint_min}) must be below joint_max ({self.joint_max})")
         return self
+
+    @model_serializer(mode="wrap")
+    def _omit_default_density(self, handler: SerializerFunctionWrapHandler) -> dict[str, object]:
+        """At its default the sensor density is left out of the dumped config, so that the
+        config tables and map/touch cache keys (``params_hash``) of bodies from before
+        the field existed stay the same (docs/decisions.md, "Touch sensors")."""
+        data: dict[str, object] = handler(self)
+        if self.sensors_per_side == touch.PER_SIDE:
+            data.pop("sensors_per_side", None)
+        return data
 
 
 class TwoArmPlanar:
@@ -44,6 +62,8 @@ class TwoArmPlanar:
         self.length = config.segment_length
         self.thickness = config.thickness
         self.joint_limits = (config.joint_min, config.joint_max)
+        self.sensors_per_side = config.sensors_per_side
+        self.n_sensors = touch.N_SIDES * config.sensors_per_side
 
     def params_hash(self) -> str:
         """Content hash of everything that shapes the geometry (cache keys use it)."""
@@ -127,10 +147,16 @@ class TwoArmPlanar:
         width = (hi - lo) / resolution
         return lo + width * (np.arange(resolution) + 0.5)
 
+    def sensor_arcs(self) -> np.ndarray:
+        """Arc positions (n_sensors,) of the sensor centres, in sensor-index order."""
+        return touch.sensor_arcs(self.sensors_per_side)
+
     def touch_bits(self, labels: np.ndarray) -> np.ndarray:
-        """Per cell of a labelled grid, a 56-bit mask of the sensors its centre touches."""
+        """Per cell of a labelled grid, (cells, ceil(n_sensors / 64)) uint64: the mask of
+        the sensors its centre touches, bit k % 64 of word k // 64 for sensor k (one word
+        for the default 56 sensors, two for 112)."""
         centres = self.cell_centres(labels.shape[0])
-        return touch.touch_grid(centres, labels, self.length, self.config.sensor_radius)
+        return touch.touch_grid(centres, labels, self.length, self.config.sensor_radius, self.sensors_per_side)
 
     def touching_tip(self, q: np.ndarray, s: np.ndarray, radius: float) -> np.ndarray:
         """Which hand tip of postures q (..., 4), A = 0 or F = 5 (indices into ``forward``'s

@@ -3,8 +3,11 @@
 The reachable surface is walked as seven unit-long sides (arc position s ∈ [0, 7]):
 0 outer AB (B→A), 1 inner AB (A→B), 2 inner BC (B→C), 3 front CD (C→D), 4 inner DE
 (D→E), 5 inner EF (E→F), 6 outer EF (F→E). "Inner" is the left of the chain direction
-(A→B→C→D→E→F), which faces the body's front and midline. Eight sensors per side sit at
-s = j + (k + 0.5)/8, each a half-disc of radius r on its side of its segment.
+(A→B→C→D→E→F), which faces the body's front and midline. m sensors per side (the
+body's ``sensors_per_side``; 8 by default, DESIGN's 56 sensors) sit at s = j + (k + 0.5)/m,
+each a half-disc of radius r on its side of its segment; sensor j·m + k is the k-th of
+side j. Each cell's sensors are kept as a bit mask in ``ceil(7m / 64)`` uint64 words
+(:func:`sensor_words`): bit k % 64 of word k // 64 is sensor k.
 
 Numba scalar kernels (``arc_frame``, ``touches_point``, ``arm_ik``) serve the planners;
 the numpy functions below them serve tasks and scoring.
@@ -20,8 +23,9 @@ import numpy as np
 from callosum.plugins.two_arm_planar.kernels import forward_point_array
 
 N_SIDES = 7
-PER_SIDE = 8
-N_SENSORS = N_SIDES * PER_SIDE
+PER_SIDE = 8  # DESIGN §3's sensors per side, the default of the body's ``sensors_per_side``
+N_SENSORS = N_SIDES * PER_SIDE  # 56 at the default density
+WORD_BITS = 64
 ARC_LENGTH = float(N_SIDES)
 A, F = 0, 5
 # side j: (walk from, walk to, chain-direction from, chain-direction to, inner?)
@@ -61,12 +65,23 @@ def arc_frame(pts, s, out):
 
 
 @nb.njit(cache=True, inline="always")
-def nearest_sensor_index(s):
+def nearest_sensor_index(s, per_side=PER_SIDE):
     """Sensor nearest along the surface to arc position s (scalar twin of nearest_sensor)."""
     s = min(max(s, 0.0), ARC_LENGTH)
     j = min(int(math.floor(s)), N_SIDES - 1)
-    k = min(max(int(math.floor((s - j) * PER_SIDE)), 0), PER_SIDE - 1)
-    return j * PER_SIDE + k
+    k = min(max(int(math.floor((s - j) * per_side)), 0), per_side - 1)
+    return j * per_side + k
+
+
+@nb.njit(cache=True, inline="always")
+def sensor_arc(k, per_side):
+    """Arc position of sensor k's centre (scalar twin of sensor_arcs)."""
+    return k // per_side + (k % per_side + 0.5) / per_side
+
+
+def sensor_words(n_sensors: int) -> int:
+    """uint64 words of a per-cell sensor mask: ceil(n_sensors / 64)."""
+    return -(-n_sensors // WORD_BITS)
 
 
 @nb.njit(cache=True, inline="always")
@@ -105,20 +120,20 @@ def arm_ik(tx, ty, length, lo, hi, out):
     return lo <= t1 <= hi and lo <= t2 <= hi
 
 
-def sensor_arcs() -> np.ndarray:
-    """Arc positions of the 56 sensor centres, in sensor-index order (side-major)."""
-    j, k = np.divmod(np.arange(N_SENSORS), PER_SIDE)
-    return j + (k + 0.5) / PER_SIDE
+def sensor_arcs(per_side: int = PER_SIDE) -> np.ndarray:
+    """Arc positions of the 7·per_side sensor centres, in sensor-index order (side-major)."""
+    j, k = np.divmod(np.arange(N_SIDES * per_side), per_side)
+    return j + (k + 0.5) / per_side
 
 
 SEGMENT_NAMES = ("AB", "AB", "BC", "CD", "DE", "EF", "EF")
 
 
-def sensor_table(points: np.ndarray) -> dict[str, np.ndarray]:
-    """All 56 sensors of one posture (chain points (6, 2)): segment, side, arc, centre, normal."""
-    arcs = sensor_arcs()
-    side = np.arange(N_SENSORS) // PER_SIDE
-    centre, normal = surface_frame(np.broadcast_to(points, (N_SENSORS, 6, 2)), arcs)
+def sensor_table(points: np.ndarray, per_side: int = PER_SIDE) -> dict[str, np.ndarray]:
+    """All 7·per_side sensors of one posture (chain points (6, 2)): segment, side, arc, centre, normal."""
+    arcs = sensor_arcs(per_side)
+    side = np.arange(len(arcs)) // per_side
+    centre, normal = surface_frame(np.broadcast_to(points, (len(arcs), 6, 2)), arcs)
     return {
         "segment": np.array(SEGMENT_NAMES)[side],
         "side": np.where(SIDES[side, 4] == 1, "inner", "outer"),
@@ -128,12 +143,12 @@ def sensor_table(points: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-def nearest_sensor(s: np.ndarray) -> np.ndarray:
+def nearest_sensor(s: np.ndarray, per_side: int = PER_SIDE) -> np.ndarray:
     """The sensor whose centre is nearest along the surface to each arc position."""
     s = np.clip(np.asarray(s, dtype=float), 0.0, ARC_LENGTH)
     j = np.minimum(np.floor(s), N_SIDES - 1).astype(np.int64)
-    k = np.clip(np.floor((s - j) * PER_SIDE), 0, PER_SIDE - 1).astype(np.int64)
-    return j * PER_SIDE + k
+    k = np.clip(np.floor((s - j) * per_side), 0, per_side - 1).astype(np.int64)
+    return j * per_side + k
 
 
 def surface_frame(points: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -169,15 +184,18 @@ def touching_tip(points: np.ndarray, s: np.ndarray, radius: float) -> np.ndarray
 
 
 @nb.njit(cache=True, parallel=True)
-def touch_grid(centres, labels, length, radius):
-    """Bit k of cell c is set when c's centre posture touches sensor k (collision-free)."""
+def touch_grid(centres, labels, length, radius, per_side):
+    """Bit k % 64 of word k // 64 of cell c is set when c's centre posture touches sensor k
+    (collision-free); (cells, ceil(7·per_side / 64)) uint64."""
     r = centres.shape[0]
     cells = r**4
     flat = labels.reshape(cells)
-    arcs = np.empty(N_SENSORS)
-    for k in range(N_SENSORS):
-        arcs[k] = k // PER_SIDE + (k % PER_SIDE + 0.5) / PER_SIDE
-    out = np.zeros(cells, dtype=np.uint64)
+    n_sensors = N_SIDES * per_side
+    arcs = np.empty(n_sensors)
+    for k in range(n_sensors):
+        arcs[k] = sensor_arc(k, per_side)
+    words = (n_sensors + WORD_BITS - 1) // WORD_BITS
+    out = np.zeros((cells, words), dtype=np.uint64)
     for c in nb.prange(cells):
         if flat[c] == 2:  # colliding postures touch nothing
             continue
@@ -186,9 +204,15 @@ def touch_grid(centres, labels, length, radius):
         forward_point_array(
             centres[c // (r * r * r)], centres[(c // (r * r)) % r], centres[(c // r) % r], centres[c % r], length, pts
         )
-        bits = np.uint64(0)
-        for k in range(N_SENSORS):
-            if touches_point(pts, arcs[k], radius, frame) >= 0:
-                bits |= np.uint64(1) << np.uint64(k)
-        out[c] = bits
+        for w in range(words):
+            bits = np.uint64(0)
+            for b in range(min(WORD_BITS, n_sensors - w * WORD_BITS)):
+                if touches_point(pts, arcs[w * WORD_BITS + b], radius, frame) >= 0:
+                    bits |= np.uint64(1) << np.uint64(b)
+            out[c, w] = bits
     return out
+
+
+def sensor_mask(bits: np.ndarray, k: int) -> np.ndarray:
+    """Per cell, bool: does it touch sensor k? (``bits`` (cells, words) from touch_grid)."""
+    return (bits[:, k // WORD_BITS] & np.uint64(1 << (k % WORD_BITS))) != 0

@@ -17,7 +17,7 @@ from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.drive.trajectories import Trajectories
 from callosum.framework.plan.cmaps import config_space_map
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
-from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, touch_data
+from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, sensors_per_side, touch_data
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Body, Task
@@ -67,7 +67,7 @@ class NF1Planner:
             touch = touch_data(body, cfg.resolution)
             fields, index = touch.fields, touch.index
         radius = body.config.sensor_radius
-        touch = K.Touch(fields, index, radius, cfg.touch_offset * radius)
+        touch = K.Touch(fields, index, radius, cfg.touch_offset * radius, sensors_per_side(body))
         geom, steps = K.geometry_of(body), K.Steps(cfg.eta, cfg.cell_step, cfg.max_steps)
         parts = []
         for lo in range(0, len(starts), cfg.chunk):

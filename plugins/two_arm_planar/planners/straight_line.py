@@ -15,7 +15,7 @@ from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.drive.trajectories import Trajectories
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
-from callosum.plugins.two_arm_planar.planners.touch_data import touch_data
+from callosum.plugins.two_arm_planar.planners.touch_data import sensors_per_side, touch_data
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Body, Task
@@ -70,7 +70,7 @@ class StraightLinePlanner:
         data = touch_data(body, self.config.resolution)
         cells, offsets = data.sensor_cells()
         radius = body.config.sensor_radius
-        touch = K.Touch(data.fields, data.index, radius, self.config.touch_offset * radius)
+        touch = K.Touch(data.fields, data.index, radius, self.config.touch_offset * radius, sensors_per_side(body))
         return K.nearest_touch_goals(
             np.ascontiguousarray(start),
             np.ascontiguousarray(arcs),

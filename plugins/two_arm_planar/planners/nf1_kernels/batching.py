@@ -29,7 +29,7 @@ def plan_one(start, goal, arc, tag, grid, geom, touch, steps, work, out_q, out_p
     if math.isnan(arc):
         n_cells, status, goal_cell = posture_path(start, goal, tag, grid, geom, work, final, scratch)
     else:
-        sensor = nearest_sensor_index(arc)
+        sensor = nearest_sensor_index(arc, touch.per_side)
         n_cells, status, goal_cell = touch_path(start, arc, sensor, tag, grid, geom, touch, work, final, scratch)
     if status != OK:
         out_q[0, :] = start

@@ -14,11 +14,11 @@ from callosum.plugins.two_arm_planar.planners.nf1_kernels.status import NO_START
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.visibility import joined, linked_cells
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.wavefront import descend, wavefront
 from callosum.plugins.two_arm_planar.touch import (
-    N_SENSORS,
-    PER_SIDE,
+    WORD_BITS,
     arc_frame,
     arm_ik,
     nearest_sensor_index,
+    sensor_arc,
     touches_point,
 )
 
@@ -31,6 +31,7 @@ class Touch(NamedTuple):
     index: np.ndarray  # type: ignore[assignment]  # the field shadows tuple.index
     radius: float  # sensor radius
     offset: float  # aim this far off the surface, along its normal
+    per_side: int  # sensors per side (the body's sensors_per_side): sensor k sits at sensor_arc(k, per_side)
 
 
 @nb.njit(cache=True)
@@ -72,7 +73,7 @@ def adjust_touch(final, arc, sensor, grid, geom, touch, pts, x, cen):
     forward_point_array(final[0], final[1], final[2], final[3], length, pts)
     tip = touches_point(pts, arc, radius, x)
     if tip < 0:
-        tip = touches_point(pts, sensor // PER_SIDE + (sensor % PER_SIDE + 0.5) / PER_SIDE, radius, cen)
+        tip = touches_point(pts, sensor_arc(sensor, touch.per_side), radius, cen)
     if tip < 0:
         return
     arc_frame(pts, arc, x)
@@ -109,7 +110,7 @@ def nearest_touch_goals(starts, arcs, cells, offsets, grid, geom, touch):
         pts = np.empty((6, 2))
         x = np.empty(4)
         cen = np.empty(4)
-        k = nearest_sensor_index(arcs[i])
+        k = nearest_sensor_index(arcs[i], touch.per_side)
         best = -1
         best_d = np.inf
         for c in cells[offsets[k] : offsets[k + 1]]:
@@ -126,24 +127,26 @@ def nearest_touch_goals(starts, arcs, cells, offsets, grid, geom, touch):
 
 
 @nb.njit(cache=True, parallel=True)
-def touch_fields(free, touch_bits, index, n_index, r):
+def touch_fields(free, touch_bits, index, n_index, r, n_sensors):
     """One NF1 field per sensor over the plannable cells, uint8 (255 = unreachable).
 
-    Seeds are the cells touching the sensor (value 0), grown over free cells. Stored
-    only at plannable cells (free or touching), which is what keeps all the fields small.
+    Seeds are the cells touching the sensor (value 0; ``touch_bits`` (cells, words), bit
+    k % 64 of word k // 64), grown over free cells. Stored only at plannable cells (free
+    or touching), which is what keeps all the fields small.
     """
     cells = free.shape[0]
-    out = np.full((N_SENSORS, n_index), 255, dtype=np.uint8)
-    overflow = np.zeros(N_SENSORS, dtype=np.int64)
-    for k in nb.prange(N_SENSORS):
+    out = np.full((n_sensors, n_index), 255, dtype=np.uint8)
+    overflow = np.zeros(n_sensors, dtype=np.int64)
+    for k in nb.prange(n_sensors):
         value = np.zeros(cells, dtype=np.int32)
         stamp = np.zeros(cells, dtype=np.int32)
         queue = np.empty(cells, dtype=np.int64)
         seeds = np.empty(cells, dtype=np.int64)
         n_seeds = 0
-        bit = np.uint64(1) << np.uint64(k)
+        word = k // WORD_BITS
+        bit = np.uint64(1) << np.uint64(k % WORD_BITS)
         for c in range(cells):
-            if touch_bits[c] & bit:
+            if touch_bits[c, word] & bit:
                 seeds[n_seeds] = c
                 n_seeds += 1
         wavefront(free, seeds, n_seeds, stamp, 1, r, value, stamp, queue, False)
