@@ -51,7 +51,7 @@ def figure(df: pd.DataFrame, path: str) -> None:
     binned = df[(df.unit == -1) & (df.condition == "binned")]
     if not len(binned):
         raise SystemExit("no binned gate-clearance rows to draw (a probe run of an older version?)")
-    fig, ax = plt.subplots(figsize=(6.2, 3.6), layout="constrained")
+    fig, ax = plt.subplots(figsize=(6.2, 4.4), layout="constrained")
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, (label, rows) in enumerate(binned.groupby("label", sort=False)):
         color = colors[k % len(colors)]
@@ -68,7 +68,7 @@ def figure(df: pd.DataFrame, path: str) -> None:
     ax.set_ylim(0, 1)
     ax.tick_params(labelsize=7)
     ax.grid(linewidth=0.4, alpha=0.5)
-    ax.legend(fontsize=6.5, loc="upper right", frameon=False)
+    fig.legend(fontsize=6.5, loc="outside lower center", ncol=1, frameon=False)
     ax.set_title("gate weight against clearance along each net's closed-loop trajectories", fontsize=8.5)
     save(fig, path, dpi=130)
 
