@@ -365,7 +365,8 @@ def phased_training(
     rolled out on training tasks and the planner's continuations are added (``grow``
     adds them to the training data and returns how many sequences it took; ``objective``
     is the training over the data as it stands). Each phase's result is kept beside
-    ``checkpoint`` until the end, so an interrupted training resumes phase by phase."""
+    ``checkpoint`` until the end, so an interrupted training resumes phase by phase;
+    ``on_epoch`` (see :func:`fit`) is told after every epoch of every phase."""
     phases = [train_phase(model, objective(), cfg, checkpoint, 0, generator, on_epoch)]
     for number in range(1, 1 + (relabel.rounds if relabel else 0)):
         assert relabel is not None
@@ -386,7 +387,7 @@ def phased_training(
         )
         added = 0 if new is None else grow(new)
         phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
-        phases.append(train_phase(model, objective(), phase_cfg, checkpoint, number, generator, None))
+        phases.append(train_phase(model, objective(), phase_cfg, checkpoint, number, generator, on_epoch))
         phases[-1].relabelled.append(added)
     for number in range(len(phases)):
         phase_file(checkpoint, number).unlink(missing_ok=True)
