@@ -366,6 +366,7 @@ def evaluate(
         key, label, config = R.run_config(run_key, db=db, study=study)
         spec = RunSpec.from_resolved(config, label)
         if spec.architecture is None:
+            assert spec.planner is not None  # a run without a network is a planner's run
             _fail(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
         weights = R.artifact(key, "weights", db=db, study=study)
         body, task = spec.component("body"), spec.component("task")
@@ -379,6 +380,7 @@ def evaluate(
         _fail(str(exc.args[0]) if exc.args else str(exc))
     # the run's own budget rule (DESIGN §7): twice its planner's steps on each problem + margin
     reference = planner_reference(spec, body, task, probs, cache=False)
+    assert spec.rollout is not None  # a network run: RunSpec fills its rollout config in
     budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps)
     traj, _ = drive(model, body, task, probs, spec.rollout, settle=settle_steps(spec), budget=budget)
     arrays = trajectory_arrays(body, task, probs, traj, score(body, task, probs, traj))

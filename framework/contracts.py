@@ -12,7 +12,7 @@ is wrong. Postures are joint angles in degrees, arrays of shape (..., n_joints).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from typing import TYPE_CHECKING, Any, Protocol, Required, TypedDict, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, Required, TypedDict, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +43,17 @@ class Problems(TypedDict, total=False):
     targets: Array  # (n, 2, 2) one workspace point per hand; NaN where absent
     target_mask: Array  # (n, 2) bool: which hand has a target
     hold: Array  # (n,) int: steps to hold still at the goal (continuous movement)
+
+
+def problem_arrays(problems: Problems) -> dict[str, Array]:
+    """``problems`` itself, typed as a plain ``{name: array}`` dict: a TypedDict's values
+    read as ``object``, though every value of a :class:`Problems` is an array."""
+    return cast("dict[str, Array]", problems)
+
+
+def as_problems(arrays: Mapping[str, Array]) -> Problems:
+    """``arrays`` itself, typed as :class:`Problems` (per-problem arrays, ``start`` among them)."""
+    return cast(Problems, arrays)
 
 
 PROBLEM_FIELDS: dict[str, tuple[int | str, ...]] = {

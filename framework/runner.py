@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any, Iterator
 
 import numpy as np
 
+from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.drive.protocol import (
     evaluation_problems,
     outcome_metrics,
@@ -95,7 +96,7 @@ class RunContext:
         # a chained evaluation's trajectories are the chains' first movements: problems 0, c, 2c …
         chain = (spec.evaluation.chain or 1) if spec.architecture is not None else 1
         rows = np.arange(k) * chain
-        shown = {name: np.asarray(v)[rows] for name, v in problems.items()}
+        shown = as_problems({name: np.asarray(v)[rows] for name, v in problem_arrays(problems).items()})
         outcomes = [str(o) for o in scores.outcome[rows]]
         goals = task.goal_postures(body, shown)
         goals = np.where(np.isnan(goals), traj.final()[:k], goals)  # touch tasks: the posture found
@@ -124,6 +125,7 @@ class RunContext:
 def evaluate_planner(ctx: RunContext) -> db.RunResult:
     """Plan ``evaluation.n`` sampled problems, score them and record sample rollouts."""
     spec, body, task, planner = ctx.spec, ctx.parts.body, ctx.parts.task, ctx.parts.planner
+    assert spec.planner is not None and planner is not None, f"run {spec.key} has no planner to evaluate"
     problems = evaluation_problems(spec, body, task)
     t0 = time.perf_counter()
     with progress_bar(spec.evaluation.n, f"planning ({spec.planner.name})") as advance:
@@ -151,6 +153,8 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     # which in a pool of workers oversubscribed the cores and made training 4x slower.
     torch.set_num_threads(1)
     spec, body, task = ctx.spec, ctx.parts.body, ctx.parts.task
+    rollout = spec.rollout
+    assert rollout is not None  # a network run: RunSpec fills its rollout config in
     model, training_metrics = trained_network(
         spec, body, task, ctx.checkpoints, ctx.parts.planner, ctx.parts.architecture
     )
@@ -159,7 +163,7 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     weights = save_weights(ctx.out_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
     problems = evaluation_problems(spec, body, task)
     reference = planner_reference(spec, body, task, problems)
-    budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps)
+    budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, rollout.max_steps)
     k = min(spec.evaluation.record, spec.evaluation.n)
     if spec.evaluation.chain:
         require_chained(body, task, problems, "evaluation.chain")
@@ -172,7 +176,7 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
                 body,
                 task,
                 problems,
-                spec.rollout,
+                rollout,
                 spec.evaluation.chain,
                 settle=settle_steps(spec),
                 budget=budget,
@@ -183,7 +187,7 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
             body,
             task,
             problems,
-            spec.rollout,
+            rollout,
             keep_hidden=0 if strict else k,
             settle=settle_steps(spec),
             budget=budget,

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from callosum.framework.configs import RolloutConfig
+from callosum.framework.contracts import as_problems
 from callosum.framework.plugins import registry
 from callosum.framework.drive.scoring import score
 from callosum.framework.drive.trajectories import Trajectories
@@ -101,7 +102,7 @@ class BodyTaskEnv(gym.Env):
         before, self.q = self.q, self.q + move
         self.steps += 1
         segment = Trajectories(np.stack([before, self.q])[None], np.array([2]), np.array([self.max_steps]))
-        outcome = str(score(self.body, self.task, self.problem, segment, strict=self.strict).outcome[0])
+        outcome = str(score(self.body, self.task, as_problems(self.problem), segment, strict=self.strict).outcome[0])
         terminated = truncated = False
         if outcome in ("colliding", "out of bounds", "reached"):
             self.outcome, terminated = outcome, True

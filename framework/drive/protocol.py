@@ -8,33 +8,35 @@ the probes all score by the same rules.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Mapping
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
+from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store.metric import Metric
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, SubsetTask, Task
     from callosum.framework.study import RunSpec
 
 
-def evaluation_problems(spec: RunSpec, body: Body, task: Task) -> dict[str, np.ndarray]:
+def evaluation_problems(spec: RunSpec, body: Body, task: Task) -> Problems:
     """``evaluation.n`` novel problems from the run's evaluation stream (``test`` or
     ``tune``); with a ``subset``, the first n of that kind."""
     rng, n = evaluation_rng(spec.seed, spec.evaluation.stream), spec.evaluation.n
     if spec.evaluation.subset is None:
         return task.sample(body, n, rng)
-    keep, parts, found = task.subsets[spec.evaluation.subset], [], 0
+    # a subset names one of the task's subsets (checked with the study), so the task has them
+    keep, parts, found = cast("SubsetTask", task).subsets[spec.evaluation.subset], [], 0
     while found < n:
-        drawn = task.sample(body, n, rng)
-        mask = keep(drawn)
+        drawn = problem_arrays(task.sample(body, n, rng))
+        mask = keep(as_problems(drawn))
         parts.append({k: v[mask] for k, v in drawn.items()})
         found += int(mask.sum())
-    return {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
+    return as_problems({k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]})
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,7 @@ class PlannerReference:
 
 
 def planner_reference(
-    spec: RunSpec, body: Body, task: Task, problems: Mapping[str, np.ndarray], cache: bool = True
+    spec: RunSpec, body: Body, task: Task, problems: Problems, cache: bool = True
 ) -> PlannerReference:
     """Plan the problems with the run's planner. The run's own evaluation problems are
     planned once (cached by everything that determines them); ``cache=False`` for
@@ -107,7 +109,7 @@ def path_metrics(reference: PlannerReference, scores: Scores, steps: np.ndarray)
     return [Metric("planner_mean_steps", 0, float(np.mean(ref_steps))), Metric("path_ratio", 0, ratio)]
 
 
-def require_chained(body: Body, task: Task, problems: Mapping[str, np.ndarray], what: str) -> None:
+def require_chained(body: Body, task: Task, problems: Problems, what: str) -> None:
     """Refuse chains of problems that do not chain: each goal must be the next start."""
     goals = task.goal_postures(body, problems)
     if len(goals) > 1 and not np.allclose(goals[:-1], np.asarray(problems["start"])[1:], equal_nan=True):

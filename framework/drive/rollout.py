@@ -12,30 +12,31 @@ do: a bar on a terminal, off one a plain line every few seconds (:mod:`callosum.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, TYPE_CHECKING
+from typing import Any, Callable, TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from callosum.framework.configs import RolloutConfig
+from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.learn.networks import Network
 from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.drive.trajectories import Trajectories
 from callosum.framework.progress import progress_bar
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, Task
 
 
-def _rows(problems: Mapping[str, np.ndarray], rows: np.ndarray) -> dict[str, np.ndarray]:
-    return {k: v[rows] for k, v in problems.items()}
+def _rows(problems: Problems, rows: np.ndarray) -> Problems:
+    return as_problems({k: v[rows] for k, v in problem_arrays(problems).items()})
 
 
 def drive(
     model: Network,
     body: Body,
     task: Task,
-    problems: Mapping[str, np.ndarray],
+    problems: Problems,
     cfg: RolloutConfig,
     keep_hidden: int = 0,
     settle: int = 0,
@@ -58,7 +59,7 @@ def drive_from(
     model: Network,
     body: Body,
     task: Task,
-    problems: Mapping[str, np.ndarray],
+    problems: Problems,
     cfg: RolloutConfig,
     state: Any = None,
     keep_hidden: int = 0,
@@ -80,9 +81,10 @@ def drive_from(
     active = np.ones(n, dtype=bool)
     hidden: dict[str, list[np.ndarray]] = {}
     state = model.initial_state(n) if state is None else state
-    resting = torch.from_numpy(task.encode(body, start, task.withheld(problems)).astype(np.float32)) if settle else None
-    for _ in range(settle):
-        _, state, _ = model.step(resting, state)
+    if settle:
+        resting = torch.from_numpy(task.encode(body, start, task.withheld(problems)).astype(np.float32))
+        for _ in range(settle):
+            _, state, _ = model.step(resting, state)
     holding = getattr(task, "holding", None) if strict else None
     held = np.ones(n, dtype=bool)
     final = state  # each trajectory's state where it ended (a tensor state is updated row by row)
@@ -157,7 +159,7 @@ def evaluate(
     model: Network,
     body: Body,
     task: Task,
-    problems: Mapping[str, np.ndarray],
+    problems: Problems,
     cfg: RolloutConfig,
     keep_hidden: int = 0,
     settle: int = 0,
@@ -195,7 +197,7 @@ def evaluate_chained(
     model: Network,
     body: Body,
     task: Task,
-    problems: Mapping[str, np.ndarray],
+    problems: Problems,
     cfg: RolloutConfig,
     chain: int,
     settle: int = 0,

@@ -10,14 +10,14 @@ reported beside the outcome.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from callosum.framework.drive.trajectories import Trajectories
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, Task
 
 OUTCOMES = ("reached", "colliding", "stopped", "out of bounds", "oscillating")
 
@@ -42,9 +42,7 @@ def _first(mask: np.ndarray) -> np.ndarray:
     return np.where(mask.any(axis=1), mask.argmax(axis=1), never)
 
 
-def reached_along(
-    body: Body, task: Task, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False
-) -> np.ndarray:
+def reached_along(body: Body, task: Task, q: np.ndarray, problems: Problems, strict: bool = False) -> np.ndarray:
     """(n, T) bool: reached at each posture of the paths q (n, T, 4). The ``strict`` reading
     uses the task's strict posture rule and, for a task that declares ``holding`` (arms
     without a target stay put), requires it at every step so far."""
@@ -55,9 +53,7 @@ def reached_along(
     return reached
 
 
-def score(
-    body: Body, task: Task, problems: Mapping[str, np.ndarray], traj: Trajectories, strict: bool = False
-) -> Scores:
+def score(body: Body, task: Task, problems: Problems, traj: Trajectories, strict: bool = False) -> Scores:
     """Outcome of every trajectory in the batch (vectorised; no loop over postures);
     ``strict``: "reached" under the task's strict reading (``reached_along``)."""
     width = traj.postures.shape[1]

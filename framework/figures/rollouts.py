@@ -8,16 +8,17 @@ draws), the same per-task step budgets, and the planner or the run's saved netwo
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TYPE_CHECKING
 
 import numpy as np
 
+from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.figures.workspace import RolloutSample
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, Task
 
 ARTIFACT = "trajectories"  # the network run's figure artifact: trajectories.png
 SAMPLES = 8  # rollouts drawn for one run
@@ -27,14 +28,14 @@ def sample_of(
     label: str,
     body: Body,
     task: Task,
-    problems: Mapping[str, np.ndarray],
+    problems: Problems,
     traj: Any,
-    outcomes: Sequence[str],
+    outcomes: Sequence[str] | np.ndarray,
     k: int = SAMPLES,
 ) -> RolloutSample:
     """The first ``k`` of scored trajectories ``traj`` on ``problems`` as a sample."""
     k = min(k, len(traj), len(outcomes))
-    rows = {name: np.asarray(v)[:k] for name, v in problems.items()}
+    rows = as_problems({name: np.asarray(v)[:k] for name, v in problem_arrays(problems).items()})
     targets = rows.get("targets")
     return RolloutSample(
         label=label,
@@ -69,7 +70,8 @@ def redo(run: str, db: Any, study: str | None = None, k: int = SAMPLES) -> Rollo
     chain = int(spec.evaluation.chain or 0) if spec.architecture is not None else 0
     step = max(chain, 1)  # a chained run's rollouts: each chain's first movement, problems 0, c, 2c …
     m = min(k, len(problems["start"]) // step)
-    rows, head = np.arange(m) * step, {name: np.asarray(v)[: m * step] for name, v in problems.items()}
+    rows = np.arange(m) * step
+    head = as_problems({name: np.asarray(v)[: m * step] for name, v in problem_arrays(problems).items()})
     name = label or key[:8]
     if spec.architecture is None:
         traj = spec.component("planner").plan(body, task, head)
@@ -78,6 +80,7 @@ def redo(run: str, db: Any, study: str | None = None, k: int = SAMPLES) -> Rollo
     from callosum.framework.learn.networks import load_weights
     from callosum.framework.learn.trained import build_network, settle_steps
 
+    assert spec.rollout is not None  # a network run: RunSpec fills its rollout config in
     model = build_network(spec, body, task)  # the saved weights: lesions included
     model.load_state_dict(load_weights(R.artifact(key, "weights", db=db, study=study))[0])
     reference = planner_reference(spec, body, task, head, cache=False)  # budgets are per task
@@ -86,5 +89,5 @@ def redo(run: str, db: Any, study: str | None = None, k: int = SAMPLES) -> Rollo
         ev = evaluate_chained(model, body, task, head, spec.rollout, chain, settle=settle_steps(spec), budget=budget)
     else:
         ev = evaluate(model, body, task, head, spec.rollout, settle=settle_steps(spec), budget=budget)
-    firsts = {n: v[rows] for n, v in head.items()}
+    firsts = as_problems({n: v[rows] for n, v in problem_arrays(head).items()})
     return sample_of(name, body, task, firsts, ev.first, ev.scores.outcome[rows], k)

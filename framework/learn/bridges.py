@@ -34,6 +34,7 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     spec = R.run_spec(run, db=db, study=study)
     key, label, config = spec.key, spec.label, spec.resolved()
     if spec.architecture is None:
+        assert spec.planner is not None  # a run without a network is a planner's run
         raise KeyError(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
     weights = R.artifact(key, "weights", db=db, study=study)
     body, task = spec.component("body"), spec.component("task")
@@ -41,5 +42,6 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     state, _meta = load_weights(weights)
     model.load_state_dict(state)
     model.eval()
-    model.run_key, model.label, model.config, model.body, model.task = key, label, config, body, task
+    # plain attributes on the network, which nn.Module's __setattr__ types as Tensor | Module
+    model.run_key, model.label, model.config, model.body, model.task = key, label, config, body, task  # type: ignore[assignment]
     return model

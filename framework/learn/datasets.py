@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel
 
+from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.progress import progress_bar
 from callosum.framework.seeds import dataset_rng
@@ -56,7 +57,7 @@ class TeacherDataset:
         q = np.asarray(self.arrays["posture"][rows], dtype=float)
         traj = self.arrays["trajectory"][rows]
         problems = {k: v[traj] for k, v in self.problems.items()}
-        return self.task.encode(self.body, q, problems).astype(np.float32)
+        return self.task.encode(self.body, q, as_problems(problems)).astype(np.float32)
 
 
 def component_id(obj: Any) -> dict[str, Any]:
@@ -90,11 +91,11 @@ def _generate(body: Body, task: Task, planner: Planner, n: int, seed: int) -> di
     with progress_bar(n, "teacher trajectories") as advance:
         for lo in range(0, n, CHUNK):
             rows = slice(lo, min(lo + CHUNK, n))
-            traj = planner.plan(body, task, {k: v[rows] for k, v in problems.items()})
+            traj = planner.plan(body, task, as_problems({k: v[rows] for k, v in problem_arrays(problems).items()}))
             parts.append(trajectory_samples(traj, hold[rows], lo))
             advance(rows.stop - lo)
     out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    out.update({f"problem.{k}": np.asarray(v) for k, v in problems.items()})
+    out.update({f"problem.{k}": np.asarray(v) for k, v in problem_arrays(problems).items()})
     return out
 
 

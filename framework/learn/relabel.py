@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from callosum.framework.configs import RelabelConfig, RolloutConfig
+from callosum.framework.contracts import as_problems
 from callosum.framework.learn.datasets import trajectory_samples
 from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
@@ -57,13 +58,13 @@ def own_rollout_sequences(
     planner reached the goal from none of the branch points."""
     chosen = rng.choice(teacher_ids, size=min(cfg.problems, len(teacher_ids)), replace=False)
     problems = {k: v[chosen] for k, v in teacher_problems.items()}
-    own, _ = drive(model, body, task, problems, rollout, settle=settle)
+    own, _ = drive(model, body, task, as_problems(problems), rollout, settle=settle)
     last = own.lengths - 1
     branch = np.minimum(rng.integers(1, np.maximum(last, 1) + 1), last)
     q = own.postures[np.arange(len(chosen)), branch]
     ok = (branch >= 1) & body.in_bounds(q) & (body.classify(q) == 0)
     rows = {k: v[ok] for k, v in problems.items()}
-    onward = {**rows, "start": q[ok]}
+    onward = as_problems({**rows, "start": q[ok]})
     plan = planner.plan(body, task, onward)
     good = score(body, task, onward, plan).outcome == "reached"
     if not good.any():

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
+from callosum.framework.contracts import as_problems
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.relabel import Relabelled
 from callosum.framework.drive.protocol import require_chained
@@ -34,6 +35,7 @@ from callosum.framework.learn.training import (
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Planner
+    from callosum.framework.learn.networks import Network
 
 POOL = 16  # batches whose trajectories are sorted by length together
 
@@ -123,7 +125,7 @@ class TeacherSequences:
         if rng is not None and seq.noise > 0:
             offset = self._offsets(rng, q.shape)
             q, y = q + offset, np.where(valid[..., None], y - offset, 0.0)
-        problems = {k: v[trajectories] for k, v in self.problems.items()}
+        problems = as_problems({k: v[trajectories] for k, v in self.problems.items()})
         x = task.encode(body, q, problems)
         if settle:
             start = np.repeat(self.posture[self.starts[trajectories]][:, None], seq.settle, axis=1)
@@ -160,7 +162,7 @@ def sequence_loss(model: torch.nn.Module, batch: Batch) -> torch.Tensor:
 
 
 def train_sequences(
-    model: torch.nn.Module,
+    model: Network,
     dataset: TeacherDataset,
     cfg: TrainingConfig,
     checkpoint: Path,
@@ -173,9 +175,9 @@ def train_sequences(
     with ``sequence.relabel``, rounds on the network's own rollouts continued by
     ``planner`` (:mod:`callosum.framework.learn.relabel`). Each phase's result is kept beside
     ``checkpoint`` until training ends, so an interrupted run resumes phase by phase."""
-    data = TeacherSequences(dataset, cfg, float(model.output_scale))  # type: ignore[arg-type]  # a buffer, typed Tensor | Module
+    data = TeacherSequences(dataset, cfg, float(model.output_scale))
     if data.chain > 1:
-        require_chained(dataset.body, dataset.task, data.problems, "training.sequence.chain")
+        require_chained(dataset.body, dataset.task, as_problems(data.problems), "training.sequence.chain")
     generator = torch.Generator().manual_seed(seed)
     is_val = validation_trajectories(data.n_units, cfg.validation, generator).numpy()
     teacher_ids, val_ids = np.flatnonzero(~is_val), np.flatnonzero(is_val)

@@ -5,7 +5,7 @@ runner, ``callosum evaluate``, the probes and :func:`callosum.load_network`."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -43,6 +43,7 @@ def trained_network(
         from callosum.framework.learn.sequences import train_sequences
         from callosum.framework.learn.training import train_pairs
 
+        assert spec.training is not None  # a network run: RunSpec fills its training config in
         teacher = planner if planner is not None else spec.component("planner")
         dataset = teacher_dataset(body, task, teacher, spec.training.trajectories, spec.training.dataset_seed)
         checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
@@ -78,7 +79,8 @@ def build_network(spec: RunSpec, body: Body, task: Task, builder: ArchitectureBu
 
     builder = builder if builder is not None else spec.component("architecture")
     torch.manual_seed(training_seed(spec.seed))
-    return builder.build(task.n_inputs, body.n_joints, task, output_scale(spec, body))
+    # every architecture's network subclasses learn.networks.Network (the Network contract)
+    return cast("Network", builder.build(task.n_inputs, body.n_joints, task, output_scale(spec, body)))
 
 
 def settle_steps(spec: RunSpec) -> int:
@@ -89,5 +91,6 @@ def settle_steps(spec: RunSpec) -> int:
 def output_scale(spec: RunSpec, body: Body) -> float:
     """Degrees per output unit, so that teacher outputs are O(1): the joints' half-range
     for −∇V = p − q (tens of degrees), the step length η for the next-step form."""
+    assert spec.training is not None and spec.rollout is not None  # a network run: RunSpec fills both in
     lo, hi = body.joint_limits
     return (hi - lo) / 2 if spec.training.target == "gradient" else spec.rollout.eta

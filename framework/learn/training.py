@@ -21,6 +21,7 @@ import torch
 
 from callosum.framework.store.atomic import atomic_path
 from callosum.framework.configs import RelabelConfig, RolloutConfig, TrainingConfig
+from callosum.framework.contracts import as_problems
 from callosum.framework.learn.auxiliary import auxiliary_loss, auxiliary_targets
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.relabel import Relabelled, own_rollout_sequences
@@ -118,7 +119,9 @@ def dataset_tensors(dataset: TeacherDataset, cfg: TrainingConfig, output_scale: 
     raw = np.asarray(dataset.arrays[cfg.target], dtype=np.float32)
     if extra is not None:
         problems = {k: v[extra["trajectory"]] for k, v in dataset.problems.items()}
-        x[n:] = torch.from_numpy(dataset.task.encode(dataset.body, extra["posture"], problems).astype(np.float32))
+        x[n:] = torch.from_numpy(
+            dataset.task.encode(dataset.body, extra["posture"], as_problems(problems)).astype(np.float32)
+        )
         raw = np.concatenate([raw, extra[cfg.target].astype(np.float32)])
     y = torch.from_numpy(raw / output_scale)
     w = torch.from_numpy(loss_weights(raw, cfg.loss_floor))
@@ -318,7 +321,7 @@ def train_pairs(
         keep = new.scored
         of = np.repeat(np.arange(len(new.lengths)), new.lengths)[keep]
         problems = {k: v[of] for k, v in new.problems.items()}
-        x = dataset.task.encode(dataset.body, new.posture[keep], problems)
+        x = dataset.task.encode(dataset.body, new.posture[keep], as_problems(problems))
         rows = torch.cat([rows, pairs.append(x, new.target[keep].astype(np.float32))])
         return len(new.lengths)
 
@@ -351,7 +354,7 @@ class Relabelling:
 
 
 def phased_training(
-    model: torch.nn.Module,
+    model: Network,
     objective: Callable[[], Objective],
     grow: Callable[[Relabelled], int],
     cfg: TrainingConfig,
@@ -399,7 +402,7 @@ def phase_file(checkpoint: Path, number: int) -> Path:
 
 
 def train_phase(
-    model: torch.nn.Module,
+    model: Network,
     objective: Objective,
     cfg: TrainingConfig,
     checkpoint: Path,

@@ -13,17 +13,18 @@ from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
+from callosum.framework.contracts import problem_arrays
 from callosum.framework.store.atomic import atomic_path
 from callosum.framework.progress import progress_bar
 from callosum.framework.drive.scoring import score
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Planner, Task
+    from callosum.framework.contracts import Body, Planner, Problems, Task
     from callosum.framework.drive.scoring import Scores
     from callosum.framework.drive.trajectories import Trajectories
 
 
-def read_problems(task: Task, body: Body, path: Path) -> dict[str, np.ndarray]:
+def read_problems(task: Task, body: Body, path: Path) -> Problems:
     """Load and validate a problems file for ``task`` on ``body``. Refused, with a
     :class:`ValueError` naming the file (and the array, row and values at fault): not an
     ``.npz`` archive, non-numeric arrays, no problems, and postures (``start``, ``goal``)
@@ -53,7 +54,7 @@ def read_problems(task: Task, body: Body, path: Path) -> dict[str, np.ndarray]:
         raise ValueError(f"{path}: no problems (array 'start' has n = 0)")
     for name in ("start", "goal"):
         if name in problems:
-            _check_postures(body, problems[name], f"{path}: {name!r}")
+            _check_postures(body, problem_arrays(problems)[name], f"{path}: {name!r}")
     return problems
 
 
@@ -77,21 +78,19 @@ def _show(q: np.ndarray) -> str:
     return "(" + ", ".join(f"{v:g}" for v in q) + ")"
 
 
-def plan_and_score(
-    body: Body, task: Task, planner: Planner, problems: Mapping[str, np.ndarray]
-) -> dict[str, np.ndarray]:
-    n = len(next(iter(problems.values())))
+def plan_and_score(body: Body, task: Task, planner: Planner, problems: Problems) -> dict[str, np.ndarray]:
+    n = len(next(iter(problem_arrays(problems).values())))
     with progress_bar(n, "planning") as advance:
         traj = planner.plan(body, task, problems, progress=advance)
     return trajectory_arrays(body, task, problems, traj, score(body, task, problems, traj))
 
 
 def trajectory_arrays(
-    body: Body, task: Task, problems: Mapping[str, np.ndarray], traj: Trajectories, scores: Scores
+    body: Body, task: Task, problems: Problems, traj: Trajectories, scores: Scores
 ) -> dict[str, np.ndarray]:
     """The output-file arrays of any trajectory source (planner or network)."""
     return {
-        **problems,
+        **problem_arrays(problems),
         "goal": task.goal_postures(body, problems),
         "trajectories": traj.postures,
         "lengths": traj.lengths,

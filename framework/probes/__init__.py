@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 
 from callosum.framework.configs import RolloutConfig
+from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.probes.record import Record, Units, collect, units_of
 
 if TYPE_CHECKING:
@@ -142,7 +143,7 @@ class ProbeContext:
     def collect(self, problems: Mapping[str, np.ndarray], keep: bool = True, **kw: Any) -> Record:
         """:func:`callosum.framework.probes.record.collect` with this run's network and settle;
         ``keep`` saves the record as an artifact (off for very large scans)."""
-        rec = collect(self.model, self.body, self.task, problems, self.rollout, settle=self.settle, **kw)
+        rec = collect(self.model, self.body, self.task, as_problems(problems), self.rollout, settle=self.settle, **kw)
         if keep:
             self.records.append(rec)
         return rec
@@ -152,7 +153,7 @@ class ProbeContext:
         from callosum.framework.runner import evaluation_problems
 
         spec = self.spec.model_copy(update={"evaluation": self.spec.evaluation.model_copy(update={"n": n})})
-        return evaluation_problems(spec, self.body, self.task)
+        return problem_arrays(evaluation_problems(spec, self.body, self.task))
 
     def earlier(self, probe: str) -> Any:
         """Finished results of another probe on this run (a DataFrame, columns of

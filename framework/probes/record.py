@@ -41,7 +41,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -53,7 +53,7 @@ from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, Task
 
 HANDS = (0, 5)  # chain indices of the hand tips A (left) and F (right)
 
@@ -148,7 +148,7 @@ class NoisyInput:
     def __getattr__(self, name: str) -> Any:
         return getattr(self._task, name)
 
-    def encode(self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray]) -> np.ndarray:
+    def encode(self, body: Body, q: np.ndarray, problems: Problems) -> np.ndarray:
         x = self._task.encode(body, q, problems)
         return x + self._rng.normal(0.0, self._noise, size=x.shape)
 
@@ -157,7 +157,7 @@ def collect(
     model: Network,
     body: Body,
     task: Task,
-    problems: Mapping[str, np.ndarray],
+    problems: Problems,
     rollout: RolloutConfig,
     *,
     settle: int = 0,
@@ -179,8 +179,9 @@ def collect(
         raise ValueError("input noise needs an rng")
     # the settle pass gets a copy of the noise stream: its first draw is then the same
     # resting input that drive's own settle loop sees first, so both end in one state
-    seen = NoisyInput(task, noise, rng) if noise and rng is not None else task  # rng: checked above
-    resting = NoisyInput(task, noise, copy.deepcopy(rng)) if noise and rng is not None else task
+    # a NoisyInput is the wrapped task (its other members through __getattr__)
+    seen = cast("Task", NoisyInput(task, noise, rng)) if noise and rng is not None else task  # rng: checked above
+    resting = cast("Task", NoisyInput(task, noise, copy.deepcopy(rng))) if noise and rng is not None else task
     cfg = rollout if steps is None else replace_steps(rollout, steps)
     units = units_of(model, task.n_inputs)
     model.eval()
@@ -212,9 +213,7 @@ def replace_steps(rollout: RolloutConfig, steps: int) -> RolloutConfig:
 
 
 @torch.no_grad()
-def _settle_activity(
-    model: Network, body: Body, task: Task, problems: Mapping[str, np.ndarray], settle: int, width: int
-) -> np.ndarray:
+def _settle_activity(model: Network, body: Body, task: Task, problems: Problems, settle: int, width: int) -> np.ndarray:
     """(trial, settle, unit) activity while resting at the start with the target withheld."""
     n = len(problems["start"])
     if not settle:

@@ -73,7 +73,7 @@ def network(spec: RunSpec, body: Body, task: Task, run_dir: Path) -> Any:
     return model
 
 
-def context(job: ProbeJob, model: Network = None) -> ProbeContext:
+def context(job: ProbeJob, model: Network | None = None) -> ProbeContext:
     """The probe's context; ``model`` (default: the run's network) for benchmarks."""
     from callosum.framework.learn.trained import settle_steps
 
@@ -81,6 +81,7 @@ def context(job: ProbeJob, model: Network = None) -> ProbeContext:
     body, task = spec.component("body"), spec.component("task")
     rng = np.random.default_rng([spec.seed, _PROBES, int(job.key[:12], 16)])
     model = network(spec, body, task, job.run_dir) if model is None else model
+    assert spec.rollout is not None  # probes run on network runs, whose rollout RunSpec fills in
     return ProbeContext(
         spec=spec,
         body=body,

@@ -14,11 +14,11 @@ import json
 from collections.abc import Iterable, Mapping
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Engine, insert, inspect, select
+from sqlalchemy import Engine, Table, insert, inspect, select
 from sqlalchemy.orm import Session
 
 from callosum.framework.store.db import (
@@ -32,7 +32,8 @@ from callosum.framework.store.db import (
 )
 
 RESULT_COLUMNS = ["run", "probe", "probe_key", "unit", "layer", "side", "condition", "step", "name", "value"]
-_TABLES = [ProbeRunRow.__table__, ProbeResultRow.__table__, ProbeArtifactRow.__table__]
+# a declarative class's __table__ is its Table (SQLAlchemy types it as the wider FromClause)
+_TABLES = cast("list[Table]", [ProbeRunRow.__table__, ProbeResultRow.__table__, ProbeArtifactRow.__table__])
 
 
 def ensure_tables(engine: Engine) -> None:

@@ -21,6 +21,7 @@ from callosum.framework.study.toml_lines import Keys
 
 Prov = dict[Keys, Loc]  # see "merge & provenance" below
 Sweep = list[tuple[Keys, Loc, list[Any]]]  # (run path, file location, values)
+Overrides = list[tuple[Keys, Loc, Any]]  # (run path, location ("--set", pair), value)
 
 _SWEEP_VALUES = TypeAdapter(Annotated[list[Any], Field(min_length=1)])
 
@@ -47,9 +48,9 @@ def _sweep_entries(sweep: Any, errors: _Errors) -> Sweep:
 _NETWORK_ONLY = ("training", "rollout")  # overrides under these skip runs without an architecture
 
 
-def _override_entries(overrides: Sequence[str], errors: _Errors) -> Sweep:
+def _override_entries(overrides: Sequence[str], errors: _Errors) -> Overrides:
     """``KEY=VALUE`` overrides as (run path, location ``("--set", pair)``, value)."""
-    entries = []
+    entries: Overrides = []
     for pair in overrides:
         key, sep, raw = pair.partition("=")
         parts = tuple(p.strip() for p in key.split("."))

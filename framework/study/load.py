@@ -77,7 +77,7 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None, o
         header = None
         errors.add_all(_problems(exc, _StudyFile), lambda loc: loc)
 
-    defaults = raw.get("defaults") if isinstance(raw.get("defaults"), dict) else {}
+    defaults: dict[str, Any] = raw["defaults"] if isinstance(raw.get("defaults"), dict) else {}
     runs: list[Any] = raw["runs"] if isinstance(raw.get("runs"), list) else []
     seed = raw.get("seed", 0)
     sweep = _sweep_entries(raw.get("sweep"), errors)

@@ -1,0 +1,1 @@
+../../callosum/__init__.py
