@@ -51,7 +51,7 @@ def problem_arrays(problems: Problems) -> dict[str, Array]:
     return cast("dict[str, Array]", problems)
 
 
-def as_problems(arrays: Mapping[str, Array]) -> Problems:
+def as_problems(arrays: Mapping[str, Array] | Problems) -> Problems:
     """``arrays`` itself, typed as :class:`Problems` (per-problem arrays, ``start`` among them)."""
     return cast(Problems, arrays)
 

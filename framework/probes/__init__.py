@@ -20,11 +20,11 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 
 from callosum.framework.configs import RolloutConfig
-from callosum.framework.contracts import as_problems, problem_arrays
+from callosum.framework.contracts import as_problems
 from callosum.framework.probes.record import Record, Units, collect, units_of
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, Task
     from callosum.framework.study import RunSpec
     from callosum.framework.learn.networks import Network
 
@@ -140,7 +140,7 @@ class ProbeContext:
     def rows(self) -> Rows:
         return Rows(self.units)
 
-    def collect(self, problems: Mapping[str, np.ndarray], keep: bool = True, **kw: Any) -> Record:
+    def collect(self, problems: Mapping[str, np.ndarray] | Problems, keep: bool = True, **kw: Any) -> Record:
         """:func:`callosum.framework.probes.record.collect` with this run's network and settle;
         ``keep`` saves the record as an artifact (off for very large scans)."""
         rec = collect(self.model, self.body, self.task, as_problems(problems), self.rollout, settle=self.settle, **kw)
@@ -148,12 +148,12 @@ class ProbeContext:
             self.records.append(rec)
         return rec
 
-    def problems(self, n: int) -> dict[str, np.ndarray]:
+    def problems(self, n: int) -> Problems:
         """``n`` problems from the run's own evaluation stream (and subset)."""
         from callosum.framework.runner import evaluation_problems
 
         spec = self.spec.model_copy(update={"evaluation": self.spec.evaluation.model_copy(update={"n": n})})
-        return problem_arrays(evaluation_problems(spec, self.body, self.task))
+        return evaluation_problems(spec, self.body, self.task)
 
     def earlier(self, probe: str) -> Any:
         """Finished results of another probe on this run (a DataFrame, columns of

@@ -53,10 +53,10 @@ import torch
 from pydantic import Field, model_validator
 
 from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.framework.components import Component, ComponentConfig, Kind
 from callosum.framework.learn.networks import Hidden, Network
 
-COMPONENTS = {"body": "body", "task": "task", "planner": "planner", "architecture": "architecture"}
+COMPONENTS: dict[str, Kind] = {"body": "body", "task": "task", "planner": "planner", "architecture": "architecture"}
 
 
 class BaseRun(ComponentConfig):

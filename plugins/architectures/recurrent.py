@@ -23,7 +23,7 @@ step costs one or two small matrix products whatever the wiring.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, TYPE_CHECKING, TypedDict
+from typing import Any, TYPE_CHECKING, TypedDict, cast
 
 import torch
 from pydantic import Field
@@ -163,7 +163,7 @@ class RecurrentNet(Network):
     # -- assembly ----------------------------------------------------------------------
     def matrices(self) -> Matrices:
         """The blocks as whole-network matrices (differentiable; lesions show through)."""
-        w = self.blocks[next(iter(self.blocks))].weight
+        w = cast(torch.nn.Linear, self.blocks[next(iter(self.blocks))]).weight  # ModuleDict items are typed Module
         zeros = lambda *shape: torch.zeros(*shape, dtype=w.dtype)  # noqa: E731
         w_in, w_rec, w_out = (
             zeros(self.n_hidden, self.n_inputs),
@@ -172,7 +172,8 @@ class RecurrentNet(Network):
         )
         w_comm = zeros(self.n_hidden, self.n_hidden) if self.detach_commissure and self.commissure else None
         b_out = zeros(self.n_outputs)
-        for name, linear in self.blocks.items():
+        for name, block in self.blocks.items():
+            linear = cast(torch.nn.Linear, block)  # ModuleDict items are typed Module
             source, target = name.split("->")
             if source in self.input_units:
                 w_in[self.offsets[target], list(self.input_units[source])] = linear.weight

@@ -67,7 +67,7 @@ class SubcorticalBuilder:
         cfg, sides = self.config, ("left", "right")
         route = relay_layers(cfg.delay)
         hidden = dict.fromkeys(sides, cfg.hidden) | dict.fromkeys(route, cfg.k)
-        inputs = {side: tuple(task.input_sides[side]) for side in sides}
+        inputs: dict[str, tuple[int, ...] | None] = {side: tuple(task.input_sides[side]) for side in sides}
         lateral = [(a, b) for a in sides for b in sides if cfg.commissure or a == b]
         lateral += [(side, route[0]) for side in sides]
         lateral += list(zip(route[:-1], route[1:]))

@@ -25,7 +25,7 @@ from callosum.framework.plan.cmaps import config_space_map
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
 from callosum.plugins.tasks.sampling import HardSamplerConfig
-from callosum.framework.contracts import COLLIDING, SAFE
+from callosum.framework.contracts import COLLIDING, SAFE, as_problems, problem_arrays
 
 
 class CollisionDecoderConfig(ComponentConfig):
@@ -87,11 +87,11 @@ class CollisionDecoder:
         rows = np.arange(len(q)) % len(template["start"])
         problems = {k: v[rows] for k, v in template.items()} | {"start": q}
         rec = ctx.collect(problems, keep=False, steps=1, scored=False)
-        return rec.activity[:, rec.onset], ctx.task.encode(ctx.body, q, problems)
+        return rec.activity[:, rec.onset], ctx.task.encode(ctx.body, q, as_problems(problems))
 
     def run(self, ctx: ProbeContext) -> ProbeResult:
         cfg = self.config
-        template = ctx.problems(max(cfg.goals, 100))
+        template = problem_arrays(ctx.problems(max(cfg.goals, 100)))
         lo, hi = ctx.body.joint_limits
         mean, sd = np.array(HardSamplerConfig().mean), HardSamplerConfig().sd
         q = np.clip(ctx.rng.normal(mean, 2 * sd, size=(cfg.train, 4)), lo, hi)

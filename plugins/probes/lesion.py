@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import torch
@@ -69,11 +70,11 @@ class LesionConfig(ComponentConfig):
 def silence(model: Network, units: list[tuple[str, int]]) -> None:
     """Zero every weight that carries these units' activity out of their layer."""
     with torch.no_grad():
-        for name, linear in model.blocks.items():
+        for name, block in model.blocks.items():
             source = name.split("->")[0]
             cols = [i for layer, i in units if layer == source]
             if cols:
-                linear.weight[:, cols] = 0.0
+                cast(torch.nn.Linear, block).weight[:, cols] = 0.0  # ModuleDict items are typed Module
 
 
 def unit_list(names: tuple[str, ...]) -> list[tuple[str, int]]:
@@ -117,7 +118,7 @@ class Lesion:
 
     def _lesioned(
         self, ctx: ProbeContext, target: str, fraction: float, gen: torch.Generator, sets: dict[str, tuple[str, ...]]
-    ) -> torch.nn.Module:
+    ) -> Network:
         model = copy.deepcopy(ctx.model)
         if target in self.config.blocks:
             model.lesion(target, fraction, gen)
@@ -134,7 +135,7 @@ class Lesion:
         rows, artifacts = ctx.rows(), []
         names = [*OUTCOMES, "thick contact"]
 
-        def scored(model: torch.nn.Module) -> np.ndarray:
+        def scored(model: Network) -> np.ndarray:
             ev = evaluate(model, ctx.body, ctx.task, problems, ctx.rollout, settle=ctx.settle)
             rates = ev.scores.rates()
             return np.array([rates[k] for k in names] + list(ev.mean_step))
@@ -171,7 +172,7 @@ class Lesion:
             artifacts.append(self._figure(ctx, curves))
         return ProbeResult(rows, artifacts)
 
-    def _figure(self, ctx: ProbeContext, curves: Mapping[str, tuple[np.ndarray, ...]]) -> tuple[str, object]:
+    def _figure(self, ctx: ProbeContext, curves: Mapping[str, tuple[np.ndarray, ...]]) -> tuple[str, Path]:
         plt = pyplot()
         fig, ax = plt.subplots(figsize=(5, 3.5))
         for target, (m, lo, hi) in curves.items():

@@ -16,7 +16,7 @@ for the hand that would touch it (the right hand on the left arm, else the left)
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal, cast
 
 import numpy as np
 from pydantic import Field
@@ -25,6 +25,9 @@ from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
 from callosum.plugins.probes import stats, trials
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Task, TouchBody
 
 Kind = Literal["somatotopic", "visual"]
 
@@ -43,7 +46,7 @@ class ReceptiveFieldConfig(ComponentConfig):
     figures: bool = True
 
 
-def kinds_of(task: object) -> tuple[str, ...]:
+def kinds_of(task: Task) -> tuple[str, ...]:
     return tuple(
         k
         for k, ok in (
@@ -71,7 +74,8 @@ class ReceptiveField:
         want = cfg.fields or kinds_of(ctx.task)
         start = np.asarray(ctx.problems(cfg.postures)["start"], dtype=float)
         p = len(start)
-        arc = np.linspace(0.0, ctx.body.arc_length, cfg.arc)
+        touch = cast("TouchBody", ctx.body)  # the fields lie along the body's touch surface (arc positions)
+        arc = np.linspace(0.0, touch.arc_length, cfg.arc)
         blocks: dict[str, tuple[dict, int]] = {}  # condition → (problems, positions)
         grids: dict[str, np.ndarray] = {}  # visual condition → its target points
         jit = lambda k: trials.jittered(
@@ -94,9 +98,9 @@ class ReceptiveField:
                     len(pts),
                 )
         if len(want) == 2:  # visual targets on the surface points the touch targets name
-            surface, _ = ctx.body.surface_frame(np.repeat(ctx.body.forward(start), cfg.arc, 0), np.tile(arc, p))
+            surface, _ = touch.surface_frame(np.repeat(ctx.body.forward(start), cfg.arc, 0), np.tile(arc, p))
             tgt = np.full((p * cfg.arc, 2, 2), np.nan)
-            right = np.tile(arc < ctx.body.arc_length / 2, p)  # the left arm's surface is touched by the right hand
+            right = np.tile(arc < touch.arc_length / 2, p)  # the left arm's surface is touched by the right hand
             tgt[right, 1], tgt[~right, 0] = surface[right], surface[~right]
             blocks["coherence"] = (
                 trials.hand_problems(ctx.task, ctx.body, jit(cfg.arc), np.repeat(tgt, cfg.repeats, 0))[0],

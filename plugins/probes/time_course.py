@@ -13,6 +13,7 @@ layer time courses also go to a rerun recording as scalars (``time_course.rrd``)
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 from pydantic import Field
@@ -101,7 +102,7 @@ class TimeCourse:
                 rows.population("change_lo", lo, "last danger", layer=layer)
                 rows.population("change_hi", hi, "last danger", layer=layer)
 
-    def _recording(self, ctx: ProbeContext, series: dict) -> tuple[str, object]:
+    def _recording(self, ctx: ProbeContext, series: dict) -> tuple[str, Path]:
         """Layer means as rerun scalars on a ``step`` timeline (onset-aligned and end-aligned)."""
         import rerun as rr
 
@@ -123,7 +124,7 @@ class TimeCourse:
             rec.disconnect()
         return "time_course_rrd", path
 
-    def _figure(self, ctx: ProbeContext, series: dict) -> tuple[str, object]:
+    def _figure(self, ctx: ProbeContext, series: dict) -> tuple[str, Path]:
         plt = pyplot()
         fig, (a, b) = plt.subplots(1, 2, figsize=(8, 3), sharey=True)
         for layer, (rel, on, rel_end, off) in series.items():

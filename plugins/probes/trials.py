@@ -7,15 +7,16 @@ stream), so every array a task expects is there; only start and target change.
 
 from __future__ import annotations
 
-from typing import Mapping, TYPE_CHECKING
+from typing import Mapping, Sequence, TYPE_CHECKING, cast
 
 import numpy as np
 
+from callosum.framework.contracts import as_problems
 from callosum.framework.probes.record import HANDS
 from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, Task
 
 
 def states_hand_targets(task: Task) -> bool:
@@ -66,9 +67,9 @@ def touch_problems(task: Task, start: np.ndarray, target_pos: np.ndarray) -> dic
     }
 
 
-def resting_problems(task: Task, start: np.ndarray) -> dict[str, np.ndarray]:
+def resting_problems(task: Task, start: np.ndarray) -> Problems:
     """The network at ``start`` with no target shown (posture fields, fixed points)."""
-    return task.withheld(_template(task, len(start)) | {"start": np.asarray(start, dtype=float)})
+    return task.withheld(as_problems(_template(task, len(start)) | {"start": np.asarray(start, dtype=float)}))
 
 
 def hands(body: Body, q: np.ndarray) -> np.ndarray:
@@ -97,7 +98,7 @@ def mirrored_starts(body: Body, left_hand: np.ndarray) -> tuple[np.ndarray, np.n
     length = body.length
     tips = np.stack([left_hand, np.stack([length - left_hand[:, 0], left_hand[:, 1]], -1)], 1)
     q, valid = body.hand_ik(tips)
-    ok = valid.all(-1)
+    ok = cast(np.ndarray, valid.all(-1))  # an array: (m, 2) reduced along its last axis
     ok[ok] &= body.classify(q[ok]) == 0
     return q, ok
 
@@ -123,5 +124,5 @@ def jittered(start: np.ndarray, repeats: int, jitter: float, rng: np.random.Gene
     return out + rng.normal(0.0, jitter, size=out.shape) if jitter else out
 
 
-def stack(problems: list[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+def stack(problems: Sequence[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([p[k] for p in problems]) for k in problems[0]}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Mapping, TYPE_CHECKING
+from typing import Mapping, TYPE_CHECKING, cast
 
 import numpy as np
 from pydantic import Field
@@ -14,7 +14,7 @@ from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body
+    from callosum.framework.contracts import Body, TouchBody
 
 
 class SelfTouchingConfig(ComponentConfig):
@@ -92,8 +92,8 @@ class SelfTouching:
         ok = np.isfinite(q).all(-1) & np.isfinite(s)
         tip = np.full(q.shape[:-1], -1)
         radius = body.config.sensor_radius * (0.5 if strict else 1.0)
-        self._surface(body)
-        tip[ok] = body.touching_tip(q[ok], s[ok], radius)
+        self._surface(body)  # a touch body (or it raises)
+        tip[ok] = cast("TouchBody", body).touching_tip(q[ok], s[ok], radius)
         return tip >= 0
 
     def target_code(self, target_pos: np.ndarray) -> np.ndarray:

@@ -39,7 +39,7 @@ Surface points come from the body (``TouchBody.surface_frame`` over the chain po
 
 from __future__ import annotations
 
-from typing import Any, Mapping, TYPE_CHECKING
+from typing import Any, Mapping, TYPE_CHECKING, cast
 
 import numpy as np
 from pydantic import Field
@@ -139,7 +139,8 @@ class VisualToTouch:
             if not len(rows):
                 continue
             sites = self.hand_sites[h]
-            pts = surface_points(body, start[rows], sites, site_lift(body))  # (r, k, 2)
+            # the task's body has a touch surface (its self-touching half checks it)
+            pts = surface_points(cast("TouchBody", body), start[rows], sites, site_lift(body))  # (r, k, 2)
             d = np.linalg.norm(pts - np.asarray(targets, dtype=float)[rows, h, None, :], axis=-1)
             out[rows] = sites[np.argmin(d, axis=1)]
         return out
@@ -164,7 +165,10 @@ class VisualToTouch:
         hand = rng.integers(0, 2, size=n)
         lo = np.where(hand == 0, 3.0, 0.0)  # the left hand's sites lie on [3, 7], the right's on [0, 4]
         s0 = lo + rng.uniform(0.0, 4.0, size=n)
-        points = surface_points(body, start, s0[:, None])[:, 0] + rng.normal(0.0, cfg.spread, size=(n, 2))
+        # a touch body: self.touch.sample checked its surface
+        points = surface_points(cast("TouchBody", body), start, s0[:, None])[:, 0] + rng.normal(
+            0.0, cfg.spread, size=(n, 2)
+        )
         mask = np.stack([hand == 0, hand == 1], -1)
         targets = np.where(mask[..., None], points[:, None, :], np.nan)
         touch = (np.arange(n) % 2 == 1) if cfg.somatotopic else np.zeros(n, dtype=bool)

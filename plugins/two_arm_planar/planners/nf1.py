@@ -6,7 +6,7 @@ touch surface): it plans for ``two-arm-planar`` and bodies derived from it.
 
 from __future__ import annotations
 
-from typing import Callable, Mapping, TYPE_CHECKING
+from typing import Callable, TYPE_CHECKING
 
 import numba
 import numpy as np
@@ -20,7 +20,7 @@ from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, sensors_per_side, touch_data
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, Task
 
 
 class NF1Config(ComponentConfig):
@@ -54,7 +54,7 @@ class NF1Planner:
         self,
         body: Body,
         task: Task,
-        problems: Mapping[str, np.ndarray],
+        problems: Problems,
         progress: Callable[[int], None] | None = None,
     ) -> Trajectories:
         cfg = self.config
@@ -64,8 +64,8 @@ class NF1Planner:
         arcs = np.ascontiguousarray(problems.get("target_pos", np.full(len(starts), np.nan)), dtype=float)
         fields, index = EMPTY_FIELDS, EMPTY_INDEX
         if np.isfinite(arcs).any():
-            touch = touch_data(body, cfg.resolution)
-            fields, index = touch.fields, touch.index
+            data = touch_data(body, cfg.resolution)
+            fields, index = data.fields, data.index
         radius = body.config.sensor_radius
         touch = K.Touch(fields, index, radius, cfg.touch_offset * radius, sensors_per_side(body))
         geom, steps = K.geometry_of(body), K.Steps(cfg.eta, cfg.cell_step, cfg.max_steps)

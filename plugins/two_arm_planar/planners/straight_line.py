@@ -6,7 +6,7 @@ body: for touch targets it plans for ``two-arm-planar`` and bodies derived from 
 
 from __future__ import annotations
 
-from typing import Callable, Mapping, TYPE_CHECKING
+from typing import Callable, TYPE_CHECKING
 
 import numpy as np
 from pydantic import Field
@@ -18,7 +18,7 @@ from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.touch_data import sensors_per_side, touch_data
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
+    from callosum.framework.contracts import Body, Problems, Task
 
 
 class StraightLineConfig(ComponentConfig):
@@ -42,7 +42,7 @@ class StraightLinePlanner:
         self,
         body: Body,
         task: Task,
-        problems: Mapping[str, np.ndarray],
+        problems: Problems,
         progress: Callable[[int], None] | None = None,
     ) -> Trajectories:
         eta = self.config.eta
