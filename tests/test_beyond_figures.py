@@ -121,3 +121,20 @@ def test_bilateral_figure(db, tmp_path, capsys, monkeypatch):
     )
     assert text.count("| modular, clearance-trained |") == 2
     _png(out)
+
+
+def test_stopped_short_report_measures_the_resting_distance(db, capsys, monkeypatch):
+    """reports/stopped_short.py: a reached trajectory rests within the task's tolerance
+    on every joint, a stopped one outside it on some joint; one line per network."""
+    runpy_globals = runpy.run_path(str(ROOT / "reports" / "stopped_short.py"))
+    runs = results.runs("beyond", db=db)
+    key = runs.loc[runs.label == "modular, clearance-trained", "run"].iloc[0]
+    share, stopped, reached = runpy_globals["resting_error"](key, "beyond", 60, db)
+    assert 0.0 <= share <= 1.0 and len(stopped) == round(share * 60)
+    tolerance = results.run_spec(key, db=db, study="beyond").component("task").config.tolerance
+    assert (reached <= tolerance).all() and (stopped > tolerance).all()
+    text = report(
+        "stopped_short", "--db", db, "--study", "beyond", "--label", "modular, clearance-trained", "--n", "30",
+        capsys=capsys, monkeypatch=monkeypatch,
+    )  # fmt: skip
+    assert text.count("stopped ") == 2 and "resting max-joint error" in text
