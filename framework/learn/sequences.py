@@ -218,9 +218,15 @@ def train_sequences(
         lambda: objective(train_ids),
         grow,
         cfg,
-        data.seq.relabel,
         Relabelling(
-            dataset, planner, rollout, teacher_ids, seed, settle=data.seq.settle, field="training.sequence.relabel"
+            data.seq.relabel,
+            dataset,
+            planner,
+            rollout,
+            teacher_ids,
+            seed,
+            settle=data.seq.settle,
+            field="training.sequence.relabel",
         ),
         checkpoint,
         generator,

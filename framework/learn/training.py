@@ -126,7 +126,7 @@ def dataset_tensors(dataset: TeacherDataset, cfg: TrainingConfig, output_scale: 
     y = torch.from_numpy(raw / output_scale)
     w = torch.from_numpy(loss_weights(raw, cfg.loss_floor))
     mean = float(w.mean())
-    return Pairs(x, y, w / w.mean(), output_scale, cfg.loss_floor, mean)
+    return Pairs(x, y, w / mean, output_scale, cfg.loss_floor, mean)
 
 
 def weighted_mse(out: torch.Tensor, y: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -330,8 +330,7 @@ def train_pairs(
         objective,
         grow,
         cfg,
-        cfg.relabel,
-        Relabelling(dataset, planner, rollout, teacher_ids, seed, settle=0, field="training.relabel"),
+        Relabelling(cfg.relabel, dataset, planner, rollout, teacher_ids, seed, settle=0, field="training.relabel"),
         checkpoint,
         generator,
         on_epoch,
@@ -340,10 +339,12 @@ def train_pairs(
 
 @dataclass(frozen=True)
 class Relabelling:
-    """What a relabelling round needs besides the network: the teacher set, the planner
-    that continues each branch, the rollout rule, the training trajectories to roll out,
-    and the run's seed; ``field`` names the config option in errors."""
+    """The relabelling rounds of a training (``config``; None: none) and what each needs
+    besides the network: the teacher set, the planner that continues each branch, the
+    rollout rule, the training trajectories to roll out, and the run's seed; ``field``
+    names the config option in errors."""
 
+    config: RelabelConfig | None
     dataset: TeacherDataset
     planner: Planner | None
     rollout: RolloutConfig | None
@@ -358,7 +359,6 @@ def phased_training(
     objective: Callable[[], Objective],
     grow: Callable[[Relabelled], int],
     cfg: TrainingConfig,
-    relabel: RelabelConfig | None,
     source: Relabelling,
     checkpoint: Path,
     generator: torch.Generator,
@@ -371,9 +371,9 @@ def phased_training(
     ``checkpoint`` until the end, so an interrupted training resumes phase by phase;
     ``on_epoch`` (see :func:`fit`) is told after every epoch of every phase."""
     phases = [train_phase(model, objective(), cfg, checkpoint, 0, generator, on_epoch)]
+    relabel = source.config
     for number in range(1, 1 + (relabel.rounds if relabel else 0)):
-        assert relabel is not None
-        if source.planner is None or source.rollout is None:
+        if relabel is None or source.planner is None or source.rollout is None:
             raise ValueError(f"{source.field} needs the run's planner and rollout config")
         new = own_rollout_sequences(
             model,
