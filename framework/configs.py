@@ -28,6 +28,20 @@ class RelabelConfig(BaseModel):
     lr: Annotated[float, Field(gt=0)] = 1e-3
 
 
+class SelectConfig(BaseModel):
+    """Keeping the network by what it does rather than by its loss: after every epoch the
+    network is rolled out closed-loop on (up to) ``problems`` of the validation
+    trajectories' tasks — training-stream tasks that no epoch trains on — and the epoch,
+    of any phase, that reaches the most is kept; early stopping counts epochs without a
+    better reached fraction. ``strict`` scores under the task's strict reading. The
+    validation loss is still computed and stored; it only stops choosing."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    problems: Count = 2000
+    strict: bool = False
+
+
 class SequenceConfig(BaseModel):
     """Backpropagation through time on whole teacher trajectories (recurrent networks).
 
@@ -111,6 +125,15 @@ class TrainingConfig(BaseModel):
         description="then train on the network's own rollouts (stateless networks; recurrent ones "
         "take sequence.relabel)",
     )
+    select: SelectConfig | None = Field(
+        None, description="keep the epoch whose closed-loop rollouts reach most (None: least validation loss)"
+    )
+
+    @model_validator(mode="after")
+    def _select_whole_movements(self) -> "TrainingConfig":
+        if self.select is not None and self.sequence is not None and self.sequence.chain is not None:
+            raise ValueError("select rolls out single movements: it takes no sequence.chain")
+        return self
 
 
 class RolloutConfig(BaseModel):

@@ -145,6 +145,42 @@ def test_relabelling_a_feedforward_net_adds_the_planners_way_on_from_its_own_rol
         train_pairs(FeedForward(8, 4, (16, 16), 80.0), small_set, cfg, tmp_path / "c.pt", 0)
 
 
+def test_select_keeps_the_epoch_whose_rollouts_reach_most(small_set, body, tmp_path):
+    """training.select: every epoch of every phase is scored by closed-loop rollouts on
+    the validation trajectories' tasks, and the network kept is the one that reached
+    most (the earliest of equals), not the one of least validation loss."""
+    from callosum.framework.configs import RelabelConfig, SelectConfig
+    from callosum.framework.drive.rollout import drive
+    from callosum.framework.drive.scoring import score
+    from callosum.framework.learn.training import split_by_trajectory, train_pairs
+
+    cfg = TrainingConfig(
+        trajectories=150, epochs=3, patience=50, batch_size=256, validation=0.3,
+        relabel=RelabelConfig(rounds=1, problems=60, epochs=2), select=SelectConfig(problems=40),
+    )  # fmt: skip
+    planner, roll = build("planner", "nf1"), RolloutConfig(max_steps=120)
+    torch.manual_seed(0)
+    lo, hi = body.joint_limits
+    net = FeedForward(8, 4, (16, 16), (hi - lo) / 2)
+    with torch.no_grad():  # start from the straight-line field, goal − q, which reaches some tasks
+        net.blocks["input->out"].weight.copy_(torch.cat([-torch.eye(4), torch.eye(4)], dim=1))
+        net.blocks["h1->out"].weight.zero_()
+        net.blocks["h2->out"].weight.zero_()
+    result = train_pairs(net, small_set, cfg, tmp_path / "c.pt", 0, planner=planner, rollout=roll)
+    curve = [v for name, _, v in result.metrics if name == "val_reached"]
+    assert len(curve) == 3 + 2 and len(set(curve)) > 1  # the epochs differ: the choice matters
+    _, val_rows = split_by_trajectory(small_set, cfg.validation, torch.Generator().manual_seed(0))
+    ids = np.unique(np.asarray(small_set.arrays["trajectory"])[val_rows.numpy()])[:40]
+    problems = {k: v[ids] for k, v in small_set.problems.items()}
+    traj, _ = drive(net, body, small_set.task, problems, roll)
+    kept = float(np.mean(score(body, small_set.task, problems, traj).outcome == "reached"))
+    assert kept == max(curve) and result.best == 1.0 - max(curve)
+    with pytest.raises(ValueError, match="training.select needs the run's rollout"):
+        train_pairs(
+            FeedForward(8, 4, (16, 16), 80.0), small_set, cfg.model_copy(update={"relabel": None}), tmp_path / "d.pt", 0
+        )
+
+
 class GoalMinusQ(FeedForward):
     """out = goal − q, the straight-line field, from the p2p linear input code."""
 

@@ -227,6 +227,7 @@ def train_sequences(
             seed,
             settle=data.seq.settle,
             field="training.sequence.relabel",
+            val_ids=val_ids,
         ),
         checkpoint,
         generator,

@@ -20,11 +20,13 @@ import numpy as np
 import torch
 
 from callosum.framework.store.atomic import atomic_path
-from callosum.framework.configs import RelabelConfig, RolloutConfig, TrainingConfig
+from callosum.framework.configs import RelabelConfig, RolloutConfig, SelectConfig, TrainingConfig
 from callosum.framework.contracts import as_problems
 from callosum.framework.learn.auxiliary import auxiliary_loss, auxiliary_targets
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.relabel import Relabelled, own_rollout_sequences
+from callosum.framework.drive.rollout import drive
+from callosum.framework.drive.scoring import score
 from callosum.framework.learn.networks import Network
 from callosum.framework.progress import console, progress_bar
 from callosum.framework.store.metric import Metric
@@ -47,12 +49,15 @@ class TrainResult:
     samples: int  # training samples per epoch (of the last phase)
     samples_seen: float  # samples over all epochs
     relabelled: list[int] = field(default_factory=list)
+    val_reached: list[float] = field(default_factory=list)  # with training.select: per epoch
+    best: float = math.inf  # the kept epoch's criterion (validation loss, or 1 − reached)
 
     @property
     def metrics(self) -> list[Metric]:
         """As the database stores them: curves by epoch, then the totals."""
         out = [Metric("train_loss", e, v) for e, v in enumerate(self.train_loss)]
         out += [Metric("val_loss", e, v) for e, v in enumerate(self.val_loss)]
+        out += [Metric("val_reached", e, v) for e, v in enumerate(self.val_reached)]
         out += [Metric("relabelled_sequences", r + 1, float(n)) for r, n in enumerate(self.relabelled)]
         return out + [
             Metric("train_seconds", 0, self.seconds),
@@ -173,11 +178,14 @@ def _mean_loss(model: Network, x: torch.Tensor, y: torch.Tensor, w: torch.Tensor
 @dataclass
 class Objective:
     """What one kind of training hands the shared loop: an epoch of updates (returns
-    the mean training loss), the validation loss, and samples per epoch."""
+    the mean training loss), the validation loss, samples per epoch, and (with
+    ``training.select``) the reached fraction of closed-loop validation rollouts,
+    which then chooses the epoch to keep instead of the loss."""
 
     epoch: Callable[[torch.optim.Optimizer, torch.Generator, int], float]
     validate: Callable[[], float]
     samples: int
+    reached: Callable[[], float] | None = None
 
 
 class CheckpointWarning(UserWarning):
@@ -212,7 +220,8 @@ def fit(
     on_epoch: Callable[[int, float], bool] | None = None,
 ) -> TrainResult:
     """The epoch loop every training shares: lr decay, early stopping on the validation
-    loss with the best weights kept, a progress bar, and a checkpoint after every epoch.
+    loss (or, with ``objective.reached``, on 1 − the reached fraction) with the best
+    weights kept, a progress bar, and a checkpoint after every epoch.
 
     ``checkpoint`` is written atomically after every epoch and removed at the end; if
     it exists (same config) when training starts, training resumes from it.
@@ -221,7 +230,15 @@ def fit(
     """
     optimizer = make_optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
-    state: dict[str, Any] = {"epoch": 0, "best": math.inf, "bad": 0, "best_state": None, "history": [], "seconds": 0.0}
+    state: dict[str, Any] = {
+        "epoch": 0,
+        "best": math.inf,
+        "bad": 0,
+        "best_state": None,
+        "history": [],
+        "reached": [],
+        "seconds": 0.0,
+    }
     config = cfg.model_dump(mode="json")
     saved = load_checkpoint(checkpoint)
     if saved is not None:
@@ -241,11 +258,15 @@ def fit(
             scheduler.step()
             model.eval()
             val = objective.validate()
+            criterion = val
+            if objective.reached is not None:
+                state["reached"].append(objective.reached())
+                criterion = 1.0 - state["reached"][-1]
             state["seconds"] += time.perf_counter() - t0
             state["history"].append((train, val))
             state["epoch"] += 1
-            if val < state["best"] - 1e-12:
-                state.update(best=val, bad=0, best_state={k: v.clone() for k, v in model.state_dict().items()})
+            if criterion < state["best"] - 1e-12:
+                state.update(best=criterion, bad=0, best_state={k: v.clone() for k, v in model.state_dict().items()})
             else:
                 state["bad"] += 1
             with atomic_path(checkpoint) as tmp:
@@ -261,7 +282,9 @@ def fit(
                     tmp,
                 )
             bar(1)
-            bar.note(f"train {train:.3g}  val {val:.3g}")
+            bar.note(
+                f"train {train:.3g}  val {val:.3g}" + (f"  reached {1 - criterion:.2%}" if state["reached"] else "")
+            )
             if on_epoch is not None and on_epoch(state["epoch"], state["seconds"]):
                 break
     model.load_state_dict(state["best_state"])
@@ -274,6 +297,8 @@ def fit(
         epochs,
         objective.samples,
         epochs * objective.samples,
+        val_reached=list(state["reached"]),
+        best=state["best"],
     )
 
 
@@ -296,7 +321,7 @@ def train_pairs(
     generator = torch.Generator().manual_seed(seed)
     train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
     traj = np.asarray(dataset.arrays["trajectory"], dtype=np.int64)
-    teacher_ids = np.unique(traj[train_rows.numpy()])
+    teacher_ids, val_ids = np.unique(traj[train_rows.numpy()]), np.unique(traj[val_rows.numpy()])
     rows = torch.cat([train_rows, torch.arange(len(dataset), len(pairs.x))])  # goal samples: training only
 
     def objective() -> Objective:
@@ -330,7 +355,17 @@ def train_pairs(
         objective,
         grow,
         cfg,
-        Relabelling(cfg.relabel, dataset, planner, rollout, teacher_ids, seed, settle=0, field="training.relabel"),
+        Relabelling(
+            cfg.relabel,
+            dataset,
+            planner,
+            rollout,
+            teacher_ids,
+            seed,
+            settle=0,
+            field="training.relabel",
+            val_ids=val_ids,
+        ),
         checkpoint,
         generator,
         on_epoch,
@@ -342,7 +377,8 @@ class Relabelling:
     """The relabelling rounds of a training (``config``; None: none) and what each needs
     besides the network: the teacher set, the planner that continues each branch, the
     rollout rule, the training trajectories to roll out, and the run's seed; ``field``
-    names the config option in errors."""
+    names the config option in errors. ``val_ids``: the validation trajectories, whose
+    tasks ``training.select`` rolls out (None: the training cannot select by rollouts)."""
 
     config: RelabelConfig | None
     dataset: TeacherDataset
@@ -352,6 +388,23 @@ class Relabelling:
     seed: int
     settle: int
     field: str
+    val_ids: np.ndarray | None = None
+
+
+def rollout_reached(model: Network, source: Relabelling, select: SelectConfig) -> Callable[[], float]:
+    """The fraction of (up to ``select.problems``) validation tasks the network reaches
+    closed-loop, under the run's rollout rule (``select.strict``: the strict reading)."""
+    if source.rollout is None or source.val_ids is None:
+        raise ValueError("training.select needs the run's rollout config and validation trajectories")
+    rollout, data = source.rollout, source.dataset
+    ids = source.val_ids[: select.problems]
+    problems = as_problems({k: v[ids] for k, v in data.problems.items()})
+
+    def reached() -> float:
+        traj, _ = drive(model, data.body, data.task, problems, rollout, settle=source.settle, strict=select.strict)
+        return float(np.mean(score(data.body, data.task, problems, traj, select.strict).outcome == "reached"))
+
+    return reached
 
 
 def phased_training(
@@ -369,7 +422,13 @@ def phased_training(
     adds them to the training data and returns how many sequences it took; ``objective``
     is the training over the data as it stands). Each phase's result is kept beside
     ``checkpoint`` until the end, so an interrupted training resumes phase by phase;
-    ``on_epoch`` (see :func:`fit`) is told after every epoch of every phase."""
+    ``on_epoch`` (see :func:`fit`) is told after every epoch of every phase. With
+    ``training.select`` every epoch is scored by rollouts and the best phase's network is
+    kept at the end (phases compare: the same validation tasks score them all)."""
+    if cfg.select is not None:
+        reached = rollout_reached(model, source, cfg.select)
+        unselected = objective
+        objective = lambda: dataclasses.replace(unselected(), reached=reached)  # noqa: E731
     phases = [train_phase(model, objective(), cfg, checkpoint, 0, generator, on_epoch)]
     relabel = source.config
     for number in range(1, 1 + (relabel.rounds if relabel else 0)):
@@ -392,6 +451,11 @@ def phased_training(
         phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
         phases.append(train_phase(model, objective(), phase_cfg, checkpoint, number, generator, on_epoch))
         phases[-1].relabelled.append(added)
+    if cfg.select is not None:
+        kept = min(range(len(phases)), key=lambda i: phases[i].best)  # the earliest of equals
+        saved = load_checkpoint(phase_file(checkpoint, kept))
+        assert saved is not None  # every phase's file stays until the end
+        model.load_state_dict(saved["model"])
     for number in range(len(phases)):
         phase_file(checkpoint, number).unlink(missing_ok=True)
     return merge_phases(phases)
@@ -437,4 +501,6 @@ def merge_phases(phases: list[TrainResult]) -> TrainResult:
         phases[-1].samples,
         sum((float(p.epochs) * p.samples for p in phases), 0.0),
         [n for p in phases for n in p.relabelled],
+        [v for p in phases for v in p.val_reached],
+        min(p.best for p in phases),
     )
