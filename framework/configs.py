@@ -125,6 +125,11 @@ class TrainingConfig(BaseModel):
         description="then train on the network's own rollouts (stateless networks; recurrent ones "
         "take sequence.relabel)",
     )
+    average: Annotated[float, Field(gt=0, lt=1)] | None = Field(
+        None,
+        description="decay of an exponential moving average of the weights, updated after every step; "
+        "the average is what is validated, selected and kept (None: the weights as trained)",
+    )
     select: SelectConfig | None = Field(
         None, description="keep the epoch whose closed-loop rollouts reach most (None: least validation loss)"
     )

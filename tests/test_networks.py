@@ -181,6 +181,34 @@ def test_select_keeps_the_epoch_whose_rollouts_reach_most(small_set, body, tmp_p
         )
 
 
+def test_average_keeps_the_moving_average_of_the_weights_step_by_step(small_set, tmp_path, monkeypatch):
+    """training.average: an exponential moving average of the weights after every step
+    (decay d: a ← d·a + (1 − d)·w, the first step copied) is what is validated and kept,
+    while training itself goes on from the weights as trained."""
+    import callosum.framework.learn.training as T
+
+    steps: list[list[torch.Tensor]] = []
+    real = T.make_optimizer
+
+    def recording(model, cfg):
+        optimizer = real(model, cfg)
+        optimizer.register_step_post_hook(lambda *_: steps.append([p.detach().clone() for p in model.parameters()]))
+        return optimizer
+
+    monkeypatch.setattr(T, "make_optimizer", recording)
+    torch.manual_seed(0)
+    net = FeedForward(8, 4, (16, 16), 80.0)
+    cfg = TrainingConfig(trajectories=150, epochs=1, patience=50, batch_size=256, average=0.7)
+    T.train_pairs(net, small_set, cfg, tmp_path / "c.pt", 0)
+    assert len(steps) > 3
+    expected = steps[0]
+    for weights in steps[1:]:
+        expected = [0.7 * e + 0.3 * w for e, w in zip(expected, weights)]
+    for kept, e, last in zip(net.parameters(), expected, steps[-1]):
+        torch.testing.assert_close(kept.detach(), e)
+    assert not all(torch.equal(k.detach(), w) for k, w in zip(net.parameters(), steps[-1]))
+
+
 class GoalMinusQ(FeedForward):
     """out = goal − q, the straight-line field, from the p2p linear input code."""
 

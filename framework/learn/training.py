@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from callosum.framework.store.atomic import atomic_path
 from callosum.framework.configs import RelabelConfig, RolloutConfig, SelectConfig, TrainingConfig
@@ -230,6 +231,7 @@ def fit(
     """
     optimizer = make_optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_decay)
+    average = weight_average(model, optimizer, cfg.average)
     state: dict[str, Any] = {
         "epoch": 0,
         "best": math.inf,
@@ -245,6 +247,8 @@ def fit(
         if saved["config"] == config:
             model.load_state_dict(saved["model"])
             optimizer.load_state_dict(saved["optimizer"])
+            if average is not None:
+                average.load_state_dict(saved["average"])
             scheduler.load_state_dict(saved["scheduler"])
             generator.set_state(saved["generator"])
             state = saved["state"]
@@ -257,6 +261,7 @@ def fit(
             train = objective.epoch(optimizer, generator, state["epoch"])
             scheduler.step()
             model.eval()
+            trained = None if average is None else swap_in(model, average)
             val = objective.validate()
             criterion = val
             if objective.reached is not None:
@@ -269,6 +274,9 @@ def fit(
                 state.update(best=criterion, bad=0, best_state={k: v.clone() for k, v in model.state_dict().items()})
             else:
                 state["bad"] += 1
+            stop = on_epoch is not None and on_epoch(state["epoch"], state["seconds"])  # sees what would be kept
+            if trained is not None:
+                model.load_state_dict(trained)  # training goes on from the weights as trained
             with atomic_path(checkpoint) as tmp:
                 torch.save(
                     {
@@ -278,6 +286,7 @@ def fit(
                         "scheduler": scheduler.state_dict(),
                         "generator": generator.get_state(),
                         "state": state,
+                        **({} if average is None else {"average": average.state_dict()}),
                     },
                     tmp,
                 )
@@ -285,7 +294,7 @@ def fit(
             bar.note(
                 f"train {train:.3g}  val {val:.3g}" + (f"  reached {1 - criterion:.2%}" if state["reached"] else "")
             )
-            if on_epoch is not None and on_epoch(state["epoch"], state["seconds"]):
+            if stop:
                 break
     model.load_state_dict(state["best_state"])
     checkpoint.unlink(missing_ok=True)
@@ -300,6 +309,23 @@ def fit(
         val_reached=list(state["reached"]),
         best=state["best"],
     )
+
+
+def weight_average(model: Network, optimizer: torch.optim.Optimizer, decay: float | None) -> AveragedModel | None:
+    """An exponential moving average of ``model``'s weights (``training.average``),
+    updated after every optimizer step; None without a decay."""
+    if decay is None:
+        return None
+    average = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay))
+    optimizer.register_step_post_hook(lambda *_: average.update_parameters(model))
+    return average
+
+
+def swap_in(model: Network, average: AveragedModel) -> dict[str, torch.Tensor]:
+    """Load the averaged weights into ``model``; return the weights as trained."""
+    trained = {k: v.clone() for k, v in model.state_dict().items()}
+    model.load_state_dict(average.module.state_dict())
+    return trained
 
 
 def train_pairs(
