@@ -225,6 +225,13 @@ def results(
                 frame = R.summary(study, db=db, retired=retired)
                 keep = [c for c in frame.columns if params or c in ("run", "label") or c in set(stats["metric"])]
                 _print_table(frame[keep].assign(run=frame["run"].str[:8]))
+            left, total = R.unfinished(study, db=db)
+            if left and not retired:
+                out.print(
+                    f"{left} of the study file's {total} runs have not finished (callosum run <file> runs them; "
+                    "--retired also shows earlier runs)",
+                    markup=False,
+                )
     except DatabaseError as exc:
         _fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, FileNotFoundError) as exc:

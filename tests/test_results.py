@@ -177,6 +177,17 @@ def test_runs_edited_out_of_the_study_are_retired_not_lost(db: str) -> None:
     assert set(results.summary("planners", db, retired=True)["run"]) == before
 
 
+def test_unfinished_counts_the_file_runs_not_finished_yet(db: str) -> None:
+    assert results.unfinished("planners", db) == (1, 4)  # line / seed 1 failed
+    # an edited file registered by an interrupted `callosum run`: its line runs are new
+    text = STUDY.replace('"straight-line" }', '"straight-line", steps = 7 }')
+    engine = connect(db)
+    register_study(engine, parse_study(text, "planners.toml", make_study.registry))
+    engine.dispose()
+    assert results.unfinished("planners", db) == (2, 4)
+    assert results.unfinished("no-such-study", db) == (0, 0)
+
+
 def test_grouped_pools_seeds_but_splits_configs_sharing_a_label(tmp_path) -> None:
     # Two recipes under one label (a recipe since changed, kept with --retired) must not
     # be pooled: they come back as two groups named by the key that differs.

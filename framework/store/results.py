@@ -85,6 +85,19 @@ def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     return pd.DataFrame(records, columns=columns)
 
 
+def unfinished(study: str, db: str | Engine = DEFAULT_URL) -> tuple[int, int]:
+    """(runs of the study file as last run that have not finished, runs in that file):
+    an interrupted ``callosum run`` of an edited file leaves its new runs unfinished, and
+    the default views, which show the file's runs only, then show fewer rows."""
+    with _engine(db) as engine, Session(engine) as session:
+        row = session.scalar(select(StudyRow).where(StudyRow.name == study).options(selectinload(StudyRow.current)))
+        if row is None:
+            return 0, 0
+        keys = {c.key for c in row.current}
+        done = set(session.scalars(select(RunRow.key).where(RunRow.study_id == row.id, RunRow.status == "finished")))
+    return len(keys - done), len(keys)
+
+
 def curves(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
     """Learning curves of the study's finished network runs: one row per run and epoch,
     ``study, run, label, seed, epoch, train_loss, val_loss`` (epochs numbered on over a
