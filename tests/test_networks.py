@@ -62,12 +62,12 @@ def small_set(body):
     return teacher_dataset(body, task, build("planner", "nf1"), 150, seed=4)
 
 
-def _train(dataset, epochs: int, checkpoint, seed: int = 0):
+def _train(dataset, epochs: int, checkpoint, seed: int = 0, average: float | None = None):
     from callosum.framework.learn.training import train_pairs
 
     torch.manual_seed(seed)
     net = FeedForward(8, 4, (16, 16), 80.0)
-    cfg = TrainingConfig(trajectories=150, epochs=epochs, patience=50, batch_size=256)
+    cfg = TrainingConfig(trajectories=150, epochs=epochs, patience=50, batch_size=256, average=average)
     return net, train_pairs(net, dataset, cfg, checkpoint, seed)
 
 
@@ -81,12 +81,13 @@ def test_training_lowers_the_loss_and_is_deterministic(small_set, tmp_path):
     assert not (tmp_path / "a.pt").exists()  # the checkpoint goes once training is done
 
 
-def test_interrupted_training_resumes_from_its_checkpoint(small_set, tmp_path, monkeypatch):
+@pytest.mark.parametrize("average", [None, 0.99])  # 0.99: longer than an epoch (~30 steps)
+def test_interrupted_training_resumes_from_its_checkpoint(small_set, tmp_path, monkeypatch, average):
     import contextlib
 
     import callosum.framework.learn.training as T
 
-    straight, _ = _train(small_set, 3, tmp_path / "s.pt")
+    straight, _ = _train(small_set, 3, tmp_path / "s.pt", average=average)
 
     class DiesAfterFirstEpoch:  # Ctrl-C right after epoch 1's checkpoint is written
         def __call__(self, k):
@@ -99,10 +100,10 @@ def test_interrupted_training_resumes_from_its_checkpoint(small_set, tmp_path, m
     real = T.progress_bar
     monkeypatch.setattr(T, "progress_bar", lambda *a: contextlib.nullcontext(DiesAfterFirstEpoch()))
     with pytest.raises(KeyboardInterrupt):
-        _train(small_set, 3, tmp_path / "r.pt")
+        _train(small_set, 3, tmp_path / "r.pt", average=average)
     assert (tmp_path / "r.pt").exists()
     monkeypatch.setattr(T, "progress_bar", real)
-    resumed, result = _train(small_set, 3, tmp_path / "r.pt")
+    resumed, result = _train(small_set, 3, tmp_path / "r.pt", average=average)
     assert [e for name, e, _ in result.metrics if name == "val_loss"] == [0, 1, 2]
     for a, b in zip(straight.state_dict().values(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b)

@@ -246,6 +246,16 @@ def test_recurrent_runs_train_through_time_and_others_cannot():
     assert parse_study(text, "s.toml").runs[0].training.relabel is not None
 
 
+def test_select_rolls_out_single_movements_so_chains_are_refused():
+    chained = "training = { select = {}, sequence = { chain = 3 } }"
+    text = NETWORK_RUN.format(task="visual-target", arch="recurrent", extra=chained)
+    assert "select rolls out single movements: it takes no sequence.chain" in _errors(text)
+    text = NETWORK_RUN.format(task="visual-target", arch="recurrent", extra="training = { select = { strict = true } }")
+    from callosum.framework.study import parse_study
+
+    assert parse_study(text, "s.toml").runs[0].training.select.strict
+
+
 def test_evaluation_subset_and_lesion_are_checked_against_the_components():
     text = NETWORK_RUN.format(task="visual-target", arch="recurrent", extra='evaluation = { subset = "touch" }')
     assert "evaluation.subset: task 'visual-target' has no subset of that name (subsets: none)" in _errors(text)
