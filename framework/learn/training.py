@@ -404,7 +404,7 @@ class Relabelling:
     besides the network: the teacher set, the planner that continues each branch, the
     rollout rule, the training trajectories to roll out, and the run's seed; ``field``
     names the config option in errors. ``val_ids``: the validation trajectories, whose
-    tasks ``training.select`` rolls out (None: the training cannot select by rollouts)."""
+    tasks ``training.select`` rolls out."""
 
     config: RelabelConfig | None
     dataset: TeacherDataset
@@ -414,14 +414,14 @@ class Relabelling:
     seed: int
     settle: int
     field: str
-    val_ids: np.ndarray | None = None
+    val_ids: np.ndarray
 
 
 def rollout_reached(model: Network, source: Relabelling, select: SelectConfig) -> Callable[[], float]:
     """The fraction of (up to ``select.problems``) validation tasks the network reaches
     closed-loop, under the run's rollout rule (``select.strict``: the strict reading)."""
-    if source.rollout is None or source.val_ids is None:
-        raise ValueError("training.select needs the run's rollout config and validation trajectories")
+    if source.rollout is None:
+        raise ValueError("training.select needs the run's rollout config")
     rollout, data = source.rollout, source.dataset
     ids = source.val_ids[: select.problems]
     problems = as_problems({k: v[ids] for k, v in data.problems.items()})

@@ -90,7 +90,7 @@ def unfinished(study: str, db: str | Engine = DEFAULT_URL) -> tuple[int, int]:
     an interrupted ``callosum run`` of an edited file leaves its new runs unfinished, and
     the default views, which show the file's runs only, then show fewer rows."""
     with _engine(db) as engine, Session(engine) as session:
-        row = session.scalar(select(StudyRow).where(StudyRow.name == study).options(selectinload(StudyRow.current)))
+        row = _study_row(session, study)
         if row is None:
             return 0, 0
         keys = {c.key for c in row.current}
@@ -346,7 +346,7 @@ def _runs(study: str, db: str | Engine, *, load_metrics: bool, retired: bool = F
     """The study's runs of its file as last run, in the file's order; with ``retired``,
     all its runs (also those since removed or changed in the file) in the order written."""
     with _engine(db) as engine, Session(engine) as session:
-        row = session.scalar(select(StudyRow).where(StudyRow.name == study).options(selectinload(StudyRow.current)))
+        row = _study_row(session, study)
         if row is None:
             known = ", ".join(session.scalars(select(StudyRow.name).order_by(StudyRow.name)))
             raise KeyError(f"no study {study!r} in {_describe(db)}; known: {known or 'none'}")
@@ -359,6 +359,11 @@ def _runs(study: str, db: str | Engine, *, load_metrics: bool, retired: bool = F
         if retired or not position:
             return rows
         return sorted((r for r in rows if r.key in position), key=lambda r: position[r.key])
+
+
+def _study_row(session: Session, study: str) -> StudyRow | None:
+    """The study's row with its current run list (the file as last run), or None."""
+    return session.scalar(select(StudyRow).where(StudyRow.name == study).options(selectinload(StudyRow.current)))
 
 
 def _describe(db: str | Engine) -> str:
