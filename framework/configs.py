@@ -18,7 +18,11 @@ class RelabelConfig(BaseModel):
     branches each rollout at a random step, asks the planner for the way on from there,
     and trains ``epochs`` more epochs (at ``lr``) on the teacher data plus these
     sequences — for a recurrent network the network's own prefix (no loss) then the
-    planner's continuation; for a stateless one the continuation's pairs alone."""
+    planner's continuation; for a stateless one the continuation's pairs alone.
+    ``strict`` rolls out and keeps continuations under the task's strict reading of
+    "reached", so the branch points include the postures a network visits between the
+    loose and the strict goal (None: the loose reading; None rather than False keeps
+    the run keys of earlier relabelled runs)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -26,6 +30,7 @@ class RelabelConfig(BaseModel):
     problems: Count = 4000
     epochs: Count = 10
     lr: Annotated[float, Field(gt=0)] = 1e-3
+    strict: bool | None = None
 
 
 class SelectConfig(BaseModel):

@@ -146,6 +146,37 @@ def test_relabelling_a_feedforward_net_adds_the_planners_way_on_from_its_own_rol
         train_pairs(FeedForward(8, 4, (16, 16), 80.0), small_set, cfg, tmp_path / "c.pt", 0)
 
 
+def test_strict_relabelling_rolls_out_and_keeps_continuations_under_the_strict_rule(body, monkeypatch):
+    """relabel.strict: the net's rollouts run on until the strict goal (so its postures
+    between the loose and the strict radius become branch points) and every
+    continuation kept ends strictly touching; unset, both use the loose rule."""
+    import callosum.framework.learn.relabel as R
+    from callosum.framework.configs import RelabelConfig
+
+    task, planner = build("task", "self-touching"), build("planner", "nf1")
+    touch_set = teacher_dataset(body, task, planner, 60, seed=5)
+    torch.manual_seed(0)
+    net = FeedForward(task.n_inputs, 4, (16, 16), 80.0)
+    rules: list[bool] = []
+    real_drive = R.drive
+
+    def drive(*args, **kwargs):
+        rules.append(kwargs["strict"])
+        return real_drive(*args, **kwargs)
+
+    monkeypatch.setattr(R, "drive", drive)
+    for strict in (None, True):
+        new = R.own_rollout_sequences(
+            net, body, task, touch_set.problems, planner, RolloutConfig(max_steps=150),
+            RelabelConfig(problems=60, strict=strict), settle=0, target="delta",
+            teacher_ids=np.arange(60), rng=np.random.default_rng(2),
+        )  # fmt: skip
+        assert new is not None
+    ends = np.cumsum(new.lengths) - 1  # each sequence's last sample: the planner's final posture
+    assert rules == [False, True]
+    assert task.reached(body, new.posture[ends].astype(float), new.problems, strict=True).all()
+
+
 def test_select_keeps_the_epoch_whose_rollouts_reach_most(small_set, body, tmp_path):
     """training.select: every epoch of every phase is scored by closed-loop rollouts on
     the validation trajectories' tasks, and the network kept is the one that reached

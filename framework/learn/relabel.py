@@ -55,10 +55,13 @@ def own_rollout_sequences(
 ) -> Relabelled | None:
     """Relabelled sequences for ``cfg.problems`` of the teacher tasks ``teacher_ids``
     (``target``: the teacher output field, as in the teacher data); None when the
-    planner reached the goal from none of the branch points."""
+    planner reached the goal from none of the branch points. ``cfg.strict``: the
+    rollouts stop, and the planner's continuations count, only where the goal is
+    reached under the task's strict reading."""
     chosen = rng.choice(teacher_ids, size=min(cfg.problems, len(teacher_ids)), replace=False)
     problems = {k: v[chosen] for k, v in teacher_problems.items()}
-    own, _ = drive(model, body, task, as_problems(problems), rollout, settle=settle)
+    strict = bool(cfg.strict)
+    own, _ = drive(model, body, task, as_problems(problems), rollout, settle=settle, strict=strict)
     last = own.lengths - 1
     branch = np.minimum(rng.integers(1, np.maximum(last, 1) + 1), last)
     q = own.postures[np.arange(len(chosen)), branch]
@@ -66,7 +69,7 @@ def own_rollout_sequences(
     rows = {k: v[ok] for k, v in problems.items()}
     onward = as_problems({**rows, "start": q[ok]})
     plan = planner.plan(body, task, onward)
-    good = score(body, task, onward, plan).outcome == "reached"
+    good = score(body, task, onward, plan, strict).outcome == "reached"
     if not good.any():
         return None
     prefix_q, branch = own.postures[ok][good], branch[ok][good]
