@@ -138,6 +138,11 @@ class TrainingConfig(BaseModel):
     select: SelectConfig | None = Field(
         None, description="keep the epoch whose closed-loop rollouts reach most (None: least validation loss)"
     )
+    subset_weights: dict[str, Annotated[float, Field(gt=0)]] | None = Field(
+        None,
+        description="loss weight of each named kind of problem (the task's subsets, e.g. the dual task's "
+        "{visual = 2}), rescaled to a mean of 1 over the teacher set; other problems weigh 1 before rescaling",
+    )
 
     @model_validator(mode="after")
     def _select_whole_movements(self) -> "TrainingConfig":

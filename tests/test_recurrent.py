@@ -265,6 +265,10 @@ def test_evaluation_subset_and_lesion_are_checked_against_the_components():
     message = _errors(text)
     assert "evaluation.lesion: architecture 'fully-segregated' has no block 'left->rigth'" in message
     assert "left->right" in message  # the blocks it does have are listed
+    text = NETWORK_RUN.format(task="dual", arch="recurrent", extra="training = { subset_weights = { visuals = 2 } }")
+    message = _errors(text)
+    assert "training.subset_weights.visuals: task 'dual' has no subset of that name" in message
+    assert "'visual', 'touch'" in message
 
 
 def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, tmp_path):
@@ -419,3 +423,48 @@ def test_chained_evaluation_carries_the_state_and_scores_every_movement(body, ch
     first = np.arange(0, 12, 3)
     np.testing.assert_array_equal(carried.finals[first], reset.finals[first])
     assert np.abs(carried.finals - reset.finals).max() > 0
+
+
+@pytest.fixture(scope="module")
+def dual_set(body):
+    task = build("task", "dual", {"visual": {"targets": "one-or-two"}})
+    return teacher_dataset(body, task, build("planner", "nf1"), 40, seed=3)
+
+
+def test_subset_weights_weigh_each_kind_of_trajectory_and_keep_the_mean(dual_set):
+    from callosum.framework.learn.sequences import TeacherSequences
+
+    def weights(subset_weights):
+        cfg = TrainingConfig(trajectories=40, target="delta", subset_weights=subset_weights, sequence=SequenceConfig())
+        data = TeacherSequences(dual_set, cfg, 1.0)
+        ids = np.arange(len(data))
+        return data.batch(ids).w.numpy(), data, ids
+
+    plain, data, ids = weights(None)
+    weighted, _, _ = weights({"visual": 3.0})
+    touch = dual_set.task.is_touch({k: v[ids] for k, v in data.problems.items()})
+    assert touch.any() and (~touch).any()
+    scored = plain > 0
+    ratio = weighted[scored] / plain[scored]
+    per_trajectory = np.broadcast_to(np.where(touch, 1.0, 3.0), plain.shape)[scored]
+    # visual samples weigh 3x touch ones, sample for sample: one rescaling constant
+    np.testing.assert_allclose(ratio / per_trajectory, (ratio / per_trajectory)[0], rtol=1e-5)
+    # rescaled so that the teacher samples' weights sum as plain training's do
+    steps = np.arange(plain.shape[0])[:, None] - data.seq.settle
+    teacher = (steps >= 0) & (steps < data.lengths[ids][None, :])
+    np.testing.assert_allclose(weighted[teacher].sum(), plain[teacher].sum(), rtol=1e-5)
+
+
+def test_subset_weights_weigh_pair_training_rows_by_their_trajectory(body):
+    from callosum.framework.learn.training import dataset_tensors
+
+    task = build("task", "dual", {"visual": {"targets": "one-or-two"}})
+    data = teacher_dataset(body, task, build("planner", "nf1"), 40, seed=3)
+    plain = dataset_tensors(data, TrainingConfig(trajectories=40, goal_samples=0), 1.0)
+    weighted = dataset_tensors(
+        data, TrainingConfig(trajectories=40, goal_samples=0, subset_weights={"touch": 2.0}), 1.0
+    )
+    touch = task.is_touch(data.problems)[np.asarray(data.arrays["trajectory"])]
+    ratio = (weighted.w / plain.w).numpy()
+    np.testing.assert_allclose(ratio[touch] / ratio[~touch].mean(), 2.0, rtol=1e-5)
+    np.testing.assert_allclose(float(weighted.w.mean()), 1.0, rtol=1e-5)

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
-from callosum.framework.contracts import as_problems
+from callosum.framework.contracts import Problems, as_problems
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.relabel import Relabelled
 from callosum.framework.drive.protocol import require_chained
@@ -30,6 +30,7 @@ from callosum.framework.learn.training import (
     TrainResult,
     loss_weights,
     phased_training,
+    subset_weights,
     validation_trajectories,
 )
 
@@ -64,7 +65,15 @@ class TeacherSequences:
         self.target = np.asarray(dataset.arrays[cfg.target], dtype=float)
         self.scored = np.ones(len(ids), dtype=bool)
         self.problems = {k: np.asarray(v) for k, v in dataset.problems.items()}
-        self.weight_scale = float(np.mean(loss_weights(self.target, cfg.loss_floor)))
+        subset = self._subset(as_problems(self.problems))
+        per_sample = subset if isinstance(subset, float) else subset[ids]
+        self.weight_scale = float(np.mean(loss_weights(self.target, cfg.loss_floor) * per_sample))
+
+    def _subset(self, problems: Problems) -> np.ndarray | float:
+        """The problems' ``training.subset_weights`` (1 without them)."""
+        if not self.cfg.subset_weights:
+            return 1.0
+        return subset_weights(self.dataset.task, self.cfg.subset_weights, as_problems(problems))
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -126,6 +135,7 @@ class TeacherSequences:
             offset = self._offsets(rng, q.shape)
             q, y = q + offset, np.where(valid[..., None], y - offset, 0.0)
         problems = as_problems({k: v[trajectories] for k, v in self.problems.items()})
+        subset = self._subset(problems)
         x = task.encode(body, q, problems)
         if settle:
             start = np.repeat(self.posture[self.starts[trajectories]][:, None], seq.settle, axis=1)
@@ -133,7 +143,7 @@ class TeacherSequences:
             y = np.concatenate([np.zeros((len(trajectories), seq.settle, y.shape[-1])), y], 1)
             valid = np.concatenate([np.ones((len(trajectories), seq.settle), dtype=bool), valid], 1)
         w = loss_weights(y, self.cfg.loss_floor) / self.weight_scale
-        return x, y, w * valid
+        return x, y, w * (valid if isinstance(subset, float) else valid * subset[:, None])
 
     def _offsets(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
         """AR(1) offsets, 0 at the start posture, drifting with stationary sd ``noise``."""

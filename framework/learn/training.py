@@ -22,7 +22,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from callosum.framework.store.atomic import atomic_path
 from callosum.framework.configs import RelabelConfig, RolloutConfig, SelectConfig, TrainingConfig
-from callosum.framework.contracts import as_problems
+from callosum.framework.contracts import Problems, as_problems
 from callosum.framework.learn.auxiliary import auxiliary_loss, auxiliary_targets
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.relabel import Relabelled, own_rollout_sequences
@@ -33,7 +33,9 @@ from callosum.framework.progress import console, progress_bar
 from callosum.framework.store.metric import Metric
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Planner
+    from collections.abc import Mapping
+
+    from callosum.framework.contracts import Planner, Task
 
 ENCODE_CHUNK = 500_000
 
@@ -98,18 +100,33 @@ class Pairs:
     loss_floor: float
     weight_mean: float
 
-    def append(self, x: np.ndarray, raw: np.ndarray) -> torch.Tensor:
-        """Add rows (inputs, teacher outputs in output units); returns their indices."""
+    def append(self, x: np.ndarray, raw: np.ndarray, weight: np.ndarray | None = None) -> torch.Tensor:
+        """Add rows (inputs, teacher outputs in output units, and their subset weights,
+        if any); returns their indices."""
         start = len(self.x)
+        w = loss_weights(raw, self.loss_floor) / self.weight_mean
+        w = w if weight is None else w * weight
         self.x = torch.cat([self.x, torch.from_numpy(x.astype(np.float32))])
         self.y = torch.cat([self.y, torch.from_numpy((raw / self.output_scale).astype(np.float32))])
-        self.w = torch.cat([self.w, torch.from_numpy(loss_weights(raw, self.loss_floor) / self.weight_mean)])
+        self.w = torch.cat([self.w, torch.from_numpy(w.astype(np.float32))])
         return torch.arange(start, len(self.x))
 
 
 def loss_weights(raw: np.ndarray, floor: float) -> np.ndarray:
     """1 / max(|teacher output|, floor)², unnormalised (see ``TrainingConfig.loss_floor``)."""
     return 1.0 / np.maximum(np.linalg.norm(raw, axis=-1), floor) ** 2
+
+
+def subset_weights(task: Task, weights: Mapping[str, float] | None, problems: Problems) -> np.ndarray:
+    """Per-problem loss weights of ``training.subset_weights``: the product of the
+    weights of the task's subsets that hold a problem, 1 where none does. Unnormalised:
+    each training divides its samples' weights by their mean over the teacher set, so
+    the loss keeps its scale (and the gradient clip its meaning)."""
+    out = np.ones(len(problems["start"]))
+    subsets = getattr(task, "subsets", {})
+    for name, weight in (weights or {}).items():
+        out = np.where(np.asarray(subsets[name](problems), dtype=bool), out * weight, out)
+    return out
 
 
 def dataset_tensors(dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float, seed: int = 0) -> Pairs:
@@ -130,7 +147,13 @@ def dataset_tensors(dataset: TeacherDataset, cfg: TrainingConfig, output_scale: 
         )
         raw = np.concatenate([raw, extra[cfg.target].astype(np.float32)])
     y = torch.from_numpy(raw / output_scale)
-    w = torch.from_numpy(loss_weights(raw, cfg.loss_floor))
+    weights = loss_weights(raw, cfg.loss_floor)
+    if cfg.subset_weights:
+        traj = np.asarray(dataset.arrays["trajectory"], dtype=np.int64)
+        traj = traj if extra is None else np.concatenate([traj, extra["trajectory"]])
+        per_problem = subset_weights(dataset.task, cfg.subset_weights, as_problems(dataset.problems))
+        weights = (weights * per_problem[traj]).astype(np.float32)
+    w = torch.from_numpy(weights)
     mean = float(w.mean())
     return Pairs(x, y, w / mean, output_scale, cfg.loss_floor, mean)
 
@@ -373,7 +396,8 @@ def train_pairs(
         of = np.repeat(np.arange(len(new.lengths)), new.lengths)[keep]
         problems = {k: v[of] for k, v in new.problems.items()}
         x = dataset.task.encode(dataset.body, new.posture[keep], as_problems(problems))
-        rows = torch.cat([rows, pairs.append(x, new.target[keep].astype(np.float32))])
+        weight = subset_weights(dataset.task, cfg.subset_weights, as_problems(problems)) if cfg.subset_weights else None
+        rows = torch.cat([rows, pairs.append(x, new.target[keep].astype(np.float32), weight)])
         return len(new.lengths)
 
     return phased_training(

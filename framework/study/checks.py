@@ -108,7 +108,8 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
     """Options that depend on the components: recurrent architectures train through
     time (``training.sequence`` filled with defaults, so it is part of the key) and
     others cannot; ``evaluation.lesion`` names blocks the network has;
-    ``evaluation.subset`` is one the task defines."""
+    ``evaluation.subset`` and the names in ``training.subset_weights`` are subsets the
+    task defines."""
     arch, training, evaluation = (data.get(k) for k in ("architecture", "training", "evaluation"))
     evaluation = evaluation if isinstance(evaluation, dict) else {}
     found: list[Problem] = []
@@ -135,18 +136,20 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
             )
         if isinstance(evaluation.get("lesion"), list):
             found += _unknown_blocks(builder, arch.name, evaluation["lesion"], data, reg)
-    if evaluation.get("subset") is not None and isinstance(data.get("task"), ComponentRef):
+    weights = training.get("subset_weights") if isinstance(training, dict) else None
+    named: list[tuple[Loc, Any]] = (
+        [(("evaluation", "subset"), evaluation["subset"])] if evaluation.get("subset") is not None else []
+    )
+    named += [(("training", "subset_weights", name), name) for name in weights or {}]
+    if named and isinstance(data.get("task"), ComponentRef):
         task = data["task"]
         subsets = getattr(reg.get("task", task.name).build(task.params), "subsets", {})
-        if evaluation["subset"] not in subsets:
-            known = ", ".join(map(repr, subsets)) or "none"
-            found.append(
-                (
-                    ("evaluation", "subset"),
-                    f"task {task.name!r} has no subset of that name (subsets: {known})",
-                    evaluation["subset"],
-                )
-            )
+        known = ", ".join(map(repr, subsets)) or "none"
+        found += [
+            (loc, f"task {task.name!r} has no subset of that name (subsets: {known})", name)
+            for loc, name in named
+            if name not in subsets
+        ]
     return found
 
 
