@@ -138,6 +138,11 @@ class TrainingConfig(BaseModel):
     select: SelectConfig | None = Field(
         None, description="keep the epoch whose closed-loop rollouts reach most (None: least validation loss)"
     )
+    strict_teacher: bool | None = Field(
+        None,
+        description="learn only from the teacher trajectories that reach under the task's strict reading "
+        "(an idle arm's hand held at every step, a touch inside the half radius); None keeps every one",
+    )
     subset_weights: dict[str, Annotated[float, Field(gt=0)]] | None = Field(
         None,
         description="loss weight of each named kind of problem (the task's subsets, e.g. the dual task's "

@@ -87,3 +87,27 @@ def test_self_touch_dataset(body):
 def test_empty_dataset_is_an_error(body):
     with pytest.raises(ValueError, match="at least one"):
         teacher_dataset(body, build("task", "posture-to-posture"), build("planner", "nf1"), 0, seed=0)
+
+
+def test_strict_demonstrations_keep_the_trajectories_whose_idle_arm_holds_all_the_way(body):
+    from callosum.framework.learn.datasets import strict_demonstrations
+
+    task = build("task", "visual-target", {"targets": "one-or-two"})
+    full = teacher_dataset(body, task, build("planner", "nf1"), 300, seed=4)
+    strict = strict_demonstrations(full)
+    a, ids = full.arrays, np.asarray(full.arrays["trajectory"])
+
+    def holds_throughout(t: int) -> bool:
+        rows = np.flatnonzero(ids == t)
+        problem = {k: v[t : t + 1] for k, v in full.problems.items()}
+        return bool(task.holding(body, a["posture"][rows][None].astype(float), problem).all())
+
+    held = np.array([holds_throughout(t) for t in range(full.n_trajectories)])
+    assert 0 < strict.n_trajectories < full.n_trajectories  # nf1 bends some idle arms on the way
+    assert strict.n_trajectories == held.sum()  # its one-target trajectories all reach; holding decides
+    kept = np.flatnonzero(held)
+    np.testing.assert_array_equal(strict.problems["start"], full.problems["start"][kept])
+    new_ids = np.asarray(strict.arrays["trajectory"])
+    assert set(np.unique(new_ids)) == set(range(strict.n_trajectories))
+    for new, old in ((0, kept[0]), (strict.n_trajectories - 1, kept[-1])):
+        np.testing.assert_array_equal(strict.arrays["posture"][new_ids == new], a["posture"][ids == old])

@@ -84,6 +84,37 @@ def teacher_dataset(body: Body, task: Task, planner: Planner, n: int, seed: int)
     return TeacherDataset(body, task, arrays)
 
 
+def strict_demonstrations(dataset: TeacherDataset) -> TeacherDataset:
+    """The trajectories of ``dataset`` that reach under the task's strict reading, numbered
+    anew (``training.strict_teacher``): nf1 bends an idle arm on its way around the
+    other and returns it at the goal, and touches inside the full sensor radius only,
+    which networks copy without the precision to undo (docs/decisions.md)."""
+    from callosum.framework.drive.scoring import score
+    from callosum.framework.drive.trajectories import Trajectories
+
+    a = dataset.arrays
+    ids, steps = np.asarray(a["trajectory"], dtype=np.int64), np.asarray(a["step"], dtype=np.int64)
+    lengths = np.bincount(ids, minlength=dataset.n_trajectories)
+    keep = np.zeros(dataset.n_trajectories, dtype=bool)
+    starts = np.concatenate([[0], np.cumsum(lengths)])
+    for lo in range(0, dataset.n_trajectories, CHUNK):
+        hi = min(lo + CHUNK, dataset.n_trajectories)
+        rows = slice(int(starts[lo]), int(starts[hi]))
+        postures = np.full((hi - lo, int(lengths[lo:hi].max()), dataset.body.n_joints), np.nan)
+        postures[ids[rows] - lo, steps[rows]] = a["posture"][rows]
+        problems = as_problems({k: v[lo:hi] for k, v in dataset.problems.items()})
+        traj = Trajectories(postures, lengths[lo:hi], int(lengths[lo:hi].max()))
+        keep[lo:hi] = score(dataset.body, dataset.task, problems, traj, strict=True).outcome == "reached"
+    if not keep.any():
+        raise ValueError("training.strict_teacher: no teacher trajectory reaches under the strict reading")
+    sample = keep[ids]
+    renumber = np.cumsum(keep) - 1
+    arrays = {k: np.asarray(v)[sample] for k, v in a.items() if not k.startswith("problem.")}
+    arrays["trajectory"] = renumber[ids[sample]].astype(np.int32)
+    arrays.update({f"problem.{k}": np.asarray(v)[keep] for k, v in dataset.problems.items()})
+    return TeacherDataset(dataset.body, dataset.task, arrays)
+
+
 def _generate(body: Body, task: Task, planner: Planner, n: int, seed: int) -> dict[str, np.ndarray]:
     problems = task.sample(body, n, dataset_rng(seed))
     hold = problems.get("hold", np.zeros(n, dtype=np.int64))
