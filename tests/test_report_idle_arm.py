@@ -1,0 +1,62 @@
+"""reports/idle_arm.py on a tiny visual-target study: its per-trial reading of the final
+hands agrees with the scorer, and the report prints its lines."""
+
+from __future__ import annotations
+
+import runpy
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from callosum.framework.cli import app
+from callosum.framework.store import results
+
+ROOT = Path(__file__).resolve().parent.parent
+STUDY = """\
+name = "idle"
+
+[defaults]
+body = { name = "two-arm-planar" }
+task = { name = "visual-target", targets = "one-or-two" }
+planner = { name = "nf1" }
+architecture = { name = "recurrent", hidden = 8 }
+evaluation = { n = 12, record = 0 }
+training = { trajectories = 60, target = "delta", epochs = 2, patience = 2, sequence = { batch = 16 } }
+
+[[runs]]
+label = "visual"
+"""
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory) -> str:
+    root = tmp_path_factory.mktemp("idle")
+    (root / "idle.toml").write_text(STUDY)
+    url = f"sqlite:///{root / 'results.db'}"
+    done = CliRunner().invoke(app, ["run", str(root / "idle.toml"), "--db", url, "--artifacts", str(root / "runs")])
+    assert done.exit_code == 0, done.output
+    return url
+
+
+def test_final_hands_agree_with_the_scorer(db):
+    report = runpy.run_path(str(ROOT / "reports" / "idle_arm.py"))
+    key = results.runs("idle", db=db).run.iloc[0]
+    f = report["final_hands"](key, "idle", 60, db)
+    one, outcome = f["one"], f["outcome"]
+    assert one.sum() > 20  # a third of the trials each: left only, right only, both
+    holds = f["on_target"] & ~f["idle_off"]  # the loose rule at the final posture
+    # a reached trial ends where the rule first holds; a trial that ran out or stopped never met it
+    assert holds[outcome == "reached"].all()
+    assert not holds[np.isin(outcome, ["stopped", "oscillating"])].any()
+    assert np.isin(outcome[one], ["stopped", "oscillating"]).any()  # the check above is not vacuous
+
+
+def test_report_prints_teacher_and_network_lines(db, capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["idle_arm.py", "--db", db, "--study", "idle", "--label", "visual", "--n", "30"])
+    runpy.run_path(str(ROOT / "reports" / "idle_arm.py"), run_name="__main__")
+    text = capsys.readouterr().out
+    assert "one-target trajectories; the strict reading keeps" in text
+    assert "of one-target trials; of them, moving hand on target" in text
