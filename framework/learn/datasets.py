@@ -86,9 +86,10 @@ def teacher_dataset(body: Body, task: Task, planner: Planner, n: int, seed: int)
 
 def strict_demonstrations(dataset: TeacherDataset) -> TeacherDataset:
     """The trajectories of ``dataset`` that reach under the task's strict reading, numbered
-    anew (``training.strict_teacher``): nf1 bends an idle arm on its way around the
-    other and returns it at the goal, and touches inside the full sensor radius only,
-    which networks copy without the precision to undo (docs/decisions.md)."""
+    anew (``training.strict_teacher``). Why: nf1 bends an idle arm on its way around the
+    other and returns it at the goal, and some of its touches land outside half the
+    sensor radius; networks copy both without the precision to undo them
+    (docs/decisions.md, "Strict teacher")."""
     from callosum.framework.drive.scoring import score
     from callosum.framework.drive.trajectories import Trajectories
 
