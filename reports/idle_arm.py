@@ -110,10 +110,10 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=3000)
     parser.add_argument("--db", default="sqlite:///results.db")
     args = parser.parse_args()
-    runs = results.runs(args.study, db=args.db)
-    keys = runs.loc[runs.label == args.label, "run"].tolist()
-    if not keys:
-        raise SystemExit(f"no runs labelled {args.label!r} in study {args.study!r}")
+    try:
+        keys = results.labelled(args.study, args.label, db=args.db)
+    except LookupError as error:
+        raise SystemExit(str(error)) from None
     print(f"{args.study} {args.label!r}")
     print("  " + teacher_detours(keys[0], args.study, args.db))
     for key in keys:

@@ -51,10 +51,10 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=3000)
     parser.add_argument("--db", default="sqlite:///results.db")
     args = parser.parse_args()
-    runs = results.runs(args.study, db=args.db)
-    keys = runs.loc[runs.label == args.label, "run"].tolist()
-    if not keys:
-        raise SystemExit(f"no runs labelled {args.label!r} in study {args.study!r}")
+    try:
+        keys = results.labelled(args.study, args.label, db=args.db)
+    except LookupError as error:
+        raise SystemExit(str(error)) from None
     q = "/".join(f"{x:g}" for x in QUANTILES)
     print(f"{args.study} {args.label!r}: resting max-joint error (deg) at quantiles {q}, {args.n:,} tune tasks each")
     for key in keys:

@@ -126,6 +126,16 @@ def test_runs_lists_every_run(db: str) -> None:
     assert frame["run"].tolist() == [r.key for r in make_study().runs]
 
 
+def test_labelled_lists_a_label_s_finished_runs_and_names_the_labels_when_none(db: str) -> None:
+    keys = [r.key for r in make_study().runs]
+    assert results.labelled("planners", "nf1", db) == keys[:2]
+    assert results.labelled("planners", "line", db) == keys[2:3]  # seed 1 failed
+    with pytest.raises(
+        LookupError, match=r"no finished runs labelled 'nf2' in study 'planners' \(labels: 'nf1', 'line'\)"
+    ):
+        results.labelled("planners", "nf2", db)
+
+
 def test_summary_pivots_varying_params_and_last_step(db: str) -> None:
     table = results.summary("planners", db)
     assert list(table.columns) == [

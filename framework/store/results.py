@@ -85,6 +85,17 @@ def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     return pd.DataFrame(records, columns=columns)
 
 
+def labelled(study: str, label: str, db: str | Engine = DEFAULT_URL) -> list[str]:
+    """Keys of the study's finished runs with that label (one per seed), in run order;
+    a ``LookupError`` naming the study's labels when there are none."""
+    frame = runs(study, db=db)
+    keys = frame.loc[(frame.label == label) & (frame.status == "finished"), "run"].tolist()
+    if not keys:
+        known = ", ".join(repr(x) for x in dict.fromkeys(frame.label)) or "none"
+        raise LookupError(f"no finished runs labelled {label!r} in study {study!r} (labels: {known})")
+    return keys
+
+
 def unfinished(study: str, db: str | Engine = DEFAULT_URL) -> tuple[int, int]:
     """(runs of the study file as last run that have not finished, runs in that file):
     an interrupted ``callosum run`` of an edited file leaves its new runs unfinished, and
