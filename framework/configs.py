@@ -76,6 +76,11 @@ class SequenceConfig(BaseModel):
         0.9, description="AR(1) coefficient of ε from step to step (0 = independent)"
     )
     clip: Annotated[float, Field(gt=0)] = Field(1.0, description="gradient-norm clip per minibatch")
+    idle_weight: Annotated[float, Field(gt=0)] | None = Field(
+        None,
+        description="loss weight on the outputs of an idle arm (its goal posture is its start: no "
+        "target), against 1 for the others; the weights are rescaled to mean 1 over the teacher set",
+    )
     relabel: RelabelConfig | None = Field(None, description="then train on the network's own rollouts")
     chain: Annotated[int, Field(strict=True, ge=2)] | None = Field(
         None,

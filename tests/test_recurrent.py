@@ -438,7 +438,7 @@ def test_subset_weights_weigh_each_kind_of_trajectory_and_keep_the_mean(dual_set
         cfg = TrainingConfig(trajectories=40, target="delta", subset_weights=subset_weights, sequence=SequenceConfig())
         data = TeacherSequences(dual_set, cfg, 1.0)
         ids = np.arange(len(data))
-        return data.batch(ids).w.numpy(), data, ids
+        return data.batch(ids).w.numpy()[..., 0], data, ids  # one weight for all outputs here
 
     plain, data, ids = weights(None)
     weighted, _, _ = weights({"visual": 3.0})
@@ -450,6 +450,28 @@ def test_subset_weights_weigh_each_kind_of_trajectory_and_keep_the_mean(dual_set
     # visual samples weigh 3x touch ones, sample for sample: one rescaling constant
     np.testing.assert_allclose(ratio / per_trajectory, (ratio / per_trajectory)[0], rtol=1e-5)
     # rescaled so that the teacher samples' weights sum as plain training's do
+    steps = np.arange(plain.shape[0])[:, None] - data.seq.settle
+    teacher = (steps >= 0) & (steps < data.lengths[ids][None, :])
+    np.testing.assert_allclose(weighted[teacher].sum(), plain[teacher].sum(), rtol=1e-5)
+
+
+def test_idle_weight_weighs_the_outputs_of_an_arm_without_a_target_and_keeps_the_mean(visual_set):
+    from callosum.framework.learn.sequences import TeacherSequences
+
+    def weights(idle_weight):
+        seq = SequenceConfig(idle_weight=idle_weight)
+        data = TeacherSequences(visual_set, TrainingConfig(trajectories=200, target="delta", sequence=seq), 1.0)
+        ids = np.arange(len(data))
+        return data.batch(ids).w.numpy(), data, ids
+
+    plain, data, ids = weights(None)
+    weighted, _, _ = weights(4.0)
+    idle_joints = np.repeat(~data.problems["target_mask"][ids], 2, axis=1)  # (B, 4): θ1, θ2 left; θ3, θ4 right
+    assert idle_joints.any() and (~idle_joints).all(1).any()  # one-target and two-target trajectories
+    scored = plain > 0
+    ratio = weighted[scored] / plain[scored]
+    expected = np.broadcast_to(np.where(idle_joints, 4.0, 1.0)[None], plain.shape)[scored]
+    np.testing.assert_allclose(ratio / expected, (ratio / expected)[0], rtol=1e-5)  # 4x, one rescaling
     steps = np.arange(plain.shape[0])[:, None] - data.seq.settle
     teacher = (steps >= 0) & (steps < data.lengths[ids][None, :])
     np.testing.assert_allclose(weighted[teacher].sum(), plain[teacher].sum(), rtol=1e-5)

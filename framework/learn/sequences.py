@@ -45,7 +45,7 @@ POOL = 16  # batches whose trajectories are sorted by length together
 class Batch:
     x: torch.Tensor  # (T, B, n_inputs)
     y: torch.Tensor  # (T, B, outputs), in output units
-    w: torch.Tensor  # (T, B) loss weight; 0 on padding
+    w: torch.Tensor  # (T, B, outputs) loss weight; 0 on padding
 
 
 class TeacherSequences:
@@ -67,6 +67,8 @@ class TeacherSequences:
         self.problems = {k: np.asarray(v) for k, v in dataset.problems.items()}
         subset = self._subset(as_problems(self.problems))
         per_sample = subset if isinstance(subset, float) else subset[ids]
+        self.joint_weights = self._joint_weights(as_problems(self.problems))
+        per_sample = per_sample * self.joint_weights[ids].mean(-1)
         self.weight_scale = float(np.mean(loss_weights(self.target, cfg.loss_floor) * per_sample))
 
     def _subset(self, problems: Problems) -> np.ndarray | float:
@@ -74,6 +76,17 @@ class TeacherSequences:
         if not self.cfg.subset_weights:
             return 1.0
         return subset_weights(self.dataset.task, self.cfg.subset_weights, as_problems(problems))
+
+    def _joint_weights(self, problems: Problems) -> np.ndarray:
+        """(n, joints) output weights of ``sequence.idle_weight``: that weight on each joint
+        whose goal angle is its start angle (an arm without a target keeps its start
+        posture, so its whole way back after a detour is in the loss), 1 elsewhere."""
+        n, joints = len(problems["start"]), self.target.shape[-1]
+        if self.seq.idle_weight is None:
+            return np.ones((n, joints))
+        task, body = self.dataset.task, self.dataset.body
+        idle = task.goal_postures(body, problems) == np.asarray(problems["start"])  # NaN goals: False
+        return np.where(idle, self.seq.idle_weight, 1.0)
 
     def __len__(self) -> int:
         return len(self.lengths)
@@ -88,6 +101,7 @@ class TeacherSequences:
         self.target = np.concatenate([self.target, target])
         self.scored = np.concatenate([self.scored, scored])
         self.problems = {k: np.concatenate([v, problems[k]]) for k, v in self.problems.items()}
+        self.joint_weights = np.concatenate([self.joint_weights, self._joint_weights(as_problems(problems))])
         return ids
 
     @property
@@ -113,7 +127,8 @@ class TeacherSequences:
         x = np.concatenate([x, np.repeat(x[:, -1:], seq.delay, axis=1)], 1)  # inputs go on while the answer lags
         y = np.concatenate([np.zeros((len(units), seq.delay, y.shape[-1])), y], 1)
         # the lag steps ask for stillness, weighted like any zero target
-        w = np.concatenate([np.full((len(units), seq.delay), 1.0 / self.cfg.loss_floor**2 / self.weight_scale), w], 1)
+        lag = np.full((len(units), seq.delay, w.shape[-1]), 1.0 / self.cfg.loss_floor**2 / self.weight_scale)
+        w = np.concatenate([lag, w], 1)
         as_time_major = lambda a: torch.from_numpy(np.ascontiguousarray(np.swapaxes(a, 0, 1), dtype=np.float32))  # noqa: E731
         return Batch(as_time_major(x), as_time_major(y / self.scale), as_time_major(w))
 
@@ -143,7 +158,8 @@ class TeacherSequences:
             y = np.concatenate([np.zeros((len(trajectories), seq.settle, y.shape[-1])), y], 1)
             valid = np.concatenate([np.ones((len(trajectories), seq.settle), dtype=bool), valid], 1)
         w = loss_weights(y, self.cfg.loss_floor) / self.weight_scale
-        return x, y, w * (valid if isinstance(subset, float) else valid * subset[:, None])
+        w = w * (valid if isinstance(subset, float) else valid * subset[:, None])
+        return x, y, w[..., None] * self.joint_weights[trajectories][:, None, :]
 
     def _offsets(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
         """AR(1) offsets, 0 at the start posture, drifting with stationary sd ``noise``."""
@@ -168,7 +184,7 @@ class TeacherSequences:
 
 def sequence_loss(model: torch.nn.Module, batch: Batch) -> torch.Tensor:
     out, _ = model.run(batch.x, model.initial_state(batch.x.shape[1]))  # type: ignore[operator]  # nn.Module types attributes as Tensor | Module
-    return (batch.w[..., None] * (out - batch.y) ** 2).sum() / (batch.w.gt(0).sum() * batch.y.shape[-1])
+    return (batch.w * (out - batch.y) ** 2).sum() / (batch.w.gt(0).any(-1).sum() * batch.y.shape[-1])
 
 
 def train_sequences(
