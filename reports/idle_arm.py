@@ -18,7 +18,6 @@ Two things, for the runs of a study with that label (visual-target or dual task)
 
 from __future__ import annotations
 
-import argparse
 from typing import Any
 
 import numpy as np
@@ -31,6 +30,7 @@ from callosum.framework.learn.datasets import strict_demonstrations, teacher_dat
 from callosum.framework.learn.trained import settle_steps
 from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store import results
+from callosum.framework.store.report_args import labelled_runs
 
 HANDS = [0, 5]  # the chain points of the left and right hand tips (two-arm-planar)
 
@@ -104,16 +104,7 @@ def network_failures(run: str, study: str, n: int, db: str) -> dict[str, tuple[f
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--study", default="table2")
-    parser.add_argument("--label", default="visual target (Fig. 14)")
-    parser.add_argument("--n", type=int, default=3000)
-    parser.add_argument("--db", default="sqlite:///results.db")
-    args = parser.parse_args()
-    try:
-        keys = results.labelled(args.study, args.label, db=args.db)
-    except LookupError as error:
-        raise SystemExit(str(error)) from None
+    args, keys = labelled_runs(__doc__.splitlines()[0], study="table2", label="visual target (Fig. 14)")
     print(f"{args.study} {args.label!r}")
     print("  " + teacher_detours(keys[0], args.study, args.db))
     for key in keys:

@@ -14,7 +14,6 @@ one that stops far off has a spurious fixed point.
 
 from __future__ import annotations
 
-import argparse
 
 import numpy as np
 
@@ -23,6 +22,7 @@ from callosum.framework.drive.scoring import score
 from callosum.framework.learn.bridges import load_network
 from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store import results
+from callosum.framework.store.report_args import labelled_runs
 
 QUANTILES = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -45,16 +45,7 @@ def quantiles(errors: np.ndarray) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--study", default="table1")
-    parser.add_argument("--label", default="posture-to-posture")
-    parser.add_argument("--n", type=int, default=3000)
-    parser.add_argument("--db", default="sqlite:///results.db")
-    args = parser.parse_args()
-    try:
-        keys = results.labelled(args.study, args.label, db=args.db)
-    except LookupError as error:
-        raise SystemExit(str(error)) from None
+    args, keys = labelled_runs(__doc__.splitlines()[0], study="table1", label="posture-to-posture")
     q = "/".join(f"{x:g}" for x in QUANTILES)
     print(f"{args.study} {args.label!r}: resting max-joint error (deg) at quantiles {q}, {args.n:,} tune tasks each")
     for key in keys:

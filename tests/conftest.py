@@ -1,15 +1,16 @@
-"""Shared fixtures: the default body and task, a per-session map cache, and a fresh
-results database on SQLite and on PostgreSQL."""
+"""Shared fixtures: the default body and task, a per-session map cache, a fresh
+results database on SQLite and on PostgreSQL, and a runner of tiny study files."""
 
 from __future__ import annotations
 
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
 from sqlalchemy import create_engine, make_url
+from typer.testing import CliRunner
 
 from callosum.plugins.tasks.posture_to_posture import PostureToPosture, PostureToPostureConfig
 from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
@@ -59,3 +60,22 @@ def db_url(request: pytest.FixtureRequest, tmp_path) -> Iterator[str]:
     with admin.connect() as conn:
         conn.exec_driver_sql(f'DROP DATABASE "{name}" WITH (FORCE)')
     admin.dispose()
+
+
+@pytest.fixture(scope="session")
+def run_study(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, str], str]:
+    """``run_study(name, text)``: write the study file ``name.toml`` to a fresh folder,
+    ``callosum run`` it there (its database and artifacts beside it) and return the
+    database URL; a failed run fails the test with the CLI's output."""
+    from callosum.framework.cli import app
+
+    def run(name: str, text: str) -> str:
+        root = tmp_path_factory.mktemp(name)
+        (root / f"{name}.toml").write_text(text)
+        url = f"sqlite:///{root / 'results.db'}"
+        args = ["run", str(root / f"{name}.toml"), "--db", url, "--artifacts", str(root / "runs")]
+        done = CliRunner().invoke(app, args)
+        assert done.exit_code == 0, done.output
+        return url
+
+    return run

@@ -47,13 +47,8 @@ seed = [0, 1]
 
 
 @pytest.fixture(scope="module")
-def db(tmp_path_factory) -> str:
-    root = tmp_path_factory.mktemp("beyond")
-    (root / "beyond.toml").write_text(STUDY)
-    url = f"sqlite:///{root / 'results.db'}"
-    done = CliRunner().invoke(app, ["run", str(root / "beyond.toml"), "--db", url, "--artifacts", str(root / "runs")])
-    assert done.exit_code == 0, done.output
-    return url
+def db(run_study) -> str:
+    return run_study("beyond", STUDY)
 
 
 def _png(path: Path) -> None:

@@ -9,9 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
-from callosum.framework.cli import app
 from callosum.framework.store import results
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -32,13 +30,8 @@ label = "visual"
 
 
 @pytest.fixture(scope="module")
-def db(tmp_path_factory) -> str:
-    root = tmp_path_factory.mktemp("idle")
-    (root / "idle.toml").write_text(STUDY)
-    url = f"sqlite:///{root / 'results.db'}"
-    done = CliRunner().invoke(app, ["run", str(root / "idle.toml"), "--db", url, "--artifacts", str(root / "runs")])
-    assert done.exit_code == 0, done.output
-    return url
+def db(run_study) -> str:
+    return run_study("idle", STUDY)
 
 
 def test_final_hands_agree_with_the_scorer(db):
