@@ -31,6 +31,11 @@ class RelabelConfig(BaseModel):
     epochs: Count = 10
     lr: Annotated[float, Field(gt=0)] = 1e-3
     strict: bool | None = None
+    branch_from: Annotated[float, Field(gt=0, lt=1)] | None = Field(
+        None,
+        description="draw each branch step from the rollout's last (1 - branch_from) of steps, "
+        "e.g. 0.5: its second half (None: from any step after the first)",
+    )
 
 
 class SelectConfig(BaseModel):

@@ -177,6 +177,38 @@ def test_strict_relabelling_rolls_out_and_keeps_continuations_under_the_strict_r
     assert task.reached(body, new.posture[ends].astype(float), new.problems, strict=True).all()
 
 
+def test_branch_from_cuts_each_rollout_only_in_its_last_part(small_set, body, monkeypatch):
+    """relabel.branch_from = 0.6: every relabelled sequence's own prefix covers at least
+    60 % of that task's rollout steps; unset, branch points also fall earlier."""
+    import callosum.framework.learn.relabel as R
+    from callosum.framework.configs import RelabelConfig
+
+    rollouts: list[tuple[np.ndarray, np.ndarray]] = []
+    real_drive = R.drive
+
+    def drive(model, body, task, problems, *args, **kwargs):
+        traj, acts = real_drive(model, body, task, problems, *args, **kwargs)
+        rollouts.append((np.asarray(problems["start"]), traj.lengths - 1))
+        return traj, acts
+
+    monkeypatch.setattr(R, "drive", drive)
+    torch.manual_seed(0)
+    net = FeedForward(8, 4, (16, 16), 80.0)
+    shares = {}
+    for branch_from in (None, 0.6):
+        new = R.own_rollout_sequences(
+            net, body, small_set.task, small_set.problems, build("planner", "nf1"), RolloutConfig(max_steps=120),
+            RelabelConfig(problems=150, branch_from=branch_from), settle=0, target="gradient",
+            teacher_ids=np.arange(150), rng=np.random.default_rng(3),
+        )  # fmt: skip
+        assert new is not None
+        starts, last = rollouts.pop()
+        row = [int(np.nonzero((starts == s).all(axis=1))[0][0]) for s in new.problems["start"]]
+        prefix = np.add.reduceat(~new.scored, np.cumsum(new.lengths) - new.lengths)
+        shares[branch_from] = prefix / last[row]
+    assert shares[0.6].min() >= 0.6 and shares[None].min() < 0.6
+
+
 def test_select_keeps_the_epoch_whose_rollouts_reach_most(small_set, body, tmp_path):
     """training.select: every epoch of every phase is scored by closed-loop rollouts on
     the validation trajectories' tasks, and the network kept is the one that reached

@@ -57,13 +57,15 @@ def own_rollout_sequences(
     (``target``: the teacher output field, as in the teacher data); None when the
     planner reached the goal from none of the branch points. ``cfg.strict``: the
     rollouts stop, and the planner's continuations count, only where the goal is
-    reached under the task's strict reading."""
+    reached under the task's strict reading; ``cfg.branch_from``: branch steps only from
+    that fraction of each rollout on."""
     chosen = rng.choice(teacher_ids, size=min(cfg.problems, len(teacher_ids)), replace=False)
     problems = {k: v[chosen] for k, v in teacher_problems.items()}
     strict = bool(cfg.strict)
     own, _ = drive(model, body, task, as_problems(problems), rollout, settle=settle, strict=strict)
     last = own.lengths - 1
-    branch = np.minimum(rng.integers(1, np.maximum(last, 1) + 1), last)
+    first = 1 if cfg.branch_from is None else np.maximum(np.ceil(cfg.branch_from * last).astype(np.int64), 1)
+    branch = np.minimum(rng.integers(first, np.maximum(last, 1) + 1), last)
     q = own.postures[np.arange(len(chosen)), branch]
     ok = (branch >= 1) & body.in_bounds(q) & (body.classify(q) == 0)
     rows = {k: v[ok] for k, v in problems.items()}
