@@ -22,3 +22,16 @@ def test_study_file_validates(path: Path):
     study = load_study(path)
     assert study.runs and len({r.key for r in study.runs}) == len(study.runs)
     assert all(r.label for r in study.runs)
+
+
+def test_table2_continuous_rows_share_the_budget_in_weight_updates():
+    """Table 2's continuous and reset rows compare at the same budget (issue 9, item 6):
+    the same teacher set and epochs, and — since `sequence.batch` counts chains — no
+    more Adam steps for the chain net than for the reset net (at least as many movements
+    per minibatch), so "no difference" cannot come from a larger budget."""
+    runs = {r.label: r for r in load_study(STUDIES[0].parent / "table2.toml").runs}
+    chains = runs["posture-to-posture, continuous training (chains of 5)"].training
+    resets = runs["posture-to-posture, reset training (chains of 5)"].training
+    assert chains is not None and resets is not None and chains.sequence.chain == 5
+    assert (chains.trajectories, chains.epochs) == (resets.trajectories, resets.epochs)
+    assert chains.sequence.batch * chains.sequence.chain >= resets.sequence.batch * (resets.sequence.chain or 1)
