@@ -1,4 +1,5 @@
-"""Recurrent networks: one BPTT training step per simulated step, and closed-loop rollouts.
+"""Recurrent networks: one BPTT training step per simulated step, minibatch assembly,
+and closed-loop rollouts.
 
 Why: issue 5's speed targets — training the 32-unit recurrent net (forward + backward
 through time + Adam step) at ≤ 0.5 ms per simulated step at batch 256 on this CPU
@@ -6,6 +7,9 @@ through time + Adam step) at ≤ 0.5 ms per simulated step at batch 256 on this 
 rollouts. The baseline, timed in the same run, is the same network trained through
 autograd's per-step graph (the obvious implementation) instead of the hand-written
 backward pass of ``callosum.plugins.architectures.recurrent.LogisticRecurrence``.
+Minibatch assembly (the training loop's other cost, Table 2's minibatches of 32): one
+epoch's batches gathered from the segment store against computed afresh from the
+teacher arrays (the posture-noise path), on a visual-target teacher set.
 """
 
 from __future__ import annotations
@@ -16,6 +20,9 @@ import numpy as np
 import torch
 
 from _common import median, times, timed
+from callosum.framework.configs import SequenceConfig, TrainingConfig
+from callosum.framework.learn.datasets import teacher_dataset
+from callosum.framework.learn.sequences import TeacherSequences
 from callosum.framework.configs import RolloutConfig
 from callosum.framework.plugins import registry
 from callosum.framework.drive.rollout import evaluate
@@ -51,7 +58,9 @@ def step_ms(model, run, batch: int, steps: int, repeats: int) -> float:
     return 1000 * median(times(train_step, repeats)) / steps
 
 
-def main(batch: int, steps: int, repeats: int, n_rollouts: int, threads: int, weights: str | None) -> None:
+def main(
+    batch: int, steps: int, repeats: int, n_rollouts: int, threads: int, weights: str | None, n_teacher: int
+) -> None:
     torch.set_num_threads(threads)
     reg = registry()
     body = reg.get("body", "two-arm-planar").build()
@@ -65,6 +74,23 @@ def main(batch: int, steps: int, repeats: int, n_rollouts: int, threads: int, we
         f"BPTT train step, recurrent 32, batch {batch}, {steps}-step sequences, {threads} thread(s): "
         f"{fast:.3f} ms per simulated step (hand-written backward) vs {slow:.3f} ms (autograd per step): "
         f"{slow / fast:.1f}x faster; target <= {TARGET_MS} ms: {verdict}",
+        flush=True,
+    )
+
+    planner = reg.get("planner", "nf1").build()
+    dataset, planned = timed(lambda: teacher_dataset(body, task, planner, n_teacher, seed=0))
+    cfg = TrainingConfig(trajectories=n_teacher, target="delta", sequence=SequenceConfig(batch=32))
+    data = TeacherSequences(dataset, cfg, 1.0)
+    epoch = data.batches(np.arange(len(data)), torch.Generator().manual_seed(0))
+    _, computed = timed(lambda: [data._computed(ids, None, settle=True) for ids in epoch])
+    _, filled = timed(data._store)
+    _, stored = timed(lambda: [data._stored(ids, settle=True) for ids in epoch])
+    _, whole = timed(lambda: [data.batch(ids) for ids in epoch])
+    print(
+        f"minibatch assembly, {n_teacher:,} visual-target trajectories (planned in {planned:.0f} s or cached), "
+        f"{len(epoch)} minibatches of 32, one epoch's segments: {stored:.2f} s gathered from the segment store "
+        f"(filled once in {filled:.2f} s) vs {computed:.2f} s computed afresh: {computed / stored:.1f}x faster; "
+        f"whole batches (delay, float32 tensors) {whole:.2f} s",
         flush=True,
     )
 
@@ -92,6 +118,7 @@ if __name__ == "__main__":
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--rollouts", type=int, default=10_000)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--teacher", type=int, default=2000, help="visual-target trajectories for minibatch assembly")
     ap.add_argument("--weights", help="weights.pt of a trained recurrent visual-target run (table2, Fig. 14)")
     a = ap.parse_args()
-    main(a.batch, a.steps, a.repeats, a.rollouts, a.threads, a.weights)
+    main(a.batch, a.steps, a.repeats, a.rollouts, a.threads, a.weights, a.teacher)

@@ -180,6 +180,43 @@ def test_sequences_settle_then_follow_the_teacher(visual_set, visual):
     assert (padded[5 + int(data.lengths[ids].min()) :] == 0).all() and (padded[:5] > 0).all()
 
 
+@pytest.mark.parametrize("seq", [SequenceConfig(settle=3, hold=2, delay=2, idle_weight=2.0), SequenceConfig(settle=0)])
+def test_stored_segments_are_the_computed_ones_bit_for_bit(visual_set, seq):
+    from callosum.framework.learn.relabel import Relabelled
+    from callosum.framework.learn.sequences import TeacherSequences
+
+    data = TeacherSequences(visual_set, TrainingConfig(trajectories=200, target="delta", sequence=seq), 1.0)
+    # two relabelled sequences, the first's opening samples unscored (the net's own prefix)
+    first, n = data.starts[[4, 9]], data.lengths[[4, 9]]
+    rows = np.concatenate([np.arange(a, a + k) for a, k in zip(first, n)])
+    scored = np.ones(len(rows), dtype=bool)
+    scored[:3] = False
+    extra = Relabelled(
+        data.posture[rows], data.target[rows], scored, n, {k: v[[4, 9]] for k, v in data.problems.items()}
+    )
+    for extended in (False, True):
+        if extended:
+            data.extend(extra)
+        ids = np.array([len(data) - 1, 0, 7, len(data) - 2, 3])
+        for settle in (True, False):
+            stored, computed = data._stored(ids, settle), data._computed(ids, None, settle)
+            for a, b in zip(stored, computed):
+                assert a.shape == b.shape
+                np.testing.assert_array_equal(a, b.astype(a.dtype))
+                assert a.dtype == b.dtype or (a.dtype == np.float32 and b.dtype == np.float64)
+
+
+def test_posture_noise_bypasses_the_segment_store(visual_set):
+    from callosum.framework.learn.sequences import TeacherSequences
+
+    cfg = TrainingConfig(trajectories=200, target="delta", sequence=SequenceConfig(noise=0.5))
+    data = TeacherSequences(visual_set, cfg, 1.0)
+    ids = np.arange(5)
+    noisy = [data.batch(ids, np.random.default_rng(i)).x for i in (0, 1)]
+    assert not torch.equal(*noisy)  # fresh offsets each draw
+    assert torch.equal(data.batch(ids).x, data.batch(ids).x)  # validation: no rng, no noise
+
+
 def test_rollout_settles_at_the_start_posture(body, visual):
     model = net("recurrent", visual)
     problems = visual.sample(body, 20, np.random.default_rng(0))

@@ -39,6 +39,18 @@ if TYPE_CHECKING:
     from callosum.framework.learn.networks import Network
 
 POOL = 16  # batches whose trajectories are sorted by length together
+STORE_CHUNK = 1024  # trajectories encoded at a time when filling the segment store
+
+
+@dataclass
+class SegmentStore:
+    """All trajectories' segment rows, flat: inputs (float32, as batches carry them),
+    targets and loss weights; trajectory i's rows start at ``starts[i]``."""
+
+    x: np.ndarray
+    y: np.ndarray
+    w: np.ndarray
+    starts: np.ndarray
 
 
 @dataclass
@@ -70,6 +82,7 @@ class TeacherSequences:
         self.joint_weights = self._joint_weights(as_problems(self.problems))
         per_sample = per_sample * self.joint_weights[ids].mean(-1)
         self.weight_scale = float(np.mean(loss_weights(self.target, cfg.loss_floor) * per_sample))
+        self._segments: SegmentStore | None = None
 
     def _subset(self, problems: Problems) -> np.ndarray | float:
         """The problems' ``training.subset_weights`` (1 without them)."""
@@ -102,6 +115,7 @@ class TeacherSequences:
         self.scored = np.concatenate([self.scored, scored])
         self.problems = {k: np.concatenate([v, problems[k]]) for k, v in self.problems.items()}
         self.joint_weights = np.concatenate([self.joint_weights, self._joint_weights(as_problems(problems))])
+        self._segments = None  # filled again, with the new sequences, on the next batch
         return ids
 
     @property
@@ -137,7 +151,49 @@ class TeacherSequences:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Inputs, targets and loss weights (B, T, ·) of one movement per sequence: the
         settle steps (if asked), the teacher's postures, then ``hold`` steps at the end.
-        Shorter trajectories wait at their final posture, unscored, for the longest."""
+        Shorter trajectories wait at their final posture, unscored, for the longest.
+        Without posture noise these never change, so they come from :meth:`_store`."""
+        if rng is not None and self.seq.noise > 0:
+            return self._computed(trajectories, rng, settle)
+        return self._stored(trajectories, settle)
+
+    def _store(self) -> SegmentStore:
+        """Every trajectory's settle, teacher and hold rows, computed once (in chunks of
+        similar length) and kept flat: a minibatch is then one gather, not a re-encoding.
+        Bit for bit the rows :meth:`_computed` gives (each row depends on itself alone)."""
+        if self._segments is None:
+            order = np.argsort(self.lengths, kind="stable")
+            rows = self.seq.settle + self.lengths + self.seq.hold
+            offsets = np.concatenate([[0], np.cumsum(rows[order])])
+            parts = []
+            for lo in range(0, len(order), STORE_CHUNK):
+                chunk = order[lo : lo + STORE_CHUNK]
+                x, y, w = self._computed(chunk, None, settle=True)
+                kept = np.arange(x.shape[1])[None, :] < rows[chunk, None]
+                parts.append((x[kept].astype(np.float32), y[kept], w[kept]))
+            x, y, w = (np.concatenate(p) for p in zip(*parts))
+            starts = np.empty(len(order), dtype=np.int64)
+            starts[order] = offsets[:-1]
+            self._segments = SegmentStore(x, y, w, starts)
+        return self._segments
+
+    def _stored(self, trajectories: np.ndarray, settle: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_computed`'s padded segment, gathered from :meth:`_store`."""
+        store, seq = self._store(), self.seq
+        skip = 0 if settle else seq.settle
+        n = self.lengths[trajectories] + seq.hold + (seq.settle - skip)
+        steps = np.arange(int(n.max()))
+        padding = steps[None, :] >= n[:, None]
+        rows = store.starts[trajectories, None] + skip + np.minimum(steps[None, :], n[:, None] - 1)
+        x = store.x[rows]
+        y = np.where(padding[..., None], 0.0, store.y[rows])
+        w = np.where(padding[..., None], 0.0, store.w[rows])
+        return x, y, w
+
+    def _computed(
+        self, trajectories: np.ndarray, rng: np.random.Generator | None, settle: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_segment` from the teacher's arrays (and the posture offsets of ``rng``)."""
         seq, task, body = self.seq, self.dataset.task, self.dataset.body
         lengths = self.lengths[trajectories]
         steps = np.arange(int(lengths.max()) + seq.hold)
