@@ -22,7 +22,7 @@ import torch
 from _common import median, times, timed
 from callosum.framework.configs import SequenceConfig, TrainingConfig
 from callosum.framework.learn.datasets import teacher_dataset
-from callosum.framework.learn.sequences import TeacherSequences
+from callosum.framework.learn.sequences import TeacherSequences, sequence_loss
 from callosum.framework.configs import RolloutConfig
 from callosum.framework.plugins import registry
 from callosum.framework.drive.rollout import evaluate
@@ -85,12 +85,24 @@ def main(
     _, computed = timed(lambda: [data._computed(ids, None, settle=True) for ids in epoch])
     _, filled = timed(data._store)
     _, stored = timed(lambda: [data._stored(ids, settle=True) for ids in epoch])
-    _, whole = timed(lambda: [data.batch(ids) for ids in epoch])
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+    def train_epoch() -> None:
+        for ids in epoch:
+            loss = sequence_loss(model, data.batch(ids))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+
+    _, from_store = timed(train_epoch)
+    data._segment = lambda ids, rng, settle: data._computed(ids, rng, settle)  # the baseline: no store
+    _, afresh = timed(train_epoch)
     print(
         f"minibatch assembly, {n_teacher:,} visual-target trajectories (planned in {planned:.0f} s or cached), "
-        f"{len(epoch)} minibatches of 32, one epoch's segments: {stored:.2f} s gathered from the segment store "
-        f"(filled once in {filled:.2f} s) vs {computed:.2f} s computed afresh: {computed / stored:.1f}x faster; "
-        f"whole batches (delay, float32 tensors) {whole:.2f} s",
+        f"{len(epoch)} minibatches of 32: one epoch's segments {1000 * stored:.0f} ms gathered from the segment "
+        f"store (filled once in {1000 * filled:.0f} ms) vs {1000 * computed:.0f} ms computed afresh: "
+        f"{computed / stored:.1f}x faster; a training epoch (batches, BPTT, Adam) {from_store:.2f} s vs "
+        f"{afresh:.2f} s: {afresh / from_store:.2f}x faster",
         flush=True,
     )
 
@@ -118,7 +130,7 @@ if __name__ == "__main__":
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--rollouts", type=int, default=10_000)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--teacher", type=int, default=2000, help="visual-target trajectories for minibatch assembly")
+    ap.add_argument("--teacher", type=int, default=5000, help="visual-target trajectories for minibatch assembly")
     ap.add_argument("--weights", help="weights.pt of a trained recurrent visual-target run (table2, Fig. 14)")
     a = ap.parse_args()
     main(a.batch, a.steps, a.repeats, a.rollouts, a.threads, a.weights, a.teacher)
