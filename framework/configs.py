@@ -52,6 +52,20 @@ class SelectConfig(BaseModel):
     strict: bool = False
 
 
+class NearContactConfig(BaseModel):
+    """Extra loss weight on teacher postures near contact: each teacher sample weighs
+    1 + ``gain`` · exp(−clearance / ``scale``) (clearance: the body's shortest distance
+    between checked segments), settle and hold steps 1; rescaled so that the teacher
+    set's mean sample weight is unchanged. Why: collisions are the recurrent nets' main
+    failure, and near contact a small output error is the difference between a glancing
+    pass and a collision."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gain: Annotated[float, Field(gt=0)] = Field(description="extra weight at contact (clearance 0)")
+    scale: Annotated[float, Field(gt=0)] = Field(0.05, description="clearance at which the extra weight falls to 1/e")
+
+
 class SequenceConfig(BaseModel):
     """Backpropagation through time on whole teacher trajectories (recurrent networks).
 
@@ -87,6 +101,9 @@ class SequenceConfig(BaseModel):
         "target), against 1 for the others; the weights are rescaled to mean 1 over the teacher set",
     )
     relabel: RelabelConfig | None = Field(None, description="then train on the network's own rollouts")
+    near_contact: NearContactConfig | None = Field(
+        None, description="weigh teacher samples near contact more in the loss (off: every sample alike)"
+    )
     chain: Annotated[int, Field(strict=True, ge=2)] | None = Field(
         None,
         description="continuous movement (§4.1): train on chains of this many consecutive teacher "

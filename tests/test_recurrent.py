@@ -514,6 +514,34 @@ def test_idle_weight_weighs_the_outputs_of_an_arm_without_a_target_and_keeps_the
     np.testing.assert_allclose(weighted[teacher].sum(), plain[teacher].sum(), rtol=1e-5)
 
 
+def test_near_contact_weighs_teacher_samples_by_clearance_and_keeps_the_mean(visual_set):
+    from callosum.framework.configs import NearContactConfig
+    from callosum.framework.learn.sequences import TeacherSequences
+
+    def weights(near_contact):
+        seq = SequenceConfig(near_contact=near_contact)
+        data = TeacherSequences(visual_set, TrainingConfig(trajectories=200, target="delta", sequence=seq), 1.0)
+        ids = np.arange(len(data))
+        return data.batch(ids).w.numpy()[..., 0], data, ids
+
+    plain, data, ids = weights(None)
+    weighted, _, _ = weights(NearContactConfig(gain=3.0, scale=0.05))
+    steps = np.arange(plain.shape[0])[:, None] - data.seq.settle
+    teacher = (steps >= 0) & (steps < data.lengths[ids][None, :])
+    rows = data.starts[ids][None, :] + np.clip(steps, 0, None)
+    clearance = visual_set.body.clearance(data.posture[np.where(teacher, rows, 0)])
+    ratio = weighted / np.where(plain > 0, plain, 1.0)
+    constant = ratio[~teacher & (plain > 0)]  # settle steps: weight 1 before the rescaling
+    np.testing.assert_allclose(constant, constant[0], rtol=1e-5)
+    expected = (1.0 + 3.0 * np.exp(-clearance / 0.05)) * constant[0]
+    np.testing.assert_allclose(ratio[teacher], expected[teacher], rtol=1e-4)
+    c = clearance[teacher]
+    near, far = c < np.percentile(c, 10), c > np.percentile(c, 90)
+    assert ratio[teacher][near].min() > ratio[teacher][far].max()
+    # rescaled so the teacher samples' weights sum as plain training's do
+    np.testing.assert_allclose(weighted[teacher].sum(), plain[teacher].sum(), rtol=1e-5)
+
+
 def test_subset_weights_weigh_pair_training_rows_by_their_trajectory(body):
     from callosum.framework.learn.training import dataset_tensors
 

@@ -80,7 +80,8 @@ class TeacherSequences:
         subset = self._subset(as_problems(self.problems))
         per_sample = subset if isinstance(subset, float) else subset[ids]
         self.joint_weights = self._joint_weights(as_problems(self.problems))
-        per_sample = per_sample * self.joint_weights[ids].mean(-1)
+        self.contact_weights = self._contact_weights(self.posture)
+        per_sample = per_sample * self.joint_weights[ids].mean(-1) * self.contact_weights
         self.weight_scale = float(np.mean(loss_weights(self.target, cfg.loss_floor) * per_sample))
         self._segments: SegmentStore | None = None
 
@@ -101,6 +102,13 @@ class TeacherSequences:
         idle = task.goal_postures(body, problems) == np.asarray(problems["start"])  # NaN goals: False
         return np.where(idle, self.seq.idle_weight, 1.0)
 
+    def _contact_weights(self, posture: np.ndarray) -> np.ndarray:
+        """(n,) loss weights of ``sequence.near_contact`` on teacher samples (1 without it)."""
+        near = self.seq.near_contact
+        if near is None:
+            return np.ones(len(posture))
+        return 1.0 + near.gain * np.exp(-self.dataset.body.clearance(posture) / near.scale)
+
     def __len__(self) -> int:
         return len(self.lengths)
 
@@ -115,6 +123,7 @@ class TeacherSequences:
         self.scored = np.concatenate([self.scored, scored])
         self.problems = {k: np.concatenate([v, problems[k]]) for k, v in self.problems.items()}
         self.joint_weights = np.concatenate([self.joint_weights, self._joint_weights(as_problems(problems))])
+        self.contact_weights = np.concatenate([self.contact_weights, self._contact_weights(posture)])
         self._segments = None  # filled again, with the new sequences, on the next batch
         return ids
 
@@ -208,13 +217,15 @@ class TeacherSequences:
         problems = as_problems({k: v[trajectories] for k, v in self.problems.items()})
         subset = self._subset(problems)
         x = task.encode(body, q, problems)
+        near = np.where(moving, self.contact_weights[rows], 1.0)  # teacher steps only; hold steps weigh 1
         if settle:
             start = np.repeat(self.posture[self.starts[trajectories]][:, None], seq.settle, axis=1)
             x = np.concatenate([task.encode(body, start, task.withheld(problems)), x], 1)
             y = np.concatenate([np.zeros((len(trajectories), seq.settle, y.shape[-1])), y], 1)
             valid = np.concatenate([np.ones((len(trajectories), seq.settle), dtype=bool), valid], 1)
+            near = np.concatenate([np.ones((len(trajectories), seq.settle)), near], 1)
         w = loss_weights(y, self.cfg.loss_floor) / self.weight_scale
-        w = w * (valid if isinstance(subset, float) else valid * subset[:, None])
+        w = w * (valid if isinstance(subset, float) else valid * subset[:, None]) * near
         return x, y, w[..., None] * self.joint_weights[trajectories][:, None, :]
 
     def _offsets(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
