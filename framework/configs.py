@@ -170,6 +170,11 @@ class TrainingConfig(BaseModel):
         description="learn only from the teacher trajectories that reach under the task's strict reading "
         "(an idle arm's hand held at every step, a touch inside the half radius); None keeps every one",
     )
+    still_idle_teacher: bool | None = Field(
+        None,
+        description="hold each idle joint (goal angle = start angle) at its start along the teacher's "
+        "path wherever that path stays certified clear and in bounds; None keeps the planner's path",
+    )
     subset_weights: dict[str, Annotated[float, Field(gt=0)]] | None = Field(
         None,
         description="loss weight of each named kind of problem (the task's subsets, e.g. the dual task's "

@@ -16,6 +16,7 @@ the codes are cheap, and storing them would multiply a 3 M-sample set's size by 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -84,6 +85,28 @@ def teacher_dataset(body: Body, task: Task, planner: Planner, n: int, seed: int)
     return TeacherDataset(body, task, arrays)
 
 
+def _layout(dataset: TeacherDataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per sample its trajectory and step; per trajectory its number of samples and first row."""
+    a = dataset.arrays
+    ids, steps = np.asarray(a["trajectory"], dtype=np.int64), np.asarray(a["step"], dtype=np.int64)
+    lengths = np.bincount(ids, minlength=dataset.n_trajectories)
+    return ids, steps, lengths
+
+
+def _padded_chunks(dataset: TeacherDataset, postures: np.ndarray) -> Iterator[tuple[int, int, Trajectories]]:
+    """Per-sample ``postures`` as NaN-padded trajectories, ``CHUNK`` at a time: (lo, hi, them)."""
+    from callosum.framework.drive.trajectories import Trajectories
+
+    ids, steps, lengths = _layout(dataset)
+    starts = np.concatenate([[0], np.cumsum(lengths)])
+    for lo in range(0, dataset.n_trajectories, CHUNK):
+        hi = min(lo + CHUNK, dataset.n_trajectories)
+        rows = slice(int(starts[lo]), int(starts[hi]))
+        padded = np.full((hi - lo, int(lengths[lo:hi].max()), postures.shape[-1]), np.nan)
+        padded[ids[rows] - lo, steps[rows]] = postures[rows]
+        yield lo, hi, Trajectories(padded, lengths[lo:hi], int(lengths[lo:hi].max()))
+
+
 def strict_demonstrations(dataset: TeacherDataset) -> TeacherDataset:
     """The trajectories of ``dataset`` that reach under the task's strict reading, numbered
     anew (``training.strict_teacher``). Why: nf1 bends an idle arm on its way around the
@@ -91,20 +114,12 @@ def strict_demonstrations(dataset: TeacherDataset) -> TeacherDataset:
     sensor radius; networks copy both without the precision to undo them
     (docs/decisions.md, "Strict teacher")."""
     from callosum.framework.drive.scoring import score
-    from callosum.framework.drive.trajectories import Trajectories
 
     a = dataset.arrays
-    ids, steps = np.asarray(a["trajectory"], dtype=np.int64), np.asarray(a["step"], dtype=np.int64)
-    lengths = np.bincount(ids, minlength=dataset.n_trajectories)
+    ids, _, _ = _layout(dataset)
     keep = np.zeros(dataset.n_trajectories, dtype=bool)
-    starts = np.concatenate([[0], np.cumsum(lengths)])
-    for lo in range(0, dataset.n_trajectories, CHUNK):
-        hi = min(lo + CHUNK, dataset.n_trajectories)
-        rows = slice(int(starts[lo]), int(starts[hi]))
-        postures = np.full((hi - lo, int(lengths[lo:hi].max()), dataset.body.n_joints), np.nan)
-        postures[ids[rows] - lo, steps[rows]] = a["posture"][rows]
+    for lo, hi, traj in _padded_chunks(dataset, np.asarray(a["posture"])):
         problems = as_problems({k: v[lo:hi] for k, v in dataset.problems.items()})
-        traj = Trajectories(postures, lengths[lo:hi], int(lengths[lo:hi].max()))
         keep[lo:hi] = score(dataset.body, dataset.task, problems, traj, strict=True).outcome == "reached"
     if not keep.any():
         raise ValueError("training.strict_teacher: no teacher trajectory reaches under the strict reading")
@@ -114,6 +129,44 @@ def strict_demonstrations(dataset: TeacherDataset) -> TeacherDataset:
     arrays["trajectory"] = renumber[ids[sample]].astype(np.int32)
     arrays.update({f"problem.{k}": np.asarray(v)[keep] for k, v in dataset.problems.items()})
     return TeacherDataset(dataset.body, dataset.task, arrays)
+
+
+def still_idle_demonstrations(dataset: TeacherDataset) -> TeacherDataset:
+    """``dataset`` with each idle joint (its goal angle is its start angle) held at its
+    start along the whole trajectory, wherever that path is certified clear and in bounds,
+    and the planner's own trajectory elsewhere (``training.still_idle_teacher``). The
+    other joints keep their path; steps left without movement are dropped. Why: nf1's
+    4-D cell path moves an idle arm (by up to 27.6°) and brings it back, and once it has
+    moved, nothing in the input says where its start was (docs/decisions.md)."""
+    a, body = dataset.arrays, dataset.body
+    ids, _, lengths = _layout(dataset)
+    start = np.asarray(dataset.problems["start"], dtype=float)
+    idle = dataset.task.goal_postures(body, as_problems(dataset.problems)) == start  # NaN goals: False
+    q = np.asarray(a["posture"], dtype=float)
+    held = np.where(idle[ids], start[ids], q)
+    clear = np.zeros(dataset.n_trajectories, dtype=bool)
+    for lo, hi, traj in _padded_chunks(dataset, held):
+        clear[lo:hi] = body.polyline_check(traj.postures, traj.lengths)[1] < 0
+    inside = np.bincount(ids, weights=~body.in_bounds(held), minlength=dataset.n_trajectories) == 0
+    use = (clear & inside & idle.any(axis=1))[ids]
+    last = np.append(ids[1:] != ids[:-1], True)
+    new_q = np.where(use[:, None], held, q)
+    delta = np.where(use[:, None] & ~last[:, None], np.roll(new_q, -1, axis=0) - new_q, a["delta"])
+    delta = np.where(last[:, None], 0.0, delta)
+    target = np.where(use[:, None] & idle[ids], start[ids], q + np.asarray(a["gradient"], dtype=float))
+    stilled = use & ~last & (np.abs(delta).max(axis=1) == 0) & (np.abs(np.asarray(a["delta"])).max(axis=1) > 0)
+    keep = ~stilled
+    kept_ids = ids[keep]
+    first = np.concatenate([[0], np.cumsum(np.bincount(kept_ids, minlength=dataset.n_trajectories))])[:-1]
+    arrays = {k: np.asarray(v)[keep] for k, v in a.items() if not k.startswith("problem.")}
+    arrays.update(
+        posture=new_q[keep].astype(np.float32),
+        delta=delta[keep].astype(np.float32),
+        gradient=(target - new_q)[keep].astype(np.float32),
+        step=(np.arange(len(kept_ids)) - first[kept_ids]).astype(np.int32),
+    )
+    arrays.update({f"problem.{k}": np.asarray(v) for k, v in dataset.problems.items()})
+    return TeacherDataset(body, dataset.task, arrays)
 
 
 def _generate(body: Body, task: Task, planner: Planner, n: int, seed: int) -> dict[str, np.ndarray]:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
-from callosum.framework.learn.datasets import strict_demonstrations, teacher_dataset
+from callosum.framework.learn.datasets import still_idle_demonstrations, strict_demonstrations, teacher_dataset
 from callosum.framework.seeds import training_seed
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.store.metric import Metric
@@ -46,6 +46,8 @@ def trained_network(
         assert spec.training is not None  # a network run: RunSpec fills its training config in
         teacher = planner if planner is not None else spec.component("planner")
         dataset = teacher_dataset(body, task, teacher, spec.training.trajectories, spec.training.dataset_seed)
+        if spec.training.still_idle_teacher:
+            dataset = still_idle_demonstrations(dataset)
         if spec.training.strict_teacher:
             dataset = strict_demonstrations(dataset)
         checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
