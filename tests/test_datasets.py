@@ -111,3 +111,36 @@ def test_strict_demonstrations_keep_the_trajectories_whose_idle_arm_holds_all_th
     assert set(np.unique(new_ids)) == set(range(strict.n_trajectories))
     for new, old in ((0, kept[0]), (strict.n_trajectories - 1, kept[-1])):
         np.testing.assert_array_equal(strict.arrays["posture"][new_ids == new], a["posture"][ids == old])
+
+
+def test_still_idle_demonstrations_hold_the_idle_arm_where_the_path_stays_clear(body):
+    from callosum.framework.learn.datasets import still_idle_demonstrations
+
+    task = build("task", "visual-target", {"targets": "one-or-two"})
+    full = teacher_dataset(body, task, build("planner", "nf1"), 300, seed=4)
+    still = still_idle_demonstrations(full)
+    start = np.asarray(full.problems["start"])
+    idle = task.goal_postures(body, full.problems) == start  # (n, 4): the idle arm's joints
+    old_ids, new_ids = np.asarray(full.arrays["trajectory"]), np.asarray(still.arrays["trajectory"])
+    assert still.n_trajectories == full.n_trajectories
+    held = kept = 0
+    for t in range(full.n_trajectories):
+        old, new = full.arrays["posture"][old_ids == t], still.arrays["posture"][new_ids == t]
+        np.testing.assert_array_equal(new[-1], old[-1])  # the same goal
+        np.testing.assert_array_equal(still.arrays["step"][new_ids == t], np.arange(len(new)))
+        delta = still.arrays["delta"][new_ids == t]
+        np.testing.assert_allclose(delta[:-1], np.diff(new.astype(float), axis=0), atol=1e-4)
+        assert not delta[-1].any()
+        if not idle[t].any():
+            np.testing.assert_array_equal(new, old)  # two targets: nothing to hold
+        elif (new[:, idle[t]] == start[t, idle[t]].astype(np.float32)).all():
+            held += 1
+            np.testing.assert_array_equal(new[:, ~idle[t]], old[: len(new), ~idle[t]])  # the moving arm's path
+        else:
+            kept += 1
+            np.testing.assert_array_equal(new, old)  # nf1's own path where holding would collide
+    assert held > 0 and held > 5 * kept  # most idle arms can be held (93.7 % of Table 2's teacher set)
+    traj = np.full((still.n_trajectories, int(np.bincount(new_ids).max()), 4), np.nan)
+    traj[new_ids, np.asarray(still.arrays["step"])] = still.arrays["posture"]
+    _, contact, _ = body.polyline_check(traj, np.bincount(new_ids))
+    assert (contact < 0).all()  # every demonstration certified clear
