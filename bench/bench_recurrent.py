@@ -20,10 +20,9 @@ import numpy as np
 import torch
 
 from _common import median, times, timed
-from callosum.framework.configs import SequenceConfig, TrainingConfig
+from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from callosum.framework.learn.datasets import teacher_dataset
 from callosum.framework.learn.sequences import TeacherSequences, sequence_loss
-from callosum.framework.configs import RolloutConfig
 from callosum.framework.plugins import registry
 from callosum.framework.drive.rollout import evaluate
 from callosum.framework.seeds import evaluation_rng

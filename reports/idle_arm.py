@@ -6,8 +6,9 @@ Two things, for the runs of a study with that label (visual-target or dual task)
 
 1. Their teacher: on what share of the teacher set's one-target trajectories nf1's
    idle hand leaves the task's tolerance of its start on the way (it is back at the
-   goal: the idle arm's goal is its start), and how many trajectories the strict
-   reading keeps (``training.strict_teacher``).
+   goal: the idle arm's goal is its start), how many trajectories the strict
+   reading keeps (``training.strict_teacher``), and that share again with the idle
+   arm held still (``training.still_idle_teacher``).
 2. Each network, rolled out afresh on ``n`` tune-stream tasks (seed 7, never a run's
    test tasks) under the run's own protocol (settle steps, per-task step budget,
    loose reading): for each outcome, the share of its one-target trials whose moving
@@ -26,7 +27,7 @@ from callosum.framework.contracts import as_problems
 from callosum.framework.drive.protocol import planner_reference
 from callosum.framework.drive.rollout import evaluate
 from callosum.framework.learn.bridges import load_network
-from callosum.framework.learn.datasets import strict_demonstrations, teacher_dataset
+from callosum.framework.learn.datasets import still_idle_demonstrations, strict_demonstrations, teacher_dataset
 from callosum.framework.learn.trained import settle_steps
 from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store import results
@@ -47,22 +48,31 @@ def visual_task(task: Any) -> Any:
     return getattr(task, "visual", task)
 
 
+def detours(data: Any, tolerance: float) -> tuple[float, int]:
+    """(share of the one-target trajectories whose idle hand leaves ``tolerance`` of its
+    start on the way, number of one-target trajectories) of a teacher set."""
+    ids = np.asarray(data.arrays["trajectory"], dtype=np.int64)
+    problems = {k: np.asarray(v)[ids] for k, v in data.problems.items()}
+    _, from_start = hand_offsets(data.body, np.asarray(data.arrays["posture"], dtype=float), problems)
+    off = np.zeros(data.n_trajectories, dtype=bool)
+    np.logical_or.at(off, ids, (~problems["target_mask"] & (from_start > tolerance)).any(-1))
+    one = np.asarray(data.problems["target_mask"]).sum(-1) == 1
+    return float(off[one].mean()), int(one.sum())
+
+
 def teacher_detours(run: str, study: str, db: str) -> str:
     spec = results.run_spec(run, db=db, study=study)
     assert spec.training is not None  # a network run
     body, task, planner = spec.component("body"), spec.component("task"), spec.component("planner")
     data = teacher_dataset(body, task, planner, spec.training.trajectories, spec.training.dataset_seed)
-    ids = np.asarray(data.arrays["trajectory"], dtype=np.int64)
-    problems = {k: np.asarray(v)[ids] for k, v in data.problems.items()}
-    _, from_start = hand_offsets(body, np.asarray(data.arrays["posture"], dtype=float), problems)
-    idle = ~problems["target_mask"]
-    off = np.zeros(data.n_trajectories, dtype=bool)
-    np.logical_or.at(off, ids, (idle & (from_start > visual_task(task).config.tolerance)).any(-1))
-    one = np.asarray(data.problems["target_mask"]).sum(-1) == 1
+    tolerance = visual_task(task).config.tolerance
+    share, one = detours(data, tolerance)
+    held, _ = detours(still_idle_demonstrations(data), tolerance)
     kept = strict_demonstrations(data).n_trajectories
     return (
         f"teacher set ({data.n_trajectories:,} trajectories): the idle hand leaves the tolerance on the way in "
-        f"{off[one].mean():.1%} of the {one.sum():,} one-target trajectories; the strict reading keeps {kept:,}"
+        f"{share:.1%} of the {one:,} one-target trajectories; the strict reading keeps {kept:,}; with the idle "
+        f"arm held still (training.still_idle_teacher) it leaves in {held:.1%}"
     )
 
 

@@ -139,7 +139,7 @@ def test_still_idle_demonstrations_hold_the_idle_arm_where_the_path_stays_clear(
         else:
             kept += 1
             np.testing.assert_array_equal(new, old)  # nf1's own path where holding would collide
-    assert held > 0 and held > 5 * kept  # most idle arms can be held (93.7 % of Table 2's teacher set)
+    assert held > 0 and held > 5 * kept  # most idle arms can be held
     traj = np.full((still.n_trajectories, int(np.bincount(new_ids).max()), 4), np.nan)
     traj[new_ids, np.asarray(still.arrays["step"])] = still.arrays["posture"]
     _, contact, _ = body.polyline_check(traj, np.bincount(new_ids))

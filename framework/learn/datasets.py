@@ -86,7 +86,7 @@ def teacher_dataset(body: Body, task: Task, planner: Planner, n: int, seed: int)
 
 
 def _layout(dataset: TeacherDataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per sample its trajectory and step; per trajectory its number of samples and first row."""
+    """Per sample its trajectory and step; per trajectory its number of samples."""
     a = dataset.arrays
     ids, steps = np.asarray(a["trajectory"], dtype=np.int64), np.asarray(a["step"], dtype=np.int64)
     lengths = np.bincount(ids, minlength=dataset.n_trajectories)
@@ -139,7 +139,7 @@ def still_idle_demonstrations(dataset: TeacherDataset) -> TeacherDataset:
     4-D cell path moves an idle arm (by up to 27.6°) and brings it back, and once it has
     moved, nothing in the input says where its start was (docs/decisions.md)."""
     a, body = dataset.arrays, dataset.body
-    ids, _, lengths = _layout(dataset)
+    ids, _, _ = _layout(dataset)
     start = np.asarray(dataset.problems["start"], dtype=float)
     idle = dataset.task.goal_postures(body, as_problems(dataset.problems)) == start  # NaN goals: False
     q = np.asarray(a["posture"], dtype=float)
@@ -151,8 +151,7 @@ def still_idle_demonstrations(dataset: TeacherDataset) -> TeacherDataset:
     use = (clear & inside & idle.any(axis=1))[ids]
     last = np.append(ids[1:] != ids[:-1], True)
     new_q = np.where(use[:, None], held, q)
-    delta = np.where(use[:, None] & ~last[:, None], np.roll(new_q, -1, axis=0) - new_q, a["delta"])
-    delta = np.where(last[:, None], 0.0, delta)
+    delta = np.where(last[:, None], 0.0, np.where(use[:, None], np.roll(new_q, -1, axis=0) - new_q, a["delta"]))
     target = np.where(use[:, None] & idle[ids], start[ids], q + np.asarray(a["gradient"], dtype=float))
     stilled = use & ~last & (np.abs(delta).max(axis=1) == 0) & (np.abs(np.asarray(a["delta"])).max(axis=1) > 0)
     keep = ~stilled
