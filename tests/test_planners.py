@@ -7,6 +7,7 @@ import pytest
 
 from callosum.framework.drive.scoring import score
 from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config, NF1Planner
+from callosum.plugins.two_arm_planar.planners.nf1_one_arm import NF1OneArmPlanner
 from callosum.plugins.two_arm_planar.planners.straight_line import StraightLineConfig, StraightLinePlanner
 
 
@@ -73,3 +74,56 @@ def test_straight_line_collides_often(body, task, hard_problems):
     assert 0.2 < rates["colliding"] < 0.5
     assert rates["thick contact"] > rates["colliding"]
     assert rates["colliding"] + rates["reached"] == pytest.approx(1.0)
+
+
+@pytest.fixture(scope="module")
+def one_arm_result(body):
+    """nf1 and nf1-one-arm on the same 300 visual-target tasks (one or two targets)."""
+    from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
+
+    visual = VisualTarget(VisualTargetConfig(targets="one-or-two"))
+    problems = visual.sample(body, 300, np.random.default_rng(5))
+    nf1 = NF1Planner(NF1Config()).plan(body, visual, problems)
+    one_arm = NF1OneArmPlanner(NF1Config()).plan(body, visual, problems)
+    return visual, problems, nf1, one_arm
+
+
+def _assert_same_plans(a, b):
+    """The same postures and targets, NaN padding of any width aside."""
+    np.testing.assert_array_equal(a.lengths, b.lengths)
+    width = int(a.lengths.max())
+    for x, y in ((a.postures, b.postures), (a.targets, b.targets)):
+        np.testing.assert_array_equal(x[:, :width], y[:, :width])
+
+
+def _idle_moves(problems, traj):
+    """Per task: whether any joint whose goal is its start leaves it on the way."""
+    idle = ~np.repeat(problems["target_mask"], 2, axis=1)
+    moved = np.abs(np.nan_to_num(traj.postures - problems["start"][:, None, :])) > 0
+    return (moved & idle[:, None, :]).any(axis=(1, 2))
+
+
+def test_one_arm_planner_holds_the_idle_arm_and_still_reaches_every_goal(body, one_arm_result):
+    visual, problems, nf1, one_arm = one_arm_result
+    scores = score(body, visual, problems, one_arm)
+    assert (scores.outcome == "reached").all()
+    assert (score(body, visual, problems, one_arm, strict=True).outcome == "reached").mean() >= 0.99
+    one = problems["target_mask"].sum(axis=1) == 1
+    assert _idle_moves(problems, nf1)[one].mean() > 0.1  # nf1 moves idle joints on a good share of them
+    assert _idle_moves(problems, one_arm)[one].mean() < 0.02
+    assert not _idle_moves(problems, one_arm)[~one].any()  # two targets: no idle joint, nf1's plan
+    _assert_same_plans(one_arm.subset(~one), nf1.subset(~one))
+
+
+def test_one_arm_planner_falls_back_to_nf1_where_the_slice_plan_is_not_certified(body, one_arm_result, monkeypatch):
+    import callosum.plugins.two_arm_planar.planners.nf1_one_arm as one_arm_module
+
+    visual, problems, nf1, _ = one_arm_result
+    monkeypatch.setattr(one_arm_module, "_certified", lambda body, traj: np.zeros(len(traj), dtype=bool))
+    _assert_same_plans(NF1OneArmPlanner(NF1Config()).plan(body, visual, problems), nf1)
+
+
+def test_one_arm_planner_plans_posture_goals_without_idle_joints_as_nf1(body, task, hard_problems):
+    sub = {k: v[:40] for k, v in hard_problems.items()}
+    a = NF1Planner(NF1Config()).plan(body, task, sub)
+    _assert_same_plans(NF1OneArmPlanner(NF1Config()).plan(body, task, sub), a)
