@@ -82,7 +82,10 @@ class TeacherSequences:
         self.joint_weights = self._joint_weights(as_problems(self.problems))
         self.contact_weights = self._contact_weights(self.posture)
         per_sample = per_sample * self.joint_weights[ids].mean(-1) * self.contact_weights
-        self.weight_scale = float(np.mean(loss_weights(self.target, cfg.loss_floor) * per_sample))
+        # each teacher sample's unnormalised loss weight (as first built: relabelled
+        # sequences added later are not in it); the loss is divided by its mean
+        self.teacher_weights = loss_weights(self.target, cfg.loss_floor) * per_sample
+        self.weight_scale = float(np.mean(self.teacher_weights))
         self._segments: SegmentStore | None = None
 
     def _subset(self, problems: Problems) -> np.ndarray | float:

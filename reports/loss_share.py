@@ -1,0 +1,78 @@
+"""How a study's training splits its loss between the task's kinds of problems.
+
+    python reports/loss_share.py studies/X.toml [--label "..."]
+
+For each distinct training of the study's network runs (runs that differ only in seed
+or evaluation share one), the teacher set as that training sees it (still-idle or
+strict teacher applied) and, for each of the task's subsets (the dual task's visual
+and touch halves), its share of the teacher samples and of their loss weight:
+``training.subset_weights``, ``sequence.idle_weight``, ``sequence.near_contact`` and
+the loss floor together, before the common rescaling to mean 1 (for a feedforward run
+its goal samples are left out). Why: a weight on one
+part of a problem (the idle arm) also moves loss between subsets, and the recipe that
+meant to change only the first should say what it did to the second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from callosum.framework.contracts import as_problems
+from callosum.framework.learn.datasets import still_idle_demonstrations, strict_demonstrations, teacher_dataset
+from callosum.framework.learn.sequences import TeacherSequences
+from callosum.framework.study import RunSpec, StudyError, load_study
+
+
+def loss_shares(spec: RunSpec) -> tuple[int, dict[str, tuple[float, float]]]:
+    """(teacher samples, per subset (share of the samples, share of the loss weight))."""
+    training = spec.training
+    assert training is not None  # a network run
+    task = spec.component("task")
+    data = teacher_dataset(
+        spec.component("body"), task, spec.component("planner"), training.trajectories, training.dataset_seed
+    )
+    if training.still_idle_teacher:
+        data = still_idle_demonstrations(data)
+    if training.strict_teacher:
+        data = strict_demonstrations(data)
+    weights = TeacherSequences(data, training, output_scale=1.0).teacher_weights
+    ids = np.asarray(data.arrays["trajectory"], dtype=np.int64)
+    problems = as_problems({k: np.asarray(v) for k, v in data.problems.items()})
+    shares = {}
+    for name, member in getattr(task, "subsets", {}).items():
+        rows = np.asarray(member(problems), dtype=bool)[ids]
+        shares[name] = (float(rows.mean()), float(weights[rows].sum() / weights.sum()))
+    return len(ids), shares
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("study")
+    parser.add_argument("--label", default=None, help="only the runs with this label")
+    args = parser.parse_args()
+    try:
+        study = load_study(args.study)
+    except StudyError as error:
+        raise SystemExit("\n".join(error.messages)) from None
+    trainings: dict[str, list[RunSpec]] = {}
+    for spec in study.runs:
+        if spec.training is not None and args.label in (None, spec.label):
+            key = {k: v for k, v in spec.resolved().items() if k not in ("evaluation", "seed", "label")}
+            trainings.setdefault(json.dumps(key, sort_keys=True, default=str), []).append(spec)
+    if not trainings:
+        raise SystemExit(f"{args.study}: no network run" + (f" labelled {args.label!r}" if args.label else ""))
+    for specs in trainings.values():
+        n, shares = loss_shares(specs[0])
+        labels = sorted({s.label or "" for s in specs})
+        print(f"{'; '.join(labels)} ({n:,} teacher samples)")
+        for name, (samples, loss) in shares.items():
+            print(f"  {name}: {samples:.1%} of the samples, {loss:.1%} of the loss")
+        if not shares:
+            print("  (the task has no subsets)")
+
+
+if __name__ == "__main__":
+    main()
