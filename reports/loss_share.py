@@ -8,7 +8,8 @@ strict teacher applied) and, for each of the task's subsets (the dual task's vis
 and touch halves), its share of the teacher samples and of their loss weight:
 ``training.subset_weights``, ``sequence.idle_weight``, ``sequence.near_contact`` and
 the loss floor together, before the common rescaling to mean 1 (for a feedforward run
-its goal samples are left out). Why: a weight on one
+its goal samples are left out), and its samples' mean weight against the loss floor's
+alone (1 for a subset nothing weighs). Why: a weight on one
 part of a problem (the idle arm) also moves loss between subsets, and the recipe that
 meant to change only the first should say what it did to the second.
 """
@@ -21,30 +22,28 @@ import json
 import numpy as np
 
 from callosum.framework.contracts import as_problems
-from callosum.framework.learn.datasets import still_idle_demonstrations, strict_demonstrations, teacher_dataset
 from callosum.framework.learn.sequences import TeacherSequences
+from callosum.framework.learn.trained import training_dataset
+from callosum.framework.learn.training import loss_weights
 from callosum.framework.study import RunSpec, StudyError, load_study
 
 
-def loss_shares(spec: RunSpec) -> tuple[int, dict[str, tuple[float, float]]]:
-    """(teacher samples, per subset (share of the samples, share of the loss weight))."""
-    training = spec.training
-    assert training is not None  # a network run
+def loss_shares(spec: RunSpec) -> tuple[int, dict[str, tuple[float, float, float]]]:
+    """(teacher samples, per subset (share of the samples, share of the loss weight, its
+    samples' mean weight as a multiple of the loss floor's alone))."""
+    assert spec.training is not None  # a network run
     task = spec.component("task")
-    data = teacher_dataset(
-        spec.component("body"), task, spec.component("planner"), training.trajectories, training.dataset_seed
-    )
-    if training.still_idle_teacher:
-        data = still_idle_demonstrations(data)
-    if training.strict_teacher:
-        data = strict_demonstrations(data)
-    weights = TeacherSequences(data, training, output_scale=1.0).teacher_weights
+    data = training_dataset(spec, spec.component("body"), task, spec.component("planner"))
+    sequences = TeacherSequences(data, spec.training, output_scale=1.0)
+    weights = sequences.teacher_weights
+    floor = loss_weights(sequences.target, spec.training.loss_floor)
     ids = np.asarray(data.arrays["trajectory"], dtype=np.int64)
     problems = as_problems({k: np.asarray(v) for k, v in data.problems.items()})
     shares = {}
     for name, member in getattr(task, "subsets", {}).items():
         rows = np.asarray(member(problems), dtype=bool)[ids]
-        shares[name] = (float(rows.mean()), float(weights[rows].sum() / weights.sum()))
+        loss = float(weights[rows].sum() / weights.sum())
+        shares[name] = (float(rows.mean()), loss, float(weights[rows].mean() / floor[rows].mean()))
     return len(ids), shares
 
 
@@ -60,7 +59,7 @@ def main() -> None:
     trainings: dict[str, list[RunSpec]] = {}
     for spec in study.runs:
         if spec.training is not None and args.label in (None, spec.label):
-            key = {k: v for k, v in spec.resolved().items() if k not in ("evaluation", "seed", "label")}
+            key = {k: v for k, v in spec.resolved().items() if k not in ("evaluation", "seed")}
             trainings.setdefault(json.dumps(key, sort_keys=True, default=str), []).append(spec)
     if not trainings:
         raise SystemExit(f"{args.study}: no network run" + (f" labelled {args.label!r}" if args.label else ""))
@@ -68,8 +67,8 @@ def main() -> None:
         n, shares = loss_shares(specs[0])
         labels = sorted({s.label or "" for s in specs})
         print(f"{'; '.join(labels)} ({n:,} teacher samples)")
-        for name, (samples, loss) in shares.items():
-            print(f"  {name}: {samples:.1%} of the samples, {loss:.1%} of the loss")
+        for name, (samples, loss, factor) in shares.items():
+            print(f"  {name}: {samples:.1%} of the samples, {loss:.1%} of the loss, mean weight {factor:.2f}x")
         if not shares:
             print("  (the task has no subsets)")
 

@@ -46,7 +46,7 @@ def report(tmp_path_factory) -> dict:
     return {"module": module, "path": path}
 
 
-def _shares(report: dict, label: str) -> tuple[int, dict[str, tuple[float, float]]]:
+def _shares(report: dict, label: str) -> tuple[int, dict[str, tuple[float, float, float]]]:
     from callosum.framework.study import load_study
 
     spec = next(s for s in load_study(report["path"]).runs if s.label == label)
@@ -56,9 +56,10 @@ def _shares(report: dict, label: str) -> tuple[int, dict[str, tuple[float, float
 def test_unweighted_loss_follows_the_samples(report):
     _, shares = _shares(report, "plain")
     # every teacher step is 1° or less, under the 5° loss floor: every sample weighs alike
-    for samples, loss in shares.values():
+    for samples, loss, factor in shares.values():
         assert loss == pytest.approx(samples)
-    assert sum(s for s, _ in shares.values()) == pytest.approx(1.0)
+        assert factor == pytest.approx(1.0)
+    assert sum(s for s, _, _ in shares.values()) == pytest.approx(1.0)
 
 
 def test_subset_and_idle_weights_move_loss_to_the_visual_trials(report):
@@ -67,8 +68,10 @@ def test_subset_and_idle_weights_move_loss_to_the_visual_trials(report):
     _, idle = _shares(report, "visual 3x, idle 4x")
     v, t = plain["visual"][0], plain["touch"][0]
     assert three["visual"][1] == pytest.approx(3 * v / (3 * v + t))
+    assert (three["visual"][2], three["touch"][2]) == (pytest.approx(3.0), pytest.approx(1.0))
     # the idle weight adds to one-target trials only (touch trials have no idle joint)
     assert three["visual"][1] < idle["visual"][1] < 1.0
+    assert 3.0 < idle["visual"][2] < 12.0 and idle["touch"][2] == pytest.approx(1.0)
     assert idle["touch"][1] == pytest.approx(1 - idle["visual"][1])
 
 
@@ -81,6 +84,7 @@ def test_prints_one_block_per_training(report, capsys, monkeypatch):
     assert heads[0].startswith("plain (") and "teacher samples" in heads[0]
     assert sum("of the loss" in line for line in lines) == 6
     shares = [float(line.split(", ")[1].split("%")[0]) for line in lines if "of the loss" in line]
+    assert all(line.endswith("x") for line in lines if "of the loss" in line)
     assert np.allclose(np.add.reduceat(shares, [0, 2, 4]), 100, atol=0.15)
 
 

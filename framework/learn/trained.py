@@ -9,7 +9,12 @@ from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
-from callosum.framework.learn.datasets import still_idle_demonstrations, strict_demonstrations, teacher_dataset
+from callosum.framework.learn.datasets import (
+    TeacherDataset,
+    still_idle_demonstrations,
+    strict_demonstrations,
+    teacher_dataset,
+)
 from callosum.framework.seeds import training_seed
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.store.metric import Metric
@@ -45,11 +50,7 @@ def trained_network(
 
         assert spec.training is not None  # a network run: RunSpec fills its training config in
         teacher = planner if planner is not None else spec.component("planner")
-        dataset = teacher_dataset(body, task, teacher, spec.training.trajectories, spec.training.dataset_seed)
-        if spec.training.still_idle_teacher:
-            dataset = still_idle_demonstrations(dataset)
-        if spec.training.strict_teacher:
-            dataset = strict_demonstrations(dataset)
+        dataset = training_dataset(spec, body, task, teacher)
         checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
         if spec.training.sequence is None:
             result = train_pairs(model, dataset, spec.training, checkpoint, seed, planner=teacher, rollout=spec.rollout)
@@ -74,6 +75,18 @@ def trained_network(
     )
     columns = (arrays["metric.name"].tolist(), arrays["metric.step"].tolist(), arrays["metric.value"].tolist())
     return model, [Metric(*m) for m in zip(*columns)]
+
+
+def training_dataset(spec: RunSpec, body: Body, task: Task, planner: Planner) -> TeacherDataset:
+    """The teacher set as the run's training sees it: its planner's trajectories, with
+    the still-idle and strict teacher applied when the training asks for them."""
+    assert spec.training is not None  # a network run
+    dataset = teacher_dataset(body, task, planner, spec.training.trajectories, spec.training.dataset_seed)
+    if spec.training.still_idle_teacher:
+        dataset = still_idle_demonstrations(dataset)
+    if spec.training.strict_teacher:
+        dataset = strict_demonstrations(dataset)
+    return dataset
 
 
 def build_network(spec: RunSpec, body: Body, task: Task, builder: ArchitectureBuilder | None = None) -> Network:
