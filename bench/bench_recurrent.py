@@ -66,15 +66,16 @@ def main(
     task = reg.get("task", "visual-target").build({"targets": "one-or-two"})
     torch.manual_seed(0)
     model = reg.get("architecture", "recurrent").build().build(task.n_inputs, 4, task, 1.0)
-    fast = step_ms(model, lambda m, x, h: m.run(x, h)[0], batch, steps, repeats)
-    slow = step_ms(model, autograd_run, batch, steps, repeats)
-    verdict = "PASS" if fast <= TARGET_MS else "FAIL"
-    print(
-        f"BPTT train step, recurrent 32, batch {batch}, {steps}-step sequences, {threads} thread(s): "
-        f"{fast:.3f} ms per simulated step (hand-written backward) vs {slow:.3f} ms (autograd per step): "
-        f"{slow / fast:.1f}x faster; target <= {TARGET_MS} ms: {verdict}",
-        flush=True,
-    )
+    for size in (batch, 32):  # the target's batch, then Table 2's minibatches of 32
+        fast = step_ms(model, lambda m, x, h: m.run(x, h)[0], size, steps, repeats)
+        slow = step_ms(model, autograd_run, size, steps, repeats)
+        verdict = f"; target <= {TARGET_MS} ms: {'PASS' if fast <= TARGET_MS else 'FAIL'}" if size == batch else ""
+        print(
+            f"BPTT train step, recurrent 32, batch {size}, {steps}-step sequences, {threads} thread(s): "
+            f"{fast:.3f} ms per simulated step (hand-written backward) vs {slow:.3f} ms (autograd per step): "
+            f"{slow / fast:.1f}x faster{verdict}",
+            flush=True,
+        )
 
     planner = reg.get("planner", "nf1").build()
     dataset, planned = timed(lambda: teacher_dataset(body, task, planner, n_teacher, seed=0))

@@ -76,6 +76,35 @@ def test_hand_written_bptt_matches_autograd(comm):
         torch.testing.assert_close(a, b)
 
 
+@pytest.mark.parametrize("comm", [False, True])
+def test_in_place_bptt_is_bit_identical_to_the_per_step_formula(comm):
+    """The kernel writes each step into preallocated rows; the numbers must stay those of
+    the plain per-step formula (h = σ(d + h W^T); δ = (g + carry) · h · (1 − h)), bit
+    for bit in float32, so that the in-place rewrite changes no trained network."""
+    torch.manual_seed(2)
+    T, B, H = 40, 32, 32
+    d, h0 = torch.randn(T, B, H), torch.rand(B, H)
+    w, c, g = torch.randn(H, H) * 0.3, torch.randn(H, H) * 0.3, torch.randn(T, B, H)
+    leaves = [t.clone().requires_grad_() for t in (d, h0, w, c)]
+    out = LogisticRecurrence.apply(*leaves[:3], leaves[3] if comm else None)
+    grads = torch.autograd.grad((out * g).sum(), leaves[: 3 + comm])
+
+    whole = w + c if comm else w
+    h, states = h0, []
+    for t in range(T):
+        h = torch.sigmoid(torch.addmm(d[t], h, whole.T))
+        states.append(h)
+    hs = torch.stack(states)
+    grad_pre, carry = torch.empty_like(hs), torch.zeros_like(h0)
+    for t in range(T - 1, -1, -1):
+        grad_pre[t] = (g[t] + carry) * hs[t] * (1.0 - hs[t])
+        carry = grad_pre[t] @ w
+    grad_w = grad_pre.reshape(-1, H).T @ torch.cat([h0[None], hs[:-1]]).reshape(-1, H)
+    assert torch.equal(out, hs)
+    for mine, ref in zip(grads, [grad_pre, carry, grad_w, grad_w]):
+        assert torch.equal(mine, ref)
+
+
 def _grad(model, loss_of_out, x):
     x = x.clone().requires_grad_()
     out, _ = model.run(x, model.initial_state(x.shape[1]))

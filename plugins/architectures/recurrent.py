@@ -60,19 +60,19 @@ class LogisticRecurrence(torch.autograd.Function):
     """h_t = σ(drive_t + W_rec h_{t−1} + W_comm h_{t−1}) over all steps, with a hand-written
     backward pass through time: the loop does one product per step each way and the
     weight gradients are one product over all steps, ~10x faster than autograd's
-    per-step graph. ``w_comm`` (or None) is the detached commissure: its activity goes
-    forward, its error does not go back into the sending layer."""
+    per-step graph. Each step writes into preallocated rows (no per-step tensors), bit
+    for bit the plain per-step formula. ``w_comm`` (or None) is the detached commissure:
+    its activity goes forward, its error does not go back into the sending layer."""
 
     @staticmethod
     def forward(
         ctx: Any, drive: torch.Tensor, h0: torch.Tensor, w_rec: torch.Tensor, w_comm: torch.Tensor | None
     ) -> torch.Tensor:
-        w = w_rec if w_comm is None else w_rec + w_comm
+        w_t = (w_rec if w_comm is None else w_rec + w_comm).T
         hs = torch.empty_like(drive)
         h = h0
-        for t in range(drive.shape[0]):
-            h = torch.sigmoid(torch.addmm(drive[t], h, w.T))
-            hs[t] = h
+        for t in range(drive.shape[0]):  # written in place: no per-step allocation or copy
+            h = torch.sigmoid_(torch.addmm(drive[t], h, w_t, out=hs[t]))
         ctx.save_for_backward(h0, hs, w_rec)
         ctx.has_comm = w_comm is not None
         return hs
@@ -81,11 +81,11 @@ class LogisticRecurrence(torch.autograd.Function):
     def backward(ctx: Any, grad_hs: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         h0, hs, w_rec = ctx.saved_tensors
         grad_pre = torch.empty_like(hs)
+        complement = 1.0 - hs  # σ' = h (1 − h); (g · h) · (1 − h) in that order, as per step
         carry = torch.zeros_like(h0)  # dL/dh_t arriving from step t+1
         for t in range(hs.shape[0] - 1, -1, -1):
-            h = hs[t]
-            grad_pre[t] = (grad_hs[t] + carry) * h * (1.0 - h)
-            carry = grad_pre[t] @ w_rec
+            step = torch.add(grad_hs[t], carry, out=grad_pre[t]).mul_(hs[t]).mul_(complement[t])
+            carry = step @ w_rec
         previous = torch.cat([h0[None], hs[:-1]]).reshape(-1, hs.shape[-1])
         grad_w = grad_pre.reshape(-1, hs.shape[-1]).T @ previous
         return grad_pre, carry, grad_w, grad_w if ctx.has_comm else None
