@@ -40,6 +40,7 @@ if TYPE_CHECKING:
 
 POOL = 16  # batches whose trajectories are sorted by length together
 STORE_CHUNK = 1024  # trajectories encoded at a time when filling the segment store
+VAL_CHUNK = 1024  # held-out sequences per validation batch
 
 
 @dataclass
@@ -278,10 +279,13 @@ def train_sequences(
     is_val = validation_trajectories(data.n_units, cfg.validation, generator).numpy()
     teacher_ids, val_ids = np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
+    val_batches: list[Batch] = []  # the held-out batches never change: built on first use, kept
+
     @torch.no_grad()
     def validate() -> float:
-        chunks = [val_ids[i : i + 1024] for i in range(0, len(val_ids), 1024)]
-        return sum(float(sequence_loss(model, data.batch(ids))) * len(ids) for ids in chunks) / len(val_ids)
+        if not val_batches:
+            val_batches.extend(data.batch(val_ids[i : i + VAL_CHUNK]) for i in range(0, len(val_ids), VAL_CHUNK))
+        return sum(float(sequence_loss(model, b)) * b.x.shape[1] for b in val_batches) / len(val_ids)
 
     def objective(train_ids: np.ndarray) -> Objective:
         def epoch(optimizer: torch.optim.Optimizer, generator: torch.Generator, number: int) -> float:
