@@ -279,12 +279,11 @@ def train_sequences(
     is_val = validation_trajectories(data.n_units, cfg.validation, generator).numpy()
     teacher_ids, val_ids = np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
-    val_batches: list[Batch] = []  # the held-out batches never change: built on first use, kept
+    # the held-out batches never change (relabelling adds training sequences only): built once
+    val_batches = [data.batch(val_ids[i : i + VAL_CHUNK]) for i in range(0, len(val_ids), VAL_CHUNK)]
 
     @torch.no_grad()
     def validate() -> float:
-        if not val_batches:
-            val_batches.extend(data.batch(val_ids[i : i + VAL_CHUNK]) for i in range(0, len(val_ids), VAL_CHUNK))
         return sum(float(sequence_loss(model, b)) * b.x.shape[1] for b in val_batches) / len(val_ids)
 
     def objective(train_ids: np.ndarray) -> Objective:
