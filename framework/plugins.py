@@ -29,6 +29,7 @@ BUILTIN_PLUGINS = (
     "callosum.plugins.tasks.visual_to_touch",
     "callosum.plugins.two_arm_planar.planners.nf1",
     "callosum.plugins.two_arm_planar.planners.nf1_one_arm",
+    "callosum.plugins.two_arm_planar.planners.nf1_clear",
     "callosum.plugins.two_arm_planar.planners.straight_line",
     "callosum.plugins.architectures.feedforward",
     "callosum.plugins.architectures.recurrent",
