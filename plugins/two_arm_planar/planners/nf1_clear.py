@@ -7,9 +7,11 @@ touches: the dual-task nets' collisions are all forearm against forearm, about h
 along the path, 10° from the teacher's (``reports/contacts.py``). This planner first
 plans every posture-goal task on the map of a body as thick as ``margin`` (a cell is
 free only if its centre keeps that clearance), so the path's cells keep that much room;
-a task that map cannot plan (the result not reaching its goal clear of contact under
-the certified check), and every touch task, which must end at a surface, is
-nf1-one-arm's own plan. The step budget of a run comes from its planner, so it grows
+a task that map cannot plan (the result not reaching its goal, under the strict
+reading, clear of contact under the certified check) and every touch task, which must
+end at a surface, is nf1-one-arm's own plan. Strict, because where the thick map has
+no slice for the moving arm alone, nf1-one-arm's 4-D fallback would move the idle arm
+out of the way and back: 2.7 % of 300 visual tasks, which the plain map plans holding it. The step budget of a run comes from its planner, so it grows
 with the detours (docs/decisions.md, "Clearance planner").
 """
 
@@ -62,7 +64,7 @@ class NF1ClearPlanner(NF1OneArmPlanner):
             sub = _rows(problems, wide)
             thick = type(body)(body.config.model_copy(update={"thickness": max(self.config.margin, body.thickness)}))
             clear = super().plan(thick, task, sub)
-            kept = score(body, task, sub, clear).outcome == "reached"
+            kept = score(body, task, sub, clear, strict=True).outcome == "reached"
             parts.append(clear.subset(kept))
             order.append(wide[kept])
             if progress and kept.any():
