@@ -1,0 +1,129 @@
+"""Where networks collide: the first contact of each colliding trial, against the teacher.
+
+    python reports/contacts.py [--study table2] [--label "dual task (visual target) (Fig. 19)"] [--n 3000] [--db URL]
+
+For each run of a study with that label, rolled out afresh on ``n`` tune-stream tasks
+(seed 7, never a run's test tasks; the run's evaluation subset, if it has one) under
+the run's own protocol (settle steps, per-task step budget, loose reading). A rollout
+does not stop at a contact (it stops where reached, out of bounds, stopped or out of
+budget), so a trial's final posture says nothing about where it collided; this report
+finds the first contact with the certified check and prints, over the colliding trials:
+
+- where it lies along the rollout (fraction of its steps) and against the teacher's
+  length on the same task;
+- how far (degrees, joint space) the contact posture is from the teacher's path;
+- the teacher's smallest clearance on those tasks, against all tasks;
+- which segment pair touches (the pair closest one step before the contact);
+- for target tasks, how many have one target and how many two.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from callosum.framework.contracts import as_problems, problem_arrays
+from callosum.framework.drive.protocol import planner_reference
+from callosum.framework.drive.rollout import drive
+from callosum.framework.drive.scoring import score
+from callosum.framework.learn.bridges import load_network
+from callosum.framework.learn.trained import settle_steps
+from callosum.framework.seeds import evaluation_rng
+from callosum.framework.store import results
+from callosum.framework.store.report_args import labelled_runs
+from callosum.plugins.two_arm_planar import kernels as K
+
+# PAIRS rows (points A..F: left hand, left elbow, left shoulder, right shoulder, right elbow, right hand)
+PAIR_NAMES = (
+    "left forearm-body",
+    "left forearm-right upper arm",
+    "forearm-forearm",
+    "upper arm-upper arm",
+    "left upper arm-right forearm",
+    "right forearm-body",
+)
+
+
+def tune_problems(net: Any, subset: str | None, n: int) -> dict[str, np.ndarray]:
+    """``n`` tune-stream problems (seed 7) of the run's evaluation subset."""
+    rng, parts, found = evaluation_rng(7, "tune"), [], 0
+    keep = net.task.subsets[subset] if subset is not None else None
+    while found < n:
+        drawn = problem_arrays(net.task.sample(net.body, n, rng))
+        mask = np.ones(n, dtype=bool) if keep is None else np.asarray(keep(as_problems(drawn)))
+        parts.append({k: v[mask] for k, v in drawn.items()})
+        found += int(mask.sum())
+    return {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
+
+
+def first_contacts(run: str, study: str, n: int, db: str) -> dict[str, np.ndarray]:
+    """Per colliding trial: the fraction of its rollout at first contact, that step over
+    the teacher's steps, the contact posture's distance from the teacher's path
+    (degrees), the teacher's smallest clearance, the touching pair (a PAIRS row) and the
+    number of targets; plus ``teacher_clearance_all`` over every task."""
+    net = load_network(run, db=db, study=study)
+    spec = results.run_spec(run, db=db, study=study)
+    assert spec.rollout is not None  # a network run
+    problems = as_problems(tune_problems(net, spec.evaluation.subset, n))
+    budget = planner_reference(spec, net.body, net.task, problems, cache=False).budget(
+        spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps
+    )
+    traj, _ = drive(net, net.body, net.task, problems, spec.rollout, settle=settle_steps(spec), budget=budget)
+    colliding = np.flatnonzero(score(net.body, net.task, problems, traj).outcome == "colliding")
+    teacher = spec.component("planner").plan(net.body, net.task, problems)
+    _, hit, _ = net.body.polyline_check(traj.postures, traj.lengths)
+    teacher_clearance = net.body.polyline_check(teacher.postures, teacher.lengths)[0]
+    pts, d = np.empty((6, 2)), np.empty(len(K.PAIRS))
+    deviation, pair = np.empty(len(colliding)), np.empty(len(colliding), dtype=np.int64)
+    for j, i in enumerate(colliding):  # a few hundred trials: one posture each
+        q = traj.postures[i, hit[i]]
+        deviation[j] = np.linalg.norm(teacher.postures[i, : teacher.lengths[i]] - q, axis=1).min()
+        K.pair_distances(*traj.postures[i, max(hit[i] - 1, 0)], net.body.length, K.PAIRS, pts, d)
+        pair[j] = int(np.argmin(d))
+    mask = np.asarray(problems.get("target_mask", np.zeros((n, 2), dtype=bool)))
+    return {
+        "along": hit[colliding] / np.maximum(traj.lengths[colliding] - 1, 1),
+        "of_teacher": hit[colliding] / np.maximum(teacher.lengths[colliding] - 1, 1),
+        "deviation": deviation,
+        "teacher_clearance": teacher_clearance[colliding],
+        "teacher_clearance_all": teacher_clearance,
+        "pair": pair,
+        "targets": mask[colliding].sum(axis=1),
+        "targets_all": mask.sum(axis=1),
+    }
+
+
+def summary(c: dict[str, np.ndarray], n: int) -> list[str]:
+    if not len(c["pair"]):
+        return [f"no colliding trial of {n:,}"]
+
+    def pct(x: np.ndarray) -> str:
+        return " / ".join(f"{v:.2f}" for v in np.percentile(x, [10, 50, 90]))
+
+    pairs = ", ".join(f"{PAIR_NAMES[k]} {np.mean(c['pair'] == k):.0%}" for k in np.unique(c["pair"]))
+    lines = [
+        f"{len(c['pair']):,} colliding trials of {n:,}; percentiles 10 / 50 / 90:",
+        f"  first contact at this fraction of the rollout: {pct(c['along'])}; of the teacher's steps: {pct(c['of_teacher'])}",
+        f"  contact posture's distance from the teacher's path, degrees: {pct(c['deviation'])}",
+        f"  teacher's smallest clearance on these tasks: {pct(c['teacher_clearance'])} "
+        f"(median over all tasks {np.median(c['teacher_clearance_all']):.2f})",
+        f"  touching pair: {pairs}",
+    ]
+    if c["targets_all"].any():
+        two, two_all = np.mean(c["targets"] == 2), np.mean(c["targets_all"] == 2)
+        lines.append(f"  two-target trials: {two:.0%} of the colliding ones ({two_all:.0%} of all tasks)")
+    return lines
+
+
+def main() -> None:
+    args, keys = labelled_runs(__doc__.splitlines()[0], study="table2", label="dual task (visual target) (Fig. 19)")
+    print(f"{args.study} {args.label!r}")
+    for key in keys:
+        print(f"  {key[:8]}, {args.n:,} tune tasks (seed 7):")
+        for line in summary(first_contacts(key, args.study, args.n, args.db), args.n):
+            print("    " + line)
+
+
+if __name__ == "__main__":
+    main()
