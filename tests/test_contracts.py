@@ -36,7 +36,7 @@ def test_builtin_passes_its_contract(kind, name):
     assert isinstance(built, CONTRACTS[kind])
 
 
-@pytest.mark.parametrize("planner", ["nf1", "nf1-one-arm", "straight-line"])
+@pytest.mark.parametrize("planner", ["nf1", "nf1-one-arm", "nf1-clear", "straight-line"])
 def test_planners_pass_on_touch_targets(planner):
     check_component("planner", planner, task="self-touching")
 
