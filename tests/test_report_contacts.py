@@ -58,7 +58,9 @@ def test_first_contacts_lie_inside_the_colliding_rollouts(db, report):
 
 
 def test_report_prints_its_lines(db, capsys, monkeypatch):
-    monkeypatch.setattr(sys, "argv", ["contacts.py", "--db", db, "--study", "contacts", "--label", "visual", "--n", "30"])
+    monkeypatch.setattr(
+        sys, "argv", ["contacts.py", "--db", db, "--study", "contacts", "--label", "visual", "--n", "30"]
+    )
     runpy.run_path(str(ROOT / "reports" / "contacts.py"), run_name="__main__")
     text = capsys.readouterr().out
     assert "tune tasks (seed 7)" in text

@@ -3,16 +3,16 @@
 nf1's line-of-sight smoothing pulls a path as tight as the safe cells allow, so where
 the arms pass each other the teacher's forearms come within the thickness band (a
 clearance of 1/6 segment or less). A network that copies such a path a few degrees off
-touches: the dual-task nets' collisions are all forearm against forearm, about halfway
-along the path, 10° from the teacher's (``reports/contacts.py``). This planner first
-plans every posture-goal task on the map of a body as thick as ``margin`` (a cell is
-free only if its centre keeps that clearance), so the path's cells keep that much room;
-a task that map cannot plan (the result not reaching its goal, under the strict
-reading, clear of contact under the certified check) and every touch task, which must
-end at a surface, is nf1-one-arm's own plan. Strict, because where the thick map has
-no slice for the moving arm alone, nf1-one-arm's 4-D fallback would move the idle arm
-out of the way and back: 2.7 % of 300 visual tasks, which the plain map plans holding it. The step budget of a run comes from its planner, so it grows
-with the detours (docs/decisions.md, "Clearance planner").
+touches: the dual-task nets' first contacts are all forearm against forearm, part way
+along the path (``reports/contacts.py``). This planner first plans every posture-goal
+task on the map of a body as thick as ``margin`` (a cell is free only if its centre
+keeps that clearance), so the path's cells keep that much room. Where that plan does
+not reach its goal under the strict reading (certified clear of contact, the idle hand
+held at every step), and for every touch task, which must end at a surface, the plan
+is nf1-one-arm's own. Strict, because where the thick map has no slice for the moving
+arm alone, nf1-one-arm's 4-D fallback would move the idle arm out of the way and back
+where the plain map holds it still. The step budget of a run comes from its planner,
+so it grows with the detours (docs/decisions.md, "Clearance planner").
 """
 
 from __future__ import annotations
