@@ -17,7 +17,7 @@ so it grows with the detours (docs/decisions.md, "Clearance planner").
 
 from __future__ import annotations
 
-from typing import Callable, TYPE_CHECKING
+from typing import Any, Callable, TYPE_CHECKING, cast
 
 import numpy as np
 from pydantic import Field
@@ -62,7 +62,8 @@ class NF1ClearPlanner(NF1OneArmPlanner):
         parts, order = [], []
         if len(wide):
             sub = _rows(problems, wide)
-            thick = type(body)(body.config.model_copy(update={"thickness": max(self.config.margin, body.thickness)}))
+            rebuild = cast("Callable[[Any], Body]", type(body))  # a body class takes its config
+            thick = rebuild(body.config.model_copy(update={"thickness": max(self.config.margin, body.thickness)}))
             clear = super().plan(thick, task, sub)
             kept = score(body, task, sub, clear, strict=True).outcome == "reached"
             parts.append(clear.subset(kept))
