@@ -19,12 +19,10 @@ finds the first contact with the certified check and prints, over the colliding 
 
 from __future__ import annotations
 
-from typing import Any
 
 import numpy as np
 
-from callosum.framework.contracts import as_problems, problem_arrays
-from callosum.framework.drive.protocol import planner_reference
+from callosum.framework.drive.protocol import draw_problems, planner_reference
 from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 from callosum.framework.learn.bridges import load_network
@@ -45,18 +43,6 @@ PAIR_NAMES = (
 )
 
 
-def tune_problems(net: Any, subset: str | None, n: int) -> dict[str, np.ndarray]:
-    """``n`` tune-stream problems (seed 7) of the run's evaluation subset."""
-    rng, parts, found = evaluation_rng(7, "tune"), [], 0
-    keep = net.task.subsets[subset] if subset is not None else None
-    while found < n:
-        drawn = problem_arrays(net.task.sample(net.body, n, rng))
-        mask = np.ones(n, dtype=bool) if keep is None else np.asarray(keep(as_problems(drawn)))
-        parts.append({k: v[mask] for k, v in drawn.items()})
-        found += int(mask.sum())
-    return {k: np.concatenate([p[k] for p in parts])[:n] for k in parts[0]}
-
-
 def first_contacts(run: str, study: str, n: int, db: str) -> dict[str, np.ndarray]:
     """Per colliding trial: the fraction of its rollout at first contact, that step over
     the teacher's steps, the contact posture's distance from the teacher's path
@@ -65,7 +51,7 @@ def first_contacts(run: str, study: str, n: int, db: str) -> dict[str, np.ndarra
     net = load_network(run, db=db, study=study)
     spec = results.run_spec(run, db=db, study=study)
     assert spec.rollout is not None  # a network run
-    problems = as_problems(tune_problems(net, spec.evaluation.subset, n))
+    problems = draw_problems(net.task, net.body, n, evaluation_rng(7, "tune"), spec.evaluation.subset)
     budget = planner_reference(spec, net.body, net.task, problems, cache=False).budget(
         spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps
     )

@@ -12,30 +12,20 @@ from callosum.framework.drive.scoring import score
 from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config
 from callosum.plugins.two_arm_planar.planners.nf1_clear import NF1ClearConfig, NF1ClearPlanner
 from callosum.plugins.two_arm_planar.planners.nf1_one_arm import NF1OneArmPlanner
+from test_planners import _assert_same_plans, one_arm_result  # noqa: F401  (its 300 visual tasks and plans)
 
 
 @pytest.fixture(scope="module")
-def visual_plans(body):
-    """nf1-one-arm and nf1-clear on the same 300 visual-target tasks (one or two targets)."""
-    from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
-
-    visual = VisualTarget(VisualTargetConfig(targets="one-or-two"))
-    problems = visual.sample(body, 300, np.random.default_rng(5))
-    one_arm = NF1OneArmPlanner(NF1Config()).plan(body, visual, problems)
-    clear = NF1ClearPlanner(NF1ClearConfig()).plan(body, visual, problems)
-    return visual, problems, one_arm, clear
+def visual_plans(body, one_arm_result):
+    """nf1-one-arm and nf1-clear on test_planners.py's 300 visual-target tasks (one or two targets)."""
+    visual, problems, _, one_arm = one_arm_result
+    return visual, problems, one_arm, NF1ClearPlanner(NF1ClearConfig()).plan(body, visual, problems)
 
 
 def _min_clearance(body, traj):
     n, width, _ = traj.postures.shape
     c = body.clearance(np.nan_to_num(traj.postures).reshape(-1, 4)).reshape(n, width)
     return np.where(np.arange(width)[None] < traj.lengths[:, None], c, np.inf).min(axis=1)
-
-
-def _assert_same_plans(a, b):
-    np.testing.assert_array_equal(a.lengths, b.lengths)
-    width = int(a.lengths.max())
-    np.testing.assert_array_equal(a.postures[:, :width], b.postures[:, :width])
 
 
 def test_clear_planner_reaches_every_goal_with_more_room_between_the_arms(body, visual_plans):

@@ -26,11 +26,16 @@ if TYPE_CHECKING:
 def evaluation_problems(spec: RunSpec, body: Body, task: Task) -> Problems:
     """``evaluation.n`` novel problems from the run's evaluation stream (``test`` or
     ``tune``); with a ``subset``, the first n of that kind."""
-    rng, n = evaluation_rng(spec.seed, spec.evaluation.stream), spec.evaluation.n
-    if spec.evaluation.subset is None:
+    rng = evaluation_rng(spec.seed, spec.evaluation.stream)
+    return draw_problems(task, body, spec.evaluation.n, rng, spec.evaluation.subset)
+
+
+def draw_problems(task: Task, body: Body, n: int, rng: np.random.Generator, subset: str | None = None) -> Problems:
+    """``n`` problems drawn with ``rng``; with a ``subset``, the first n of that kind."""
+    if subset is None:
         return task.sample(body, n, rng)
     # a subset names one of the task's subsets (checked with the study), so the task has them
-    keep, parts, found = cast("SubsetTask", task).subsets[spec.evaluation.subset], [], 0
+    keep, parts, found = cast("SubsetTask", task).subsets[subset], [], 0
     while found < n:
         drawn = problem_arrays(task.sample(body, n, rng))
         mask = keep(as_problems(drawn))
