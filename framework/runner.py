@@ -8,6 +8,7 @@ when it records the run, so a second driver never replaces files the first one r
 
 from __future__ import annotations
 
+import json
 import shutil
 import threading
 import time
@@ -15,7 +16,7 @@ import traceback
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterator
+from typing import TYPE_CHECKING, Any, Iterable, Iterator
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from callosum.framework.drive.protocol import (
 )
 from callosum.framework.drive.recording import record_rollouts
 from callosum.framework.drive.scoring import Scores, score
-from callosum.framework.learn.trained import settle_steps, trained_network
+from callosum.framework.learn.trained import network_meta, settle_steps, trained_network
 from callosum.framework.plugins import registry
 from callosum.framework.progress import console, progress_bar
 from callosum.framework.resolve import RunComponents, resolve
@@ -265,7 +266,7 @@ def _run_all(study: Study, engine: Any, artifacts: Path) -> dict[str, int]:
     executor = registry().get("executor", study.executor.name).build(study.executor.params)
 
     def claimed() -> Iterator[Job]:  # lazily: executors ask for a run when a worker is free
-        for spec in study.runs:
+        for spec in trainings_first(study.runs):
             attempt = (
                 None if spec.key in done else db.claim_run(engine, study, spec, owner, stale_after_s=STALE_AFTER_S)
             )
@@ -286,6 +287,24 @@ def _run_all(study: Study, engine: Any, artifacts: Path) -> dict[str, int]:
 
     counts |= run_probes(study, engine, executor, artifacts, say=lambda m: console.print(m, markup=False))
     return counts
+
+
+def trainings_first(runs: Iterable[RunSpec]) -> list[RunSpec]:
+    """``runs`` with every run that shares an earlier run's network (the dual task's second
+    half, a lesion) moved behind all the others, each group in study order. Why: a run
+    whose network another worker is training waits on the cache's lock, so two such runs
+    side by side leave a worker idle for a whole training."""
+    seen: set[str] = set()
+    first: list[RunSpec] = []
+    later: list[RunSpec] = []
+    for spec in runs:
+        if spec.architecture is None:
+            first.append(spec)
+            continue
+        identity = json.dumps(network_meta(spec), sort_keys=True)
+        (later if identity in seen else first).append(spec)
+        seen.add(identity)
+    return first + later
 
 
 def _commit(engine: Any, study: Study, owner: str, job: Job, out: Any) -> str:

@@ -48,3 +48,51 @@ def _numba_threads(_: int) -> int:
     import numba
 
     return numba.get_num_threads()
+
+
+def test_runs_sharing_a_network_are_claimed_after_every_other_training():
+    """Two runs of one network side by side would leave a pool worker waiting on the
+    cache's lock for a whole training; the runner claims the second behind the rest."""
+    from callosum.framework.runner import trainings_first
+    from callosum.framework.study import parse_study
+
+    study = parse_study(
+        """
+name = "order"
+[defaults]
+body = { name = "two-arm-planar" }
+task = { name = "posture-to-posture" }
+planner = { name = "nf1" }
+[[runs]]
+label = "a"
+architecture = { name = "feedforward" }
+[[runs]]
+label = "a, lesioned"
+architecture = { name = "feedforward" }
+evaluation = { lesion = ["h1->out"] }
+[[runs]]
+label = "planner"
+[[runs]]
+label = "b"
+architecture = { name = "feedforward" }
+training = { epochs = 2 }
+[[runs]]
+label = "b, fewer tasks"
+architecture = { name = "feedforward" }
+training = { epochs = 2 }
+evaluation = { n = 10 }
+[[runs]]
+label = "a, seed 1"
+architecture = { name = "feedforward" }
+seed = 1
+""",
+        "order.toml",
+    )
+    assert [s.label for s in trainings_first(study.runs)] == [
+        "a",
+        "planner",
+        "b",
+        "a, seed 1",
+        "a, lesioned",
+        "b, fewer tasks",
+    ]

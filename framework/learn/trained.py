@@ -5,7 +5,7 @@ runner, ``callosum evaluate``, the probes and :func:`callosum.load_network`."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -66,15 +66,25 @@ def trained_network(
             "metric.value": np.array(values),
         }
 
-    meta = {"format": NETWORK_FORMAT, "run": {k: v for k, v in spec.resolved().items() if k != "evaluation"}}
-    if spec.code:  # the code that trains it: an edited component trains anew
-        meta["code"] = spec.code
-    arrays = cached_arrays("network", meta, train)
+    arrays = cached_arrays("network", network_meta(spec), train)
     model.load_state_dict(
         {k[len("param.") :]: torch.from_numpy(np.array(v)) for k, v in arrays.items() if k.startswith("param.")}
     )
     columns = (arrays["metric.name"].tolist(), arrays["metric.step"].tolist(), arrays["metric.value"].tolist())
     return model, [Metric(*m) for m in zip(*columns)]
+
+
+def network_meta(spec: RunSpec) -> dict[str, Any]:
+    """What a run's trained network is cached by: its resolved config but the evaluation,
+    and the code that trains it (an edited component trains anew). Runs with equal metas
+    share one training."""
+    meta: dict[str, Any] = {
+        "format": NETWORK_FORMAT,
+        "run": {k: v for k, v in spec.resolved().items() if k != "evaluation"},
+    }
+    if spec.code:
+        meta["code"] = spec.code
+    return meta
 
 
 def training_dataset(spec: RunSpec, body: Body, task: Task, planner: Planner) -> TeacherDataset:
