@@ -8,7 +8,6 @@ when it records the run, so a second driver never replaces files the first one r
 
 from __future__ import annotations
 
-import json
 import shutil
 import threading
 import time
@@ -36,6 +35,7 @@ from callosum.framework.plugins import registry
 from callosum.framework.progress import console, progress_bar
 from callosum.framework.resolve import RunComponents, resolve
 from callosum.framework.store import atomic, db
+from callosum.framework.store.cache import content_key
 from callosum.framework.store.db import DEFAULT_ARTIFACTS
 from callosum.framework.store.metric import Metric
 from callosum.framework.study import RunSpec, Study
@@ -301,7 +301,7 @@ def trainings_first(runs: Iterable[RunSpec]) -> list[RunSpec]:
         if spec.architecture is None:
             first.append(spec)
             continue
-        identity = json.dumps(network_meta(spec), sort_keys=True)
+        identity = content_key(network_meta(spec))
         (later if identity in seen else first).append(spec)
         seen.add(identity)
     return first + later
