@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 
 from callosum.framework.configs import RolloutConfig
-from callosum.framework.contracts import as_problems
+from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.probes.record import Record, Units, collect, units_of
 
 if TYPE_CHECKING:
@@ -132,6 +132,7 @@ class ProbeContext:
     rng: np.random.Generator
     records: list[Record] = field(default_factory=list)  # saved as the probe's record artifacts
     db_url: str | None = None
+    _own: Problems | None = field(default=None, init=False, repr=False)  # the run's evaluation problems
 
     @property
     def units(self) -> Units:
@@ -149,11 +150,23 @@ class ProbeContext:
         return rec
 
     def problems(self, n: int) -> Problems:
-        """``n`` problems from the run's own evaluation stream (and subset)."""
-        from callosum.framework.runner import evaluation_problems
+        """The first ``n`` of the run's own evaluation problems (the very problems its
+        metrics were scored on, subset included); at most ``evaluation.n`` of them."""
+        if self._own is None:
+            from callosum.framework.drive.protocol import evaluation_problems
 
-        spec = self.spec.model_copy(update={"evaluation": self.spec.evaluation.model_copy(update={"n": n})})
-        return evaluation_problems(spec, self.body, self.task)
+            self._own = evaluation_problems(self.spec, self.body, self.task)
+        return as_problems({k: np.asarray(v)[:n] for k, v in problem_arrays(self._own).items()})
+
+    def budget(self, n: int) -> np.ndarray:
+        """The run's per-task step budget on its first ``n`` evaluation problems (the
+        planner's own steps on each, scaled as the run's evaluation scaled them)."""
+        from callosum.framework.drive.protocol import planner_reference
+
+        spec = self.spec
+        reference = planner_reference(spec, self.body, self.task, self.problems(spec.evaluation.n))
+        cfg = spec.evaluation
+        return reference.budget(cfg.budget_factor, cfg.budget_margin, self.rollout.max_steps)[:n]
 
     def earlier(self, probe: str) -> Any:
         """Finished results of another probe on this run (a DataFrame, columns of

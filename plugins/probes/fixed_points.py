@@ -2,19 +2,45 @@
 
 For a recurrent net held at a posture with a fixed input — ``withheld`` (the start
 posture, no target: what it settles on), ``target`` (the start posture, target shown)
-or ``goal`` (the goal posture, target shown, for tasks with goal postures) — find fixed
-points of h ↦ F(x, h) = σ(b + W_in x + W_rec h) by batched minimisation of
-½‖F(h) − h‖² from ``inits`` initial states (half visited states of real rollouts, half
-uniform), as FixedPointFinder does; keep those below ``tolerance``, deduplicate within
-``dedupe``, and classify each by the eigenvalues of its Jacobian diag(F(1 − F))·W_rec:
-stable (all |λ| < 1), unstable (all > 1) or saddle. Related to behaviour: the distance
-from the settled state to the nearest stable fixed point, and the movement the network
-outputs there (|Δq| in degrees; below the rollout's stop threshold the arm rests).
+or ``goal`` (the goal posture, target shown, for tasks with goal postures) — find the
+fixed points of h ↦ F(x, h) = σ(b + W_in x + W_rec h):
+
+1. **Search** (float32, batched, as FixedPointFinder does): Adam on ½‖F(h) − h‖² from
+   ``inits`` starts per input (half states visited in real rollouts, half uniform).
+   Starts that come below ``tolerance`` are candidates.
+2. **Polish** (float64): damped Newton on F(h) − h = 0, every candidate at once, until
+   the residual ‖F(h) − h‖∞ is below ``residual`` (near machine precision). A
+   candidate that does not get there is dropped: what is kept is a fixed point, not a
+   slow point.
+3. **Merge**: each polished point's distance to the true fixed point is bounded, to first
+   order, by e = ‖F(h) − h‖₂ / σ_min(I − J) (J the Jacobian there); two points are one
+   when they lie within ``merge`` × (e₁ + e₂), and never closer than MERGE_FLOOR apart.
+   The adaptive Adam stop (q < tolerance) leaves copies 1e-4 … 1e-2 apart near a
+   spectral radius of 1, so merging unpolished points by a fixed distance counts one
+   point many times.
+4. **Classify** by the eigenvalues of J = diag(F(1 − F))·W_rec at the polished point:
+   stable (all |λ| < 1), unstable (all > 1) or saddle.
+
+Rows per input × problem: ``n_stable``, ``n_saddle``, ``n_unstable``, ``max_radius``
+(the largest spectral radius among the points; the map always has a fixed point, so it
+is finite whenever the search found one), ``max_residual``; per point (condition
+``input:problem``, step = point index) its ``residual``, ``radius``, ``class`` (index into
+CLASSES) and ``error_bound``. Related to behaviour: the distance from the settled state
+to the nearest stable point (``settled_distance``) and the movement the network outputs
+there (``stable_out_deg_min``, ``settled_out_deg``; |Δq| in degrees: below the rollout's
+stop threshold the arm rests). The points themselves go to ``fixed_points.npz``
+(``h``, ``input``, ``problem``, ``class``, ``residual``, ``radius``).
+
+What it decides: how many fixed points of each kind the dynamics has at that input, to
+the polish's precision; it cannot prove that no point was missed (the search is from
+finitely many starts), which ``bench/fixed_points_check.py`` checks with an independent
+exhaustive float64 search on a trained run.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
@@ -22,37 +48,139 @@ from pydantic import Field
 
 from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, RunShape
+from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape
+from callosum.framework.store.atomic import atomic_path
 from callosum.plugins.probes import trials
+
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Problems
 
 Input = Literal["withheld", "target", "goal"]
 CLASSES = ("stable", "saddle", "unstable")
+MERGE_FLOOR = 1e-9  # distinct fixed points of a smooth map are never closer than this here
+MATRICES = "matrices() with w_in, w_rec, w_comm, b_hidden, w_out, b_out (a logistic recurrence)"
 
 
 class FixedPointsConfig(ComponentConfig):
     inputs: tuple[Input, ...] = Field(("withheld", "target", "goal"), min_length=1)
     problems: int = Field(4, ge=1, description="evaluation problems (postures and targets) examined")
     inits: int = Field(256, ge=2, description="initial states per input")
-    iterations: int = Field(800, ge=1, description="Adam steps of the minimisation")
+    iterations: int = Field(800, ge=1, description="Adam steps of the search")
     lr: float = Field(0.02, gt=0)
-    tolerance: float = Field(1e-7, gt=0, description="accept q = ½‖F(h) − h‖² below this")
-    dedupe: float = Field(1e-3, gt=0, description="fixed points closer than this (Euclidean) are one")
+    tolerance: float = Field(1e-5, gt=0, description="search: q = ½‖F(h) − h‖² below this is polished")
+    newton: int = Field(60, ge=1, description="polish: most float64 Newton steps")
+    residual: float = Field(1e-12, gt=0, description="polish: keep points with ‖F(h) − h‖∞ below this")
+    merge: float = Field(10.0, gt=0, description="merge points within this many times their error bounds")
 
 
-def fixed_map(model: torch.nn.Module, x: torch.Tensor) -> tuple:
-    """F(h) for inputs x (B, n_inputs) from the network's assembled matrices."""
-    m = model.matrices()  # type: ignore[operator]  # nn.Module types attributes as Tensor | Module; unfit() checks matrices
-    w = m["w_rec"] if m["w_comm"] is None else m["w_rec"] + m["w_comm"]
-    drive = m["b_hidden"] + x @ m["w_in"].T
-    return (lambda h: torch.sigmoid(drive + h @ w.T)), w, m
-
-
-def minimise(
-    model: torch.nn.Module, x: torch.Tensor, h0: torch.Tensor, cfg: FixedPointsConfig
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Minimise q(h) = ½‖F(x, h) − h‖² for every row (input x[i], start h0[i]) at once."""
+def matrices64(model: Any) -> dict[str, np.ndarray]:
+    """The network's recurrence in float64: w_in, w (recurrent + commissure), b, w_out, b_out."""
     with torch.no_grad():
-        F, _, _ = fixed_map(model, x)
+        m = model.matrices()
+        w = m["w_rec"] if m["w_comm"] is None else m["w_rec"] + m["w_comm"]
+        return {
+            "w_in": m["w_in"].double().numpy(),
+            "w": w.double().numpy(),
+            "b": m["b_hidden"].double().numpy(),
+            "w_out": m["w_out"].double().numpy(),
+            "b_out": m["b_out"].double().numpy(),
+        }
+
+
+def sigmoid(z: np.ndarray) -> np.ndarray:
+    return 0.5 * (1.0 + np.tanh(0.5 * z))  # no overflow for large |z|
+
+
+def residuals(drive: np.ndarray, w: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """F(h) − h and F(h) for rows h (B, n) with per-row drives (B, n)."""
+    f = sigmoid(drive + h @ w.T)
+    return f - h, f
+
+
+def jacobians(f: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """J = diag(F(1 − F))·W at each row (B, n, n)."""
+    return (f * (1 - f))[:, :, None] * w[None]
+
+
+def newton_polish(
+    drive: np.ndarray, w: np.ndarray, h: np.ndarray, steps: int, tol: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Damped Newton on F(h) − h = 0 for every row at once (float64); returns the
+    polished rows and their residuals ‖F(h) − h‖∞. A step is halved (up to 8 times)
+    until the residual falls, so a row never gets worse."""
+    h = np.asarray(h, dtype=np.float64).copy()
+    eye = np.eye(w.shape[0])
+    r, f = residuals(drive, w, h)
+    size = np.abs(r).max(1)
+    damping = 0.5 ** np.arange(9)
+    for _ in range(steps):
+        active = size > tol
+        if not active.any():
+            break
+        a = np.flatnonzero(active)
+        try:
+            delta = np.linalg.solve(jacobians(f[a], w) - eye, -r[a][..., None])[..., 0]
+        except np.linalg.LinAlgError:  # a singular row: least squares for all of them
+            delta = np.stack([np.linalg.lstsq(j - eye, -ri, rcond=None)[0] for j, ri in zip(jacobians(f[a], w), r[a])])
+        trial = h[a][None] + damping[:, None, None] * delta[None]  # (damping, rows, n)
+        tr, _ = residuals(np.broadcast_to(drive[a], trial.shape), w, trial)
+        tsize = np.abs(tr).max(-1)
+        better = tsize < size[a][None]
+        pick = np.where(better.any(0), better.argmax(0), -1)
+        moved = pick >= 0
+        rows = a[moved]
+        h[rows] = trial[pick[moved], np.flatnonzero(moved)]
+        r[rows], f[rows] = residuals(drive[rows], w, h[rows])
+        size[rows] = np.abs(r[rows]).max(1)
+        if not moved.any():
+            break
+    return h, size
+
+
+def error_bounds(drive: np.ndarray, w: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """First-order bound on each point's distance to the true fixed point:
+    ‖F(h) − h‖₂ / σ_min(I − J)."""
+    r, f = residuals(drive, w, h)
+    smallest = np.linalg.svd(np.eye(w.shape[0]) - jacobians(f, w), compute_uv=False)[:, -1]
+    return np.linalg.norm(r, axis=1) / np.maximum(smallest, 1e-300)
+
+
+def merge(points: np.ndarray, bounds: np.ndarray, factor: float) -> np.ndarray:
+    """Indices of one representative (the smallest error bound) of every group of
+    points within ``factor`` × (e₁ + e₂) of each other (transitively)."""
+    if not len(points):
+        return np.zeros(0, dtype=int)
+    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    near = d <= np.maximum(factor * (bounds[:, None] + bounds[None]), MERGE_FLOOR)
+    group = np.arange(len(points))
+    for _ in range(len(points)):  # label propagation to the smallest index: connected components
+        new = np.where(near, group[None], len(points)).min(1)
+        if np.array_equal(new, group):
+            break
+        group = new
+    order = np.lexsort((bounds, group))
+    first = np.r_[True, group[order][1:] != group[order][:-1]]
+    return np.sort(order[first])
+
+
+def classify(drive: np.ndarray, w: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Class index (CLASSES) and spectral radius of each fixed point (rows of one input)."""
+    if not len(points):
+        return np.zeros(0, dtype=int), np.zeros(0)
+    _, f = residuals(drive, w, points)
+    eig = np.abs(np.linalg.eigvals(jacobians(f, w)))
+    cls = np.where(eig.max(1) < 1, 0, np.where(eig.min(1) > 1, 2, 1))
+    return cls, eig.max(1)
+
+
+def search(model: Any, x: torch.Tensor, h0: torch.Tensor, cfg: FixedPointsConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Adam on q(h) = ½‖F(x, h) − h‖² for every row (input x[i], start h0[i]) at once, in
+    float32; returns the end states and their q."""
+    with torch.no_grad():
+        m = model.matrices()
+        w = m["w_rec"] if m["w_comm"] is None else m["w_rec"] + m["w_comm"]
+        drive = m["b_hidden"] + x @ m["w_in"].T
+    F = lambda h: torch.sigmoid(drive + h @ w.T)  # noqa: E731
     h = h0.clone().requires_grad_(True)
     opt = torch.optim.Adam([h], lr=cfg.lr)
     for _ in range(cfg.iterations):
@@ -60,28 +188,62 @@ def minimise(
         (0.5 * ((F(h) - h) ** 2).sum(-1)).sum().backward()
         opt.step()
     with torch.no_grad():
-        return h.detach(), 0.5 * ((F(h) - h) ** 2).sum(-1)
+        return h.detach().double().numpy(), (0.5 * ((F(h) - h) ** 2).sum(-1)).double().numpy()
 
 
-def classify(model: torch.nn.Module, x: torch.Tensor, points: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-    """Class index (CLASSES) and spectral radius of fixed points of one input x (n_inputs,)."""
-    if not len(points):
-        return np.zeros(0, dtype=int), np.zeros(0)
-    with torch.no_grad():
-        F, w, _ = fixed_map(model, x[None])
-        f = F(points)
-        eig = np.abs(np.linalg.eigvals(((f * (1 - f))[:, :, None] * w[None]).double().numpy()))
-    cls = np.where(eig.max(1) < 1, 0, np.where(eig.min(1) > 1, 2, 1))
-    return cls, eig.max(1)
+def fixed_points_of(model: Any, x: np.ndarray, h0: np.ndarray, cfg: FixedPointsConfig) -> list[dict[str, np.ndarray]]:
+    """Fixed points for each input row x[i] (P, n_inputs) from its starts h0[i] (P, k, n):
+    per input the merged polished points ``h`` with ``class``, ``radius``, ``residual``
+    and ``error_bound``."""
+    p, k, n = h0.shape
+    m = matrices64(model)
+    xs = torch.as_tensor(np.repeat(x, k, 0), dtype=torch.float32)
+    ends, q = search(model, xs, torch.as_tensor(h0.reshape(-1, n), dtype=torch.float32), cfg)
+    drive = m["b"] + np.repeat(x, k, 0).astype(np.float64) @ m["w_in"].T
+    candidate = q < cfg.tolerance
+    polished, size = np.zeros_like(ends), np.full(len(ends), np.inf)
+    polished[candidate], size[candidate] = newton_polish(
+        drive[candidate], m["w"], ends[candidate], cfg.newton, cfg.residual
+    )
+    out = []
+    for i in range(p):
+        rows = np.arange(i * k, (i + 1) * k)
+        rows = rows[size[rows] < cfg.residual]
+        d = drive[i * k : i * k + 1]  # one input: every start shares its drive
+        bounds = error_bounds(np.broadcast_to(d, (len(rows), n)), m["w"], polished[rows])
+        keep = rows[merge(polished[rows], bounds, cfg.merge)]
+        pts = polished[keep]
+        cls, radius = classify(np.broadcast_to(d, pts.shape), m["w"], pts)
+        out.append(
+            {
+                "h": pts,
+                "class": cls,
+                "radius": radius,
+                "residual": size[keep],
+                "error_bound": error_bounds(np.broadcast_to(d, pts.shape), m["w"], pts),
+            }
+        )
+    return out
 
 
-def dedupe(points: torch.Tensor, tol: float) -> torch.Tensor:
-    """Indices keeping the first of every group of points within ``tol`` of an earlier one."""
-    if not len(points):
-        return torch.zeros(0, dtype=torch.long)
-    d = torch.cdist(points, points)
-    earlier = torch.triu(d < tol, diagonal=1).any(0)
-    return torch.nonzero(~earlier).ravel()
+def held_inputs(
+    ctx: ProbeContext, problems: Problems, names: tuple[str, ...]
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{input name: (problem rows, encoded inputs)} of the inputs the net is held at;
+    ``goal`` only on the problems that have a goal posture."""
+    goals = ctx.task.goal_postures(ctx.body, problems)
+    start = np.asarray(problems["start"], dtype=float)
+    encoded = {
+        "withheld": lambda: ctx.task.encode(ctx.body, start, trials.resting_problems(ctx.task, start)),
+        "target": lambda: ctx.task.encode(ctx.body, start, problems),
+        "goal": lambda: ctx.task.encode(ctx.body, np.nan_to_num(goals), problems),
+    }
+    out = {}
+    for name in names:
+        rowsel = np.flatnonzero(np.isfinite(goals).all(1)) if name == "goal" else np.arange(len(start))
+        if len(rowsel):
+            out[name] = (rowsel, encoded[name]()[rowsel])
+    return out
 
 
 class FixedPoints:
@@ -89,8 +251,10 @@ class FixedPoints:
         self.config = config
 
     def unfit(self, shape: RunShape) -> str | None:
-        if not shape.recurrent or not hasattr(shape.network, "matrices"):
+        if not shape.recurrent:
             return "fixed points need a recurrent network"
+        if not callable(getattr(shape.network, "matrices", None)):
+            return f"fixed points need a recurrent network with {MATRICES}; this one has no matrices()"
         return None
 
     def run(self, ctx: ProbeContext) -> ProbeResult:
@@ -99,22 +263,10 @@ class FixedPoints:
         rec = ctx.collect(problems)
         visited = rec.activity.reshape(-1, rec.activity.shape[-1])
         visited = visited[np.isfinite(visited).all(1)]
-        goals = ctx.task.goal_postures(ctx.body, problems)
-        start = np.asarray(problems["start"], dtype=float)
         settled = rec.activity[:, rec.onset - 1] if rec.onset else None
-        inputs = {
-            "withheld": ctx.task.encode(ctx.body, start, trials.resting_problems(ctx.task, start)),
-            "target": ctx.task.encode(ctx.body, start, problems),
-            "goal": ctx.task.encode(ctx.body, np.nan_to_num(goals), problems),
-        }
-        rows = ctx.rows()
-        _, _, m = fixed_map(ctx.model, torch.zeros(1, ctx.task.n_inputs))
-        k = cfg.inits
-        for name in cfg.inputs:
-            rowsel = np.flatnonzero(np.isfinite(goals).all(1)) if name == "goal" else np.arange(len(start))
-            if not len(rowsel):
-                continue
-            x = torch.as_tensor(np.repeat(inputs[name][rowsel], k, 0), dtype=torch.float32)
+        rows, m = ctx.rows(), matrices64(ctx.model)
+        k, saved = cfg.inits, []
+        for name, (rowsel, x) in held_inputs(ctx, problems, cfg.inputs).items():
             h0 = np.concatenate(
                 [
                     visited[ctx.rng.integers(0, len(visited), (len(rowsel), k // 2))],
@@ -122,26 +274,60 @@ class FixedPoints:
                 ],
                 1,
             )
-            h, q = minimise(ctx.model, x, torch.as_tensor(h0.reshape(-1, h0.shape[-1]), dtype=torch.float32), cfg)
-            for j, i in enumerate(rowsel):  # per problem: dedupe and classify its own points
-                hi, qi = h[j * k : (j + 1) * k], q[j * k : (j + 1) * k]
-                good = hi[qi < cfg.tolerance]
-                points = good[dedupe(good, cfg.dedupe)]
-                cls, radius = classify(ctx.model, x[j * k], points)
-                for c, label in enumerate(CLASSES):
-                    rows.population(f"n_{label}", (cls == c).sum(), name, i)
-                rows.population("max_radius", radius.max(initial=np.nan), name, i)
-                stable = points[torch.as_tensor(cls == 0)]
-                if not len(stable):
-                    continue
-                with torch.no_grad():
-                    move = ctx.model.degrees(stable @ m["w_out"].T + m["b_out"]).norm(dim=-1).numpy()
-                rows.population("stable_out_deg_min", move.min(), name, i)
-                if settled is not None and name == "withheld":
-                    dist = np.linalg.norm(stable.numpy() - settled[i], axis=1)
-                    rows.population("settled_distance", dist.min(), name, i)
-                    rows.population("settled_out_deg", move[dist.argmin()], name, i)
-        return ProbeResult(rows)
+            found = fixed_points_of(ctx.model, x, h0, cfg)
+            for i, points in zip(rowsel, found):
+                self._rows(rows, m, name, int(i), points, None if settled is None else settled[i], ctx)
+                saved.append((name, int(i), points))
+        return ProbeResult(rows, [self._save(ctx, saved)])
+
+    def _rows(
+        self,
+        rows: Rows,
+        m: dict[str, np.ndarray],
+        name: str,
+        i: int,
+        points: dict[str, np.ndarray],
+        settled: np.ndarray | None,
+        ctx: ProbeContext,
+    ) -> None:
+        cls = points["class"]
+        for c, label in enumerate(CLASSES):
+            rows.population(f"n_{label}", (cls == c).sum(), name, i)
+        if not len(cls):
+            return
+        rows.population("max_radius", points["radius"].max(), name, i)
+        rows.population("max_residual", points["residual"].max(), name, i)
+        index = np.arange(len(cls))
+        for key in ("residual", "radius", "class", "error_bound"):
+            rows.population(key, points[key], f"{name}:{i}", index)
+        stable = points["h"][cls == 0]
+        if not len(stable):
+            return
+        out = torch.as_tensor(stable @ m["w_out"].T + m["b_out"], dtype=torch.float64)
+        move = ctx.model.degrees(out).norm(dim=-1).numpy()
+        rows.population("stable_out_deg_min", move.min(), name, i)
+        if settled is not None and name == "withheld":
+            dist = np.linalg.norm(stable - settled[None].astype(np.float64), axis=1)
+            rows.population("settled_distance", dist.min(), name, i)
+            rows.population("settled_out_deg", move[dist.argmin()], name, i)
+
+    def _save(self, ctx: ProbeContext, saved: list[tuple[str, int, dict[str, np.ndarray]]]) -> tuple[str, Path]:
+        """Every fixed point found, for checks and replots (``fixed_points.npz``)."""
+        width = len(ctx.units)
+        cat = lambda key, empty: np.concatenate([p[key] for _, _, p in saved]) if saved else empty  # noqa: E731
+        arrays: dict[str, np.ndarray] = {
+            "h": cat("h", np.zeros((0, width))),
+            "class": cat("class", np.zeros(0, dtype=int)),
+            "radius": cat("radius", np.zeros(0)),
+            "residual": cat("residual", np.zeros(0)),
+            "input": np.concatenate([np.full(len(p["class"]), n) for n, _, p in saved]) if saved else np.zeros(0, str),
+            "problem": np.concatenate([np.full(len(p["class"]), i) for _, i, p in saved]) if saved else np.zeros(0),
+        }
+        path = ctx.path("fixed_points.npz")
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, allow_pickle=False, **arrays)
+        return "fixed_points", path
 
 
 @hookimpl
@@ -151,6 +337,6 @@ def callosum_probes() -> list[Component]:
             "fixed-points",
             FixedPoints,
             FixedPointsConfig,
-            "Fixed points of the recurrent dynamics per input, classed by Jacobian eigenvalues (§4.7).",
+            "Fixed points of the recurrent dynamics per input, Newton-polished, classed by Jacobian eigenvalues (§4.7).",
         )
     ]
