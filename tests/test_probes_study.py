@@ -137,7 +137,7 @@ def test_probe_validation_errors_name_the_probe_and_line():
     extra = errors(STUDY.replace("fractions = [0.0, 1.0], n = 20", "fractions = [0.0, 1.0], n = 20, frobs = 3"))
     assert extra == [
         "s.toml:12: defaults.probes.0.frobs: Extra inputs are not permitted; allowed keys: name, "
-        "blocks, units, selected, fractions, draws, n, figures (got 3)"
+        "blocks, units, selected, fractions, draws, n, bootstrap, level, figures (got 3)"
     ]
     unfit = errors(STUDY.replace('{ name = "time-course", n = 10 }', '{ name = "fixed-points" }'))
     assert unfit == [

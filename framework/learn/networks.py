@@ -9,6 +9,7 @@ report every hidden layer's activation at each step.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any, cast
 
@@ -58,16 +59,30 @@ class Network(nn.Module):
         return out * self.output_scale
 
     @torch.no_grad()
-    def lesion(self, block: str, fraction: float = 1.0, generator: torch.Generator | None = None) -> int:
-        """Zero ``fraction`` of block ``block``'s weights (chosen at random); returns how many."""
+    def lesion(
+        self,
+        block: str,
+        fraction: float = 1.0,
+        generator: torch.Generator | None = None,
+        order: torch.Tensor | None = None,
+    ) -> int:
+        """Zero ``fraction`` of block ``block``'s weights (chosen at random); returns how many.
+
+        The weights cut are the first ``round(fraction · numel)`` of ``order``, a
+        permutation of the block's flattened weight indices: by default a fresh
+        ``torch.randperm`` (from ``generator``); given one, lesions of growing fractions
+        with the same order are nested (each contains the smaller ones)."""
         if block not in self.blocks:
             raise KeyError(f"no block {block!r}; blocks: {', '.join(self.blocks)}")
         if not 0.0 <= fraction <= 1.0:
             raise ValueError(f"lesion fraction must be in [0, 1] (got {fraction})")
         weight = cast(nn.Linear, self.blocks[block]).weight
         k = round(fraction * weight.numel())
-        order = torch.randperm(weight.numel(), generator=generator)[:k]
-        weight.view(-1)[order] = 0.0
+        if order is None:
+            order = torch.randperm(weight.numel(), generator=generator)
+        elif order.shape != (weight.numel(),):
+            raise ValueError(f"lesion order of block {block!r} must permute its {weight.numel()} weights")
+        weight.view(-1)[order[:k]] = 0.0
         return k
 
     def n_parameters(self) -> int:
@@ -75,9 +90,13 @@ class Network(nn.Module):
 
 
 def save_weights(path: Path, model: Network, meta: dict[str, Any]) -> Path:
-    """Write the weights and what is needed to rebuild the model (atomically)."""
+    """Write the weights and what is needed to rebuild the model (atomically). The bytes
+    depend on the weights and ``meta`` alone (serialized in memory: saved to a file, torch
+    names its archive after the temporary file), so equal weights give an equal sha256."""
+    buffer = io.BytesIO()
+    torch.save({"state": model.state_dict(), "meta": meta}, buffer)
     with atomic_path(Path(path)) as tmp:
-        torch.save({"state": model.state_dict(), "meta": meta}, tmp)
+        tmp.write_bytes(buffer.getvalue())
     return Path(path)
 
 

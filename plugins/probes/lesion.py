@@ -3,20 +3,41 @@ specific failure?
 
 Each target — a named connection block, or a named set of units (``layer:index``, listed
 or ``selected`` from another probe's results on the run, e.g. the units bimanual classed
-exclusively bilateral) — is
-lesioned at every fraction with ``draws`` random draws (a block: that fraction of its
+exclusively bilateral) — is lesioned at every fraction (a block: that fraction of its
 weights zeroed; a unit set: that fraction of its units silenced, i.e. every weight
-carrying their activity out zeroed), and the network is re-scored on ``n`` of the run's
-own evaluation problems. Rows per target × fraction: each outcome rate's mean and 95 %
-interval over draws, the per-joint mean step (the "arms fold" claim), and per target the
-fraction at which *reached* falls below half of intact (linear interpolation; NaN if it
-never does).
+carrying their activity out zeroed), and each lesioned network is scored exactly as the
+run scored its own: on the first ``n`` of the run's own evaluation problems
+(``ProbeContext.problems``; at most ``evaluation.n``, so with ``n ≥ evaluation.n`` the
+intact point *is* the run's stored score), with the run's per-task step budget
+(``ProbeContext.budget``), its settle steps, and chained as the run was when it set
+``evaluation.chain``.
+
+Lesions are nested: in each of ``draws`` draws one random order of the target's weights
+(or units) is drawn, and fraction f cuts the first ``round(f·N)`` of it, so within a
+draw a larger fraction's lesion contains every smaller one's. The curve is the mean of
+the draws' nested curves. A fraction that cuts nothing (0) is the intact network and one
+that cuts everything (1) is the same for every draw: each is scored once.
+
+Intervals: every rate's ``_lo``/``_hi`` (and each mean step's) is a ``level`` percentile
+bootstrap interval over both sources of variation, draws and problems: each of
+``bootstrap`` replicates resamples the draws with replacement and, independently, the
+problems with replacement — one problem resample shared by every draw, since every draw
+is scored on the same problems (a crossed, "pigeonhole" bootstrap). So fractions 0 and 1
+get the width of the problems' sampling, and interior fractions that of both.
+
+Rows per target × fraction (step k = fraction k): ``fraction``, ``draws`` (distinct
+lesions scored there), each outcome rate (``reached``, ``colliding`` …, ``thick_contact``)
+with ``_lo``/``_hi``, ``mean_step_theta<j>`` (Δq per step, degrees: the "arms fold" claim)
+with ``_lo``/``_hi``; per target ``half_intact_fraction`` — the fraction at which mean
+*reached* falls below half of intact (linear interpolation; NaN if it never does); per
+unit set ``units`` (its size); and ``problems`` (how many were scored).
 """
 
 from __future__ import annotations
 
 import copy
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, cast
 
@@ -27,12 +48,14 @@ from pydantic import Field, field_validator
 from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
 from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
-from callosum.framework.drive.rollout import evaluate
+from callosum.framework.drive.rollout import evaluate, evaluate_chained
 from callosum.framework.drive.scoring import OUTCOMES
-from callosum.plugins.probes import stats
 
 if TYPE_CHECKING:
+    from callosum.framework.contracts import Problems
     from callosum.framework.learn.networks import Network
+
+RATES = (*OUTCOMES, "thick contact")
 
 
 class UnitSelection(ComponentConfig):
@@ -55,8 +78,12 @@ class LesionConfig(ComponentConfig):
         default_factory=dict, description="named unit sets chosen by an earlier probe's results"
     )
     fractions: tuple[float, ...] = Field((0.0, 0.25, 0.5, 0.75, 1.0), min_length=1)
-    draws: int = Field(3, ge=1, description="random draws per fraction (one where the lesion is deterministic)")
-    n: int = Field(500, ge=1, description="evaluation problems re-scored per lesion")
+    draws: int = Field(
+        10, ge=1, description="random lesion orders (nested over fractions); one where the lesion is deterministic"
+    )
+    n: int = Field(500, ge=1, description="the first n of the run's own evaluation problems (at most evaluation.n)")
+    bootstrap: int = Field(2000, ge=10, description="bootstrap replicates (draws and problems resampled)")
+    level: float = Field(0.95, gt=0, lt=1, description="coverage of the percentile bootstrap intervals")
     figures: bool = True
 
     @field_validator("fractions")
@@ -79,6 +106,16 @@ def silence(model: Network, units: list[tuple[str, int]]) -> None:
 
 def unit_list(names: tuple[str, ...]) -> list[tuple[str, int]]:
     return [(n.rsplit(":", 1)[0], int(n.rsplit(":", 1)[1])) for n in names]
+
+
+@dataclass(frozen=True)
+class Scored:
+    """One network scored on the probe's problems, problem by problem."""
+
+    hits: np.ndarray  # (n, len(RATES)) 0/1: each problem's outcome (and thick contact)
+    moved: np.ndarray  # (n, joints) each trajectory's total Δq, degrees
+    steps: np.ndarray  # (n,) movement steps
+    mean_step: np.ndarray  # (joints,) the run's own statistic: Σ moved / Σ steps
 
 
 class Lesion:
@@ -116,58 +153,85 @@ class Lesion:
             sets[set_name] = tuple(names[u] for u in sorted(set(rows[keep]["unit"])))
         return sets
 
+    def _size(self, ctx: ProbeContext, target: str, sets: dict[str, tuple[str, ...]]) -> int:
+        """How many weights (a block) or units (a set) the target's lesion orders permute."""
+        if target in self.config.blocks:
+            return cast(torch.nn.Linear, ctx.model.blocks[target]).weight.numel()
+        return len(sets[target])
+
     def _lesioned(
-        self, ctx: ProbeContext, target: str, fraction: float, gen: torch.Generator, sets: dict[str, tuple[str, ...]]
+        self,
+        ctx: ProbeContext,
+        target: str,
+        fraction: float,
+        order: torch.Tensor,
+        sets: dict[str, tuple[str, ...]],
     ) -> Network:
+        """A copy of the run's network with the first ``round(fraction·N)`` of ``order`` cut."""
         model = copy.deepcopy(ctx.model)
         if target in self.config.blocks:
-            model.lesion(target, fraction, gen)
+            model.lesion(target, fraction, order=order)
         else:
             units = unit_list(sets[target])
-            chosen = torch.randperm(len(units), generator=gen)[: round(fraction * len(units))]
+            chosen = order[: round(fraction * len(units))]
             silence(model, [units[i] for i in chosen.tolist()])
         return model
 
     def run(self, ctx: ProbeContext) -> ProbeResult:
         cfg = self.config
-        problems = ctx.problems(cfg.n)
+        n = min(cfg.n, ctx.spec.evaluation.n)
+        problems, budget = ctx.problems(n), ctx.budget(n)
         gen = torch.Generator().manual_seed(int(ctx.rng.integers(2**31)))
+        boot = np.random.default_rng(int(ctx.rng.integers(2**31)))
         rows, artifacts = ctx.rows(), []
-        names = [*OUTCOMES, "thick contact"]
 
-        def scored(model: Network) -> np.ndarray:
-            ev = evaluate(model, ctx.body, ctx.task, problems, ctx.rollout, settle=ctx.settle)
-            rates = ev.scores.rates()
-            return np.array([rates[k] for k in names] + list(ev.mean_step))
-
-        intact = scored(ctx.model)
+        intact = scored(ctx, ctx.model, problems, budget)
+        m = len(intact.steps)  # the problems scored (whole chains only, when chained)
+        rows.population("problems", m)
+        # one resample of problems and of draws per replicate, shared by every target and
+        # fraction (so curves and their intervals are comparable)
+        w = boot.multinomial(m, np.full(m, 1 / m), size=cfg.bootstrap).astype(float)
+        v = boot.multinomial(cfg.draws, np.full(cfg.draws, 1 / cfg.draws), size=cfg.bootstrap).astype(float)
+        q = [(1 - cfg.level) / 2, (1 + cfg.level) / 2]
         sets = self._unit_sets(ctx)
         for set_name, members in sets.items():
             rows.population("units", len(members), set_name)
         curves = {}
         for target in (*cfg.blocks, *sets):
-            means, los, his = [], [], []
+            size = self._size(ctx, target, sets)
+            orders = [torch.randperm(size, generator=gen) for _ in range(cfg.draws)]
+            full: Scored | None = None
+            per_fraction: list[list[Scored]] = []
             for f in cfg.fractions:
-                draws = 1 if f in (0.0, 1.0) else cfg.draws
-                samples = np.stack(
-                    [intact if f == 0.0 else scored(self._lesioned(ctx, target, f, gen, sets)) for _ in range(draws)]
-                )
-                m, lo, hi = stats.mean_ci(samples)
-                means.append(m)
-                los.append(lo)
-                his.append(hi)
-            mean, lo, hi = np.array(means), np.array(los), np.array(his)
+                k = round(f * size)
+                if k == 0:  # nothing cut: the run's own network
+                    per_fraction.append([intact])
+                elif k == size:  # everything cut: the same lesion in every draw
+                    if full is None:
+                        full = scored(ctx, self._lesioned(ctx, target, 1.0, orders[0], sets), problems, budget)
+                    per_fraction.append([full])
+                else:
+                    per_fraction.append(
+                        [scored(ctx, self._lesioned(ctx, target, f, o, sets), problems, budget) for o in orders]
+                    )
+            summary = [summarise(draws, w, v, q) for draws in per_fraction]
             steps = np.arange(len(cfg.fractions))
             rows.population("fraction", cfg.fractions, target, steps)
-            for j, name in enumerate(names):
+            rows.population("draws", [len(d) for d in per_fraction], target, steps)
+            rate, rate_ci = np.stack([s[0] for s in summary]), np.stack([s[1] for s in summary])  # (F, K), (F, 2, K)
+            step, step_ci = np.stack([s[2] for s in summary]), np.stack([s[3] for s in summary])
+            for j, name in enumerate(RATES):
                 key = name.replace(" ", "_")
-                rows.population(key, mean[:, j], target, steps)
-                rows.population(f"{key}_lo", lo[:, j], target, steps)
-                rows.population(f"{key}_hi", hi[:, j], target, steps)
-            for j in range(mean.shape[1] - len(names)):
-                rows.population(f"mean_step_theta{j + 1}", mean[:, len(names) + j], target, steps)
-            rows.population("half_intact_fraction", half_point(np.array(cfg.fractions), mean[:, 0], intact[0]), target)
-            curves[target] = (mean[:, 0], lo[:, 0], hi[:, 0])
+                rows.population(key, rate[:, j], target, steps)
+                rows.population(f"{key}_lo", rate_ci[:, 0, j], target, steps)
+                rows.population(f"{key}_hi", rate_ci[:, 1, j], target, steps)
+            for j in range(step.shape[1]):
+                rows.population(f"mean_step_theta{j + 1}", step[:, j], target, steps)
+                rows.population(f"mean_step_theta{j + 1}_lo", step_ci[:, 0, j], target, steps)
+                rows.population(f"mean_step_theta{j + 1}_hi", step_ci[:, 1, j], target, steps)
+            reached = intact.hits[:, 0].sum() / m
+            rows.population("half_intact_fraction", half_point(np.array(cfg.fractions), rate[:, 0], reached), target)
+            curves[target] = (rate[:, 0], rate_ci[:, 0, 0], rate_ci[:, 1, 0])
         if cfg.figures:
             artifacts.append(self._figure(ctx, curves))
         return ProbeResult(rows, artifacts)
@@ -179,9 +243,44 @@ class Lesion:
             ax.plot(self.config.fractions, 100 * m, marker="o", label=target)
             ax.fill_between(self.config.fractions, 100 * lo, 100 * hi, alpha=0.2)
         ax.set_xlabel("fraction lesioned")
-        ax.set_ylabel("reached %")
+        ax.set_ylabel(f"reached % ({100 * self.config.level:g} % bootstrap CI)")
         ax.legend(fontsize=7)
         return ctx.figure(fig, "lesion")
+
+
+def scored(ctx: ProbeContext, model: Network, problems: Problems, budget: np.ndarray) -> Scored:
+    """``model`` driven and scored as the run scored its own network (``train_and_evaluate``):
+    the run's rollout, settle steps and per-task budget, chained if the run was."""
+    chain = ctx.spec.evaluation.chain
+    if chain:
+        ev = evaluate_chained(model, ctx.body, ctx.task, problems, ctx.rollout, chain, settle=ctx.settle, budget=budget)
+    else:
+        ev = evaluate(model, ctx.body, ctx.task, problems, ctx.rollout, settle=ctx.settle, budget=budget)
+    outcome = ev.scores.outcome
+    hits = np.stack([outcome == k for k in OUTCOMES] + [ev.scores.thick_contact.astype(bool)], -1)
+    return Scored(hits.astype(float), ev.moved_by, ev.steps.astype(float), ev.mean_step)
+
+
+def summarise(
+    draws: list[Scored], w: np.ndarray, v: np.ndarray, q: list[float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean over draws of each rate and mean step, and their percentile bootstrap
+    intervals: replicate b weights problem i by ``w[b, i]`` and draw d by ``v[b, d]``
+    (resampling counts); a single draw (a deterministic lesion) stands for all of them.
+
+    The rates are counted in integers (exact in float64), so a draw-independent outcome
+    gives exactly the single draw's rate, and the intact point exactly the run's own."""
+    d, m, total = len(draws), w.shape[1], v.shape[1]
+    hits = np.stack([s.hits for s in draws])  # (D, n, K)
+    rate = hits.sum(axis=(0, 1)) / (d * m)
+    step = np.mean(np.stack([s.mean_step for s in draws]), axis=0)
+    counts = w @ hits  # (D, B, K) resampled counts per draw: integers, exact in float64
+    moved = w @ np.stack([s.moved for s in draws])  # (D, B, joints)
+    taken = np.maximum(w @ np.stack([s.steps for s in draws]).T, 1).T  # (D, B)
+    dw = v.T if d == total else np.full((1, len(w)), float(total))  # (D, B); one draw stands for all
+    rate_b = (dw[..., None] * counts).sum(0) / (total * m)
+    step_b = (dw[..., None] * moved / taken[..., None]).sum(0) / total
+    return rate, np.quantile(rate_b, q, axis=0), step, np.quantile(step_b, q, axis=0)
 
 
 def half_point(fractions: np.ndarray, reached: np.ndarray, intact: float) -> float:
