@@ -126,8 +126,19 @@ def test_time_course_finds_a_set_ramp_to_the_end_and_a_set_step_after_the_last_d
     assert value(frame, "sd_after", "last danger", unit=step)[0] == 0
     assert value(frame, "change", "last danger", unit=constant)[0] == pytest.approx(0, abs=1e-6)
 
-    # the counts: trials with a danger posture, and where the change rests
+    # the curve matches its own record, every layer: the mean activity k steps before each trial's last step
     rec = ctx.records[0]
+    last_index = rec.onset + np.maximum(rec.lengths - 1, 1) - 1
+    for layer in dict.fromkeys(rec.units.layer):
+        cols = rec.units.layer == layer
+        mine = value(frame, "mean_end", "end", layer=layer)
+        for k in range(span):
+            at = last_index - k
+            ok = at >= rec.onset
+            expected = rec.activity[np.flatnonzero(ok), at[ok]][:, cols].mean() if ok.any() else np.nan
+            assert mine[span - 1 - k] == pytest.approx(expected, abs=1e-6, nan_ok=True)
+
+    # the counts: trials with a danger posture, and where the change rests
     valid = np.arange(rec.postures.shape[1])[None] < rec.lengths[:, None]
     near = valid & (body.clearance(np.nan_to_num(rec.postures, nan=90.0)) < DANGER)
     has = near.any(1)
