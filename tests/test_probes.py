@@ -71,7 +71,7 @@ def context(model: Network, tmp_path, task: dict, settle: int = 0, max_steps: in
             "task": {"name": task["name"], "params": task.get("params", {})},
             "planner": {"name": "nf1"},
             "architecture": {"name": "feedforward"},
-            "evaluation": {"n": 10},
+            "evaluation": {"n": 200},  # probes read the first n of these
         }
     )
     body, built = spec.component("body"), spec.component("task")
@@ -148,8 +148,17 @@ def test_preferred_direction_recovers_a_wired_cosine_unit(body, tmp_path):
     pd, r2, p = (value(frame, f"{n}_initial", "left", unit=0) for n in ("pd", "r2", "p"))
     assert len(pd) >= 2
     assert np.all(np.abs(pd - 30.0) <= 1.0) and np.all(r2 > 0.99) and np.all(p < 0.05)
+    assert np.all(value(frame, "depth_initial", "left", unit=0) > 0.7)  # 2 × 0.4 · cos(22.5° or less)
+    assert np.all(value(frame, "tuned_initial", "left", unit=0) == 1)
+    assert np.all(value(frame, "cosine_share_initial", "left", unit=0) > 0.99)
+    assert np.all(value(frame, "cosine_tuned_initial", "left", unit=0) == 1)
     assert np.all(value(frame, "r2_initial", "left", unit=1) == 0)  # the constant unit is untuned
-    assert np.all(value(frame, "p_initial", "right", unit=0) > 0.05)  # the left hand does not move there
+    assert np.all(value(frame, "tuned_initial", "left", unit=1) == 0)
+    assert np.all(value(frame, "r2_initial", "right", unit=0) == 0)  # the left hand does not move there
+    assert np.all(value(frame, "tuned_initial", "right", unit=0) == 0)
+    assert value(frame, "tuned_fraction_initial", "left")[0] == 0.5  # unit 0 at every start, unit 1 nowhere
+    assert value(frame, "cosine_tuned_fraction_initial", "left")[0] == 0.5
+    assert value(frame, "declared", "min_cosine_share")[0] == 0.8
     # the same unit in the parallel condition: same PD, so no change
     change = value(frame, "pd_change_initial", "left>parallel", unit=0)
     assert np.all(np.abs(change) < 1.0)
@@ -198,6 +207,7 @@ def test_posture_field_of_a_unit_reading_left_hand_x(body, tmp_path):
     b, c = value(frame, "b", "left", unit=0)[0], value(frame, "c", "left", unit=0)[0]
     assert b == pytest.approx(0.2, abs=1e-6) and abs(c) < 1e-6  # a field along x, none along y
     assert value(frame, "c", "left", unit=1)[0] == pytest.approx(0.1, abs=1e-6)
+    assert value(frame, "safe_share", "left")[0] == 1.0  # the held arm leaves the workspace free
     assert [n for n, _ in artifacts] == ["posture_field_left"]
 
 
@@ -268,7 +278,7 @@ def test_time_course_sees_a_danger_unit_switch_off(body, tmp_path):
 
     ctx = context(HandNet(8, units, 2, to_goal), tmp_path, P2P)
     frame, artifacts = run_probe("time-course", ctx, n=60, danger=danger, window=2)
-    assert value(frame, "trials_with_danger")[0] > 0
+    assert value(frame, "trials_with_danger")[0] >= value(frame, "change_trials")[0] > 0
     assert value(frame, "change", "last danger", unit=0)[0] < -0.5  # on before, off after
     assert value(frame, "change", "last danger", unit=1)[0] == pytest.approx(0, abs=1e-6)
     assert value(frame, "after", "last danger", unit=0)[0] == 0
@@ -301,6 +311,8 @@ def test_bimanual_classes_and_weighted_sums(body, tmp_path):
         assert value(frame, "r2", unit=u)[0] > 0.99
     assert value(frame, "w_left", unit=0)[0] == pytest.approx(1.0, abs=0.01)
     assert value(frame, "w_right", unit=2)[0] == pytest.approx(1.0, abs=0.01)
+    assert np.isnan(value(frame, "w_right", unit=0)[0]) and np.isnan(value(frame, "w_left", unit=1)[0])
+    assert np.isnan(value(frame, "w_left", unit=3)[0]) and np.isnan(value(frame, "w_right", unit=3)[0])
     assert value(frame, "r2", unit=3)[0] < 0.5
     assert value(frame, "count", "exclusively-bilateral", layer="h", side="both")[0] == 1
 

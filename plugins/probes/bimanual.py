@@ -5,10 +5,22 @@ From the grid starts of ``preferred-direction``, the left hand alone moves in ea
 the directions, the right hand alone, and both together in every pair of those
 directions (so each bilateral movement is made of two unilateral ones). Per unit: the
 regression of its bilateral responses on the two unilateral responses (w_left, w_right,
-R²), and its class by whether its response depends on the movement in each condition (a
-permutation test of the one-way ANOVA over directions, F summed over starts, with a
-modulation depth of at least ``depth``): ``left-only``, ``right-only``, ``both``,
-``exclusively-bilateral`` (only when both arms move) or ``none``; counts per layer and side.
+R²), and its class by whether its response depends on the movement in each condition:
+``left-only``, ``right-only``, ``both``, ``exclusively-bilateral`` (only when both arms
+move) or ``none``; counts per layer and side.
+
+What the test decides, per unit and condition (``left``, ``right``, ``bilateral``):
+*modulated* — the response depends on the movement: one permutation test of the one-way
+ANOVA over directions (or direction pairs), F summed over starts with trials shuffled
+within each start, gives ``p`` < ``alpha`` **and** the modulation ``depth`` (the largest
+range of direction means at any start) is at least ``depth`` activity units. Depth and
+weights describe the responses as recorded; the test is run on them plus the declared
+trial noise ``response_noise`` (as in ``preferred-direction``), so that it can fail. The
+weights are guarded: a hand whose unilateral depth is below ``min_range`` is left out of
+the regression and its weight is NaN (undefined: a flat regressor's weight only fits
+jitter); with both out, the fit is the intercept alone (R² 0). ``weights_undefined``
+counts those units per weight; the criteria are in the rows as ``declared`` (condition =
+the config field).
 """
 
 from __future__ import annotations
@@ -36,7 +48,9 @@ CLASSES = ("none", "left-only", "right-only", "both", "exclusively-bilateral")
 class BimanualConfig(DirectionTrialsConfig):
     directions: int = Field(4, ge=2, description="directions per hand (bilateral trials: every pair)")
     repeats: int = Field(3, ge=2, description="jittered copies of every trial (the ANOVA's within-group spread)")
-    depth: float = Field(0.02, ge=0, description="least modulation (range of direction means) counted")
+    min_range: float = Field(
+        0.02, ge=0, description="w_left / w_right undefined (NaN) below this unilateral depth of that hand"
+    )
     window: Literal["initial", "movement"] = "initial"
 
 
@@ -70,16 +84,23 @@ class Bimanual:
             r = resp[labels["condition"] == c].reshape(len(kept[c]), k, cfg.repeats, units)
             y[c] = r[np.searchsorted(kept[c], common)].transpose(3, 0, 1, 2)  # (unit, start, k, repeat)
         rows = ctx.rows()
-        sig = {c: self._modulated(ctx, v) for c, v in y.items()}
+        tests = {c: self._modulated(ctx, v, stats.recorded(v, cfg.response_noise, ctx.rng)) for c, v in y.items()}
+        sig = {c: (p < cfg.alpha) & (depth >= cfg.depth) for c, (p, depth) in tests.items()}
         cls = np.select([sig["left"] & sig["right"], sig["left"], sig["right"], sig["bilateral"]], [3, 1, 2, 4], 0)
         for index, label in enumerate(CLASSES):
             rows.per_unit("class", cls[cls == index], label, units=np.flatnonzero(cls == index))
         for c in y:
             rows.per_unit("modulated", sig[c].astype(float), c)
-        w = self._regression(y)
+            rows.per_unit("p", tests[c][0], c)
+            rows.per_unit("depth", tests[c][1], c)
+        w = self._regression(y, tests["left"][1] >= cfg.min_range, tests["right"][1] >= cfg.min_range)
         for name, values in w.items():
             rows.per_unit(name, values, "bilateral ~ left + right")
-        rows.population("mean_r2", np.nanmean(w["r2"]), "bilateral ~ left + right")
+        rows.population(
+            "mean_r2", np.nanmean(w["r2"]) if np.isfinite(w["r2"]).any() else np.nan, "bilateral ~ left + right"
+        )
+        for name in ("w_left", "w_right"):
+            rows.population("weights_undefined", np.isnan(w[name]).sum(), name)
         layer, side = rows.units.layer, rows.units.side
         for lay in dict.fromkeys(layer):
             for sd in dict.fromkeys(side[layer == lay]):
@@ -87,30 +108,37 @@ class Bimanual:
                 for index, label in enumerate(CLASSES):
                     rows.population("count", (cls[sel] == index).sum(), label, layer=lay, side=sd)
         rows.population("starts", len(common))
+        for name in ("alpha", "depth", "min_range", "response_noise", "noise"):
+            rows.population("declared", getattr(cfg, name), name)
         return ProbeResult(rows)
 
-    def _modulated(self, ctx: ProbeContext, v: np.ndarray) -> np.ndarray:
-        """Per unit: does the response depend on the movement? One permutation test of
-        the one-way ANOVA F summed over starts (trials shuffled within each start)."""
+    def _modulated(self, ctx: ProbeContext, v: np.ndarray, noisy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per unit: the permutation p of the one-way ANOVA F of ``noisy`` summed over
+        starts (trials shuffled within each start) and the depth of ``v``, the largest
+        range of direction means at any start."""
         cfg = self.config
         units, starts, k, reps = v.shape
         groups = np.repeat(np.arange(k), reps)
-        y = v.reshape(units, starts, k * reps)
+        y = noisy.reshape(units, starts, k * reps)
         f = stats.anova_f(y, groups, k).sum(1)
-        null = stats.anova_f(y[..., stats.permutations(ctx.rng, cfg.shuffles, k * reps)], groups, k).sum(1)
+        perms = stats.permutations(ctx.rng, cfg.shuffles, k * reps)
+        null = stats.shuffled(lambda z: stats.anova_f(z, groups, k), y, perms).sum(1)
         means = v.mean(-1)
-        depth = (means.max(-1) - means.min(-1)).max(1)
-        return (stats.perm_pvalue(f, null) < cfg.alpha) & (depth >= cfg.depth)
+        return stats.perm_pvalue(f, null), (means.max(-1) - means.min(-1)).max(1)
 
-    def _regression(self, y: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _regression(
+        self, y: dict[str, np.ndarray], use_left: np.ndarray, use_right: np.ndarray
+    ) -> dict[str, np.ndarray]:
         """bilateral(i, j) = w0 + w_left·left(i) + w_right·right(j) per unit over starts
-        and direction pairs (means over repeats); one 3 × 3 solve per unit, all at once."""
+        and direction pairs (means over repeats); one 3 × 3 solve per unit, all at once.
+        A hand not in use (per unit) is left out of its unit's regression: weight NaN."""
         d = y["left"].shape[2]
         left = np.repeat(y["left"].mean(-1), d, axis=2)  # pair (i, j) → left i
         right = np.tile(y["right"].mean(-1), (1, 1, d))  # pair (i, j) → right j
         bil = y["bilateral"].mean(-1)
         units = bil.shape[0]
         x = np.stack([np.ones_like(left), left, right], -1).reshape(units, -1, 3)
+        x = x * np.stack([np.ones(units), use_left, use_right], -1)[:, None, :]  # a zero column: weight 0
         t = bil.reshape(units, -1)
         gram = x.transpose(0, 2, 1) @ x + 1e-9 * np.eye(3)
         coef = np.linalg.solve(gram, (x.transpose(0, 2, 1) @ t[..., None]))[..., 0]
@@ -118,7 +146,12 @@ class Bimanual:
         total = ((t - t.mean(1, keepdims=True)) ** 2).sum(1)
         with np.errstate(invalid="ignore", divide="ignore"):
             r2 = np.where(total > 1e-20, 1 - (resid**2).sum(1) / total, np.nan)
-        return {"w0": coef[:, 0], "w_left": coef[:, 1], "w_right": coef[:, 2], "r2": r2}
+        return {
+            "w0": coef[:, 0],
+            "w_left": np.where(use_left, coef[:, 1], np.nan),
+            "w_right": np.where(use_right, coef[:, 2], np.nan),
+            "r2": r2,
+        }
 
 
 @hookimpl

@@ -12,10 +12,26 @@ Each unit's response is its mean activity over the ``initial`` steps after targe
 (``*_initial``) and over the whole movement (``*_movement``); per unit × start ×
 condition b0 + b·cos(θ − θpd) is fitted by linear regression with a permutation p-value.
 Bilateral conditions are fitted against the left hand's direction (condition name) and
-the right hand's (``name@right``). Trial variability comes from ``repeats`` copies of
-each trial with the start jittered by ``jitter`` degrees per joint, the targets moving with
-the hands so that directions stay exact (and optional input
-``noise``); see docs/decisions.md.
+the right hand's (``name@right``). Trials vary by ``repeats`` copies of each trial with
+the start jittered by ``jitter`` degrees per joint, the targets moving with the hands so
+that directions stay exact (and optional input ``noise``). The estimates (pd, b0, b, r2,
+depth, cosine share) describe the network's responses as recorded; every test is run on
+those responses plus the declared trial noise ``response_noise`` (sd in activity units,
+independent per unit and trial: the variability a recorded neuron has and a
+deterministic network lacks), so that a p-value can fail; see docs/decisions.md.
+
+What the tests decide, per unit × start × condition (Georgopoulos et al. 1982's two
+steps): *tuned* (``tuned_*``) — the response depends on the movement direction: the
+permutation one-way ANOVA over directions (trials shuffled across directions) gives
+``anova_p`` < ``alpha`` **and** the range of the direction means (``depth_*``) is at
+least ``depth`` activity units; *cosine-tuned* (``cosine_tuned_*``) — tuned **and** the
+first harmonic (the cosine fit) carries at least ``min_cosine_share`` of the
+direction-dependent variance (``cosine_share_*``: the fit's sum of squares over the
+between-direction sum of squares of the direction means). ``p_*`` is the cosine fit's own
+permutation p (of R²); PD changes are bootstrapped from the noisy responses. A PD is read
+only where the unit is cosine-tuned: the Rayleigh test, PD ranges, the left–right
+circular correlation and PD changes use cosine-tuned fits; ``fraction_tuned_both_arms``
+uses *tuned*. The criteria are in the rows as ``declared`` (condition = the config field).
 """
 
 from __future__ import annotations
@@ -64,16 +80,23 @@ class DirectionTrialsConfig(ComponentConfig):
     distance: float = Field(1 / 3, gt=0, description="target distance from the hand, segment units")
     repeats: int = Field(4, ge=1, description="jittered copies of every trial")
     jitter: float = Field(1.0, ge=0, description="start-posture jitter, degrees per joint (sd)")
-    noise: float = Field(0.0, ge=0, description="input noise (sd, input units)")
+    noise: float = Field(0.0, ge=0, description="input noise on every step's input (sd, input units)")
+    response_noise: float = Field(
+        0.01, ge=0, description="trial noise the tests are decided against (sd, activity units, per unit and trial)"
+    )
     initial: int = Field(5, ge=1, description="steps after target onset in the initial response")
     steps: int = Field(60, ge=1, description="movement step budget of these trials")
     shuffles: int = Field(500, ge=0, description="permutations per significance test")
     alpha: float = Field(0.05, gt=0, lt=1, description="significance level")
+    depth: float = Field(0.02, ge=0, description="least modulation (range of direction means) counted")
 
 
 class PreferredDirectionConfig(DirectionTrialsConfig):
     conditions: tuple[Condition, ...] = Field(CONDITIONS, min_length=1)
     near: float = Field(0.4, gt=0, description="interactive starts: arms closer than this (segment units)")
+    min_cosine_share: float = Field(
+        0.8, ge=0, le=1, description="cosine-tuned: least share of the direction-dependent variance in the cosine"
+    )
     bootstrap: int = Field(200, ge=0, description="resamples for the CI of PD changes")
     figures: bool = True
 
@@ -178,12 +201,13 @@ class PreferredDirection:
             for c in blocks:
                 y = resp[window][labels["condition"] == c].reshape(len(kept[c]), cfg.directions * cfg.repeats, units)
                 y = y.transpose(2, 0, 1)  # (unit, start, trial)
+                noisy = stats.recorded(y, cfg.response_noise, ctx.rng)  # one recording of these trials
                 for h in (0, 1):
                     th = hand_directions(c, np.repeat(theta, cfg.repeats))[:, h]
                     if np.isnan(th).any():
                         continue
                     label = c if (h == 0) != (c == "right") else f"{c}@right"
-                    fits[label] = (th, y, stats.cosine_fit(th, y, ctx.rng, cfg.shuffles))
+                    fits[label] = (th, noisy, self._fit(ctx, th, y, noisy))
             self._fit_rows(rows, window, fits)
             self._summaries(rows, ctx, window, fits, kept)
             if cfg.figures and window == "initial":
@@ -192,26 +216,45 @@ class PreferredDirection:
                     for c in blocks
                     if c in fits and len(kept[c])
                 ]
+        for name in ("alpha", "depth", "min_cosine_share", "response_noise", "noise"):
+            rows.population("declared", getattr(cfg, name), name)
         return ProbeResult(rows, artifacts)
+
+    def _fit(self, ctx: ProbeContext, theta: np.ndarray, y: np.ndarray, noisy: np.ndarray) -> dict[str, np.ndarray]:
+        """Cosine fit and depth of y (unit, start, trial) at trial directions ``theta``,
+        the tests on ``noisy`` (y with the declared trial noise), and the verdicts."""
+        cfg = self.config
+        fit = stats.cosine_fit(theta, y, ctx.rng, 0)
+        fit["p"] = stats.cosine_fit(theta, noisy, ctx.rng, cfg.shuffles)["p"]
+        _, groups = np.unique(theta, return_inverse=True)
+        n = int(groups.max()) + 1
+        _, fit["anova_p"] = stats.anova_pvalue(noisy, groups, n, ctx.rng, cfg.shuffles)
+        means = stats.group_means(y, groups, n)
+        fit["depth"] = means.max(-1) - means.min(-1)
+        fit["tuned"] = (fit["anova_p"] < cfg.alpha) & (fit["depth"] >= cfg.depth)
+        fit["cosine_tuned"] = fit["tuned"] & (np.nan_to_num(fit["share"], nan=0.0) >= cfg.min_cosine_share)
+        return fit
 
     def _fit_rows(self, rows: Rows, window: str, fits: dict[str, Any]) -> None:
         for label, (_, _, fit) in fits.items():
             steps = np.arange(fit["pd"].shape[1])
-            for name in ("pd", "b0", "b", "r2", "p"):
-                rows.per_unit(f"{name}_{window}", fit[name], label, steps)
+            for name in ("pd", "b0", "b", "r2", "p", "anova_p", "depth", "tuned", "cosine_share", "cosine_tuned"):
+                key = "share" if name == "cosine_share" else name
+                rows.per_unit(f"{name}_{window}", np.asarray(fit[key], dtype=float), label, steps)
 
     def _summaries(
         self, rows: Rows, ctx: ProbeContext, window: str, fits: dict[str, Any], kept: dict[str, np.ndarray]
     ) -> None:
-        cfg = self.config
-        sig = {label: fit["p"] < cfg.alpha for label, (_, _, fit) in fits.items()}
+        tuned = {label: fit["tuned"] for label, (_, _, fit) in fits.items()}
+        sig = {label: fit["cosine_tuned"] for label, (_, _, fit) in fits.items()}  # where a PD is read
         for label, (_, _, fit) in fits.items():
-            rows.population(f"tuned_fraction_{window}", sig[label].mean(), label)
+            rows.population(f"tuned_fraction_{window}", tuned[label].mean(), label)
+            rows.population(f"cosine_tuned_fraction_{window}", sig[label].mean(), label)
             r, z, p = stats.rayleigh(fit["pd"][sig[label]])
             rows.population(f"rayleigh_R_{window}", r, label)
             rows.population(f"rayleigh_z_{window}", z, label)
             rows.population(f"rayleigh_p_{window}", p, label)
-            # posture dependence: the largest PD difference between significant starts
+            # posture dependence: the largest PD difference between cosine-tuned starts
             pd = np.where(sig[label], fit["pd"], np.nan)
             spread = np.abs(stats.angle_diff(pd[:, :, None], pd[:, None, :]))
             with np.errstate(invalid="ignore"):
@@ -226,8 +269,8 @@ class PreferredDirection:
             )
             rows.population(f"max_pd_range_{window}", widest[ok].max() if ok.any() else np.nan, label)
         if "left" in fits and "right" in fits:
-            either = sig["left"].any(1) | sig["right"].any(1)
-            both = sig["left"].any(1) & sig["right"].any(1)
+            either = tuned["left"].any(1) | tuned["right"].any(1)
+            both = tuned["left"].any(1) & tuned["right"].any(1)
             rows.population(f"fraction_tuned_both_arms_{window}", both[either].mean() if either.any() else np.nan)
             if np.array_equal(kept["left"], kept["right"]):
                 pair = sig["left"] & sig["right"]
@@ -243,7 +286,8 @@ class PreferredDirection:
 
     def _change(self, rows: Rows, ctx: ProbeContext, window: str, label: str, a: Any, b: Any, both: np.ndarray) -> None:
         """PD change b − a per unit × start with a stratified bootstrap CI (repeats of
-        each direction resampled, so every resample keeps all directions)."""
+        each direction resampled, so every resample keeps all directions) of the
+        responses with the declared trial noise."""
         cfg = self.config
         delta = stats.angle_diff(b[2]["pd"], a[2]["pd"])
         lo = hi = np.full_like(delta, np.nan)
@@ -266,14 +310,14 @@ class PreferredDirection:
         self, ctx: ProbeContext, condition: str, fit: dict[str, np.ndarray], hand: np.ndarray
     ) -> tuple[str, Any]:
         """Fig. 22–28 style: one panel per unit, an arrow per start location pointing
-        along its PD, length ∝ depth b; grey where the fit is not significant."""
+        along its PD, length ∝ depth b; grey where the unit is not cosine-tuned there."""
         fig, panels = unit_panels(ctx.units.names())
         h = 1 if condition == "right" else 0
         scale = 0.25 / max(float(np.nanmax(fit["b"])), 1e-9)
         for u, ax in enumerate(panels):
             ax.set_axis_off()
             rad = np.radians(fit["pd"][u])
-            colour = np.where(fit["p"][u] < self.config.alpha, "k", "0.75")
+            colour = np.where(fit["cosine_tuned"][u], "k", "0.75")
             ax.quiver(
                 hand[:, h, 0],
                 hand[:, h, 1],
@@ -299,6 +343,7 @@ def callosum_probes() -> list[Component]:
             "preferred-direction",
             PreferredDirection,
             PreferredDirectionConfig,
-            "Cosine tuning (θpd, b0, b, R², p) per unit × start × movement condition (Figs. 22–29).",
+            "Directional and cosine tuning (θpd, b0, b, R², p; tuned, cosine-tuned) per unit × start × "
+            "movement condition (Figs. 22–29).",
         )
     ]

@@ -4,11 +4,22 @@ At ``postures`` start postures of the run's evaluation problems, each unit's ini
 response (mean over the first ``initial`` steps after target onset) is recorded for
 touch targets at ``arc`` arc positions along the surface s ∈ [0, 7] (somatotopic field)
 and for a visual target on a ``grid`` × ``grid`` grid over each hand's workspace, the
-other hand without target (visual fields). A field is significant when a permutation
-one-way ANOVA over target positions (trial variability: jittered starts) gives
-p < ``alpha`` and its modulation depth is at least ``depth``. Bimodal: significant in
-both. Somatotopic fields are described by their patches (runs of arc positions above
-half the field's range) and whether they cover both arms (s < 3 and s > 4). The
+other hand without target (visual fields).
+
+What the test decides, per unit × posture × field: *significant* — the response depends
+on where the target is: a permutation one-way ANOVA over target positions (trials
+shuffled across positions) gives ``p`` < ``alpha`` **and** the field's ``depth`` (range
+of its position means) is at least ``depth`` activity units. Fields and depths describe
+the responses as recorded; the test is run on them plus the declared trial noise
+``response_noise`` (sd in activity units, independent per unit and trial), the
+variability it is decided against: start jitter (``jitter``° per joint) alone leaves a
+unit that reads only the target code without any (a touch target's code does not move
+with the posture), and input ``noise`` (optional) passes through the unit's own gain, so
+neither could fail a shallow field. Bimodal: significant in both. The criteria are in the rows as
+``declared`` (condition = the config field).
+
+Somatotopic fields are described by their patches (runs of arc positions above half
+the field's range) and whether they cover both arms (s < 3 and s > 4). The
 coherence question as a number: the correlation, over arc positions, between a unit's
 somatotopic field and its visual response to a visual target at the same surface point
 for the hand that would touch it (the right hand on the left arm, else the left).
@@ -39,6 +50,10 @@ class ReceptiveFieldConfig(ComponentConfig):
     grid: int = Field(6, ge=2, description="visual targets per workspace axis")
     repeats: int = Field(3, ge=2, description="jittered copies of every trial")
     jitter: float = Field(1.0, ge=0, description="start-posture jitter, degrees per joint (sd)")
+    noise: float = Field(0.0, ge=0, description="input noise on every step's input (sd, input units)")
+    response_noise: float = Field(
+        0.01, ge=0, description="trial noise the tests are decided against (sd, activity units, per unit and trial)"
+    )
     initial: int = Field(5, ge=1, description="steps after onset in the response")
     shuffles: int = Field(200, ge=0)
     alpha: float = Field(0.05, gt=0, lt=1)
@@ -108,7 +123,7 @@ class ReceptiveField:
             )
         problems = trials.stack([b[0] for b in blocks.values()])
         labels = np.concatenate([np.full(len(b[0]["start"]), c) for c, b in blocks.items()])
-        rec = ctx.collect(problems, steps=cfg.initial, condition=labels)
+        rec = ctx.collect(problems, steps=cfg.initial, condition=labels, noise=cfg.noise, rng=ctx.rng)
         resp = rec.window(0, cfg.initial)
         rows = ctx.rows()
         fields, sig = {}, {}
@@ -117,9 +132,8 @@ class ReceptiveField:
             fields[c] = y.mean(-1)
             if c == "coherence":
                 continue
-            f, pval = stats.anova_pvalue(
-                y.reshape(*y.shape[:2], -1), np.repeat(np.arange(k), cfg.repeats), k, ctx.rng, cfg.shuffles
-            )
+            noisy = stats.recorded(y.reshape(*y.shape[:2], -1), cfg.response_noise, ctx.rng)
+            f, pval = stats.anova_pvalue(noisy, np.repeat(np.arange(k), cfg.repeats), k, ctx.rng, cfg.shuffles)
             depth = fields[c].max(-1) - fields[c].min(-1)
             sig[c] = (pval < cfg.alpha) & (depth >= cfg.depth)
             for name, v in (("p", pval), ("depth", depth), ("significant", sig[c].astype(float))):
@@ -131,6 +145,8 @@ class ReceptiveField:
             self._somatotopic(rows, fields["somatotopic"], sig["somatotopic"], arc)
         if len(want) == 2:
             self._bimodal(rows, fields, sig)
+        for name in ("alpha", "depth", "response_noise", "noise"):
+            rows.population("declared", getattr(cfg, name), name)
         artifacts = []
         if cfg.figures and "somatotopic" in fields:
             artifacts.append(self._somatotopic_figure(ctx, fields["somatotopic"], arc))

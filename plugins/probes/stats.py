@@ -7,6 +7,8 @@ P shuffles is one (U, P, k) product rather than U·P fits.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 
@@ -18,6 +20,27 @@ def _r2(y: np.ndarray, design: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(invalid="ignore", divide="ignore"):
         r2 = np.where(total > 1e-20, 1.0 - (resid**2).sum(-1) / total, 0.0)
     return coef, r2
+
+
+CHUNK = 1 << 21  # elements of a shuffled block held at once (memory: a few × 16 MB)
+
+
+def shuffled(stat: Callable[[np.ndarray], np.ndarray], y: np.ndarray, perms: np.ndarray) -> np.ndarray:
+    """``stat`` (…, P, k) → (…, P) of y (…, k) with its trial axis shuffled by each of
+    ``perms`` (P, k), over blocks of the leading axes so that memory stays bounded
+    (the same numbers as ``stat(y[..., perms])``)."""
+    lead, k = y.shape[:-1], y.shape[-1]
+    flat = y.reshape(-1, k)
+    rows = max(1, CHUNK // max(perms.size, 1))
+    parts = [stat(flat[i : i + rows][:, perms]) for i in range(0, len(flat), rows)]
+    out = np.concatenate(parts) if parts else np.empty((0, len(perms)))
+    return out.reshape(*lead, len(perms))
+
+
+def recorded(y: np.ndarray, sd: float, rng: np.random.Generator) -> np.ndarray:
+    """y with independent Gaussian noise of sd ``sd`` on every element: a deterministic
+    network's responses as a recording with trial-to-trial variability would give them."""
+    return y + rng.normal(0.0, sd, size=np.shape(y)) if sd else np.asarray(y, dtype=float)
 
 
 def permutations(rng: np.random.Generator, shuffles: int, k: int) -> np.ndarray:
@@ -48,18 +71,29 @@ def cosine_fit(
     """Fit y = b0 + b·cos(θ − θpd) by regression on [1, cos θ, sin θ] over the last axis.
 
     Returns b0, b (≥ 0), pd (degrees in [0, 360)), r2 and p, the permutation p-value of
-    R² with the directions shuffled across trials.
+    R² with the directions shuffled across trials; and ``share``, the first harmonic's
+    share of the direction-dependent variance: the fit's sum of squares over the
+    between-direction sum of squares of the direction means (trials grouped by equal θ;
+    in [0, 1], 1 for a pure cosine, NaN where the direction means do not differ).
     """
     design = _cosine_design(theta_deg)
     coef, r2 = _r2(y, design)
     perms = permutations(rng, shuffles, len(design))
-    _, null = _r2(y[..., perms], design)
+    null = shuffled(lambda z: _r2(z, design)[1], y, perms)
+    _, groups = np.unique(np.round(np.asarray(theta_deg, dtype=float) % 360.0, 9), return_inverse=True)
+    n_groups = int(groups.max()) + 1 if len(groups) else 0
+    grand = y.mean(-1, keepdims=True)
+    model = (((coef @ design.T) - grand) ** 2).sum(-1)
+    between = (((group_means(y, groups, n_groups) @ np.eye(n_groups)[groups].T) - grand) ** 2).sum(-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(between > 1e-20, np.minimum(model / between, 1.0), np.nan)
     return {
         "b0": coef[..., 0],
         "b": np.hypot(coef[..., 1], coef[..., 2]),
         "pd": np.degrees(np.arctan2(coef[..., 2], coef[..., 1])) % 360.0,
         "r2": r2,
         "p": perm_pvalue(r2, null),
+        "share": share,
     }
 
 
@@ -68,6 +102,12 @@ def planar_fit(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> dict[str, np.ndar
     design = np.stack([np.ones_like(x), x, y], -1)
     coef, r2 = _r2(z, design)
     return {"a": coef[..., 0], "b": coef[..., 1], "c": coef[..., 2], "r2": r2}
+
+
+def group_means(y: np.ndarray, groups: np.ndarray, n_groups: int) -> np.ndarray:
+    """Means (..., g) of y (..., k) over trial groups (k,) ∈ [0, n_groups) (0 for an empty group)."""
+    onehot = np.eye(n_groups)[groups]  # (k, g)
+    return (y @ onehot) / np.maximum(onehot.sum(0), 1)
 
 
 def anova_f(y: np.ndarray, groups: np.ndarray, n_groups: int) -> np.ndarray:
@@ -86,7 +126,7 @@ def anova_pvalue(
 ) -> tuple[np.ndarray, np.ndarray]:
     """F and its permutation p-value (responses shuffled across trials and groups)."""
     f = anova_f(y, groups, n_groups)
-    null = anova_f(y[..., permutations(rng, shuffles, len(groups))], groups, n_groups)
+    null = shuffled(lambda z: anova_f(z, groups, n_groups), y, permutations(rng, shuffles, len(groups)))
     return f, perm_pvalue(f, null)
 
 
