@@ -37,7 +37,7 @@ def test_measures_select_and_reduce_probe_rows():
 def test_claims_table_has_a_row_per_claim(monkeypatch):
     from callosum.framework.store import results
 
-    rows = frame([(claims.FF_P2P, "bimanual", "mean_r2", "", "", 0, 0.93)])
+    rows = frame([(claims.FF_P2P, "bimanual", "mean_r2", "", "", 0, 0.93)]).assign(run="r", probe_key="k")
     monkeypatch.setattr(results, "probes", lambda study, db=None: rows.assign(study=study))
     table = claims.claims_table("probes", "sqlite://")
     assert len(table) == len(claims.CLAIMS)
@@ -46,3 +46,17 @@ def test_claims_table_has_a_row_per_claim(monkeypatch):
         "FF mean R² = 0.93" in weighted["callosum measures"]
         and "Fig. 16 mean R² = nan" in weighted["callosum measures"]
     )
+
+
+def test_only_the_latest_config_of_a_probe_on_a_run_counts():
+    """A probe rerun under a new key (changed code or config) replaces its old rows."""
+    rows = frame(
+        [
+            (claims.FIG16, "fixed-points", "n_stable", "withheld", "", 0, 13.0),
+            (claims.FIG16, "fixed-points", "n_stable", "withheld", "", 0, 1.0),
+            (claims.FIG16, "lesion", "reached", "left->right", "", 0, 0.5),
+        ]
+    ).assign(run=["a", "a", "a"], probe_key=["old", "new", "other"])
+    kept = claims.latest(rows)
+    assert kept["value"].tolist() == [1.0, 0.5]
+    assert claims.Measure("x", claims.FIG16, "fixed-points", "n_stable", "withheld").value(kept) == 1.0

@@ -54,6 +54,7 @@ CLAIMS: list[tuple[str, list[Measure]]] = [
             Measure("h2 change after last danger", FF_P2P, "time-course", "change", "last danger", "h2"),
             Measure("h2 after", FF_P2P, "time-course", "after", "last danger", "h2"),
             Measure("h1 change", FF_P2P, "time-course", "change", "last danger", "h1"),
+            Measure("trials", FF_P2P, "time-course", "change_trials"),
         ],
     ),
     (
@@ -79,6 +80,8 @@ CLAIMS: list[tuple[str, list[Measure]]] = [
             Measure("FF max range", FF_P2P, "preferred-direction", "max_pd_range_initial", "left"),
             Measure("Fig. 16 > 90°", FIG16, "preferred-direction", "fraction_pd_range_over_90_initial", "left"),
             Measure("Fig. 16 max", FIG16, "preferred-direction", "max_pd_range_initial", "left"),
+            Measure("FF cosine-tuned", FF_P2P, "preferred-direction", "cosine_tuned_fraction_initial", "left"),
+            Measure("Fig. 16 cosine-tuned", FIG16, "preferred-direction", "cosine_tuned_fraction_initial", "left"),
         ],
     ),
     (
@@ -119,6 +122,8 @@ CLAIMS: list[tuple[str, list[Measure]]] = [
         [
             Measure("FF mean R²", FF_P2P, "bimanual", "mean_r2"),
             Measure("Fig. 16 mean R²", FIG16, "bimanual", "mean_r2"),
+            Measure("FF weights undefined", FF_P2P, "bimanual", "weights_undefined", how="sum"),
+            Measure("Fig. 16 weights undefined", FIG16, "bimanual", "weights_undefined", how="sum"),
         ],
     ),
     (
@@ -173,16 +178,27 @@ CLAIMS: list[tuple[str, list[Measure]]] = [
         [
             Measure("Fig. 16 stable points", FIG16, "fixed-points", "n_stable", "withheld"),
             Measure("settled distance", FIG16, "fixed-points", "settled_distance", "withheld"),
+            Measure("saddles (all inputs)", FIG16, "fixed-points", "n_saddle", how="sum"),
         ],
     ),
 ]
+
+
+def latest(rows: pd.DataFrame) -> pd.DataFrame:
+    """Only the most recently recorded config of each probe on each run: a probe whose
+    code or config changed is rerun under a new key, and its old rows must not be
+    averaged in with the new."""
+    if rows.empty:
+        return rows
+    last = rows.groupby(["run", "probe"])["probe_key"].transform("last")
+    return rows[rows["probe_key"] == last]
 
 
 def claims_table(study: str = "probes", db: str = DEFAULT_URL) -> pd.DataFrame:
     """One row per claim: the claim and its measured values (``short = value`` pairs)."""
     from callosum.framework.store import results
 
-    rows = results.probes(study, db=db)
+    rows = latest(results.probes(study, db=db))
     out = []
     for claim, measures in CLAIMS:
         cells = [f"{m.short} = {m.value(rows):.3g}" for m in measures]
