@@ -63,9 +63,15 @@ SET_HELP = (
 )
 
 
-def _study_or_exit(path: Path, sets: list[str] | None = None):
+TRUST_HELP = (
+    "Use the study's dask scheduler although its address is not loopback: the driver exchanges "
+    "pickles with that host, which can then run code here (the study's trusted = true says the same)."
+)
+
+
+def _study_or_exit(path: Path, sets: list[str] | None = None, trust_scheduler: bool = False):
     try:
-        return load_study(path, overrides=sets or ())
+        return load_study(path, overrides=sets or (), trust_scheduler=trust_scheduler)
     except StudyError as exc:
         _fail(str(exc))
 
@@ -138,9 +144,10 @@ def plugins(
 def validate(
     study: Path = typer.Argument(..., help="Study file (TOML)."),
     sets: list[str] = typer.Option([], "--set", help=SET_HELP),
+    trust_scheduler: bool = typer.Option(False, "--trust-scheduler", help=TRUST_HELP),
 ) -> None:
     """Check a study file without running it (exit 2 on errors)."""
-    s = _study_or_exit(study, sets)
+    s = _study_or_exit(study, sets, trust_scheduler)
     out.print(f"{study}: ok, study {s.name!r} with {len(s.runs)} run(s)")
     for spec in s.runs:
         out.print(f"  {spec.key}  seed {spec.seed}  {spec.label or ''}", markup=False)
@@ -153,28 +160,42 @@ def run(
     artifacts: Path = typer.Option(DEFAULT_ARTIFACTS, "--artifacts", help="Folder for recordings and weights."),
     sets: list[str] = typer.Option([], "--set", help=SET_HELP),
     no_cache: bool = typer.Option(False, "--no-cache", help="Rebuild maps, teacher sets and networks cached before."),
+    rebuild: list[str] = typer.Option(
+        [],
+        "--rebuild",
+        metavar="RUN",
+        help="Compute this finished run again (a key or unique prefix; repeatable), its network from the "
+        "cache if that verifies: a corrupt or deleted artifact is rebuilt, and the recorded result is "
+        "replaced only by an identical one.",
+    ),
+    trust_scheduler: bool = typer.Option(False, "--trust-scheduler", help=TRUST_HELP),
 ) -> None:
     """Run every unfinished run of a study and write its results to the database."""
     from contextlib import nullcontext
 
-    from callosum.framework.runner import run_study
+    from callosum.framework.runner import rebuild_keys, run_study
     from callosum.framework.store.cache import refreshing
 
-    s = _study_or_exit(study, sets)
+    s = _study_or_exit(study, sets, trust_scheduler)
+    try:
+        again = rebuild_keys(s, rebuild)
+    except ValueError as exc:
+        _fail(f"{study}: {exc}")
     signal.signal(signal.SIGTERM, _terminate)  # `kill` stops a study like Ctrl-C: workers too
     try:
         with refreshing() if no_cache else nullcontext():
-            counts = run_study(s, db, artifacts)
-    except PluginError as exc:
-        _fail(f"{study}: {exc}")
+            counts = run_study(s, db, artifacts, rebuild=again)
+    except PluginError as exc:  # exit 1 for a scheduler that does not answer (it may later)
+        _fail(f"{study}: {exc}", getattr(exc, "exit_code", 2))
     except DatabaseError as exc:
         _fail(f"--db {db}: {exc}", exc.exit_code)
     except KeyboardInterrupt as exc:  # 128 + the signal, as shells report it
         code = 128 + (exc.args[0] if exc.args else signal.SIGINT)
         _fail("interrupted: finished runs are saved; the run in progress was not recorded", code)
     elsewhere = f", {counts['elsewhere']} run by another driver" if counts["elsewhere"] else ""
+    rebuilt = f" ({counts['rebuilt']} rebuilt)" if counts.get("rebuilt") else ""
     out.print(
-        f"study {s.name!r}: {counts['finished']} finished, {counts['failed']} failed, "
+        f"study {s.name!r}: {counts['finished']} finished{rebuilt}, {counts['failed']} failed, "
         f"{counts['skipped']} already done{elsewhere}"
     )
     if counts["failed"]:

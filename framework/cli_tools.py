@@ -26,24 +26,42 @@ def _cli():  # the shared console, table printer and exit helper (imported late:
 
 @cache_app.command("ls")
 def cache_ls() -> None:
-    """Every cache entry: kind, size, age (``$CALLOSUM_CACHE``, else .callosum/cache)."""
+    """Every cache entry: kind, size, age and state (ok, partial: an interrupted build, or
+    corrupt: a file fails its checksum), each entry's files verified
+    (``$CALLOSUM_CACHE``, else .callosum/cache)."""
     import pandas as pd
 
-    from callosum.framework.store.cache import cache_dir, entries, human_age, human_bytes
+    from callosum.framework.store.cache import cache_dir, entries, human_age, human_bytes, problem
 
     cli, directory = _cli(), cache_dir()
     found = [e for e in entries(directory) if not e.only_lock]
     if not found:
         cli.out.print(f"cache {directory}: empty", markup=False, highlight=False, soft_wrap=True)
         return
+    problems = {e.stem: problem(e, directory) for e in found if e.complete}
     rows = [
-        (e.stem, e.kind, human_bytes(e.bytes), human_age(e.age_s()), "ok" if e.complete else "partial") for e in found
+        (
+            e.stem,
+            e.kind,
+            human_bytes(e.bytes),
+            human_age(e.age_s()),
+            "partial" if not e.complete else "corrupt" if problems[e.stem] else "ok",
+        )
+        for e in found
     ]
     cli._print_table(pd.DataFrame(rows, columns=["entry", "kind", "size", "age", "state"]))
     total = sum(e.bytes for e in found)
     cli.out.print(
         f"cache {directory}: {len(found)} entries, {human_bytes(total)}", markup=False, highlight=False, soft_wrap=True
     )
+    for stem, why in problems.items():
+        if why:
+            cli.out.print(
+                f"corrupt {stem}: {why}; rebuilt when next used (`callosum cache clear` removes it)",
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
+            )
 
 
 @cache_app.command("clear")

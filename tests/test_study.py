@@ -334,7 +334,8 @@ def test_top_level_errors(reg: Registry) -> None:
         name = "dask"
         """)
     assert errors(text, reg) == [
-        "studies/x.toml:1: name: String should match pattern '^[A-Za-z0-9_.-]+$' (got 'has space')",
+        "studies/x.toml:1: name: a study name is 1 to 100 letters, digits, '_', '.' or '-', not starting "
+        "with '.' or '-' (it names a folder under --artifacts) (got 'has space')",
         # no runs and no [defaults]: the one run of defaults lacks its components
         "studies/x.toml:1: defaults.body: Field required",
         "studies/x.toml:1: defaults.task: Field required",

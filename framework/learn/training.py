@@ -9,7 +9,10 @@ so an interrupted run resumes where it stopped. Deterministic for a seed on a ma
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import io
 import math
+import os
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -213,26 +216,89 @@ class Objective:
 
 
 class CheckpointWarning(UserWarning):
-    """A checkpoint could not be read and was discarded: training starts over."""
+    """A checkpoint could not be read or failed its checksum and was set aside: training
+    goes on from the previous checkpoint, or starts over."""
+
+
+CHECKPOINT_HEADER = b"callosum-checkpoint sha256="  # then 64 hex digits, a newline, the torch payload
+
+
+def previous_checkpoint(path: Path) -> Path:
+    """Where the checkpoint ``path`` replaced is kept (``checkpoint.pt.prev``)."""
+    return path.with_name(path.name + ".prev")
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any], keep_previous: bool = False) -> None:
+    """Write ``payload`` to ``path`` atomically, behind a header line holding the sha256
+    of its bytes, so that a bit flipped later is found before a resume. With
+    ``keep_previous`` the checkpoint it replaces stays as :func:`previous_checkpoint`, the
+    one to fall back on when the latest fails its check."""
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(CHECKPOINT_HEADER + hashlib.sha256(data).hexdigest().encode() + b"\n")
+            fh.write(data)
+        if keep_previous and path.exists():
+            os.replace(path, previous_checkpoint(path))  # a crash before the next rename: prev is the latest
+
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """The payload of checkpoint ``path``, verified against its checksum; ValueError
+    (saying why) for a file that fails it, has none or cannot be unpickled."""
+    blob = path.read_bytes()
+    head, _, data = blob.partition(b"\n")
+    if not head.startswith(CHECKPOINT_HEADER):
+        raise ValueError("no checksum header (not a checkpoint, or one of an older callosum)")
+    recorded, found = head[len(CHECKPOINT_HEADER) :].decode(errors="replace"), hashlib.sha256(data).hexdigest()
+    if found != recorded:
+        raise ValueError(f"checksum mismatch: sha256 {found[:12]}…, recorded {recorded[:12]}…")
+    try:
+        return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__) from None
 
 
 def load_checkpoint(path: Path) -> dict[str, Any] | None:
-    """The checkpoint at ``path``, or None when there is none. A file that cannot be read
-    (truncated, bit-flipped) is removed with a warning naming it, so that training starts
-    over instead of failing the same way on every retry."""
-    if not path.exists():
-        return None
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    """The payload of :func:`latest_checkpoint` (None when there is none)."""
+    return latest_checkpoint(path)[0]
+
+
+def latest_checkpoint(path: Path) -> tuple[dict[str, Any] | None, Path]:
+    """The latest good checkpoint and its file: ``path``, else the one before it
+    (:func:`previous_checkpoint`), each verified against its checksum; None when neither
+    is there or good. A file that fails (bit-flipped, truncated, without a checksum) is
+    set aside as ``NAME.corrupt`` with a warning naming it, so that training goes on
+    from the last good checkpoint, or starts over, instead of trusting it or failing the
+    same way on every retry."""
+    bad: list[tuple[Path, str]] = []
+    found: dict[str, Any] | None = None
+    used = path
+    for candidate in (path, previous_checkpoint(path)):
+        if not candidate.exists():
+            continue
+        try:
+            found, used = read_checkpoint(candidate), candidate
+            break
+        except (OSError, ValueError) as exc:
+            bad.append((candidate, str(exc)))
+    for candidate, reason in bad:
+        aside = candidate.with_name(candidate.name + ".corrupt")
+        os.replace(candidate, aside)
+        then = f"training resumes from {used}" if found is not None else "training starts over"
         warnings.warn(
-            f"checkpoint {path} is unreadable ({reason}); discarded, training starts over",
+            f"checkpoint {candidate} is unreadable ({reason}); discarded (kept as {aside.name}), {then}",
             CheckpointWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-        path.unlink(missing_ok=True)
-        return None
+    return found, used
+
+
+def discard_checkpoint(path: Path) -> None:
+    """Remove a finished training's checkpoint and the one before it."""
+    path.unlink(missing_ok=True)
+    previous_checkpoint(path).unlink(missing_ok=True)
 
 
 def fit(
@@ -265,9 +331,9 @@ def fit(
         "seconds": 0.0,
     }
     config = cfg.model_dump(mode="json")
-    saved = load_checkpoint(checkpoint)
+    saved, source = latest_checkpoint(checkpoint)
     if saved is not None:
-        if saved["config"] == config:
+        if saved.get("config") == config:
             model.load_state_dict(saved["model"])
             optimizer.load_state_dict(saved["optimizer"])
             if average is not None:
@@ -275,7 +341,7 @@ def fit(
             scheduler.load_state_dict(saved["scheduler"])
             generator.set_state(saved["generator"])
             state = saved["state"]
-            console.print(f"resuming training at epoch {state['epoch']} from {checkpoint}")
+            console.print(f"resuming training at epoch {state['epoch']} from {source}", markup=False, soft_wrap=True)
     with progress_bar(cfg.epochs, "training") as bar:
         bar(state["epoch"])
         while state["epoch"] < cfg.epochs and state["bad"] < cfg.patience:
@@ -300,19 +366,19 @@ def fit(
             stop = on_epoch is not None and on_epoch(state["epoch"], state["seconds"])  # sees what would be kept
             if trained is not None:
                 model.load_state_dict(trained)  # training goes on from the weights as trained
-            with atomic_path(checkpoint) as tmp:
-                torch.save(
-                    {
-                        "config": config,
-                        "model": model.state_dict(),
-                        "optimizer": optimizer.state_dict(),
-                        "scheduler": scheduler.state_dict(),
-                        "generator": generator.get_state(),
-                        "state": state,
-                        **({} if average is None else {"average": average.state_dict()}),
-                    },
-                    tmp,
-                )
+            save_checkpoint(
+                checkpoint,
+                {
+                    "config": config,
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "generator": generator.get_state(),
+                    "state": state,
+                    **({} if average is None else {"average": average.state_dict()}),
+                },
+                keep_previous=True,
+            )
             bar(1)
             bar.note(
                 f"train {train:.3g}  val {val:.3g}" + (f"  reached {1 - criterion:.2%}" if state["reached"] else "")
@@ -320,7 +386,7 @@ def fit(
             if stop:
                 break
     model.load_state_dict(state["best_state"])
-    checkpoint.unlink(missing_ok=True)
+    discard_checkpoint(checkpoint)
     epochs = state["epoch"]
     return TrainResult(
         [t for t, _ in state["history"]],
@@ -533,10 +599,9 @@ def train_phase(
         return TrainResult(**saved["result"])
     working = checkpoint if number == 0 else checkpoint.with_name(f"{checkpoint.stem}.{number}{checkpoint.suffix}")
     result = fit(model, objective, cfg, working, generator, on_epoch)
-    with atomic_path(done) as tmp:
-        torch.save(
-            {"model": model.state_dict(), "generator": generator.get_state(), "result": dataclasses.asdict(result)}, tmp
-        )
+    save_checkpoint(
+        done, {"model": model.state_dict(), "generator": generator.get_state(), "result": dataclasses.asdict(result)}
+    )
     return result
 
 

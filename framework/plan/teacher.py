@@ -8,12 +8,14 @@ Problems file: the task's problem arrays (posture-to-posture: ``start`` and ``go
 
 from __future__ import annotations
 
+import zipfile
+import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from callosum.framework.contracts import problem_arrays
+from callosum.framework.contracts import PROBLEM_FIELDS, problem_arrays
 from callosum.framework.store.atomic import atomic_path
 from callosum.framework.progress import progress_bar
 from callosum.framework.drive.scoring import score
@@ -28,12 +30,15 @@ def read_problems(task: Task, body: Body, path: Path) -> Problems:
     """Load and validate a problems file for ``task`` on ``body``. Refused, with a
     :class:`ValueError` naming the file (and the array, row and values at fault): not an
     ``.npz`` archive, non-numeric arrays, no problems, and postures (``start``, ``goal``)
-    outside the joint limits or in contact — a colliding goal would otherwise be scored."""
+    outside the joint limits or in contact — a colliding goal would otherwise be scored —
+    and so are the goal postures derived from visual ``targets`` (out of reach: no goal;
+    both hands on one point: a colliding one). Truncated or corrupt archives and
+    single-value (0-d) arrays are refused too, naming the array."""
     path = Path(path)
     try:
         data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError) as exc:
-        raise ValueError(f"{path}: cannot read problems file: {exc}") from None
+    except UNREADABLE as exc:
+        raise ValueError(f"{path}: cannot read problems file: {_said(exc)}") from None
     if not isinstance(data, np.lib.npyio.NpzFile):
         raise ValueError(f"{path}: not an .npz archive (one bare array?): write problems with numpy.savez")
     with data:
@@ -41,37 +46,85 @@ def read_problems(task: Task, body: Body, path: Path) -> Problems:
         for name in data.files:
             try:
                 arrays[name] = data[name]
-            except ValueError as exc:  # object arrays: allow_pickle=False
-                raise ValueError(f"{path}: array {name!r}: {exc}") from None
+            except UNREADABLE as exc:  # object arrays (allow_pickle=False); a truncated or corrupt member
+                raise ValueError(f"{path}: array {name!r}: cannot read it: {_said(exc)}") from None
     for name, array in arrays.items():
         if array.dtype.kind not in "biuf":
             raise ValueError(f"{path}: array {name!r} holds {array.dtype} values; problems are numbers")
+        if array.ndim == 0 and name in PROBLEM_FIELDS:
+            raise ValueError(
+                f"{path}: array {name!r} is a single value (0-d); a problems array has one row per problem"
+            )
     try:
         problems = task.load_problems(arrays)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
+    except (ValueError, TypeError, IndexError, KeyError) as exc:  # a task's check, or what an odd shape broke
+        raise ValueError(f"{path}: {_said(exc)}") from None
     if len(problems["start"]) == 0:
         raise ValueError(f"{path}: no problems (array 'start' has n = 0)")
     for name in ("start", "goal"):
         if name in problems:
             _check_postures(body, problem_arrays(problems)[name], f"{path}: {name!r}")
+    if "goal" not in problems and "targets" in problems:
+        _check_target_goals(task, body, problems, path)
     return problems
 
 
-def _check_postures(body: Body, q: np.ndarray, where: str) -> None:
-    """Postures (n, joints) inside the joint limits and free of contact."""
+UNREADABLE = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)
+"""What numpy raises for a file that is no (whole) ``.npz`` archive."""
+
+
+def _said(error: BaseException) -> str:
+    said = str(error).strip().splitlines()
+    first = said[0] if said else type(error).__name__
+    return f"{first} (a truncated or corrupt .npz archive?)" if isinstance(error, zipfile.BadZipFile) else first
+
+
+def _check_target_goals(task: Task, body: Body, problems: Problems, path: Path) -> None:
+    """The goal postures a task derives from visual ``targets`` (hand IK), checked like
+    given goals: a row with a present visual target (and no touch target) must get one,
+    inside the joint limits and free of contact (two hands on one point collide)."""
+    arrays = problem_arrays(problems)
+    targets = np.asarray(arrays["targets"], dtype=float)
+    mask = np.asarray(arrays.get("target_mask", np.isfinite(targets).all(-1)), dtype=bool)
+    visual = mask.any(-1)
+    if "target_pos" in arrays:  # a touch row's goal is found by the planner, not derived
+        visual &= ~np.isfinite(np.asarray(arrays["target_pos"], dtype=float))
+    goals = np.asarray(task.goal_postures(body, problems), dtype=float)
+    lost = np.flatnonzero(visual & ~np.isfinite(goals).all(-1))
+    if len(lost):
+        i = lost[0]
+        _, valid = body.hand_ik(np.where(mask[..., None], targets, 0.0)[i : i + 1])
+        hands = [h for h, (m, v) in enumerate(zip(mask[i], valid[0])) if m and not v]
+        shown = "; ".join(
+            f"{('left', 'right')[h] if len(mask[i]) == 2 else h} hand at {_show(targets[i, h])}" for h in hands
+        )
+        raise ValueError(
+            f"{path}: 'targets' row {i}: {shown or _show(targets[i].ravel())} out of reach (no goal posture "
+            f"inside the joint limits) ({len(lost)} row(s))"
+        )
+    rows = np.flatnonzero(visual)
+    _check_postures(body, goals[rows], f"{path}: 'targets'", rows, "the goal posture of its targets ")
+
+
+def _check_postures(body: Body, q: np.ndarray, where: str, rows: np.ndarray | None = None, what: str = "") -> None:
+    """Postures (n, joints) inside the joint limits and free of contact (``rows``: the
+    problems' row of each, when ``q`` holds only some)."""
+    if not len(q):
+        return
+    row = (lambda i: int(rows[i])) if rows is not None else int
     lo, hi = body.joint_limits
     outside = np.flatnonzero(~body.in_bounds(q))
     if len(outside):
         i = outside[0]
         raise ValueError(
-            f"{where} row {i}: {_show(q[i])} lies outside the joint limits [{lo:g}, {hi:g}] ({len(outside)} row(s))"
+            f"{where} row {row(i)}: {what}{_show(q[i])} lies outside the joint limits [{lo:g}, {hi:g}] "
+            f"({len(outside)} row(s))"
         )
     _, contact, _ = body.polyline_check(q[:, None, :], np.ones(len(q), dtype=np.int64))
     touching = np.flatnonzero(contact >= 0)
     if len(touching):
         i = touching[0]
-        raise ValueError(f"{where} row {i}: {_show(q[i])} is a colliding posture ({len(touching)} row(s))")
+        raise ValueError(f"{where} row {row(i)}: {what}{_show(q[i])} is a colliding posture ({len(touching)} row(s))")
 
 
 def _show(q: np.ndarray) -> str:

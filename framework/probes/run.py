@@ -22,6 +22,7 @@ from callosum.framework.plugins import registry
 from callosum.framework.probes import ProbeContext, RunShape, probe_key
 from callosum.framework.probes import store
 from callosum.framework.study import ComponentRef, RunSpec, Study
+from callosum.framework.study.names import run_folder
 from callosum.framework.provenance import code_of
 
 if TYPE_CHECKING:
@@ -134,7 +135,7 @@ def pending(study: Study, engine: Engine, artifacts: Path) -> list[ProbeJob]:
     done = store.finished(engine, finished_runs)
     url = engine.url.render_as_string(hide_password=False)
     jobs = [
-        ProbeJob(spec, ref, artifacts / study.name / spec.key, url)
+        ProbeJob(spec, ref, run_folder(artifacts, study.name, spec.key), url)
         for spec in study.runs
         if spec.key in finished_runs
         for ref in spec.probes

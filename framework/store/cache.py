@@ -261,6 +261,30 @@ def entries(directory: Path | None = None) -> list[Entry]:
     return sorted(found, key=lambda e: (e.built_at, e.stem))
 
 
+def problem(entry: Entry, directory: Path | None = None) -> str | None:
+    """What is wrong with a complete entry's files, naming the file (None: its record
+    reads and every array's file is there and matches the sha256 the record holds), as a
+    load would find it (but whether it is stale: that takes the meta it is looked up by)."""
+    directory = Path(directory or cache_dir())
+    record_path = directory / f"{entry.stem}.json"
+    try:
+        record = json.loads(record_path.read_text())
+        arrays = record["arrays"]
+        items = list(arrays.items())
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        return f"{record_path}: unreadable record ({type(exc).__name__}: {exc})"
+    for name, info in items:
+        path = directory / f"{entry.stem}.{name}.npy"
+        try:
+            if _sha256(path) != info["sha256"]:
+                return f"{path}: checksum mismatch (truncated or changed since it was built)"
+        except FileNotFoundError:
+            return f"{path}: missing"
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            return f"{path}: unreadable ({exc})"
+    return None
+
+
 def clear(directory: Path | None = None, older_than_s: float | None = None) -> tuple[list[Entry], list[Entry]]:
     """Remove every entry (``older_than_s``: only those built longer ago than that);
     returns (removed, skipped: in use by a builder right now). Each entry goes under its

@@ -8,23 +8,33 @@ transaction; a run that did not finish is replaced when it is recorded again.
 Drivers claim a run before computing it (:func:`claim_run`): the run's row says
 ``running`` and a claim row names the driver and when it last said it was alive, so a
 second driver on the same database skips it, and takes it over once the claim is stale
-(its driver died). Writes that meet a lock held past the busy timeout are retried with
-backoff (:func:`retrying`): a finished computation is never dropped for a busy database.
+(its driver died: on this host, its process is gone; elsewhere, its heartbeat stopped,
+not counting time the database was locked, :func:`_dead`). Writes that meet a lock held
+past the busy timeout are retried with backoff (:func:`retrying`): a finished
+computation is never dropped for a busy database; a full disk is retried a while, then
+reported in one line (:class:`DatabaseFull`) with nothing half-recorded.
 The schema is versioned by Alembic migrations (``framework/migrations``), applied by
 writers; PostgreSQL (``postgresql+psycopg://``) works as well as SQLite.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
 import math
 import os
 import random
+import shutil
+import sqlite3
 import sys
+import tempfile
+import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -61,6 +71,11 @@ DEFAULT_ARTIFACTS = Path("runs")  # recordings and weights, one folder per study
 STATUSES = ("running", "finished", "failed")
 BUSY_TIMEOUT_MS = 30_000  # SQLite waits this long for a lock before the retry loop takes over
 WRITE_RETRY_S = 3600.0  # and the retry loop this long, backing off, before it gives up
+FULL_RETRY_S = 60.0  # a write that finds the database's disk full is retried this long (space may be freed)
+LOCK_SPAN_S = 1.0  # a write that waited this long found the database locked (see _LockWatch)
+DB_TIMEOUT_S = 30.0  # a database server must answer a connection within this ($CALLOSUM_DB_TIMEOUT)
+TIMEOUT_ENV = "CALLOSUM_DB_TIMEOUT"
+STATEMENT_TIMEOUTS = 10  # a server statement is cancelled after this many connect timeouts
 REVISIONS = ("0001", "0002", "0003", "0004", "0005")  # framework/store/migrations/versions, oldest first
 DB_RELATIVE_SINCE = "0004"  # from this revision on, a relative artifact path is relative to the database
 T = TypeVar("T")
@@ -79,9 +94,20 @@ class MissingDatabase(DatabaseError, FileNotFoundError):
     """Reading a SQLite database that does not exist (reading never creates one)."""
 
 
+class DatabaseFull(DatabaseError):
+    """A write the database's disk had no room for, retried for :data:`FULL_RETRY_S`
+    (exit code 1: it works again once space is freed); ``cause`` says what the database
+    said and how long it was retried, ``then`` what to do."""
+
+    def __init__(self, cause: str, then: str = "free space and run again") -> None:
+        super().__init__(f"the database's disk is full ({cause}); {then}", exit_code=1)
+        self.cause = cause
+
+
 class ClaimLost(Exception):
-    """This driver's claim on a run was taken over (it was thought dead): its result is
-    not recorded, and its attempt's artifacts are not moved into place."""
+    """This driver's claim on a run was taken over (it was thought dead), or the run was
+    recorded meanwhile by another driver: its result is not recorded, and its attempt's
+    artifacts are not moved into place."""
 
 
 class NaNFloat(TypeDecorator[float]):
@@ -267,7 +293,8 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
     ``mode=ro`` SQLite file works); a schema newer than this code's is refused.
 
     SQLite gets a busy timeout, foreign keys and ``BEGIN IMMEDIATE`` (SQLAlchemy's
-    documented pysqlite recipe) and, for writers, WAL. Anything unusable — a malformed
+    documented pysqlite recipe) and, for writers, WAL; a PostgreSQL server must answer
+    within :func:`db_timeout` (:func:`_server_timeouts`). Anything unusable — a malformed
     URL, an unknown dialect, a missing driver, a file that is no database, a read-only
     database to write, a server that does not answer — raises :class:`DatabaseError`.
     """
@@ -275,10 +302,14 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
         parsed = make_url(url)
     except exc.ArgumentError:
         raise DatabaseError(f"malformed database URL {url!r} (expected e.g. sqlite:///results.db)") from None
+    creator = None
     if parsed.get_backend_name() == "sqlite":
         parsed = _sqlite_url(parsed, write)
+        creator = None if write else _wal_copy(parsed)  # the URL stays the file's: artifact paths
     try:
-        engine = create_engine(parsed)
+        engine = create_engine(
+            parsed, connect_args=_server_timeouts(parsed), **({"creator": creator} if creator else {})
+        )
     except exc.NoSuchModuleError:
         raise DatabaseError(f"unknown database dialect {parsed.drivername!r} in {_shown(parsed)}") from None
     except ImportError as error:
@@ -326,6 +357,51 @@ def connect(url: str = DEFAULT_URL, *, write: bool = True, busy_timeout_ms: int 
     return engine
 
 
+def db_timeout() -> float:
+    """Seconds a database server has to answer a connection: ``$CALLOSUM_DB_TIMEOUT``, else
+    :data:`DB_TIMEOUT_S`; anything but a positive number is a bad setting (exit 2)."""
+    given = os.environ.get(TIMEOUT_ENV, "").strip()
+    if not given:
+        return DB_TIMEOUT_S
+    try:
+        seconds = float(given)
+    except ValueError:
+        seconds = math.nan
+    if not math.isfinite(seconds) or seconds <= 0:
+        raise DatabaseError(f"{TIMEOUT_ENV}={given!r}: expected a positive number of seconds")
+    return seconds
+
+
+def _server_timeouts(url: Any) -> dict[str, Any]:
+    """libpq's connection parameters that bound every wait on a PostgreSQL server (psycopg
+    3 and psycopg2), unless the URL's query sets them itself: ``connect_timeout`` covers
+    the whole connection, startup and authentication included (a server that accepts and
+    never answers); keepalives and ``tcp_user_timeout`` notice a peer that vanished while
+    a statement ran; ``statement_timeout`` has the server cancel a statement (a lock
+    waited on) after :data:`STATEMENT_TIMEOUTS` connect timeouts. Other dialects: none."""
+    if url.get_backend_name() != "postgresql" or url.get_driver_name() not in ("psycopg", "psycopg2"):
+        return {}
+    given = url.query.get("connect_timeout")
+    seconds = db_timeout() if given is None else float(given) if _number(given) else DB_TIMEOUT_S
+    args: dict[str, Any] = {
+        "connect_timeout": max(2, math.ceil(seconds)),  # libpq's own floor is 2 s
+        "keepalives": 1,
+        "keepalives_idle": max(1, math.ceil(seconds)),
+        "keepalives_interval": max(1, math.ceil(seconds / 3)),
+        "keepalives_count": 3,
+        "tcp_user_timeout": max(1000, math.ceil(1000 * seconds)),
+        "options": f"-c statement_timeout={max(1000, math.ceil(1000 * seconds * STATEMENT_TIMEOUTS))}",
+    }
+    return {key: value for key, value in args.items() if key not in url.query}
+
+
+def _number(text: Any) -> bool:
+    try:
+        return math.isfinite(float(text)) and float(text) > 0
+    except (TypeError, ValueError):
+        return False
+
+
 def schema_revision(connection: Any) -> str | None:
     """The Alembic revision the database's schema is at; None before migrations existed."""
     if not inspect(connection).has_table("alembic_version"):
@@ -341,6 +417,7 @@ def migrate(engine: Engine) -> None:
     one older than this callosum is refused, naming what to install."""
     with engine.begin() as connection:
         if connection.dialect.name == "postgresql":
+            connection.exec_driver_sql("SET LOCAL statement_timeout = 0")  # a migration may take long
             connection.exec_driver_sql("SELECT pg_advisory_xact_lock(1999)")
         found = schema_revision(connection)
         if found == REVISIONS[-1]:
@@ -370,8 +447,10 @@ def _shown(url: Any) -> str:
 
 def _sqlite_url(url: Any, write: bool) -> Any:
     """Check a SQLite file up front (SQLite itself would only say "unable to open database
-    file"); a read-only file, for reading, is opened immutable: WAL needs a writable
-    ``-shm`` file beside it, which read-only media cannot hold."""
+    file"); a read-only file, for reading, is opened immutable (no ``-shm`` file needed)
+    unless a ``-wal`` beside it holds transactions not yet in the file, which immutable
+    would ignore: then it is opened ``mode=ro``, and :func:`_wal_copy` reads a copy where
+    SQLite cannot read the ``-wal`` in place."""
     database, query = url.database, url.query
     if database in (None, "", ":memory:") or query.get("mode") == "memory":
         return url
@@ -392,12 +471,70 @@ def _sqlite_url(url: Any, write: bool) -> Any:
     if read_only and write:
         raise DatabaseError(f"{path} is read-only: results cannot be written there")
     if read_only and query.get("mode") != "ro":
-        return url.set(database=f"file:{path}", query={"mode": "ro", "immutable": "1", "uri": "true"})
+        immutable = {} if _pending_wal(path) else {"immutable": "1"}
+        return url.set(database=f"file:{path}", query={"mode": "ro", **immutable, "uri": "true"})
     return url
 
 
 def _read_only_fs(path: Path) -> bool:
     return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+
+
+def _pending_wal(path: Path) -> bool:
+    """Does a ``-wal`` beside ``path`` hold frames (committed transactions, perhaps not
+    yet checkpointed into the file)? Its 32-byte header alone holds none."""
+    wal = path.with_name(path.name + "-wal")
+    return wal.is_file() and wal.stat().st_size > 32
+
+
+_COPIES: dict[tuple[str, int, int, int, int], Path] = {}  # a read-only database and its -wal, as copied
+
+
+def _wal_copy(url: Any) -> Callable[[], Any] | None:
+    """For reading a ``mode=ro`` SQLite file whose ``-wal`` SQLite cannot read in place (no
+    ``-shm`` beside it and none can be made there: read-only media), connections on a copy
+    of the file and its ``-wal`` in a temporary folder, made once per process (while they
+    are unchanged) and removed at exit: the copy's WAL is applied there, so every
+    committed transaction is read. None where SQLite reads the file itself. A copy that
+    cannot be made raises :class:`DatabaseError` saying so."""
+    database = url.database or ""
+    if url.query.get("mode") != "ro" or url.query.get("immutable") or database in ("", ":memory:"):
+        return None
+    path = Path(database[len("file:") :] if database.startswith("file:") else database)
+    if not path.is_file() or not _pending_wal(path) or _reads_in_place(path):
+        return None
+    wal = path.with_name(path.name + "-wal")
+    db_stat, wal_stat = path.stat(), wal.stat()
+    key = (str(path.resolve()), db_stat.st_size, db_stat.st_mtime_ns, wal_stat.st_size, wal_stat.st_mtime_ns)
+    if key not in _COPIES:
+        try:
+            folder = Path(tempfile.mkdtemp(prefix="callosum-read-"))
+            atexit.register(shutil.rmtree, folder, True)
+            shutil.copyfile(path, folder / path.name)
+            shutil.copyfile(wal, folder / wal.name)
+        except OSError as error:
+            raise DatabaseError(
+                f"{path}: its -wal holds transactions that SQLite cannot read where they are (read-only, "
+                f"no -shm file beside them), and copying them to read failed ({error.strerror or error}); "
+                f"copy {path.name} with {wal.name} to writable storage and read the copy"
+            ) from None
+        _COPIES[key] = folder / path.name
+    copy = _COPIES[key]
+    return lambda: sqlite3.connect(f"file:{copy}?mode=ro", uri=True, check_same_thread=False)
+
+
+def _reads_in_place(path: Path) -> bool:
+    """Can SQLite read ``path`` read-only with its ``-wal``? It needs a ``-shm`` file beside
+    them, which it makes where it can write and reads where one already is."""
+    try:
+        connection = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            connection.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        finally:
+            connection.close()
+    except sqlite3.Error:
+        return False
+    return True
 
 
 def _database_error(url: Any, error: exc.DBAPIError) -> DatabaseError:
@@ -408,6 +545,9 @@ def _database_error(url: Any, error: exc.DBAPIError) -> DatabaseError:
             return DatabaseError(f"{url.database} is read-only: results cannot be written there")
         return DatabaseError(f"{url.database}: {said}")
     if isinstance(error, exc.OperationalError):
+        if "timeout" in said.lower() or "timed out" in said.lower():
+            waited = _server_timeouts(url).get("connect_timeout", url.query.get("connect_timeout"))
+            said += f" (no answer within {waited} s; ${TIMEOUT_ENV} or the URL's ?connect_timeout= sets it)"
         return DatabaseError(f"cannot reach the database at {_shown(url)}: {said}", exit_code=1)
     return DatabaseError(f"database {_shown(url)}: {said}")
 
@@ -415,17 +555,29 @@ def _database_error(url: Any, error: exc.DBAPIError) -> DatabaseError:
 def retrying(write: Callable[[], T], *, deadline_s: float | None = None, say: Callable[[str], None] | None = None) -> T:
     """``write()``, retried with exponential backoff (capped at 10 s, with jitter) while the
     database is locked or a concurrent writer won a race (a unique key inserted at once,
-    a serialisation failure): a lock held past the busy timeout costs time, not results."""
-    deadline = time.monotonic() + (WRITE_RETRY_S if deadline_s is None else deadline_s)
-    delay, conflicts = 0.05, 0
+    a serialisation failure): a lock held past the busy timeout costs time, not results.
+    A disk too full for the write is retried for :data:`FULL_RETRY_S` (at most until the
+    deadline): then :class:`DatabaseFull`, in one line."""
+    start = time.monotonic()
+    deadline = start + (WRITE_RETRY_S if deadline_s is None else deadline_s)
+    delay, conflicts, noted_full = 0.05, 0, False
     while True:
         try:
             return write()
         except (exc.OperationalError, exc.IntegrityError) as error:
             conflicts += isinstance(error, exc.IntegrityError)
-            if not _transient(error) or conflicts > 3 or time.monotonic() + delay > deadline:
+            said = (str(error.orig).strip().splitlines() or [type(error.orig).__name__])[0]
+            full = _disk_full(error)
+            full_until = min(deadline, start + FULL_RETRY_S)
+            if full and time.monotonic() + delay > full_until:
+                raise DatabaseFull(f"{said}; retried for {time.monotonic() - start:.0f} s") from None
+            if not (full or _transient(error)) or conflicts > 3 or time.monotonic() + delay > deadline:
                 raise
-            (say or _warn)(f"database busy ({str(error.orig).splitlines()[0]}); retrying in {delay:.1f} s")
+            if not full:
+                (say or _warn)(f"database busy ({said}); retrying in {delay:.1f} s")
+            elif not noted_full:  # once: the retries end in one line either way
+                (say or _warn)(f"database full ({said}); retrying for up to {full_until - start:.0f} s")
+                noted_full = True
             time.sleep(delay * (1 + random.random() / 2))
             delay = min(delay * 2, 10.0)
 
@@ -435,6 +587,13 @@ def _transient(error: exc.DBAPIError) -> bool:
     if isinstance(error, exc.IntegrityError):
         return "unique" in said or "duplicate" in said
     return any(s in said for s in ("locked", "busy", "could not serialize", "deadlock"))
+
+
+def _disk_full(error: exc.DBAPIError) -> bool:
+    """SQLite's SQLITE_FULL, PostgreSQL's disk_full (53100) and ENOSPC as drivers word them."""
+    said = str(error.orig).lower()
+    code = getattr(error.orig, "sqlstate", None) or getattr(error.orig, "pgcode", None)
+    return code == "53100" or any(s in said for s in ("disk is full", "disk full", "no space left", "could not extend"))
 
 
 def _warn(message: str) -> None:
@@ -460,15 +619,81 @@ def finished_keys(engine: Engine, study_name: str) -> set[str]:
 
 
 def driver_id() -> str:
-    """This driver's name in claims: host, process and a random part (pids are reused)."""
-    return f"{os.uname().nodename}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+    """This driver's name in claims: host, process, a random part and, where ``/proc``
+    tells it, when the process started (a pid reused later names another process)."""
+    started = _process_stat(os.getpid())
+    return f"{os.uname().nodename}:{os.getpid()}:{uuid.uuid4().hex[:8]}" + (f":{started[1]}" if started else "")
 
 
-def claim_run(engine: Engine, study: Study, spec: RunSpec, owner: str, *, stale_after_s: float) -> str | None:
+_LIVE_HERE: set[str] = set()  # owners this process claimed runs for and has not released
+
+
+class _LockWatch:
+    """When this process found one database locked, as wall-clock spans: a write waited
+    on it (:data:`LOCK_SPAN_S` or longer), failed on it, or is still waiting. A lock
+    that blocked this process's writes blocked every driver's heartbeat as well, so
+    :func:`_dead` does not count that time against another driver's heartbeat."""
+
+    def __init__(self) -> None:
+        self.guard = threading.Lock()
+        self.spans: deque[tuple[float, float]] = deque(maxlen=1000)
+        self.waiting: dict[int, float] = {}  # writes in progress: since when
+        self.blocked_since: float | None = None  # a write failed on the lock and none succeeded since
+
+    @contextmanager
+    def write(self) -> Iterator[None]:
+        token, start = object(), time.time()
+        with self.guard:
+            self.waiting[id(token)] = start
+        try:
+            yield
+        except exc.OperationalError as error:
+            if _transient(error):
+                with self.guard:
+                    self.blocked_since = start if self.blocked_since is None else min(self.blocked_since, start)
+            raise
+        else:
+            end = time.time()
+            with self.guard:
+                since = start if self.blocked_since is None else min(self.blocked_since, start)
+                self.blocked_since = None
+                if end - since >= LOCK_SPAN_S:
+                    self.spans.append((since, end))
+        finally:
+            with self.guard:
+                del self.waiting[id(token)]
+
+    def locked(self, since: float, until: float) -> float:
+        """Seconds of ``[since, until]`` this process found the database locked."""
+        with self.guard:
+            spans = [*self.spans, *((start, until) for start in self.waiting.values())]
+            if self.blocked_since is not None:
+                spans.append((self.blocked_since, until))
+        total, reached = 0.0, since
+        for start, end in sorted(spans):
+            start, end = max(start, reached), min(end, until)
+            if end > start:
+                total, reached = total + end - start, end
+        return total
+
+
+_WATCHES: dict[str, _LockWatch] = {}
+
+
+def _watch(engine: Engine) -> _LockWatch:
+    """The lock watch of ``engine``'s database (shared by engines on one URL)."""
+    return _WATCHES.setdefault(engine.url.render_as_string(hide_password=False), _LockWatch())
+
+
+def claim_run(
+    engine: Engine, study: Study, spec: RunSpec, owner: str, *, stale_after_s: float, rebuild: bool = False
+) -> str | None:
     """Claim ``spec`` for driver ``owner`` and return the attempt's name, or None when the
     run is finished or claimed by another driver that sent a heartbeat within
     ``stale_after_s``. A failed or stale run is taken over: its row is replaced by one
-    saying ``running``. The study must be registered (:func:`register_study`)."""
+    saying ``running``. With ``rebuild`` a finished run is claimed too and its row stays
+    as it is until :func:`record_run` (``replace``) commits the rebuilt one. The study
+    must be registered (:func:`register_study`)."""
 
     def claim() -> str | None:
         with Session(engine) as session, session.begin():
@@ -478,16 +703,17 @@ def claim_run(engine: Engine, study: Study, spec: RunSpec, owner: str, *, stale_
             run = session.scalar(
                 select(RunRow).where(RunRow.study_id == study_id, RunRow.key == spec.key).with_for_update()
             )
-            if run is not None and run.status == "finished":
+            if run is not None and run.status == "finished" and not rebuild:
                 return None
             now = datetime.now(timezone.utc)
             claim = session.get(ClaimRow, (study_id, spec.key), with_for_update=True)
-            if claim is not None and claim.owner != owner and not _dead(claim, now, stale_after_s):
+            if claim is not None and claim.owner != owner and not _dead(claim, now, stale_after_s, watch):
                 return None
-            if run is not None:
+            if run is not None and run.status != "finished":
                 session.delete(run)
                 session.flush()
-            session.add(_run_row(study_id, spec, status="running", started_at=now))
+            if run is None or run.status != "finished":  # a rebuilt run's finished row stays until replaced
+                session.add(_run_row(study_id, spec, status="running", started_at=now))
             attempt = uuid.uuid4().hex[:12]
             if claim is None:
                 session.add(ClaimRow(study_id=study_id, key=spec.key, owner=owner, attempt=attempt, heartbeat_at=now))
@@ -495,38 +721,71 @@ def claim_run(engine: Engine, study: Study, spec: RunSpec, owner: str, *, stale_
                 claim.owner, claim.attempt, claim.heartbeat_at = owner, attempt, now
             return attempt
 
-    return retrying(claim)
+    watch = _watch(engine)
+    with watch.write():  # its own wait for the lock counts as the database locked
+        attempt = retrying(claim)
+    if attempt is not None:
+        _LIVE_HERE.add(owner)
+    return attempt
 
 
-def _dead(claim: ClaimRow, now: datetime, stale_after_s: float) -> bool:
-    """Is the claim's driver gone? Its heartbeat is stale, or it ran on this host and its
-    process no longer exists (a ``kill -9``: no need to wait for staleness)."""
-    if (now - _aware(claim.heartbeat_at)).total_seconds() >= stale_after_s:
-        return True
-    host, pid, _ = (claim.owner.split(":") + ["", ""])[:3]
-    if host != os.uname().nodename or not pid.isdigit():
-        return False
+def _dead(claim: ClaimRow, now: datetime, stale_after_s: float, watch: _LockWatch | None = None) -> bool:
+    """Has the claim's driver stopped? A driver on this host is asked directly: a process
+    gone (a ``kill -9``) or another one under its pid is dead at once, a live one is not,
+    however old its heartbeat (a lock may have kept it from beating; it beats once the
+    lock is released). A driver elsewhere is dead once its heartbeat is ``stale_after_s``
+    old, not counting the time this process found the database locked since (``watch``,
+    :class:`_LockWatch`): that lock blocked its heartbeat too."""
+    host, pid, _, started = (claim.owner.split(":") + ["", "", ""])[:4]
+    if host == os.uname().nodename and pid.isdigit():
+        if int(pid) == os.getpid():
+            return claim.owner not in _LIVE_HERE
+        return not _process_alive(int(pid), started)
+    beat = _aware(claim.heartbeat_at)
+    locked = watch.locked(beat.timestamp(), now.timestamp()) if watch is not None else 0.0
+    return (now - beat).total_seconds() - locked >= stale_after_s
+
+
+def _process_alive(pid: int, started: str = "") -> bool:
+    """Is process ``pid`` running (not a zombie), and the one that started at ``started``
+    (ticks since boot, as :func:`driver_id` wrote it) where that is known?"""
     try:
-        os.kill(int(pid), 0)
+        os.kill(pid, 0)
     except ProcessLookupError:
-        return True
-    except PermissionError:  # alive, another user's
         return False
-    return False
+    except PermissionError:  # alive, another user's
+        pass
+    stat = _process_stat(pid)
+    if stat is None:
+        return True
+    state, start = stat
+    return state != "Z" and (not started or start == started)
+
+
+def _process_stat(pid: int) -> tuple[str, str] | None:
+    """A process's state letter and start time (``/proc/PID/stat``); None without ``/proc``."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (fields[0], fields[19]) if len(fields) > 19 else None
 
 
 def heartbeat(engine: Engine, owner: str) -> int:
-    """Say that ``owner`` is alive: refresh every claim it holds; returns how many."""
-    with Session(engine) as session, session.begin():
+    """Say that ``owner`` is alive: refresh every claim it holds; returns how many. Not
+    retried here (the driver's heartbeat thread tries again soon); a lock met is noted
+    (:class:`_LockWatch`)."""
+    with _watch(engine).write(), Session(engine) as session, session.begin():
         now = datetime.now(timezone.utc)
         # an UPDATE's result is a CursorResult (with rowcount); Session.execute is typed Result
         result = session.execute(update(ClaimRow).where(ClaimRow.owner == owner).values(heartbeat_at=now))
         return cast("CursorResult[Any]", result).rowcount
 
 
-def release_claims(engine: Engine, owner: str) -> None:
+def release_claims(engine: Engine, owner: str, *, deadline_s: float = 30.0) -> None:
     """Give up ``owner``'s claims (an interrupted driver): their runs, never recorded, are
-    removed, so the next driver starts them at once instead of waiting for staleness."""
+    removed, so the next driver starts them at once instead of waiting for staleness.
+    Whether or not that write succeeds, ``owner`` is no longer live in this process."""
 
     def release() -> None:
         with Session(engine) as session, session.begin():
@@ -540,7 +799,43 @@ def release_claims(engine: Engine, owner: str) -> None:
                     session.delete(run)  # with its params (an ORM cascade)
                 session.delete(claim)
 
-    retrying(release, deadline_s=30.0)
+    try:
+        with _watch(engine).write():
+            retrying(release, deadline_s=deadline_s)
+    finally:
+        _LIVE_HERE.discard(owner)
+
+
+def drop_claim(engine: Engine, study: Study, key: str, owner: str) -> None:
+    """End ``owner``'s claim on run ``key`` without recording anything (a rebuild that
+    failed or disagreed): a ``running`` row of it goes, a finished one stays as it was."""
+
+    def drop() -> None:
+        with Session(engine) as session, session.begin():
+            study_id = session.scalar(select(StudyRow.id).where(StudyRow.name == study.name))
+            claim = session.get(ClaimRow, (study_id, key), with_for_update=True)
+            if claim is None or claim.owner != owner:
+                return
+            run = session.scalar(
+                select(RunRow).where(RunRow.study_id == study_id, RunRow.key == key, RunRow.status == "running")
+            )
+            if run is not None:
+                session.delete(run)
+            session.delete(claim)
+
+    retrying(drop, deadline_s=30.0)
+
+
+def finished_metrics(engine: Engine, study_name: str, key: str) -> list[tuple[str, int, float]] | None:
+    """The recorded metrics (name, step, value) of finished run ``key``; None when the
+    study has no finished run of that key."""
+    with Session(engine) as session:
+        run = session.scalar(
+            select(RunRow)
+            .join(StudyRow)
+            .where(StudyRow.name == study_name, RunRow.key == key, RunRow.status == "finished")
+        )
+        return None if run is None else [(m.name, m.step, m.value) for m in run.metrics]
 
 
 def record_run(
@@ -554,17 +849,23 @@ def record_run(
     finished_at: datetime | None,
     owner: str | None = None,
     place: Path | None = None,
+    replace: bool = False,
+    deadline_s: float | None = None,
 ) -> int:
     """Write one run (finished, or failed when ``error`` is set) in one transaction and
     return its id. An earlier unfinished row of the same key is replaced with its params,
-    metrics and artifacts; a finished one is never touched (:class:`ValueError`).
-    A failed run keeps whatever partial ``result`` it has.
+    metrics and artifacts; a finished one is never touched (:class:`ValueError`), but
+    with ``replace`` (a rebuild) by a finished result, in the same transaction: the old
+    row goes only when the new one commits. A failed run keeps whatever partial
+    ``result`` it has.
 
     With ``owner``, the run must still be claimed by that driver (else
     :class:`ClaimLost`), and the claim ends with the transaction. With ``place``, the
     artifacts (an attempt's files) are moved into that folder, under their own names,
-    inside the transaction: only the committing driver replaces files there. A locked
-    database is waited out (:func:`retrying`); the moves are safe to repeat."""
+    inside the transaction: only the committing driver replaces files there; a
+    transaction that fails (a full disk) puts them back, and the files they replaced, so
+    that no file is in place without its row. A locked database is waited out, a full
+    one retried (:func:`retrying`, ``deadline_s``); the moves are safe to repeat."""
     if result is None and error is None:
         raise ValueError("record_run needs a result or an error")
     result = result or RunResult()
@@ -576,21 +877,39 @@ def record_run(
     duration = (finished_at - started_at).total_seconds() if started_at and finished_at else None
 
     def write() -> int:
+        moved: list[tuple[Path, Path, Path | None]] = []  # (from, to, what "to" was, moved aside)
+        try:
+            run_id = transaction(moved)
+        except BaseException:
+            _put_back(moved)
+            raise
+        for _, _, kept in moved:
+            if kept is not None:
+                kept.unlink(missing_ok=True)
+        return run_id
+
+    def transaction(moved: list[tuple[Path, Path, Path | None]]) -> int:
         with Session(engine) as session, session.begin():
             study_row = _upsert_study(session, study)
             old = session.scalar(
                 select(RunRow).where(RunRow.study_id == study_row.id, RunRow.key == spec.key).with_for_update()
             )
-            if old is not None and old.status == "finished":
+            claim = session.get(ClaimRow, (study_row.id, spec.key), with_for_update=True) if owner else None
+            if old is not None and old.status == "finished" and not (replace and error is None):
+                if owner is not None and (claim is None or claim.owner != owner):
+                    raise ClaimLost(f"run {spec.key} was recorded meanwhile by another driver")
                 raise ValueError(f"run {spec.key} of study {study.name!r} is already finished")
             if owner is not None:
-                claim = session.get(ClaimRow, (study_row.id, spec.key), with_for_update=True)
                 if claim is None or claim.owner != owner:
                     raise ClaimLost(f"run {spec.key} was taken over by {claim.owner if claim else 'another driver'}")
                 session.delete(claim)
             for src, dst in moves:
                 if src != dst and src.exists():
                     dst.parent.mkdir(parents=True, exist_ok=True)
+                    kept = dst.with_name(f".{dst.name}.{uuid.uuid4().hex[:8]}.kept") if dst.exists() else None
+                    if kept is not None:
+                        os.replace(dst, kept)
+                    moved.append((src, dst, kept))
                     os.replace(src, dst)
             if old is not None:
                 session.delete(old)
@@ -606,9 +925,21 @@ def record_run(
             ]
             session.add(run)
             session.flush()
-            return run.id
+            run_id = run.id
+        return run_id  # committed
 
-    return retrying(write)
+    with _watch(engine).write():
+        return retrying(write, deadline_s=deadline_s)
+
+
+def _put_back(moved: list[tuple[Path, Path, Path | None]]) -> None:
+    """Undo :func:`record_run`'s moves after its transaction failed: each file goes back
+    to its attempt's folder, and what it replaced back in place."""
+    for src, dst, kept in reversed(moved):
+        if dst.exists() and not src.exists():
+            os.replace(dst, src)
+        if kept is not None and kept.exists():
+            os.replace(kept, dst)
 
 
 def run_provenance(session: Session, run: RunRow) -> dict[str, Any]:

@@ -313,7 +313,7 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
     with _engine(db) as engine, Session(engine) as session:
         resolve = path_resolver(engine)
         query = (
-            select(ArtifactRow, StudyRow.name)
+            select(ArtifactRow, StudyRow.name, StudyRow.path, RunRow.key)
             .join(RunRow, ArtifactRow.run_id == RunRow.id)
             .join(StudyRow)
             .where(RunRow.key.startswith(run), ArtifactRow.name == name)
@@ -324,17 +324,18 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
             f"run {run!r}{f' of study {study!r}' if study else ''} has no {name!r} artifact in {_describe(db)}"
         )
     if len(rows) > 1:
-        studies = ", ".join(sorted({s for _, s in rows}))
+        studies = ", ".join(sorted({s for _, s, _, _ in rows}))
         raise KeyError(f"run {run!r} has a {name!r} artifact in several studies ({studies}): choose one with --study")
-    row = rows[0][0]
+    row, _, study_path, key = rows[0]
     path = resolve(row.path)
+    rebuild = f"rebuild it with: callosum run {study_path} --rebuild {key[:12]}"
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: the {name} artifact of run {run!r} is missing")
+        raise FileNotFoundError(f"{path}: the {name} artifact of run {run!r} is missing; {rebuild}")
     found = file_sha256(path)
     if found != row.sha256:
         raise ValueError(
             f"{path}: checksum mismatch, the file changed after run {run!r} recorded it "
-            f"(sha256 {found[:12]}…, recorded {row.sha256[:12]}…); rerun the run to rebuild it"
+            f"(sha256 {found[:12]}…, recorded {row.sha256[:12]}…); {rebuild}"
         )
     return path
 

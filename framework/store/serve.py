@@ -14,10 +14,15 @@ being written:
 - ``runs``: one row per run of any status, its outcomes, links to its recording and weights;
 - ``artifacts`` and ``probe_artifacts``: every file with a link (probe figures too).
 
-Files are served read-only under ``/files/`` from the database's folder, which is
-where relative artifact paths point (revision 0004); a file stored at an absolute
-path outside that folder is listed without a link. Datasette needs a SQLite file: for
-PostgreSQL, serve says so in one line.
+The database is served read-only (every connection Datasette opens on it is
+``query_only``) and nothing else: under ``/files/`` only the files the database records
+as artifacts (run and probe artifacts), looked up by their stored path, from the
+database's folder, which is where relative artifact paths point (revision 0004). Any
+other file there — a ``.env``, the database file itself, another study's leftovers — is
+404; a file stored at an absolute path outside that folder is listed without a link.
+Both come from a small Datasette plugin written into serve's temporary folder
+(:data:`PLUGIN`), not from a static mount of the folder. Datasette needs a SQLite file:
+for PostgreSQL, serve says so in one line.
 """
 
 from __future__ import annotations
@@ -34,6 +39,44 @@ from callosum.framework.store.results import CURVES, RATES, RATIOS
 MOUNT = "files"
 OUTCOMES = RATES + RATIOS
 INSTALL = "callosum serve needs Datasette: pip install 'callosum[serve]' (or pip install 'datasette>=0.64')"
+PLUGIN = """\
+# Written by callosum serve: the database read-only, and under /files/ only recorded artifacts.
+import json
+from pathlib import Path
+
+from datasette import hookimpl
+from datasette.utils.asgi import Response, asgi_send_file
+
+CONFIG = json.loads(%r)
+
+
+@hookimpl
+def prepare_connection(conn, database):
+    if database == CONFIG["database"]:
+        conn.execute("PRAGMA query_only = 1")
+
+
+@hookimpl
+def register_routes():
+    return [(r"^/%s/(?P<path>.+)$", recorded_file)]
+
+
+async def recorded_file(datasette, request, send):
+    path = request.url_vars["path"]
+    root = CONFIG["root"].rstrip("/")
+    if ".." in Path(path).parts or path.startswith("/"):
+        return Response.text("404: not a recorded artifact", status=404)
+    sql = " UNION ALL ".join(f"SELECT 1 FROM {table} WHERE path IN (?, ?)" for table in CONFIG["tables"])
+    found = await datasette.get_database(CONFIG["database"]).execute(
+        sql + " LIMIT 1", [path, f"{root}/{path}"] * len(CONFIG["tables"])
+    )
+    full = Path(root) / path
+    if not found.rows:
+        return Response.text("404: not a recorded artifact", status=404)
+    if not full.is_file():
+        return Response.text("404: the recorded artifact is missing", status=404)
+    await asgi_send_file(send, full)
+"""
 
 
 class ServeError(Exception):
@@ -246,7 +289,13 @@ def datasette_args(url: str, host: str, port: int, folder: Path) -> list[str]:
     root, has_probes = _inspect(url)
     meta = metadata(database, host, port, root, has_probes)
     major = int(version("datasette").split(".")[0])
-    args = ["serve", str(database), "--host", host, "--port", str(port), "--static", f"{MOUNT}:{root}"]
+    args = ["serve", str(database), "--host", host, "--port", str(port)]
+    plugins = folder / "plugins"  # the read-only database and its recorded files, nothing else (PLUGIN)
+    plugins.mkdir(exist_ok=True)
+    tables = ["artifacts", "probe_artifacts"] if has_probes else ["artifacts"]
+    config = json.dumps({"database": database.stem, "root": str(root), "tables": tables})
+    (plugins / "callosum_files.py").write_text(PLUGIN % (config, MOUNT))
+    args += ["--plugins-dir", str(plugins)]
     if major >= 1:  # Datasette 1.0 reads canned queries from its configuration file
         (folder / "datasette.json").write_text(json.dumps({"databases": meta.pop("databases")}))
         args += ["--config", str(folder / "datasette.json")]

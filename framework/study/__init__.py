@@ -8,8 +8,8 @@ value is written: a run's own table, ``[defaults]``, the top-level ``seed`` or t
 
 One job per module: :mod:`.spec` the resolved values, :mod:`.expand` defaults, sweeps,
 overrides and where each value came from, :mod:`.checks` the checks against the plugins,
-:mod:`.errors` the messages, :mod:`.toml_lines` the lines they name, :mod:`.load` the
-reading that ties them together.
+:mod:`.errors` the messages, :mod:`.toml_lines` the lines they name, :mod:`.names` study
+names, labels and artifact folders, :mod:`.load` the reading that ties them together.
 """
 
 from callosum.framework.study.errors import StudyError

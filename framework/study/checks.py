@@ -19,6 +19,7 @@ from callosum.framework.contracts import NamedBlocksBuilder
 from callosum.framework.plugins import PluginError, Registry
 from callosum.framework.study.errors import _MISSING, Loc, Problem, _Errors, _problems
 from callosum.framework.study.expand import Prov
+from callosum.framework.study.names import label_problem
 from callosum.framework.study.spec import COMPONENT_FIELDS, ComponentRef, RunSpec
 from callosum.framework.provenance import code_of
 from callosum.framework.configs import RolloutConfig
@@ -70,6 +71,10 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
         else:
             data[field] = ref
     failed = _resolve_probes(data, reg, errors, where) or failed
+    label = data.get("label")
+    if isinstance(label, str) and (problem := label_problem(label)) is not None:
+        errors.add_all([(("label",), problem, _MISSING)], where)  # the same rule on every database
+        failed = True
     if not failed:
         problems = _network_options(data, reg) + _one_eta(data) + _probe_fits(data, reg)
         errors.add_all(problems, where)

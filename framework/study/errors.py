@@ -108,4 +108,6 @@ class _Errors:
 def _show(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
+    if isinstance(value, str) and len(value) > 60:  # one line stays readable
+        return f"{value[:40]!r}… ({len(value)} characters)"
     return repr(value) if isinstance(value, str) else str(value)

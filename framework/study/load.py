@@ -10,7 +10,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic_core import PydanticCustomError
 
 from callosum.framework.plugins import Registry, registry as default_registry
 from callosum.framework.study.checks import _resolve_component, _resolve_run
@@ -24,6 +25,7 @@ from callosum.framework.study.expand import (
     _site_name,
     _sweep_entries,
 )
+from callosum.framework.study.names import name_problem
 from callosum.framework.study.spec import ComponentRef, RunSpec, Study
 
 
@@ -32,7 +34,7 @@ class _StudyFile(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")]
+    name: str
     description: str = ""
     seed: Annotated[int, Field(strict=True, ge=0)] = 0
     executor: dict[str, Any] = {}
@@ -43,26 +45,56 @@ class _StudyFile(BaseModel):
         default_factory=dict, description="published figures by run label, shown beside results"
     )
 
+    @field_validator("name")
+    @classmethod
+    def _study_name(cls, name: str) -> str:
+        """One safe folder name, the same rule on every database (:mod:`.names`)."""
+        problem = name_problem(name)
+        if problem is not None:
+            raise PydanticCustomError("study_name", problem)
+        return name
 
-def load_study(path: str | Path, registry: Registry | None = None, overrides: Sequence[str] = ()) -> Study:
+
+def load_study(
+    path: str | Path, registry: Registry | None = None, overrides: Sequence[str] = (), trust_scheduler: bool = False
+) -> Study:
     """Read and validate a study file; raises :class:`StudyError` listing every problem.
-    ``overrides`` are ``--set KEY=VALUE`` pairs (see :func:`parse_study`)."""
+    ``overrides`` are ``--set KEY=VALUE`` pairs, ``trust_scheduler`` is
+    ``--trust-scheduler`` (see :func:`parse_study`)."""
     try:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise StudyError([f"{path}: file not found"]) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise StudyError([f"{path}: cannot read: {exc}"]) from None
-    return parse_study(text, path, registry, overrides)
+    return parse_study(text, path, registry, overrides, trust_scheduler)
 
 
-def parse_study(text: str, path: str | Path, registry: Registry | None = None, overrides: Sequence[str] = ()) -> Study:
+def _trusting(executor: dict[str, Any], reg: Registry) -> dict[str, Any]:
+    """``executor`` with ``trusted = true`` when its component's config has that field."""
+    name = executor.get("name")
+    if not isinstance(name, str) or ("executor", name) not in reg.entries:
+        return executor  # the component's resolution reports it
+    fields = reg.get("executor", name).config.model_fields
+    return {**executor, "trusted": True} if "trusted" in fields else executor
+
+
+def parse_study(
+    text: str,
+    path: str | Path,
+    registry: Registry | None = None,
+    overrides: Sequence[str] = (),
+    trust_scheduler: bool = False,
+) -> Study:
     """Validate study ``text`` (``path`` is used in messages); see :func:`load_study`.
 
     Each override ``"dotted.key=VALUE"`` (VALUE read as a TOML value, else as a bare
     string) is set in every run over everything the file says, sweeps included (a sweep
     of that key or below it is dropped); it is validated like the file, its errors named
-    ``--set dotted.key=VALUE: message``, and it is part of the run's resolved config."""
+    ``--set dotted.key=VALUE: message``, and it is part of the run's resolved config.
+
+    ``trust_scheduler`` sets ``trusted = true`` in the ``[executor]`` table of an executor
+    whose config has that field (``dask``: a scheduler that is not loopback)."""
     reg = registry or default_registry()
     errors = _Errors(str(path), text)
     try:
@@ -86,6 +118,8 @@ def parse_study(text: str, path: str | Path, registry: Registry | None = None, o
 
     executor: Any = raw.get("executor", {"name": "local"})
     if isinstance(executor, dict):  # otherwise the header reports it
+        if trust_scheduler:
+            executor = _trusting(executor, reg)
         executor = _resolve_component("executor", executor, reg)
         if isinstance(executor, list):
             errors.add_all(executor, lambda loc: ("executor", *loc))

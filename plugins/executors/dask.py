@@ -5,16 +5,26 @@ Workers receive the job (the resolved run spec and its folders) and return its o
 the driver alone writes the database. A worker that dies (killed, out of memory, lost)
 costs its run a retry, ``retries`` times, before the run is recorded failed with the
 cause. Needs the optional extra ``callosum[dask]``.
+
+A scheduler at ``address`` exchanges pickles with this driver: whoever runs that host can
+run code here (and reads every job). So a scheduler is used only on a loopback address
+(``127.0.0.0/8``, ``::1``, ``localhost``, ``inproc://``) unless the study says
+``trusted = true`` or ``callosum run --trust-scheduler`` does; anything else is refused
+before connecting. A scheduler that does not complete its handshake within ``timeout``
+seconds (one that accepts the connection and never answers) is one line, exit 1.
 """
 
 from __future__ import annotations
 
+import asyncio
+import ipaddress
 import itertools
 import uuid
 from collections.abc import Hashable
 from typing import Any, Callable, Iterable, Iterator
 
-from pydantic import Field
+from pydantic import Field, model_validator
+from pydantic_core import PydanticCustomError
 
 from callosum.framework import hookimpl
 from callosum.framework.components import Component, ComponentConfig
@@ -27,6 +37,80 @@ class DaskConfig(ComponentConfig):
     threads_per_worker: int = Field(1, ge=1, description="LocalCluster: runs at a time per worker")
     memory_limit: str = Field("auto", description="LocalCluster: per worker, e.g. '4GiB' ('auto': an even share)")
     retries: int = Field(1, ge=0, description="resubmissions of a run whose worker died")
+    timeout: float = Field(30.0, gt=0, description="seconds the scheduler at `address` has to answer a connection")
+    trusted: bool = Field(
+        False,
+        description="use a scheduler `address` that is not loopback: the driver exchanges pickles with "
+        "that host (it can run code here); `callosum run --trust-scheduler` says the same",
+    )
+
+    @model_validator(mode="after")
+    def _trusted_host(self) -> "DaskConfig":
+        """A scheduler address not on this machine only when trusted: its host would
+        exchange pickles with this driver (checked when the study is read)."""
+        if self.address is None or self.trusted or loopback(self.address):
+            return self
+        raise PydanticCustomError(
+            "untrusted_scheduler",
+            "address '{address}' is not a loopback address, and a scheduler exchanges pickles with this "
+            "driver (its host can run code here): if you trust that host, set trusted = true in the "
+            "study's [executor] or pass --trust-scheduler",
+            {"address": self.address},
+        )
+
+
+class SchedulerUnreachable(PluginError):
+    """The scheduler at ``address`` did not answer in time: it may later (exit status 1)."""
+
+    exit_code = 1
+
+
+def loopback(address: str) -> bool:
+    """Does ``address`` (``tcp://host:port``, ``host:port``, ``inproc://…``) name this
+    machine without leaving it? Literal loopback IPs and ``localhost`` only: a name that
+    merely resolves to one is not trusted (what it resolves to can change)."""
+    scheme, _, rest = address.rpartition("://")
+    if scheme == "inproc":
+        return True
+    host = rest.split("/", 1)[0]
+    if host.startswith("["):  # [::1]:8786
+        host = host[1 : host.find("]")] if "]" in host else host[1:]
+    elif host.count(":") == 1:
+        host = host.partition(":")[0]
+    host = host.lower().rstrip(".")
+    if host == "localhost" or host.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _handshake(address: str, timeout: float) -> None:
+    """Connect to the scheduler and complete distributed's handshake within ``timeout``
+    (its own connect timeout does not cover the handshake: a peer that accepts and never
+    answers hangs it); :class:`SchedulerUnreachable` otherwise."""
+    from distributed.comm import connect
+    from distributed.security import Security
+
+    async def shake() -> None:
+        args = Security().get_connection_args("client")
+        comm = await asyncio.wait_for(connect(address, timeout=timeout, **args), timeout)
+        await comm.close()
+
+    try:
+        asyncio.run(shake())
+    except (asyncio.TimeoutError, OSError) as error:
+        said = f": {str(error).strip().splitlines()[0]}" if str(error).strip() else ""
+        raise SchedulerUnreachable(
+            f"executor 'dask': the scheduler at {address} did not answer within {timeout:g} s "
+            f"(the [executor] timeout sets the wait){said}"
+        ) from None
+    except Exception as error:  # it answered, but not as a dask scheduler does
+        said = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise SchedulerUnreachable(
+            f"executor 'dask': {address} did not answer as a dask scheduler does ({type(error).__name__}: {said})"
+        ) from None
 
 
 def run_in_worker(fn: Callable[[Any], Any], threads: int, item: Any) -> Any:
@@ -54,6 +138,8 @@ class DaskExecutor:
         except ImportError:
             raise PluginError("executor 'dask' needs dask.distributed: pip install 'callosum[dask]'") from None
         cfg, cluster = self.config, None
+        if cfg.address is not None:
+            _handshake(cfg.address, cfg.timeout)
         # A worker death is this executor's retry, not the scheduler's (its default is 3).
         with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
             if cfg.address is None:
@@ -64,7 +150,7 @@ class DaskExecutor:
                     processes=True,
                     dashboard_address=None,
                 )
-            client = Client(cluster if cluster is not None else cfg.address)
+            client = Client(cluster if cluster is not None else cfg.address, timeout=cfg.timeout)
         try:
             slots = sum(client.nthreads().values()) or 1  # a scheduler may still be waiting for workers
             owners: dict[Hashable, tuple[Any, int]] = {}  # future key -> (item, worker deaths so far)

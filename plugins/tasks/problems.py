@@ -15,6 +15,9 @@ def require_arrays(
     if missing:
         raise ValueError(f"problems file lacks array(s) {missing}; needs {list(shapes)}")
     out = {k: np.asarray(arrays[k]) for k in shapes}
+    for key, tail in shapes.items():
+        if out[key].ndim == 0:
+            raise ValueError(f"array {key!r} is a single value (0-d); it must have shape {('n', *tail)}")
     n = len(out[next(iter(shapes))])
     for key, tail in shapes.items():
         if out[key].shape != (n, *tail):

@@ -1,0 +1,65 @@
+"""Study names and run labels, checked the same way whatever the database, and the
+folders a run's artifacts go to.
+
+A study name names a folder under ``--artifacts``: one path component of letters, digits,
+``_``, ``.`` and ``-``, not starting with ``.`` or ``-`` (so never ``.``, ``..`` or a
+hidden folder), at most :data:`NAME_MAX` characters (well inside a file name's 255
+bytes and the database's 200-character column). A label is a display name: at most
+:data:`LABEL_MAX` characters (the database column; PostgreSQL refuses longer ones,
+SQLite would store them), printable, no line breaks or control characters.
+
+A run's folder is ``ARTIFACTS/STUDY/KEY`` (:func:`run_folder`): the run's key, a hash,
+below the study's folder; a name that is not a safe folder name (a :class:`Study` built
+in code, never checked) gets a folder named after its hash instead, so that no name
+ever reaches outside ``ARTIFACTS``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from pathlib import Path
+
+NAME_MAX = 100
+LABEL_MAX = 200
+NAME_RULE = (
+    f"a study name is 1 to {NAME_MAX} letters, digits, '_', '.' or '-', not starting with '.' "
+    "or '-' (it names a folder under --artifacts)"
+)
+_NAME = re.compile(rf"[A-Za-z0-9_][A-Za-z0-9_.-]{{0,{NAME_MAX - 1}}}")
+_KEY = re.compile(r"[0-9a-f]{1,64}")
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` is no study name, or None when it is one."""
+    if _NAME.fullmatch(name):
+        return None
+    if len(name) > NAME_MAX:
+        return f"{NAME_RULE}; this one has {len(name)} characters"
+    return NAME_RULE
+
+
+def label_problem(label: str) -> str | None:
+    """Why ``label`` is no run label, or None when it is one."""
+    if len(label) > LABEL_MAX:
+        return f"a label has at most {LABEL_MAX} characters; this one has {len(label)}"
+    if not label.isprintable():
+        bad = next(c for c in label if not c.isprintable())
+        return f"a label is one line of printable characters; this one holds {bad!r}"
+    return None
+
+
+def study_folder(name: str) -> str:
+    """The folder name of study ``name``: the name itself when it is a valid study name
+    (:func:`name_problem`), else ``study-`` and a hash of it."""
+    if name_problem(name) is None:
+        return name
+    return "study-" + hashlib.sha256(name.encode()).hexdigest()[:16]
+
+
+def run_folder(artifacts: Path, study: str, key: str) -> Path:
+    """``artifacts/STUDY/KEY``: where run ``key`` of study ``study`` keeps its artifacts
+    and checkpoints; always inside ``artifacts``."""
+    if not _KEY.fullmatch(key):
+        raise ValueError(f"run key {key!r} is no hexadecimal hash")
+    return Path(artifacts) / study_folder(study) / key
