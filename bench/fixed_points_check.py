@@ -36,7 +36,7 @@ MATCH = 1e-8
 
 
 def F(drive: np.ndarray, w: np.ndarray, h: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-(drive + h @ w.T)))
+    return 0.5 * (1.0 + np.tanh(0.5 * (drive + h @ w.T)))
 
 
 def polish(drive: np.ndarray, w: np.ndarray, h: np.ndarray, steps: int = 200) -> tuple[np.ndarray, np.ndarray]:

@@ -39,7 +39,7 @@ def test_claims_table_has_a_row_per_claim(monkeypatch):
 
     rows = frame([(claims.FF_P2P, "bimanual", "mean_r2", "", "", 0, 0.93)]).assign(run="r", probe_key="k")
     monkeypatch.setattr(results, "probes", lambda study, db=None: rows.assign(study=study))
-    table = claims.claims_table("probes", "sqlite://")
+    table = claims.claims_table("no-such-study-file", "sqlite://")
     assert len(table) == len(claims.CLAIMS)
     weighted = table[table["dissertation says"].str.startswith("bilateral responses")].iloc[0]
     assert (
@@ -60,3 +60,22 @@ def test_only_the_latest_config_of_a_probe_on_a_run_counts():
     kept = claims.latest(rows)
     assert kept["value"].tolist() == [1.0, 0.5]
     assert claims.Measure("x", claims.FIG16, "fixed-points", "n_stable", "withheld").value(kept) == 1.0
+
+
+def test_the_study_files_current_probe_configs_count(tmp_path):
+    """Rows of a config (or code) the study file no longer names are left out."""
+    from callosum.framework.probes import probe_key
+    from callosum.framework.study import load_study
+
+    path = tmp_path / "s.toml"
+    path.write_text(
+        'name = "s"\n[defaults]\nbody = { name = "two-arm-planar" }\nplanner = { name = "nf1" }\n'
+        'task = { name = "posture-to-posture" }\narchitecture = { name = "feedforward" }\n'
+        '[[runs]]\nlabel = "ff"\nprobes = [{ name = "time-course", n = 10 }]\n'
+    )
+    spec = load_study(path).runs[0]
+    ref = spec.probes[0]
+    now = probe_key(ref.name, ref.params, ref.code)
+    rows = frame([("ff", "time-course", "change", "last danger", "h2", 0, v) for v in (1.0, 2.0, 3.0)])
+    rows = rows.assign(run=[spec.key, spec.key, "other"], probe_key=[now, "old", now])
+    assert claims.current(rows, path)["value"].tolist() == [1.0]

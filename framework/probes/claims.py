@@ -1,7 +1,8 @@
 """The dissertation's claims about its networks' units, beside what the probes measure.
 
-``python -m callosum.framework.probes.claims [STUDY] [--db URL]`` reads the probe results of the
-probe study (``studies/probes.toml``) and prints one row per claim of §3.3–3.4 and
+``python -m callosum.framework.probes.claims [STUDY] [--db URL] [--file F]`` reads the probe
+results of the probe study (``studies/probes.toml``: only the probe configs it names now,
+run by today's code) and prints one row per claim of §3.3–3.4 and
 §4.6–4.7: the claim, the network, and the measured values that answer it. The README's
 table is this command's output; nothing here is typed in by hand.
 """
@@ -9,6 +10,7 @@ table is this command's output; nothing here is typed in by hand.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,11 +196,27 @@ def latest(rows: pd.DataFrame) -> pd.DataFrame:
     return rows[rows["probe_key"] == last]
 
 
-def claims_table(study: str = "probes", db: str = DEFAULT_URL) -> pd.DataFrame:
-    """One row per claim: the claim and its measured values (``short = value`` pairs)."""
+def current(rows: pd.DataFrame, study_file: Path) -> pd.DataFrame:
+    """Only the probe configs the study file names now, run by today's code (their keys
+    hash the config and the code): rows of an older config or code are left out."""
+    from callosum.framework.probes import probe_key
+    from callosum.framework.study import load_study
+
+    study = load_study(study_file)
+    keys = {(spec.key, probe_key(ref.name, ref.params, ref.code)) for spec in study.runs for ref in spec.probes}
+    return rows[[pair in keys for pair in zip(rows["run"], rows["probe_key"])]]
+
+
+def claims_table(study: str = "probes", db: str = DEFAULT_URL, study_file: Path | None = None) -> pd.DataFrame:
+    """One row per claim: the claim and its measured values (``short = value`` pairs),
+    from the probe configs of ``study_file`` (default ``studies/STUDY.toml`` when it
+    exists, else the latest config of each probe on each run)."""
     from callosum.framework.store import results
 
-    rows = latest(results.probes(study, db=db))
+    rows = results.probes(study, db=db)
+    default = Path("studies") / f"{study}.toml"
+    study_file = study_file or (default if default.exists() else None)
+    rows = current(rows, study_file) if study_file is not None else latest(rows)
     out = []
     for claim, measures in CLAIMS:
         cells = [f"{m.short} = {m.value(rows):.3g}" for m in measures]
@@ -210,8 +228,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("study", nargs="?", default="probes")
     parser.add_argument("--db", default=DEFAULT_URL)
+    parser.add_argument("--file", type=Path, default=None, help="the study file (default: studies/STUDY.toml)")
     args = parser.parse_args()
-    for _, row in claims_table(args.study, args.db).iterrows():
+    for _, row in claims_table(args.study, args.db, args.file).iterrows():
         print(f"| {row['dissertation says']} | {row['callosum measures']} |")
 
 
