@@ -366,3 +366,19 @@ def test_a_result_recorded_meanwhile_by_another_driver_is_claim_lost_not_an_erro
     with pytest.raises(db.ClaimLost, match="recorded meanwhile by another driver"):
         db.record_run(engine, study, spec, result=db.RunResult(), error=None, started_at=T0, finished_at=T1, owner="A")
     engine.dispose()
+
+
+def test_serve_of_a_read_only_database_shows_what_its_wal_holds(tmp_path, read_only_media) -> None:
+    """Datasette's --immutable ignores a -wal: serve hands it a copy with the -wal applied."""
+    from callosum.framework.store import serve
+
+    media, _ = _media(tmp_path, shm=False)
+    before = {name: (media / name).read_bytes() for name in ("results.db", "results.db-wal")}
+    folder = tmp_path / "serve"
+    folder.mkdir()
+    args = serve.datasette_args(f"sqlite:///{media / 'results.db'}", "127.0.0.1", 8001, folder)
+    served = Path(args[args.index("--immutable") + 1])
+    assert served.name == "results.db" and served.parent != media
+    with sqlite3.connect(f"file:{served}?mode=ro", uri=True) as connection:
+        assert connection.execute("SELECT count(*) FROM runs WHERE status = 'finished'").fetchone() == (2,)
+    assert {name: (media / name).read_bytes() for name in before} == before  # the original untouched

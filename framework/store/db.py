@@ -467,20 +467,25 @@ def _sqlite_url(url: Any, write: bool) -> Any:
         header = f.read(16)
     if header and header != b"SQLite format 3\x00":
         raise DatabaseError(f"{path} is not a SQLite database")
-    read_only = query.get("mode") == "ro" or not os.access(path, os.W_OK) or _read_only_fs(path)
+    read_only = query.get("mode") == "ro" or read_only_file(path)
     if read_only and write:
         raise DatabaseError(f"{path} is read-only: results cannot be written there")
     if read_only and query.get("mode") != "ro":
-        immutable = {} if _pending_wal(path) else {"immutable": "1"}
+        immutable = {} if pending_wal(path) else {"immutable": "1"}
         return url.set(database=f"file:{path}", query={"mode": "ro", **immutable, "uri": "true"})
     return url
+
+
+def read_only_file(path: Path) -> bool:
+    """Can ``path`` not be written (its mode, or a read-only file system; root ignores the first)?"""
+    return not os.access(path, os.W_OK) or _read_only_fs(path)
 
 
 def _read_only_fs(path: Path) -> bool:
     return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
 
 
-def _pending_wal(path: Path) -> bool:
+def pending_wal(path: Path) -> bool:
     """Does a ``-wal`` beside ``path`` hold frames (committed transactions, perhaps not
     yet checkpointed into the file)? Its 32-byte header alone holds none."""
     wal = path.with_name(path.name + "-wal")
@@ -501,7 +506,7 @@ def _wal_copy(url: Any) -> Callable[[], Any] | None:
     if url.query.get("mode") != "ro" or url.query.get("immutable") or database in ("", ":memory:"):
         return None
     path = Path(database[len("file:") :] if database.startswith("file:") else database)
-    if not path.is_file() or not _pending_wal(path) or _reads_in_place(path):
+    if not path.is_file() or not pending_wal(path) or _reads_in_place(path):
         return None
     wal = path.with_name(path.name + "-wal")
     db_stat, wal_stat = path.stat(), wal.stat()

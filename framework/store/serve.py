@@ -29,11 +29,13 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import sqlite3
 import tempfile
 from pathlib import Path
 from typing import Any
 
+from callosum.framework.store.db import pending_wal, read_only_file
 from callosum.framework.store.results import CURVES, RATES, RATIOS
 
 MOUNT = "files"
@@ -289,7 +291,10 @@ def datasette_args(url: str, host: str, port: int, folder: Path) -> list[str]:
     root, has_probes = _inspect(url)
     meta = metadata(database, host, port, root, has_probes)
     major = int(version("datasette").split(".")[0])
-    args = ["serve", str(database), "--host", host, "--port", str(port)]
+    served = database
+    if read_only_file(database) and pending_wal(database):  # immutable would ignore the -wal's transactions
+        served = _checkpointed_copy(database, folder)
+    args = ["serve", str(served), "--host", host, "--port", str(port)]
     plugins = folder / "plugins"  # the read-only database and its recorded files, nothing else (PLUGIN)
     plugins.mkdir(exist_ok=True)
     tables = ["artifacts", "probe_artifacts"] if has_probes else ["artifacts"]
@@ -301,10 +306,27 @@ def datasette_args(url: str, host: str, port: int, folder: Path) -> list[str]:
         args += ["--config", str(folder / "datasette.json")]
     (folder / "metadata.json").write_text(json.dumps(meta))
     args += ["--metadata", str(folder / "metadata.json")]
-    if not os.access(database, os.W_OK):  # a read-only file: immutable (no -shm file needed)
-        args += ["--immutable", str(database)]
-        args.remove(str(database))
+    if served != database or read_only_file(database):  # read-only: immutable (no -shm file needed)
+        args += ["--immutable", str(served)]
+        args.remove(str(served))
     return args
+
+
+def _checkpointed_copy(database: Path, folder: Path) -> Path:
+    """A copy of a read-only ``database`` with its ``-wal`` applied, under ``folder`` with
+    the same file name (Datasette names the database after it): every committed
+    transaction is served, though the original cannot be written."""
+    copy = folder / "database" / database.name
+    copy.parent.mkdir(parents=True, exist_ok=True)
+    for suffix in ("", "-wal"):
+        shutil.copyfile(database.with_name(database.name + suffix), copy.with_name(copy.name + suffix))
+    connection = sqlite3.connect(copy)
+    try:
+        connection.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        connection.execute("PRAGMA journal_mode=DELETE")
+    finally:
+        connection.close()
+    return copy
 
 
 def serve(url: str, host: str = "127.0.0.1", port: int = 8001, say: Any = print) -> int:
