@@ -741,7 +741,7 @@ def _dead(claim: ClaimRow, now: datetime, stale_after_s: float, watch: _LockWatc
     lock is released). A driver elsewhere is dead once its heartbeat is ``stale_after_s``
     old, not counting the time this process found the database locked since (``watch``,
     :class:`_LockWatch`): that lock blocked its heartbeat too."""
-    host, pid, _, started = (claim.owner.split(":") + ["", "", ""])[:4]
+    host, pid, _, started, *_ = claim.owner.split(":") + ["", "", ""]  # host:pid:token[:start]
     if host == os.uname().nodename and pid.isdigit():
         if int(pid) == os.getpid():
             return claim.owner not in _LIVE_HERE
