@@ -2,12 +2,15 @@
 
 The installed names are ``callosum.framework`` (the core, from the repository's
 ``framework/`` folder) and ``callosum.plugins`` (the built-in plugins, from ``plugins/``);
-this module is what a plugin author imports::
+a plugin author imports everything from one module, :mod:`callosum.api`::
 
-    from callosum import hookimpl
+    from callosum.api import Component, ComponentConfig, hookimpl
 
     @hookimpl
     def callosum_architectures(): ...
+
+``callosum.hookimpl`` is the same marker, kept for plugins written before
+:mod:`callosum.api`; ``callosum.load_network`` loads a finished run's network.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -5,7 +5,8 @@ from typing import Any
 import pluggy
 
 hookimpl = pluggy.HookimplMarker("callosum")
-"""Decorator for plugin hook implementations: ``@hookimpl def callosum_bodies(): ...``."""
+"""Decorator for plugin hook implementations: ``@hookimpl def callosum_bodies(): ...``.
+Plugins import it from :mod:`callosum.api` (the one spelling); this is where it is made."""
 
 
 def __getattr__(name: str) -> Any:

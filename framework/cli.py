@@ -378,13 +378,13 @@ def evaluate(
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
     study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
-    """Drive the body with a trained run's network on your problems, and score it."""
+    """Drive the body with a trained run's network on your problems, and score it exactly
+    as the run scored its own: its per-task step budget, settle steps, lesions, chained if
+    it was (then the problems must chain; only whole chains are driven)."""
     from callosum.framework.store import results as R
-    from callosum.framework.learn.networks import load_weights
-    from callosum.framework.drive.protocol import planner_reference
-    from callosum.framework.drive.rollout import drive
-    from callosum.framework.learn.trained import build_network, settle_steps
-    from callosum.framework.drive.scoring import score
+    from callosum.framework.contracts import as_problems, problem_arrays
+    from callosum.framework.drive.protocol import require_chained
+    from callosum.framework.drive.scored import score_network, scored_network
     from callosum.framework.study import RunSpec
     from callosum.framework.store.atomic import check_writable
     from callosum.framework.plan.teacher import read_problems, trajectory_arrays, write_npz
@@ -398,20 +398,21 @@ def evaluate(
             _fail(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
         weights = R.artifact(key, "weights", db=db, study=study)
         body, task = spec.component("body"), spec.component("task")
-        model = build_network(spec, body, task)
-        state, _meta = load_weights(weights)
-        model.load_state_dict(state)
+        net = scored_network(spec, body, task, weights=weights)
         probs = read_problems(task, body, problems)
+        if net.chain:  # scored as the run was: chains of problems, whole chains only
+            require_chained(body, task, probs, f"{problems}: run {key}'s evaluation.chain")
+            if len(probs["start"]) < net.chain:
+                raise ValueError(f"{problems}: run {key} drives chains of {net.chain} problems; the file has fewer")
     except DatabaseError as exc:
         _fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, OSError, ValueError, PluginError) as exc:
         _fail(str(exc.args[0]) if exc.args else str(exc))
-    # the run's own budget rule (DESIGN §7): twice its planner's steps on each problem + margin
-    reference = planner_reference(spec, body, task, probs, cache=False)
-    assert spec.rollout is not None  # a network run: RunSpec fills its rollout config in
-    budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps)
-    traj, _ = drive(model, body, task, probs, spec.rollout, settle=settle_steps(spec), budget=budget)
-    arrays = trajectory_arrays(body, task, probs, traj, score(body, task, probs, traj))
+    # the run's own budget rule (DESIGN §7): its planner's steps on each problem, scaled
+    ev = score_network(net, probs, keep_trajectories=True)
+    assert ev.trajectories is not None  # kept
+    driven = as_problems({k: np.asarray(v)[: len(ev.steps)] for k, v in problem_arrays(probs).items()})
+    arrays = trajectory_arrays(body, task, driven, ev.trajectories, ev.scores)
     write_npz(out_path, arrays)
     _say_counts(out_path, arrays)
 

@@ -1,18 +1,21 @@
 """Plugin hooks. These docstrings are the plugin reference (``callosum plugins --docs``).
 
-Every hook returns a list of :class:`callosum.framework.components.Component` records: a ``name``
+Every hook returns a list of :class:`callosum.api.Component` records: a ``name``
 unique within its kind, a ``factory`` that takes a validated config, the pydantic
-``config`` model (unknown keys forbidden) and a one-line ``summary``. Built-in components
-under ``plugins/`` use these same hooks; third-party packages declare an entry point in
-the ``callosum`` group pointing at a module that implements some of them::
+``config`` model (a :class:`callosum.api.ComponentConfig`: unknown keys forbidden) and a
+one-line ``summary``; each implementation is decorated with :data:`callosum.api.hookimpl`.
+Built-in components under ``plugins/`` use these same hooks; third-party packages
+declare an entry point in the ``callosum`` group pointing at a module that implements
+some of them::
 
     [project.entry-points.callosum]
     my_nets = "my_package.callosum_plugin"
 
-What each kind's object must provide is typed in :mod:`callosum.framework.contracts` (one
-runtime-checkable protocol per kind, and :class:`callosum.framework.contracts.Problems`);
-:func:`callosum.framework.testing.check_component` exercises a component against it, and
-``docs/plugins.md`` has a worked example per kind.
+Everything a plugin imports is in :mod:`callosum.api`: what each kind's object must
+provide (one runtime-checkable protocol per kind, and :class:`callosum.api.Problems`), the
+network class :class:`callosum.api.Network` and its optional capabilities, the probe
+contract, and :func:`callosum.api.check_component`, which exercises a component against
+its contract; ``docs/plugins.md`` has a worked example per kind.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ hookspec = pluggy.HookspecMarker("callosum")
 def callosum_bodies() -> list[Component]:
     """Bodies (effectors): kinematics, collision geometry and configuration-space maps.
 
-    Contract: :class:`callosum.framework.contracts.Body`. A body object provides ``n_joints``,
+    Contract: :class:`callosum.api.Body`. A body object provides ``n_joints``,
     ``joint_limits``, ``length``, ``thickness``, ``params_hash()``, ``forward(q)`` →
     points (n, P, 2), ``hand_ik(tips)``, ``in_bounds(q)``, ``clearance(q)``,
     ``classify(q)`` → codes (safe/near/colliding/out of bounds),
@@ -44,9 +47,9 @@ def callosum_bodies() -> list[Component]:
 def callosum_tasks() -> list[Component]:
     """Tasks (environments): problem samplers, input codes and goal tests.
 
-    Contract: :class:`callosum.framework.contracts.Task` (optional parts: ``HoldingTask``,
+    Contract: :class:`callosum.api.Task` (optional parts: ``HoldingTask``,
     ``SubsetTask``). A task object provides ``sample(body, n, rng)`` →
-    :class:`callosum.framework.contracts.Problems`, per-problem arrays (``start`` always; ``goal``,
+    :class:`callosum.api.Problems`, per-problem arrays (``start`` always; ``goal``,
     ``target_pos`` (arc position, a touch goal), ``targets``/``target_mask``, ``hold`` …
     as the task needs); ``problem_keys`` and
     ``load_problems(arrays)`` for problems files; ``goal_postures(body, problems)``
@@ -65,9 +68,9 @@ def callosum_tasks() -> list[Component]:
 def callosum_planners() -> list[Component]:
     """Motion planners: teachers that turn problems into joint-space trajectories.
 
-    Contract: :class:`callosum.framework.contracts.Planner`. A planner object provides
+    Contract: :class:`callosum.api.Planner`. A planner object provides
     ``plan(body, task, problems, progress=None)`` →
-    :class:`callosum.framework.drive.trajectories.Trajectories` (NaN-padded postures and lengths, and
+    :class:`callosum.api.Trajectories` (NaN-padded postures and lengths, and
     the intermediate point p at every posture, so that (q, p − q) are teacher pairs).
     """
 
@@ -76,20 +79,23 @@ def callosum_planners() -> list[Component]:
 def callosum_architectures() -> list[Component]:
     """Network architectures: PyTorch modules with named connection blocks.
 
-    Contracts: :class:`callosum.framework.contracts.ArchitectureBuilder`, ``Network`` and
-    ``RecurrentNetwork``. The factory receives the config and returns a builder whose
-    ``build(n_inputs, n_outputs, task, output_scale)`` gives a
-    :class:`callosum.framework.learn.networks.Network`: named bias-free blocks (``"input->h1"`` …) that
-    probes can read or lesion, and ``step(x, state) → (out, state, hidden)`` exposing
-    every hidden layer's activation per step. ``task.input_sides`` says which input
-    units belong to which arm, for segregated architectures. A builder with
-    ``recurrent = True`` is trained through time (``training.sequence``): its network
-    also provides ``initial_state(batch)`` and ``run(x, h)`` over a whole sequence,
-    inputs (T, B, n_inputs) → outputs (T, B, n_outputs) and hidden activity. Optionally
-    (``AuxiliaryNetwork``) a network trained on pairs provides ``auxiliary_targets(body,
-    postures)`` (a target row per training posture, or None) and ``auxiliary_loss(x,
-    targets)``, a loss added to the movement loss on every minibatch (the ``modular``
-    net's clearance-trained danger readout).
+    Contracts: :class:`callosum.api.ArchitectureBuilder` and the one network class,
+    :class:`callosum.api.Network` (its docstring is the network contract). The factory
+    receives the config and returns a builder whose ``build(n_inputs, n_outputs, task,
+    output_scale)`` gives a ``Network`` subclass: named bias-free blocks
+    (``"input->h1"`` …) that probes can read or lesion, and ``step(x, state) → (out,
+    state, hidden)`` exposing every hidden layer's activation per step (the units every
+    probe names). ``task.input_sides`` says which input units belong to which arm, for
+    segregated architectures. Optional capabilities (:data:`callosum.api.CAPABILITIES`;
+    whatever needs one a network lacks names the missing member): ``run`` — a builder
+    with ``recurrent = True`` is trained through time (``training.sequence``) and its
+    network provides ``initial_state(batch)`` and ``run(x, h)`` over a whole sequence,
+    inputs (T, B, n_inputs) → outputs (T, B, n_outputs) and hidden activity;
+    ``matrices`` — ``matrices()``, the step as one logistic recurrence (what the
+    ``fixed-points`` probe needs); ``auxiliary`` — a network trained on pairs provides
+    ``auxiliary_targets(body, postures)`` (a target row per training posture, or None)
+    and ``auxiliary_loss(x, targets)``, a loss added to the movement loss on every
+    minibatch (the ``modular`` net's clearance-trained danger readout).
     """
 
 
@@ -97,11 +103,13 @@ def callosum_architectures() -> list[Component]:
 def callosum_probes() -> list[Component]:
     """Neurophysiology-style probes run on a trained network (lesions, tuning, fields).
 
-    Contract: :class:`callosum.framework.contracts.Probe`. A probe object provides ``unfit(shape)`` → why it cannot run on a run of this
-    :class:`callosum.framework.probes.RunShape` (task, untrained network), or None — checked when
-    a study is validated — and ``run(context)`` → :class:`callosum.framework.probes.ProbeResult`
-    (tidy rows and artifacts) from a :class:`callosum.framework.probes.ProbeContext`, whose
-    ``collect`` records hidden activity through the ordinary rollout. Study files list
+    Contract: :class:`callosum.api.Probe`. A probe object provides ``unfit(shape)`` → why
+    it cannot run on a run of this :class:`callosum.api.RunShape` (task, untrained
+    network), or None — checked when a study is validated; a probe that needs a network
+    capability returns :func:`callosum.api.missing_capability`, which names the missing
+    member — and ``run(context)`` → :class:`callosum.api.ProbeResult` (tidy rows and
+    artifacts) from a :class:`callosum.api.ProbeContext`, whose ``collect`` records
+    hidden activity through the ordinary rollout. Study files list
     them per run: ``probes = [{ name = "lesion", blocks = ["h1->out"] }]``.
     """
 
@@ -110,7 +118,7 @@ def callosum_probes() -> list[Component]:
 def callosum_executors() -> list[Component]:
     """Executors: where a study's runs execute (in-process, a process pool, a cluster).
 
-    Contract: :class:`callosum.framework.contracts.Executor`. An executor object
+    Contract: :class:`callosum.api.Executor`. An executor object
     provides ``map(fn, items)`` → iterator of ``(item, result or exception)`` in
     completion order; the driver writes each result to the database.
     ``items`` is a lazy iterator (the driver claims a run as it hands it out): take an

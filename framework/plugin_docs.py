@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import re
 import types
 import typing
 from dataclasses import dataclass
@@ -67,6 +68,56 @@ def summary_of(model: type[BaseModel]) -> str:
     """The config model's own docstring (first paragraph), if it has one of its own."""
     doc = model.__dict__.get("__doc__")
     return inspect.cleandoc(doc).split("\n\n")[0].replace("\n", " ") if doc else ""
+
+
+REFERENCE_START = (
+    "<!-- reference: generated from callosum.api's docstrings (python -m callosum.framework.plugin_docs) -->"
+)
+REFERENCE_END = "<!-- reference: end -->"
+
+
+def api_reference() -> str:
+    """The reference table of ``docs/plugins.md``: every name of :mod:`callosum.api`, in
+    its order, with the first paragraph of its docstring (for values:
+    ``callosum.api.DATA_DOCS``)."""
+    import callosum.api as api
+
+    rows = ["| name | what it is |", "|---|---|"]
+    for name in api.__all__:
+        value = getattr(api, name)
+        documented = inspect.isclass(value) or inspect.isroutine(value) or inspect.ismodule(value)
+        doc = (inspect.getdoc(value) if documented else None) or api.DATA_DOCS.get(name, "")
+        rows.append(f"| `{name}` | {_markdown(doc.split(chr(10) * 2)[0])} |")
+    return "\n".join(rows) + "\n"
+
+
+def _markdown(text: str) -> str:
+    """One paragraph of reST-flavoured docstring as one line of a markdown table cell."""
+    text = re.sub(r":(\w+):`(~?)([^`]+)`", _role, " ".join(text.split()))
+    text = text.replace("``", "`")
+    return text.replace("|", "\\|")
+
+
+def _role(match: re.Match[str]) -> str:
+    """A reST role as code: a module in full, an object without its module path
+    (``~``: its last part alone)."""
+    role, tilde, target = match.groups()
+    if tilde:
+        target = target.rpartition(".")[2]
+    elif role != "mod":
+        target = re.sub(r"^(?:[a-z_]\w*\.)+", "", target)
+    return f"`{target}`"
+
+
+def render_reference(doc: str) -> str:
+    """``doc`` (the text of ``docs/plugins.md``) with its reference section regenerated."""
+    head, found, rest = doc.partition(REFERENCE_START)
+    if not found:
+        raise ValueError(f"no line {REFERENCE_START!r} to put the reference after")
+    _, found, tail = rest.partition(REFERENCE_END)
+    if not found:
+        raise ValueError(f"no line {REFERENCE_END!r} to end the reference")
+    return f"{head}{REFERENCE_START}\n{api_reference()}{REFERENCE_END}{tail}"
 
 
 def _show(value: Any) -> str:
@@ -134,3 +185,11 @@ def _type_name(annotation: Any) -> str:
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return "table"
     return getattr(annotation, "__name__", str(annotation))
+
+
+if __name__ == "__main__":  # regenerate the reference of docs/plugins.md in a source checkout
+    import sys
+    from pathlib import Path
+
+    target = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parents[1] / "docs" / "plugins.md")
+    target.write_text(render_reference(target.read_text()))

@@ -26,12 +26,12 @@ from callosum.framework.drive.protocol import (
     outcome_metrics,
     path_metrics,
     planner_reference,
-    require_chained,
+    step_budget,
     strict_metrics,
 )
 from callosum.framework.drive.recording import record_rollouts
 from callosum.framework.drive.scoring import Scores, score
-from callosum.framework.learn.trained import network_meta, settle_steps, trained_network
+from callosum.framework.learn.trained import network_meta
 from callosum.framework.plugins import registry
 from callosum.framework.progress import console, progress_bar
 from callosum.framework.resolve import RunComponents, resolve
@@ -149,7 +149,7 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     problems and score every trajectory."""
     import torch
 
-    from callosum.framework.drive.rollout import evaluate, evaluate_chained
+    from callosum.framework.drive.scored import score_network, scored_network
     from callosum.framework.learn.networks import save_weights
 
     # One torch thread: these networks are far too small to gain from intra-op threads,
@@ -157,46 +157,20 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     # which in a pool of workers oversubscribed the cores and made training 4x slower.
     torch.set_num_threads(1)
     spec, body, task = ctx.spec, ctx.parts.body, ctx.parts.task
-    rollout = spec.rollout
-    assert rollout is not None  # a network run: RunSpec fills its rollout config in
-    model, training_metrics = trained_network(
-        spec, body, task, ctx.checkpoints, ctx.parts.planner, ctx.parts.architecture
+    # the network as scored: trained (or from the cache), the run's lesions cut
+    net = scored_network(
+        spec, body, task, run_dir=ctx.checkpoints, planner=ctx.parts.planner, builder=ctx.parts.architecture
     )
-    for block in spec.evaluation.lesion or ():
-        model.lesion(block)
+    model, training_metrics = net.model, net.training
     weights = save_weights(ctx.out_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
     problems = evaluation_problems(spec, body, task)
     reference = planner_reference(spec, body, task, problems)
-    budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, rollout.max_steps)
+    budget = step_budget(spec, reference)
     k = min(spec.evaluation.record, spec.evaluation.n)
-    if spec.evaluation.chain:
-        require_chained(body, task, problems, "evaluation.chain")
 
     def roll_out(strict: bool) -> Evaluation:
         """Every evaluation problem driven and scored, chained or not, loose or strict."""
-        if spec.evaluation.chain:
-            return evaluate_chained(
-                model,
-                body,
-                task,
-                problems,
-                rollout,
-                spec.evaluation.chain,
-                settle=settle_steps(spec),
-                budget=budget,
-                strict=strict,
-            )
-        return evaluate(
-            model,
-            body,
-            task,
-            problems,
-            rollout,
-            keep_hidden=0 if strict else k,
-            settle=settle_steps(spec),
-            budget=budget,
-            strict=strict,
-        )
+        return score_network(net, problems, budget=budget, strict=strict, keep_hidden=0 if strict else k)
 
     t0 = time.perf_counter()
     ev = roll_out(strict=False)

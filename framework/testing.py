@@ -9,12 +9,17 @@ names the component, the member and what was expected. In a test::
         callosum_checker("body", "my-body")
 
 The ``callosum_checker`` fixture is registered with pytest through callosum's ``pytest11``
-entry point, so any project with callosum installed has it.
+entry point, so any project with callosum installed has it. pytest itself is optional:
+without it this module imports and :func:`check_component` works; only the fixture is
+missing. Plugin authors import both names from :mod:`callosum.api`.
 
 What is exercised per kind: a body's geometry on random postures and a 4-per-joint grid;
 a task on 6 problems of the chosen body; a planner on 3 problems of the chosen task; an
 architecture by stepping, running, lesioning and reloading an untrained network (and
-comparing its ``block_names()``, if it has them, with the network's blocks); a
+comparing its ``block_names()``, if it has them, with the network's blocks), and every
+optional capability (:data:`~callosum.framework.contracts.CAPABILITIES`) the network
+has, or has some members of: ``run`` against ``step``, ``matrices()`` against two
+steps, the auxiliary targets and loss on a few postures; a
 probe's ``unfit`` on every built-in task × architecture (``run`` needs a trained network:
 exercise it with ``callosum probe``); an executor by mapping ``math.sqrt`` over a lazy
 iterator with one failing item.
@@ -28,21 +33,24 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
-import pytest
 
 from callosum.framework.components import Component, Kind
 from callosum.framework.contracts import (
+    CAPABILITIES,
     CONTRACTS,
+    MATRIX_KEYS,
     PROBLEM_FIELDS,
     Array,
     Body,
     HoldingTask,
     NamedBlocksBuilder,
     Problems,
-    RecurrentNetwork,
     SubsetTask,
     Task,
+    has_capability,
+    members,
     missing,
+    missing_capability,
 )
 from callosum.framework.plugins import registry
 
@@ -94,7 +102,7 @@ def check_component(
     built = check.call("building it from its config", comp.build, dict(params or {}))
     contract = CONTRACTS[kind]
     lacking = missing(built, contract)
-    check.expect(not lacking, f"lacks {', '.join(lacking)} (callosum.framework.contracts.{contract.__name__})")
+    check.expect(not lacking, f"lacks {', '.join(lacking)} (callosum.api.{contract.__name__})")
     if kind == "body":
         again = comp.build(dict(params or {}))
         check.expect(
@@ -269,7 +277,7 @@ def check_planner(check: _Checker, planner: Any, body: str, task: str) -> None:
     traj = check.call("plan(body, task, problems)", planner.plan, b, t, p, progress=told.append)
     check.expect(
         isinstance(traj, Trajectories),
-        f"plan must return callosum.framework.drive.trajectories.Trajectories, got {type(traj)}",
+        f"plan must return callosum.api.Trajectories, got {type(traj)}",
     )
     check.expect(
         traj.postures.ndim == 3 and traj.postures.shape[0] == n and traj.postures.shape[2] == b.n_joints,
@@ -300,7 +308,7 @@ def check_architecture(check: _Checker, builder: Any, body: str, task: str) -> N
     net = check.call("build(n_inputs, n_outputs, task, 2.0)", builder.build, n_in, n_out, t, 2.0)
     check.expect(
         isinstance(net, Network),
-        f"build must return a callosum.framework.learn.networks.Network subclass, got {type(net)}",
+        f"build must return a callosum.api.Network subclass, got {type(net)}",
     )
     recurrent = bool(getattr(builder, "recurrent", False))
     check.expect(
@@ -331,8 +339,13 @@ def check_architecture(check: _Checker, builder: Any, body: str, task: str) -> N
         any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.parameters()),
         "no parameter gets a gradient from the output",
     )
+    for name, cap in CAPABILITIES.items():  # a capability comes whole or not at all
+        reason = missing_capability(net, name)
+        some = [m for m in members(cap.protocol) if getattr(net, m, None) is not None]
+        check.expect(not (some and reason), f"has {', '.join(some)} of capability {name!r}, but {reason}")
     if recurrent:
-        check.expect(isinstance(net, RecurrentNetwork), "a recurrent builder's network must provide run(x, h)")
+        reason = missing_capability(net, "run")
+        check.expect(reason is None, f"a recurrent builder's network must provide run(x, h): {reason}")
         xs = torch.randn(3, batch, n_in)
         outs, hs = check.call("run(x (T, B, n_inputs), h)", net.run, xs, net.initial_state(batch))
         check.expect(
@@ -341,6 +354,10 @@ def check_architecture(check: _Checker, builder: Any, body: str, task: str) -> N
         )
         first = net.step(xs[0], net.initial_state(batch))[0]
         check.expect(torch.allclose(outs[0], first, atol=1e-5), "run's first step disagrees with step")
+    if has_capability(net, "matrices"):
+        check_matrices(check, net, n_in, n_out)
+    if has_capability(net, "auxiliary"):
+        check_auxiliary(check, net, b, n_in)
     with torch.no_grad():
         fresh = builder.build(n_in, n_out, t, 2.0)
         check.call("load_state_dict(state_dict())", fresh.load_state_dict, net.state_dict())
@@ -351,6 +368,68 @@ def check_architecture(check: _Checker, builder: Any, body: str, task: str) -> N
     check.expect(
         zeroed == net.blocks[name].weight.numel() and not net.blocks[name].weight.any(),
         f"lesion({name!r}) must zero the whole block",
+    )
+
+
+def check_matrices(check: _Checker, net: Any, n_in: int, n_out: int) -> None:
+    """Capability ``matrices``: the keys and shapes of ``matrices()``, and two steps of the
+    network against the logistic recurrence they describe."""
+    import torch
+
+    batch = 3
+    with torch.no_grad():
+        m = check.call("matrices()", net.matrices)
+        check.expect(
+            isinstance(m, Mapping) and set(MATRIX_KEYS) <= set(m),
+            f"matrices() must give a mapping with {', '.join(MATRIX_KEYS)}",
+        )
+        x1, x2 = torch.randn(batch, n_in), torch.randn(batch, n_in)
+        _, state, layers = net.step(x1, net.initial_state(batch))
+        out, _, after = net.step(x2, state)
+        h, h2 = torch.cat(list(layers.values()), -1), torch.cat(list(after.values()), -1)
+        units = h.shape[-1]
+        want = {
+            "w_in": (units, n_in),
+            "w_rec": (units, units),
+            "b_hidden": (units,),
+            "w_out": (n_out, units),
+            "b_out": (n_out,),
+        } | ({} if m["w_comm"] is None else {"w_comm": (units, units)})
+        for key, shape in want.items():
+            got = tuple(m[key].shape)
+            check.expect(got == shape, f"matrices()[{key!r}] must be {shape} (units: step's layers), got {got}")
+        w = m["w_rec"] if m["w_comm"] is None else m["w_rec"] + m["w_comm"]
+        recur = torch.sigmoid(m["b_hidden"] + x2 @ m["w_in"].T + h @ w.T)
+        check.expect(
+            torch.allclose(h2, recur, atol=1e-5),
+            "matrices() disagree with step: the activity after a step must be "
+            "σ(b_hidden + w_in·x + (w_rec + w_comm)·h) of the activity h before it",
+        )
+        check.expect(
+            torch.allclose(out, h2 @ m["w_out"].T + m["b_out"], atol=1e-5),
+            "matrices() disagree with step: the output must be w_out·h + b_out of the step's activity",
+        )
+
+
+def check_auxiliary(check: _Checker, net: Any, body: Body, n_in: int) -> None:
+    """Capability ``auxiliary``: target rows for a few safe postures, and a scalar loss."""
+    import torch
+
+    postures, _ = _safe_postures(check, body, 4, np.random.default_rng(2))
+    targets = check.call("auxiliary_targets(body, postures)", net.auxiliary_targets, body, postures)
+    if targets is None:
+        return
+    rows = np.asarray(targets, dtype=np.float32)
+    check.expect(
+        rows.ndim == 2 and len(rows) == len(postures),
+        f"auxiliary_targets(body, postures (4, n_joints)) must give rows (4, k) or None, got {rows.shape}",
+    )
+    loss = check.call(
+        "auxiliary_loss(x, targets)", net.auxiliary_loss, torch.randn(len(rows), n_in), torch.from_numpy(rows)
+    )
+    check.expect(
+        isinstance(loss, torch.Tensor) and loss.ndim == 0 and bool(torch.isfinite(loss)),
+        f"auxiliary_loss must give a finite scalar tensor, got {loss!r}",
     )
 
 
@@ -395,7 +474,13 @@ KIND_CHECKS: dict[Kind, Callable[[_Checker, Any, str, str], None]] = {
 }
 
 
-@pytest.fixture
-def callosum_checker() -> Callable[..., Any]:
-    """:func:`check_component`, as a fixture for plugin authors' tests."""
-    return check_component
+try:
+    import pytest
+except ImportError:  # a plain install: check_component works, only the fixture needs pytest
+    pass
+else:
+
+    @pytest.fixture
+    def callosum_checker() -> Callable[..., Any]:
+        """:func:`check_component`, as a fixture for plugin authors' tests."""
+        return check_component

@@ -105,7 +105,7 @@ BROKEN = [
     (
         "body",
         _fake(Lacking),
-        r"body 'broken': lacks length, thickness, .*in_bounds.* \(callosum\.framework\.contracts\.Body\)",
+        r"body 'broken': lacks length, thickness, .*in_bounds.* \(callosum\.api\.Body\)",
     ),
     ("body", _fake(NoLimits, TwoArmPlanarConfig), "in_bounds is True for a posture outside the joint limits"),
     ("task", _fake(BlindTask, PostureToPostureConfig), "withheld problems encode like the shown ones"),
@@ -118,7 +118,7 @@ BROKEN = [
     (
         "architecture",
         _fake(lambda cfg: PlainModule()),
-        "must return a callosum.framework.learn.networks.Network subclass",
+        "must return a callosum.api.Network subclass",
     ),
     ("executor", _fake(lambda cfg: Unguarded()), r"map\(fn, items\) raised ValueError: math domain error"),
 ]

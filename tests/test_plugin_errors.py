@@ -12,8 +12,7 @@ import pytest
 from test_plugins import EXTERNAL, _install_fake_distribution
 
 DUPE = """
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 
 @hookimpl
 def callosum_planners():

@@ -15,8 +15,7 @@ from callosum.framework.plugins import HOOKS, PluginError, collect, plugin_manag
 
 EXTERNAL = """
 from pydantic import Field
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 
 class WideConfig(ComponentConfig):
     units: int = Field(64, gt=0)
@@ -92,8 +91,7 @@ def test_broken_plugin_is_reported_and_others_still_load(site):
 
 def test_duplicate_name_names_both_providers(site):
     dupe = """
-    from callosum.framework import hookimpl
-    from callosum.framework.components import Component, ComponentConfig
+    from callosum.api import Component, ComponentConfig, hookimpl
 
     @hookimpl
     def callosum_planners():

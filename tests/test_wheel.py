@@ -50,6 +50,7 @@ def test_wheel_imports_in_a_clean_venv(wheel, tmp_path):
     code = (
         "import callosum, callosum.framework.cli, callosum.plugins.architectures.recurrent\n"
         "from callosum import hookimpl\n"
+        "from callosum.api import Network, check_component, hookimpl as one; assert one is hookimpl\n"
         "from callosum.framework.plugins import registry\n"
         "print(callosum.__file__); print(sorted({k for k, _ in registry().entries}))"
     )

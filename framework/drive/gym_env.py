@@ -16,11 +16,15 @@ reaching, −1 on colliding or leaving the limits, else ``−step_cost``. ``info
 >>> env = BodyTaskEnv(task="posture-to-posture")
 >>> obs, info = env.reset(seed=0)
 >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+
+:meth:`BodyTaskEnv.for_run` makes the environment of a finished network run: the run's
+body, task and rollout, and ``env.network``, the run's network exactly as it was scored
+(:func:`callosum.framework.drive.scored.scored_network`).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -30,6 +34,10 @@ from callosum.framework.contracts import as_problems
 from callosum.framework.plugins import registry
 from callosum.framework.drive.scoring import score
 from callosum.framework.drive.trajectories import Trajectories
+from callosum.framework.store.db import DEFAULT_URL
+
+if TYPE_CHECKING:
+    from callosum.framework.drive.scored import ScoredNetwork
 
 
 class BodyTaskEnv(gym.Env):
@@ -67,6 +75,37 @@ class BodyTaskEnv(gym.Env):
         self.q = np.zeros(joints)
         self.steps = 0
         self.outcome: str | None = None
+        self.network: ScoredNetwork | None = None  # a run's network, with for_run
+
+    @classmethod
+    def for_run(cls, run: str, db: str = DEFAULT_URL, study: str | None = None, **kw: Any) -> BodyTaskEnv:
+        """The environment of finished network run ``run`` (a key or unique prefix;
+        ``study`` for a key in several studies): its body and task with their params, its
+        rollout's ``eta``, ``stop`` and ``max_steps``; ``env.network`` is the run's network
+        exactly as it was scored (its verified weights, lesions included, its settle steps:
+        a :class:`~callosum.framework.drive.scored.ScoredNetwork`), to drive as a policy or
+        to compare with one. ``kw``: the other options (``step_cost``, ``strict``). Raises
+        KeyError when the run trained no network."""
+        from callosum.framework.drive.scored import scored_network
+        from callosum.framework.store import results as R
+
+        spec = R.run_spec(run, db=db, study=study)
+        if spec.architecture is None or spec.rollout is None:
+            raise KeyError(f"run {spec.key} trained no network")
+        r = spec.rollout
+        env = cls(
+            spec.body.name,
+            spec.task.name,
+            body_params=spec.body.params,
+            task_params=spec.task.params,
+            eta=r.eta,
+            stop=r.stop,
+            max_steps=r.max_steps,
+            **kw,
+        )
+        weights = R.artifact(spec.key, "weights", db=db, study=study)
+        env.network = scored_network(spec, env.body, env.task, weights=weights)
+        return env
 
     def _obs(self) -> np.ndarray:
         return self.task.encode(self.body, self.q[None], self.problem)[0].astype(np.float32)

@@ -59,6 +59,15 @@ class PlannerReference:
         return np.where(self.reached, np.minimum(scaled, cap), cap)
 
 
+def step_budget(spec: RunSpec, reference: PlannerReference) -> np.ndarray:
+    """The run's per-task step budget on the problems of ``reference``: its
+    ``evaluation.budget_factor`` × the planner's steps + ``budget_margin``, at most the
+    rollout's ``max_steps``."""
+    assert spec.rollout is not None  # a network run: RunSpec fills its rollout config in
+    cfg = spec.evaluation
+    return reference.budget(cfg.budget_factor, cfg.budget_margin, spec.rollout.max_steps)
+
+
 def planner_reference(
     spec: RunSpec, body: Body, task: Task, problems: Problems, cache: bool = True
 ) -> PlannerReference:

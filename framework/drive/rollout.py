@@ -131,7 +131,8 @@ def _pad_steps(acts: np.ndarray, width: int) -> np.ndarray:
 @dataclass
 class Evaluation:
     """Scores, final postures and step counts of every task; the first chunk's
-    trajectories and hidden activations (enough for recordings)."""
+    trajectories and hidden activations (enough for recordings); every trajectory, in
+    problem order, when asked for (``keep_trajectories``: ``callosum evaluate`` writes them)."""
 
     scores: Scores
     finals: np.ndarray
@@ -139,6 +140,7 @@ class Evaluation:
     first: Trajectories
     hidden: dict[str, np.ndarray]
     moved_by: np.ndarray  # (n, joints) each trajectory's total Δq, degrees
+    trajectories: Trajectories | None = None  # every task's, when kept
 
     @property
     def mean_step(self) -> np.ndarray:
@@ -165,9 +167,11 @@ def evaluate(
     settle: int = 0,
     budget: np.ndarray | None = None,
     strict: bool = False,
+    keep_trajectories: bool = False,
 ) -> Evaluation:
     """Drive and score in chunks of ``cfg.chunk`` tasks (bounds the trajectory buffers);
-    ``budget`` and ``strict`` as for :func:`drive`, and the scoring reads "reached" the same way."""
+    ``budget`` and ``strict`` as for :func:`drive`, and the scoring reads "reached" the same
+    way; ``keep_trajectories`` keeps every task's trajectory (``Evaluation.trajectories``)."""
     n = len(problems["start"])
     parts: list[tuple[np.ndarray, Scores, Trajectories]] = []
     first: tuple[Trajectories, dict[str, np.ndarray]] | None = None
@@ -190,7 +194,7 @@ def evaluate(
             parts.append((rows, score(body, task, part, traj, strict), traj))
             first = first or (traj, acts)
     assert first is not None
-    return _gather(parts, n, *first)
+    return _gather(parts, n, *first, keep_trajectories)
 
 
 def evaluate_chained(
@@ -203,13 +207,15 @@ def evaluate_chained(
     settle: int = 0,
     budget: np.ndarray | None = None,
     strict: bool = False,
+    keep_trajectories: bool = False,
 ) -> Evaluation:
     """Continuous movement, evaluated as continuous (§4.1): problems ``c·chain … c·chain +
     chain − 1`` form chain c (the task's continuous sampler makes each goal the next
     start) and are driven one after another, the network state never reset (settle only
     before the first). Each movement is scored on its own. A movement starts where the
     previous one ended when that one reached its goal, else at its planned start (the body
-    is put back; the state is kept). Tasks past the last whole chain are left out."""
+    is put back; the state is kept). Tasks past the last whole chain are left out.
+    ``keep_trajectories`` as for :func:`evaluate`."""
     n_chains = len(problems["start"]) // chain
     parts: list[tuple[np.ndarray, Scores, Trajectories]] = []
     first: Trajectories | None = None
@@ -239,13 +245,18 @@ def evaluate_chained(
                 parts.append((rows, *previous))
                 first = first or traj
     assert first is not None
-    return _gather(parts, n_chains * chain, first, {})
+    return _gather(parts, n_chains * chain, first, {}, keep_trajectories)
 
 
 def _gather(
-    parts: list[tuple[np.ndarray, Scores, Trajectories]], n: int, first: Trajectories, hidden: dict[str, np.ndarray]
+    parts: list[tuple[np.ndarray, Scores, Trajectories]],
+    n: int,
+    first: Trajectories,
+    hidden: dict[str, np.ndarray],
+    keep_trajectories: bool = False,
 ) -> Evaluation:
-    """One :class:`Evaluation` in problem order from scored parts (rows, scores, trajectories)."""
+    """One :class:`Evaluation` in problem order from scored parts (rows, scores, trajectories);
+    with ``keep_trajectories``, every trajectory too (NaN-padded to the longest)."""
     order = np.argsort(np.concatenate([rows for rows, _, _ in parts]), kind="stable")
     scores = Scores(
         *(np.concatenate([getattr(sc, f) for _, sc, _ in parts])[order] for f in Scores.__dataclass_fields__)
@@ -254,4 +265,5 @@ def _gather(
     steps = np.concatenate([t.steps for _, _, t in parts])[order]
     moved = np.concatenate([np.nansum(np.diff(t.postures, axis=1), axis=1) for _, _, t in parts])[order]
     assert len(steps) == n
-    return Evaluation(scores, finals, steps, first, hidden, moved_by=moved)
+    every = Trajectories.concatenate([t for _, _, t in parts]).subset(order) if keep_trajectories else None
+    return Evaluation(scores, finals, steps, first, hidden, moved_by=moved, trajectories=every)

@@ -24,6 +24,8 @@ OUTCOMES = ("reached", "colliding", "stopped", "out of bounds", "oscillating")
 
 @dataclass
 class Scores:
+    """The outcome of every trajectory of a batch (:func:`score`), one entry per problem."""
+
     outcome: np.ndarray  # (n,) str, one of OUTCOMES
     step: np.ndarray  # (n,) step index at which the outcome was decided
     thick_contact: np.ndarray  # (n,) bool

@@ -58,7 +58,7 @@ def write_figure(path: Path, sample: RolloutSample, title: str | None = None) ->
 
 def redo(run: str, db: Any, study: str | None = None, k: int = SAMPLES) -> RolloutSample:
     """The first ``k`` rollouts of finished run ``run``, planned or driven again."""
-    from callosum.framework.drive.protocol import evaluation_problems, planner_reference
+    from callosum.framework.drive.protocol import evaluation_problems
     from callosum.framework.drive.scoring import score
     from callosum.framework.store import results as R
     from callosum.framework.study import RunSpec
@@ -76,18 +76,11 @@ def redo(run: str, db: Any, study: str | None = None, k: int = SAMPLES) -> Rollo
     if spec.architecture is None:
         traj = spec.component("planner").plan(body, task, head)
         return sample_of(name, body, task, head, traj, score(body, task, head, traj).outcome, k)
-    from callosum.framework.drive.rollout import evaluate, evaluate_chained
-    from callosum.framework.learn.networks import load_weights
-    from callosum.framework.learn.trained import build_network, settle_steps
+    from callosum.framework.drive.scored import score_network, scored_network
 
-    assert spec.rollout is not None  # a network run: RunSpec fills its rollout config in
-    model = build_network(spec, body, task)  # the saved weights: lesions included
-    model.load_state_dict(load_weights(R.artifact(key, "weights", db=db, study=study))[0])
-    reference = planner_reference(spec, body, task, head, cache=False)  # budgets are per task
-    budget = reference.budget(spec.evaluation.budget_factor, spec.evaluation.budget_margin, spec.rollout.max_steps)
-    if chain:
-        ev = evaluate_chained(model, body, task, head, spec.rollout, chain, settle=settle_steps(spec), budget=budget)
-    else:
-        ev = evaluate(model, body, task, head, spec.rollout, settle=settle_steps(spec), budget=budget)
+    # the saved weights (lesions included), scored as the run scored them; budgets are per
+    # task, so the run's rule on the head of its problems is its own budget there
+    net = scored_network(spec, body, task, weights=R.artifact(key, "weights", db=db, study=study))
+    ev = score_network(net, head)
     firsts = as_problems({n: v[rows] for n, v in problem_arrays(head).items()})
     return sample_of(name, body, task, firsts, ev.first, ev.scores.outcome[rows], k)

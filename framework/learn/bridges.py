@@ -27,9 +27,8 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
     components, e.g. ``net.task.encode(net.body, q, problems)`` makes its input).
     Raises KeyError (no such run, or it trained no network), FileNotFoundError or
     ValueError (a missing or changed weights file)."""
+    from callosum.framework.drive.scored import scored_network
     from callosum.framework.store import results as R
-    from callosum.framework.learn.networks import load_weights
-    from callosum.framework.learn.trained import build_network
 
     spec = R.run_spec(run, db=db, study=study)
     key, label, config = spec.key, spec.label, spec.resolved()
@@ -37,10 +36,8 @@ def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = N
         assert spec.planner is not None  # a run without a network is a planner's run
         raise KeyError(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
     weights = R.artifact(key, "weights", db=db, study=study)
-    body, task = spec.component("body"), spec.component("task")
-    model = build_network(spec, body, task)
-    state, _meta = load_weights(weights)
-    model.load_state_dict(state)
+    net = scored_network(spec, weights=weights)  # the network as the run scored it
+    model, body, task = net.model, net.body, net.task
     model.eval()
     # plain attributes on the network, which nn.Module's __setattr__ types as Tensor | Module
     model.run_key, model.label, model.config, model.body, model.task = key, label, config, body, task  # type: ignore[assignment]

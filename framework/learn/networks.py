@@ -1,4 +1,5 @@
-"""The network interface every architecture plugin implements, and weight files.
+"""The network class every architecture plugin subclasses (the network contract), and
+weight files.
 
 A network is a set of named connection blocks (``"input->h1"``, ``"h1->out"``,
 ``"left->right"`` …), each a bias-free linear map, plus one bias per receiving layer.
@@ -22,7 +23,46 @@ Hidden = dict[str, torch.Tensor]
 
 
 class Network(nn.Module):
-    """Base class: named blocks, per-layer biases, output scaling, lesions."""
+    """The one network class: every architecture's network subclasses it, and this
+    docstring is the network contract (:mod:`callosum.api` exports it).
+
+    ``Network(sizes, blocks, output_scale)`` builds what the framework and the probes
+    use on every network; a subclass writes :meth:`step` (and, for a network trained
+    through time, :meth:`initial_state` and ``run``):
+
+    - ``blocks``: an ``nn.ModuleDict`` of bias-free ``nn.Linear`` named
+      ``"source->target"``, one per pair in ``blocks`` (``sizes[source]`` →
+      ``sizes[target]`` units). What the ``lesion`` probe and ``evaluation.lesion``
+      name, read and zero, and what :class:`callosum.framework.probes.record.Units`
+      lists per unit as its outgoing blocks.
+    - ``biases``: one bias per receiving layer; ``sizes``: layer → units (the
+      ``lesion`` probe's unit sets name units ``"layer:index"`` against it).
+    - ``output_scale``: a buffer; :meth:`degrees` turns outputs into degrees.
+    - :meth:`step` ``(x, state) → (out, new state, layers)``: ``layers`` maps each
+      hidden layer's name to its activity (B, units). Its keys, widths and order name
+      the units every probe reports (``layer:index``, side ``left``/``right`` for layers
+      so named, else ``both``) and are the activity a probe records.
+    - :meth:`lesion`, :meth:`n_parameters`, ``state_dict``/``load_state_dict`` (from
+      ``nn.Module``: weight files and checkpoints are state dicts).
+    - ``recurrent``: False here; True for a network trained through time, which then
+      has capability ``run``.
+
+    Optional capabilities (:data:`callosum.framework.contracts.CAPABILITIES`; what
+    needs one that a network lacks says which member is missing, through
+    :func:`callosum.framework.contracts.missing_capability`):
+
+    - ``run(x, h)`` (:class:`~callosum.framework.contracts.RecurrentNetwork`): a whole
+      sequence at once; required of a builder with ``recurrent = True``.
+    - ``matrices()`` (:class:`~callosum.framework.contracts.LogisticRecurrentNetwork`):
+      the step as one logistic recurrence (w_in, w_rec, w_comm, b_hidden, w_out,
+      b_out); required by the ``fixed-points`` probe.
+    - ``auxiliary_targets(body, postures)`` and ``auxiliary_loss(x, targets)``
+      (:class:`~callosum.framework.contracts.AuxiliaryNetwork`): an auxiliary loss
+      beside the movement in pair training.
+
+    :func:`callosum.framework.testing.check_component` checks the members and every
+    capability a network has.
+    """
 
     recurrent = False
     output_scale: torch.Tensor  # a buffer, registered in __init__
@@ -36,6 +76,7 @@ class Network(nn.Module):
         self.register_buffer("output_scale", torch.tensor(float(output_scale)))
 
     def block(self, source: str, target: str) -> nn.Linear:
+        """The block ``"source->target"``."""
         return cast(nn.Linear, self.blocks[f"{source}->{target}"])  # ModuleDict items are typed Module
 
     def into(self, target: str, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -48,10 +89,12 @@ class Network(nn.Module):
         return total
 
     def initial_state(self, batch: int) -> Any:
+        """The state before the first step of ``batch`` trials (None: feedforward)."""
         return None
 
     def step(self, x: torch.Tensor, state: Any) -> tuple[torch.Tensor, Any, Hidden]:
-        """One step: network output (in output units), the new state, hidden activations."""
+        """One step: inputs (B, n_inputs) → the output (B, n_outputs) in output units, the
+        new state, and every hidden layer's activity {layer: (B, units)}."""
         raise NotImplementedError
 
     def degrees(self, out: torch.Tensor) -> torch.Tensor:
@@ -86,6 +129,7 @@ class Network(nn.Module):
         return k
 
     def n_parameters(self) -> int:
+        """How many weights and biases the network has."""
         return sum(p.numel() for p in self.parameters())
 
 

@@ -1,6 +1,7 @@
 """A run's trained network: built from its architecture, trained on its planner's teacher
-set, or loaded from the cache when an identical training ran before. One home for the
-runner, ``callosum evaluate``, the probes and :func:`callosum.load_network`."""
+set, or loaded from the cache when an identical training ran before. Reached through
+:func:`callosum.framework.drive.scored.scored_network` (the network as the run scored it),
+the one home of the runner, ``callosum evaluate``, the probes and :func:`callosum.load_network`."""
 
 from __future__ import annotations
 

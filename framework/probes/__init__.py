@@ -7,6 +7,9 @@ provides ``unfit(shape)`` → a reason it cannot run on a run of this :class:`Ru
 is a ``file:line`` error, not a failure after training), and ``run(context)`` →
 :class:`ProbeResult`. Trials come from :meth:`ProbeContext.collect`, which records
 hidden activity through the ordinary rollout (:mod:`callosum.framework.probes.record`).
+A probe that needs an optional part of the network contract returns
+:func:`callosum.framework.contracts.missing_capability` from ``unfit`` (it names the
+missing member). Plugin authors import these names from :mod:`callosum.api`.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from callosum.framework.probes.record import Record, Units, collect, units_of
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Body, Problems, Task
+    from callosum.framework.drive.rollout import Evaluation
     from callosum.framework.study import RunSpec
     from callosum.framework.learn.networks import Network
 
@@ -114,6 +118,9 @@ class RunShape:
 
 @dataclass
 class ProbeResult:
+    """What a probe's ``run`` returns: its tidy :class:`Rows` and its artifacts, (name,
+    path) pairs of files it wrote (``ProbeContext.path``, ``ProbeContext.figure``)."""
+
     rows: Rows
     artifacts: list[tuple[str, Path]] = field(default_factory=list)
 
@@ -161,12 +168,22 @@ class ProbeContext:
     def budget(self, n: int) -> np.ndarray:
         """The run's per-task step budget on its first ``n`` evaluation problems (the
         planner's own steps on each, scaled as the run's evaluation scaled them)."""
-        from callosum.framework.drive.protocol import planner_reference
+        from callosum.framework.drive.protocol import planner_reference, step_budget
 
         spec = self.spec
         reference = planner_reference(spec, self.body, self.task, self.problems(spec.evaluation.n))
-        cfg = spec.evaluation
-        return reference.budget(cfg.budget_factor, cfg.budget_margin, self.rollout.max_steps)[:n]
+        return step_budget(spec, reference)[:n]
+
+    def score(self, problems: Problems, budget: np.ndarray | None, model: Network | None = None) -> Evaluation:
+        """``model`` (default: the run's network) driven and scored on ``problems`` within
+        ``budget`` exactly as the run scored its own
+        (:func:`~callosum.framework.drive.scored.score_network`: this context's rollout and
+        settle steps, chained if the run was); with :meth:`problems` and :meth:`budget`,
+        the intact network's score is the run's stored one."""
+        from callosum.framework.drive.scored import ScoredNetwork, score_network
+
+        net = ScoredNetwork(self.spec, self.body, self.task, self.model, self.settle, self.rollout)
+        return score_network(net if model is None else net.with_model(model), problems, budget=budget)
 
     def earlier(self, probe: str) -> Any:
         """Finished results of another probe on this run (a DataFrame, columns of

@@ -1,8 +1,9 @@
 """Running probes on finished runs: from a study (only the probe configs not yet done
 on each run) or one at a time (``callosum probe``).
 
-The network is the run's saved weights (lesions included) or, when that file is gone,
-the trained-network cache. A probe that raises is recorded as failed with its traceback;
+The network is the run's network as it was scored (:mod:`callosum.framework.drive.scored`):
+its saved weights (lesions included) or, when that file is gone, the trained-network
+cache with the run's lesions cut. A probe that raises is recorded as failed with its traceback;
 the run's own rows are never touched.
 """
 
@@ -26,7 +27,6 @@ from callosum.framework.study.names import run_folder
 from callosum.framework.provenance import code_of
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Task
     from callosum.framework.learn.networks import Network
 
 _PROBES = 0x9_0BE5  # random-stream tag of probe trials (see callosum.framework.seeds)
@@ -57,31 +57,18 @@ class ProbeOutcome:
         return 0 if self.columns is None else len(self.columns["value"])
 
 
-def network(spec: RunSpec, body: Body, task: Task, run_dir: Path) -> Any:
-    """The run's network as it was scored: its weights file, else the training cache
-    with the run's lesions applied."""
-    from callosum.framework.learn.networks import load_weights
-    from callosum.framework.learn.trained import build_network, trained_network
-
-    weights = run_dir / "weights.pt"
-    if weights.exists():
-        model = build_network(spec, body, task)
-        model.load_state_dict(load_weights(weights)[0])
-        return model
-    model, _ = trained_network(spec, body, task, run_dir)
-    for block in spec.evaluation.lesion or ():
-        model.lesion(block)
-    return model
-
-
 def context(job: ProbeJob, model: Network | None = None) -> ProbeContext:
-    """The probe's context; ``model`` (default: the run's network) for benchmarks."""
+    """The probe's context: the run's network as it was scored (:func:`~callosum.framework.drive.scored.scored_network`:
+    its weights file, else the trained-network cache with the run's lesions cut), or
+    ``model`` (for benchmarks)."""
+    from callosum.framework.drive.scored import scored_network
     from callosum.framework.learn.trained import settle_steps
 
     spec = job.spec
     body, task = spec.component("body"), spec.component("task")
     rng = np.random.default_rng([spec.seed, _PROBES, int(job.key[:12], 16)])
-    model = network(spec, body, task, job.run_dir) if model is None else model
+    if model is None:
+        model = scored_network(spec, body, task, weights=job.run_dir / "weights.pt", run_dir=job.run_dir).model
     assert spec.rollout is not None  # probes run on network runs, whose rollout RunSpec fills in
     return ProbeContext(
         spec=spec,

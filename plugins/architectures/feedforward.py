@@ -8,12 +8,10 @@ from typing import Any, TYPE_CHECKING
 import torch
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.learn.networks import Hidden, Network
+from callosum.api import Component, ComponentConfig, Hidden, Network, hookimpl
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Task
+    from callosum.api import Task
 
 
 class FeedForwardConfig(ComponentConfig):

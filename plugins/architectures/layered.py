@@ -6,7 +6,7 @@ trained network of another run, named by that run's config tables (``base``: bod
 task, planner, architecture, training, rollout, seed; by default a small feedforward
 net trained on the straight-line planner). The base is not trained here: when training
 starts (the network's first ``train()``), its weights come from the trained-network
-cache through the ordinary :func:`callosum.framework.learn.trained.trained_network` —
+cache through the ordinary :func:`callosum.framework.drive.scored.scored_network` —
 the same cache entry the base's own run in a study uses (trained then, if it is not
 there yet) — and are frozen (``requires_grad`` False, and outside every block, so no
 optimiser sees them). The net is then trained by the ordinary services on its own
@@ -44,17 +44,13 @@ Both are feedforward (trained on (input, output) pairs); the base must be too.
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from pydantic import Field, model_validator
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig, Kind
-from callosum.framework.learn.networks import Hidden, Network
+from callosum.api import Component, ComponentConfig, Hidden, Kind, Network, hookimpl
 
 COMPONENTS: dict[str, Kind] = {"body": "body", "task": "task", "planner": "planner", "architecture": "architecture"}
 
@@ -140,16 +136,16 @@ class FrozenBaseNet(Network):
         return out
 
     def load_base(self) -> None:
-        """The base run's trained weights, from the cache (trained there if missing)."""
-        from callosum.framework.learn.trained import trained_network
+        """The base run's trained weights, from the cache (trained there if missing): the
+        base run's network as it was scored (it names no evaluation, so nothing is cut)."""
+        from callosum.framework.drive.scored import scored_network
 
         assert self.base is not None and self.base_run is not None
         spec = base_spec(self.base_run)
         body, task = spec.component("body"), spec.component("task")
         if task.n_inputs != self.sizes["input"]:
             raise ValueError(f"the base's task has {task.n_inputs} inputs, this run's {self.sizes['input']}")
-        with tempfile.TemporaryDirectory() as tmp:
-            trained, _ = trained_network(spec, body, task, Path(tmp))
+        trained = scored_network(spec, body, task).model
         with torch.no_grad():
             self.base.load_state_dict(trained.state_dict())
         _freeze(self.base)

@@ -23,17 +23,15 @@ step costs one or two small matrix products whatever the wiring.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, TYPE_CHECKING, TypedDict, cast
+from typing import Any, TYPE_CHECKING, cast
 
 import torch
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.learn.networks import Hidden, Network
+from callosum.api import Component, ComponentConfig, Hidden, Matrices, Network, hookimpl
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Task
+    from callosum.api import Task
 
 INITIAL_ACTIVITY = 0.5  # Fig. 30: units start near 0.5, the logistic's midpoint
 
@@ -105,17 +103,6 @@ def wiring(
     ]
 
 
-class Matrices(TypedDict):
-    """:meth:`RecurrentNet.matrices`: the blocks as whole-network matrices and biases."""
-
-    w_in: torch.Tensor
-    w_rec: torch.Tensor
-    w_comm: torch.Tensor | None  # the detached commissure's blocks, else None (they are in w_rec)
-    w_out: torch.Tensor
-    b_hidden: torch.Tensor
-    b_out: torch.Tensor
-
-
 class RecurrentNet(Network):
     """Logistic hidden layers run in a fixed order; every block a bias-free linear map.
 
@@ -162,7 +149,9 @@ class RecurrentNet(Network):
 
     # -- assembly ----------------------------------------------------------------------
     def matrices(self) -> Matrices:
-        """The blocks as whole-network matrices (differentiable; lesions show through)."""
+        """Capability ``matrices``: the blocks as whole-network matrices (differentiable;
+        lesions show through); a detached commissure's blocks are ``w_comm``, else it is
+        None and they are in ``w_rec``."""
         w = cast(torch.nn.Linear, self.blocks[next(iter(self.blocks))]).weight  # ModuleDict items are typed Module
         zeros = lambda *shape: torch.zeros(*shape, dtype=w.dtype)  # noqa: E731
         w_in, w_rec, w_out = (

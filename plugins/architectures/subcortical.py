@@ -28,8 +28,7 @@ from typing import Any
 
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 from callosum.plugins.architectures.recurrent import RecurrentNet, _halves
 
 COMMISSURE = ("left->right", "right->left")

@@ -26,8 +26,7 @@ from typing import Any, Callable, Iterable, Iterator
 from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 from callosum.framework.plugins import PluginError
 
 

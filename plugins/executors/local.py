@@ -12,8 +12,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 
 
 class LocalConfig(ComponentConfig):

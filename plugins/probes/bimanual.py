@@ -30,9 +30,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component
-from callosum.framework.probes import ProbeContext, ProbeResult, RunShape
+from callosum.api import Component, ProbeContext, ProbeResult, RunShape, hookimpl
 from callosum.plugins.probes import stats
 from callosum.plugins.probes.preferred_direction import (
     DirectionTrialsConfig,

@@ -20,12 +20,21 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from callosum.framework import hookimpl
+from callosum.api import (
+    COLLIDING,
+    Component,
+    ComponentConfig,
+    ProbeContext,
+    ProbeResult,
+    RunShape,
+    SAFE,
+    as_problems,
+    hookimpl,
+    problem_arrays,
+)
 from callosum.framework.plan.cmaps import config_space_map
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
+from callosum.framework.probes import pyplot
 from callosum.plugins.tasks.sampling import HardSamplerConfig
-from callosum.framework.contracts import COLLIDING, SAFE, as_problems, problem_arrays
 
 
 class CollisionDecoderConfig(ComponentConfig):

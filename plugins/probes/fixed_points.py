@@ -3,7 +3,9 @@
 For a recurrent net held at a posture with a fixed input — ``withheld`` (the start
 posture, no target: what it settles on), ``target`` (the start posture, target shown)
 or ``goal`` (the goal posture, target shown, for tasks with goal postures) — find the
-fixed points of h ↦ F(x, h) = σ(b + W_in x + W_rec h):
+fixed points of h ↦ F(x, h) = σ(b + W_in x + W_rec h). The network must say what F is:
+capability ``matrices`` of the network contract (``matrices()``,
+:class:`callosum.api.LogisticRecurrentNetwork`); ``unfit`` names it when it is missing.
 
 1. **Search** (float32, batched, as FixedPointFinder does): Adam on ½‖F(h) − h‖² from
    ``inits`` starts per input (half states visited in real rollouts, half uniform).
@@ -46,19 +48,25 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape
+from callosum.api import (
+    Component,
+    ComponentConfig,
+    ProbeContext,
+    ProbeResult,
+    Rows,
+    RunShape,
+    hookimpl,
+    missing_capability,
+)
 from callosum.framework.store.atomic import atomic_path
 from callosum.plugins.probes import trials
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Problems
+    from callosum.api import Problems
 
 Input = Literal["withheld", "target", "goal"]
 CLASSES = ("stable", "saddle", "unstable")
 MERGE_FLOOR = 1e-9  # distinct fixed points of a smooth map are never closer than this here
-MATRICES = "matrices() with w_in, w_rec, w_comm, b_hidden, w_out, b_out (a logistic recurrence)"
 
 
 class FixedPointsConfig(ComponentConfig):
@@ -253,9 +261,7 @@ class FixedPoints:
     def unfit(self, shape: RunShape) -> str | None:
         if not shape.recurrent:
             return "fixed points need a recurrent network"
-        if not callable(getattr(shape.network, "matrices", None)):
-            return f"fixed points need a recurrent network with {MATRICES}; this one has no matrices()"
-        return None
+        return missing_capability(shape.network, "matrices")
 
     def run(self, ctx: ProbeContext) -> ProbeResult:
         cfg = self.config

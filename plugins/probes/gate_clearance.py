@@ -27,9 +27,8 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
+from callosum.api import Component, ComponentConfig, ProbeContext, ProbeResult, RunShape, hookimpl
+from callosum.framework.probes import pyplot
 
 
 class GateClearanceConfig(ComponentConfig):

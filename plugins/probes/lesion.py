@@ -45,15 +45,11 @@ import numpy as np
 import torch
 from pydantic import Field, field_validator
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
-from callosum.framework.drive.rollout import evaluate, evaluate_chained
-from callosum.framework.drive.scoring import OUTCOMES
+from callosum.api import Component, ComponentConfig, OUTCOMES, ProbeContext, ProbeResult, RunShape, hookimpl
+from callosum.framework.probes import pyplot
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Problems
-    from callosum.framework.learn.networks import Network
+    from callosum.api import Network, Problems
 
 RATES = (*OUTCOMES, "thick contact")
 
@@ -249,13 +245,9 @@ class Lesion:
 
 
 def scored(ctx: ProbeContext, model: Network, problems: Problems, budget: np.ndarray) -> Scored:
-    """``model`` driven and scored as the run scored its own network (``train_and_evaluate``):
-    the run's rollout, settle steps and per-task budget, chained if the run was."""
-    chain = ctx.spec.evaluation.chain
-    if chain:
-        ev = evaluate_chained(model, ctx.body, ctx.task, problems, ctx.rollout, chain, settle=ctx.settle, budget=budget)
-    else:
-        ev = evaluate(model, ctx.body, ctx.task, problems, ctx.rollout, settle=ctx.settle, budget=budget)
+    """``model`` driven and scored as the run scored its own network (``ProbeContext.score``:
+    the run's rollout, settle steps and per-task budget, chained if the run was)."""
+    ev = ctx.score(problems, budget, model)
     outcome = ev.scores.outcome
     hits = np.stack([outcome == k for k in OUTCOMES] + [ev.scores.thick_contact.astype(bool)], -1)
     return Scored(hits.astype(float), ev.moved_by, ev.steps.astype(float), ev.mean_step)

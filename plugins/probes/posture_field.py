@@ -43,16 +43,14 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, unit_panels
-from callosum.framework.probes.record import HANDS, Record
+from callosum.api import Component, ComponentConfig, ProbeContext, ProbeResult, Record, RunShape, hookimpl
+from callosum.framework.probes import unit_panels
+from callosum.framework.probes.record import HANDS
 from callosum.plugins.probes import stats, trials
 from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body
-    from callosum.framework.learn.networks import Network
+    from callosum.api import Body, Network
 
 SIDES: tuple[Literal["left", "right"], ...] = ("left", "right")
 

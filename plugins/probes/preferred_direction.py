@@ -41,9 +41,8 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
+from callosum.api import Component, ComponentConfig, ProbeContext, ProbeResult, Rows, RunShape, hookimpl
+from callosum.framework.probes import unit_panels
 from callosum.plugins.probes import stats, trials
 from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 

@@ -32,13 +32,12 @@ from typing import TYPE_CHECKING, Literal, cast
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape, unit_panels
+from callosum.api import Component, ComponentConfig, ProbeContext, ProbeResult, Rows, RunShape, hookimpl
+from callosum.framework.probes import unit_panels
 from callosum.plugins.probes import stats, trials
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Task, TouchBody
+    from callosum.api import Task, TouchBody
 
 Kind = Literal["somatotopic", "visual"]
 

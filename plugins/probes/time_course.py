@@ -43,9 +43,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field, model_validator
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.probes import ProbeContext, ProbeResult, RunShape, pyplot
+from callosum.api import Component, ComponentConfig, ProbeContext, ProbeResult, RunShape, hookimpl
+from callosum.framework.probes import pyplot
 
 Series = dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
 """Per layer: (onset steps, onset means, end steps, end means), what rows, figure and recording show."""

@@ -6,15 +6,14 @@ from typing import Any, Mapping, TYPE_CHECKING
 
 import numpy as np
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 from callosum.plugins.tasks.codes import posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
 from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body
+    from callosum.api import Body
 
 
 class DualConfig(ComponentConfig):

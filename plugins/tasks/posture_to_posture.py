@@ -7,8 +7,7 @@ from typing import Mapping, TYPE_CHECKING
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 from callosum.plugins.tasks.codes import broadcast_rows, linear_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.sampling import (
@@ -20,7 +19,7 @@ from callosum.plugins.tasks.sampling import (
 )
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body
+    from callosum.api import Body
 
 
 class PostureToPostureConfig(ComponentConfig):

@@ -7,10 +7,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import Field
 
-from callosum.framework.components import ComponentConfig
+from callosum.api import ComponentConfig
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body
+    from callosum.api import Body
 
 
 class HardSamplerConfig(ComponentConfig):

@@ -7,14 +7,13 @@ from typing import Mapping, TYPE_CHECKING, cast
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 from callosum.plugins.tasks.codes import broadcast_rows, place_code_1d, posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.sampling import HardSamplerConfig, sample_safe_postures
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, TouchBody
+    from callosum.api import Body, TouchBody
 
 
 class SelfTouchingConfig(ComponentConfig):

@@ -7,14 +7,13 @@ from typing import Literal, Mapping, TYPE_CHECKING, cast
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 from callosum.plugins.tasks.codes import broadcast_rows, place_code_2d, posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.sampling import ContinuousConfig, HardSamplerConfig, holds, sample_safe_postures
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body
+    from callosum.api import Body
 
 HANDS = (0, 5)  # chain indices of the hand tips A (left) and F (right)
 

@@ -44,15 +44,14 @@ from typing import Any, Mapping, TYPE_CHECKING, cast
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
+from callosum.api import Component, ComponentConfig, hookimpl
 from callosum.plugins.tasks.codes import posture_and_code
 from callosum.plugins.tasks.problems import require_arrays
 from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
 from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, TouchBody
+    from callosum.api import Body, TouchBody
 
 N_SIDES = 7  # DESIGN §3: the reachable surface, one unit of arc per side, s ∈ [0, 7]
 ARC = float(N_SIDES)

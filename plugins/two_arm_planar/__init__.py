@@ -1,7 +1,6 @@
 """Built-in body plugin ``two-arm-planar`` (DESIGN §1)."""
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component
+from callosum.api import Component, hookimpl
 from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
 
 

@@ -8,7 +8,7 @@ import json
 import numpy as np
 from pydantic import Field, SerializerFunctionWrapHandler, model_serializer, model_validator
 
-from callosum.framework.components import ComponentConfig
+from callosum.api import ComponentConfig
 from callosum.plugins.two_arm_planar import kernels as K
 from callosum.plugins.two_arm_planar import touch
 

@@ -12,15 +12,13 @@ import numba
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.drive.trajectories import Trajectories
+from callosum.api import Component, ComponentConfig, Trajectories, hookimpl
 from callosum.framework.plan.cmaps import config_space_map
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, sensors_per_side, touch_data
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Problems, Task
+    from callosum.api import Body, Problems, Task
 
 
 class NF1Config(ComponentConfig):

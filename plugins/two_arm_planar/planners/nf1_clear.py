@@ -22,16 +22,13 @@ from typing import Any, Callable, TYPE_CHECKING, cast
 import numpy as np
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component
-from callosum.framework.contracts import as_problems
+from callosum.api import Component, Trajectories, as_problems, hookimpl
 from callosum.framework.drive.scoring import score
-from callosum.framework.drive.trajectories import Trajectories
 from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config
 from callosum.plugins.two_arm_planar.planners.nf1_one_arm import NF1OneArmPlanner
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Problems, Task
+    from callosum.api import Body, Problems, Task
 
 
 class NF1ClearConfig(NF1Config):

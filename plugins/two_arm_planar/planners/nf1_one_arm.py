@@ -20,17 +20,14 @@ from typing import Callable, TYPE_CHECKING
 import numba
 import numpy as np
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component
-from callosum.framework.contracts import as_problems
-from callosum.framework.drive.trajectories import Trajectories
+from callosum.api import Component, Trajectories, as_problems, hookimpl
 from callosum.framework.plan.cmaps import config_space_map
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config, NF1Planner
 from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Problems, Task
+    from callosum.api import Body, Problems, Task
 
 
 class NF1OneArmPlanner(NF1Planner):

@@ -1,7 +1,8 @@
 """Architecture ``one-hidden-mlp``: inputs → one logistic hidden layer → linear outputs.
 
-Subclassing :class:`callosum.framework.learn.networks.Network` gives the named blocks, the per-layer
-biases, output scaling and lesions; the subclass only wires its layers in ``step``.
+Subclassing :class:`callosum.api.Network` gives the named blocks, the per-layer biases,
+output scaling and lesions; the subclass only wires its layers in ``step``. Everything
+the plugin imports from callosum comes from :mod:`callosum.api`.
 """
 
 from __future__ import annotations
@@ -11,10 +12,7 @@ from typing import Any
 import torch
 from pydantic import Field
 
-from callosum.framework import hookimpl
-from callosum.framework.components import Component, ComponentConfig
-from callosum.framework.contracts import Task
-from callosum.framework.learn.networks import Hidden, Network
+from callosum.api import Component, ComponentConfig, Hidden, Network, Task, hookimpl
 
 
 class MLPConfig(ComponentConfig):

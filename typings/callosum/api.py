@@ -1,0 +1,1 @@
+../../callosum/api.py
