@@ -100,7 +100,7 @@ CHECKPOINT_TIMINGS = {"train_seconds", "samples_per_s", "evaluation_seconds", "r
 def checkpoint_case() -> None:
     """Kill a driver mid-training, flip bit 30 of one weight in the latest checkpoint,
     restart it; print what it said and whether it ended where a clean run does."""
-    from callosum.framework.learn.training import CHECKPOINT_HEADER, previous_checkpoint, read_checkpoint
+    from callosum.framework.learn.checkpoints import CHECKPOINT_HEADER, previous_checkpoint, read_checkpoint
 
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
@@ -262,11 +262,11 @@ def hung_peer_case() -> None:
 LAUNCHER = """\
 import os, sys
 from callosum.framework import runner
-from callosum.framework.store import db
+from callosum.framework.store import engines, retry
 runner.STALE_AFTER_S = float(os.environ.get("SOAK_STALE_S", runner.STALE_AFTER_S))
 runner.HEARTBEAT_S = float(os.environ.get("SOAK_HEARTBEAT_S", runner.HEARTBEAT_S))
-db.FULL_RETRY_S = float(os.environ.get("SOAK_FULL_RETRY_S", db.FULL_RETRY_S))
-db.BUSY_TIMEOUT_MS = int(os.environ.get("SOAK_BUSY_MS", db.BUSY_TIMEOUT_MS))
+retry.FULL_RETRY_S = float(os.environ.get("SOAK_FULL_RETRY_S", retry.FULL_RETRY_S))
+engines.BUSY_TIMEOUT_MS = int(os.environ.get("SOAK_BUSY_MS", engines.BUSY_TIMEOUT_MS))
 if os.environ.get("SOAK_HOST"):  # a driver on another machine, as far as claims can tell
     real = os.uname()
     fake = os.uname_result((real.sysname, os.environ["SOAK_HOST"], real.release, real.version, real.machine))

@@ -53,9 +53,19 @@ from typing import TYPE_CHECKING, Any
 
 from callosum.framework import hookimpl, hookspecs
 from callosum.framework.components import KINDS, Component, ComponentConfig, Kind
+from callosum.framework.capabilities import (
+    CAPABILITIES,
+    AuxiliaryNetwork,
+    Capability,
+    LogisticRecurrentNetwork,
+    Matrices,
+    RecurrentNetwork,
+    capabilities,
+    has_capability,
+    missing_capability,
+)
 from callosum.framework.configs import RolloutConfig
 from callosum.framework.contracts import (
-    CAPABILITIES,
     COLLIDING,
     CONTRACTS,
     NEAR,
@@ -64,46 +74,38 @@ from callosum.framework.contracts import (
     SAFE,
     ArchitectureBuilder,
     Array,
-    AuxiliaryNetwork,
     Body,
-    Capability,
     Executor,
     HoldingTask,
-    LogisticRecurrentNetwork,
-    Matrices,
     NamedBlocksBuilder,
     Planner,
     Probe,
     Problems,
-    RecurrentNetwork,
+    RunShape,
     SubsetTask,
     Task,
     TouchBody,
     as_problems,
-    capabilities,
-    has_capability,
     members,
     missing,
-    missing_capability,
     problem_arrays,
 )
 from callosum.framework.drive.scoring import OUTCOMES, Scores
 from callosum.framework.drive.trajectories import Trajectories
 
 if TYPE_CHECKING:
-    from callosum.framework.learn.networks import Hidden, Network
-    from callosum.framework.probes import ProbeContext, ProbeResult, Rows, RunShape
+    from callosum.framework.network import Hidden, Network
+    from callosum.framework.probes import ProbeContext, ProbeResult, Rows
     from callosum.framework.probes.record import Record, Units
     from callosum.framework.study import EvaluationConfig, RunSpec
     from callosum.framework.testing import ContractError, check_component
 
 _LAZY = {
-    "Network": "callosum.framework.learn.networks",
-    "Hidden": "callosum.framework.learn.networks",
+    "Network": "callosum.framework.network",
+    "Hidden": "callosum.framework.network",
     "ProbeContext": "callosum.framework.probes",
     "ProbeResult": "callosum.framework.probes",
     "Rows": "callosum.framework.probes",
-    "RunShape": "callosum.framework.probes",
     "Record": "callosum.framework.probes.record",
     "Units": "callosum.framework.probes.record",
     "RunSpec": "callosum.framework.study",

@@ -1,37 +1,31 @@
-"""The ``callosum`` command line."""
+"""The ``callosum`` command line: the app (the ``callosum`` entry point), and the commands
+that check, run and compute (``plugins``, ``validate``, ``run``, ``plan``, ``evaluate``,
+``probe``). Those that read results are in :mod:`callosum.framework.cli_results`, the
+housekeeping ones (``cache``, ``export``, ``serve``) in :mod:`callosum.framework.cli_tools`;
+what they all share in :mod:`callosum.framework.cli_shared`. Each is registered here, in
+the order ``callosum --help`` lists them."""
 
 from __future__ import annotations
 
 import inspect
 import signal
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any, Optional
 
 import numpy as np
 import typer
-from rich.console import Console
-from rich.table import Table
 
-from callosum.framework import cli_tools, hookspecs
-from callosum.framework.store.db import DEFAULT_ARTIFACTS, DEFAULT_URL, DatabaseError
+from callosum.framework import cli_results, cli_tools, hookspecs
+from callosum.framework.cli_shared import DEFAULT_DB, err, fail, out, print_table
 from callosum.framework.plugins import HOOKS, PluginError, check_plugins, registry
+from callosum.framework.store.errors import DatabaseError
+from callosum.framework.store.paths import DEFAULT_ARTIFACTS
 from callosum.framework.study import StudyError, load_study
 
 app = typer.Typer(help="Build, train and dissect models of bilateral motor coordination.", no_args_is_help=True)
 app.add_typer(cli_tools.cache_app, name="cache")
 app.command("serve")(cli_tools.serve)
 app.add_typer(cli_tools.export_app, name="export")
-out = Console()
-err = Console(stderr=True)
-DEFAULT_DB = DEFAULT_URL  # the store's one default, shown in every --db help
-
-
-def _fail(message: str, code: int = 2) -> None:
-    err.print(message, markup=False, highlight=False, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def _version(value: bool) -> None:
@@ -54,7 +48,7 @@ def main(
         try:
             check_plugins()
         except PluginError as exc:
-            _fail(str(exc))
+            fail(str(exc))
 
 
 SET_HELP = (
@@ -73,7 +67,7 @@ def _study_or_exit(path: Path, sets: list[str] | None = None, trust_scheduler: b
     try:
         return load_study(path, overrides=sets or (), trust_scheduler=trust_scheduler)
     except StudyError as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
 @app.command()
@@ -89,7 +83,7 @@ def plugins(
     try:
         reg = registry()
     except PluginError as exc:  # a duplicate: no registry to list
-        _fail(str(exc))
+        fail(str(exc))
     entries = sorted(reg.entries.items())
     if name is not None:
         entries = [(k, e) for k, e in entries if k[1] == name]
@@ -97,9 +91,9 @@ def plugins(
             names = sorted({n for _, n in reg.entries})
             close = difflib.get_close_matches(name, names, n=3)
             hint = f"; did you mean {', '.join(close)}?" if close else ""
-            _fail(f"no component named {name!r}{hint} (`callosum plugins` lists them)")
+            fail(f"no component named {name!r}{hint} (`callosum plugins` lists them)")
     rows = [(kind, n, e.provider, e.component.summary) for (kind, n), e in entries]
-    _print_table(pd.DataFrame(rows, columns=["kind", "name", "provider", "summary"]))
+    print_table(pd.DataFrame(rows, columns=["kind", "name", "provider", "summary"]))
     for line in reg.failure_lines():
         err.print(line, markup=False, highlight=False, soft_wrap=True)
     if docs or name is not None:
@@ -113,7 +107,7 @@ def plugins(
                 out.print(about, markup=False)
             fields = config_fields(e.component.config)
             if fields:
-                _print_table(
+                print_table(
                     pd.DataFrame(component_rows(fields), columns=["field", "type", "default", "bounds", "description"])
                 )
             else:
@@ -128,7 +122,7 @@ def plugins(
             ("evaluation", EvaluationConfig),
         ):
             out.print(f"\n[bold]run table {table}[/bold]: {escape(summary_of(model))}", soft_wrap=True)
-            _print_table(
+            print_table(
                 pd.DataFrame(
                     component_rows(config_fields(model)), columns=["field", "type", "default", "bounds", "description"]
                 )
@@ -180,18 +174,18 @@ def run(
     try:
         again = rebuild_keys(s, rebuild)
     except ValueError as exc:
-        _fail(f"{study}: {exc}")
+        fail(f"{study}: {exc}")
     signal.signal(signal.SIGTERM, _terminate)  # `kill` stops a study like Ctrl-C: workers too
     try:
         with refreshing() if no_cache else nullcontext():
             counts = run_study(s, db, artifacts, rebuild=again)
     except PluginError as exc:  # exit 1 for a scheduler that does not answer (it may later)
-        _fail(f"{study}: {exc}", getattr(exc, "exit_code", 2))
+        fail(f"{study}: {exc}", getattr(exc, "exit_code", 2))
     except DatabaseError as exc:
-        _fail(f"--db {db}: {exc}", exc.exit_code)
+        fail(f"--db {db}: {exc}", exc.exit_code)
     except KeyboardInterrupt as exc:  # 128 + the signal, as shells report it
         code = 128 + (exc.args[0] if exc.args else signal.SIGINT)
-        _fail("interrupted: finished runs are saved; the run in progress was not recorded", code)
+        fail("interrupted: finished runs are saved; the run in progress was not recorded", code)
     elsewhere = f", {counts['elsewhere']} run by another driver" if counts["elsewhere"] else ""
     rebuilt = f" ({counts['rebuilt']} rebuilt)" if counts.get("rebuilt") else ""
     out.print(
@@ -206,125 +200,9 @@ def _terminate(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(signum)
 
 
-@app.command()
-def results(
-    study: Optional[str] = typer.Argument(None, help="Study name; omit to list studies."),
-    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
-    csv: bool = typer.Option(False, "--csv", help="Print tidy CSV (one row per metric) instead of a table."),
-    params: bool = typer.Option(False, "--params", help="Per-run table: also show the params that differ."),
-    runs: bool = typer.Option(False, "--runs", help="One row per run even when labels repeat over seeds."),
-    retired: bool = typer.Option(False, "--retired", help="Also runs since edited out of the study file."),
-    failed: bool = typer.Option(False, "--failed", help="List the failed runs and the last line of each error."),
-) -> None:
-    """Print a study's results.
-
-    Runs sharing a label (e.g. seeds) are summarised as mean ± sd of each outcome, beside
-    the study's published reference figures; otherwise one row per run, one column per metric.
-    Only the runs of the study file as last run, unless --retired.
-    """
-    from callosum.framework.store import results as R
-
-    try:
-        if study is None:
-            _print_table(R.studies(db))
-        elif failed:
-            frame = R.runs(study, db=db)
-            frame = frame[frame["status"] == "failed"]
-            if frame.empty:
-                out.print(f"study {study!r}: no failed runs", markup=False)
-                return
-            last = frame["error"].fillna("").map(lambda e: (e.rstrip().splitlines() or [""])[-1])
-            _print_table(frame[["run", "label", "seed"]].assign(run=frame["run"].str[:8], error=last))
-            out.print("full errors: callosum show RUN", markup=False)
-        elif csv:
-            sys.stdout.write(R.metrics(study, db=db, retired=retired).to_csv(index=False))
-        else:
-            stats = R.grouped(study, db=db, retired=retired)
-            if not runs and (stats["n"].max() > 1 or stats["reference"].notna().any()):
-                _print_table(R.outcome_table(stats))
-            else:
-                frame = R.summary(study, db=db, retired=retired)
-                keep = [c for c in frame.columns if params or c in ("run", "label") or c in set(stats["metric"])]
-                _print_table(frame[keep].assign(run=frame["run"].str[:8]))
-            left, total = R.unfinished(study, db=db)
-            if left and not retired:
-                out.print(
-                    f"{left} of the study file's {total} runs have not finished (callosum run <file> runs them; "
-                    "--retired also shows earlier runs)",
-                    markup=False,
-                )
-    except DatabaseError as exc:
-        _fail(f"--db {db}: {exc}", exc.exit_code)
-    except (KeyError, FileNotFoundError) as exc:
-        _fail(str(exc.args[0]))
-
-
-@app.command()
-def show(
-    run_key: str = typer.Argument(..., help="Run key (or a unique prefix)."),
-    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
-    study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
-) -> None:
-    """One run in full: label, status, resolved config, metrics, artifacts, the error of a failed run."""
-    from callosum.framework.store.inspection import describe_run, run_record
-
-    try:
-        rec = run_record(run_key, db=db, study=study)
-    except DatabaseError as exc:
-        _fail(f"--db {db}: {exc}", exc.exit_code)
-    except (KeyError, FileNotFoundError) as exc:
-        _fail(str(exc.args[0]))
-    for line in describe_run(rec):
-        out.print(line, markup=False, highlight=False, soft_wrap=True)
-
-
-@app.command()
-def diff(
-    run_a: str = typer.Argument(..., help="First run key (or a unique prefix)."),
-    run_b: str = typer.Argument(..., help="Second run key (or a unique prefix)."),
-    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
-    study: Optional[str] = typer.Option(None, "--study", help="The study of both runs (a key in several studies)."),
-    all_metrics: bool = typer.Option(False, "--all", help="Every metric, not only those that differ."),
-) -> None:
-    """Two runs side by side: the config values and the metrics (at their last step) that differ."""
-    import pandas as pd
-
-    from callosum.framework.store.inspection import config_diff, metric_diff, run_record
-
-    try:
-        a, b = (run_record(k, db=db, study=study) for k in (run_a, run_b))
-    except DatabaseError as exc:
-        _fail(f"--db {db}: {exc}", exc.exit_code)
-    except (KeyError, FileNotFoundError) as exc:
-        _fail(str(exc.args[0]))
-    ka, kb = a.key[:8], b.key[:8]
-    out.print(
-        f"{ka} {a.label or ''} ({a.study}, {a.status})  vs  {kb} {b.label or ''} ({b.study}, {b.status})",
-        markup=False,
-        highlight=False,
-    )
-    config = config_diff(a, b) + ([("seed", a.seed, b.seed)] if a.seed != b.seed and "seed" not in a.config else [])
-    if config:
-        _print_table(pd.DataFrame([(k, str(va), str(vb)) for k, va, vb in config], columns=["config", ka, kb]))
-    else:
-        out.print("config: identical", markup=False)
-    metrics = metric_diff(a, b, all_metrics=all_metrics)
-    if metrics:
-        _print_table(pd.DataFrame(metrics, columns=["metric", ka, kb, "difference"]))
-    else:
-        out.print("metrics: identical", markup=False)
-
-
-def _print_table(frame) -> None:
-    from rich.markup import escape  # cells are text: "[32, 32]" is no markup tag
-
-    cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in frame.itertuples(index=False)]
-    table = Table(*[escape(str(c)) for c in frame.columns])
-    for row in cells:
-        table.add_row(*map(escape, row))
-    # never squeeze columns into ellipses: a results table is read, and pasted into docs
-    widths = [max([len(str(c))] + [len(r[i]) for r in cells]) + 3 for i, c in enumerate(frame.columns)]
-    Console(width=max(out.width, sum(widths) + 1)).print(table)
+app.command()(cli_results.results)
+app.command()(cli_results.show)
+app.command()(cli_results.diff)
 
 
 @app.command()
@@ -342,11 +220,11 @@ def plan(
     from callosum.framework.plan.teacher import plan_and_score, read_problems, write_npz
 
     if (n is None) == (problems is None):
-        _fail("give exactly one of --n N (with --seed) or --problems FILE.npz")
+        fail("give exactly one of --n N (with --seed) or --problems FILE.npz")
     try:
         check_writable(out_path)  # before planning, not after it
     except OSError as exc:
-        _fail(f"--out {exc}")
+        fail(f"--out {exc}")
     try:
         reg = registry()
         body_obj = reg.get("body", body).build()
@@ -357,9 +235,9 @@ def plan(
         else:
             probs = task_obj.sample(body_obj, n, np.random.default_rng(seed))
     except ValueError as exc:  # read_problems names the file
-        _fail(str(exc))
+        fail(str(exc))
     except (PluginError, OSError) as exc:
-        _fail(f"plan: {exc}")
+        fail(f"plan: {exc}")
     arrays = plan_and_score(body_obj, task_obj, planner_obj, probs)
     write_npz(out_path, arrays)
     _say_counts(out_path, arrays)
@@ -395,7 +273,7 @@ def evaluate(
         spec = RunSpec.from_resolved(config, label)
         if spec.architecture is None:
             assert spec.planner is not None  # a run without a network is a planner's run
-            _fail(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
+            fail(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
         weights = R.artifact(key, "weights", db=db, study=study)
         body, task = spec.component("body"), spec.component("task")
         net = scored_network(spec, body, task, weights=weights)
@@ -405,9 +283,9 @@ def evaluate(
             if len(probs["start"]) < net.chain:
                 raise ValueError(f"{problems}: run {key} drives chains of {net.chain} problems; the file has fewer")
     except DatabaseError as exc:
-        _fail(f"--db {db}: {exc}", exc.exit_code)
+        fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, OSError, ValueError, PluginError) as exc:
-        _fail(str(exc.args[0]) if exc.args else str(exc))
+        fail(str(exc.args[0]) if exc.args else str(exc))
     # the run's own budget rule (DESIGN §7): its planner's steps on each problem, scaled
     ev = score_network(net, probs, keep_trajectories=True)
     assert ev.trajectories is not None  # kept
@@ -417,43 +295,8 @@ def evaluate(
     _say_counts(out_path, arrays)
 
 
-@app.command()
-def view(
-    run_key: str = typer.Argument(..., help="Run key (or a unique prefix)."),
-    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
-    study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
-) -> None:
-    """Open a run's rerun recording in the rerun viewer."""
-    from callosum.framework.store import results as R
-
-    try:
-        path = R.artifact(run_key, "rollouts", db=db, study=study)
-    except DatabaseError as exc:
-        _fail(f"--db {db}: {exc}", exc.exit_code)
-    except (KeyError, OSError, ValueError) as exc:
-        _fail(str(exc.args[0]))
-    viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
-    raise typer.Exit(subprocess.call([viewer, str(path)]))
-
-
-@app.command()
-def plot(
-    target: str = typer.Argument(..., help="A study name, or a finished run's key (or a unique prefix)."),
-    kind: str = typer.Argument(..., help="trajectories, outcomes, curves, cmap or probes."),
-    out_path: Path = typer.Option(..., "--out", help="Figure file to write (.png; also .pdf, .svg)."),
-    db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
-    study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
-) -> None:
-    """Draw a figure of a run or a study (see callosum.framework.figures.plot)."""
-    from callosum.framework.figures.plot import PlotError, plot as draw
-
-    try:
-        path = draw(target, kind, out_path, db, study)
-    except PlotError as exc:
-        _fail(str(exc))
-    except DatabaseError as exc:
-        _fail(f"--db {db}: {exc}", exc.exit_code)
-    out.print(f"{path}: {kind} of {target}", markup=False, highlight=False)
+app.command()(cli_results.view)
+app.command()(cli_results.plot)
 
 
 @app.command()
@@ -469,6 +312,6 @@ def probe(
     try:
         ok = probe_once(run_key, name, sets, db, say=lambda m: out.print(m, markup=False))
     except (ProbeUsageError, KeyError, FileNotFoundError) as exc:
-        _fail(str(exc.args[0]) if exc.args else str(exc))
+        fail(str(exc.args[0]) if exc.args else str(exc))
     if not ok:
         raise typer.Exit(1)

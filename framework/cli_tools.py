@@ -9,19 +9,13 @@ from typing import Optional
 
 import typer
 
-from callosum.framework.store.db import DEFAULT_URL
+from callosum.framework.cli_shared import DB_HELP, DEFAULT_DB, err, fail, out, print_table
+from callosum.framework.store.errors import DatabaseError
 
 cache_app = typer.Typer(
     help="List or clear the on-disk cache (maps, teacher sets, trained networks).", no_args_is_help=True
 )
 export_app = typer.Typer(help="Export a study's runs to another tool.", no_args_is_help=True)
-DB_HELP = "SQLAlchemy URL of the results database."
-
-
-def _cli():  # the shared console, table printer and exit helper (imported late: cli imports this module)
-    from callosum.framework import cli
-
-    return cli
 
 
 @cache_app.command("ls")
@@ -33,10 +27,10 @@ def cache_ls() -> None:
 
     from callosum.framework.store.cache import cache_dir, entries, human_age, human_bytes, problem
 
-    cli, directory = _cli(), cache_dir()
+    directory = cache_dir()
     found = [e for e in entries(directory) if not e.only_lock]
     if not found:
-        cli.out.print(f"cache {directory}: empty", markup=False, highlight=False, soft_wrap=True)
+        out.print(f"cache {directory}: empty", markup=False, highlight=False, soft_wrap=True)
         return
     problems = {e.stem: problem(e, directory) for e in found if e.complete}
     rows = [
@@ -49,14 +43,14 @@ def cache_ls() -> None:
         )
         for e in found
     ]
-    cli._print_table(pd.DataFrame(rows, columns=["entry", "kind", "size", "age", "state"]))
+    print_table(pd.DataFrame(rows, columns=["entry", "kind", "size", "age", "state"]))
     total = sum(e.bytes for e in found)
-    cli.out.print(
+    out.print(
         f"cache {directory}: {len(found)} entries, {human_bytes(total)}", markup=False, highlight=False, soft_wrap=True
     )
     for stem, why in problems.items():
         if why:
-            cli.out.print(
+            out.print(
                 f"corrupt {stem}: {why}; rebuilt when next used (`callosum cache clear` removes it)",
                 markup=False,
                 highlight=False,
@@ -71,11 +65,10 @@ def cache_clear(
     """Remove cache entries (all, or those older than --older-than); prints what it freed."""
     from callosum.framework.store.cache import cache_dir, clear, human_bytes, parse_duration
 
-    cli = _cli()
     try:
         seconds = None if older_than is None else parse_duration(older_than)
     except ValueError as exc:
-        cli._fail(f"--older-than: {exc}")
+        fail(f"--older-than: {exc}")
     directory = cache_dir()
     removed, busy = clear(directory, seconds)
     shown = [e for e in removed if not e.only_lock]
@@ -84,34 +77,32 @@ def cache_clear(
     for e in shown:
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
     by_kind = f" ({', '.join(f'{k} {n}' for k, n in sorted(kinds.items()))})" if kinds else ""
-    cli.out.print(
+    out.print(
         f"cache {directory}: removed {len(shown)} entries{by_kind}, freed {human_bytes(freed)}",
         markup=False,
         highlight=False,
         soft_wrap=True,
     )
     if busy:
-        cli.out.print(
+        out.print(
             f"{len(busy)} entries in use by a running build were kept", markup=False, highlight=False, soft_wrap=True
         )
 
 
 def serve(
-    db: str = typer.Option(DEFAULT_URL, "--db", help=DB_HELP + " (a SQLite file)"),
+    db: str = typer.Option(DEFAULT_DB, "--db", help=DB_HELP + " (a SQLite file)"),
     port: int = typer.Option(8001, "--port", min=0, max=65535, help="Port to listen on."),
     host: str = typer.Option("127.0.0.1", "--host", help="Address to listen on (loopback by default)."),
 ) -> None:
     """Open the results database in Datasette: outcome tables beside their references, runs, links to their files."""
-    from callosum.framework.store.db import DatabaseError
     from callosum.framework.store.serve import ServeError, serve as run_serve
 
-    cli = _cli()
     try:
-        code = run_serve(db, host, port, say=lambda m: cli.err.print(m, markup=False, highlight=False, soft_wrap=True))
+        code = run_serve(db, host, port, say=lambda m: err.print(m, markup=False, highlight=False, soft_wrap=True))
     except ServeError as exc:
-        cli._fail(str(exc))
+        fail(str(exc))
     except DatabaseError as exc:
-        cli._fail(f"--db {db}: {exc}", exc.exit_code)
+        fail(f"--db {db}: {exc}", exc.exit_code)
     raise typer.Exit(code)
 
 
@@ -119,23 +110,21 @@ def serve(
 def export_mlflow(
     study: str = typer.Argument(..., help="Study name."),
     to: Path = typer.Option(..., "--to", help="MLflow tracking directory (file store) to write into."),
-    db: str = typer.Option(DEFAULT_URL, "--db", help=DB_HELP),
+    db: str = typer.Option(DEFAULT_DB, "--db", help=DB_HELP),
 ) -> None:
     """Write each run of a study as an MLflow run: params = resolved config, metrics, tags."""
-    from callosum.framework.store.db import DatabaseError
     from callosum.framework.store.mlflow_export import ExportError, export
 
-    cli = _cli()
     try:
         experiment, n, replaced = export(study, to, db)
     except ExportError as exc:
-        cli._fail(str(exc))
+        fail(str(exc))
     except DatabaseError as exc:
-        cli._fail(f"--db {db}: {exc}", exc.exit_code)
+        fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, FileNotFoundError) as exc:
-        cli._fail(str(exc.args[0]))
+        fail(str(exc.args[0]))
     again = f" ({replaced} exported before, replaced)" if replaced else ""
-    cli.out.print(
+    out.print(
         f"study {study!r}: {n} runs written to {to} as MLflow experiment {study!r} (id {experiment}){again}",
         markup=False,
         highlight=False,

@@ -24,7 +24,7 @@ import numpy as np
 from callosum.framework.contracts import as_problems
 from callosum.framework.learn.sequences import TeacherSequences
 from callosum.framework.learn.trained import training_dataset
-from callosum.framework.learn.training import loss_weights
+from callosum.framework.learn.weighting import loss_weights
 from callosum.framework.study import RunSpec, StudyError, load_study
 
 

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from callosum.framework.store import results
 
-from callosum.framework import runner
+from callosum.framework import worker
 from callosum.framework.cli import app
 
 STUDY = """\
@@ -83,19 +83,19 @@ def test_recording_is_an_artifact_rerun_accepts(env):
 
 
 def test_failed_run_is_recorded_and_study_goes_on(env, monkeypatch):
-    real = runner.evaluate_planner
+    real = worker.evaluate_planner
 
     def flaky(ctx):
         if ctx.spec.label == "nf1":
             raise RuntimeError("boom")
         return real(ctx)
 
-    monkeypatch.setattr(runner, "evaluate_planner", flaky)
+    monkeypatch.setattr(worker, "evaluate_planner", flaky)
     out = invoke("run", "tiny.toml")
     assert out.exit_code == 1 and "1 finished, 1 failed" in out.output
     runs = results.runs("tiny", db="sqlite:///results.db").set_index("label")
     assert runs.loc["nf1", "status"] == "failed" and "RuntimeError: boom" in runs.loc["nf1", "error"]
-    monkeypatch.setattr(runner, "evaluate_planner", real)
+    monkeypatch.setattr(worker, "evaluate_planner", real)
     retry = invoke("run", "tiny.toml")
     assert "1 finished, 0 failed, 1 already done" in retry.output
     runs = results.runs("tiny", db="sqlite:///results.db")
@@ -103,18 +103,18 @@ def test_failed_run_is_recorded_and_study_goes_on(env, monkeypatch):
 
 
 def test_interrupted_study_keeps_finished_runs(env, monkeypatch):
-    real = runner.evaluate_planner
+    real = worker.evaluate_planner
 
     def interrupt(ctx):
         if ctx.spec.label == "straight":
             raise KeyboardInterrupt
         return real(ctx)
 
-    monkeypatch.setattr(runner, "evaluate_planner", interrupt)
+    monkeypatch.setattr(worker, "evaluate_planner", interrupt)
     invoke("run", "tiny.toml")
     runs = results.runs("tiny", db="sqlite:///results.db")
     assert runs.label.tolist() == ["nf1"] and runs.status.tolist() == ["finished"]
-    monkeypatch.setattr(runner, "evaluate_planner", real)
+    monkeypatch.setattr(worker, "evaluate_planner", real)
     assert "1 finished, 0 failed, 1 already done" in invoke("run", "tiny.toml").output
 
 

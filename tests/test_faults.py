@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from callosum.framework.store import results
 
-from callosum.framework import runner
+from callosum.framework import worker
 from callosum.framework.cli import app
 
 CALLOSUM = Path(sys.executable).parent / "callosum"
@@ -134,7 +134,7 @@ def tiny_disk(tmp_path):
 def test_a_full_disk_fails_runs_cleanly(tmp_path, tiny_disk, monkeypatch, min_free) -> None:
     monkeypatch.chdir(tmp_path)
     if min_free is not None:  # let the runs start: the recording then fills the disk
-        monkeypatch.setattr(runner, "MIN_FREE_BYTES", min_free)
+        monkeypatch.setattr(worker, "MIN_FREE_BYTES", min_free)
     monkeypatch.setattr("callosum.framework.drive.recording.FLUSH_TIMEOUT_S", 10.0)
     (tmp_path / "s.toml").write_text(STUDY.format(workers=1, planner="straight-line", n=400))
     t0 = time.monotonic()

@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session
 from typer.testing import CliRunner
 
 from callosum.framework.cli import app
-from callosum.framework.store import db, results
+from callosum.framework.store import claims, db, engines, results, retry
 from test_db import T0, T1, make_study
 
 STUDY = """\
@@ -79,7 +79,7 @@ def _media(tmp_path: Path, *, shm: bool) -> tuple[Path, Path]:
 def read_only_media(monkeypatch):
     """Tests run as root, which writes any file: the media is made read-only where the
     store asks (its file system), so the store takes the read-only path."""
-    monkeypatch.setattr(db, "_read_only_fs", lambda path: Path(path).parent.name == "media")
+    monkeypatch.setattr(engines, "_read_only_fs", lambda path: Path(path).parent.name == "media")
 
 
 def test_a_read_only_database_reads_what_its_wal_holds(tmp_path, read_only_media) -> None:
@@ -95,25 +95,25 @@ def test_a_read_only_database_reads_what_its_wal_holds(tmp_path, read_only_media
 
 def test_a_wal_sqlite_cannot_read_in_place_is_read_from_a_copy(tmp_path, read_only_media, monkeypatch) -> None:
     media, _ = _media(tmp_path, shm=False)
-    monkeypatch.setattr(db, "_reads_in_place", lambda path: False)  # no -shm, and none can be made there
+    monkeypatch.setattr(engines, "_reads_in_place", lambda path: False)  # no -shm, and none can be made there
     url = f"sqlite:///{media / 'results.db'}"
-    copies = len(db._COPIES)
+    copies = len(engines._COPIES)
     assert sorted(results.runs("s", db=url).status) == ["finished", "finished"]
     key = make_study().runs[1].key
     assert results.artifact(key, "weights", db=url) == media / "weights.bin"  # the database's folder, checksum verified
-    assert len(db._COPIES) == copies + 1  # copied once, read from the copy by every reader
+    assert len(engines._COPIES) == copies + 1  # copied once, read from the copy by every reader
     assert sorted(p.name for p in media.iterdir()) == ["results.db", "results.db-wal", "weights.bin"]
 
 
 def test_a_wal_that_cannot_be_read_or_copied_is_refused_in_one_line(tmp_path, read_only_media, monkeypatch) -> None:
     media, _ = _media(tmp_path, shm=False)
-    monkeypatch.setattr(db, "_reads_in_place", lambda path: False)
-    monkeypatch.setattr(db, "_COPIES", {})
+    monkeypatch.setattr(engines, "_reads_in_place", lambda path: False)
+    monkeypatch.setattr(engines, "_COPIES", {})
 
     def no_room(src, dst, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(db.shutil, "copyfile", no_room)
+    monkeypatch.setattr(engines.shutil, "copyfile", no_room)
     result = CliRunner().invoke(app, ["results", "--db", f"sqlite:///{media / 'results.db'}"])
     lines = result.output.strip().splitlines()
     assert result.exit_code == 2 and len(lines) == 1, result.output
@@ -156,7 +156,7 @@ def _fill(engine, statements: tuple[str, ...], full: dict[str, bool]) -> None:
 
 
 def test_a_full_disk_puts_a_runs_files_back_and_keeps_what_they_replaced(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr(db, "FULL_RETRY_S", 0.2)
+    monkeypatch.setattr(retry, "FULL_RETRY_S", 0.2)
     engine = db.connect(f"sqlite:///{tmp_path / 'results.db'}")
     study = make_study()
     spec = study.runs[0]
@@ -197,7 +197,7 @@ def test_a_full_disk_puts_a_runs_files_back_and_keeps_what_they_replaced(tmp_pat
 def full_disk(monkeypatch):
     """Every engine the driver opens meets a full disk (on the statements named) once the
     first run is recorded, or from the start."""
-    monkeypatch.setattr(db, "FULL_RETRY_S", 1.0)
+    monkeypatch.setattr(retry, "FULL_RETRY_S", 1.0)
     state = {"on": False, "when": "never", "statements": ()}
     connect, record = db.connect, db.record_run
 
@@ -283,7 +283,7 @@ def test_a_live_driver_on_this_host_keeps_its_claim_however_old_its_heartbeat(tm
     host = os.uname().nodename
     driver = subprocess.Popen(["sleep", "60"])  # a live driver whose heartbeat a lock blocks
     try:
-        started = db._process_stat(driver.pid)
+        started = claims.process_stat(driver.pid)
         owner = f"{host}:{driver.pid}:live" + (f":{started[1]}" if started else "")
         assert db.claim_run(engine, study, study.runs[0], owner, stale_after_s=60)
         reused = f"{host}:{driver.pid}:gone:1"  # its pid since taken by another process

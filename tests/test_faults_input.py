@@ -23,7 +23,7 @@ import pytest
 from typer.testing import CliRunner
 
 from callosum.framework.cli import app
-from callosum.framework.store import db
+from callosum.framework.store import engines
 from callosum.framework.study.names import LABEL_MAX, NAME_MAX, run_folder, study_folder
 from test_bad_input import PLAN, refused
 from test_cli import STUDY
@@ -110,12 +110,12 @@ def test_the_url_sets_the_timeout_and_a_bad_setting_is_refused(env, hung, monkey
 def test_every_server_connection_has_its_timeouts() -> None:
     from sqlalchemy import make_url
 
-    args = db._server_timeouts(make_url("postgresql+psycopg://u@h/d"))
+    args = engines.server_timeouts(make_url("postgresql+psycopg://u@h/d"))
     assert args["connect_timeout"] == 30 and args["tcp_user_timeout"] == 30_000 and args["keepalives"] == 1
     assert args["options"] == "-c statement_timeout=300000"
-    given = db._server_timeouts(make_url("postgresql+psycopg2://u@h/d?connect_timeout=5&options=-c%20x%3D1"))
+    given = engines.server_timeouts(make_url("postgresql+psycopg2://u@h/d?connect_timeout=5&options=-c%20x%3D1"))
     assert given["tcp_user_timeout"] == 5000 and "connect_timeout" not in given and "options" not in given
-    assert db._server_timeouts(make_url("sqlite:///r.db")) == {}
+    assert engines.server_timeouts(make_url("sqlite:///r.db")) == {}
 
 
 # --- item 10 (and 5): dask schedulers

@@ -15,10 +15,10 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from callosum.framework import runner
+from callosum.framework import worker
 from callosum.framework.cli import app
-from callosum.framework.learn import training as T
-from callosum.framework.learn.training import CheckpointWarning
+from callosum.framework.learn import loop
+from callosum.framework.learn.checkpoints import CheckpointWarning
 from callosum.framework.store import cache, db, results
 from callosum.framework.study import parse_study
 from test_networks import _train, small_set  # noqa: F401  (small_set is a fixture)
@@ -69,7 +69,7 @@ def interrupted_after(epochs: int, small_set, checkpoint: Path, monkeypatch) -> 
             pass
 
     with monkeypatch.context() as m:
-        m.setattr(T, "progress_bar", lambda *a: contextlib.nullcontext(Dies()))
+        m.setattr(loop, "progress_bar", lambda *a: contextlib.nullcontext(Dies()))
         with pytest.raises(KeyboardInterrupt):
             _train(small_set, 3, checkpoint)
 
@@ -166,18 +166,18 @@ def test_run_rebuild_recomputes_a_corrupt_or_deleted_artifact_bit_identically(st
 def test_a_rebuild_that_differs_or_fails_keeps_the_recorded_result(studied, monkeypatch) -> None:
     key, url = studied, "sqlite:///r.db"
     before, sha = repeatable(), db.file_sha256(results.artifact(key, "weights", db=url))
-    real = runner.train_and_evaluate
+    real = worker.train_and_evaluate
 
     def another_result(ctx):
         out = real(ctx)
         out.metrics = [m._replace(value=m.value + 1) if m.name == "reached" else m for m in out.metrics]
         return out
 
-    monkeypatch.setattr(runner, "train_and_evaluate", another_result)
+    monkeypatch.setattr(worker, "train_and_evaluate", another_result)
     differs = invoke("run", "s.toml", "--db", url, "--rebuild", key[:10])
     assert differs.exit_code == 1 and "not rebuilt" in differs.output
     assert "the rebuild differs from the recorded result (metric 'reached'" in differs.output
-    monkeypatch.setattr(runner, "train_and_evaluate", lambda ctx: 1 / 0)
+    monkeypatch.setattr(worker, "train_and_evaluate", lambda ctx: 1 / 0)
     fails = invoke("run", "s.toml", "--db", url, "--rebuild", key[:10])
     assert fails.exit_code == 1 and "the rebuild failed (ZeroDivisionError" in fails.output
     assert repeatable().equals(before) and set(results.runs("rebuild", db=url).status) == {"finished"}

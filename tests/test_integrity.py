@@ -12,13 +12,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from callosum.framework import cli
+from callosum.framework import cli, cli_results
 
 from callosum.framework.store import db
 from callosum.framework.learn.networks import save_weights
 from callosum.framework.learn.trained import build_network
 from callosum.framework.study import parse_study
-from callosum.framework.learn.training import CheckpointWarning, load_checkpoint
+from callosum.framework.learn.checkpoints import CheckpointWarning, load_checkpoint
 from test_networks import _train, small_set  # noqa: F401  (small_set is a fixture)
 
 NOW = datetime(2024, 1, 1, tzinfo=timezone.utc)
@@ -68,7 +68,7 @@ def test_a_run_in_several_studies_is_picked_with_study(trained, tmp_path, monkey
     ok = invoke("evaluate", trained[:8], "--problems", "p.npz", "--out", "e.npz", "--study", "second")
     assert ok.exit_code == 0, ok.output
     opened = []
-    monkeypatch.setattr(cli.subprocess, "call", lambda argv: opened.append(argv[-1]) or 0)
+    monkeypatch.setattr(cli_results.subprocess, "call", lambda argv: opened.append(argv[-1]) or 0)
     assert invoke("view", trained[:8]).exit_code == 2
     assert invoke("view", trained[:8], "--study", "first").exit_code == 0
     assert opened == [str(tmp_path / "runs" / "first" / "rollouts.rrd")]
@@ -83,7 +83,7 @@ def test_a_changed_artifact_is_refused(trained, tmp_path, monkeypatch) -> None:
     assert bad.exit_code == 2 and f"{weights}: checksum mismatch" in bad.output, bad.output
     assert not (tmp_path / "e.npz").exists()
     (tmp_path / "runs" / "second" / "rollouts.rrd").write_bytes(b"another recording")
-    monkeypatch.setattr(cli.subprocess, "call", lambda argv: pytest.fail("opened a changed recording"))
+    monkeypatch.setattr(cli_results.subprocess, "call", lambda argv: pytest.fail("opened a changed recording"))
     view = invoke("view", trained, "--study", "second")
     assert view.exit_code == 2 and "rollouts.rrd: checksum mismatch" in view.output
     (tmp_path / "runs" / "second" / "rollouts.rrd").unlink()

@@ -12,7 +12,8 @@ import torch
 
 from callosum.framework.configs import TrainingConfig
 from callosum.framework.learn.datasets import teacher_dataset
-from callosum.framework.learn.training import make_optimizer, train_pairs
+from callosum.framework.learn.loop import make_optimizer
+from callosum.framework.learn.training import train_pairs
 from callosum.framework.plugins import registry
 from callosum.framework.probes import RunShape
 from callosum.framework.learn.trained import trained_network

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from callosum.framework.configs import TrainingConfig
-from callosum.framework.contracts import AuxiliaryNetwork
+from callosum.framework.capabilities import AuxiliaryNetwork
 from callosum.framework.learn import auxiliary
 from callosum.framework.learn.datasets import teacher_dataset
 from callosum.framework.learn.training import train_pairs

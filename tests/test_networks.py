@@ -85,7 +85,7 @@ def test_training_lowers_the_loss_and_is_deterministic(small_set, tmp_path):
 def test_interrupted_training_resumes_from_its_checkpoint(small_set, tmp_path, monkeypatch, average):
     import contextlib
 
-    import callosum.framework.learn.training as T
+    import callosum.framework.learn.loop as loop
 
     straight, _ = _train(small_set, 3, tmp_path / "s.pt", average=average)
 
@@ -97,12 +97,12 @@ def test_interrupted_training_resumes_from_its_checkpoint(small_set, tmp_path, m
         def note(self, text):
             pass
 
-    real = T.progress_bar
-    monkeypatch.setattr(T, "progress_bar", lambda *a: contextlib.nullcontext(DiesAfterFirstEpoch()))
+    real = loop.progress_bar
+    monkeypatch.setattr(loop, "progress_bar", lambda *a: contextlib.nullcontext(DiesAfterFirstEpoch()))
     with pytest.raises(KeyboardInterrupt):
         _train(small_set, 3, tmp_path / "r.pt", average=average)
     assert (tmp_path / "r.pt").exists()
-    monkeypatch.setattr(T, "progress_bar", real)
+    monkeypatch.setattr(loop, "progress_bar", real)
     resumed, result = _train(small_set, 3, tmp_path / "r.pt", average=average)
     assert [e for name, e, _ in result.metrics if name == "val_loss"] == [0, 1, 2]
     for a, b in zip(straight.state_dict().values(), resumed.state_dict().values()):
@@ -216,7 +216,8 @@ def test_select_keeps_the_epoch_whose_rollouts_reach_most(small_set, body, tmp_p
     from callosum.framework.configs import RelabelConfig, SelectConfig
     from callosum.framework.drive.rollout import drive
     from callosum.framework.drive.scoring import score
-    from callosum.framework.learn.training import split_by_trajectory, train_pairs
+    from callosum.framework.learn.pairs import split_by_trajectory
+    from callosum.framework.learn.training import train_pairs
 
     cfg = TrainingConfig(
         trajectories=150, epochs=3, patience=50, batch_size=256, validation=0.3,
@@ -249,21 +250,22 @@ def test_average_keeps_the_moving_average_of_the_weights_step_by_step(small_set,
     """training.average: an exponential moving average of the weights after every step
     (decay d: a ← d·a + (1 − d)·w, the first step copied) is what is validated and kept,
     while training itself goes on from the weights as trained."""
-    import callosum.framework.learn.training as T
+    import callosum.framework.learn.loop as loop
+    from callosum.framework.learn.training import train_pairs
 
     steps: list[list[torch.Tensor]] = []
-    real = T.make_optimizer
+    real = loop.make_optimizer
 
     def recording(model, cfg):
         optimizer = real(model, cfg)
         optimizer.register_step_post_hook(lambda *_: steps.append([p.detach().clone() for p in model.parameters()]))
         return optimizer
 
-    monkeypatch.setattr(T, "make_optimizer", recording)
+    monkeypatch.setattr(loop, "make_optimizer", recording)
     torch.manual_seed(0)
     net = FeedForward(8, 4, (16, 16), 80.0)
     cfg = TrainingConfig(trajectories=150, epochs=1, patience=50, batch_size=256, average=0.7)
-    T.train_pairs(net, small_set, cfg, tmp_path / "c.pt", 0)
+    train_pairs(net, small_set, cfg, tmp_path / "c.pt", 0)
     assert len(steps) > 3
     expected = steps[0]
     for weights in steps[1:]:

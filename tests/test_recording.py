@@ -184,7 +184,7 @@ def test_a_chained_run_records_each_chains_first_movement(tmp_path, body):
     from callosum.framework.drive.scoring import Scores
     from callosum.framework.drive.trajectories import Trajectories
     from callosum.framework.resolve import resolve
-    from callosum.framework.runner import RunContext
+    from callosum.framework.worker import RunContext
     from callosum.framework.study import parse_study
 
     (spec,) = parse_study(CHAINED, "chained.toml").runs

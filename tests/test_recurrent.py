@@ -387,7 +387,7 @@ def test_relabelling_adds_own_rollout_sequences_and_resumes(visual_set, visual, 
 
 
 def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual, tmp_path, monkeypatch):
-    import callosum.framework.learn.training as training_module
+    import callosum.framework.learn.phases as phases_module
     from callosum.framework.configs import RelabelConfig
     from callosum.framework.learn.sequences import train_sequences
 
@@ -403,19 +403,19 @@ def test_interrupted_relabelling_resumes_to_the_same_weights(visual_set, visual,
     whole = net("recurrent", visual)
     train_sequences(whole, visual_set, cfg, tmp_path / "a" / "c.pt", 0, planner=planner, rollout=roll)
 
-    real = training_module.own_rollout_sequences
+    real = phases_module.own_rollout_sequences
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(training_module, "own_rollout_sequences", interrupted)
+    monkeypatch.setattr(phases_module, "own_rollout_sequences", interrupted)
     (tmp_path / "b").mkdir()
     with pytest.raises(KeyboardInterrupt):
         train_sequences(
             net("recurrent", visual), visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner, rollout=roll
         )
     assert (tmp_path / "b" / "c.phase0.pt").exists()  # the finished phase is kept
-    monkeypatch.setattr(training_module, "own_rollout_sequences", real)
+    monkeypatch.setattr(phases_module, "own_rollout_sequences", real)
     resumed = net("recurrent", visual)
     train_sequences(resumed, visual_set, cfg, tmp_path / "b" / "c.pt", 0, planner=planner, rollout=roll)
     for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):
@@ -572,7 +572,7 @@ def test_near_contact_weighs_teacher_samples_by_clearance_and_keeps_the_mean(vis
 
 
 def test_subset_weights_weigh_pair_training_rows_by_their_trajectory(body):
-    from callosum.framework.learn.training import dataset_tensors
+    from callosum.framework.learn.pairs import dataset_tensors
 
     task = build("task", "dual", {"visual": {"targets": "one-or-two"}})
     data = teacher_dataset(body, task, build("planner", "nf1"), 40, seed=3)

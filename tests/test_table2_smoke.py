@@ -83,7 +83,7 @@ def test_table2_smoke(tmp_path, monkeypatch):
 
 
 def test_dual_halves_are_scored_on_their_own_problems(body):
-    from callosum.framework.runner import evaluation_problems
+    from callosum.framework.drive.protocol import evaluation_problems
     from callosum.framework.study import parse_study
 
     study = parse_study(STUDY, "smoke.toml")

@@ -19,7 +19,7 @@ import torch
 
 from callosum.framework.configs import RolloutConfig
 from callosum.framework.contracts import as_problems, problem_arrays
-from callosum.framework.learn.networks import Network
+from callosum.framework.network import Network
 from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.drive.trajectories import Trajectories
 from callosum.framework.progress import progress_bar

@@ -175,11 +175,11 @@ def _cmap(named: Named, db: Any) -> Any:
 def _probes(named: Named, db: Any) -> Any:
     from callosum.framework.figures.montage import montage
     from callosum.framework.probes import store
-    from callosum.framework.store.db import file_sha256
-    from callosum.framework.store.results import _engine
+    from callosum.framework.store.paths import file_sha256
+    from callosum.framework.store.reading import engine_for
 
     images = []
-    with _engine(db) as engine:
+    with engine_for(db) as engine:
         done = store.probe_runs(engine, [r.key for r in named.runs])
         done = done[done["status"] == "finished"]
         labels = {r.key: r.label or r.key[:8] for r in named.runs}

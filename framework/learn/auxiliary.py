@@ -1,7 +1,7 @@
 """Auxiliary training targets: an optional part of a network trained on pairs.
 
 A network that also provides ``auxiliary_targets(body, postures)`` and
-``auxiliary_loss(x, targets)`` (:class:`callosum.framework.contracts.AuxiliaryNetwork`)
+``auxiliary_loss(x, targets)`` (:class:`callosum.framework.capabilities.AuxiliaryNetwork`)
 is trained on the weighted MSE of its movements *plus* ``auxiliary_loss`` on the same
 minibatch: :func:`auxiliary_targets` asks it, once before training, for a target row
 per training sample, computed from the sample's posture and the body (e.g. the
@@ -9,7 +9,7 @@ per training sample, computed from the sample's posture and the body (e.g. the
 network that answers None (or has no such method) is trained exactly as before: the
 loop's arithmetic and random draws are untouched.
 
-The rows follow :func:`callosum.framework.learn.training.dataset_tensors`: the
+The rows follow :func:`callosum.framework.learn.pairs.dataset_tensors`: the
 dataset's samples, then its goal samples (drawn again from the same seed). The
 validation loss, which picks the epoch kept, stays the movement loss alone: a run is
 kept for what it is scored on.
@@ -29,8 +29,8 @@ if TYPE_CHECKING:
 
 
 def sample_postures(dataset: TeacherDataset, cfg: TrainingConfig, seed: int) -> np.ndarray:
-    """The posture of every row of :func:`~callosum.framework.learn.training.dataset_tensors`."""
-    from callosum.framework.learn.training import goal_samples
+    """The posture of every row of :func:`~callosum.framework.learn.pairs.dataset_tensors`."""
+    from callosum.framework.learn.pairs import goal_samples
 
     postures = np.asarray(dataset.arrays["posture"], dtype=float)
     if cfg.goal_samples:

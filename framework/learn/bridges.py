@@ -17,7 +17,7 @@ from callosum.framework.store.db import DEFAULT_URL
 
 def load_network(run: str, db: str | Engine = DEFAULT_URL, study: str | None = None) -> Any:
     """The trained network of finished run ``run`` (a key or unique prefix; ``study``
-    for a key in several studies), ready to use: a :class:`callosum.framework.learn.networks.Network`
+    for a key in several studies), ready to use: a :class:`callosum.framework.network.Network`
     (a ``torch.nn.Module``) with the run's trained weights (checked against their
     sha256), in eval mode, its named connection blocks in ``net.blocks``, driven one step
     at a time by ``net.step(x, state)`` (``x``: the task's input code, (batch,

@@ -6,7 +6,7 @@ then the teacher's postures in order (teacher forcing) with the teacher's output
 targets, then ``hold`` steps resting at the final posture (output 0); with a training
 ``delay`` d, the output d steps later answers each input.
 Trajectories are batched with others of similar length (little padding). The shared
-epoch loop (:func:`callosum.framework.learn.training.fit`) does the rest: early stopping on held-out
+epoch loop (:func:`callosum.framework.learn.loop.fit`) does the rest: early stopping on held-out
 trajectories, checkpoints, resume.
 """
 
@@ -24,15 +24,10 @@ from callosum.framework.contracts import Problems, as_problems
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.relabel import Relabelled
 from callosum.framework.drive.protocol import require_chained
-from callosum.framework.learn.training import (
-    Objective,
-    Relabelling,
-    TrainResult,
-    loss_weights,
-    phased_training,
-    subset_weights,
-    validation_trajectories,
-)
+from callosum.framework.learn.loop import Objective, TrainResult
+from callosum.framework.learn.pairs import validation_trajectories
+from callosum.framework.learn.phases import Relabelling, phased_training
+from callosum.framework.learn.weighting import loss_weights, subset_weights
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Planner

@@ -107,7 +107,7 @@ def build_network(spec: RunSpec, body: Body, task: Task, builder: ArchitectureBu
 
     builder = builder if builder is not None else spec.component("architecture")
     torch.manual_seed(training_seed(spec.seed))
-    # every architecture's network subclasses learn.networks.Network (the Network contract)
+    # every architecture's network subclasses network.Network (the Network contract)
     return cast("Network", builder.build(task.n_inputs, body.n_joints, task, output_scale(spec, body)))
 
 

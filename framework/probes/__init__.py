@@ -8,8 +8,10 @@ is a ``file:line`` error, not a failure after training), and ``run(context)`` â†
 :class:`ProbeResult`. Trials come from :meth:`ProbeContext.collect`, which records
 hidden activity through the ordinary rollout (:mod:`callosum.framework.probes.record`).
 A probe that needs an optional part of the network contract returns
-:func:`callosum.framework.contracts.missing_capability` from ``unfit`` (it names the
-missing member). Plugin authors import these names from :mod:`callosum.api`.
+:func:`callosum.framework.capabilities.missing_capability` from ``unfit`` (it names the
+missing member). The protocol a probe object satisfies, and :class:`RunShape`, are in
+:mod:`callosum.framework.contracts` (below this layer: a study's checks call ``unfit``).
+Plugin authors import these names from :mod:`callosum.api`.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 
 from callosum.framework.configs import RolloutConfig
+from callosum.framework.contracts import RunShape as RunShape  # a probe's unfit(shape) sees one
 from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.probes.record import Record, Units, collect, units_of
 
@@ -101,19 +104,6 @@ class Rows:
 
     def __len__(self) -> int:
         return sum(len(p["value"]) for p in self._parts)
-
-
-@dataclass(frozen=True)
-class RunShape:
-    """What a study check knows of a run before training: its task and its network
-    (built, untrained), enough to tell whether a probe fits."""
-
-    task: Task
-    network: Any
-
-    @property
-    def recurrent(self) -> bool:
-        return bool(getattr(self.network, "recurrent", False))
 
 
 @dataclass

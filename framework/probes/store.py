@@ -18,7 +18,7 @@ from typing import Any, cast
 
 import numpy as np
 import pandas as pd
-from sqlalchemy import Engine, Table, insert, inspect, select
+from sqlalchemy import Engine, Table, insert, select
 from sqlalchemy.orm import Session
 
 from callosum.framework.store.db import (
@@ -30,8 +30,9 @@ from callosum.framework.store.db import (
     path_resolver,
     stored_path,
 )
+from callosum.framework.store.probe_results import RESULT_COLUMNS as RESULT_COLUMNS  # the columns of frame()
+from callosum.framework.store.probe_results import has_probe_tables, probe_frame
 
-RESULT_COLUMNS = ["run", "probe", "probe_key", "unit", "layer", "side", "condition", "step", "name", "value"]
 # a declarative class's __table__ is its Table (SQLAlchemy types it as the wider FromClause)
 _TABLES = cast("list[Table]", [ProbeRunRow.__table__, ProbeResultRow.__table__, ProbeArtifactRow.__table__])
 
@@ -44,7 +45,7 @@ def ensure_tables(engine: Engine) -> None:
 def _readable(engine: Engine) -> bool:
     """Whether the probe tables exist: readers never create them (a database may be
     read-only, or older than they are), they just find no probe results."""
-    return inspect(engine).has_table(ProbeRunRow.__tablename__)
+    return has_probe_tables(engine)
 
 
 def finished(engine: Engine, run_keys: Iterable[str]) -> set[tuple[str, str]]:
@@ -113,32 +114,9 @@ def _records(run_id: int, run_key: str, probe: str, key: str, columns: Mapping[s
 
 
 def frame(engine: Engine, run_keys: Iterable[str], probe: str | None = None) -> pd.DataFrame:
-    """Tidy rows of the finished probe runs on these runs (columns :data:`RESULT_COLUMNS`)."""
-    if not _readable(engine):
-        return pd.DataFrame(columns=RESULT_COLUMNS).astype({"unit": "int64", "step": "int64", "value": "float64"})
-    query = (
-        select(
-            ProbeResultRow.run_key,
-            ProbeResultRow.probe,
-            ProbeResultRow.probe_key,
-            ProbeResultRow.unit,
-            ProbeResultRow.layer,
-            ProbeResultRow.side,
-            ProbeResultRow.condition,
-            ProbeResultRow.step,
-            ProbeResultRow.name,
-            ProbeResultRow.value,
-        )
-        .join(ProbeRunRow)
-        .where(ProbeRunRow.status == "finished", ProbeRunRow.run_key.in_(list(run_keys)))
-        .order_by(ProbeResultRow.id)
-    )
-    if probe is not None:
-        query = query.where(ProbeRunRow.probe == probe)
-    with Session(engine) as session:
-        rows = session.execute(query).all()
-    out = pd.DataFrame(rows, columns=RESULT_COLUMNS)
-    return out.astype({"unit": "int64", "step": "int64", "value": "float64"})
+    """Tidy rows of the finished probe runs on these runs (columns :data:`RESULT_COLUMNS`;
+    the store reads them: :func:`callosum.framework.store.probe_results.probe_frame`)."""
+    return probe_frame(engine, run_keys, probe)
 
 
 def probe_runs(engine: Engine, run_keys: Iterable[str]) -> pd.DataFrame:

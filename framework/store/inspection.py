@@ -17,7 +17,10 @@ from typing import Any
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
-from callosum.framework.store.db import DEFAULT_URL, RunRow, StudyRow, flatten, path_resolver, run_provenance
+from callosum.framework.store.engines import DEFAULT_URL
+from callosum.framework.store.paths import path_resolver
+from callosum.framework.store.reading import engine_for, run_provenance, shown_db
+from callosum.framework.store.schema import RunRow, StudyRow, flatten
 from callosum.framework.store.metric import Metric
 
 _MISSING = "—"
@@ -54,9 +57,7 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
     """The run whose key starts with ``run`` (in ``study``, if given), of any status.
     Raises KeyError naming the candidates when none or several match, or when the key
     is in several studies and ``study`` is not given."""
-    from callosum.framework.store.results import _describe, _engine
-
-    with _engine(db) as engine, Session(engine) as session:
+    with engine_for(db) as engine, Session(engine) as session:
         resolve = path_resolver(engine)  # artifacts' paths, absolute (stored relative to the database)
         query = (
             select(RunRow, StudyRow.name)
@@ -68,7 +69,7 @@ def run_record(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = 
             query = query.where(StudyRow.name == study)
         rows = session.execute(query).all()
         keys = sorted({r.key for r, _ in rows})
-        where = f"{_describe(db)}" + (f" study {study!r}" if study else "")
+        where = f"{shown_db(db)}" + (f" study {study!r}" if study else "")
         if len(keys) != 1:
             raise KeyError(
                 f"run {run!r}: {len(keys)} runs match in {where}"

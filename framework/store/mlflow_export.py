@@ -25,7 +25,10 @@ from typing import Any
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
-from callosum.framework.store.db import DEFAULT_URL, ArtifactRow, RunRow, StudyRow, flatten, path_resolver
+from callosum.framework.store.engines import DEFAULT_URL
+from callosum.framework.store.paths import path_resolver
+from callosum.framework.store.reading import engine_for, study_run_rows
+from callosum.framework.store.schema import ArtifactRow, RunRow, StudyRow, flatten
 
 INSTALL = "callosum export mlflow needs MLflow: pip install 'callosum[mlflow]' (or pip install mlflow-skinny)"
 STATUS = {"finished": "FINISHED", "failed": "FAILED", "running": "RUNNING"}
@@ -67,10 +70,8 @@ def _text(value: Any, limit: int) -> str:
 def study_runs(study: str, db: str | Engine = DEFAULT_URL) -> tuple[str, list[MlflowRun]]:
     """(the study's description, its runs mapped to MLflow): the runs of the study file as
     last run, in its order, any status. Raises KeyError for an unknown study."""
-    from callosum.framework.store.results import _engine, _runs
-
-    rows = _runs(study, db, load_metrics=True)
-    with _engine(db) as engine, Session(engine) as session:
+    rows = study_run_rows(study, db, load_metrics=True)
+    with engine_for(db) as engine, Session(engine) as session:
         resolve = path_resolver(engine)
         description = session.scalar(select(StudyRow.description).where(StudyRow.name == study)) or ""
         files: dict[int, list[tuple[str, str]]] = {}

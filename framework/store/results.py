@@ -12,8 +12,6 @@ reader, :func:`curves`; :func:`metrics` still lists them (``step`` = epoch), but
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -21,18 +19,12 @@ import pandas as pd
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
-from callosum.framework.store.db import (
-    DEFAULT_URL,
-    ArtifactRow,
-    RunRow,
-    StudyRow,
-    connect,
-    file_sha256,
-    flatten,
-    path_resolver,
-    run_provenance,
-)
-from callosum.framework.study import RunSpec
+from callosum.framework.store.engines import DEFAULT_URL
+from callosum.framework.store.paths import file_sha256, path_resolver
+from callosum.framework.store.probe_results import probe_frame
+from callosum.framework.store.reading import engine_for, run_provenance, shown_db, study_row, study_run_rows
+from callosum.framework.store.schema import ArtifactRow, RunRow, StudyRow, flatten
+from callosum.framework.study.spec import RunSpec
 
 RUN_COLUMNS = ["study", "run", "label", "status", "seed"]
 METRIC_COLUMNS = ["name", "step", "value"]
@@ -45,7 +37,7 @@ def metrics(
     """One row per metric value: ``study, run, label, status, seed``, the params, then
     ``name, step, value``. Finished runs of the study file as last run, unless
     ``include_failed`` (failed ones too) or ``retired`` (runs since edited out, too)."""
-    rows = _runs(study, db, load_metrics=True, retired=retired)
+    rows = study_run_rows(study, db, load_metrics=True, retired=retired)
     if not include_failed:
         rows = [r for r in rows if r.status == "finished"]
     params = _params(rows)
@@ -67,7 +59,7 @@ def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     >>> frame[frame.status == "failed"][["run", "label", "error"]]      # doctest: +SKIP
     >>> frame.groupby("architecture.hidden").size()  # list params are tuples: groupable  # doctest: +SKIP
     """
-    rows = _runs(study, db, load_metrics=False)
+    rows = study_run_rows(study, db, load_metrics=False)
     params = _params(rows)
     records = [
         {
@@ -100,8 +92,8 @@ def unfinished(study: str, db: str | Engine = DEFAULT_URL) -> tuple[int, int]:
     """(runs of the study file as last run that have not finished, runs in that file):
     an interrupted ``callosum run`` of an edited file leaves its new runs unfinished, and
     the default views, which show the file's runs only, then show fewer rows."""
-    with _engine(db) as engine, Session(engine) as session:
-        row = _study_row(session, study)
+    with engine_for(db) as engine, Session(engine) as session:
+        row = study_row(session, study)
         if row is None:
             return 0, 0
         keys = {c.key for c in row.current}
@@ -174,7 +166,7 @@ def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
         .agg(n="count", mean="mean", sd="std")
         .reset_index()
     )
-    with _engine(db) as engine, Session(engine) as session:
+    with engine_for(db) as engine, Session(engine) as session:
         ref = json.loads(session.scalar(select(StudyRow.reference).where(StudyRow.name == study)) or "{}")
     stats["reference"] = [ref.get(label, {}).get(m, float("nan")) for label, m in zip(stats["label"], stats["metric"])]
     return stats
@@ -243,7 +235,7 @@ def outcome_table(stats: pd.DataFrame) -> pd.DataFrame:
 
 def studies(db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     """One row per study: name, description, number of runs, how many finished."""
-    with _engine(db) as engine, Session(engine) as session:
+    with engine_for(db) as engine, Session(engine) as session:
         records = [
             {
                 "study": s.name,
@@ -261,13 +253,13 @@ def run_config(
 ) -> tuple[str, str | None, dict[str, Any]]:
     """(key, label, resolved config) of the one finished run whose key starts with ``run``
     (in ``study``, if given)."""
-    with _engine(db) as engine, Session(engine) as session:
+    with engine_for(db) as engine, Session(engine) as session:
         query = select(RunRow).join(StudyRow).where(RunRow.key.startswith(run), RunRow.status == "finished")
         rows = list(session.scalars(query if study is None else query.where(StudyRow.name == study)))
         keys = sorted({r.key for r in rows})
         if len(keys) != 1:
             raise KeyError(
-                f"run {run!r}: {len(keys)} finished runs match in {_describe(db)}"
+                f"run {run!r}: {len(keys)} finished runs match in {shown_db(db)}"
                 + (f" study {study!r}" if study else "")
                 + (f" ({', '.join(keys[:5])})" if keys else "")
             )
@@ -277,7 +269,7 @@ def run_config(
 def run_spec(run: str, db: str | Engine = DEFAULT_URL, *, study: str | None = None) -> RunSpec:
     """The :class:`RunSpec` of the one finished run whose key starts with ``run``, rebuilt
     from its stored config and code ids, so that its key is the stored one."""
-    with _engine(db) as engine, Session(engine) as session:
+    with engine_for(db) as engine, Session(engine) as session:
         key, _, _ = run_config(run, engine, study=study)
         row = session.scalars(select(RunRow).where(RunRow.key == key, RunRow.status == "finished")).first()
         assert row is not None  # run_config found this finished run
@@ -295,7 +287,7 @@ def artifacts(
     and study, absolute: stored relative to a SQLite database's folder (or absolute), they
     read the same from any working directory. Unverified: :func:`artifact` checks the file
     against its checksum."""
-    with _engine(db) as engine, Session(engine) as session:
+    with engine_for(db) as engine, Session(engine) as session:
         resolve = path_resolver(engine)
         query = select(ArtifactRow.path).join(RunRow).join(StudyRow).where(RunRow.key.startswith(run))
         if name is not None:
@@ -310,7 +302,7 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
     with it, so that a changed or damaged file is never used. A run key in several
     studies needs ``study``. Raises KeyError (no such artifact, or ambiguous),
     FileNotFoundError, or ValueError (checksum mismatch), each naming run and file."""
-    with _engine(db) as engine, Session(engine) as session:
+    with engine_for(db) as engine, Session(engine) as session:
         resolve = path_resolver(engine)
         query = (
             select(ArtifactRow, StudyRow.name, StudyRow.path, RunRow.key)
@@ -321,7 +313,7 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
         rows = session.execute(query if study is None else query.where(StudyRow.name == study)).all()
     if not rows:
         raise KeyError(
-            f"run {run!r}{f' of study {study!r}' if study else ''} has no {name!r} artifact in {_describe(db)}"
+            f"run {run!r}{f' of study {study!r}' if study else ''} has no {name!r} artifact in {shown_db(db)}"
         )
     if len(rows) > 1:
         studies = ", ".join(sorted({s for _, s, _, _ in rows}))
@@ -338,48 +330,6 @@ def artifact(run: str, name: str, db: str | Engine = DEFAULT_URL, *, study: str 
             f"(sha256 {found[:12]}…, recorded {row.sha256[:12]}…); {rebuild}"
         )
     return path
-
-
-@contextmanager
-def _engine(db: str | Engine) -> Iterator[Engine]:
-    """The engine for ``db``; a URL is opened for this call only, for reading: a missing
-    SQLite file is not created, a read-only one works (:func:`callosum.framework.store.db.connect`)."""
-    if isinstance(db, Engine):
-        yield db
-        return
-    engine = connect(db, write=False)
-    try:
-        yield engine
-    finally:
-        engine.dispose()
-
-
-def _runs(study: str, db: str | Engine, *, load_metrics: bool, retired: bool = False) -> list[RunRow]:
-    """The study's runs of its file as last run, in the file's order; with ``retired``,
-    all its runs (also those since removed or changed in the file) in the order written."""
-    with _engine(db) as engine, Session(engine) as session:
-        row = _study_row(session, study)
-        if row is None:
-            known = ", ".join(session.scalars(select(StudyRow.name).order_by(StudyRow.name)))
-            raise KeyError(f"no study {study!r} in {_describe(db)}; known: {known or 'none'}")
-        query = select(RunRow).where(RunRow.study_id == row.id).order_by(RunRow.id)
-        if load_metrics:
-            query = query.options(selectinload(RunRow.metrics))
-        rows = list(session.scalars(query))
-        position = {c.key: c.position for c in row.current}
-        session.expunge_all()
-        if retired or not position:
-            return rows
-        return sorted((r for r in rows if r.key in position), key=lambda r: position[r.key])
-
-
-def _study_row(session: Session, study: str) -> StudyRow | None:
-    """The study's row with its current run list (the file as last run), or None."""
-    return session.scalar(select(StudyRow).where(StudyRow.name == study).options(selectinload(StudyRow.current)))
-
-
-def _describe(db: str | Engine) -> str:
-    return db.url.render_as_string(hide_password=True) if isinstance(db, Engine) else db
 
 
 def _params(rows: list[RunRow]) -> dict[str, dict[str, Any]]:
@@ -413,12 +363,10 @@ def probes(study: str, probe: str | None = None, db: str | Engine = DEFAULT_URL)
     """Tidy probe results of the study's current runs: ``study, run, label``, then
     ``probe, probe_key, unit, layer, side, condition, step, name, value`` (finished
     probe runs only; optionally one probe)."""
-    from callosum.framework.probes import store
-
-    rows = _runs(study, db, load_metrics=False)
+    rows = study_run_rows(study, db, load_metrics=False)
     labels = {r.key: r.label for r in rows}
-    with _engine(db) as engine:
-        tidy = store.frame(engine, labels, probe)
+    with engine_for(db) as engine:
+        tidy = probe_frame(engine, labels, probe)
     tidy.insert(0, "study", study)
     tidy.insert(2, "label", tidy["run"].map(labels))
     return tidy

@@ -35,7 +35,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from callosum.framework.store.db import pending_wal, read_only_file
+from callosum.framework.store.engines import pending_wal, read_only_file
 from callosum.framework.store.results import CURVES, RATES, RATIOS
 
 MOUNT = "files"
@@ -89,7 +89,7 @@ def sqlite_file(url: str) -> Path:
     """The SQLite file ``url`` names, checked to hold callosum results (one line otherwise)."""
     from sqlalchemy import make_url
 
-    from callosum.framework.store.db import connect
+    from callosum.framework.store.engines import connect
 
     try:
         parsed = make_url(url)
@@ -272,7 +272,8 @@ def _inspect(url: str) -> tuple[Path, bool]:
     """(the folder relative artifact paths are read against, whether probe tables exist)."""
     from sqlalchemy import inspect
 
-    from callosum.framework.store.db import artifact_base, connect
+    from callosum.framework.store.engines import connect
+    from callosum.framework.store.paths import artifact_base
 
     engine = connect(url, write=False)
     try:

@@ -15,9 +15,9 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from callosum.framework.components import Kind
-from callosum.framework.contracts import NamedBlocksBuilder
+from callosum.framework.contracts import NamedBlocksBuilder, RunShape
 from callosum.framework.plugins import PluginError, Registry
-from callosum.framework.study.errors import _MISSING, Loc, Problem, _Errors, _problems
+from callosum.framework.study.errors import MISSING, Errors, Loc, Problem, validation_problems
 from callosum.framework.study.expand import Prov
 from callosum.framework.study.names import label_problem
 from callosum.framework.study.spec import COMPONENT_FIELDS, ComponentRef, RunSpec
@@ -30,7 +30,7 @@ class _Named(BaseModel):
     name: str
 
 
-def _resolve_component(kind: Kind, table: dict[str, Any], reg: Registry) -> ComponentRef | list[Problem]:
+def resolve_component(kind: Kind, table: dict[str, Any], reg: Registry) -> ComponentRef | list[Problem]:
     """A :class:`ComponentRef` with full params, or the (loc, msg, input) errors."""
     try:
         name = _Named.model_validate(table).name
@@ -44,11 +44,11 @@ def _resolve_component(kind: Kind, table: dict[str, Any], reg: Registry) -> Comp
     try:
         config = component.config(**params)
     except ValidationError as exc:
-        return _problems(exc, component.config, top=("name",))
+        return validation_problems(exc, component.config, top=("name",))
     return ComponentRef(name=name, params=config.model_dump(mode="json"), code=code_of(component.factory))
 
 
-def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, errors: _Errors) -> RunSpec | None:
+def resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, errors: Errors) -> RunSpec | None:
     """Resolve components, validate the run; errors go to ``errors`` and give None."""
     failed = False
 
@@ -63,7 +63,7 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
     for field, kind in COMPONENT_FIELDS.items():
         if not isinstance(data.get(field), dict):
             continue  # missing or not a table: the run model reports it
-        ref = _resolve_component(kind, data[field], reg)
+        ref = resolve_component(kind, data[field], reg)
         if isinstance(ref, list):
             errors.add_all([((field, *loc), msg, value) for loc, msg, value in ref], where)
             data[field] = ComponentRef(name=str(data[field].get("name")))
@@ -73,7 +73,7 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
     failed = _resolve_probes(data, reg, errors, where) or failed
     label = data.get("label")
     if isinstance(label, str) and (problem := label_problem(label)) is not None:
-        errors.add_all([(("label",), problem, _MISSING)], where)  # the same rule on every database
+        errors.add_all([(("label",), problem, MISSING)], where)  # the same rule on every database
         failed = True
     if not failed:
         problems = _network_options(data, reg) + _one_eta(data) + _probe_fits(data, reg)
@@ -82,7 +82,7 @@ def _resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, err
     try:
         spec = RunSpec.model_validate(data)
     except ValidationError as exc:
-        errors.add_all(_problems(exc, RunSpec), where)
+        errors.add_all(validation_problems(exc, RunSpec), where)
         return None
     return None if failed else spec
 
@@ -104,7 +104,7 @@ def _one_eta(data: dict[str, Any]) -> list[Problem]:
             where,
             f"rollout.eta = {driven} differs from planner.eta = {planner.params['eta']}: the network "
             "would be scored taking steps of another length than its teacher's (set both to one value)",
-            _MISSING,
+            MISSING,
         )
     ]
 
@@ -126,7 +126,7 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
                 (
                     ("training", "relabel"),
                     f"architecture {arch.name!r} is recurrent: its own-rollout rounds are training.sequence.relabel",
-                    _MISSING,
+                    MISSING,
                 )
             )
         if recurrent and (training is None or isinstance(training, dict)):
@@ -136,7 +136,7 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
                 (
                     ("training", "sequence"),
                     f"architecture {arch.name!r} is not recurrent: it trains on (input, output) pairs, not sequences",
-                    _MISSING,
+                    MISSING,
                 )
             )
         if isinstance(evaluation.get("lesion"), list):
@@ -158,14 +158,14 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
     return found
 
 
-def _resolve_probes(data: dict[str, Any], reg: Registry, errors: _Errors, where: Callable[[Loc], Loc]) -> bool:
+def _resolve_probes(data: dict[str, Any], reg: Registry, errors: Errors, where: Callable[[Loc], Loc]) -> bool:
     """Resolve the run's ``probes`` list in place; True if any entry is wrong."""
     entries = data.get("probes")
     if not isinstance(entries, list):
         return False  # absent, or not a list: the run model reports it
     refs, failed = [], False
     for i, entry in enumerate(entries):
-        ref = _resolve_component("probe", entry, reg) if isinstance(entry, dict) else entry
+        ref = resolve_component("probe", entry, reg) if isinstance(entry, dict) else entry
         if isinstance(ref, list):
             errors.add_all([(("probes", i, *loc), msg, value) for loc, msg, value in ref], where)
             failed = True
@@ -189,8 +189,6 @@ def _probe_fits(data: dict[str, Any], reg: Registry) -> list[Problem]:
         ]
     if not (isinstance(body, ComponentRef) and isinstance(task, ComponentRef)):
         return []
-    from callosum.framework.probes import RunShape
-
     built_task = reg.get("task", task.name).build(task.params)
     joints = reg.get("body", body.name).build(body.params).n_joints
     shape = RunShape(

@@ -15,7 +15,7 @@ from callosum.framework.study.toml_lines import locate_line
 
 Loc = tuple[str | int, ...]  # a location in the file or a run, as pydantic reports it
 Problem = tuple[Loc, str, Any]  # (loc, message, input value)
-_MISSING = object()  # a problem's value when there is none to show
+MISSING = object()  # a problem's value when there is none to show
 
 
 class StudyError(Exception):
@@ -26,7 +26,7 @@ class StudyError(Exception):
         super().__init__("\n".join(messages))
 
 
-def _problems(exc: ValidationError, model: type[BaseModel], top: Sequence[str] = ()) -> list[Problem]:
+def validation_problems(exc: ValidationError, model: type[BaseModel], top: Sequence[str] = ()) -> list[Problem]:
     """A validation error's (loc, msg, input) problems; an unknown key's message lists the
     keys its table allows, closest to the one written first (``top``: keys the table
     allows besides the model's fields, e.g. a component's ``name``)."""
@@ -65,7 +65,7 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
-class _Errors:
+class Errors:
     """Collects ``FILE:LINE: key: message (got VALUE)`` lines, each once, in line order."""
 
     def __init__(self, path: str, text: str) -> None:
@@ -81,7 +81,7 @@ class _Errors:
 
     def add(self, loc: Loc, msg: str, value: Any) -> None:
         """An error about the value written at file location ``loc``."""
-        if value is not _MISSING and not isinstance(value, (dict, list, tuple)):
+        if value is not MISSING and not isinstance(value, (dict, list, tuple)):
             msg = f"{msg} (got {_show(value)})"
         if loc and loc[0] == "--set":  # a command-line override: no file line to name
             inner = ".".join(map(str, loc[2:]))  # where in the run, if not the key set itself
@@ -102,7 +102,7 @@ class _Errors:
 
     def at(self, loc: Loc, msg: str) -> None:
         """A message about ``loc`` as a whole, with no value to show."""
-        self.add(loc, msg, _MISSING)
+        self.add(loc, msg, MISSING)
 
 
 def _show(value: Any) -> str:

@@ -15,7 +15,7 @@ from typing import Annotated, Any
 
 from pydantic import Field, TypeAdapter, ValidationError
 
-from callosum.framework.study.errors import Loc, _Errors
+from callosum.framework.study.errors import Errors, Loc
 from callosum.framework.study.spec import COMPONENT_FIELDS
 from callosum.framework.study.toml_lines import Keys
 
@@ -26,7 +26,7 @@ Overrides = list[tuple[Keys, Loc, Any]]  # (run path, location ("--set", pair), 
 _SWEEP_VALUES = TypeAdapter(Annotated[list[Any], Field(min_length=1)])
 
 
-def _sweep_entries(sweep: Any, errors: _Errors) -> Sweep:
+def sweep_entries(sweep: Any, errors: Errors) -> Sweep:
     """Flatten ``[sweep]`` to (run path, file location, values); bare dotted keys
     (``planner.eta = [...]``) and quoted ones (``"planner.eta" = [...]``) both work."""
     if not isinstance(sweep, dict):
@@ -45,10 +45,10 @@ def _sweep_entries(sweep: Any, errors: _Errors) -> Sweep:
     return entries
 
 
-_NETWORK_ONLY = ("training", "rollout")  # overrides under these skip runs without an architecture
+NETWORK_ONLY = ("training", "rollout")  # overrides under these skip runs without an architecture
 
 
-def _override_entries(overrides: Sequence[str], errors: _Errors) -> Overrides:
+def override_entries(overrides: Sequence[str], errors: Errors) -> Overrides:
     """``KEY=VALUE`` overrides as (run path, location ``("--set", pair)``, value)."""
     entries: Overrides = []
     for pair in overrides:
@@ -65,7 +65,7 @@ def _override_entries(overrides: Sequence[str], errors: _Errors) -> Overrides:
     return entries
 
 
-def _override(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin: Loc) -> bool:
+def override(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin: Loc) -> bool:
     """Set an override (its provenance: ``origin`` plus the path set); a component's new
     ``name`` replaces its whole table, since the other component's params would not fit
     (as in the file's own merge)."""
@@ -76,8 +76,8 @@ def _override(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin:
         and isinstance(data.get(parts[0]), dict)
         and data[parts[0]].get("name") != value
     ):
-        return _set_path(data, prov, parts[:1], {"name": value}, (*origin, *parts[:1]))
-    return _set_path(data, prov, parts, value, (*origin, *parts))
+        return set_path(data, prov, parts[:1], {"name": value}, (*origin, *parts[:1]))
+    return set_path(data, prov, parts, value, (*origin, *parts))
 
 
 def _flatten(table: dict[str, Any], prefix: Keys = ()) -> Iterator[tuple[Keys, Any]]:
@@ -88,7 +88,7 @@ def _flatten(table: dict[str, Any], prefix: Keys = ()) -> Iterator[tuple[Keys, A
             yield (*prefix, key), value
 
 
-def _site_name(site: Loc, sweep: Sweep, combo: tuple[Any, ...]) -> str:
+def site_name(site: Loc, sweep: Sweep, combo: tuple[Any, ...]) -> str:
     """``runs.1`` or, in a sweep, ``runs.1 (seed=0, planner.eta=0.5)``: for messages."""
     name = ".".join(map(str, site))
     if sweep:
@@ -116,7 +116,7 @@ def _mark(value: Any, path: Keys, origin: Loc, prov: Prov) -> None:
             _mark(item, (*path, key), (*origin, key), prov)
 
 
-def _merge(defaults: dict[str, Any], run: dict[str, Any], site: Loc, seed: Any) -> tuple[dict[str, Any], Prov]:
+def merge(defaults: dict[str, Any], run: dict[str, Any], site: Loc, seed: Any) -> tuple[dict[str, Any], Prov]:
     """Deep-merge ``run`` over ``defaults`` over the study seed."""
     data: dict[str, Any] = {"seed": seed}
     prov: Prov = {("seed",): ("seed",)}
@@ -146,7 +146,7 @@ def _overlay(base: dict[str, Any], top: dict[str, Any], path: Keys, origin: Loc,
             _mark(value, (*path, key), (*origin, key), prov)
 
 
-def _set_path(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin: Loc) -> bool:
+def set_path(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin: Loc) -> bool:
     """Set a sweep value at ``parts``, creating tables on the way; False if blocked."""
     node = data
     for i, part in enumerate(parts[:-1]):

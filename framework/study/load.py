@@ -14,16 +14,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from pydantic_core import PydanticCustomError
 
 from callosum.framework.plugins import Registry, registry as default_registry
-from callosum.framework.study.checks import _resolve_component, _resolve_run
-from callosum.framework.study.errors import Loc, StudyError, _Errors, _problems
+from callosum.framework.study.checks import resolve_component, resolve_run
+from callosum.framework.study.errors import Errors, Loc, StudyError, validation_problems
 from callosum.framework.study.expand import (
-    _NETWORK_ONLY,
-    _merge,
-    _override,
-    _override_entries,
-    _set_path,
-    _site_name,
-    _sweep_entries,
+    NETWORK_ONLY,
+    merge,
+    override,
+    override_entries,
+    set_path,
+    site_name,
+    sweep_entries,
 )
 from callosum.framework.study.names import name_problem
 from callosum.framework.study.spec import ComponentRef, RunSpec, Study
@@ -96,7 +96,7 @@ def parse_study(
     ``trust_scheduler`` sets ``trusted = true`` in the ``[executor]`` table of an executor
     whose config has that field (``dask``: a scheduler that is not loopback)."""
     reg = registry or default_registry()
-    errors = _Errors(str(path), text)
+    errors = Errors(str(path), text)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -107,20 +107,20 @@ def parse_study(
         header = _StudyFile.model_validate(raw)
     except ValidationError as exc:
         header = None
-        errors.add_all(_problems(exc, _StudyFile), lambda loc: loc)
+        errors.add_all(validation_problems(exc, _StudyFile), lambda loc: loc)
 
     defaults: dict[str, Any] = raw["defaults"] if isinstance(raw.get("defaults"), dict) else {}
     runs: list[Any] = raw["runs"] if isinstance(raw.get("runs"), list) else []
     seed = raw.get("seed", 0)
-    sweep = _sweep_entries(raw.get("sweep"), errors)
-    sets = _override_entries(overrides, errors)
+    sweep = sweep_entries(raw.get("sweep"), errors)
+    sets = override_entries(overrides, errors)
     sweep = [e for e in sweep if not any(e[0][: len(parts)] == parts for parts, _, _ in sets)]
 
     executor: Any = raw.get("executor", {"name": "local"})
     if isinstance(executor, dict):  # otherwise the header reports it
         if trust_scheduler:
             executor = _trusting(executor, reg)
-        executor = _resolve_component("executor", executor, reg)
+        executor = resolve_component("executor", executor, reg)
         if isinstance(executor, list):
             errors.add_all(executor, lambda loc: ("executor", *loc))
 
@@ -132,20 +132,20 @@ def parse_study(
     ]
     for site, run in sites or [(("defaults",), {})]:
         for combo in itertools.product(*(values for _, _, values in sweep)):
-            data, prov = _merge(defaults, run, site, seed)
+            data, prov = merge(defaults, run, site, seed)
             for (parts, origin, _), value in zip(sweep, combo):
-                if not _set_path(data, prov, parts, value, origin):
+                if not set_path(data, prov, parts, value, origin):
                     errors.at(origin, "cannot set a key inside a value that is not a table")
             for parts, origin, value in sets:
-                if parts[0] in _NETWORK_ONLY and not data.get("architecture"):
+                if parts[0] in NETWORK_ONLY and not data.get("architecture"):
                     continue  # a planner run has no training or rollout to override
                 used.add(origin)
-                if not _override(data, prov, parts, value, origin):
+                if not override(data, prov, parts, value, origin):
                     errors.at(origin, "cannot set a key inside a value that is not a table")
-            spec = _resolve_run(data, prov, site, reg, errors)
+            spec = resolve_run(data, prov, site, reg, errors)
             if spec is None:
                 continue
-            name = _site_name(site, sweep, combo)
+            name = site_name(site, sweep, combo)
             if spec.key in seen:
                 errors.at(
                     site,
