@@ -86,8 +86,14 @@ def test_diff_shows_config_and_metric_differences(tmp_path) -> None:
 
 
 def test_version() -> None:
+    """`callosum --version` is the package's version, the one CITATION.cff states."""
+    from importlib.metadata import version
+    from pathlib import Path
+
     out = invoke("--version")
-    assert out.exit_code == 0 and out.output.startswith("callosum ")
+    assert out.exit_code == 0 and out.output.strip() == f"callosum {version('callosum')}"
+    citation = (Path(__file__).parents[1] / "CITATION.cff").read_text()
+    assert f"\nversion: {version('callosum')}\n" in citation
 
 
 def test_validate_lists_each_runs_seed(tmp_path, monkeypatch) -> None:
