@@ -95,3 +95,18 @@ def test_curves_have_their_own_reader_and_leave_outcomes_alone(tmp_path) -> None
     wide = stats[(stats["label"] == "wide") & (stats["metric"] == "reached")]
     assert wide["n"].item() == 2 and abs(wide["mean"].item() - 0.65) < 1e-12
     assert set(results.metrics("nets", url)["name"]) >= {"train_loss", "val_loss"}  # still in the tidy frame
+
+
+def test_the_readers_are_one_import_away() -> None:
+    """`callosum.runs/metrics/probe_results` are the store's readers, on any database."""
+    import subprocess
+    import sys
+
+    import callosum
+    from callosum.framework.store import results
+
+    assert callosum.runs is results.runs and callosum.metrics is results.metrics
+    assert callosum.probe_results is results.probes
+    light = "import sys, callosum; print(sorted(m for m in ('torch', 'pandas', 'sqlalchemy') if m in sys.modules))"
+    done = subprocess.run([sys.executable, "-c", light], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"  # `import callosum` stays light
