@@ -72,7 +72,7 @@ def show(
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
     study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
-    """One run in full: label, status, resolved config, metrics, artifacts, the error of a failed run."""
+    """One run in full: label, status, resolved config, metrics, artifacts, probes, the error of a failed run."""
     from callosum.framework.store.inspection import describe_run, run_record
 
     try:
@@ -81,7 +81,15 @@ def show(
         fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, FileNotFoundError) as exc:
         fail(str(exc.args[0]))
-    for line in describe_run(rec):
+    from callosum.framework.probes.store import describe_probes
+    from callosum.framework.store.engines import connect
+
+    engine = connect(db, write=False)
+    try:
+        lines = describe_run(rec) + describe_probes(engine, rec.key)
+    finally:
+        engine.dispose()
+    for line in lines:
         out.print(line, markup=False, highlight=False, soft_wrap=True)
 
 

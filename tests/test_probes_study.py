@@ -67,6 +67,12 @@ def test_probe_study_end_to_end(study, monkeypatch):
     assert "1 already done" in again.output
     assert set(results.probes("probe-smoke", db=DB)["probe"]) == {"lesion", "time-course", "posture-field"}
 
+    # `callosum show` lists the run's probes, each with its key, status and rows
+    shown = invoke("show", tidy["run"].iloc[0][:8]).output
+    listed = shown[shown.index("probes (") :].splitlines()[1:]
+    assert sorted(line.split()[0] for line in listed) == ["lesion", "posture-field", "time-course"]
+    assert all(" finished " in line and line.endswith(" rows") for line in listed)
+
     # one probe on an existing run from the command line, then the same config again
     run = tidy["run"].iloc[0]
     one = invoke(

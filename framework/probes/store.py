@@ -130,6 +130,23 @@ def probe_runs(engine: Engine, run_keys: Iterable[str]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=columns)
 
 
+def describe_probes(engine: Engine, run_key: str) -> list[str]:
+    """``callosum show``'s probe lines: each probe config run on the run, its key, status,
+    duration and rows (a failed one's last error line)."""
+    done = probe_runs(engine, [run_key])
+    if done.empty:
+        return []
+    counts = frame(engine, [run_key]).groupby("probe_key").size()
+    lines = ["", "probes (callosum.probe_results(study) reads their rows):"]
+    for r in done.itertuples():
+        took = f"{r.duration_s:.1f} s" if r.duration_s is not None else ""
+        rows = f"{int(counts.get(r.probe_key, 0))} rows" if r.status == "finished" else ""
+        lines.append(f"  {r.probe}  {r.probe_key[:8]}  {r.status}  {took}  {rows}".rstrip())
+        if r.error:
+            lines.append(f"    {r.error.rstrip().splitlines()[-1]}")
+    return lines
+
+
 def artifacts(engine: Engine, run_key: str, key: str) -> list[tuple[str, Path, str]]:
     """(name, path, sha256) of one probe run's artifacts (absolute paths)."""
     if not _readable(engine):
