@@ -47,6 +47,7 @@ from sqlalchemy import func, select  # noqa: E402
 from sqlalchemy.orm import Session  # noqa: E402
 
 from callosum.framework.store import db, results  # noqa: E402
+from callosum.framework.study.names import study_folder  # noqa: E402
 
 CALLOSUM = Path(sys.executable).parent / "callosum"
 STUDY = """\
@@ -117,7 +118,7 @@ def checkpoint_case() -> None:
         clean = start("clean")
         assert clean.wait() == 0, clean.communicate()[0]
         first = start("soak")
-        run_dirs = folder / "soak" / "soak-checkpoint"
+        run_dirs = folder / "soak" / study_folder("soak-checkpoint")
         deadline = time.monotonic() + 300
         while not list(run_dirs.glob("*/checkpoint.pt.prev")) and first.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -139,7 +140,7 @@ def checkpoint_case() -> None:
         lines = [line for line in said.splitlines() if "checkpoint" in line.lower() and "resum" in line.lower()]
 
         def weights(name: str) -> str:
-            (path,) = list((folder / name / "soak-checkpoint").glob("*/weights.pt"))
+            (path,) = list((folder / name / study_folder("soak-checkpoint")).glob("*/weights.pt"))
             return hashlib.sha256(path.read_bytes()).hexdigest()
 
         def tidy(name: str):

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from callosum.framework.cli import app
 from callosum.framework.store import db, results
+from callosum.framework.study.names import study_folder
 from test_db import make_study
 
 NOW = datetime(2024, 1, 1, tzinfo=timezone.utc)
@@ -67,7 +68,8 @@ def test_a_study_run_in_one_folder_reads_from_another(tmp_path, monkeypatch) -> 
     assert run.exit_code == 0, run.output
     url = f"sqlite:///{project / 'results.db'}"
     engine = db.connect(url, write=False)
-    assert stored(engine) == [f"runs/paths/{results.runs('paths', db=engine)['run'][0]}/rollouts.rrd"]
+    folder = study_folder("paths")  # built from hashes, never from the name
+    assert stored(engine) == [f"runs/{folder}/{results.runs('paths', db=engine)['run'][0]}/rollouts.rrd"]
     engine.dispose()
     monkeypatch.chdir(elsewhere)
     key = results.runs("paths", db=url)["run"][0]

@@ -233,8 +233,7 @@ def test_the_longest_name_and_label_are_accepted(env) -> None:
 
 def test_artifact_folders_stay_inside_the_artifacts_folder(tmp_path) -> None:
     root = tmp_path / "runs"
-    assert run_folder(root, "table1", "0123abcd") == root / "table1" / "0123abcd"  # as before
-    for name in ("..", ".", "", "../../etc", "/abs", "a/b", "x" * 500, ".hidden"):
+    for name in ("table1", "..", ".", "", "../../etc", "/abs", "a/b", "x" * 500, ".hidden"):
         folder = run_folder(root, name, "0123abcd")
         assert folder.parent.parent == root and folder.parent.name == study_folder(name)
         assert folder.parent.name.startswith("study-") and len(folder.parent.name) == 22

@@ -1,17 +1,18 @@
 """Study names and run labels, checked the same way whatever the database, and the
 folders a run's artifacts go to.
 
-A study name names a folder under ``--artifacts``: one path component of letters, digits,
-``_``, ``.`` and ``-``, not starting with ``.`` or ``-`` (so never ``.``, ``..`` or a
-hidden folder), at most :data:`NAME_MAX` characters (well inside a file name's 255
+A study name is one path component of letters, digits, ``_``, ``.`` and ``-``, not
+starting with ``.`` or ``-`` (so never ``.``, ``..`` or a hidden folder), at most :data:`NAME_MAX` characters (well inside a file name's 255
 bytes and the database's 200-character column). A label is a display name: at most
 :data:`LABEL_MAX` characters (the database column; PostgreSQL refuses longer ones,
 SQLite would store them), printable, no line breaks or control characters.
 
-A run's folder is ``ARTIFACTS/STUDY/KEY`` (:func:`run_folder`): the run's key, a hash,
-below the study's folder; a name that is not a safe folder name (a :class:`Study` built
-in code, never checked) gets a folder named after its hash instead, so that no name
-ever reaches outside ``ARTIFACTS``.
+A run's folder is ``ARTIFACTS/study-HASH/KEY`` (:func:`run_folder`): built from hashes
+only — the run's key below a folder named by a hash of the study's name — never from a
+name, so no name, checked or not (a :class:`Study` built in code is never checked),
+reaches outside ``ARTIFACTS`` or past a file-name limit. Two studies that share a run
+(the probe study repeats the tables' trainings) keep their own copies of its files.
+``callosum show RUN`` prints where a run's files are.
 """
 
 from __future__ import annotations
@@ -50,16 +51,13 @@ def label_problem(label: str) -> str | None:
 
 
 def study_folder(name: str) -> str:
-    """The folder name of study ``name``: the name itself when it is a valid study name
-    (:func:`name_problem`), else ``study-`` and a hash of it."""
-    if name_problem(name) is None:
-        return name
+    """The folder of study ``name``'s runs: ``study-`` and a hash of the name."""
     return "study-" + hashlib.sha256(name.encode()).hexdigest()[:16]
 
 
 def run_folder(artifacts: Path, study: str, key: str) -> Path:
-    """``artifacts/STUDY/KEY``: where run ``key`` of study ``study`` keeps its artifacts
-    and checkpoints; always inside ``artifacts``."""
+    """``artifacts/study-HASH/KEY``: where run ``key`` of study ``study`` keeps its
+    artifacts and checkpoints; always inside ``artifacts``."""
     if not _KEY.fullmatch(key):
         raise ValueError(f"run key {key!r} is no hexadecimal hash")
     return Path(artifacts) / study_folder(study) / key
