@@ -11,7 +11,7 @@ phase; a stack of phase clocks counts nested time once (an inner phase pauses th
 one), and "other" is the run's wall time less every phase. Nothing under plugins/ or
 framework/ is edited.
 
-    .venv/bin/python bench/profile_runs.py            # the dissertation's sizes (~25 min)
+    .venv/bin/python bench/profile_runs.py            # the dissertation's sizes (~16 min)
     .venv/bin/python bench/profile_runs.py --quick    # scaled down: a smoke test (~1 min)
 """
 

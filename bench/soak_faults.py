@@ -327,14 +327,14 @@ def _state(url: str, folder: Path) -> dict[str, object]:
     finally:
         engine.dispose()
     recorded = {resolve(a.path).resolve(): a.sha256 for a in artifacts}
-    in_place = {p.resolve() for p in folder.glob("runs/soak/*/*") if p.is_file()}
+    in_place = {p.resolve() for p in folder.glob(f"runs/{study_folder('soak')}/*/*") if p.is_file()}
     statuses = [r.status for r in runs]
     return {
         "runs": {status: statuses.count(status) for status in sorted(set(statuses))},
         "claims": claims,
         "files without a row": len(in_place - set(recorded)),
         "rows without their file": sum(not p.is_file() or db.file_sha256(p) != sha for p, sha in recorded.items()),
-        "attempt folders": len(list(folder.glob("runs/soak/*/attempt-*"))),
+        "attempt folders": len(list(folder.glob(f"runs/{study_folder('soak')}/*/attempt-*"))),
     }
 
 
@@ -497,7 +497,7 @@ def main() -> None:
             artifacts = list(session.scalars(select(db.ArtifactRow)))
             claims = session.scalar(select(func.count()).select_from(db.ClaimRow))
         verified = sum(db.file_sha256(folder / a.path) == a.sha256 for a in artifacts if (folder / a.path).exists())
-        leftovers = list(folder.glob("runs/soak/*/attempt-*"))
+        leftovers = list(folder.glob(f"runs/{study_folder('soak')}/*/attempt-*"))
         identical = tidy(url).equals(tidy(clean))
         engine.dispose()
         finished = sum(r.status == "finished" for r in runs)

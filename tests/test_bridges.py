@@ -14,6 +14,7 @@ import callosum.framework
 from callosum.framework.store import results
 from callosum.framework.cli import app
 from callosum.framework.drive.gym_env import BodyTaskEnv
+from callosum.framework.study.names import study_folder
 
 NET_STUDY = """\
 name = "bridge"
@@ -44,7 +45,7 @@ def test_load_network_gives_the_trained_module(tmp_path, monkeypatch) -> None:
     assert isinstance(net, torch.nn.Module) and not net.training
     assert net.run_key == key and net.label == "net" and net.config["architecture"]["hidden"] == [6, 5]
     assert {"input->h1", "h1->h2", "h2->out"} <= set(net.blocks)
-    saved = torch.load(tmp_path / "runs" / "bridge" / key / "weights.pt", weights_only=True)["state"]
+    saved = torch.load(tmp_path / "runs" / study_folder("bridge") / key / "weights.pt", weights_only=True)["state"]
     for name, value in net.state_dict().items():
         torch.testing.assert_close(value, saved[name])  # the trained weights, not a fresh init
     problems = net.task.sample(net.body, 3, np.random.default_rng(0))

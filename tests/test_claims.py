@@ -21,6 +21,7 @@ from callosum.framework.store import db
 
 from callosum.framework import runner
 from callosum.framework.study import load_study
+from callosum.framework.study.names import study_folder
 from test_db import T0, T1, make_study
 
 CALLOSUM = Path(sys.executable).parent / "callosum"
@@ -139,15 +140,15 @@ def test_a_stale_claim_is_taken_over_and_a_live_one_left_alone(tmp_path, monkeyp
     dead, live = study.runs
     for spec in study.runs:
         db.claim_run(engine, study, spec, "dead-driver", stale_after_s=60)
-    (tmp_path / "runs" / "pair" / dead.key / "attempt-leftover").mkdir(parents=True)
+    (tmp_path / "runs" / study_folder("pair") / dead.key / "attempt-leftover").mkdir(parents=True)
     with Session(engine) as session, session.begin():  # one driver died two minutes ago
         old = datetime.now(timezone.utc) - timedelta(seconds=120)
         session.execute(update(db.ClaimRow).where(db.ClaimRow.key == dead.key).values(heartbeat_at=old))
     counts = runner.run_study(study, url, tmp_path / "runs")
     assert (counts["finished"], counts["failed"], counts["elsewhere"]) == (1, 0, 1)
     assert _status(engine, dead.key) == "finished" and _status(engine, live.key) == "running"
-    assert list((tmp_path / "runs" / "pair" / dead.key).iterdir()) == [
-        tmp_path / "runs" / "pair" / dead.key / "rollouts.rrd"
+    assert list((tmp_path / "runs" / study_folder("pair") / dead.key).iterdir()) == [
+        tmp_path / "runs" / study_folder("pair") / dead.key / "rollouts.rrd"
     ]  # the dead attempt's folder is gone
     engine.dispose()
 
@@ -183,7 +184,7 @@ def test_two_drivers_share_one_study(db_url, tmp_path) -> None:
         for artifact in artifacts:
             assert db.file_sha256(Path(tmp_path, artifact.path)) == artifact.sha256
     assert _claims(engine) == []
-    assert not list(tmp_path.glob("runs/pair/*/attempt-*"))
+    assert not list(tmp_path.glob(f"runs/{study_folder('pair')}/*/attempt-*"))
     engine.dispose()
 
 

@@ -21,6 +21,7 @@ from callosum.framework.learn import loop
 from callosum.framework.learn.checkpoints import CheckpointWarning
 from callosum.framework.store import cache, db, results
 from callosum.framework.study import parse_study
+from callosum.framework.study.names import study_folder
 from test_networks import _train, small_set  # noqa: F401  (small_set is a fixture)
 
 STUDY = """\
@@ -182,7 +183,9 @@ def test_a_rebuild_that_differs_or_fails_keeps_the_recorded_result(studied, monk
     assert fails.exit_code == 1 and "the rebuild failed (ZeroDivisionError" in fails.output
     assert repeatable().equals(before) and set(results.runs("rebuild", db=url).status) == {"finished"}
     assert db.file_sha256(results.artifact(key, "weights", db=url)) == sha
-    assert not list(Path("runs/rebuild").glob("*/attempt-*"))  # and no claim left: a plain run skips both
+    assert not list(
+        (Path("runs") / study_folder("rebuild")).glob("*/attempt-*")
+    )  # and no claim left: a plain run skips both
     assert "2 already done" in invoke("run", "s.toml", "--db", url).output
 
 
