@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from callosum.framework.configs import RolloutConfig
 from callosum.framework.plugins import registry
-from callosum.framework.probes import ProbeContext, RunShape
-from callosum.framework.study import RunSpec
+from callosum.framework.probes import RunShape
 from callosum.plugins.architectures.recurrent import RecurrentBuilder, RecurrentConfig
 from callosum.plugins.probes import fixed_points as fp
+from test_probes import P2P, context, run_probe
 
 
 def low_root() -> float:
@@ -44,31 +43,10 @@ def wired(task, w: np.ndarray, bias: np.ndarray):
 
 
 def probe(task, tmp_path, net, **params):
-    spec = RunSpec.model_validate(
-        {
-            "body": {"name": "two-arm-planar"},
-            "task": {"name": "posture-to-posture"},
-            "planner": {"name": "nf1"},
-            "architecture": {"name": "recurrent"},
-            "evaluation": {"n": 10},
-        }
-    )
-    ctx = ProbeContext(
-        spec=spec,
-        body=spec.component("body"),
-        task=spec.component("task"),
-        model=net,
-        rollout=RolloutConfig(max_steps=5),
-        settle=3,
-        out_dir=tmp_path / "probe",
-        rng=np.random.default_rng(0),
-    )
-    component = registry().get("probe", "fixed-points").build({"inputs": ["withheld"], "problems": 1, **params})
-    assert component.unfit(RunShape(ctx.task, net)) is None
-    result = component.run(ctx)
-    import pandas as pd
-
-    return pd.DataFrame(result.rows.columns()), dict(result.artifacts)
+    """The probe held at the withheld input of one problem (the recurrent net settles 3 steps)."""
+    ctx = context(net, tmp_path, P2P, settle=3, max_steps=5)
+    frame, artifacts = run_probe("fixed-points", ctx, inputs=("withheld",), problems=1, **params)
+    return frame, dict(artifacts)
 
 
 def rows(frame, name, condition="withheld"):
