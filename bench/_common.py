@@ -67,7 +67,7 @@ def fresh_cache() -> Iterator[Path]:
 def setup(n_tasks: int = 0, seed: int = 0) -> tuple[TwoArmPlanar, PostureToPosture, dict[str, np.ndarray]]:
     """Default body and p2p task, plus ``n_tasks`` random-but-hard problems."""
     body = TwoArmPlanar(TwoArmPlanarConfig())
-    task = PostureToPosture(PostureToPostureConfig())
+    task = PostureToPosture(PostureToPostureConfig(), body)
     problems = task.sample(body, n_tasks, np.random.default_rng(seed)) if n_tasks else {}
     return body, task, problems
 

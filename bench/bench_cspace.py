@@ -50,7 +50,7 @@ def one(resolution: int, per_side: int, n: int, seed: int) -> dict[str, float]:
 
     reg = registry()
     body = reg.get("body", "two-arm-planar").build({"sensors_per_side": per_side})
-    task = reg.get("task", "self-touching").build()
+    task = reg.get("task", "self-touching").build(None, body)
     problems = task.sample(body, n, np.random.default_rng(seed))
     first = {k: v[:1] for k, v in problems.items()}
     with fresh_cache():

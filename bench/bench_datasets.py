@@ -33,7 +33,7 @@ def main(n_p2p: int, n_touch: int, seed: int) -> None:
             f"{'PASS' if data.nbytes / 1e6 <= TARGET_MB else 'FAIL'}"
         )
         for name, n in (("posture-to-posture", n_p2p), ("self-touching", n_touch)):
-            task = reg.get("task", name).build()
+            task = reg.get("task", name).build(None, body)
             ds, seconds = timed(lambda: teacher_dataset(body, task, planner, n, seed))
             mb = sum(a.nbytes for a in ds.arrays.values()) / 1e6
             _, load_s = timed(lambda: teacher_dataset(body, task, planner, n, seed))

@@ -1,6 +1,6 @@
 """Does a refactoring change any number? Run the planner study and a small network study
 (bench/bit_identity.toml) into a fresh database and cache, then compare two such runs:
-every metric (timings excepted) by run label, and every trained network's weight tensors.
+every metric (timings and the weights file's size excepted) by run label, and every trained network's weight tensors.
 
     git checkout OLD && .venv/bin/python bench/bit_identity.py run /tmp/old
     git checkout NEW && .venv/bin/python bench/bit_identity.py run /tmp/new
@@ -24,6 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = (ROOT / "studies" / "planner.toml", ROOT / "bench" / "bit_identity.toml")
 TIMINGS = ("_s", "_per_s", "_ms_per_task", "seconds")
+NOT_NUMBERS = ("weights_bytes",)  # the weights file's size: it also stores the resolved config as metadata
 
 
 def run(folder: Path) -> None:
@@ -53,7 +54,11 @@ def fingerprint(folder: Path) -> dict[str, str]:
         rows = db.execute(
             "select r.label, r.key, m.name, m.step, m.value from metrics m join runs r on r.id = m.run_id"
         ).fetchall()
-    out = {f"{label}/{name}/{step}": repr(value) for label, _, name, step, value in rows if not name.endswith(TIMINGS)}
+    out = {
+        f"{label}/{name}/{step}": repr(value)
+        for label, _, name, step, value in rows
+        if not name.endswith(TIMINGS + NOT_NUMBERS)
+    }
     labels = {key: label for label, key, *_ in rows}
     for weights in sorted((folder / "runs").rglob("weights.pt")):
         state = torch.load(weights, map_location="cpu", weights_only=True)["state"]

@@ -19,7 +19,10 @@ docstrings are the reference):
 - **Components**: :class:`Component`, :class:`ComponentConfig` (the base of every
   component's config model), :data:`Kind`, :data:`KINDS`.
 - **Contracts** (runtime-checkable protocols of what each kind's object provides):
-  :class:`Body` (:class:`TouchBody`), :class:`Task` (:class:`HoldingTask`,
+  :class:`Body` (its limbs: :class:`Effector`; optional :class:`DynamicBody`, whose
+  ``step`` replaces the default :func:`kinematic_step`; :class:`TouchBody`); what the
+  framework reads of effectors: :func:`effector_names`, :func:`effector_tips`,
+  :func:`effector_joints`, :func:`joint_mask`, :func:`per_effector_max`, :class:`Task` (:class:`HoldingTask`,
   :class:`SubsetTask`), :class:`Planner`, :class:`ArchitectureBuilder`
   (:class:`NamedBlocksBuilder`), :class:`Probe`, :class:`Executor`; :data:`CONTRACTS`
   (kind → protocol), :func:`members`, :func:`missing`.
@@ -75,6 +78,8 @@ from callosum.framework.contracts import (
     ArchitectureBuilder,
     Array,
     Body,
+    DynamicBody,
+    Effector,
     Executor,
     HoldingTask,
     NamedBlocksBuilder,
@@ -86,9 +91,19 @@ from callosum.framework.contracts import (
     Task,
     TouchBody,
     as_problems,
+    field_shape,
     members,
     missing,
     problem_arrays,
+)
+from callosum.framework.effectors import (
+    ALL,
+    effector_joints,
+    effector_names,
+    effector_tips,
+    joint_mask,
+    kinematic_step,
+    per_effector_max,
 )
 from callosum.framework.drive.scoring import OUTCOMES, Scores
 from callosum.framework.drive.trajectories import Trajectories
@@ -127,6 +142,15 @@ __all__ = [
     # contracts
     "Body",
     "TouchBody",
+    "DynamicBody",
+    "Effector",
+    "kinematic_step",
+    "ALL",
+    "effector_names",
+    "effector_tips",
+    "effector_joints",
+    "joint_mask",
+    "per_effector_max",
     "Task",
     "HoldingTask",
     "SubsetTask",
@@ -154,6 +178,7 @@ __all__ = [
     "Array",
     "Problems",
     "PROBLEM_FIELDS",
+    "field_shape",
     "problem_arrays",
     "as_problems",
     "SAFE",
@@ -189,6 +214,7 @@ DATA_DOCS = {
     "CAPABILITIES": "The optional parts of the network contract by name (``run``, ``matrices``, "
     "``auxiliary``): a :class:`Capability` each.",
     "Array": "Any numpy array (shapes are in the docstrings).",
+    "ALL": 'The side of a unit or input that belongs to no one effector: ``"all"``.',
     "PROBLEM_FIELDS": "Per-problem shape of each declared :class:`Problems` field (after the leading n).",
     "SAFE": "Code 0 of :meth:`Body.classify`: clear of contact.",
     "NEAR": "Code 1 of :meth:`Body.classify`: closer than ``thickness``.",

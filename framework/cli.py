@@ -228,7 +228,7 @@ def plan(
     try:
         reg = registry()
         body_obj = reg.get("body", body).build()
-        task_obj = reg.get("task", task).build()
+        task_obj = reg.get("task", task).build(None, body_obj)
         planner_obj = reg.get("planner", planner).build()
         if problems is not None:
             probs = read_problems(task_obj, body_obj, problems)

@@ -19,14 +19,18 @@ class ComponentConfig(BaseModel):
 
 @dataclass(frozen=True)
 class Component:
-    """A named component: ``factory(config)`` builds it from a validated ``config`` model."""
+    """A named component: ``factory(config)`` builds it from a validated ``config`` model.
+
+    A task is built for a body: its factory is ``factory(config, body)`` (how many inputs
+    it has and which belong to which effector depend on the body's effectors)."""
 
     name: str
-    factory: Callable[[Any], Any]
+    factory: Callable[..., Any]
     config: type[ComponentConfig]
     summary: str
 
-    def build(self, params: dict[str, Any] | ComponentConfig | None = None) -> Any:
-        """Validate ``params`` against the config model and build the component."""
+    def build(self, params: dict[str, Any] | ComponentConfig | None = None, *context: Any) -> Any:
+        """Validate ``params`` against the config model and build the component; a task's
+        ``context`` is the body it is for."""
         cfg = params if isinstance(params, ComponentConfig) else self.config(**(params or {}))
-        return self.factory(cfg)
+        return self.factory(cfg, *context)

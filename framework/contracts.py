@@ -47,8 +47,8 @@ class Problems(TypedDict, total=False):
     start: Required[Array]  # (n, n_joints) start postures
     goal: Array  # (n, n_joints) goal postures (posture-to-posture)
     target_pos: Array  # (n,) arc position of a touch target on the body; NaN = none
-    targets: Array  # (n, 2, 2) one workspace point per hand; NaN where absent
-    target_mask: Array  # (n, 2) bool: which hand has a target
+    targets: Array  # (n, n_effectors, 2) one workspace point per effector's tip; NaN where absent
+    target_mask: Array  # (n, n_effectors) bool: which effector has a target
     hold: Array  # (n,) int: steps to hold still at the goal (continuous movement)
 
 
@@ -67,11 +67,36 @@ PROBLEM_FIELDS: dict[str, tuple[int | str, ...]] = {
     "start": ("n_joints",),
     "goal": ("n_joints",),
     "target_pos": (),
-    "targets": (2, 2),
-    "target_mask": (2,),
+    "targets": ("n_effectors", 2),
+    "target_mask": ("n_effectors",),
     "hold": (),
 }
-"""Per-problem shape of each declared :class:`Problems` field (after the leading n)."""
+"""Per-problem shape of each declared :class:`Problems` field (after the leading n);
+names are read from the body (:func:`field_shape`)."""
+
+
+def field_shape(field: str, body: Body) -> tuple[int, ...]:
+    """The per-problem shape of a declared :class:`Problems` field for this body."""
+    sizes = {"n_joints": body.n_joints, "n_effectors": len(body.effectors)}
+    return tuple(sizes[d] if isinstance(d, str) else d for d in PROBLEM_FIELDS[field])
+
+
+@dataclass(frozen=True)
+class Effector:
+    """One limb of a body, as the body declares it.
+
+    ``name`` is what the framework calls the limb's side (segregated networks' layers,
+    probe rows, input units: a unit's side is an effector name or ``"all"``); ``joints``
+    index the posture's joints the limb moves; ``tip`` indexes the points of
+    :meth:`Body.forward` that is its hand (what visual targets and ``hand_ik`` place);
+    ``limits`` are the (lo, hi) degrees of each of its joints, inside the body's
+    ``joint_limits`` box (the box the configuration-space grids cover).
+    """
+
+    name: str
+    joints: tuple[int, ...]
+    tip: int
+    limits: tuple[float, float]
 
 
 SAFE, NEAR, COLLIDING, OUT_OF_BOUNDS = 0, 1, 2, 3
@@ -80,11 +105,14 @@ SAFE, NEAR, COLLIDING, OUT_OF_BOUNDS = 0, 1, 2, 3
 
 @runtime_checkable
 class Body(Protocol):
-    """An effector: kinematics, collision geometry and configuration-space grids.
+    """A body: its effectors, kinematics, collision geometry and configuration-space grids.
 
     Every method takes batches of postures. Codes of :meth:`classify`: 0 safe, 1 near
-    (closer than ``thickness``), 2 colliding, 3 out of bounds. The chain's first and last
-    points (:meth:`forward`) are the hand tips that :meth:`hand_ik` places.
+    (closer than ``thickness``), 2 colliding, 3 out of bounds. ``effectors`` declares its
+    limbs (:class:`Effector`: any number, each with its joints, tip and limits); nothing
+    in the framework assumes how many there are. How a network's output moves the body
+    is its :meth:`DynamicBody.step` if it has one, else the kinematic default
+    (:func:`callosum.framework.effectors.kinematic_step`, eq. 2).
     """
 
     config: Any  # the validated config model (tasks read e.g. ``config.sensor_radius``)
@@ -93,7 +121,7 @@ class Body(Protocol):
     thickness: float  # the near-colliding distance
     joint_limits: tuple[float, float]  # (lo, hi) degrees, the same for every joint
     segments: Sequence[tuple[int, int]]  # index pairs into the points of forward(), for drawing
-    side_joints: Mapping[str, Sequence[int]]  # {"left": joints, "right": joints}
+    effectors: Sequence[Effector]  # the limbs, in the order of targets' and masks' effector axis
 
     def params_hash(self) -> str:
         """Content hash of everything that shapes the geometry (cache keys use it)."""
@@ -104,8 +132,9 @@ class Body(Protocol):
         ...
 
     def hand_ik(self, tips: Array) -> tuple[Array, Array]:
-        """Postures (n, n_joints) putting the hand tips at ``tips`` (n, 2, 2), and per-arm
-        validity (n, 2): in reach and inside the joint limits."""
+        """Postures (n, n_joints) putting each effector's tip at ``tips`` (n, n_effectors, 2),
+        and per-effector validity (n, n_effectors): in reach and inside the joint limits. A
+        redundant limb (a family of postures per tip) picks one by a rule it documents."""
         ...
 
     def in_bounds(self, q: Array) -> Array:
@@ -146,6 +175,16 @@ class Body(Protocol):
 
 
 @runtime_checkable
+class DynamicBody(Body, Protocol):
+    """Optional: a body that owns its step dynamics (else the kinematic default)."""
+
+    def step(self, q: Array, out: Array, eta: float) -> Array:
+        """Postures (n, n_joints) after one network step from q (n, n_joints), given the
+        network's outputs ``out`` (n, n_joints) in degrees and the step bound ``eta``."""
+        ...
+
+
+@runtime_checkable
 class TouchBody(Body, Protocol):
     """Optional: a body with a touch-sensitive surface, walked by arc position
     s ∈ [0, ``arc_length``] (what self-touch tasks ask of a body)."""
@@ -168,11 +207,13 @@ class TouchBody(Body, Protocol):
 class Task(Protocol):
     """An environment: problem samplers, the network's input code and the goal test.
 
-    Every method that needs the body takes it first: ``(body, q, problems, …)``."""
+    A task is built for a body (its factory is ``factory(config, body)``): ``n_inputs`` and
+    ``input_sides`` follow the body's effectors. Every method that needs the body takes
+    it first: ``(body, q, problems, …)``."""
 
     config: Any  # the validated config model (part of cache keys)
     n_inputs: int
-    input_sides: Mapping[str, Sequence[int]]  # {"left": input units, "right": input units}
+    input_sides: Mapping[str, Sequence[int]]  # effector name → its input units (segregated networks split by it)
     problem_keys: tuple[str, ...]  # the arrays of a problems file
 
     def sample(self, body: Body, n: int, rng: np.random.Generator) -> Problems:
@@ -238,7 +279,7 @@ class ArchitectureBuilder(Protocol):
 
     def build(self, n_inputs: int, n_outputs: int, task: Task, output_scale: float) -> Network:
         """A fresh, untrained network (a :class:`callosum.framework.network.Network`
-        subclass); ``task.input_sides`` splits inputs by arm."""
+        subclass); ``task.input_sides`` splits inputs by effector."""
         ...
 
 
@@ -255,11 +296,12 @@ class NamedBlocksBuilder(ArchitectureBuilder, Protocol):
 
 @dataclass(frozen=True)
 class RunShape:
-    """What a study check knows of a run before training: its task and its network
-    (built, untrained), enough to tell whether a probe fits."""
+    """What a study check knows of a run before training: its task, its network
+    (built, untrained) and its body, enough to tell whether a probe fits."""
 
     task: Task
     network: Any
+    body: Any = None  # the run's Body (None: unknown, e.g. a test's hand-made shape)
 
     @property
     def recurrent(self) -> bool:

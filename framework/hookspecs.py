@@ -29,17 +29,21 @@ hookspec = pluggy.HookspecMarker("callosum")
 
 @hookspec
 def callosum_bodies() -> list[Component]:
-    """Bodies (effectors): kinematics, collision geometry and configuration-space maps.
+    """Bodies: their effectors, kinematics, collision geometry and configuration-space maps.
 
-    Contract: :class:`callosum.api.Body`. A body object provides ``n_joints``,
+    Contract: :class:`callosum.api.Body`. A body object declares its limbs, ``effectors``
+    (a list of :class:`callosum.api.Effector`: name, joints, tip, limits; any number),
+    and provides ``n_joints``,
     ``joint_limits``, ``length``, ``thickness``, ``params_hash()``, ``forward(q)`` →
     points (n, P, 2), ``hand_ik(tips)``, ``in_bounds(q)``, ``clearance(q)``,
     ``classify(q)`` → codes (safe/near/colliding/out of bounds),
     ``polyline_check(traj, lengths)`` and ``segment_clear(qa, qb)`` for continuous checks
     of joint-space paths, ``cell_centres``/``grid_labels(resolution)``/``touch_bits`` for
-    configuration-space maps, ``side_joints`` and ``segments`` (index pairs into the
-    points, for drawing); optionally (``TouchBody``, for self-touch tasks) a touch
-    surface: ``arc_length`` and ``touching_tip(q, s, radius)``.
+    configuration-space maps, and ``segments`` (index pairs into the points, for
+    drawing); optionally its own step dynamics (``DynamicBody``: ``step(q, out, eta)``;
+    the default is the kinematic eq. 2, :func:`callosum.api.kinematic_step`) and
+    (``TouchBody``, for self-touch tasks) a touch surface: ``arc_length`` and
+    ``touching_tip(q, s, radius)``.
     """
 
 
@@ -48,14 +52,15 @@ def callosum_tasks() -> list[Component]:
     """Tasks (environments): problem samplers, input codes and goal tests.
 
     Contract: :class:`callosum.api.Task` (optional parts: ``HoldingTask``,
-    ``SubsetTask``). A task object provides ``sample(body, n, rng)`` →
+    ``SubsetTask``). The factory is ``factory(config, body)``: a task is built for a
+    body, whose effectors shape its inputs and problems. A task object provides ``sample(body, n, rng)`` →
     :class:`callosum.api.Problems`, per-problem arrays (``start`` always; ``goal``,
     ``target_pos`` (arc position, a touch goal), ``targets``/``target_mask``, ``hold`` …
     as the task needs); ``problem_keys`` and
     ``load_problems(arrays)`` for problems files; ``goal_postures(body, problems)``
     (NaN rows where the goal is a touch target); ``reached(body, q, problems,
     strict=False)`` → bool per posture; ``encode(body, q, problems)`` → network input of ``n_inputs`` units;
-    ``input_sides`` ({"left": units, "right": units}) for segregated networks;
+    ``input_sides`` ({effector name: input units}) for segregated networks;
     ``withheld(problems)`` → the same problems with the target not yet shown (what a
     recurrent network sees while it settles at the start posture; the teacher output
     is then 0); optionally ``holding(body, q, problems)`` (the strict idle-arm rule)
@@ -85,7 +90,7 @@ def callosum_architectures() -> list[Component]:
     output_scale)`` gives a ``Network`` subclass: named bias-free blocks
     (``"input->h1"`` …) that probes can read or lesion, and ``step(x, state) → (out,
     state, hidden)`` exposing every hidden layer's activation per step (the units every
-    probe names). ``task.input_sides`` says which input units belong to which arm, for
+    probe names). ``task.input_sides`` says which input units belong to which effector, for
     segregated architectures. Optional capabilities (:data:`callosum.api.CAPABILITIES`;
     whatever needs one a network lacks names the missing member): ``run`` — a builder
     with ``recurrent = True`` is trained through time (``training.sequence``) and its

@@ -22,6 +22,7 @@ from callosum.framework.components import KINDS, Component, Kind
 ENTRY_POINT_GROUP = "callosum"
 BUILTIN_PLUGINS = (
     "callosum.plugins.two_arm_planar",
+    "callosum.plugins.planar_chain",
     "callosum.plugins.tasks.posture_to_posture",
     "callosum.plugins.tasks.self_touching",
     "callosum.plugins.tasks.visual_target",

@@ -45,9 +45,10 @@ def code_id(module: str) -> str:
 
 
 def plugin_root(module: str) -> str:
-    """The package a component's source hash covers."""
+    """The package a component's source hash covers: a built-in plugin's, every built-in
+    plugin package it imports (``nf1`` plans other bodies with ``plugins/planners``) too."""
     parts = module.split(".")
-    return ".".join(parts[:3]) if parts[:2] == ["callosum", "plugins"] else parts[0]
+    return "callosum.plugins" if parts[:2] == ["callosum", "plugins"] else parts[0]
 
 
 def distribution(module: str) -> tuple[str, str]:

@@ -22,8 +22,8 @@ has, or has some members of: ``run`` against ``step``, ``matrices()`` against tw
 steps, the auxiliary targets and loss on a few postures; a
 probe's ``unfit`` on every built-in task × architecture (``run`` needs a trained network:
 exercise it with ``callosum probe``); an executor by mapping ``math.sqrt`` over a lazy
-iterator with one failing item. The checks are in :mod:`.testing_components` (bodies,
-tasks, planners, executors) and :mod:`.testing_networks` (architectures, probes), on
+iterator with one failing item. The checks are in :mod:`.testing_body` (bodies),
+:mod:`.testing_components` (tasks, planners, executors) and :mod:`.testing_networks` (architectures, probes), on
 what :mod:`.testing_base` shares.
 """
 
@@ -36,7 +36,8 @@ from callosum.framework.components import Component, Kind
 from callosum.framework.contracts import CONTRACTS, missing
 from callosum.framework.plugins import registry
 from callosum.framework.testing_base import Checker, ContractError
-from callosum.framework.testing_components import check_body, check_executor, check_planner, check_task
+from callosum.framework.testing_body import check_body, check_params_hash
+from callosum.framework.testing_components import check_executor, check_planner, check_task
 from callosum.framework.testing_networks import check_architecture, check_probe
 
 __all__ = ["KIND_CHECKS", "ContractError", "check_component"]
@@ -55,15 +56,13 @@ def check_component(
     planners, architectures on ``task``. Returns the built object."""
     comp = registry().get(kind, component) if isinstance(component, str) else component
     check = Checker(kind, comp.name)
-    built = check.call("building it from its config", comp.build, dict(params or {}))
+    context = (registry().get("body", body).build(),) if kind == "task" else ()  # a task is built for a body
+    built = check.call("building it from its config", comp.build, dict(params or {}), *context)
     contract = CONTRACTS[kind]
     lacking = missing(built, contract)
     check.expect(not lacking, f"lacks {', '.join(lacking)} (callosum.api.{contract.__name__})")
     if kind == "body":
-        again = comp.build(dict(params or {}))
-        check.expect(
-            built.params_hash() == again.params_hash(), "params_hash() differs between two builds of one config"
-        )
+        check_params_hash(check, comp, built, dict(params or {}))  # needs the component: it rebuilds it
     KIND_CHECKS[kind](check, built, body, task)
     return built
 

@@ -44,9 +44,10 @@ class Checker:
         return array
 
 
-def built(kind: Kind, name: str) -> Any:
-    """The registered component ``name`` of ``kind``, built from its default config."""
-    return registry().get(kind, name).build()
+def built(kind: Kind, name: str, *context: Any) -> Any:
+    """The registered component ``name`` of ``kind``, built from its default config (a
+    task for the body in ``context``)."""
+    return registry().get(kind, name).build(None, *context)
 
 
 def safe_postures(check: Checker, body: Body, k: int, rng: np.random.Generator) -> tuple[Array, Array]:

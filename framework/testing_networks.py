@@ -23,7 +23,8 @@ def check_architecture(check: Checker, builder: Any, body: str, task: str) -> No
 
     from callosum.framework.network import Network
 
-    b, t = built("body", body), built("task", task)
+    b = built("body", body)
+    t = built("task", task, b)
     n_in, n_out, batch = t.n_inputs, b.n_joints, 5
     net = check.call("build(n_inputs, n_outputs, task, 2.0)", builder.build, n_in, n_out, t, 2.0)
     check.expect(
@@ -158,10 +159,10 @@ def check_probe(check: Checker, probe: Any, body: str, task: str) -> None:
     reg, b = registry(), built("body", body)
     fits, reasons = 0, []
     for task_name in reg.names("task"):
-        t = built("task", task_name)
+        t = built("task", task_name, b)
         for arch in reg.names("architecture"):
             net = built("architecture", arch).build(t.n_inputs, b.n_joints, t, 1.0)
-            reason = check.call(f"unfit(shape of {task_name} × {arch})", probe.unfit, RunShape(t, net))
+            reason = check.call(f"unfit(shape of {task_name} × {arch})", probe.unfit, RunShape(t, net, b))
             check.expect(
                 reason is None or (isinstance(reason, str) and reason),
                 f"unfit must return None or a non-empty reason, got {reason!r}",

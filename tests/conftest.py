@@ -31,8 +31,8 @@ def body() -> TwoArmPlanar:
 
 
 @pytest.fixture(scope="session")
-def task() -> PostureToPosture:
-    return PostureToPosture(PostureToPostureConfig())
+def task(body) -> PostureToPosture:
+    return PostureToPosture(PostureToPostureConfig(), body)
 
 
 @pytest.fixture(scope="session")

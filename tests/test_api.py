@@ -30,6 +30,7 @@ from callosum.api import (
 )
 from callosum.framework import contracts
 from callosum.framework.plugins import registry
+from helpers import two_arm
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -155,7 +156,7 @@ class _Wrap(GRUBuilder):
 
 @pytest.fixture(scope="module")
 def task() -> Any:
-    return registry().get("task", "posture-to-posture").build()
+    return registry().get("task", "posture-to-posture").build(None, two_arm())
 
 
 def test_a_recurrent_gru_passes_the_checker_and_fixed_points_names_matrices(task):

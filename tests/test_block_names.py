@@ -12,6 +12,7 @@ from callosum.framework.plugins import Registry, registry
 from callosum.framework.study import StudyError, parse_study
 from callosum.framework.testing import ContractError, check_component
 from callosum.plugins.architectures.feedforward import FeedForwardBuilder, FeedForwardConfig
+from helpers import two_arm
 
 BUILTIN_ARCHITECTURES = ["feedforward", "recurrent", "partially-segregated", "fully-segregated"]
 TASKS = ["posture-to-posture", "visual-target", "dual"]
@@ -70,7 +71,7 @@ def _lesion_errors(reg: Registry) -> list[str]:
 def test_builtin_block_names_are_the_built_networks_blocks(name, task):
     builder = registry().get("architecture", name).build()
     assert isinstance(builder, NamedBlocksBuilder)
-    built_task = registry().get("task", task).build()
+    built_task = registry().get("task", task).build(None, two_arm())
     assert list(builder.block_names()) == list(builder.build(built_task.n_inputs, 4, built_task, 1.0).blocks)
 
 

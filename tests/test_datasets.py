@@ -6,11 +6,7 @@ import numpy as np
 import pytest
 
 from callosum.framework.learn.datasets import teacher_dataset
-from callosum.framework.plugins import registry
-
-
-def build(kind: str, name: str, params: dict | None = None):
-    return registry().get(kind, name).build(params or {})
+from helpers import build
 
 
 @pytest.fixture(scope="module")

@@ -27,6 +27,7 @@ from callosum.framework.store import engines
 from callosum.framework.study.names import LABEL_MAX, NAME_MAX, run_folder, study_folder
 from test_bad_input import PLAN, refused
 from test_cli import STUDY
+from helpers import two_arm
 
 # --- a peer that accepts connections and never answers
 
@@ -280,7 +281,7 @@ def _visual(path: Path, n: int = 3, **change) -> Path:
     from callosum.framework.plugins import registry
 
     reg = registry()
-    body, task = reg.get("body", "two-arm-planar").build(), reg.get("task", "visual-target").build()
+    body, task = reg.get("body", "two-arm-planar").build(), reg.get("task", "visual-target").build(None, two_arm())
     problems = task.sample(body, n, np.random.default_rng(5))
     arrays = {k: problems[k].copy() for k in ("start", "targets", "target_mask")}
     for key, fix in change.items():

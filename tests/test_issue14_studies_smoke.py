@@ -21,8 +21,9 @@ DB = "sqlite:///results.db"
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def shrunk(name: str, keep: tuple[str, ...] | None = None) -> str:
-    text = (ROOT / "studies" / f"{name}.toml").read_text()
+def shrunk(name: str, keep: tuple[str, ...] | None = None, path: str | None = None) -> str:
+    """studies/``path or name``.toml (its study ``name``) at tiny sizes, renamed ``name-smoke``."""
+    text = (ROOT / "studies" / f"{path or name}.toml").read_text()
     text = re.sub(r"trajectories = \d+", "trajectories = 60", text)
     text = re.sub(r"epochs = \d+", "epochs = 1", text)
     text = re.sub(r"n = \d+, record = \d+", "n = 30, record = 0", text)

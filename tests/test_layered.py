@@ -14,12 +14,12 @@ from callosum.framework.configs import TrainingConfig
 from callosum.framework.learn.datasets import teacher_dataset
 from callosum.framework.learn.loop import make_optimizer
 from callosum.framework.learn.training import train_pairs
-from callosum.framework.plugins import registry
 from callosum.framework.probes import RunShape
 from callosum.framework.learn.trained import trained_network
 from callosum.framework.study import parse_study
 from callosum.plugins.architectures.layered import BaseRun, base_spec
 from callosum.plugins.probes.gate_clearance import gate_and_clearance
+from helpers import build
 
 TINY_BASE = {
     "planner": {"name": "straight-line"},
@@ -27,10 +27,6 @@ TINY_BASE = {
     "training": {"trajectories": 40, "epochs": 2, "goal_samples": 2},
     "seed": 3,
 }
-
-
-def build(kind: str, name: str, params: dict | None = None):
-    return registry().get(kind, name).build(params or {})
 
 
 def layered(**params):

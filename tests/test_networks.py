@@ -9,16 +9,12 @@ import torch
 from callosum.framework.configs import RolloutConfig, TrainingConfig
 from callosum.framework.learn.datasets import teacher_dataset
 from callosum.framework.learn.networks import load_weights, save_weights
-from callosum.framework.plugins import registry
 from callosum.framework.drive.rollout import drive, evaluate
 from callosum.framework.drive.scoring import score
 from callosum.plugins.architectures.feedforward import FeedForward
+from helpers import build
 
 BLOCKS = {"input->h1", "input->h2", "input->out", "h1->h2", "h1->out", "h2->out"}
-
-
-def build(kind: str, name: str, params: dict | None = None):
-    return registry().get(kind, name).build(params or {})
 
 
 def test_feedforward_blocks_and_hidden_activations():

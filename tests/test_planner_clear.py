@@ -13,6 +13,7 @@ from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config
 from callosum.plugins.two_arm_planar.planners.nf1_clear import NF1ClearConfig, NF1ClearPlanner
 from callosum.plugins.two_arm_planar.planners.nf1_one_arm import NF1OneArmPlanner
 from test_planners import _assert_same_plans, one_arm_result  # noqa: F401  (its 300 visual tasks and plans)
+from helpers import two_arm
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +56,7 @@ def test_clear_planner_falls_back_to_one_arm_where_the_thick_map_does_not_reach(
 def test_clear_planner_leaves_touch_tasks_to_one_arm(body):
     from callosum.plugins.tasks.dual import Dual, DualConfig
 
-    dual = Dual(DualConfig(visual={"targets": "one-or-two"}))
+    dual = Dual(DualConfig(visual={"targets": "one-or-two"}), two_arm())
     problems = dual.sample(body, 40, np.random.default_rng(3))
     touch = np.isfinite(np.asarray(problems["target_pos"], dtype=float))
     assert 0 < touch.sum() < len(touch)

@@ -9,6 +9,7 @@ from callosum.framework.drive.scoring import score
 from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config, NF1Planner
 from callosum.plugins.two_arm_planar.planners.nf1_one_arm import NF1OneArmPlanner
 from callosum.plugins.two_arm_planar.planners.straight_line import StraightLineConfig, StraightLinePlanner
+from helpers import two_arm
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +82,7 @@ def one_arm_result(body):
     """nf1 and nf1-one-arm on the same 300 visual-target tasks (one or two targets)."""
     from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
 
-    visual = VisualTarget(VisualTargetConfig(targets="one-or-two"))
+    visual = VisualTarget(VisualTargetConfig(targets="one-or-two"), two_arm())
     problems = visual.sample(body, 300, np.random.default_rng(5))
     nf1 = NF1Planner(NF1Config()).plan(body, visual, problems)
     one_arm = NF1OneArmPlanner(NF1Config()).plan(body, visual, problems)

@@ -16,6 +16,7 @@ from callosum.framework.probes.record import Record
 from callosum.framework.study import RunSpec
 from callosum.plugins.architectures.feedforward import FeedForward
 from callosum.plugins.architectures.recurrent import RecurrentBuilder, RecurrentConfig
+from helpers import two_arm
 
 MID, HALF = 100.0, 80.0  # the linear joint code of the default body: (q − 100) / 80
 
@@ -30,7 +31,8 @@ def _one_thread():
 
 
 class HandNet(Network):
-    """Hidden units and output given as numpy functions of the input (degrees out)."""
+    """Hidden units and output given as numpy functions of the input (degrees out; one
+    output per joint, ``n_outputs``)."""
 
     def __init__(
         self,
@@ -38,8 +40,9 @@ class HandNet(Network):
         units: Callable[[np.ndarray], np.ndarray],
         width: int,
         move: Callable[[np.ndarray], np.ndarray],
+        n_outputs: int = 4,
     ) -> None:
-        super().__init__({"input": n_inputs, "h": width, "out": 4}, [("input", "h"), ("h", "out")], 1.0)
+        super().__init__({"input": n_inputs, "h": width, "out": n_outputs}, [("input", "h"), ("h", "out")], 1.0)
         self.units, self.move = units, move
 
     def step(self, x: torch.Tensor, state: object) -> tuple[torch.Tensor, object, dict[str, torch.Tensor]]:
@@ -51,23 +54,26 @@ class HandNet(Network):
         )
 
 
-def posture(x: np.ndarray, at: int = 0) -> np.ndarray:
-    return x[:, at : at + 4] * HALF + MID
+def posture(x: np.ndarray, at: int = 0, joints: int = 4) -> np.ndarray:
+    """The ``joints`` angles linearly coded from input ``at`` on (any body with the default limits)."""
+    return x[:, at : at + joints] * HALF + MID
 
 
-def to_goal(x: np.ndarray) -> np.ndarray:
+def to_goal(x: np.ndarray, joints: int = 4) -> np.ndarray:
     """Posture-to-posture: step straight (in joint space) to the goal."""
-    return posture(x, 4) - posture(x)
+    return posture(x, joints, joints) - posture(x, 0, joints)
 
 
-def still(x: np.ndarray) -> np.ndarray:
-    return np.zeros((len(x), 4))
+def still(x: np.ndarray, joints: int = 4) -> np.ndarray:
+    return np.zeros((len(x), joints))
 
 
-def context(model: Network, tmp_path, task: dict, settle: int = 0, max_steps: int = 80) -> ProbeContext:
+def context(
+    model: Network, tmp_path, task: dict, settle: int = 0, max_steps: int = 80, body: str = "two-arm-planar"
+) -> ProbeContext:
     spec = RunSpec.model_validate(
         {
-            "body": {"name": "two-arm-planar"},
+            "body": {"name": body},
             "task": {"name": task["name"], "params": task.get("params", {})},
             "planner": {"name": "nf1"},
             "architecture": {"name": "feedforward"},
@@ -89,7 +95,7 @@ def context(model: Network, tmp_path, task: dict, settle: int = 0, max_steps: in
 
 def run_probe(name: str, ctx: ProbeContext, **params):
     probe = registry().get("probe", name).build(params)
-    assert probe.unfit(RunShape(ctx.task, ctx.model)) is None
+    assert probe.unfit(RunShape(ctx.task, ctx.model, ctx.body)) is None
     result = probe.run(ctx)
     cols = result.rows.columns()
     import pandas as pd
@@ -215,14 +221,16 @@ def test_posture_field_of_a_unit_reading_left_hand_x(body, tmp_path):
 
 
 def linear_ff(task) -> FeedForward:
-    """The Fig. 6 net with only input→out wired, to step straight to the goal."""
-    net = FeedForward(task.n_inputs, 4, (16, 16), HALF)
+    """The Fig. 6 net with only input→out wired, to step straight to the goal (a
+    posture-to-posture task: its inputs are the current and goal joint codes)."""
+    j = task.n_inputs // 2
+    net = FeedForward(task.n_inputs, j, (16, 16), HALF)
     with torch.no_grad():
         for p in net.parameters():
             p.zero_()
         w = net.block("input", "out").weight
-        w[:, :4] = -torch.eye(4)
-        w[:, 4:8] = torch.eye(4)
+        w[:, :j] = -torch.eye(j)
+        w[:, j : 2 * j] = torch.eye(j)
         net.block("h1", "h2").weight.normal_()  # a block the output never uses
     return net
 
@@ -314,7 +322,7 @@ def test_bimanual_classes_and_weighted_sums(body, tmp_path):
     assert np.isnan(value(frame, "w_right", unit=0)[0]) and np.isnan(value(frame, "w_left", unit=1)[0])
     assert np.isnan(value(frame, "w_left", unit=3)[0]) and np.isnan(value(frame, "w_right", unit=3)[0])
     assert value(frame, "r2", unit=3)[0] < 0.5
-    assert value(frame, "count", "exclusively-bilateral", layer="h", side="both")[0] == 1
+    assert value(frame, "count", "exclusively-bilateral", layer="h", side="all")[0] == 1
 
 
 # ---------------------------------------------------------------------- receptive field
@@ -322,7 +330,7 @@ def test_bimanual_classes_and_weighted_sums(body, tmp_path):
 
 def test_receptive_fields_somatotopic_visual_bimodal(tmp_path):
     dual = {"name": "dual"}
-    spec_task = registry().get("task", "dual").build({})
+    spec_task = registry().get("task", "dual").build({}, two_arm())
     visual_left = slice(4, 20)  # the left hand's 4 × 4 visual place code
     soma = slice(36, 52)
 
@@ -351,10 +359,10 @@ def test_receptive_field_unfit_on_posture_to_posture(task):
 # ---------------------------------------------------------------------- fixed points
 
 
-def bistable(task) -> Network:
+def bistable(task, n_outputs: int = 4) -> Network:
     """Two uncoupled units with h ↦ σ(8h − 4): per unit two stable states and one
     unstable one at ½, so 9 fixed points: 4 stable, 4 saddles, 1 unstable."""
-    net = RecurrentBuilder(RecurrentConfig(hidden=2)).build(task.n_inputs, 4, task, 1.0)
+    net = RecurrentBuilder(RecurrentConfig(hidden=2)).build(task.n_inputs, n_outputs, task, 1.0)
     with torch.no_grad():
         for p in net.parameters():
             p.zero_()
@@ -388,7 +396,7 @@ def test_record_round_trips_and_pads_with_nan(body, task, tmp_path):
     t = np.arange(rec.activity.shape[1])
     assert np.isnan(rec.activity[t[None] >= np.maximum(steps, 1)[:, None]]).all()
     assert np.isfinite(rec.activity[t[None] < steps[:, None]]).all()
-    assert list(dict.fromkeys(rec.units.layer)) == ["h1", "h2"] and set(rec.units.side) == {"both"}
+    assert list(dict.fromkeys(rec.units.layer)) == ["h1", "h2"] and set(rec.units.side) == {"all"}
     assert rec.units.blocks[0] == "h1->h2,h1->out"
     back = Record.load(rec.save(tmp_path / "r.npz"))
     assert np.array_equal(back.activity, rec.activity, equal_nan=True)
@@ -397,7 +405,7 @@ def test_record_round_trips_and_pads_with_nan(body, task, tmp_path):
 
 def test_record_settle_steps_end_in_the_state_drive_moves_from(tmp_path):
     """The recorder's own settle pass and the rollout's must agree (also with input noise)."""
-    spec_task = registry().get("task", "posture-to-posture").build({})
+    spec_task = registry().get("task", "posture-to-posture").build({}, two_arm())
     torch.manual_seed(0)
     net = RecurrentBuilder(RecurrentConfig(hidden=6)).build(8, 4, spec_task, 1.0)
     ctx = context(net, tmp_path, P2P, settle=4, max_steps=3)

@@ -65,7 +65,7 @@ def context(model: Network, tmp_path, n: int = 10, max_steps: int = 150) -> Prob
 
 def run_probe(name: str, ctx: ProbeContext, **params) -> pd.DataFrame:
     probe = registry().get("probe", name).build(params)
-    assert probe.unfit(RunShape(ctx.task, ctx.model)) is None
+    assert probe.unfit(RunShape(ctx.task, ctx.model, ctx.body)) is None
     return pd.DataFrame(probe.run(ctx).rows.columns())
 
 

@@ -261,7 +261,7 @@ def test_posture_field_reads_a_recurrent_net_at_its_fixed_point(body, tmp_path):
     assert value(frame, "r2", "left", unit=0)[0] >= 0.99
 
     # the old reading, the first response after the settle steps, is far from rest
-    old = ctx.collect(trials.resting_problems(ctx.task, rec.start), steps=1, keep=False)
+    old = ctx.collect(trials.resting_problems(ctx.task, ctx.body, rec.start), steps=1, keep=False)
     first = old.activity[:, old.onset].astype(float)
     expected = fixed + (0.5 - fixed) * (1 - rate) ** (settle + 1)
     assert np.allclose(first, expected, atol=1e-5)

@@ -13,6 +13,7 @@ from callosum.framework.plugins import registry
 from callosum.plugins.probes import stats
 from test_probes import HandNet, P2P, context, left_hand, posture, run_probe, still, to_goal, value
 from test_probes import _one_thread  # noqa: F401  (the autouse fixture: one torch thread)
+from helpers import two_arm
 
 ALPHA = 0.05
 
@@ -204,7 +205,7 @@ def test_receptive_field_of_a_unit_wired_to_one_sensor(tmp_path):
     arm) has one significant patch there; a visual unit has no touch field; and 200
     deterministic units with a field of depth 2e-5 are not significant, nor is their p
     at its floor (as it was with jitter the only variability)."""
-    task = registry().get("task", "dual").build({})
+    task = registry().get("task", "dual").build({}, two_arm())
     n_faint = 200
 
     def units(x: np.ndarray) -> np.ndarray:

@@ -183,7 +183,7 @@ def test_probe_rows_round_trip_nan(tmp_path):
     columns = {
         "unit": np.array([0, -1]),
         "layer": np.array(["h1", ""]),
-        "side": np.array(["both", ""]),
+        "side": np.array(["all", ""]),
         "condition": np.array(["left", ""]),
         "step": np.array([3, 0]),
         "name": np.array(["pd", "x"]),

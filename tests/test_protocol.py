@@ -13,6 +13,7 @@ from callosum.framework.drive.trajectories import Trajectories
 from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
 from callosum.plugins.tasks.visual_target import VisualTarget, VisualTargetConfig
 from callosum.plugins.two_arm_planar.touch import surface_frame, touching_tip
+from helpers import two_arm
 
 
 @pytest.mark.parametrize("seed", [0, 1, 5])
@@ -48,7 +49,7 @@ def test_path_ratio_compares_steps_on_tasks_both_reached():
 
 
 def test_strict_self_touch_is_the_half_radius_semicircle(body):
-    task = SelfTouching(SelfTouchingConfig())
+    task = SelfTouching(SelfTouchingConfig(), two_arm())
     rng = np.random.default_rng(0)
     q = rng.uniform(20, 180, (200_000, 4))
     s = rng.uniform(0, 7, len(q))
@@ -67,7 +68,7 @@ def test_strict_self_touch_is_the_half_radius_semicircle(body):
 
 
 def test_strict_visual_target_holds_the_idle_arm_at_every_step(body):
-    task = VisualTarget(VisualTargetConfig(targets="one-or-two"))
+    task = VisualTarget(VisualTargetConfig(targets="one-or-two"), two_arm())
     problems = task.sample(body, 400, np.random.default_rng(1))
     row = int(np.flatnonzero(problems["target_mask"][:, 0] & ~problems["target_mask"][:, 1])[0])
     one = {k: v[row : row + 1] for k, v in problems.items()}

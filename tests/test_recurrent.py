@@ -8,15 +8,11 @@ import torch
 
 from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from callosum.framework.learn.datasets import teacher_dataset
-from callosum.framework.plugins import registry
 from callosum.framework.drive.rollout import drive
 from callosum.plugins.architectures.recurrent import LogisticRecurrence
+from helpers import build
 
 SEGREGATED = ("partially-segregated", "fully-segregated")
-
-
-def build(kind: str, name: str, params: dict | None = None):
-    return registry().get(kind, name).build(params or {})
 
 
 @pytest.fixture(scope="module")

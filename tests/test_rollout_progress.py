@@ -11,6 +11,7 @@ from callosum.framework.configs import RolloutConfig
 from callosum.framework.drive.rollout import drive, evaluate, evaluate_chained
 from callosum.framework.plugins import registry
 from callosum.plugins.architectures.feedforward import FeedForward
+from helpers import two_arm
 
 
 class GoalMinusQ(FeedForward):
@@ -42,7 +43,9 @@ def test_an_evaluation_off_a_terminal_prints_progress_lines(body, task, hard_pro
 
 def test_a_strict_and_a_chained_evaluation_say_which_they_are(body, monkeypatch, capsys) -> None:
     monkeypatch.setenv("CALLOSUM_PROGRESS_S", "0")
-    chained = registry().get("task", "posture-to-posture").build({"continuous": {"enabled": True, "hold_max": 3}})
+    chained = (
+        registry().get("task", "posture-to-posture").build({"continuous": {"enabled": True, "hold_max": 3}}, two_arm())
+    )
     problems = chained.sample(body, 12, np.random.default_rng(0))
     net = GoalMinusQ(8, 4, (1, 1), 80.0)
     evaluate(net, body, chained, problems, RolloutConfig(max_steps=6), strict=True)

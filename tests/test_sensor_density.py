@@ -18,6 +18,7 @@ from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfi
 from callosum.plugins.two_arm_planar import touch as T
 from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
 from callosum.plugins.two_arm_planar.planners.touch_data import touch_data
+from helpers import two_arm
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +83,7 @@ def test_reached_radius_is_the_sensor_radius_whatever_the_density(body, body112)
     """Density moves the sensors, not the task: ``reached`` (radius r, strict r/2)
     gives the same answers on the 56- and the 112-sensor body."""
     rng = np.random.default_rng(4)
-    task = SelfTouching(SelfTouchingConfig())
+    task = SelfTouching(SelfTouchingConfig(), two_arm())
     problems = task.sample(body, 400, rng)
     data = touch_data(body, 12)  # touching postures to test, from the touch grid
     q = data.cmap.centre(np.stack(np.unravel_index(np.flatnonzero((data.bits != 0).any(1)), (12,) * 4), -1))
@@ -95,7 +96,7 @@ def test_reached_radius_is_the_sensor_radius_whatever_the_density(body, body112)
 
 def test_nf1_plans_to_sensors_in_the_second_word_and_reaches_them(body112):
     reg = registry()
-    task = reg.get("task", "self-touching").build()
+    task = reg.get("task", "self-touching").build(None, two_arm())
     planner = reg.get("planner", "nf1").build({"resolution": 16})
     arcs = body112.sensor_arcs()
     for sensor in (64, 100, 111):
@@ -111,7 +112,7 @@ def test_nf1_plans_to_sensors_in_the_second_word_and_reaches_them(body112):
 
 def test_straight_line_goals_touch_the_denser_sensors(body112):
     reg = registry()
-    task = reg.get("task", "self-touching").build()
+    task = reg.get("task", "self-touching").build(None, two_arm())
     problems = task.sample(body112, 30, np.random.default_rng(2))
     problems["target_pos"] = np.full(30, body112.sensor_arcs()[100])
     traj = reg.get("planner", "straight-line").build({"resolution": 16}).plan(body112, task, problems)
@@ -120,10 +121,10 @@ def test_straight_line_goals_touch_the_denser_sensors(body112):
 
 
 def test_visual_to_touch_asks_for_the_bodys_density(body112):
-    task = registry().get("task", "visual-to-touch").build()
+    task = registry().get("task", "visual-to-touch").build(None, two_arm())
     with pytest.raises(ValueError, match="16 sensors per side but the task's per_side is 8"):
         task.sample(body112, 4, np.random.default_rng(0))
-    dense = registry().get("task", "visual-to-touch").build({"per_side": 16})
+    dense = registry().get("task", "visual-to-touch").build({"per_side": 16}, two_arm())
     assert np.isfinite(dense.sample(body112, 4, np.random.default_rng(0))["target_pos"]).all()
 
 

@@ -6,13 +6,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from callosum.framework.plugins import registry
 from callosum.framework.study import parse_study
 from callosum.plugins.architectures.subcortical import COMMISSURE, SUBCORTICAL_IN
-
-
-def build(kind: str, name: str, params: dict | None = None):
-    return registry().get(kind, name).build(params or {})
+from helpers import build
 
 
 @pytest.fixture(scope="module")

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from callosum.framework.plugins import registry
 from callosum.framework.drive.scoring import score
 from callosum.plugins.two_arm_planar.planners.touch_data import touch_data
 from callosum.plugins.two_arm_planar.touch import touching_tip
+from helpers import build
 
 TASKS = {
     "posture-to-posture": {},
@@ -17,10 +17,6 @@ TASKS = {
     "visual-target/one-or-two": {"targets": "one-or-two"},
     "dual": {},
 }
-
-
-def build(kind: str, name: str, params: dict | None = None):
-    return registry().get(kind, name.split("/")[0]).build(params or {})
 
 
 @pytest.fixture(scope="module", params=list(TASKS))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from callosum.plugins.two_arm_planar import touch as T
+from helpers import two_arm
 
 R = 1 / 6
 
@@ -140,6 +141,6 @@ def test_the_body_serves_its_touch_surface(body):
         np.testing.assert_array_equal(body.touching_tip(q, s, radius), T.touching_tip(body.forward(q), s, radius))
     for mine, theirs in zip(body.surface_frame(body.forward(q), s), T.surface_frame(body.forward(q), s)):
         np.testing.assert_array_equal(mine, theirs)
-    task = SelfTouching(SelfTouchingConfig(arc_length=6.0))
+    task = SelfTouching(SelfTouchingConfig(arc_length=6.0), two_arm())
     with pytest.raises(ValueError, match="touch surface is 7 long but the task's arc_length is 6"):
         task.sample(body, 3, rng)

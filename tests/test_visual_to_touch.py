@@ -6,13 +6,9 @@ import numpy as np
 import pytest
 
 from callosum.framework.drive.scoring import score
-from callosum.framework.plugins import registry
 from callosum.plugins.tasks.visual_to_touch import site_lift, surface_points
 from callosum.plugins.two_arm_planar.touch import CONTACT, N_SENSORS, PER_SIDE, sensor_arcs, surface_frame
-
-
-def build(kind: str, name: str, params: dict | None = None):
-    return registry().get(kind, name).build(params or {})
+from helpers import build
 
 
 @pytest.fixture(scope="module")

@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from callosum.framework.configs import RolloutConfig
+from callosum.framework.effectors import advance
 from callosum.framework.contracts import as_problems
 from callosum.framework.plugins import registry
 from callosum.framework.drive.scoring import score
@@ -63,7 +64,7 @@ class BodyTaskEnv(gym.Env):
         RolloutConfig(eta=eta, stop=stop, max_steps=max_steps)  # the same bounds as a study's
         reg = registry()
         self.body = reg.get("body", body).build(body_params)
-        self.task = reg.get("task", task).build(task_params)
+        self.task = reg.get("task", task).build(task_params, self.body)
         self.eta, self.stop, self.max_steps = float(eta), float(stop), int(max_steps)
         self.step_cost, self.strict = float(step_cost), strict
         joints = self.body.n_joints
@@ -137,8 +138,7 @@ class BodyTaskEnv(gym.Env):
         size = float(np.linalg.norm(a))
         if not np.isfinite(size):
             raise ValueError(f"action must be finite (got {action!r})")
-        move = self.eta * a / size if size > self.eta else a
-        before, self.q = self.q, self.q + move
+        before, self.q = self.q, advance(self.body, self.q[None], a[None], self.eta)[0]
         self.steps += 1
         segment = Trajectories(np.stack([before, self.q])[None], np.array([2]), np.array([self.max_steps]))
         outcome = str(score(self.body, self.task, as_problems(self.problem), segment, strict=self.strict).outcome[0])

@@ -31,35 +31,39 @@ if TYPE_CHECKING:
 
 TIMELINE = "step"
 LEFT, TORSO, RIGHT = (66, 135, 245), (150, 150, 150), (245, 110, 66)
-TARGET_COLORS = (LEFT, RIGHT)  # one workspace point per hand: targets[:, 0] left, targets[:, 1] right
+EFFECTOR_COLORS = (LEFT, RIGHT, (60, 170, 90), (170, 80, 200))  # per effector, in the body's order (cycled)
 GOAL_ALPHA = 70
 FLUSH_TIMEOUT_S = 120.0  # a full or stalled disk fails the recording instead of hanging the run
 Y_UP = rr.Transform3D(scale=[1.0, -1.0, 1.0])
 
 
 def segment_sides(body: Body) -> list[str]:
-    """Each segment's side, found from the body's kinematics, not assumed: a segment is
-    on the side (``side_joints``) whose joints move one of its ends, else on the trunk
-    (``""``)."""
+    """Each segment's effector, found from the body's kinematics, not assumed: a segment
+    belongs to the effector whose joints move one of its ends, else to the trunk (``""``)."""
     lo, hi = body.joint_limits
     q = np.full((1, body.n_joints), (lo + hi) / 2)
     base = np.asarray(body.forward(q))[0]
     moves = {}
-    for side, joints in body.side_joints.items():
+    for effector in body.effectors:
         nudged = q.copy()
-        nudged[0, list(joints)] += 1.0
-        moves[side] = np.any(np.abs(np.asarray(body.forward(nudged))[0] - base) > 1e-9, axis=-1)
+        nudged[0, list(effector.joints)] += 1.0
+        moves[effector.name] = np.any(np.abs(np.asarray(body.forward(nudged))[0] - base) > 1e-9, axis=-1)
     return [next((side for side, moved in moves.items() if moved[a] or moved[b]), "") for a, b in body.segments]
 
 
+def effector_color(k: int) -> tuple[int, int, int]:
+    """The colour of the body's k-th effector (its segments and its targets)."""
+    return EFFECTOR_COLORS[k % len(EFFECTOR_COLORS)]
+
+
 def _segment_colors(body: Body, alpha: int = 255) -> np.ndarray:
-    """One RGBA per segment: the left side's, the right side's, else the trunk's colour."""
-    rgb = {"left": LEFT, "right": RIGHT}
+    """One RGBA per segment: its effector's colour, else the trunk's."""
+    rgb = {e.name: effector_color(k) for k, e in enumerate(body.effectors)}
     return np.asarray([(*rgb.get(side, TORSO), alpha) for side in segment_sides(body)], dtype=np.uint8)
 
 
 def _strips(body: Body, q: np.ndarray) -> np.ndarray:
-    """Segments of postures (m, 4) as 2-point line strips, shape (m, n_segments, 2, 2)."""
+    """Segments of postures (m, n_joints) as 2-point line strips, shape (m, n_segments, 2, 2)."""
     pts = body.forward(q)
     return pts[..., np.asarray(body.segments), :]
 
@@ -179,7 +183,7 @@ def record_rollouts(
 ) -> Path:
     """Write rollouts to ``path`` (.rrd) under ``rollouts/{i:03d}/`` and return ``path``.
 
-    trajectories (n, T, 4) degrees, NaN beyond lengths[i]; goals (n, 4); outcomes n strings;
+    trajectories (n, T, n_joints) degrees, NaN beyond lengths[i]; goals (n, n_joints); outcomes n strings;
     targets optional (n, k, 2) points, NaN where a target is absent (not drawn: a rollout
     without any target has no ``targets`` entity); activations optional {layer: (n, T, units)};
     ``run``, ``label`` and ``config`` (the resolved config) become recording properties.
@@ -237,7 +241,7 @@ def record_rollouts(
                 assert targets is not None  # shown is empty without targets
                 rec.log(
                     f"{p}/targets",
-                    rr.Points2D(targets[i, shown], radii=0.05, colors=[TARGET_COLORS[j % 2] for j in shown]),
+                    rr.Points2D(targets[i, shown], radii=0.05, colors=[effector_color(int(j)) for j in shown]),
                     static=True,
                 )
             for layer, acts in (activations or {}).items():

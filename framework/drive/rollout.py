@@ -1,6 +1,7 @@
 """Driving the body with a trained network (eq. 2), vectorised over a batch of tasks.
 
-q(t+1) = q(t) + η·out/|out| if |out| > η, else q(t) + out. A trajectory ends when it
+The body moves by its own step dynamics (``Body.step``, :mod:`callosum.framework.effectors`),
+by default q(t+1) = q(t) + η·out/|out| if |out| > η, else q(t) + out. A trajectory ends when it
 reaches its goal, leaves the joint limits or stops (|out| < ``stop``), or when the step
 budget runs out; collisions are left to :func:`callosum.framework.drive.scoring.score`, which checks
 every step continuously, exactly as it does for planners. A recurrent network first
@@ -19,6 +20,7 @@ import torch
 
 from callosum.framework.configs import RolloutConfig
 from callosum.framework.contracts import as_problems, problem_arrays
+from callosum.framework.effectors import advance
 from callosum.framework.network import Network
 from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.drive.trajectories import Trajectories
@@ -94,11 +96,9 @@ def drive_from(
         for name, act in layers.items():
             hidden.setdefault(name, []).append(act[:keep_hidden].numpy().copy())
         move = model.degrees(out).double().numpy()
-        size = np.linalg.norm(move, axis=1, keepdims=True)
-        move = np.where(size > cfg.eta, cfg.eta * move / np.maximum(size, 1e-300), move)
-        stopped = size[:, 0] < cfg.stop
+        stopped = np.linalg.norm(move, axis=1) < cfg.stop
         go = active & ~stopped
-        q = np.where(go[:, None], q + move, q)
+        q = np.where(go[:, None], advance(body, q, move, cfg.eta), q)
         postures[go, t + 1] = q[go]
         lengths[go] = t + 2
         if holding is not None:

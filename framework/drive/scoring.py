@@ -45,7 +45,7 @@ def _first(mask: np.ndarray) -> np.ndarray:
 
 
 def reached_along(body: Body, task: Task, q: np.ndarray, problems: Problems, strict: bool = False) -> np.ndarray:
-    """(n, T) bool: reached at each posture of the paths q (n, T, 4). The ``strict`` reading
+    """(n, T) bool: reached at each posture of the paths q (n, T, n_joints). The ``strict`` reading
     uses the task's strict posture rule and, for a task that declares ``holding`` (arms
     without a target stay put), requires it at every step so far."""
     reached = task.reached(body, q, problems, strict=strict)

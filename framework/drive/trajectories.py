@@ -10,7 +10,7 @@ import numpy as np
 
 @dataclass
 class Trajectories:
-    """NaN-padded postures (n, T, 4); ``lengths[i]`` valid postures, the first is the start.
+    """NaN-padded postures (n, T, n_joints); ``lengths[i]`` valid postures, the first is the start.
 
     ``targets`` (same shape, optional) holds the planner's intermediate point p at each
     posture, so teacher pairs are (q, p − q). ``budget`` is the step allowance, one for
@@ -31,7 +31,7 @@ class Trajectories:
         return self.lengths - 1
 
     def final(self) -> np.ndarray:
-        """Last valid posture of each trajectory (n, 4)."""
+        """Last valid posture of each trajectory (n, n_joints)."""
         return self.postures[np.arange(len(self)), self.lengths - 1]
 
     def subset(self, rows: np.ndarray) -> "Trajectories":

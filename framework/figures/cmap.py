@@ -1,8 +1,8 @@
 """Configuration-space map slices (DESIGN §2, :mod:`callosum.framework.plan.cmaps`): the
 map's safe / near / colliding cells over two joints, at a few values of the others.
 
-The two joints drawn are one arm's (the body's first side in ``side_joints`` with two
-joints), else the first two; the panels step through low, middle and high cells of the
+The two joints drawn are one limb's (the body's first effector with two joints), else
+the first two; the panels step through low, middle and high cells of the
 next two joints (any further joint at its middle cell).
 """
 
@@ -22,10 +22,10 @@ CODES = (("safe", "#f4f4f4"), ("near", "#f2c14e"), ("colliding", "#d62728"))
 
 
 def slice_joints(body: Body) -> tuple[int, int]:
-    """The two joints a slice spans: an arm's, when the body names one of two joints."""
-    for joints in getattr(body, "side_joints", {}).values():
-        if len(joints) == 2:
-            return int(joints[0]), int(joints[1])
+    """The two joints a slice spans: an effector's, when the body has one of two joints."""
+    for effector in body.effectors:
+        if len(effector.joints) == 2:
+            return int(effector.joints[0]), int(effector.joints[1])
     return 0, 1
 
 

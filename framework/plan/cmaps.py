@@ -19,7 +19,7 @@ MAP_FORMAT = 1  # bump when the meaning of stored labels changes
 
 @dataclass(frozen=True)
 class ConfigSpaceMap:
-    """Labels (r, r, r, r) uint8 with the body's codes: 0 safe, 1 near, 2 colliding."""
+    """Labels (r,) * n_joints uint8 with the body's codes: 0 safe, 1 near, 2 colliding."""
 
     labels: np.ndarray
     lo: float
@@ -39,7 +39,7 @@ class ConfigSpaceMap:
         return self.labels == 0
 
     def cell_of(self, q: np.ndarray) -> np.ndarray:
-        """Integer cell indices (..., 4) of postures, clipped to the grid."""
+        """Integer cell indices (..., n_joints) of postures, clipped to the grid."""
         idx = np.floor((np.asarray(q, dtype=float) - self.lo) / self.width).astype(np.int64)
         return np.clip(idx, 0, self.resolution - 1)
 

@@ -1,8 +1,8 @@
 """Teacher trajectories as files: the ``callosum plan`` problems and output formats.
 
 Problems file: the task's problem arrays (posture-to-posture: ``start`` and ``goal``,
-(n, 4) degrees). Output file: the problem arrays plus ``goal``, ``trajectories``
-(n, T, 4) NaN-padded, ``lengths`` (n,), ``outcome`` (n,) strings and ``thick_contact``
+(n, n_joints) degrees). Output file: the problem arrays plus ``goal``, ``trajectories``
+(n, T, n_joints) NaN-padded, ``lengths`` (n,), ``outcome`` (n,) strings and ``thick_contact``
 (n,) bool. Strings are stored as fixed-width unicode, so no pickle is ever needed.
 """
 
@@ -95,9 +95,7 @@ def _check_target_goals(task: Task, body: Body, problems: Problems, path: Path) 
         i = lost[0]
         _, valid = body.hand_ik(np.where(mask[..., None], targets, 0.0)[i : i + 1])
         hands = [h for h, (m, v) in enumerate(zip(mask[i], valid[0])) if m and not v]
-        shown = "; ".join(
-            f"{('left', 'right')[h] if len(mask[i]) == 2 else h} hand at {_show(targets[i, h])}" for h in hands
-        )
+        shown = "; ".join(f"{body.effectors[h].name} hand at {_show(targets[i, h])}" for h in hands)
         raise ValueError(
             f"{path}: 'targets' row {i}: {shown or _show(targets[i].ravel())} out of reach (no goal posture "
             f"inside the joint limits) ({len(lost)} row(s))"

@@ -133,7 +133,7 @@ class ProbeContext:
 
     @property
     def units(self) -> Units:
-        return units_of(self.model, self.task.n_inputs)
+        return units_of(self.model, self.task.n_inputs, self.body)
 
     def rows(self) -> Rows:
         return Rows(self.units)

@@ -20,20 +20,25 @@ activity          (trial, time, unit) f4  hidden activity; time 0 … onset−1 
                                           the arm (a trial that never moved keeps its
                                           first response)
 onset             ()                      index of target onset on the time axis
-postures          (trial, T, 4)           joint angles (degrees), NaN-padded
+postures          (trial, T, n_joints)    joint angles (degrees), NaN-padded
 lengths           (trial,)                valid postures per trial (the start included)
 outcome           (trial,) str            scored outcome (reached, colliding, …)
 condition         (trial,) str            the probe's condition label
-start             (trial, 4)              start posture (degrees)
-hands             (trial, 2, 2)           left (A) and right (F) hand at the start
-target            (trial, 2, 2)           hand targets (NaN where absent or not visual)
+start             (trial, n_joints)       start posture (degrees)
+hands             (trial, n_effectors, 2) each effector's tip at the start (the body's order)
+target            (trial, n_effectors, 2) tip targets (NaN where absent or not visual)
 target_pos        (trial,)                somatotopic target arc position (NaN if none)
-direction         (trial, 2)              movement direction per hand, degrees (NaN if none)
+direction         (trial, n_effectors)    movement direction per effector, degrees (NaN if none)
 unit_layer        (unit,) str             the unit's layer (``h1``, ``left`` …)
 unit_index        (unit,)                 its index within the layer
-unit_side         (unit,) str             ``left`` / ``right`` for segregated layers, else ``both``
+unit_side         (unit,) str             the effector its layer is named after (segregated
+                                          layers: ``left`` / ``right`` on the two-arm body),
+                                          else ``all``
 unit_blocks       (unit,) str             the blocks carrying its activity out (comma-joined)
 ================  ======================  ===============================================
+
+The effector axis of ``hands``, ``target`` and ``direction`` is the body's
+``effectors`` order (:func:`callosum.framework.effectors.effector_names`).
 """
 
 from __future__ import annotations
@@ -51,11 +56,10 @@ from callosum.framework.configs import RolloutConfig
 from callosum.framework.learn.networks import Network
 from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
+from callosum.framework.effectors import ALL, effector_names, effector_tips
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Body, Problems, Task
-
-HANDS = (0, 5)  # chain indices of the hand tips A (left) and F (right)
 
 
 @dataclass(frozen=True)
@@ -75,9 +79,12 @@ class Units:
         return [f"{a}:{i}" for a, i in zip(self.layer, self.index)]
 
 
-def units_of(model: Network, n_inputs: int) -> Units:
+def units_of(model: Network, n_inputs: int, body: Body) -> Units:
     """Label every hidden unit by one step on a zero input (layer names and widths are
-    whatever the architecture reports, so any plugin architecture works)."""
+    whatever the architecture reports, so any plugin architecture works). A unit's side
+    is the name of the body's effector its layer is named after (a segregated net's
+    ``left`` / ``right`` layers), else ``all``."""
+    sides = set(effector_names(body))
     with torch.no_grad():
         _, _, layers = model.step(torch.zeros(1, n_inputs), model.initial_state(1))
     layer, index, side, blocks = [], [], [], []
@@ -86,7 +93,7 @@ def units_of(model: Network, n_inputs: int) -> Units:
         out = ",".join(b for b in model.blocks if b.split("->")[0] == name)
         layer += [name] * width
         index += list(range(width))
-        side += [name if name in ("left", "right") else "both"] * width
+        side += [name if name in sides else ALL] * width
         blocks += [out] * width
     return Units(np.array(layer), np.array(index), np.array(side), np.array(blocks))
 
@@ -183,7 +190,7 @@ def collect(
     seen = cast("Task", NoisyInput(task, noise, rng)) if noise and rng is not None else task  # rng: checked above
     resting = cast("Task", NoisyInput(task, noise, copy.deepcopy(rng))) if noise and rng is not None else task
     cfg = rollout if steps is None else replace_steps(rollout, steps)
-    units = units_of(model, task.n_inputs)
+    units = units_of(model, task.n_inputs, body)
     model.eval()
     before = _settle_activity(model, body, resting, problems, settle, len(units))
     traj, hidden = drive(model, body, seen, problems, cfg, keep_hidden=n, settle=settle)
@@ -192,6 +199,7 @@ def collect(
     outcome = np.asarray(score(body, task, problems, traj).outcome, dtype=str) if scored else np.full(n, "")
     start = np.asarray(problems["start"], dtype=float)
     targets = problems.get("targets")
+    e = len(body.effectors)
     return Record(
         activity=np.concatenate([before, moving], axis=1).astype(np.float32),
         onset=settle,
@@ -200,12 +208,17 @@ def collect(
         outcome=outcome,
         condition=np.broadcast_to(np.asarray(condition, dtype=str), (n,)).copy(),
         start=start,
-        hands=body.forward(start)[:, HANDS],
-        target=np.full((n, 2, 2), np.nan) if targets is None else np.asarray(targets, dtype=float),
+        hands=tips_of(body, start),
+        target=np.full((n, e, 2), np.nan) if targets is None else np.asarray(targets, dtype=float),
         target_pos=np.asarray(problems.get("target_pos", np.full(n, np.nan)), dtype=float),
-        direction=np.full((n, 2), np.nan) if direction is None else np.asarray(direction, dtype=float),
+        direction=np.full((n, e), np.nan) if direction is None else np.asarray(direction, dtype=float),
         units=units,
     )
+
+
+def tips_of(body: Body, q: np.ndarray) -> np.ndarray:
+    """Each effector's tip (..., n_effectors, 2) at postures q (..., n_joints)."""
+    return body.forward(q)[..., effector_tips(body), :]
 
 
 def replace_steps(rollout: RolloutConfig, steps: int) -> RolloutConfig:

@@ -160,7 +160,7 @@ def shape(spec: RunSpec) -> RunShape:
     """The run's task and untrained network, for :meth:`unfit` checks."""
     body, task = spec.component("body"), spec.component("task")
     builder = spec.component("architecture")
-    return RunShape(task, builder.build(task.n_inputs, body.n_joints, task, 1.0))
+    return RunShape(task, builder.build(task.n_inputs, body.n_joints, task, 1.0), body)
 
 
 class ProbeUsageError(Exception):

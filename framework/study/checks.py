@@ -148,7 +148,9 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
     named += [(("training", "subset_weights", name), name) for name in weights or {}]
     if named and isinstance(data.get("task"), ComponentRef):
         task = data["task"]
-        subsets = getattr(reg.get("task", task.name).build(task.params), "subsets", {})
+        body = data.get("body")
+        built_body = reg.get("body", body.name).build(body.params) if isinstance(body, ComponentRef) else None
+        subsets = getattr(reg.get("task", task.name).build(task.params, built_body), "subsets", {})
         known = ", ".join(map(repr, subsets)) or "none"
         found += [
             (loc, f"task {task.name!r} has no subset of that name (subsets: {known})", name)
@@ -189,12 +191,10 @@ def _probe_fits(data: dict[str, Any], reg: Registry) -> list[Problem]:
         ]
     if not (isinstance(body, ComponentRef) and isinstance(task, ComponentRef)):
         return []
-    built_task = reg.get("task", task.name).build(task.params)
-    joints = reg.get("body", body.name).build(body.params).n_joints
-    shape = RunShape(
-        built_task,
-        reg.get("architecture", arch.name).build(arch.params).build(built_task.n_inputs, joints, built_task, 1.0),
-    )
+    built_body = reg.get("body", body.name).build(body.params)
+    built_task = reg.get("task", task.name).build(task.params, built_body)
+    builder = reg.get("architecture", arch.name).build(arch.params)
+    shape = RunShape(built_task, builder.build(built_task.n_inputs, built_body.n_joints, built_task, 1.0), built_body)
     found: list[Problem] = []
     for i, p in enumerate(probes):
         reason = reg.get("probe", p.name).build(p.params).unfit(shape)
@@ -213,9 +213,9 @@ def _unknown_blocks(builder: Any, arch: str, names: list[Any], data: dict[str, A
     if isinstance(builder, NamedBlocksBuilder):
         blocks = tuple(builder.block_names())
     else:
-        built_task = reg.get("task", task.name).build(task.params)
-        joints = reg.get("body", body.name).build(body.params).n_joints
-        blocks = tuple(builder.build(built_task.n_inputs, joints, built_task, 1.0).blocks)
+        built_body = reg.get("body", body.name).build(body.params)
+        built_task = reg.get("task", task.name).build(task.params, built_body)
+        blocks = tuple(builder.build(built_task.n_inputs, built_body.n_joints, built_task, 1.0).blocks)
     return [
         (("evaluation", "lesion"), f"architecture {arch!r} has no block {name!r} (blocks: {', '.join(blocks)})", name)
         for name in names

@@ -182,7 +182,8 @@ class RunSpec(BaseModel):
         ref = getattr(self, field)
         if ref is None:
             raise ValueError(f"run {self.key} has no {field}")
-        return (registry or default_registry()).get(COMPONENT_FIELDS[field], ref.name).build(ref.params)
+        context = (self.component("body", registry),) if field == "task" else ()
+        return (registry or default_registry()).get(COMPONENT_FIELDS[field], ref.name).build(ref.params, *context)
 
 
 class Study(BaseModel):

@@ -49,6 +49,17 @@ SIDES = ("left", "right")  # the segregated layers, one per arm
 LATERAL = tuple((a, b) for a in SIDES for b in SIDES)  # recurrent within each, the commissure across
 
 
+def two_sides(task: Task) -> None:
+    """The segregated nets are the dissertation's two hemispheres, one per arm: they need
+    a body whose effectors are ``left`` and ``right`` (each arm's joints one half of the
+    posture), as the task's ``input_sides`` name them."""
+    if set(task.input_sides) != set(SIDES):
+        raise ValueError(
+            f"a segregated network needs a body with a 'left' and a 'right' arm; this run's effectors are "
+            f"{', '.join(map(repr, task.input_sides)) or 'none'}"
+        )
+
+
 def _halves(n: int) -> dict[str, tuple[int, ...]]:
     """Output units per side: the body's joints are (left θ1, θ2, right θ3, θ4)."""
     return {"left": tuple(range(n // 2)), "right": tuple(range(n // 2, n))}
@@ -231,6 +242,7 @@ class SegregatedBuilder:
         self.config, self.full = config, full
 
     def build(self, n_inputs: int, n_outputs: int, task: Task, output_scale: float) -> RecurrentNet:
+        two_sides(task)
         if self.full:
             inputs: dict[str, tuple[int, ...] | None] = {side: tuple(task.input_sides[side]) for side in SIDES}
         else:

@@ -29,7 +29,7 @@ from typing import Any
 from pydantic import Field
 
 from callosum.api import Component, ComponentConfig, hookimpl
-from callosum.plugins.architectures.recurrent import RecurrentNet, _halves
+from callosum.plugins.architectures.recurrent import SIDES, RecurrentNet, _halves, two_sides
 
 COMMISSURE = ("left->right", "right->left")
 SUBCORTICAL_IN = ("left->thalamus", "right->thalamus")
@@ -63,7 +63,8 @@ class SubcorticalBuilder:
         self.config = config
 
     def build(self, n_inputs: int, n_outputs: int, task: Any, output_scale: float) -> RecurrentNet:
-        cfg, sides = self.config, ("left", "right")
+        two_sides(task)
+        cfg, sides = self.config, SIDES
         route = relay_layers(cfg.delay)
         hidden = dict.fromkeys(sides, cfg.hidden) | dict.fromkeys(route, cfg.k)
         inputs: dict[str, tuple[int, ...] | None] = {side: tuple(task.input_sides[side]) for side in sides}

@@ -1,13 +1,16 @@
 """Probe ``bimanual`` (Donchin et al. 1998; Figs. 32–33): is a unit's bilateral response
 a weighted sum of its unilateral ones?
 
-From the grid starts of ``preferred-direction``, the left hand alone moves in each of
-the directions, the right hand alone, and both together in every pair of those
-directions (so each bilateral movement is made of two unilateral ones). Per unit: the
-regression of its bilateral responses on the two unilateral responses (w_left, w_right,
-R²), and its class by whether its response depends on the movement in each condition:
-``left-only``, ``right-only``, ``both``, ``exclusively-bilateral`` (only when both arms
-move) or ``none``; counts per layer and side.
+A body of two effectors only (``unfit`` says so of any other). Conditions, weights and
+classes are named by its effectors, ``a`` and ``b`` below (``left`` and ``right`` on the
+two-arm body, whose names the examples use). From the grid starts of
+``preferred-direction``, the left hand alone moves in each of the directions, the right
+hand alone, and both together in every pair of those directions (so each bilateral
+movement is made of two unilateral ones). Per unit: the regression of its bilateral
+responses on the two unilateral responses (``w_a``, ``w_b``: w_left, w_right; R²), and
+its class by whether its response depends on the movement in each condition:
+``a-only`` (``left-only``), ``b-only``, ``both``, ``exclusively-bilateral`` (only when
+both move) or ``none``; counts per layer and side.
 
 What the test decides, per unit and condition (``left``, ``right``, ``bilateral``):
 *modulated* — the response depends on the movement: one permutation test of the one-way
@@ -25,12 +28,13 @@ the config field).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
-from callosum.api import Component, ProbeContext, ProbeResult, RunShape, hookimpl
+from callosum.api import Component, ProbeContext, ProbeResult, RunShape, effector_names, hookimpl
 from callosum.plugins.probes import stats
 from callosum.plugins.probes.preferred_direction import (
     DirectionTrialsConfig,
@@ -41,6 +45,20 @@ from callosum.plugins.probes.preferred_direction import (
 )
 
 CLASSES = ("none", "left-only", "right-only", "both", "exclusively-bilateral")
+"""The classes on the two-arm body (:func:`classes` of its effectors)."""
+
+
+def classes(names: Sequence[str]) -> tuple[str, ...]:
+    """The unit classes on a body whose two effectors are ``names``, by class index."""
+    a, b = names
+    return ("none", f"{a}-only", f"{b}-only", "both", "exclusively-bilateral")
+
+
+def two_effectors(names: Sequence[str]) -> str | None:
+    """Why the bimanual battery cannot run on a body of these effectors, or None."""
+    if len(names) == 2:
+        return None
+    return f"bimanual needs a body with two effectors; this one has {len(names)} ({', '.join(names) or 'none'})"
 
 
 class BimanualConfig(DirectionTrialsConfig):
@@ -57,10 +75,19 @@ class Bimanual:
         self.config = config
 
     def unfit(self, shape: RunShape) -> str | None:
-        return hand_target_unfit(shape)
+        reason = hand_target_unfit(shape)
+        if reason or shape.body is None:
+            return reason
+        return two_effectors(effector_names(shape.body))
 
     def run(self, ctx: ProbeContext) -> ProbeResult:
         cfg = self.config
+        names = effector_names(ctx.body)
+        reason = two_effectors(names)
+        if reason:
+            raise ValueError(reason)
+        a, b = names
+        labels_of = classes(names)
         d = cfg.directions
         theta = np.arange(d) * 360.0 / d
         start, _ = grid_starts(ctx, cfg)
@@ -69,41 +96,40 @@ class Bimanual:
         li, ri = np.meshgrid(np.arange(d), np.arange(d), indexing="ij")
         pairs = np.stack([theta[li.ravel()], theta[ri.ravel()]], -1)
         blocks = {
-            "left": (start, np.broadcast_to(np.stack([theta, nan], -1), (s, d, 2))),
-            "right": (start, np.broadcast_to(np.stack([nan, theta], -1), (s, d, 2))),
+            a: (start, np.broadcast_to(np.stack([theta, nan], -1), (s, d, 2))),
+            b: (start, np.broadcast_to(np.stack([nan, theta], -1), (s, d, 2))),
             "bilateral": (start, np.broadcast_to(pairs, (s, d * d, 2))),
         }
         problems, labels, kept = direction_battery(ctx, cfg, blocks)
-        common = np.intersect1d(np.intersect1d(kept["left"], kept["right"]), kept["bilateral"])
+        common = np.intersect1d(np.intersect1d(kept[a], kept[b]), kept["bilateral"])
         resp = responses(ctx, cfg, problems, labels)[cfg.window]
         units = resp.shape[1]
         y = {}
-        for c, k in (("left", d), ("right", d), ("bilateral", d * d)):
+        for c, k in ((a, d), (b, d), ("bilateral", d * d)):
             r = resp[labels["condition"] == c].reshape(len(kept[c]), k, cfg.repeats, units)
             y[c] = r[np.searchsorted(kept[c], common)].transpose(3, 0, 1, 2)  # (unit, start, k, repeat)
         rows = ctx.rows()
         tests = {c: self._modulated(ctx, v, stats.recorded(v, cfg.response_noise, ctx.rng)) for c, v in y.items()}
         sig = {c: (p < cfg.alpha) & (depth >= cfg.depth) for c, (p, depth) in tests.items()}
-        cls = np.select([sig["left"] & sig["right"], sig["left"], sig["right"], sig["bilateral"]], [3, 1, 2, 4], 0)
-        for index, label in enumerate(CLASSES):
+        cls = np.select([sig[a] & sig[b], sig[a], sig[b], sig["bilateral"]], [3, 1, 2, 4], 0)
+        for index, label in enumerate(labels_of):
             rows.per_unit("class", cls[cls == index], label, units=np.flatnonzero(cls == index))
         for c in y:
             rows.per_unit("modulated", sig[c].astype(float), c)
             rows.per_unit("p", tests[c][0], c)
             rows.per_unit("depth", tests[c][1], c)
-        w = self._regression(y, tests["left"][1] >= cfg.min_range, tests["right"][1] >= cfg.min_range)
+        w = self._regression(y, names, tests[a][1] >= cfg.min_range, tests[b][1] >= cfg.min_range)
+        model = f"bilateral ~ {a} + {b}"
         for name, values in w.items():
-            rows.per_unit(name, values, "bilateral ~ left + right")
-        rows.population(
-            "mean_r2", np.nanmean(w["r2"]) if np.isfinite(w["r2"]).any() else np.nan, "bilateral ~ left + right"
-        )
-        for name in ("w_left", "w_right"):
+            rows.per_unit(name, values, model)
+        rows.population("mean_r2", np.nanmean(w["r2"]) if np.isfinite(w["r2"]).any() else np.nan, model)
+        for name in (f"w_{a}", f"w_{b}"):
             rows.population("weights_undefined", np.isnan(w[name]).sum(), name)
         layer, side = rows.units.layer, rows.units.side
         for lay in dict.fromkeys(layer):
             for sd in dict.fromkeys(side[layer == lay]):
                 sel = (layer == lay) & (side == sd)
-                for index, label in enumerate(CLASSES):
+                for index, label in enumerate(labels_of):
                     rows.population("count", (cls[sel] == index).sum(), label, layer=lay, side=sd)
         rows.population("starts", len(common))
         for name in ("alpha", "depth", "min_range", "response_noise", "noise"):
@@ -125,14 +151,16 @@ class Bimanual:
         return stats.perm_pvalue(f, null), (means.max(-1) - means.min(-1)).max(1)
 
     def _regression(
-        self, y: dict[str, np.ndarray], use_left: np.ndarray, use_right: np.ndarray
+        self, y: dict[str, np.ndarray], names: Sequence[str], use_left: np.ndarray, use_right: np.ndarray
     ) -> dict[str, np.ndarray]:
-        """bilateral(i, j) = w0 + w_left·left(i) + w_right·right(j) per unit over starts
-        and direction pairs (means over repeats); one 3 × 3 solve per unit, all at once.
-        A hand not in use (per unit) is left out of its unit's regression: weight NaN."""
-        d = y["left"].shape[2]
-        left = np.repeat(y["left"].mean(-1), d, axis=2)  # pair (i, j) → left i
-        right = np.tile(y["right"].mean(-1), (1, 1, d))  # pair (i, j) → right j
+        """bilateral(i, j) = w0 + w_a·a(i) + w_b·b(j) per unit over starts and direction
+        pairs (means over repeats; a, b = ``names``, w_left and w_right on the two-arm
+        body); one 3 × 3 solve per unit, all at once. A hand not in use (per unit) is
+        left out of its unit's regression: weight NaN."""
+        a, b = names
+        d = y[a].shape[2]
+        left = np.repeat(y[a].mean(-1), d, axis=2)  # pair (i, j) → first hand's i
+        right = np.tile(y[b].mean(-1), (1, 1, d))  # pair (i, j) → second hand's j
         bil = y["bilateral"].mean(-1)
         units = bil.shape[0]
         x = np.stack([np.ones_like(left), left, right], -1).reshape(units, -1, 3)
@@ -146,8 +174,8 @@ class Bimanual:
             r2 = np.where(total > 1e-20, 1 - (resid**2).sum(1) / total, np.nan)
         return {
             "w0": coef[:, 0],
-            "w_left": np.where(use_left, coef[:, 1], np.nan),
-            "w_right": np.where(use_right, coef[:, 2], np.nan),
+            f"w_{a}": np.where(use_left, coef[:, 1], np.nan),
+            f"w_{b}": np.where(use_right, coef[:, 2], np.nan),
             "r2": r2,
         }
 

@@ -6,7 +6,8 @@ on ``train`` random-but-focused postures — drawn around the hard sampler's mea
 twice its spread, where the arms are often close — each with a goal (or touch target)
 from the run's evaluation problems, to the posture's status (``unsafe``: near or
 colliding; or ``colliding`` only). Then the whole configuration space is scanned at
-``resolution`` cells per joint, each cell centre seen with ``goals`` goals; the readout's
+``resolution`` cells per joint (resolution^n_joints cells), each cell centre seen with
+``goals`` goals; the readout's
 mean output per cell, thresholded at ½, is compared with the true map: cell accuracy,
 the confusion matrix (fractions of cells), and the majority-class baseline. A control
 readout of the same shape reads the raw network input instead.
@@ -43,7 +44,7 @@ class CollisionDecoderConfig(ComponentConfig):
     hidden: int = Field(16, ge=1, description="logistic units in the readout's hidden layer")
     epochs: int = Field(300, ge=1, description="full-batch Adam steps")
     lr: float = Field(0.02, gt=0)
-    resolution: int = Field(10, ge=2, description="scan cells per joint (resolution⁴ cells)")
+    resolution: int = Field(10, ge=2, description="scan cells per joint (resolution^n_joints cells)")
     goals: int = Field(100, ge=1, description="goals (or touch targets) per scanned cell")
     chunk: int = Field(50_000, ge=1000, description="scan trials per batch (bounds the activity buffers)")
     figures: bool = True
@@ -102,8 +103,9 @@ class CollisionDecoder:
         cfg = self.config
         template = problem_arrays(ctx.problems(max(cfg.goals, 100)))
         lo, hi = ctx.body.joint_limits
-        mean, sd = np.array(HardSamplerConfig().mean), HardSamplerConfig().sd
-        q = np.clip(ctx.rng.normal(mean, 2 * sd, size=(cfg.train, 4)), lo, hi)
+        j = ctx.body.n_joints
+        mean, sd = HardSamplerConfig().means(j), HardSamplerConfig().sd
+        q = np.clip(ctx.rng.normal(mean, 2 * sd, size=(cfg.train, j)), lo, hi)
         y = self._label(ctx.body.classify(q))
         hidden, raw = self._features(ctx, q, template)
         seed = int(ctx.rng.integers(2**31))
@@ -111,7 +113,7 @@ class CollisionDecoder:
         cmap = config_space_map(ctx.body, cfg.resolution)
         truth = self._label(cmap.labels).ravel()
         centres = ctx.body.cell_centres(cfg.resolution)
-        grid = np.stack(np.meshgrid(*[centres] * 4, indexing="ij"), -1).reshape(-1, 4)
+        grid = np.stack(np.meshgrid(*[centres] * j, indexing="ij"), -1).reshape(-1, j)
         goal_rows = {k: v[: cfg.goals] for k, v in template.items()}
         prob = {name: np.zeros(len(grid)) for name in decoders}
         cells = np.repeat(np.arange(len(grid)), cfg.goals)
@@ -143,19 +145,25 @@ class CollisionDecoder:
         return ProbeResult(rows, artifacts)
 
     def _figure(self, ctx: ProbeContext, truth: np.ndarray, prob: dict[str, np.ndarray]) -> tuple:
-        """θ1 × θ3 slices at three (θ2, θ4) cells: the true map beside both readouts."""
+        """Slices of the map over two joints (θ1 × θ(j/2+1): θ1 × θ3 of four joints, the
+        whole map of two), every other joint at one cell, three such cells (the same for
+        all of them: θ2 = θ4 of four joints): the true map beside both readouts."""
         plt = pyplot()
-        r = self.config.resolution
+        r, j = self.config.resolution, ctx.body.n_joints
+        across = j // 2  # the second axis shown
+        rest = [k for k in range(1, j) if k != across]
         maps = {"true map": truth.astype(float), **{f"readout ({k})": v for k, v in prob.items()}}
-        picks = sorted({r // 4, r // 2, (3 * r) // 4})
+        picks = sorted({r // 4, r // 2, (3 * r) // 4}) if rest else [0]
         fig, axes = plt.subplots(len(picks), len(maps), figsize=(2.2 * len(maps), 2.2 * len(picks)), squeeze=False)
         for i, k in enumerate(picks):
-            for j, (title, m) in enumerate(maps.items()):
-                ax = axes[i, j]
-                ax.imshow(m.reshape(r, r, r, r)[:, k, :, k], origin="lower", vmin=0, vmax=1, cmap="magma")
+            for col, (title, m) in enumerate(maps.items()):
+                ax = axes[i, col]
+                cut = tuple(k if axis in rest else slice(None) for axis in range(j))
+                ax.imshow(np.atleast_2d(m.reshape((r,) * j)[cut]), origin="lower", vmin=0, vmax=1, cmap="magma")
                 ax.set_xticks([]), ax.set_yticks([])
-                ax.set_title(f"{title}, θ2=θ4 cell {k}", fontsize=7)
-        fig.supxlabel("θ3", fontsize=8)
+                held = "=".join(f"θ{axis + 1}" for axis in rest)
+                ax.set_title(f"{title}, {held} cell {k}" if rest else title, fontsize=7)
+        fig.supxlabel(f"θ{across + 1}", fontsize=8)
         fig.supylabel("θ1", fontsize=8)
         return ctx.figure(fig, "collision_map")
 

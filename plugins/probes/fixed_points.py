@@ -242,7 +242,7 @@ def held_inputs(
     goals = ctx.task.goal_postures(ctx.body, problems)
     start = np.asarray(problems["start"], dtype=float)
     encoded = {
-        "withheld": lambda: ctx.task.encode(ctx.body, start, trials.resting_problems(ctx.task, start)),
+        "withheld": lambda: ctx.task.encode(ctx.body, start, trials.resting_problems(ctx.task, ctx.body, start)),
         "target": lambda: ctx.task.encode(ctx.body, start, problems),
         "goal": lambda: ctx.task.encode(ctx.body, np.nan_to_num(goals), problems),
     }

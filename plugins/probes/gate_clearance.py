@@ -4,7 +4,7 @@ On ``n`` of the run's evaluation problems, driven closed loop, it pairs the acti
 the gating layer (``layer``, default ``gate``: the ``modular`` architecture's gate unit,
 the weight of its collision-avoidance module) at each movement step with the body's
 clearance at the posture the network responded to (``body.clearance``: the shortest
-distance between the arms' segments, 0 in contact). Population rows:
+distance between the body's checked segments, 0 in contact). Population rows:
 
 - ``pearson_r``, ``spearman_r``: correlation of gate weight with clearance over all
   (trial, step) samples (negative: the gate opens as the arms come close);

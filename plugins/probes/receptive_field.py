@@ -2,9 +2,12 @@
 
 At ``postures`` start postures of the run's evaluation problems, each unit's initial
 response (mean over the first ``initial`` steps after target onset) is recorded for
-touch targets at ``arc`` arc positions along the surface s ∈ [0, 7] (somatotopic field)
-and for a visual target on a ``grid`` × ``grid`` grid over each hand's workspace, the
-other hand without target (visual fields).
+touch targets at ``arc`` arc positions along the body's touch surface s ∈ [0,
+``arc_length``] (somatotopic field; a body with a touch surface only, a
+:class:`~callosum.api.TouchBody`: ``unfit`` says so of any other) and for a visual target
+on a ``grid`` × ``grid`` grid over each hand's workspace, every other effector without
+target (visual fields, condition ``visual-<effector>``: ``visual-left`` /
+``visual-right`` on the two-arm body).
 
 What the test decides, per unit × posture × field: *significant* — the response depends
 on where the target is: a permutation one-way ANOVA over target positions (trials
@@ -19,10 +22,12 @@ neither could fail a shallow field. Bimodal: significant in both. The criteria a
 ``declared`` (condition = the config field).
 
 Somatotopic fields are described by their patches (runs of arc positions above half
-the field's range) and whether they cover both arms (s < 3 and s > 4). The
-coherence question as a number: the correlation, over arc positions, between a unit's
-somatotopic field and its visual response to a visual target at the same surface point
-for the hand that would touch it (the right hand on the left arm, else the left).
+the field's range) and whether they cover both arms (s < 3 and s > 4: the two-arm body's
+surface). The coherence question as a number (a body of two effectors, both fields): the
+correlation, over arc positions, between a unit's somatotopic field and its visual
+response to a visual target at the same surface point for the hand that would touch it
+(the second effector's hand on the first half of the surface, else the first's: the
+right hand on the left arm, else the left).
 """
 
 from __future__ import annotations
@@ -32,12 +37,22 @@ from typing import TYPE_CHECKING, Literal, cast
 import numpy as np
 from pydantic import Field
 
-from callosum.api import Component, ComponentConfig, ProbeContext, ProbeResult, Rows, RunShape, hookimpl
+from callosum.api import (
+    Component,
+    ComponentConfig,
+    ProbeContext,
+    ProbeResult,
+    Rows,
+    RunShape,
+    TouchBody,
+    effector_names,
+    hookimpl,
+)
 from callosum.framework.probes import unit_panels
 from callosum.plugins.probes import stats, trials
 
 if TYPE_CHECKING:
-    from callosum.api import Task, TouchBody
+    from callosum.api import Body, Task
 
 Kind = Literal["somatotopic", "visual"]
 
@@ -58,6 +73,14 @@ class ReceptiveFieldConfig(ComponentConfig):
     alpha: float = Field(0.05, gt=0, lt=1)
     depth: float = Field(0.02, ge=0, description="least modulation (range of position means) counted")
     figures: bool = True
+
+
+def no_touch_surface(body: Body) -> str | None:
+    """Why somatotopic fields cannot be read on ``body`` (it has no touch surface), or None."""
+    if isinstance(body, TouchBody):
+        return None
+    name = getattr(body, "name", type(body).__name__)
+    return f"somatotopic fields need a body with a touch surface; {name} has none"
 
 
 def kinds_of(task: Task) -> tuple[str, ...]:
@@ -81,39 +104,46 @@ class ReceptiveField:
         missing = [k for k in want if k not in have] or ([] if want else ["somatotopic or visual"])
         if missing:
             return f"{missing[0]} fields need a task with such targets (this task has: {', '.join(have) or 'none'})"
+        if "somatotopic" in want and shape.body is not None:
+            return no_touch_surface(shape.body)
         return None
 
     def run(self, ctx: ProbeContext) -> ProbeResult:
         cfg = self.config
         want = cfg.fields or kinds_of(ctx.task)
+        if "somatotopic" in want and (reason := no_touch_surface(ctx.body)):
+            raise ValueError(reason)
+        names = effector_names(ctx.body)
+        j, e = ctx.body.n_joints, len(names)
         start = np.asarray(ctx.problems(cfg.postures)["start"], dtype=float)
         p = len(start)
         touch = cast("TouchBody", ctx.body)  # the fields lie along the body's touch surface (arc positions)
-        arc = np.linspace(0.0, touch.arc_length, cfg.arc)
+        arc = np.linspace(0.0, touch.arc_length, cfg.arc) if "somatotopic" in want else np.zeros(0)
         blocks: dict[str, tuple[dict, int]] = {}  # condition → (problems, positions)
         grids: dict[str, np.ndarray] = {}  # visual condition → its target points
         jit = lambda k: trials.jittered(
-            np.repeat(start, k, 0).reshape(p, k, 4),
+            np.repeat(start, k, 0).reshape(p, k, j),
             cfg.repeats,
             cfg.jitter,  # noqa: E731
             ctx.rng,
-        ).reshape(-1, 4)
+        ).reshape(-1, j)
         per = lambda values: np.repeat(np.tile(values, (p,) + (1,) * (values.ndim - 1)), cfg.repeats, 0)  # noqa: E731
         if "somatotopic" in want:
-            blocks["somatotopic"] = (trials.touch_problems(ctx.task, jit(cfg.arc), per(arc)), cfg.arc)
+            blocks["somatotopic"] = (trials.touch_problems(ctx.task, ctx.body, jit(cfg.arc), per(arc)), cfg.arc)
         if "visual" in want:
-            for h, side in enumerate(("left", "right")):
+            for h, side in enumerate(names):
                 pts = trials.grid_points(trials.hand_box(ctx.body, ctx.rng, h, 2.0, 98.0), cfg.grid)
-                tgt = np.full((len(pts), 2, 2), np.nan)
+                tgt = np.full((len(pts), e, 2), np.nan)
                 tgt[:, h] = pts
                 grids[f"visual-{side}"] = pts
                 blocks[f"visual-{side}"] = (
                     trials.hand_problems(ctx.task, ctx.body, jit(len(pts)), per(tgt))[0],
                     len(pts),
                 )
-        if len(want) == 2:  # visual targets on the surface points the touch targets name
+        coherence = len(want) == 2 and e == 2
+        if coherence:  # visual targets on the surface points the touch targets name
             surface, _ = touch.surface_frame(np.repeat(ctx.body.forward(start), cfg.arc, 0), np.tile(arc, p))
-            tgt = np.full((p * cfg.arc, 2, 2), np.nan)
+            tgt = np.full((p * cfg.arc, e, 2), np.nan)
             right = np.tile(arc < touch.arc_length / 2, p)  # the left arm's surface is touched by the right hand
             tgt[right, 1], tgt[~right, 0] = surface[right], surface[~right]
             blocks["coherence"] = (
@@ -143,7 +173,7 @@ class ReceptiveField:
         if "somatotopic" in fields:
             self._somatotopic(rows, fields["somatotopic"], sig["somatotopic"], arc)
         if len(want) == 2:
-            self._bimodal(rows, fields, sig)
+            self._bimodal(rows, fields, sig, names)
         for name in ("alpha", "depth", "response_noise", "noise"):
             rows.population("declared", getattr(cfg, name), name)
         artifacts = []
@@ -164,18 +194,25 @@ class ReceptiveField:
         rows.population("bilateral_fraction", bilateral[sig].mean() if sig.any() else np.nan, "somatotopic")
         rows.population("mean_patches", patches[sig].mean() if sig.any() else np.nan, "somatotopic")
 
-    def _bimodal(self, rows: Rows, fields: dict[str, np.ndarray], sig: dict[str, np.ndarray]) -> None:
-        bimodal = sig["somatotopic"] & (sig["visual-left"] | sig["visual-right"])
-        a, b = fields["somatotopic"], fields["coherence"]
-        a, b = a - a.mean(-1, keepdims=True), b - b.mean(-1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            r = (a * b).sum(-1) / np.sqrt((a * a).sum(-1) * (b * b).sum(-1))
-        steps = np.arange(r.shape[1])
+    def _bimodal(
+        self, rows: Rows, fields: dict[str, np.ndarray], sig: dict[str, np.ndarray], names: tuple[str, ...]
+    ) -> None:
+        """Bimodal units (a significant touch field and a visual one of any hand); their
+        coherence where it was measured (two effectors)."""
+        bimodal = sig["somatotopic"] & np.any([sig[f"visual-{side}"] for side in names], axis=0)
+        steps = np.arange(bimodal.shape[1])
         rows.per_unit("bimodal", bimodal.astype(float), "bimodal", steps)
-        rows.per_unit("coherence", r, "bimodal", steps)
+        r = None
+        if "coherence" in fields:
+            a, b = fields["somatotopic"], fields["coherence"]
+            a, b = a - a.mean(-1, keepdims=True), b - b.mean(-1, keepdims=True)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                r = (a * b).sum(-1) / np.sqrt((a * a).sum(-1) * (b * b).sum(-1))
+            rows.per_unit("coherence", r, "bimodal", steps)
         rows.population("bimodal_fraction", bimodal.mean(), "bimodal")
-        rows.population("mean_coherence", np.nanmean(r[bimodal]) if bimodal.any() else np.nan, "bimodal")
-        rows.population("coherent_fraction", (r[bimodal] > 0.5).mean() if bimodal.any() else np.nan, "bimodal")
+        if r is not None:
+            rows.population("mean_coherence", np.nanmean(r[bimodal]) if bimodal.any() else np.nan, "bimodal")
+            rows.population("coherent_fraction", (r[bimodal] > 0.5).mean() if bimodal.any() else np.nan, "bimodal")
 
     def _somatotopic_figure(self, ctx: ProbeContext, field: np.ndarray, arc: np.ndarray) -> tuple:
         fig, panels = unit_panels(ctx.units.names(), (1.6, 1.2), sharex=True)

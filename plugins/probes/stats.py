@@ -104,6 +104,12 @@ def planar_fit(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> dict[str, np.ndar
     return {"a": coef[..., 0], "b": coef[..., 1], "c": coef[..., 2], "r2": r2}
 
 
+def linear_r2(x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """R² (...) of z (..., k) = a + b·x over points x (k, d): how much of a field is linear
+    in the d coordinates x (e.g. the joint angles beside the hand's planar field)."""
+    return _r2(z, np.concatenate([np.ones((len(x), 1)), x], -1))[1]
+
+
 def group_means(y: np.ndarray, groups: np.ndarray, n_groups: int) -> np.ndarray:
     """Means (..., g) of y (..., k) over trial groups (k,) ∈ [0, n_groups) (0 for an empty group)."""
     onehot = np.eye(n_groups)[groups]  # (k, g)

@@ -30,15 +30,17 @@ class Dual:
 
     problem_keys = ("start", "targets", "target_mask", "target_pos")
 
-    def __init__(self, config: DualConfig) -> None:
+    def __init__(self, config: DualConfig, body: Body) -> None:
         self.config = config
-        self.visual = VisualTarget(config.visual)
-        self.touch = SelfTouching(config.touch)
-        nv = self.visual.n_inputs - 4
-        self.n_inputs = 4 + nv + config.touch.units
-        shift = lambda units: tuple(u + nv for u in units[2:])  # touch code after the visual code
+        self.touch = SelfTouching(config.touch, body)  # first: it names what the body lacks
+        self.visual = VisualTarget(config.visual, body)
+        j = self.n_joints = body.n_joints
+        nv = self.visual.n_inputs - j
+        self.n_inputs = j + nv + config.touch.units
+        shift = lambda units: tuple(u + nv for u in units if u >= j)  # touch code after the visual code
         self.input_sides = {
-            side: self.visual.input_sides[side] + shift(self.touch.input_sides[side]) for side in ("left", "right")
+            side: self.visual.input_sides[side] + shift(self.touch.input_sides[side])
+            for side in self.visual.input_sides
         }
 
     @property
@@ -64,7 +66,7 @@ class Dual:
 
     def load_problems(self, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Visual-target arrays plus ``target_pos`` (NaN on visual rows)."""
-        shapes = {"start": (4,), "targets": (2, 2), "target_mask": (2,), "target_pos": ()}
+        shapes = {**self.visual.shapes(), "target_pos": ()}
         problems = require_arrays(arrays, shapes, allow_nan=("targets", "target_pos"))
         problems["target_mask"] = problems["target_mask"].astype(bool)
         touch = self.is_touch(problems)

@@ -29,17 +29,19 @@ class PostureToPostureConfig(ComponentConfig):
 
 
 class PostureToPosture:
-    """Input: current q (4) + goal q (4), each angle a linear unit.
+    """Input: current q (n_joints) + goal q (n_joints), each angle a linear unit.
 
-    ``input_sides`` tells segregated architectures which input units belong to which arm.
+    ``input_sides`` tells segregated architectures which input units belong to which
+    effector: its joints' current and goal angles (two-arm body: left (0, 1, 4, 5)).
     """
 
     problem_keys = ("start", "goal")
-    n_inputs = 8
-    input_sides = {"left": (0, 1, 4, 5), "right": (2, 3, 6, 7)}
 
-    def __init__(self, config: PostureToPostureConfig) -> None:
+    def __init__(self, config: PostureToPostureConfig, body: Body) -> None:
         self.config = config
+        j = self.n_joints = body.n_joints
+        self.n_inputs = 2 * j
+        self.input_sides = {e.name: (*e.joints, *(j + k for k in e.joints)) for e in body.effectors}
 
     def sample(self, body: Body, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
         cfg = self.config
@@ -52,8 +54,8 @@ class PostureToPosture:
         return {"start": start, "goal": goal, "hold": holds(n, rng, cfg.continuous)}
 
     def load_problems(self, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """A problems file's ``start`` and ``goal``, both (n, 4) degrees."""
-        return require_arrays(arrays, {"start": (4,), "goal": (4,)})
+        """A problems file's ``start`` and ``goal``, both (n, n_joints) degrees."""
+        return require_arrays(arrays, {"start": (self.n_joints,), "goal": (self.n_joints,)})
 
     def goal_postures(self, body: Body, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         return problems["goal"]
@@ -82,6 +84,6 @@ def callosum_tasks() -> list[Component]:
             name="posture-to-posture",
             factory=PostureToPosture,
             config=PostureToPostureConfig,
-            summary="Reach a goal posture from a random-but-hard start; linear 8-unit input.",
+            summary="Reach a goal posture from a random-but-hard start; linear 2 × n_joints input.",
         )
     ]

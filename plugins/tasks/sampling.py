@@ -14,8 +14,17 @@ if TYPE_CHECKING:
 
 
 class HardSamplerConfig(ComponentConfig):
-    mean: tuple[float, float, float, float] = (100.0, 80.0, 100.0, 80.0)
+    mean: tuple[float, ...] = Field(
+        (100.0, 80.0),
+        min_length=1,
+        description="per-joint mean, degrees: one value per joint, or fewer repeated over the joints in "
+        "order (the default is every arm's (shoulder, elbow) of DESIGN §5)",
+    )
     sd: float = Field(20.0, gt=0, description="per-joint standard deviation, degrees")
+
+    def means(self, n_joints: int) -> np.ndarray:
+        """The mean of each of ``n_joints`` joints (``mean`` repeated over them)."""
+        return np.resize(np.asarray(self.mean, dtype=float), n_joints)
 
 
 class ContinuousConfig(ComponentConfig):
@@ -34,7 +43,7 @@ def sample_safe_postures(body: Body, n: int, rng: np.random.Generator, cfg: Hard
     out: list[np.ndarray] = []
     have = 0
     while have < n:
-        q = rng.normal(cfg.mean, cfg.sd, size=(max(2 * (n - have), 64), 4))
+        q = rng.normal(cfg.means(body.n_joints), cfg.sd, size=(max(2 * (n - have), 64), body.n_joints))
         q = q[body.classify(q) == 0]
         out.append(q)
         have += len(q)

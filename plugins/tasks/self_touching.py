@@ -26,7 +26,7 @@ class SelfTouchingConfig(ComponentConfig):
 
 
 class SelfTouching:
-    """Input: current q (4) + a Gaussian place code of the target's arc position.
+    """Input: current q (n_joints) + a Gaussian place code of the target's arc position.
 
     Targets are uniform in arc length over the body's reachable surface s ∈ [0,
     ``arc_length``] (two-arm-planar: [0, 7]). The place code's units sit at evenly spaced
@@ -38,16 +38,23 @@ class SelfTouching:
 
     problem_keys = ("start", "target_pos")
 
-    def __init__(self, config: SelfTouchingConfig) -> None:
+    def __init__(self, config: SelfTouchingConfig, body: Body) -> None:
         self.config = config
         arc = config.arc_length
+        if len(body.effectors) != 2:
+            raise ValueError(
+                f"self-touching needs a body with two arms (one touches the other's side); this one has "
+                f"{len(body.effectors)} effector(s)"
+            )
+        self.n_joints = j = body.n_joints
         self.centres = np.linspace(0.0, arc, config.units)
         self.width = config.width or float(self.centres[1] - self.centres[0])
-        self.n_inputs = 4 + config.units
-        code = np.arange(4, self.n_inputs)
+        self.n_inputs = j + config.units
+        code = np.arange(j, self.n_inputs)
+        first, second = body.effectors  # the surface runs from the first arm's hand to the second's
         self.input_sides = {
-            "left": (0, 1, *code[self.centres < arc / 2].tolist()),
-            "right": (2, 3, *code[self.centres >= arc / 2].tolist()),
+            first.name: (*first.joints, *code[self.centres < arc / 2].tolist()),
+            second.name: (*second.joints, *code[self.centres >= arc / 2].tolist()),
         }
 
     def _surface(self, body: Body) -> float:
@@ -67,8 +74,8 @@ class SelfTouching:
         return {"start": start, "target_pos": rng.uniform(0.0, self._surface(body), size=n)}
 
     def load_problems(self, arrays: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """A problems file's ``start`` (n, 4) degrees and ``target_pos`` (n,) arc positions."""
-        problems = require_arrays(arrays, {"start": (4,), "target_pos": ()})
+        """A problems file's ``start`` (n, n_joints) degrees and ``target_pos`` (n,) arc positions."""
+        problems = require_arrays(arrays, {"start": (self.n_joints,), "target_pos": ()})
         arc = self.config.arc_length
         if ((problems["target_pos"] < 0) | (problems["target_pos"] > arc)).any():
             raise ValueError(f"target_pos must lie on the surface, in [0, {arc:g}]")
@@ -76,7 +83,7 @@ class SelfTouching:
 
     def goal_postures(self, body: Body, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """No goal posture: the planner finds a touching one (NaN rows)."""
-        return np.full((len(problems["start"]), 4), np.nan)
+        return np.full((len(problems["start"]), self.n_joints), np.nan)
 
     def reached(
         self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False

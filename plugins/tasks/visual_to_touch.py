@@ -96,15 +96,17 @@ class VisualToTouch:
 
     problem_keys = ("start", "targets", "target_mask", "target_pos")
 
-    def __init__(self, config: VisualToTouchConfig) -> None:
+    def __init__(self, config: VisualToTouchConfig, body: Body) -> None:
         self.config = config
-        self.visual = VisualTarget(config.visual)
-        self.touch = SelfTouching(config.touch)
-        nv = self.visual.n_inputs - 4
-        self.n_inputs = 4 + nv + config.touch.units
-        shift = lambda units: tuple(u + nv for u in units[2:])  # noqa: E731  # touch code after the visual code
+        self.touch = SelfTouching(config.touch, body)  # first: it names what the body lacks
+        self.visual = VisualTarget(config.visual, body)
+        j = self.n_joints = body.n_joints
+        nv = self.visual.n_inputs - j
+        self.n_inputs = j + nv + config.touch.units
+        shift = lambda units: tuple(u + nv for u in units if u >= j)  # noqa: E731  # touch code after the visual code
         self.input_sides = {
-            side: self.visual.input_sides[side] + shift(self.touch.input_sides[side]) for side in ("left", "right")
+            side: self.visual.input_sides[side] + shift(self.touch.input_sides[side])
+            for side in self.visual.input_sides
         }
         m = config.per_side
         sites = np.arange(N_SIDES * m)
@@ -186,7 +188,7 @@ class VisualToTouch:
         """``start`` (n, 4); ``targets`` (n, 2, 2) and ``target_mask`` (n, 2): at most one
         visual target per row; ``target_pos`` (n,) on every row: the touch target of a touch
         row, the answer (nearest site) of a visual row."""
-        shapes = {"start": (4,), "targets": (2, 2), "target_mask": (2,), "target_pos": ()}
+        shapes = {**self.visual.shapes(), "target_pos": ()}
         problems = require_arrays(arrays, shapes, allow_nan=("targets",))
         problems["target_mask"] = problems["target_mask"].astype(bool)
         if (problems["target_mask"].sum(-1) > 1).any():
@@ -200,7 +202,7 @@ class VisualToTouch:
     # -- goals and scoring ----------------------------------------------------------------
     def goal_postures(self, body: Body, problems: Mapping[str, np.ndarray]) -> np.ndarray:
         """No goal posture: every row is a touch of ``target_pos`` (NaN rows)."""
-        return np.full((len(problems["start"]), 4), np.nan)
+        return np.full((len(problems["start"]), self.n_joints), np.nan)
 
     def reached(
         self, body: Body, q: np.ndarray, problems: Mapping[str, np.ndarray], strict: bool = False

@@ -8,7 +8,7 @@ import json
 import numpy as np
 from pydantic import Field, SerializerFunctionWrapHandler, model_serializer, model_validator
 
-from callosum.api import ComponentConfig
+from callosum.api import ComponentConfig, Effector
 from callosum.plugins.two_arm_planar import kernels as K
 from callosum.plugins.two_arm_planar import touch
 
@@ -54,7 +54,6 @@ class TwoArmPlanar:
     n_joints = 4
     point_names = ("A", "B", "C", "D", "E", "F")
     segments = ((0, 1), (1, 2), (2, 3), (3, 4), (4, 5))  # AB, BC, CD, DE, EF
-    side_joints = {"left": (0, 1), "right": (2, 3)}
     arc_length = touch.ARC_LENGTH  # the touch surface: arc positions s ∈ [0, arc_length] (DESIGN §3)
 
     def __init__(self, config: TwoArmPlanarConfig) -> None:
@@ -62,6 +61,10 @@ class TwoArmPlanar:
         self.length = config.segment_length
         self.thickness = config.thickness
         self.joint_limits = (config.joint_min, config.joint_max)
+        self.effectors = (  # the hand tips are the chain's ends, A and F
+            Effector("left", (0, 1), 0, self.joint_limits),
+            Effector("right", (2, 3), 5, self.joint_limits),
+        )
         self.sensors_per_side = config.sensors_per_side
         self.n_sensors = touch.N_SIDES * config.sensors_per_side
 
@@ -172,3 +175,12 @@ class TwoArmPlanar:
     def grid_labels(self, resolution: int) -> np.ndarray:
         """Label every cell of an r⁴ grid over the joint limits by its centre posture."""
         return K.grid_labels(self.cell_centres(resolution), self.length, self.thickness, K.PAIRS)
+
+
+def require_two_arm(body: object, component: str) -> None:
+    """A component written for this body's geometry refuses any other in one line."""
+    if not isinstance(body, TwoArmPlanar):
+        raise ValueError(
+            f"{component} is written for the two-arm planar body's geometry; body {type(body).__name__} is not "
+            "one (the nf1 and straight-line planners plan any body)"
+        )

@@ -1,7 +1,9 @@
 """Planner ``nf1``: the dissertation's NF1 wavefront planner with line-of-sight smoothing.
 
-Numba code specialised to the two-arm planar body (its four joints, segment pairs and
-touch surface): it plans for ``two-arm-planar`` and bodies derived from it.
+For ``two-arm-planar`` and bodies derived from it, numba code specialised to that body
+(its four joints, segment pairs and touch surface; posture and touch goals). For any
+other body, the same algorithm through the body's public interface
+(:mod:`callosum.plugins.planners.nf1_grid`; posture goals only).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from pydantic import Field
 
 from callosum.api import Component, ComponentConfig, Trajectories, hookimpl
 from callosum.framework.plan.cmaps import config_space_map
+from callosum.plugins.planners.nf1_grid import NF1GridPlanner
+from callosum.plugins.two_arm_planar.body import TwoArmPlanar
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX, sensors_per_side, touch_data
 
@@ -42,7 +46,9 @@ class NF1Planner:
     is smoothed by always heading for the furthest visible path point. Visibility is
     checked on the grid (free cells sampled every ``cell_step``) and certified with the
     exact geometry along the whole line, so every trajectory is collision-free under the
-    continuous check, not only on the grid.
+    continuous check, not only on the grid. A body that is not a :class:`TwoArmPlanar`
+    is planned by :class:`~callosum.plugins.planners.nf1_grid.NF1GridPlanner` (posture
+    goals only; ``touch_offset`` unused).
     """
 
     def __init__(self, config: NF1Config) -> None:
@@ -55,6 +61,8 @@ class NF1Planner:
         problems: Problems,
         progress: Callable[[int], None] | None = None,
     ) -> Trajectories:
+        if not isinstance(body, TwoArmPlanar):
+            return NF1GridPlanner(self.config).plan(body, task, problems, progress)
         cfg = self.config
         grid = K.grid_of(config_space_map(body, cfg.resolution))
         starts = np.ascontiguousarray(problems["start"], dtype=float)

@@ -26,6 +26,7 @@ from callosum.api import Component, Trajectories, as_problems, hookimpl
 from callosum.framework.drive.scoring import score
 from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config
 from callosum.plugins.two_arm_planar.planners.nf1_one_arm import NF1OneArmPlanner
+from callosum.plugins.two_arm_planar.body import require_two_arm
 
 if TYPE_CHECKING:
     from callosum.api import Body, Problems, Task
@@ -53,6 +54,7 @@ class NF1ClearPlanner(NF1OneArmPlanner):
         problems: Problems,
         progress: Callable[[int], None] | None = None,
     ) -> Trajectories:
+        require_two_arm(body, "planner nf1-clear")
         n = len(problems["start"])
         arcs = np.asarray(problems.get("target_pos", np.full(n, np.nan)), dtype=float)
         wide = np.flatnonzero(~np.isfinite(arcs))  # posture goals; a touch ends at a surface

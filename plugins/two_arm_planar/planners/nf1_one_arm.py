@@ -25,6 +25,7 @@ from callosum.framework.plan.cmaps import config_space_map
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config, NF1Planner
 from callosum.plugins.two_arm_planar.planners.touch_data import EMPTY_FIELDS, EMPTY_INDEX
+from callosum.plugins.two_arm_planar.body import require_two_arm
 
 if TYPE_CHECKING:
     from callosum.api import Body, Problems, Task
@@ -41,6 +42,7 @@ class NF1OneArmPlanner(NF1Planner):
         problems: Problems,
         progress: Callable[[int], None] | None = None,
     ) -> Trajectories:
+        require_two_arm(body, "planner nf1-one-arm")
         starts = np.ascontiguousarray(problems["start"], dtype=float)
         goals = np.asarray(task.goal_postures(body, problems), dtype=float)
         posture_goal = ~np.isfinite(np.asarray(problems.get("target_pos", np.full(len(starts), np.nan)), dtype=float))

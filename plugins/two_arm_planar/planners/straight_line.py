@@ -1,7 +1,9 @@
 """Planner ``straight-line``: straight to the goal in joint space, blind to collisions.
 
-Its touch goals come from the nf1 kernels, numba code specialised to the two-arm planar
-body: for touch targets it plans for ``two-arm-planar`` and bodies derived from it.
+Posture goals work for any body (only the goal postures and η are used). Its touch goals
+come from the nf1 kernels, numba code specialised to the two-arm planar body: touch
+targets are planned for ``two-arm-planar`` and bodies derived from it, and refused
+(ValueError) for any other body.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import numpy as np
 from pydantic import Field
 
 from callosum.api import Component, ComponentConfig, Trajectories, hookimpl
+from callosum.plugins.two_arm_planar.body import TwoArmPlanar
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.touch_data import sensors_per_side, touch_data
 
@@ -30,7 +33,9 @@ class StraightLinePlanner:
 
     A touch target's goal is the touching posture of the target's sensor nearest the
     start (a cell centre of the touch grid), finally adjusted toward the exact target as
-    the nf1 planner does. Scoring then shows how often such movements collide.
+    the nf1 planner does. A problem without a goal posture (a NaN row of
+    ``goal_postures``: a target out of reach) stays at its start. Scoring then shows how
+    often such movements collide.
     """
 
     def __init__(self, config: StraightLineConfig) -> None:
@@ -49,7 +54,14 @@ class StraightLinePlanner:
         arcs = np.asarray(problems.get("target_pos", np.full(len(start), np.nan)), dtype=float)
         touch = np.isfinite(arcs)
         if touch.any():
+            if not isinstance(body, TwoArmPlanar):
+                raise ValueError(
+                    f"straight-line: touch targets (target_pos) need the two-arm planar body's touch "
+                    f"geometry; body {type(body).__name__} has none (posture goals only)"
+                )
             goal[touch] = self._touch_goals(body, start[touch], arcs[touch])
+        lost = ~np.isfinite(goal).all(axis=1)  # no goal posture (a target out of reach): stay at the start
+        goal[lost] = start[lost]
         dist = np.linalg.norm(goal - start, axis=1)
         steps = np.ceil(dist / eta).astype(np.int64)
         width = int(steps.max()) + 1

@@ -1,0 +1,1 @@
+"""An example callosum plugin distribution: a body (see ``plugin`` and ``body``)."""

@@ -1,0 +1,19 @@
+"""Small builders several test modules share (imported as ``from helpers import …``)."""
+
+from __future__ import annotations
+
+from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfig
+
+
+def two_arm() -> TwoArmPlanar:
+    """The default two-arm body (what a task is built for unless a test says otherwise)."""
+    return TwoArmPlanar(TwoArmPlanarConfig())
+
+
+def build(kind: str, name: str, params: dict | None = None):
+    """The registered component ``name`` (``"name/variant"``: the part before the slash)
+    of ``kind`` built from ``params``; a task for the default two-arm body."""
+    from callosum.framework.plugins import registry
+
+    context = (two_arm(),) if kind == "task" else ()
+    return registry().get(kind, name.split("/")[0]).build(params or {}, *context)
