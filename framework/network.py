@@ -38,8 +38,8 @@ class Network(nn.Module):
     - ``output_scale``: a buffer; :meth:`degrees` turns outputs into degrees.
     - :meth:`step` ``(x, state) → (out, new state, layers)``: ``layers`` maps each
       hidden layer's name to its activity (B, units). Its keys, widths and order name
-      the units every probe reports (``layer:index``, side ``left``/``right`` for layers
-      so named, else ``both``) and are the activity a probe records.
+      the units every probe reports (``layer:index``, side: the body's effector a layer is
+      named after, else ``all``) and are the activity a probe records.
     - :meth:`lesion`, :meth:`n_parameters`, ``state_dict``/``load_state_dict`` (from
       ``nn.Module``: weight files and checkpoints are state dicts).
     - ``recurrent``: False here; True for a network trained through time, which then

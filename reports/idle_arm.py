@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from callosum.api import effector_tips
 from callosum.framework.contracts import as_problems
 from callosum.framework.drive.protocol import planner_reference
 from callosum.framework.drive.rollout import evaluate
@@ -33,13 +34,12 @@ from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store import results
 from callosum.framework.store.report_args import labelled_runs
 
-HANDS = [0, 5]  # the chain points of the left and right hand tips (two-arm-planar)
-
 
 def hand_offsets(body: Any, q: np.ndarray, problems: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Per arm (n, 2): each hand's distance from its target and from its start."""
-    hands = body.forward(q)[:, HANDS]
-    start = body.forward(np.asarray(problems["start"], dtype=float))[:, HANDS]
+    tips = effector_tips(body)
+    hands = body.forward(q)[:, tips]
+    start = body.forward(np.asarray(problems["start"], dtype=float))[:, tips]
     return np.linalg.norm(hands - problems["targets"], axis=-1), np.linalg.norm(hands - start, axis=-1)
 
 
