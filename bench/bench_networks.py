@@ -91,7 +91,7 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--n-eval", type=int, default=100_000)
     ap.add_argument("--n-check", type=int, default=3_000, help="tune-stream tasks scored after each epoch")
-    ap.add_argument("--study", type=Path, default=Path("studies/table1.toml"), help="the recipe's study file")
+    ap.add_argument("--study", type=Path, default=Path("studies/tables/table1.toml"), help="the recipe's study file")
     ap.add_argument("--label", default="posture-to-posture", help="the recipe's run label (seed 0)")
     ap.add_argument("--n-planner", type=int, default=2_000)
     args = ap.parse_args()

@@ -1,4 +1,4 @@
-"""Per-probe cost of the probe study (studies/probes.toml), one probe at a time.
+"""Per-probe cost of the probe study (studies/probes/probes.toml), one probe at a time.
 
 Why: issue 11 asks for the whole probe study on cached networks in ≤ 10 min on 2 cores,
 every probe vectorised over units and trials. This runs each probe config of the study
@@ -29,7 +29,7 @@ TARGET_S = 600.0
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--study", type=Path, default=ROOT / "studies" / "probes.toml")
+    parser.add_argument("--study", type=Path, default=ROOT / "studies" / "probes" / "probes.toml")
     parser.add_argument("--trained", action="store_true", help="use the trained networks (cache)")
     parser.add_argument("--only", nargs="*", default=None, help="probe names to time (default: all)")
     parser.add_argument("--runs", nargs="*", type=int, default=None, help="run indices to time (default: all)")

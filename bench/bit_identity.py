@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-STUDIES = (ROOT / "studies" / "planner.toml", ROOT / "bench" / "bit_identity.toml")
+STUDIES = (ROOT / "studies" / "tables" / "planner.toml", ROOT / "bench" / "bit_identity.toml")
 TIMINGS = ("_s", "_per_s", "_ms_per_task", "seconds")
 NOT_NUMBERS = ("weights_bytes",)  # the weights file's size: it also stores the resolved config as metadata
 

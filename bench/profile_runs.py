@@ -2,8 +2,8 @@
 
 Why: issue 31 asks to measure before speeding anything up. This runs, in this process
 and one after another, the Table 1 posture-to-posture row, the Table 1 self-touching row
-(both seed 0, studies/table1.toml) and the Table 2 fully segregated visual-target row
-(Fig. 16, seed 0, studies/table2.toml) exactly as the runner's worker does
+(both seed 0, studies/tables/table1.toml) and the Table 2 fully segregated visual-target row
+(Fig. 16, seed 0, studies/tables/table2.toml) exactly as the runner's worker does
 (``worker.execute(Job(...))``), each in a fresh ``CALLOSUM_CACHE`` (nothing is reused:
 teacher set, planner reference, network, map are all computed) and a throw-away run
 folder. Timing wrappers are monkeypatched around the functions that implement each
@@ -59,9 +59,9 @@ SHORT = {
 }
 
 RUNS = [  # (label as printed, study file, run label, seed)
-    ("table1 p2p", "studies/table1.toml", "posture-to-posture", 0),
-    ("table1 self-touch", "studies/table1.toml", "self-touching", 0),
-    ("table2 visual Fig16", "studies/table2.toml", "visual target (Fig. 16)", 0),
+    ("table1 p2p", "studies/tables/table1.toml", "posture-to-posture", 0),
+    ("table1 self-touch", "studies/tables/table1.toml", "self-touching", 0),
+    ("table2 visual Fig16", "studies/tables/table2.toml", "visual target (Fig. 16)", 0),
 ]
 
 

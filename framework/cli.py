@@ -167,10 +167,15 @@ def run(
     """Run every unfinished run of a study and write its results to the database."""
     from contextlib import nullcontext
 
-    from callosum.framework.runner import rebuild_keys, run_study
+    from callosum.framework.progress import say
+
+    # said before the plugins load (torch, numba: a second or more), then each stage as it starts
+    say(f"{study}: loading the study and its plugins…")
+    s = _study_or_exit(study, sets, trust_scheduler)
+    say(f"study {s.name!r}: {len(s.runs)} run{'s' if len(s.runs) != 1 else ''} (results in {_shown_url(db)})…")
+    from callosum.framework.runner import rebuild_keys, run_study  # rerun, pandas: after the first lines
     from callosum.framework.store.cache import refreshing
 
-    s = _study_or_exit(study, sets, trust_scheduler)
     try:
         again = rebuild_keys(s, rebuild)
     except ValueError as exc:
@@ -194,6 +199,19 @@ def run(
     )
     if counts["failed"]:
         raise typer.Exit(1)
+
+
+def _shown_url(url: str) -> str:
+    """A database URL as a progress line shows it: no password."""
+    from sqlalchemy import make_url
+    from sqlalchemy.exc import ArgumentError
+
+    from callosum.framework.store.errors import shown_url
+
+    try:
+        return shown_url(make_url(url))
+    except ArgumentError:
+        return url  # not a URL: connecting says so
 
 
 def _terminate(signum: int, frame: Any) -> None:

@@ -3,16 +3,29 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import socket
 import subprocess
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
+from urllib.parse import quote
 
 import typer
+from rich.console import Console
 
-from callosum.framework.cli_shared import DEFAULT_DB, fail, out, print_table
+from callosum.framework.cli_shared import DEFAULT_DB, column_widths, fail, fit_width, out, print_table
 from callosum.framework.store.errors import DatabaseError
+
+
+DEFAULT_COLUMNS = ("reached", "colliding", "stopped", "path_ratio")
+"""The outcomes ``callosum results`` shows by default (those a study has): with the
+labels, they fit a 100-column terminal; ``--wide`` shows every column, ``--columns`` chooses."""
+COLUMNS_HELP = (
+    "Comma-separated columns to show beside the labels: metric names (reached,colliding,...) or, per run, params "
+    "that differ. Default: " + ",".join(DEFAULT_COLUMNS) + " (a study without them: its first metrics that fit)."
+)
 
 
 def results(
@@ -23,15 +36,21 @@ def results(
     runs: bool = typer.Option(False, "--runs", help="One row per run even when labels repeat over seeds."),
     retired: bool = typer.Option(False, "--retired", help="Also runs since edited out of the study file."),
     failed: bool = typer.Option(False, "--failed", help="List the failed runs and the last line of each error."),
+    columns: Optional[str] = typer.Option(None, "--columns", metavar="NAME,...", help=COLUMNS_HELP),
+    wide: bool = typer.Option(False, "--wide", help="Every column, each at its full width (wider than a terminal)."),
 ) -> None:
     """Print a study's results.
 
     Runs sharing a label (e.g. seeds) are summarised as mean ± sd of each outcome, beside
     the study's published reference figures; otherwise one row per run, one column per metric.
-    Only the runs of the study file as last run, unless --retired.
+    Only the runs of the study file as last run, unless --retired; a run of the file with
+    --set KEY=VALUE is shown beside the file's own, its column `overrides` naming them.
+    The table fits the terminal (100 columns off one): the outcomes reached, colliding,
+    stopped and path_ratio; --wide for every column, --columns to choose.
     """
     from callosum.framework.store import results as R
 
+    chosen = [c.strip() for c in columns.split(",") if c.strip()] if columns is not None else None
     try:
         if study is None:
             print_table(R.studies(db))
@@ -48,12 +67,19 @@ def results(
             sys.stdout.write(R.metrics(study, db=db, retired=retired).to_csv(index=False))
         else:
             stats = R.grouped(study, db=db, retired=retired)
-            if not runs and (stats["n"].max() > 1 or stats["reference"].notna().any()):
-                print_table(R.outcome_table(stats))
-            else:
+            table = R.outcome_table(stats)
+            keys = [c for c in ("", "overrides") if c in table.columns]
+            outcomes = {c.removesuffix(" %"): c for c in table.columns if c not in keys}
+            if not runs and outcomes and (stats["n"].max() > 1 or stats["reference"].notna().any()):
+                _show(table, keys, outcomes, chosen, wide)
+            else:  # one row per run (also for a study whose metrics are no outcomes the table knows)
                 frame = R.summary(study, db=db, retired=retired)
-                keep = [c for c in frame.columns if params or c in ("run", "label") or c in set(stats["metric"])]
-                print_table(frame[keep].assign(run=frame["run"].str[:8]))
+                metrics = [c for c in frame.columns if c in set(stats["metric"])]
+                keys = [c for c in ("run", "label", "overrides") if c in frame.columns]
+                rest = [c for c in frame.columns if c not in keys and c not in metrics]  # the params that differ
+                keys += rest if params and chosen is None else []
+                names = {c: c for c in metrics + (rest if chosen is not None else [])}
+                _show(frame.assign(run=frame["run"].str[:8]), keys, names, chosen, wide)
             left, total = R.unfinished(study, db=db)
             if left and not retired:
                 out.print(
@@ -65,6 +91,44 @@ def results(
         fail(f"--db {db}: {exc}", exc.exit_code)
     except (KeyError, FileNotFoundError) as exc:
         fail(str(exc.args[0]))
+
+
+def _show(frame: Any, keys: list[str], names: dict[str, str], chosen: list[str] | None, wide: bool) -> None:
+    """``frame``'s ``keys`` columns and the value columns chosen (``names``: the name a
+    user gives → the column): ``chosen``, else all with ``wide``, else the default set
+    (:data:`DEFAULT_COLUMNS`, or as many as fit); fitted to the terminal unless ``wide``."""
+    if chosen is not None:
+        unknown = [c for c in chosen if c not in names]
+        if unknown:
+            fail(f"--columns: no column {', '.join(map(repr, unknown))} (columns: {', '.join(names)})")
+        shown = [names[c] for c in chosen]
+    elif wide:
+        shown = list(names.values())
+    else:
+        shown = [names[c] for c in DEFAULT_COLUMNS if c in names] or _fitting(frame, keys, list(names.values()))
+    print_table(frame[keys + shown], width=None if wide else fit_width(), wrap=[k for k in keys if k != "run"])
+    if chosen is None and not wide and len(shown) < len(names):
+        others = [n for n, c in names.items() if c not in shown]
+        more = f", and {len(others) - 6} more" if len(others) > 6 else ""
+        note = (
+            f"{len(shown)} of {len(names)} columns; --wide shows all, --columns NAME,... chooses "
+            f"(also: {', '.join(others[:6])}{more})"
+        )
+        Console(width=fit_width()).print(note, markup=False, highlight=False)  # wrapped as the table
+
+
+def _fitting(frame: Any, keys: list[str], candidates: list[str]) -> list[str]:
+    """The first of ``candidates`` that fit the terminal beside ``keys`` (a text column
+    counted at 30 characters at most: it wraps)."""
+    widths = dict(zip(frame.columns, column_widths(frame)))
+    used = 1 + sum(min(widths[k], 33) if k != "run" else widths[k] for k in keys)
+    shown: list[str] = []
+    for c in candidates:
+        if used + widths[c] > fit_width():
+            break
+        shown.append(c)
+        used += widths[c]
+    return shown or candidates[:1]
 
 
 def show(
@@ -133,8 +197,13 @@ def view(
     run_key: str = typer.Argument(..., help="Run key (or a unique prefix)."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
     study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
+    web: Optional[bool] = typer.Option(
+        None, "--web/--native", help="Serve the web viewer (default without a display) or open the native one."
+    ),
+    port: int = typer.Option(0, "--port", min=0, max=65535, help="The web viewer's port (0: a free one)."),
 ) -> None:
-    """Open a run's rerun recording in the rerun viewer."""
+    """Open a run's rerun recording in the rerun viewer; on a machine without a display,
+    serve the rerun web viewer on loopback (127.0.0.1) and print its address."""
     from callosum.framework.store import results as R
 
     try:
@@ -144,7 +213,44 @@ def view(
     except (KeyError, OSError, ValueError) as exc:
         fail(str(exc.args[0]))
     viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
+    if not (has_display() if web is None else not web):
+        raise typer.Exit(_serve_web(viewer, path, run_key, port))
     raise typer.Exit(subprocess.call([viewer, str(path)]))
+
+
+def has_display() -> bool:
+    """Whether a native window can open here: always on macOS and Windows, on other
+    systems only with an X11 or Wayland display (not over plain ssh, not in a container)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _serve_web(viewer: str, path: Path, run_key: str, port: int) -> int:
+    """``rerun --serve-web`` bound to loopback (the web viewer on ``port``, its gRPC data
+    server on a free port), the address printed first; until Ctrl-C."""
+    web, grpc = port or _free_port(), _free_port()
+    data = quote(f"rerun+http://127.0.0.1:{grpc}/proxy", safe="")
+    out.print(
+        f"run {run_key}: rerun web viewer at http://127.0.0.1:{web}/?url={data}\n"
+        f"(loopback only; from another machine: ssh -L {web}:127.0.0.1:{web} -L {grpc}:127.0.0.1:{grpc} HOST, "
+        "then open that address there; Ctrl-C stops)",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
+    command = [viewer, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web), "--port", str(grpc)]
+    env = {**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "warn")}  # its own address lines: said above
+    try:
+        return subprocess.call([*command, str(path)], env=env)
+    except KeyboardInterrupt:
+        return 0
 
 
 def plot(

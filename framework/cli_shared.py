@@ -5,11 +5,12 @@ exit (:func:`fail`), the table printer and the help of the common options. The a
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any, NoReturn
 
 import typer
 from rich.console import Console
-from rich.table import Table
+from rich.table import Column, Table
 
 from callosum.framework.store.engines import DEFAULT_URL
 
@@ -25,14 +26,42 @@ def fail(message: str, code: int = 2) -> NoReturn:
     raise typer.Exit(code)
 
 
-def print_table(frame: Any) -> None:
-    """A DataFrame as a rich table on stdout, every column at its full width."""
+FIT_WIDTH = 100  # what a table fits off a terminal (piped, in tests): a 100-column terminal
+
+
+def fit_width() -> int:
+    """The width a fitted table fits: the terminal's, else :data:`FIT_WIDTH`."""
+    return out.width if out.is_terminal else FIT_WIDTH
+
+
+def cell_texts(frame: Any) -> list[list[str]]:
+    """Each cell as printed: floats to 4 significant figures, the rest as text."""
+    return [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in frame.itertuples(index=False)]
+
+
+def column_widths(frame: Any) -> list[int]:
+    """Each column's printed width: its longest cell or header, with the table's padding."""
+    cells = cell_texts(frame)
+    return [max([len(str(c))] + [len(r[i]) for r in cells]) + 3 for i, c in enumerate(frame.columns)]
+
+
+def print_table(frame: Any, width: int | None = None, wrap: Iterable[str] = ()) -> None:
+    """A DataFrame as a rich table on stdout: every column at its full width, or, given
+    ``width``, fitted to it, the ``wrap`` columns (text: labels) wrapped over lines and
+    the others whole (numbers are never cut)."""
     from rich.markup import escape  # cells are text: "[32, 32]" is no markup tag
 
-    cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row] for row in frame.itertuples(index=False)]
-    table = Table(*[escape(str(c)) for c in frame.columns])
+    cells = cell_texts(frame)
+    widths = column_widths(frame)
+    folded = set(wrap) if width is not None else set()
+    columns = [
+        Column(escape(str(c)), overflow="fold")
+        if c in folded
+        else Column(escape(str(c)), no_wrap=True, min_width=w - 3)
+        for c, w in zip(frame.columns, widths)
+    ]
+    table = Table(*columns)
     for row in cells:
         table.add_row(*map(escape, row))
     # never squeeze columns into ellipses: a results table is read, and pasted into docs
-    widths = [max([len(str(c))] + [len(r[i]) for r in cells]) + 3 for i, c in enumerate(frame.columns)]
-    Console(width=max(out.width, sum(widths) + 1)).print(table)
+    Console(width=max(out.width, sum(widths) + 1) if width is None else width).print(table)

@@ -1,5 +1,5 @@
 """Housekeeping commands of the ``callosum`` command line: ``cache ls|clear``,
-``export mlflow`` and ``serve`` (their logic lives in :mod:`callosum.framework.store`).
+``export mlflow|parquet`` and ``serve`` (their logic lives in :mod:`callosum.framework.store`).
 :mod:`callosum.framework.cli` mounts them."""
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ export_app = typer.Typer(help="Export a study's runs to another tool.", no_args_
 def cache_ls() -> None:
     """Every cache entry: kind, size, age and state (ok, partial: an interrupted build, or
     corrupt: a file fails its checksum), each entry's files verified
-    (``$CALLOSUM_CACHE``, else .callosum/cache)."""
+    (``$CALLOSUM_CACHE``, else the user's cache directory, e.g. ~/.cache/callosum)."""
     import pandas as pd
 
     from callosum.framework.store.cache import cache_dir, entries, human_age, human_bytes, problem
@@ -109,10 +109,15 @@ def serve(
 @export_app.command("mlflow")
 def export_mlflow(
     study: str = typer.Argument(..., help="Study name."),
-    to: Path = typer.Option(..., "--to", help="MLflow tracking directory (file store) to write into."),
+    to: str = typer.Option(
+        ...,
+        "--to",
+        help="MLflow tracking database: a SQLite file (e.g. mlflow.db, created if missing) or a tracking URI.",
+    ),
     db: str = typer.Option(DEFAULT_DB, "--db", help=DB_HELP),
 ) -> None:
-    """Write each run of a study as an MLflow run: params = resolved config, metrics, tags."""
+    """Write each run of a study as an MLflow run: params = resolved config, metrics, tags,
+    its probe results as probe_results.parquet."""
     from callosum.framework.store.mlflow_export import ExportError, export
 
     try:
@@ -130,3 +135,61 @@ def export_mlflow(
         highlight=False,
         soft_wrap=True,
     )
+
+
+def _arrow_safe(frame):
+    """``frame`` with each column Arrow cannot type (a param that is a list in some runs,
+    a number or missing in others) as JSON text; the others as they are."""
+    import json
+    import math
+
+    import pyarrow as pa
+
+    def text(value):
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return None
+        return value if isinstance(value, str) else json.dumps(value)
+
+    out = frame.copy()
+    for column in out.columns:
+        if out[column].dtype == object:
+            try:
+                pa.array(out[column], from_pandas=True)
+            except (pa.ArrowInvalid, pa.ArrowTypeError):
+                out[column] = out[column].map(text)
+    return out
+
+
+PARQUET = ("runs", "metrics", "probe_results")  # the files `export parquet` writes, from the readers of these names
+
+
+@export_app.command("parquet")
+def export_parquet(
+    study: str = typer.Argument(..., help="Study name."),
+    to: Path = typer.Option(
+        ..., "--to", help="Folder to write runs.parquet, metrics.parquet, probe_results.parquet in."
+    ),
+    db: str = typer.Option(DEFAULT_DB, "--db", help=DB_HELP),
+) -> None:
+    """Write a study's runs, metrics and probe results as Parquet files: the frames of
+    callosum.runs, callosum.metrics and callosum.probe_results (pandas, polars, DuckDB read them)."""
+    from callosum.framework.store import results as R
+
+    try:
+        frames = {
+            "runs": R.runs(study, db=db),
+            "metrics": R.metrics(study, db=db),
+            "probe_results": R.probes(study, db=db),
+        }
+    except DatabaseError as exc:
+        fail(f"--db {db}: {exc}", exc.exit_code)
+    except (KeyError, FileNotFoundError) as exc:
+        fail(str(exc.args[0]))
+    try:
+        to.mkdir(parents=True, exist_ok=True)
+        for name in PARQUET:
+            _arrow_safe(frames[name]).to_parquet(to / f"{name}.parquet", index=False)
+    except (OSError, ImportError) as exc:  # ImportError: pandas without pyarrow (rerun-sdk brings it)
+        fail(f"--to {to}: {exc}")
+    counts = ", ".join(f"{name}.parquet ({len(frames[name])} rows)" for name in PARQUET)
+    out.print(f"study {study!r} written to {to}: {counts}", markup=False, highlight=False, soft_wrap=True)

@@ -2,15 +2,19 @@
 
 Built-in plugins are registered first, then every entry point of the ``callosum`` group.
 A third-party plugin that fails to import is recorded in :attr:`Registry.failures` and
-skipped; two components of one kind with the same name are an error naming both. The
-command line refuses both (:func:`check_plugins`): one line per plugin, naming it and
-its distribution.
+skipped: the command line reports it once, one line naming the plugin, its distribution
+and the error (:func:`check_plugins`), and goes on; only a study that names a component
+it would have provided fails, its "unknown component" error naming the failed plugins.
+Two components of one kind with the same name are an error naming both, which every
+command refuses.
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -97,7 +101,8 @@ class Registry:
             return self.entries[(kind, name)].component
         except KeyError:
             known = ", ".join(self.names(kind)) or "none"
-            raise PluginError(f"unknown {kind} {name!r} (known: {known})") from None
+            broken = "".join(f"; {line}: it may provide {name!r}" for line in self.failure_lines())
+            raise PluginError(f"unknown {kind} {name!r} (known: {known}){broken}") from None
 
 
 def plugin_manager() -> tuple[pluggy.PluginManager, dict[str, str]]:
@@ -115,7 +120,7 @@ def plugin_manager() -> tuple[pluggy.PluginManager, dict[str, str]]:
         try:
             plugin = ep.load()
         except Exception as exc:  # a broken plugin must not take the others down
-            failures[ep.name] = f"{type(exc).__name__}: {exc}"
+            failures[ep.name] = " ".join(f"{type(exc).__name__}: {exc}".split())  # one line
             continue
         pm.register(plugin, name=ep.name)
     pm.callosum_distributions = distributions  # type: ignore[attr-defined]  # read by collect()
@@ -138,12 +143,22 @@ def registry() -> Registry:
     return collect(*plugin_manager())
 
 
-def check_plugins() -> None:
-    """Raise :class:`PluginError` (one line per plugin) for a duplicate component or a
-    plugin that failed to import. Free when no third-party plugin is installed: only
-    then can either happen, and only then is the registry built here."""
+_REPORTED: set[str] = set()  # failure lines already said in this process
+
+
+def check_plugins(say: Callable[[str], None] | None = None) -> None:
+    """Raise :class:`PluginError` for a duplicate component; report each plugin that
+    failed to import once per process (``say``, default stderr: one line naming the
+    plugin, its distribution and the error), which is then skipped. Free when no
+    third-party plugin is installed: only then can either happen, and only then is the
+    registry built here."""
     if not any(True for _ in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)):
         return
-    lines = registry().failure_lines()
-    if lines:
-        raise PluginError("\n".join(lines))
+    for line in registry().failure_lines():
+        if line not in _REPORTED:
+            _REPORTED.add(line)
+            (say or _stderr)(line)
+
+
+def _stderr(line: str) -> None:
+    sys.stderr.write(line + "\n")

@@ -1,9 +1,15 @@
-"""One progress-bar style for every long loop (planning, runs, datasets).
+"""One progress-bar style for every long loop (planning, runs, datasets), and the stage
+lines that say what a run is waiting on.
 
 On a terminal, a rich bar on stderr. Off a terminal (a log file, a batch job, a pipe),
 a plain line on stderr every :data:`PERIOD_S` seconds (``$CALLOSUM_PROGRESS_S``), e.g.
 ``training: 12/30 (40%), 1m05s elapsed, about 1m38s left; train 0.012  val 0.015``, and
 one when a phase that lasted that long ends (shorter ones stay quiet).
+
+Within :func:`running` (the worker computing one run) every line names the run, and
+:class:`stage` announces each stage the moment it starts (``run 2c61c9bc1ab12fb9 nf1:
+planning 500 problems with nf1…``), as does a numba compile inside it: a kernel's first
+use on a machine (later processes load it from numba's on-disk cache).
 """
 
 from __future__ import annotations
@@ -12,7 +18,9 @@ import os
 import sys
 import time
 from contextlib import contextmanager
-from typing import Iterator
+from contextvars import ContextVar
+from dataclasses import dataclass
+from typing import Any, Iterator
 
 from rich.console import Console
 from rich.progress import (
@@ -27,6 +35,100 @@ from rich.progress import (
 
 console = Console(stderr=True)
 PERIOD_S = 5.0
+DOING = "…"  # the end of a line that says what is being done now (a stage, a compile)
+
+
+@dataclass
+class _Run:
+    """The run being computed in this thread: its name, its stage, and whether a numba
+    compile in that stage was announced."""
+
+    name: str
+    stage: str = ""
+    compiling: bool = False
+
+
+_RUN: ContextVar[_Run | None] = ContextVar("callosum_run", default=None)
+
+
+def say(text: str) -> None:
+    """One progress line on stderr, now: plain text, never wrapped. What a command is doing
+    now ends with "…" (:data:`DOING`), so a reader (or a test) can tell it from a result."""
+    console.print(text, markup=False, highlight=False, soft_wrap=True)
+
+
+def _named(text: str) -> str:
+    run = _RUN.get()
+    return f"{run.name}: {text}" if run is not None and run.name else text
+
+
+@contextmanager
+def running(name: str) -> Iterator[None]:
+    """Within: :class:`stage` and progress lines name this run (``run <key> <label>``)."""
+    _listen_for_compiles()
+    token = _RUN.set(_Run(name))
+    try:
+        yield
+    finally:
+        _RUN.reset(token)
+
+
+class stage:
+    """Announce a stage the user waits on as it starts: ``stage("scoring 500 trajectories")``
+    says ``<run>: scoring 500 trajectories…`` at once, and within :func:`running` makes it
+    the run's current stage (what a numba compile is announced for). As a context manager
+    the stage is nested: the enclosing one is current again after it (a map built in the
+    middle of planning); outside any run, compiles within it are announced too."""
+
+    def __init__(self, text: str) -> None:
+        _listen_for_compiles()
+        self.text, self.run = text, _RUN.get()
+        self.outer = self.run.stage if self.run is not None else ""
+        if self.run is not None:
+            self.run.stage, self.run.compiling = text, False
+        say(_named(f"{text}{DOING}"))
+
+    def __enter__(self) -> "stage":
+        if self.run is None:  # outside a run: this block only
+            self.token = _RUN.set(_Run("", self.text))
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        if self.run is None:
+            _RUN.reset(self.token)
+        else:  # the enclosing stage again: a compile in it is announced (again), for it
+            self.run.stage, self.run.compiling = self.outer, False
+
+
+_listening = False
+
+
+def _listen_for_compiles() -> None:
+    """Once per process: have numba announce a compile (a cache miss) in the current
+    stage, once per stage, naming the run."""
+    global _listening
+    if _listening:
+        return
+    _listening = True
+    try:
+        from numba.core import event
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return
+
+    class Announce(event.Listener):
+        def on_start(self, ev: Any) -> None:
+            run = _RUN.get()
+            if run is None or run.compiling:
+                return
+            run.compiling = True
+            where = f" for {run.stage.split(' (')[0]}" if run.stage else ""  # its details left out
+            why = "their first use on this machine; cached on disk after"
+            say(_named(f"compiling numba kernels{where} ({why}){DOING}"))
+
+        def on_end(self, ev: Any) -> None:
+            pass
+
+    event.register("numba:compile", Announce())
 
 
 class Bar:
@@ -46,7 +148,7 @@ class LogBar:
     """A :class:`Bar` for logs: a plain line every ``period`` seconds, and at the end."""
 
     def __init__(self, total: int, description: str, period: float) -> None:
-        self.total, self.description, self.period = total, description, period
+        self.total, self.description, self.period = total, _named(description), period
         self.done, self.text = 0, ""
         self.start = self.last = time.monotonic()
 
@@ -109,4 +211,4 @@ def progress_bar(total: int, description: str) -> Iterator[Bar | LogBar]:
         console=console,
         transient=False,
     ) as progress:
-        yield Bar(progress, progress.add_task(description, total=total, note=""))
+        yield Bar(progress, progress.add_task(_named(description), total=total, note=""))

@@ -26,9 +26,8 @@ from callosum.framework.drive.protocol import (
     step_budget,
     strict_metrics,
 )
-from callosum.framework.drive.recording import record_rollouts
 from callosum.framework.drive.scoring import Scores, score
-from callosum.framework.progress import progress_bar
+from callosum.framework.progress import progress_bar, running, stage
 from callosum.framework.resolve import RunComponents, resolve
 from callosum.framework.store import atomic, db
 from callosum.framework.store.metric import Metric
@@ -87,6 +86,9 @@ class RunContext:
         k = min(spec.evaluation.record, len(traj))
         if not k:
             return []
+        stage(f"recording {k} rollouts (a rerun file{' and a figure' if spec.architecture is not None else ''})")
+        from callosum.framework.drive.recording import record_rollouts  # rerun and pandas: loaded when recording
+
         # a chained evaluation's trajectories are the chains' first movements: problems 0, c, 2c …
         chain = (spec.evaluation.chain or 1) if spec.architecture is not None else 1
         rows = np.arange(k) * chain
@@ -120,11 +122,14 @@ def evaluate_planner(ctx: RunContext) -> db.RunResult:
     """Plan ``evaluation.n`` sampled problems, score them and record sample rollouts."""
     spec, body, task, planner = ctx.spec, ctx.parts.body, ctx.parts.task, ctx.parts.planner
     assert spec.planner is not None and planner is not None, f"run {spec.key} has no planner to evaluate"
+    stage(f"sampling {spec.evaluation.n} evaluation problems ({spec.task.name})")
     problems = evaluation_problems(spec, body, task)
+    stage(f"planning them with {spec.planner.name}")
     t0 = time.perf_counter()
     with progress_bar(spec.evaluation.n, f"planning ({spec.planner.name})") as advance:
         traj = planner.plan(body, task, problems, progress=advance)
     plan_s = time.perf_counter() - t0
+    stage(f"scoring {len(traj)} trajectories")
     scores = score(body, task, problems, traj)
     metrics = outcome_metrics(scores, traj.final(), traj.steps, task.goal_postures(body, problems))
     if spec.evaluation.strict:  # a planner's path does not depend on the reading: re-read it
@@ -148,18 +153,23 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     torch.set_num_threads(1)
     spec, body, task = ctx.spec, ctx.parts.body, ctx.parts.task
     # the network as scored: trained (or from the cache), the run's lesions cut
+    assert spec.architecture is not None, f"run {spec.key} has no network to train"
+    stage(f"training its {spec.architecture.name} network (or loading it from the cache)")
     net = scored_network(
         spec, body, task, run_dir=ctx.checkpoints, planner=ctx.parts.planner, builder=ctx.parts.architecture
     )
     model, training_metrics = net.model, net.training
     weights = save_weights(ctx.out_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
+    stage(f"sampling {spec.evaluation.n} evaluation problems ({spec.task.name})")
     problems = evaluation_problems(spec, body, task)
+    stage(f"planning their reference paths with {spec.planner.name if spec.planner else 'its planner'} (cached after)")
     reference = planner_reference(spec, body, task, problems)
     budget = step_budget(spec, reference)
     k = min(spec.evaluation.record, spec.evaluation.n)
 
     def roll_out(strict: bool) -> Evaluation:
         """Every evaluation problem driven and scored, chained or not, loose or strict."""
+        stage(f"evaluating the network on {spec.evaluation.n} problems{' (strict)' if strict else ''}")
         return score_network(net, problems, budget=budget, strict=strict, keep_hidden=0 if strict else k)
 
     t0 = time.perf_counter()
@@ -191,11 +201,12 @@ def execute(job: Job) -> Outcome:
     """Run one job, catching its failure so the study goes on (picklable for pools)."""
     started = datetime.now(timezone.utc)
     try:
-        if job.spec.planner is None:
-            raise ValueError("this run names no planner: nothing to evaluate")
-        check_writable(job.out_dir)
-        ctx = RunContext(job.spec, resolve(job.spec), job.out_dir, job.run_dir)
-        result = evaluate_planner(ctx) if job.spec.architecture is None else train_and_evaluate(ctx)
+        with running(f"run {job.spec.key} {job.spec.label or ''}".rstrip()):  # its stage lines name it
+            if job.spec.planner is None:
+                raise ValueError("this run names no planner: nothing to evaluate")
+            check_writable(job.out_dir)
+            ctx = RunContext(job.spec, resolve(job.spec), job.out_dir, job.run_dir)
+            result = evaluate_planner(ctx) if job.spec.architecture is None else train_and_evaluate(ctx)
         error = None
     except Exception:
         result, error = None, traceback.format_exc(limit=8)

@@ -1,5 +1,5 @@
-"""The README's "Exclusively bilateral units" table: `bimanual` probe class counts of
-studies/bilateral_search.toml per configuration and seed, beside each net's reached rate.
+"""The "Exclusively bilateral units" table of docs/results/beyond.md: `bimanual` probe class counts of
+studies/beyond/bilateral_search.toml per configuration and seed, beside each net's reached rate.
 
     python reports/bilateral_search.py [--db URL] [--figure PNG]
 

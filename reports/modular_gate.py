@@ -1,5 +1,5 @@
-"""The README's "Modular net with a gate" gate-clearance table: the `gate-clearance`
-probe's rows of studies/modular.toml, one row per probed network.
+"""The "Modular net with a gate" gate-clearance table of docs/results/beyond.md: the `gate-clearance`
+probe's rows of studies/beyond/modular.toml, one row per probed network.
 
     python reports/modular_gate.py [--db URL] [--study NAME] [--figure PNG]
 

@@ -1,5 +1,5 @@
-"""The README's "Visual→somatotopic task" table: receptive-field probe results of
-studies/visual_to_touch.toml, one row per probed network, beside its reached rate.
+"""The "Visual→somatotopic task" table of docs/results/beyond.md: receptive-field probe results of
+studies/beyond/visual_to_touch.toml, one row per probed network, beside its reached rate.
 
     python reports/visual_to_touch.py [--db URL] [--figure PNG]
 

@@ -17,3 +17,11 @@ def build(kind: str, name: str, params: dict | None = None):
 
     context = (two_arm(),) if kind == "task" else ()
     return registry().get(kind, name.split("/")[0]).build(params or {}, *context)
+
+
+def outcome_lines(output: str) -> list[str]:
+    """A command's output without its progress lines: each of those says what it is doing
+    now and ends with "…" (``progress.DOING``); what is left is what came of it."""
+    from callosum.framework.progress import DOING
+
+    return [line for line in output.strip().splitlines() if not line.endswith(DOING)]

@@ -14,6 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from callosum.framework.cli import app
+from helpers import outcome_lines
 from test_cli import STUDY
 
 PLAN = ["plan", "--task", "posture-to-posture", "--planner", "straight-line"]
@@ -31,7 +32,7 @@ def refused(args: list[str], *needles: str, code: int = 2) -> str:
     result = CliRunner().invoke(app, args)
     assert result.exit_code == code, result.output
     assert "Traceback" not in result.output and result.exception is None or isinstance(result.exception, SystemExit)
-    lines = result.output.strip().splitlines()
+    lines = outcome_lines(result.output)  # a progress line or two (`run` says what it loads), then the one
     assert len(lines) == 1, result.output
     for needle in needles:
         assert needle in lines[0], lines[0]

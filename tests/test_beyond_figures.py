@@ -1,4 +1,4 @@
-"""The README's "Beyond the dissertation" figures from a tiny study: the outcome bars with
+"""The "Beyond the dissertation" figures (docs/results/beyond.md) from a tiny study: the outcome bars with
 a dot per seed (``callosum plot STUDY outcomes``), the gate-against-clearance curves of
 ``reports/modular_gate.py --figure`` (with the probe's danger and binned rows) and the
 units-per-class bars of ``reports/bilateral_search.py --figure``."""

@@ -17,7 +17,7 @@ from callosum.framework.store import results
 pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
 
 DB = "sqlite:///results.db"
-STUDIES = Path(__file__).resolve().parent.parent / "studies"
+STUDIES = Path(__file__).resolve().parent.parent / "studies" / "beyond"
 
 
 def shrunk(name: str) -> str:

@@ -1,6 +1,6 @@
-"""``callosum export mlflow``: a study's runs as MLflow runs in a file store. The mapping
-is tested without MLflow, the writing with MLflow mocked, and once for real when MLflow
-is installed (``pip install 'callosum[mlflow]'``; skipped otherwise)."""
+"""``callosum export mlflow``: a study's runs as MLflow runs in an SQLite tracking
+database. The mapping is tested without MLflow, the writing with MLflow mocked, and once
+for real when MLflow is installed (``pip install 'callosum[mlflow]'``; skipped otherwise)."""
 
 from __future__ import annotations
 
@@ -41,6 +41,7 @@ class FakeClient:
 
     calls: list = []
     runs: dict = {}
+    experiments: list = []
 
     def __init__(self, tracking_uri: str) -> None:
         self.calls.append(("client", tracking_uri))
@@ -48,7 +49,8 @@ class FakeClient:
     def get_experiment_by_name(self, name):
         return None
 
-    def create_experiment(self, name):
+    def create_experiment(self, name, artifact_location=None):
+        self.experiments.append((name, artifact_location))
         return "7"
 
     def set_experiment_tag(self, experiment_id, key, value):
@@ -74,10 +76,17 @@ class FakeClient:
     def set_terminated(self, run_id, status, end_time):
         self.calls.append(("terminated", run_id, status))
 
+    def log_artifact(self, run_id, local_path):
+        import pandas as pd
+
+        self.calls.append(
+            ("artifact", run_id, __import__("os").path.basename(local_path), len(pd.read_parquet(local_path)))
+        )
+
 
 @pytest.fixture
 def fake_mlflow(monkeypatch):
-    FakeClient.calls, FakeClient.runs = [], {}
+    FakeClient.calls, FakeClient.runs, FakeClient.experiments = [], {}, []
     entities = types.ModuleType("mlflow.entities")
     entities.Metric = lambda key, value, timestamp, step: (key, value, timestamp, step)
     entities.Param = lambda key, value: (key, value)
@@ -93,19 +102,19 @@ def fake_mlflow(monkeypatch):
 def test_export_with_mlflow_mocked_batches_and_replaces(tmp_path, fake_mlflow, monkeypatch) -> None:
     url = write_database(tmp_path)
     monkeypatch.setattr(mlflow_export, "BATCH", {"metrics": 3, "params": 5, "tags": 4})
-    out = invoke("export", "mlflow", "served", "--to", str(tmp_path / "mlruns"), "--db", url)
+    out = invoke("export", "mlflow", "served", "--to", str(tmp_path / "mlflow.db"), "--db", url)
     assert out.exit_code == 0, out.output
     assert "4 runs written to" in out.output and "(id 7)" in out.output
     calls = fake_mlflow.calls
-    assert calls[0] == ("client", (tmp_path / "mlruns").resolve().as_uri())
+    assert calls[0] == ("client", f"sqlite:///{(tmp_path / 'mlflow.db').resolve()}")  # no file store
+    assert fake_mlflow.experiments == [("served", (tmp_path / "mlartifacts" / "served").resolve().as_uri())]
     creates = [c for c in calls if c[0] == "create"]
     assert [c[2] for c in creates] == ["p2p nf1 (served)"] * 2 + ["straight, served"] * 2
     batches = [c for c in calls if c[0] == "batch" and c[1] == "r1"]
     assert max(b[2] for b in batches) <= 3 and max(b[3] for b in batches) <= 5 and max(b[4] for b in batches) <= 4
     assert sum(b[2] for b in batches) == 4  # reached, colliding, train_loss at epochs 0 and 1
     assert [c[2] for c in calls if c[0] == "terminated"] == ["FINISHED"] * 4
-    assert "MLFLOW_ALLOW_FILE_STORE" not in __import__("os").environ
-    again = invoke("export", "mlflow", "served", "--to", str(tmp_path / "mlruns"), "--db", url)
+    again = invoke("export", "mlflow", "served", "--to", str(tmp_path / "mlflow.db"), "--db", url)
     assert again.exit_code == 0 and "(4 exported before, replaced)" in again.output
     assert len([c for c in fake_mlflow.calls if c[0] == "delete"]) == 4 and len(fake_mlflow.runs) == 4
 
@@ -114,28 +123,30 @@ def test_export_without_mlflow_says_how_to_install_it(tmp_path, monkeypatch) -> 
     url = write_database(tmp_path)
     monkeypatch.setitem(sys.modules, "mlflow", None)
     monkeypatch.setitem(sys.modules, "mlflow.entities", None)
-    out = invoke("export", "mlflow", "served", "--to", str(tmp_path / "mlruns"), "--db", url)
+    out = invoke("export", "mlflow", "served", "--to", str(tmp_path / "mlflow.db"), "--db", url)
     assert out.exit_code == 2
     assert out.output.strip() == mlflow_export.INSTALL
 
 
 def test_export_of_an_unknown_study_is_one_line(tmp_path, fake_mlflow) -> None:
     url = write_database(tmp_path)
-    out = invoke("export", "mlflow", "nope", "--to", str(tmp_path / "mlruns"), "--db", url)
+    out = invoke("export", "mlflow", "nope", "--to", str(tmp_path / "mlflow.db"), "--db", url)
     assert out.exit_code == 2 and "no study 'nope'" in out.output and len(out.output.strip().splitlines()) == 1
 
 
-def test_export_writes_a_real_mlflow_file_store(tmp_path, monkeypatch) -> None:
+def test_export_writes_a_real_mlflow_sqlite_database(tmp_path, monkeypatch) -> None:
     pytest.importorskip("mlflow", reason="MLflow is not installed: pip install 'callosum[mlflow]'")
     from mlflow.tracking import MlflowClient
 
     url = write_database(tmp_path)
-    store = tmp_path / "mlruns"
+    store = tmp_path / "mlflow.db"
+    monkeypatch.delenv("MLFLOW_ALLOW_FILE_STORE", raising=False)  # none needed
+    monkeypatch.chdir(tmp_path)
     for _ in range(2):  # a second export replaces the first
         out = invoke("export", "mlflow", "served", "--to", str(store), "--db", url)
         assert out.exit_code == 0, out.output
-    monkeypatch.setenv("MLFLOW_ALLOW_FILE_STORE", "true")
-    client = MlflowClient(tracking_uri=store.as_uri())
+    assert store.is_file() and not (tmp_path / "mlruns").exists()
+    client = MlflowClient(tracking_uri=f"sqlite:///{store}")
     experiment = client.get_experiment_by_name("served")
     runs = client.search_runs([experiment.experiment_id])
     assert sorted(r.info.run_name for r in runs) == ["p2p nf1 (served)"] * 2 + ["straight, served"] * 2

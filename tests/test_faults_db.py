@@ -23,6 +23,7 @@ from typer.testing import CliRunner
 
 from callosum.framework.cli import app
 from callosum.framework.store import claims, db, engines, results, retry
+from helpers import outcome_lines
 from test_db import T0, T1, make_study
 
 STUDY = """\
@@ -218,7 +219,7 @@ def full_disk(monkeypatch):
 
 def _lines(output: str) -> tuple[list[str], list[str]]:
     """(the lines that say the database is full and is retried, all other lines)."""
-    lines = output.strip().splitlines()
+    lines = outcome_lines(output)  # without the progress lines (stages)
     notes = [line for line in lines if line.startswith("database full (")]
     return notes, [line for line in lines if line not in notes]
 

@@ -22,8 +22,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def shrunk(name: str, keep: tuple[str, ...] | None = None, path: str | None = None) -> str:
-    """studies/``path or name``.toml (its study ``name``) at tiny sizes, renamed ``name-smoke``."""
-    text = (ROOT / "studies" / f"{path or name}.toml").read_text()
+    """studies/``path``.toml (by default beyond/``name``; its study ``name``) at tiny sizes, renamed ``name-smoke``."""
+    text = (ROOT / "studies" / f"{path or 'beyond/' + name}.toml").read_text()
     text = re.sub(r"trajectories = \d+", "trajectories = 60", text)
     text = re.sub(r"epochs = \d+", "epochs = 1", text)
     text = re.sub(r"n = \d+, record = \d+", "n = 30, record = 0", text)
@@ -70,7 +70,7 @@ def test_visual_to_touch_smoke(tmp_path, monkeypatch, capsys):
 
 def test_bilateral_search_smoke(tmp_path, monkeypatch, capsys):
     labels = ("fully-segregated, detached commissure", "segregated-subcortical 16+16, k = 4", "layered (p2p)")
-    text = (ROOT / "studies" / "bilateral_search.toml").read_text()
+    text = (ROOT / "studies" / "beyond" / "bilateral_search.toml").read_text()
     assert all(f'label = "{label}"' in text for label in labels)
     run(tmp_path, monkeypatch, "bilateral_search", labels)
     counts = results.probes("bilateral_search-smoke", probe="bimanual", db=DB)
@@ -82,7 +82,7 @@ def test_bilateral_search_smoke(tmp_path, monkeypatch, capsys):
 
 def test_bilateral_search_validates_whole(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    out = CliRunner().invoke(app, ["validate", str(ROOT / "studies" / "bilateral_search.toml")])
+    out = CliRunner().invoke(app, ["validate", str(ROOT / "studies" / "beyond" / "bilateral_search.toml")])
     assert out.exit_code == 0, out.output
     assert "with 32 run(s)" in " ".join(out.output.split())
 

@@ -1,5 +1,6 @@
-"""A broken or clashing third-party plugin: one line naming plugin and distribution, exit 2,
-from every command, ``callosum plugins`` included (no traceback)."""
+"""A clashing third-party plugin: one line naming plugin and distribution, exit 2, from
+every command, ``callosum plugins`` included (no traceback); a broken one is reported
+once in one line and skipped (tests/test_daily_loop.py: only a study using it fails)."""
 
 from __future__ import annotations
 
@@ -56,8 +57,8 @@ def test_broken_plugin_is_one_line_and_plugins_lists_the_rest(tmp_path) -> None:
         "plugin 'ext_broken' (distribution 'ext_mixed') failed to import: "
         "ModuleNotFoundError: No module named 'no_such_module_anywhere'"
     )
-    done = callosum(tmp_path, "validate", "missing.toml")
-    assert done.returncode == 2 and done.stderr.strip() == line
+    done = callosum(tmp_path, "validate", "missing.toml")  # reported, skipped: the command goes on
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [line, "missing.toml: file not found"]
     listed = callosum(tmp_path, "plugins")
     assert listed.returncode == 2 and listed.stderr.strip() == line
     assert "wide-net" in listed.stdout and "nf1" in listed.stdout

@@ -211,15 +211,17 @@ def test_probe_rows_round_trip_nan(tmp_path):
 
 
 def test_probe_study_reuses_the_tables_trained_networks():
-    """studies/probes.toml names the very trainings of Table 1 (seed 0) and Table 2: the
+    """studies/probes/probes.toml names the very trainings of Table 1 (seed 0) and Table 2: the
     trained-network cache is keyed by everything but the evaluation (and probes)."""
     from pathlib import Path
 
     from callosum.framework.study import load_study
 
     studies = Path(__file__).resolve().parents[1] / "studies"
-    probes = load_study(studies / "probes.toml").runs
-    tables = [s for name in ("table1", "table2") for s in load_study(studies / f"{name}.toml").runs if s.seed == 0]
+    probes = load_study(studies / "probes" / "probes.toml").runs
+    tables = [
+        s for name in ("table1", "table2") for s in load_study(studies / "tables" / f"{name}.toml").runs if s.seed == 0
+    ]
     trained = lambda s: {k: v for k, v in s.resolved().items() if k != "evaluation"}  # noqa: E731
     known = [trained(s) for s in tables]
     assert len(probes) == 4 and all(p.probes for p in probes)

@@ -11,7 +11,7 @@ import pytest
 from callosum.framework.study import load_study
 
 STUDY_DIR = Path(__file__).resolve().parent.parent / "studies"
-STUDIES = sorted(STUDY_DIR.glob("*.toml"))
+STUDIES = sorted(STUDY_DIR.rglob("*.toml"))
 
 
 def test_there_are_study_files():
@@ -30,7 +30,7 @@ def test_table2_continuous_rows_share_the_budget_in_weight_updates():
     the same teacher set and epochs, and — since `sequence.batch` counts chains — no
     more Adam steps for the chain net than for the reset net (at least as many movements
     per minibatch), so "no difference" cannot come from a larger budget."""
-    runs = {r.label: r for r in load_study(STUDY_DIR / "table2.toml").runs}
+    runs = {r.label: r for r in load_study(STUDY_DIR / "tables" / "table2.toml").runs}
     chains = runs["posture-to-posture, continuous training (chains of 5)"].training
     resets = runs["posture-to-posture, reset training (chains of 5)"].training
     assert chains is not None and resets is not None and chains.sequence.chain == 5

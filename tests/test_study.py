@@ -91,7 +91,7 @@ def errors(text: str, reg: Registry, path: str = "studies/x.toml") -> list[str]:
 
 
 def test_valid_study_expands_defaults_runs_and_sweep(reg: Registry) -> None:
-    study = parse_study(GOOD, "studies/planner.toml", reg)
+    study = parse_study(GOOD, "studies/tables/planner.toml", reg)
     assert study.name == "planner" and study.description == "compare planners"
     assert study.executor.name == "local" and study.executor.params == {"workers": 2}
     assert [(r.label, r.seed) for r in study.runs] == [

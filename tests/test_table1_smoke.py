@@ -106,7 +106,7 @@ planner = { name = "straight-line" }
 
 
 def test_the_table1_recipe_reaches_well_above_the_straight_line(tmp_path, monkeypatch):
-    """Table 1's p2p recipe (studies/table1.toml) on under half its teacher set and a third
+    """Table 1's p2p recipe (studies/tables/table1.toml) on under half its teacher set and a third
     of its epochs (about 2 CPU minutes): the network already reaches far more goals than
     the straight line and collides far less, on 2,000 novel tasks of the test stream."""
     monkeypatch.chdir(tmp_path)

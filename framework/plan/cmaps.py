@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from callosum.framework.progress import stage
+from callosum.framework.store.cache import cache_dir as default_cache_dir
 from callosum.framework.store.cache import cached_array
 from callosum.framework.provenance import code_of
 
@@ -48,10 +50,17 @@ class ConfigSpaceMap:
 
 
 def config_space_map(body: Body, resolution: int = 32, cache_dir: Path | None = None) -> ConfigSpaceMap:
-    """The body's map at ``resolution`` cells per joint, from the verified cache or built."""
+    """The body's map at ``resolution`` cells per joint, from the verified cache or built
+    (a stage line says so: the map is built once per machine, in the user's cache)."""
     if resolution < 2:
         raise ValueError(f"resolution must be at least 2 (got {resolution})")
     meta = {"body": body.params_hash(), "code": code_of(body), "resolution": resolution, "format": MAP_FORMAT}
-    labels = cached_array("cmap", meta, lambda: body.grid_labels(resolution), directory=cache_dir)
+
+    def build() -> np.ndarray:
+        cells, where = f"{resolution}^{body.n_joints} cells", cache_dir or default_cache_dir()
+        with stage(f"building the configuration-space map ({cells}; once, then cached in {where})"):
+            return body.grid_labels(resolution)
+
+    labels = cached_array("cmap", meta, build, directory=cache_dir)
     lo, hi = body.joint_limits
     return ConfigSpaceMap(labels=labels, lo=lo, hi=hi)

@@ -1,10 +1,10 @@
 """The dissertation's claims about its networks' units, beside what the probes measure.
 
 ``python -m callosum.framework.probes.claims [STUDY] [--db URL] [--file F]`` reads the probe
-results of the probe study (``studies/probes.toml``: only the probe configs it names now,
+results of the probe study (``studies/probes/probes.toml``: only the probe configs it names now,
 run by today's code) and prints one row per claim of §3.3–3.4 and
-§4.6–4.7: the claim, the network, and the measured values that answer it. The README's
-table is this command's output; nothing here is typed in by hand.
+§4.6–4.7: the claim, the network, and the measured values that answer it. The claims
+table of docs/results/probes.md is this command's output; nothing here is typed in by hand.
 """
 
 from __future__ import annotations
@@ -209,13 +209,13 @@ def current(rows: pd.DataFrame, study_file: Path) -> pd.DataFrame:
 
 def claims_table(study: str = "probes", db: str = DEFAULT_URL, study_file: Path | None = None) -> pd.DataFrame:
     """One row per claim: the claim and its measured values (``short = value`` pairs),
-    from the probe configs of ``study_file`` (default ``studies/STUDY.toml`` when it
+    from the probe configs of ``study_file`` (default ``studies/**/STUDY.toml`` when it
     exists, else the latest config of each probe on each run)."""
     from callosum.framework.store import results
 
     rows = results.probes(study, db=db)
-    default = Path("studies") / f"{study}.toml"
-    study_file = study_file or (default if default.exists() else None)
+    default = next(iter(sorted(Path("studies").rglob(f"{study}.toml"))), None)
+    study_file = study_file or default
     rows = current(rows, study_file) if study_file is not None else latest(rows)
     out = []
     for claim, measures in CLAIMS:
@@ -228,7 +228,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("study", nargs="?", default="probes")
     parser.add_argument("--db", default=DEFAULT_URL)
-    parser.add_argument("--file", type=Path, default=None, help="the study file (default: studies/STUDY.toml)")
+    parser.add_argument("--file", type=Path, default=None, help="the study file (default: studies/**/STUDY.toml)")
     args = parser.parse_args()
     for _, row in claims_table(args.study, args.db, args.file).iterrows():
         print(f"| {row['dissertation says']} | {row['callosum measures']} |")

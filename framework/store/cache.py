@@ -7,6 +7,11 @@ so an interrupted build leaves no half-written entry behind. Builders of one ent
 parallel processes (two runs sharing a teacher set or a trained network) take a file
 lock, so the second waits and then loads what the first built instead of redoing it.
 
+The cache lives in the user's cache directory (``platformdirs.user_cache_dir("callosum")``:
+``~/.cache/callosum`` on Linux, ``~/Library/Caches/callosum`` on macOS), so a map is built
+once per machine whatever folder a study runs from; ``$CALLOSUM_CACHE`` puts it elsewhere
+(a shared folder for a cluster, a temporary one for tests and benchmarks).
+
 ``callosum cache ls`` / ``clear`` list and remove entries (:func:`entries`, :func:`clear`);
 ``callosum run --no-cache`` rebuilds every entry built before it started
 (:func:`refreshing`: an environment setting, so worker processes see it too).
@@ -29,7 +34,7 @@ import numpy as np
 
 from callosum.framework.store.atomic import atomic_path
 
-DEFAULT_DIR = Path(".callosum") / "cache"
+CACHE_ENV = "CALLOSUM_CACHE"  # a folder: where the cache is, instead of the user's cache directory
 REFRESH_ENV = "CALLOSUM_CACHE_REFRESH"  # epoch seconds: entries built before then are rebuilt
 
 
@@ -37,9 +42,18 @@ class CacheWarning(UserWarning):
     """A cache entry could not be used and was rebuilt."""
 
 
+def default_dir() -> Path:
+    """The user's cache directory for callosum (platformdirs; ``~/.cache/callosum`` on Linux,
+    ``$XDG_CACHE_HOME/callosum`` where that is set)."""
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("callosum", appauthor=False))
+
+
 def cache_dir() -> Path:
-    """``$CALLOSUM_CACHE`` if set, else ``.callosum/cache`` under the working directory."""
-    return Path(os.environ.get("CALLOSUM_CACHE", DEFAULT_DIR))
+    """``$CALLOSUM_CACHE`` if set (and not empty), else :func:`default_dir`: one cache per
+    user and machine, not per working directory."""
+    return Path(os.environ.get(CACHE_ENV) or default_dir())
 
 
 def content_key(meta: dict[str, Any]) -> str:

@@ -1,5 +1,8 @@
-"""``callosum export mlflow STUDY --to DIR``: a study's runs as MLflow runs in a
-file-based tracking directory (``pip install 'callosum[mlflow]'``; nothing else needs MLflow).
+"""``callosum export mlflow STUDY --to mlflow.db``: a study's runs as MLflow runs in an
+SQLite tracking database (``pip install 'callosum[mlflow]'``; nothing else needs MLflow).
+``--to`` is a SQLite file (created if missing; ``mlflow ui --backend-store-uri
+sqlite:///mlflow.db`` opens it) or any tracking URI (``sqlite:///…``, ``postgresql://…``,
+``http://…``); no file store, no environment variable.
 
 The mapping (:func:`mlflow_runs`) is plain data and needs no MLflow: experiment = the
 study's name (its description as the experiment's note), run name = the run's label
@@ -7,26 +10,32 @@ study's name (its description as the experiment's note), run name = the run's la
 ``callosum results`` stores them), metrics = every metric with its step (outcomes at
 step 0, learning curves by epoch), tags = ``callosum.run`` (the key), ``callosum.seed``,
 ``callosum.status``, ``callosum.study`` and ``callosum.artifact.NAME`` (each file's
-absolute path). Exporting again replaces a run exported before (found by its key), so
-a directory can be refreshed as a study goes on. Runs of the study file as last run,
-of any status (failed ones as FAILED, with their error's last line as a tag).
+absolute path); a run that was probed has its probe results (the rows of
+``callosum.probe_results``) as the artifact ``probe_results.parquet`` and their names in
+the tag ``callosum.probes``. A new experiment in a SQLite file keeps its artifacts in
+``mlartifacts/`` beside it. Exporting again replaces a run exported before (found by its
+key), so a database can be refreshed as a study goes on. Runs of the study file as last
+run, of any status (failed ones as FAILED, with their error's last line as a tag).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
+import logging
+import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
+
+import pandas as pd
 
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
 from callosum.framework.store.engines import DEFAULT_URL
 from callosum.framework.store.paths import path_resolver
+from callosum.framework.store.probe_results import probe_frame
 from callosum.framework.store.reading import engine_for, study_run_rows
 from callosum.framework.store.schema import ArtifactRow, RunRow, StudyRow, flatten
 
@@ -53,6 +62,7 @@ class MlflowRun:
     params: dict[str, str] = field(default_factory=dict)
     metrics: list[tuple[str, float, int]] = field(default_factory=list)  # (name, value, step)
     tags: dict[str, str] = field(default_factory=dict)
+    probes: pd.DataFrame | None = None  # the run's probe results (tidy), None when never probed
 
 
 def _ms(moment: datetime | None) -> int | None:
@@ -80,7 +90,14 @@ def study_runs(study: str, db: str | Engine = DEFAULT_URL) -> tuple[str, list[Ml
         )
         for run_id, name, path in session.execute(query):
             files.setdefault(run_id, []).append((name, str(resolve(path))))
-    return description, [mlflow_run(study, r, files.get(r.id, [])) for r in rows]
+        probed = probe_frame(engine, [r.key for r in rows])
+    runs = [mlflow_run(study, r, files.get(r.id, [])) for r in rows]
+    for run in runs:
+        mine = probed[probed["run"] == run.key]
+        if len(mine):
+            run.probes = mine.reset_index(drop=True)
+            run.tags["callosum.probes"] = _text(", ".join(dict.fromkeys(mine["probe"])), TAG_VALUE_MAX)
+    return description, runs
 
 
 def mlflow_run(study: str, row: RunRow, files: list[tuple[str, str]]) -> MlflowRun:
@@ -113,43 +130,65 @@ def _chunks(items: list[Any], size: int) -> list[list[Any]]:
     return [items[i : i + size] for i in range(0, len(items), size)] or [[]]
 
 
-def export(study: str, to: Path, db: str | Engine = DEFAULT_URL) -> tuple[str, int, int]:
-    """Write the study's runs into the file-based MLflow tracking directory ``to``;
-    returns (experiment id, runs written, runs replaced)."""
+def tracking_uri(to: str | Path) -> str:
+    """The MLflow tracking URI of ``--to``: a URI as given, else the SQLite file at that
+    path (its folder created); a directory, MLflow's old file store, is refused."""
+    text = str(to)
+    if "://" in text:
+        return text
+    path = Path(text).expanduser()
+    if path.is_dir():
+        raise ExportError(
+            f"--to {to}: a directory (MLflow's file store); give a SQLite file, e.g. --to mlflow.db, or a tracking URI"
+        )
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ExportError(f"--to {to}: cannot create its folder: {exc}") from None
+    return f"sqlite:///{path.resolve()}"
+
+
+def export(study: str, to: str | Path, db: str | Engine = DEFAULT_URL) -> tuple[str, int, int]:
+    """Write the study's runs into the MLflow tracking database ``to`` (a SQLite file or
+    a tracking URI: :func:`tracking_uri`); returns (experiment id, runs written, runs
+    replaced)."""
     try:
         from mlflow.entities import Metric, Param, RunTag
         from mlflow.tracking import MlflowClient
     except ImportError:
         raise ExportError(INSTALL) from None
     description, runs = study_runs(study, db)
-    to = Path(to)
-    if to.exists() and not to.is_dir():
-        raise ExportError(f"--to {to}: not a directory")
-    to.mkdir(parents=True, exist_ok=True)
-    with _file_store_allowed():
-        return _write(MlflowClient(tracking_uri=to.resolve().as_uri()), study, description, runs, Metric, Param, RunTag)
-
-
-@contextlib.contextmanager
-def _file_store_allowed():
-    """MLflow 3 keeps its file store behind an opt-in (``MLFLOW_ALLOW_FILE_STORE``); a file
-    store is what this command writes. Set for the export only."""
-    before = os.environ.get("MLFLOW_ALLOW_FILE_STORE")
-    os.environ["MLFLOW_ALLOW_FILE_STORE"] = "true"
+    uri = tracking_uri(to)
+    sqlite = uri.startswith("sqlite:///")
+    artifacts = Path(uri.removeprefix("sqlite:///")).parent / "mlartifacts" if sqlite else None
+    quiet = [logging.getLogger(name) for name in ("mlflow", "alembic")]  # "Creating initial MLflow database tables…"
+    levels = [log.level for log in quiet]
+    for log in quiet:
+        log.setLevel(logging.WARNING)
     try:
-        yield
+        client = MlflowClient(tracking_uri=uri)
+        return _write(client, study, description, runs, (Metric, Param, RunTag), artifacts)
     finally:
-        if before is None:
-            os.environ.pop("MLFLOW_ALLOW_FILE_STORE", None)
-        else:
-            os.environ["MLFLOW_ALLOW_FILE_STORE"] = before
+        for log, level in zip(quiet, levels):
+            log.setLevel(level)
 
 
 def _write(
-    client: Any, study: str, description: str, runs: list[MlflowRun], Metric: Any, Param: Any, RunTag: Any
+    client: Any,
+    study: str,
+    description: str,
+    runs: list[MlflowRun],
+    entities: tuple[Any, Any, Any],
+    artifacts: Path | None,
 ) -> tuple[str, int, int]:
+    Metric, Param, RunTag = entities
     experiment = client.get_experiment_by_name(study)
-    experiment_id = experiment.experiment_id if experiment else client.create_experiment(study)
+    if experiment is not None:
+        experiment_id = experiment.experiment_id
+    elif artifacts is not None:  # beside the SQLite file, not in the working directory's ./mlruns
+        experiment_id = client.create_experiment(study, artifact_location=(artifacts / study).resolve().as_uri())
+    else:
+        experiment_id = client.create_experiment(study)
     if description:
         client.set_experiment_tag(experiment_id, "mlflow.note.content", _text(description, TAG_VALUE_MAX))
     replaced = 0
@@ -169,6 +208,11 @@ def _write(
             client.log_batch(run_id, tags=part)
         for part in _chunks(metrics, BATCH["metrics"]):
             client.log_batch(run_id, metrics=part)
+        if run.probes is not None:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / "probe_results.parquet"
+                run.probes.to_parquet(path, index=False)
+                client.log_artifact(run_id, str(path))
         if run.status != "RUNNING":
             client.set_terminated(run_id, status=run.status, end_time=run.end_ms)
     return experiment_id, len(runs), replaced

@@ -20,6 +20,7 @@ from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, selectinload
 
 from callosum.framework.store.engines import DEFAULT_URL
+from callosum.framework.store.file_runs import shown_runs
 from callosum.framework.store.paths import file_sha256, path_resolver
 from callosum.framework.store.probe_results import probe_frame
 from callosum.framework.store.reading import engine_for, run_provenance, shown_db, study_row, study_run_rows
@@ -35,9 +36,15 @@ def metrics(
     study: str, db: str | Engine = DEFAULT_URL, *, include_failed: bool = False, retired: bool = False
 ) -> pd.DataFrame:
     """One row per metric value: ``study, run, label, status, seed``, the params, then
-    ``name, step, value``. Finished runs of the study file as last run, unless
+    ``name, step, value``. Finished runs of the study file as last run (its own runs and
+    its last ``--set`` run's: :mod:`~callosum.framework.store.file_runs`), unless
     ``include_failed`` (failed ones too) or ``retired`` (runs since edited out, too)."""
-    rows = study_run_rows(study, db, load_metrics=True, retired=retired)
+    return _tidy(study, db, include_failed, retired)[0]
+
+
+def _tidy(study: str, db: str | Engine, include_failed: bool, retired: bool) -> tuple[pd.DataFrame, dict[str, str]]:
+    """:func:`metrics`, and the overrides of its ``--set`` runs by key."""
+    rows, overrides = _rows(study, db, load_metrics=True, retired=retired)
     if not include_failed:
         rows = [r for r in rows if r.status == "finished"]
     params = _params(rows)
@@ -48,40 +55,41 @@ def metrics(
     ]
     columns = RUN_COLUMNS + _param_columns(params) + METRIC_COLUMNS
     frame = pd.DataFrame(records, columns=columns)
-    return frame.astype({"seed": "int64", "step": "int64", "value": "float64"})
+    return frame.astype({"seed": "int64", "step": "int64", "value": "float64"}), overrides
+
+
+def _rows(study: str, db: str | Engine, *, load_metrics: bool, retired: bool = False) -> tuple[list[RunRow], dict]:
+    """The study's runs shown (every one with ``retired``) and its ``--set`` runs' overrides."""
+    rows = study_run_rows(study, db, load_metrics=load_metrics, retired=True)
+    shown = shown_runs(study, rows, db)
+    by_key = {r.key: r for r in rows}
+    return rows if retired else [by_key[k] for k in shown.keys if k in by_key], shown.overrides
 
 
 def runs(study: str, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
     """One row per run of any status: ``run`` (its key), ``label, status, seed,
-    duration_s, error``, then every param as a dotted column.
+    duration_s, error, overrides`` (a ``--set`` run's ``key=value`` pairs, else ""), then
+    every param as a dotted column.
 
     >>> frame = runs("planner", db="sqlite:///results.db")             # doctest: +SKIP
     >>> frame[frame.status == "failed"][["run", "label", "error"]]      # doctest: +SKIP
     >>> frame.groupby("architecture.hidden").size()  # list params are tuples: groupable  # doctest: +SKIP
     """
-    rows = study_run_rows(study, db, load_metrics=False)
+    rows, overrides = _rows(study, db, load_metrics=False)
     params = _params(rows)
-    records = [
-        {
-            "run": r.key,
-            "label": r.label,
-            "status": r.status,
-            "seed": r.seed,
-            "duration_s": r.duration_s,
-            "error": r.error,
-            **params[r.key],
-        }
-        for r in rows
-    ]
-    columns = ["run", "label", "status", "seed", "duration_s", "error", *_param_columns(params)]
+    fixed = ["run", "label", "status", "seed", "duration_s", "error", "overrides"]
+    values = [(r.key, r.label, r.status, r.seed, r.duration_s, r.error, overrides.get(r.key, "")) for r in rows]
+    records = [dict(zip(fixed, v)) | params[r.key] for v, r in zip(values, rows)]
+    columns = [*fixed, *_param_columns(params)]
     return pd.DataFrame(records, columns=columns)
 
 
 def labelled(study: str, label: str, db: str | Engine = DEFAULT_URL) -> list[str]:
-    """Keys of the study's finished runs with that label (one per seed), in run order;
-    a ``LookupError`` naming the study's labels when there are none."""
+    """Keys of the study's finished runs with that label (one per seed), in run order, the
+    file's own (not its ``--set`` runs); a ``LookupError`` naming the study's labels when
+    there are none."""
     frame = runs(study, db=db)
-    keys = frame.loc[(frame.label == label) & (frame.status == "finished"), "run"].tolist()
+    keys = frame.loc[(frame.label == label) & (frame.status == "finished") & (frame.overrides == ""), "run"].tolist()
     if not keys:
         known = ", ".join(repr(x) for x in dict.fromkeys(frame.label)) or "none"
         raise LookupError(f"no finished runs labelled {label!r} in study {study!r} (labels: {known})")
@@ -128,15 +136,16 @@ def curves(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False)
 
 
 def summary(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
-    """One row per finished run: ``run``, ``label``, the params that differ between runs,
-    then one column per metric holding its value at the last step (learning curves left
-    out: :func:`curves`).
+    """One row per finished run: ``run``, ``label``, ``overrides`` when some are ``--set``
+    runs, the params that differ between runs, then one column per metric holding its
+    value at the last step (learning curves left out: :func:`curves`).
 
     >>> s = summary("planner", db="sqlite:///results.db")             # doctest: +SKIP
     >>> s.set_index("label")[["reached", "colliding"]]                 # doctest: +SKIP
     >>> s.sort_values("reached").tail(3)                                # doctest: +SKIP
     """
-    tidy = _outcomes(metrics(study, db, retired=retired))
+    tidy, overrides = _tidy(study, db, False, retired)
+    tidy = _outcomes(tidy)
     params = [c for c in tidy.columns if c not in RUN_COLUMNS + METRIC_COLUMNS] + ["seed"]
     per_run = tidy.drop_duplicates("run").set_index("run")
     varying = [c for c in params if per_run[c].astype(str).nunique(dropna=False) > 1]
@@ -144,17 +153,20 @@ def summary(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
     values = last.pivot(index="run", columns="name", values="value")
     names = list(dict.fromkeys(tidy["name"]))
     table = per_run[["label", *varying]].join(values[names])
+    if any(overrides.get(k) for k in table.index):
+        table.insert(1, "overrides", [overrides.get(k, "") for k in table.index])
     return table.reset_index()
 
 
 def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
-    """Finished runs grouped by what was run: ``label, group, metric, n, mean, sd``
-    (sd over runs, e.g. seeds) and ``reference``, the study file's published figure for
-    the label if it gives one. Runs share a group when they share the label and the whole
-    resolved config but the seed; a label whose runs differ otherwise (e.g. a recipe
-    since changed, with ``retired``) splits into one group per config, named by the label
-    and the keys that differ, e.g. ``p2p [training.epochs=30]``. Learning curves are left
-    out (:func:`curves`).
+    """Finished runs grouped by what was run: ``label, group, overrides, metric, n, mean,
+    sd`` (sd over runs, e.g. seeds) and ``reference``, the study file's published figure
+    for the label if it gives one. Runs share a group when they share the label, their
+    ``--set`` overrides and the whole resolved config but the seed; a label whose runs
+    differ otherwise (e.g. a recipe since changed, with ``retired``) splits into one group
+    per config, named by the label and the keys that differ, e.g. ``p2p [training.epochs=30]``;
+    a ``--set`` run's group is ``p2p [--set]``, its ``overrides`` e.g. ``training.epochs=5``.
+    Learning curves are left out (:func:`curves`).
 
     >>> g = grouped("table1", db="sqlite:///results.db")                # doctest: +SKIP
     >>> g[g.metric == "reached"][["group", "n", "mean", "sd", "reference"]]  # doctest: +SKIP
@@ -162,7 +174,7 @@ def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
     """
     stats = (
         run_values(study, db, retired=retired)
-        .groupby(["label", "group", "metric"], sort=False)["value"]
+        .groupby(["label", "group", "overrides", "metric"], sort=False)["value"]
         .agg(n="count", mean="mean", sd="std")
         .reset_index()
     )
@@ -174,12 +186,14 @@ def grouped(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False
 
 def run_values(study: str, db: str | Engine = DEFAULT_URL, *, retired: bool = False) -> pd.DataFrame:
     """Each finished run's last value of every metric, in the groups of :func:`grouped`:
-    ``run, label, seed, group, metric, value`` (what :func:`grouped` aggregates; the
-    outcome figure's dots, one per run)."""
-    tidy = _outcomes(metrics(study, db, retired=retired))
+    ``run, label, seed, group, overrides, metric, value`` (what :func:`grouped`
+    aggregates; the outcome figure's dots, one per run)."""
+    tidy, overrides = _tidy(study, db, False, retired)
+    tidy = _outcomes(tidy)
     last = tidy.sort_values("step", kind="stable").groupby(["run", "name"], sort=False).tail(1)
-    last = last.assign(group=last["run"].map(_config_groups(tidy))).rename(columns={"name": "metric"})
-    return last[["run", "label", "seed", "group", "metric", "value"]].reset_index(drop=True)
+    groups, sets = _config_groups(tidy, overrides), [overrides.get(k, "") for k in last["run"]]
+    last = last.assign(group=last["run"].map(groups), overrides=sets).rename(columns={"name": "metric"})
+    return last[["run", "label", "seed", "group", "overrides", "metric", "value"]].reset_index(drop=True)
 
 
 def _outcomes(tidy: pd.DataFrame) -> pd.DataFrame:
@@ -187,17 +201,20 @@ def _outcomes(tidy: pd.DataFrame) -> pd.DataFrame:
     return tidy[~tidy["name"].isin(CURVES)]
 
 
-def _config_groups(tidy: pd.DataFrame) -> dict[str, str]:
-    """Run key → group name: its label, plus ``[key=value, ...]`` for the params that
-    tell apart the configs sharing that label (the seed never does)."""
+def _config_groups(tidy: pd.DataFrame, overrides: dict[str, str]) -> dict[str, str]:
+    """Run key → group name: its label (``label [--set]`` for a ``--set`` run), plus
+    ``[key=value, ...]`` for the params that tell apart the configs sharing both (the
+    seed never does)."""
     per_run = tidy.drop_duplicates("run").set_index("run")
     params = [c for c in tidy.columns if c not in RUN_COLUMNS + METRIC_COLUMNS]
     text = per_run[params].astype(str)
+    tag = {k: " [--set]" if overrides.get(k) else "" for k in per_run.index}
+    names = pd.Series([None if pd.isna(x) else x + tag[k] for k, x in per_run["label"].items()], per_run.index)
     out: dict[str, str] = {}
-    for label, runs in text.groupby(per_run["label"], sort=False):
+    for name, runs in text.groupby(names, sort=False):
         differ = [c for c in params if runs[c].nunique(dropna=False) > 1]
         for run, row in runs.iterrows():
-            out[run] = label if not differ else f"{label} [{', '.join(f'{c}={row[c]}' for c in differ)}]"
+            out[run] = name if not differ else f"{name} [{', '.join(f'{c}={row[c]}' for c in differ)}]"
     return out
 
 
@@ -208,11 +225,13 @@ RATIOS = ("path_ratio",)
 
 def outcome_table(stats: pd.DataFrame) -> pd.DataFrame:
     """Rows per group of :func:`grouped` (mean ± sd over its runs; rates in %) and, below
-    each, its reference figures: the shape of the README's Table 1 and 2."""
+    each, its reference figures: the shape of Table 1 and 2 in docs/results."""
     rows = []
     shown = [m for m in RATES + RATIOS if m in set(stats["metric"])]
+    sets = ["overrides"] if "overrides" in stats and stats["overrides"].astype(bool).any() else []
     for group, part in stats[stats["metric"].isin(shown)].groupby("group", sort=False):
         by = part.set_index("metric")
+        ov = {"overrides": part["overrides"].iloc[0]} if sets else {}
         n = int(by["n"].max())
 
         def cell(m: str) -> str:
@@ -222,15 +241,15 @@ def outcome_table(stats: pd.DataFrame) -> pd.DataFrame:
             spread = "" if n < 2 or pd.isna(by.at[m, "sd"]) else f" ± {scale * by.at[m, 'sd']:.{digits}f}"
             return f"{scale * by.at[m, 'mean']:.{digits}f}{spread}"
 
-        rows.append({"": f"{group} (n = {n})", **{m: cell(m) for m in shown}})
+        rows.append({"": f"{group} (n = {n})", **ov, **{m: cell(m) for m in shown}})
         if by["reference"].notna().any():
             ref = {
                 m: f"{100 * by.at[m, 'reference']:.3g}"
                 for m in shown
                 if m in by.index and pd.notna(by.at[m, "reference"])
             }
-            rows.append({"": "  dissertation", **{m: ref.get(m, "") for m in shown}})
-    return pd.DataFrame(rows, columns=["", *shown]).rename(columns=lambda c: f"{c} %" if c in RATES else c)
+            rows.append({"": "  dissertation", **dict.fromkeys(sets, ""), **{m: ref.get(m, "") for m in shown}})
+    return pd.DataFrame(rows, columns=["", *sets, *shown]).rename(columns=lambda c: f"{c} %" if c in RATES else c)
 
 
 def studies(db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
@@ -363,8 +382,7 @@ def probes(study: str, probe: str | None = None, db: str | Engine = DEFAULT_URL)
     """Tidy probe results of the study's current runs: ``study, run, label``, then
     ``probe, probe_key, unit, layer, side, condition, step, name, value`` (finished
     probe runs only; optionally one probe)."""
-    rows = study_run_rows(study, db, load_metrics=False)
-    labels = {r.key: r.label for r in rows}
+    labels = {r.key: r.label for r in _rows(study, db, load_metrics=False)[0]}
     with engine_for(db) as engine:
         tidy = probe_frame(engine, labels, probe)
     tidy.insert(0, "study", study)

@@ -1,6 +1,9 @@
 """Study errors: every problem in a file, each as ``FILE:LINE: dotted.key: message (got
 VALUE)``, collected so that one pass reports them all; pydantic's errors translated to
-that form, an unknown key's message listing the keys its table allows."""
+that form, an unknown key's message listing the keys its table allows. A study that
+extends others (``extends``) is checked as one composed study, and each problem is named
+in the file that writes the value: :attr:`Errors.origins` maps the composed study's keys
+to those files."""
 
 from __future__ import annotations
 
@@ -66,29 +69,54 @@ def _model_in(annotation: Any) -> type[BaseModel] | None:
 
 
 class Errors:
-    """Collects ``FILE:LINE: key: message (got VALUE)`` lines, each once, in line order."""
+    """Collects ``FILE:LINE: key: message (got VALUE)`` lines, each once, in line order:
+    those of the file read first, then those of the files it extends, in reading order.
+
+    File 0 is the study file itself; :meth:`add_file` adds the files it extends, and
+    :attr:`origins` maps a key path of the composed study (strings; the deepest prefix
+    written wins) to ``(file index, *location in that file)``. With no origins (a file
+    that extends none) every location is in file 0, as written."""
 
     def __init__(self, path: str, text: str) -> None:
         self.path, self.text = path, text
-        self._found: dict[str, int] = {}  # message -> line
+        self.files: list[tuple[str, str]] = [(path, text)]  # (path as shown, text)
+        self.origins: dict[tuple[str, ...], Loc] = {}
+        self._found: dict[str, tuple[int, int]] = {}  # message -> (file, line)
 
     @property
     def messages(self) -> list[str]:
         return sorted(self._found, key=self._found.__getitem__)
 
-    def _emit(self, line: int, key: str, msg: str) -> None:
-        self._found.setdefault(f"{self.path}:{line}: {key}: {msg}", line)
+    def add_file(self, path: str, text: str) -> int:
+        """Register a file the study extends; its index, for :attr:`origins`."""
+        self.files.append((path, text))
+        return len(self.files) - 1
 
-    def add(self, loc: Loc, msg: str, value: Any) -> None:
-        """An error about the value written at file location ``loc``."""
+    def _emit(self, file: int, line: int, key: str, msg: str) -> None:
+        self._found.setdefault(f"{self.files[file][0]}:{line}: {key}: {msg}", (file, line))
+
+    def _origin(self, loc: Loc) -> tuple[int, Loc]:
+        """The file and the location in it where the composed study's ``loc`` is written."""
+        parts = tuple(map(str, loc))
+        for n in range(len(parts), 0, -1):
+            origin = self.origins.get(parts[:n])
+            if origin is not None:
+                return int(origin[0]), (*origin[1:], *loc[n:])
+        return 0, loc
+
+    def add(self, loc: Loc, msg: str, value: Any, file: int | None = None) -> None:
+        """An error about the value written at location ``loc`` of the composed study, or,
+        with ``file``, at ``loc`` in that file as written."""
         if value is not MISSING and not isinstance(value, (dict, list, tuple)):
             msg = f"{msg} (got {_show(value)})"
         if loc and loc[0] == "--set":  # a command-line override: no file line to name
             inner = ".".join(map(str, loc[2:]))  # where in the run, if not the key set itself
             shown = "" if inner in ("", str(loc[1]).partition("=")[0].strip()) else f"{inner}: "
-            self._found.setdefault(f"--set {loc[1]}: {shown}{msg}", 0)
+            self._found.setdefault(f"--set {loc[1]}: {shown}{msg}", (0, 0))
             return
-        self._emit(locate_line(self.text, loc), ".".join(map(str, loc)), msg)
+        if file is None:
+            file, loc = self._origin(loc)
+        self._emit(file, locate_line(self.files[file][1], loc), ".".join(map(str, loc)), msg)
 
     def add_all(self, errs: list[Problem], where: Callable[[Loc], Loc]) -> None:
         """Add (loc, msg, input) errors; ``where`` maps a loc to its file location."""
@@ -98,11 +126,11 @@ class Errors:
     def syntax(self, msg: str) -> None:
         match = re.search(r"at line (\d+)", msg)
         line = int(match.group(1)) if match else max(1, len(self.text.splitlines()))
-        self._emit(line, "syntax", msg)
+        self._emit(0, line, "syntax", msg)
 
-    def at(self, loc: Loc, msg: str) -> None:
+    def at(self, loc: Loc, msg: str, file: int | None = None) -> None:
         """A message about ``loc`` as a whole, with no value to show."""
-        self.add(loc, msg, MISSING)
+        self.add(loc, msg, MISSING, file)
 
 
 def _show(value: Any) -> str:

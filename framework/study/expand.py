@@ -1,14 +1,17 @@
-"""From a study file's tables to each run's merged table: ``[defaults]`` deep-merged under
-every ``[[runs]]`` entry over the study seed, each ``[sweep]`` value set in turn, and the
-command line's ``--set`` overrides over everything.
+"""From a study file's tables to each run's merged table: the study it ``extends``
+composed under it (:func:`extend`), ``[defaults]`` deep-merged under every ``[[runs]]``
+entry over the study seed, each ``[sweep]`` value set in turn, and the command line's
+``--set`` overrides over everything.
 
 Each merged value keeps its origin (``prov``) so an error about it names the file line
-and dotted key where it was written, not where it ended up.
+and dotted key where it was written, not where it ended up; a composed study's origins
+(:data:`Origins`) name the file too.
 """
 
 from __future__ import annotations
 
 import copy
+import difflib
 import tomllib
 from collections.abc import Iterator, Sequence
 from typing import Annotated, Any
@@ -160,3 +163,120 @@ def set_path(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin: 
     _clear(prov, parts)
     prov[parts] = origin  # the sweep key names its value as a whole, tables included
     return True
+
+
+# ------------------------------------------------------------------ extends
+#
+# A study file may extend another (``extends = "../tables/table2.toml"``, relative to the
+# extending file); :mod:`.load` reads the chain, this composes one file over its base:
+#
+# - top-level keys (``description``, ``seed``, ``[executor]``, ``[sweep]``,
+#   ``[reference]``) the file gives replace the base's whole; the others are inherited,
+#   but never ``name``, which names the file's own runs in the database;
+# - ``[defaults]`` is deep-merged over the base's as a run is over ``[defaults]``: tables
+#   merge key by key, a component table naming another component replaces the base's;
+# - each ``[[runs]]`` entry whose ``label`` is a base run's is merged over that run (each
+#   base run of that label) the same way, in its place; the others are appended after the
+#   base's runs, over the composed ``[defaults]``;
+# - ``runs_only = [labels]`` keeps only the base runs of those labels (and the runs the
+#   file overrides), in the base's order; without it every base run is kept.
+#
+# A value inherited from a base is located in the base, so its errors name that file.
+
+EXTENDING = ("extends", "runs_only")  # keys of an extending file that compose, then go
+Origins = dict[Keys, Loc]  # composed study key path -> (file index, *its location in that file)
+
+
+def own_origins(raw: dict[str, Any], index: int) -> Origins:
+    """Every table and value of one file's study, located in that file (``index``)."""
+    origins: Origins = {}
+    for key, value in raw.items():
+        _mark_top(key, value, index, origins)
+    return origins
+
+
+def _mark_top(key: str, value: Any, index: int, origins: Origins) -> None:
+    _mark(value, (key,), (index, key), origins)
+    if key == "runs" and isinstance(value, list):  # entries are tables in a list
+        for j, run in enumerate(value):
+            _mark(run, ("runs", str(j)), (index, "runs", j), origins)
+
+
+def _under(origins: Origins, prefix: Keys) -> Origins:
+    """The origins below ``prefix`` (``prefix`` itself as ``()``), removed from ``origins``."""
+    found = {p: o for p, o in origins.items() if p[: len(prefix)] == prefix}
+    for p in found:
+        del origins[p]
+    return {p[len(prefix) :]: o for p, o in found.items()}
+
+
+def extend(
+    base: dict[str, Any], origins: Origins, top: dict[str, Any], index: int, errors: Errors, shown: str
+) -> dict[str, Any]:
+    """File ``index``'s study ``top`` over the composed study ``base`` (named ``shown`` in
+    messages), ``origins`` updated in place; the rules are above."""
+    out = {k: v for k, v in base.items() if k != "name"}
+    _under(origins, ("name",))
+    runs: Any = base.get("runs")
+    merged = isinstance(runs, list) and isinstance(top.get("runs", []), list)  # else replaced, or kept
+    for key, value in top.items():
+        if key in EXTENDING or (key == "runs" and merged):
+            continue
+        if key == "defaults" and isinstance(out.get(key), dict) and isinstance(value, dict):
+            local = _under(origins, (key,))
+            _overlay(out[key], value, (), (index, key), local)
+            origins.update({(key, *p): o for p, o in local.items()})
+            origins[(key,)] = (index, key)
+            continue
+        out[key] = copy.deepcopy(value)
+        _under(origins, (key,))
+        _mark_top(key, value, index, origins)
+    if merged:
+        out["runs"] = _extend_runs(runs, origins, top, index, errors, shown)
+    elif "runs_only" in top and not isinstance(runs, list):
+        errors.at(("runs_only",), f"{shown} has no [[runs]] to pick from", file=index)
+    return out
+
+
+def _extend_runs(
+    runs: list[Any], origins: Origins, top: dict[str, Any], index: int, errors: Errors, shown: str
+) -> list[Any]:
+    """The base's ``runs`` picked by ``runs_only``, overridden by label and added to."""
+    labels = [run.get("label") if isinstance(run, dict) and isinstance(run.get("label"), str) else None for run in runs]
+    only = top.get("runs_only")
+    keep = [True] * len(runs)
+    if only is not None:
+        if not isinstance(only, list) or not all(isinstance(label, str) for label in only):
+            errors.add(("runs_only",), f"expected a list of labels of {shown}'s runs", only, file=index)
+        else:
+            keep = [label in only for label in labels]
+            known = [label for label in labels if label is not None]
+            for n, label in enumerate(only):
+                if label not in known:
+                    close = difflib.get_close_matches(label, known, n=3, cutoff=0.6)
+                    hint = (
+                        f"did you mean {', '.join(map(repr, close))}?"
+                        if close
+                        else f"its labels: {', '.join(map(repr, known)) or 'none'}"
+                    )
+                    errors.add(("runs_only", n), f"{shown} has no run of this label ({hint})", label, file=index)
+    local = {j: _under(origins, ("runs", str(j))) for j in range(len(runs))}
+    added: list[tuple[Any, Origins]] = []
+    for i, run in enumerate(top.get("runs", [])):
+        site: Loc = (index, "runs", i)
+        label = run.get("label") if isinstance(run, dict) else None
+        matches = [j for j, known_label in enumerate(labels) if label is not None and known_label == label]
+        for j in matches:
+            _overlay(runs[j], run, (), site, local[j])
+            local[j][()] = site
+            keep[j] = True
+        if not matches:
+            mine: Origins = {}
+            _mark(run, (), site, mine)
+            added.append((copy.deepcopy(run), mine))
+    out = [(run, local[j]) for j, run in enumerate(runs) if keep[j]] + added
+    for k, (_, where) in enumerate(out):
+        origins.update({("runs", str(k), *p): o for p, o in where.items()})
+    if "runs" in top:
+        origins[("runs",)] = (index, "runs")
+    return [run for run, _ in out]

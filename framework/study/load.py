@@ -1,26 +1,37 @@
-"""Reading a study: the file's top-level shape, then each run expanded (:mod:`.expand`),
-resolved against the plugins (:mod:`.checks`) and de-duplicated by key, every problem
-collected (:mod:`.errors`) before one :class:`StudyError` reports them all."""
+"""Reading a study: the files it ``extends`` composed under it (:func:`compose`), the
+top-level shape, then each run expanded (:mod:`.expand`), resolved against the plugins
+(:mod:`.checks`) and de-duplicated by key, every problem collected (:mod:`.errors`)
+before one :class:`StudyError` reports them all.
+
+``extends = "PATH"`` (relative to the extending file) names the study a file builds on;
+:mod:`.expand` says how the two compose, ``runs_only`` included. A file that cannot be
+extended (no such file, not readable, not TOML, ``extends`` not a string, a cycle) is
+one error line at the ``extends`` that names it, naming that file."""
 
 from __future__ import annotations
 
+import difflib
 import itertools
+import os
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NoReturn
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from pydantic_core import PydanticCustomError
 
 from callosum.framework.plugins import Registry, registry as default_registry
 from callosum.framework.study.checks import resolve_component, resolve_run
-from callosum.framework.study.errors import Errors, Loc, StudyError, validation_problems
+from callosum.framework.study.errors import MISSING, Errors, Loc, Problem, StudyError, validation_problems
 from callosum.framework.study.expand import (
+    EXTENDING,
     NETWORK_ONLY,
+    extend,
     merge,
     override,
     override_entries,
+    own_origins,
     set_path,
     site_name,
     sweep_entries,
@@ -53,6 +64,67 @@ class _StudyFile(BaseModel):
         if problem is not None:
             raise PydanticCustomError("study_name", problem)
         return name
+
+
+def compose(raw: dict[str, Any], path: Path, errors: Errors) -> dict[str, Any]:
+    """Study file ``raw`` (file 0 of ``errors``) over the chain of studies it extends, as
+    one study; ``errors.origins`` then locates its keys in their files. A file that
+    extends none is returned as it is (with no origins: every key is where it is written).
+    Raises :class:`StudyError`, one line, on a file that cannot be extended."""
+    composed, origins = _composed(raw, path, 0, errors, (path.resolve(),))
+    if "extends" in raw:
+        errors.origins = origins
+    return composed
+
+
+def _composed(
+    raw: dict[str, Any], path: Path, index: int, errors: Errors, chain: tuple[Path, ...]
+) -> tuple[dict[str, Any], dict[tuple[str, ...], Loc]]:
+    """File ``index``'s study over those it extends, and where each key is written."""
+    if "extends" not in raw:
+        if "runs_only" in raw:
+            errors.at(("runs_only",), "picks runs of the study that 'extends' names, and this file extends none", index)
+        raw = {k: v for k, v in raw.items() if k not in EXTENDING}
+        return raw, own_origins(raw, index)
+    ref = raw["extends"]
+    if not isinstance(ref, str) or not ref.strip():
+        _refuse(errors, index, "expected the path of the study file this one extends, relative to this file", ref)
+    base = path.parent / ref
+    shown = os.path.normpath(base)
+    if base.resolve() in chain:
+        cycle = " -> ".join([*(shown_path for shown_path, _ in errors.files), shown])
+        _refuse(errors, index, f"a cycle: {cycle}")
+    try:
+        text = base.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        _refuse(errors, index, f"no study file {shown}")
+    except (OSError, UnicodeDecodeError) as exc:
+        _refuse(errors, index, f"cannot read {shown}: {getattr(exc, 'strerror', None) or exc}")
+    try:
+        base_raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        _refuse(errors, index, f"{shown} is not valid TOML: {exc}")
+    composed, origins = _composed(base_raw, base, errors.add_file(shown, text), errors, (*chain, base.resolve()))
+    return extend(composed, origins, raw, index, errors, shown), origins
+
+
+def _refuse(errors: Errors, index: int, msg: str, value: Any = MISSING) -> NoReturn:
+    """One error line at file ``index``'s ``extends``, and no other."""
+    one = Errors(*errors.files[index])
+    one.add(("extends",), msg, value)
+    raise StudyError(one.messages)
+
+
+def _header_problems(exc: ValidationError) -> list[Problem]:
+    """The file's shape problems; an unknown top-level key close to ``extends`` or
+    ``runs_only`` names them first among the allowed keys (which list the model's fields)."""
+    found = []
+    for loc, msg, value in validation_problems(exc, _StudyFile):
+        close = difflib.get_close_matches(str(loc[-1]), EXTENDING, cutoff=0.6) if len(loc) == 1 else []
+        if close and "; allowed keys: " in msg:
+            msg = msg.replace("; allowed keys: ", f"; allowed keys: {', '.join(close)}, ", 1)
+        found.append((loc, msg, value))
+    return found
 
 
 def load_study(
@@ -102,12 +174,13 @@ def parse_study(
     except tomllib.TOMLDecodeError as exc:
         errors.syntax(str(exc))
         raise StudyError(errors.messages) from None
+    raw = compose(raw, Path(path), errors)
 
     try:
         header = _StudyFile.model_validate(raw)
     except ValidationError as exc:
         header = None
-        errors.add_all(validation_problems(exc, _StudyFile), lambda loc: loc)
+        errors.add_all(_header_problems(exc), lambda loc: loc)
 
     defaults: dict[str, Any] = raw["defaults"] if isinstance(raw.get("defaults"), dict) else {}
     runs: list[Any] = raw["runs"] if isinstance(raw.get("runs"), list) else []
