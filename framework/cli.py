@@ -1,8 +1,10 @@
 """The ``callosum`` command line: the app (the ``callosum`` entry point), and the commands
 that check, run and compute (``plugins``, ``validate``, ``run``, ``plan``, ``evaluate``,
-``probe``). Those that read results are in :mod:`callosum.framework.cli_results`, the
-housekeeping ones (``cache``, ``export``, ``serve``) in :mod:`callosum.framework.cli_tools`;
-what they all share in :mod:`callosum.framework.cli_shared`. Each is registered here, in
+``probe``). Those that read results are in :mod:`callosum.framework.cli_results`,
+``report`` (the reports of :mod:`callosum.framework.reports`) in
+:mod:`callosum.framework.cli_report`, the housekeeping ones (``cache``, ``export``,
+``serve``) in :mod:`callosum.framework.cli_tools`; what they all share in
+:mod:`callosum.framework.cli_shared`. Each is registered here, in
 the order ``callosum --help`` lists them."""
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any, Optional
 import numpy as np
 import typer
 
-from callosum.framework import cli_results, cli_tools, hookspecs
+from callosum.framework import cli_report, cli_results, cli_tools, hookspecs
 from callosum.framework.cli_shared import DEFAULT_DB, err, fail, out, print_table
 from callosum.framework.plugins import HOOKS, PluginError, check_plugins, registry
 from callosum.framework.store.errors import DatabaseError
@@ -221,6 +223,7 @@ def _terminate(signum: int, frame: Any) -> None:
 app.command()(cli_results.results)
 app.command()(cli_results.show)
 app.command()(cli_results.diff)
+app.add_typer(cli_report.report_app, name="report")
 
 
 @app.command()

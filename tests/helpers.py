@@ -25,3 +25,15 @@ def outcome_lines(output: str) -> list[str]:
     from callosum.framework.progress import DOING
 
     return [line for line in output.strip().splitlines() if not line.endswith(DOING)]
+
+
+def report(name: str, *args: str) -> str:
+    """``callosum report NAME ARGS…``: what it prints on stdout (a failure fails the test
+    with its output)."""
+    from typer.testing import CliRunner
+
+    from callosum.framework.cli import app
+
+    done = CliRunner().invoke(app, ["report", name, *args])
+    assert done.exit_code == 0, (done.output, done.exception)
+    return done.stdout

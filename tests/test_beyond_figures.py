@@ -1,12 +1,10 @@
 """The "Beyond the dissertation" figures (docs/results/beyond.md) from a tiny study: the outcome bars with
 a dot per seed (``callosum plot STUDY outcomes``), the gate-against-clearance curves of
-``reports/modular_gate.py --figure`` (with the probe's danger and binned rows) and the
-units-per-class bars of ``reports/bilateral_search.py --figure``."""
+``callosum report modular-gate --figure`` (with the probe's danger and binned rows) and the
+units-per-class bars of ``callosum report bilateral-search --figure``."""
 
 from __future__ import annotations
 
-import runpy
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +14,8 @@ from typer.testing import CliRunner
 
 from callosum.framework.cli import app
 from callosum.framework.store import results
+from helpers import report
 
-ROOT = Path(__file__).resolve().parent.parent
 PNG = b"\x89PNG\r\n\x1a\n"
 STUDY = """\
 name = "beyond"
@@ -59,12 +57,6 @@ def _png(path: Path) -> None:
     assert image.shape[0] > 100 and image.shape[1] > 100 and np.ptp(image[..., :3]) > 0
 
 
-def report(name: str, *args: str, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> str:
-    monkeypatch.setattr(sys, "argv", [name, *args])
-    runpy.run_path(str(ROOT / "reports" / f"{name}.py"), run_name="__main__")
-    return capsys.readouterr().out
-
-
 def test_outcome_bars_get_a_dot_per_seed(db, tmp_path):
     from callosum.framework.figures.outcomes import outcomes
 
@@ -83,7 +75,7 @@ def test_outcome_bars_get_a_dot_per_seed(db, tmp_path):
     _png(out)
 
 
-def test_gate_clearance_report_and_figure(db, tmp_path, capsys, monkeypatch):
+def test_gate_clearance_report_and_figure(db, tmp_path):
     df = results.probes("beyond", probe="gate-clearance", db=db)
     pop = df[df.unit == -1]
     assert {"danger_r", "gate_danger_r", "pearson_r"} <= set(pop.name)
@@ -94,42 +86,30 @@ def test_gate_clearance_report_and_figure(db, tmp_path, capsys, monkeypatch):
     per_bin = binned[binned.name == "bin_samples"].groupby("run").value.sum()
     pd.testing.assert_series_equal(per_bin.sort_index(), samples.sort_index(), check_names=False)
     out = tmp_path / "gate.png"
-    text = report(
-        "modular_gate", "--db", db, "--study", "beyond", "--figure", str(out), capsys=capsys, monkeypatch=monkeypatch
-    )
+    text = report("modular-gate", "--db", db, "--study", "beyond", "--figure", str(out))
     assert "danger_r" in text and "modular, clearance-trained" in text and "gate_by_clearance" not in text
     _png(out)
 
 
-def test_bilateral_figure(db, tmp_path, capsys, monkeypatch):
+def test_bilateral_figure(db, tmp_path):
     out = tmp_path / "bilateral.png"
-    text = report(
-        "bilateral_search",
-        "--db",
-        db,
-        "--study",
-        "beyond",
-        "--figure",
-        str(out),
-        capsys=capsys,
-        monkeypatch=monkeypatch,
-    )
+    text = report("bilateral-search", "--db", db, "--study", "beyond", "--figure", str(out))
     assert text.count("| modular, clearance-trained |") == 2
     _png(out)
 
 
-def test_stopped_short_report_measures_the_resting_distance(db, capsys, monkeypatch):
-    """reports/stopped_short.py: a reached trajectory rests within the task's tolerance
+def test_stopped_short_report_measures_the_resting_distance(db):
+    """callosum report stopped-short: a reached trajectory rests within the task's tolerance
     on every joint, a stopped one outside it on some joint; one line per network."""
-    runpy_globals = runpy.run_path(str(ROOT / "reports" / "stopped_short.py"))
+    from callosum.framework.reports.stopped_short import resting_error
+
     runs = results.runs("beyond", db=db)
     key = runs.loc[runs.label == "modular, clearance-trained", "run"].iloc[0]
-    share, stopped, reached = runpy_globals["resting_error"](key, "beyond", 60, db)
+    share, stopped, reached = resting_error(key, "beyond", 60, db)
     assert 0.0 <= share <= 1.0 and len(stopped) == round(share * 60)
     tolerance = results.run_spec(key, db=db, study="beyond").component("task").config.tolerance
     assert (reached <= tolerance).all() and (stopped > tolerance).all()
     text = report(
-        "stopped_short", "--db", db, "--study", "beyond", "--label", "modular, clearance-trained", "--n", "30",
-        capsys=capsys, monkeypatch=monkeypatch,
-    )  # fmt: skip
+        "stopped-short", "--db", db, "--study", "beyond", "--label", "modular, clearance-trained", "--n", "30"
+    )
     assert text.count("stopped ") == 2 and "resting max-joint error" in text

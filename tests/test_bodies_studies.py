@@ -4,8 +4,6 @@ finished and every probe stored; the gymnasium environment and rerun recordings 
 
 from __future__ import annotations
 
-import runpy
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +12,8 @@ from typer.testing import CliRunner
 
 from callosum.framework.cli import app
 from callosum.framework.store import results
-from test_issue14_studies_smoke import DB, ROOT, shrunk
+from helpers import report
+from test_issue14_studies_smoke import DB, shrunk
 
 pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
 
@@ -23,7 +22,7 @@ PROBES = {"preferred-direction", "posture-field", "lesion", "fixed-points"}
 
 
 @pytest.mark.parametrize("name", list(STUDIES))
-def test_body_study_runs_every_run_and_probe(name, tmp_path, monkeypatch, capsys):
+def test_body_study_runs_every_run_and_probe(name, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     text = shrunk(name, path=STUDIES[name]).replace(
         '{ name = "lesion",', '{ name = "lesion", draws = 2, bootstrap = 20,'
@@ -42,9 +41,7 @@ def test_body_study_runs_every_run_and_probe(name, tmp_path, monkeypatch, capsys
     }
     recordings = sorted(Path("runs").rglob("*.rrd"))
     assert len(recordings) == 6, recordings  # one per run: planners and networks alike
-    monkeypatch.setattr(sys, "argv", ["bodies", "--studies", f"{name}-smoke", "--db", DB])
-    runpy.run_path(str(ROOT / "reports" / "bodies.py"), run_name="__main__")
-    printed = capsys.readouterr().out
+    printed = report("bodies", "--studies", f"{name}-smoke", "--db", DB)
     assert f"{name}-smoke" in printed and "mean_r2_joints" in printed and "recurrent, visual target" in printed
 
 

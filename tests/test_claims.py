@@ -169,7 +169,7 @@ def test_two_drivers_share_one_study(db_url, tmp_path) -> None:
     outputs = [d.communicate(timeout=300)[0] for d in drivers]
     assert [d.returncode for d in drivers] == [0, 0], outputs
     assert all("Traceback" not in out for out in outputs), outputs
-    finished = sum(int(out.split("study 'pair': ")[1].split(" finished")[0]) for out in outputs)
+    finished = sum(int(out.rsplit("study 'pair': ", 1)[1].split(" finished")[0]) for out in outputs)
     assert finished == len(seeds), outputs  # each run computed once
 
     engine = db.connect(db_url)

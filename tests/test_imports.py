@@ -32,10 +32,12 @@ that names it or a package above it):
    everything above that needs a trained network.
 10. **probes** — the probe context, recording, results, running probes.
 11. **figures** — ``callosum plot``.
-12. **run** — ``resolve``, ``worker`` (one run, evaluated) and ``runner`` (a study's runs
+12. **reports** — ``callosum report NAME``: tables (and figures) that read a study's
+    results, its probes and its networks (store, drive, learn, probes, figures).
+13. **run** — ``resolve``, ``worker`` (one run, evaluated) and ``runner`` (a study's runs
     claimed, executed, recorded).
-13. **facade** — ``framework/__init__.py`` (``callosum.framework.load_network``).
-14. **cli** — the command line (``cli*``) and ``plugin_docs`` (``callosum plugins --docs``).
+14. **facade** — ``framework/__init__.py`` (``callosum.framework.load_network``).
+15. **cli** — the command line (``cli*``) and ``plugin_docs`` (``callosum plugins --docs``).
 """
 
 from __future__ import annotations
@@ -64,6 +66,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("scored", ("drive.scored", "drive.gym_env", "learn.bridges")),
     ("probes", ("probes",)),
     ("figures", ("figures",)),
+    ("reports", ("reports",)),
     ("run", ("resolve", "worker", "runner")),
     ("facade", ("__init__",)),
     ("cli", ("cli", "cli_*", "plugin_docs")),

@@ -68,9 +68,9 @@ def test_a_run_in_several_studies_is_picked_with_study(trained, tmp_path, monkey
     ok = invoke("evaluate", trained[:8], "--problems", "p.npz", "--out", "e.npz", "--study", "second")
     assert ok.exit_code == 0, ok.output
     opened = []
-    monkeypatch.setattr(cli_results.subprocess, "call", lambda argv: opened.append(argv[-1]) or 0)
-    assert invoke("view", trained[:8]).exit_code == 2
-    assert invoke("view", trained[:8], "--study", "first").exit_code == 0
+    monkeypatch.setattr(cli_results.subprocess, "call", lambda argv, **_: opened.append(argv[-1]) or 0)
+    assert invoke("view", trained[:8], "--native").exit_code == 2
+    assert invoke("view", trained[:8], "--study", "first", "--native").exit_code == 0
     assert opened == [str(tmp_path / "runs" / "first" / "rollouts.rrd")]
 
 

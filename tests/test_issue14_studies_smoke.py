@@ -1,12 +1,10 @@
 """Smoke runs of the issue-14 studies visual_to_touch, bilateral_search and cspace: each
 real study file shrunk to tiny sizes (60 trajectories, one epoch, 30 tasks, seed 0,
-small probe batteries, coarse maps) through the real pipeline and the report scripts."""
+small probe batteries, coarse maps) through the real pipeline and ``callosum report``."""
 
 from __future__ import annotations
 
 import re
-import runpy
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +12,7 @@ from typer.testing import CliRunner
 
 from callosum.framework.cli import app
 from callosum.framework.store import results
+from helpers import report as report_command
 
 pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
 
@@ -52,23 +51,22 @@ def run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, keep: tuple[
     return runs
 
 
-def report(name: str, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> str:
-    monkeypatch.setattr(sys, "argv", [name, "--study", f"{name}-smoke"])
-    runpy.run_path(str(ROOT / "reports" / f"{name}.py"), run_name="__main__")
-    return capsys.readouterr().out
+def report(name: str) -> str:
+    """``callosum report`` of study ``name`` (its report's name: hyphens) on its smoke run."""
+    return report_command(name.replace("_", "-"), "--study", f"{name}-smoke", "--db", DB)
 
 
-def test_visual_to_touch_smoke(tmp_path, monkeypatch, capsys):
+def test_visual_to_touch_smoke(tmp_path, monkeypatch):
     runs = run(tmp_path, monkeypatch, "visual_to_touch")
     assert len(runs) == 4
     fields = results.probes("visual_to_touch-smoke", probe="receptive-field", db=DB)
     assert set(fields.label) == {"dual task (visual target)", "visual-to-touch (visual trials)"}
     assert {"mean_coherence", "bimodal_fraction"} <= set(fields.name)
-    out = report("visual_to_touch", capsys, monkeypatch)
+    out = report("visual_to_touch")
     assert "| visual-to-touch (visual trials) |" in out and "| dual task (visual target) |" in out
 
 
-def test_bilateral_search_smoke(tmp_path, monkeypatch, capsys):
+def test_bilateral_search_smoke(tmp_path, monkeypatch):
     labels = ("fully-segregated, detached commissure", "segregated-subcortical 16+16, k = 4", "layered (p2p)")
     text = (ROOT / "studies" / "beyond" / "bilateral_search.toml").read_text()
     assert all(f'label = "{label}"' in text for label in labels)
@@ -76,7 +74,7 @@ def test_bilateral_search_smoke(tmp_path, monkeypatch, capsys):
     counts = results.probes("bilateral_search-smoke", probe="bimanual", db=DB)
     assert set(counts.label) == set(labels)
     assert "exclusively-bilateral" in set(counts[counts.name == "count"].condition)
-    out = report("bilateral_search", capsys, monkeypatch)
+    out = report("bilateral_search")
     assert out.count("| layered (p2p) | 0 |") == 1 and "first configuration with any:" in out
 
 
@@ -95,9 +93,8 @@ def test_cspace_smoke(tmp_path, monkeypatch):
     assert (summary["reached"][same_task] > 0.5).all() and summary["reached"][~same_task].notna().all()
 
 
-def test_bilateral_followup_smoke(tmp_path, monkeypatch, capsys):
+def test_bilateral_followup_smoke(tmp_path, monkeypatch):
     runs = run(tmp_path, monkeypatch, "bilateral_followup")
     assert len(runs) == 2
-    monkeypatch.setattr(sys, "argv", ["bilateral_search", "--study", "bilateral_followup-smoke"])
-    runpy.run_path(str(ROOT / "reports" / "bilateral_search.py"), run_name="__main__")
-    assert "first configuration with any:" in capsys.readouterr().out
+    out = report_command("bilateral-search", "--study", "bilateral_followup-smoke", "--db", DB)
+    assert "first configuration with any:" in out

@@ -6,7 +6,7 @@ import math
 
 import pandas as pd
 
-from callosum.framework.probes import claims
+from callosum.framework.reports import claims
 
 
 def frame(rows: list[tuple]) -> pd.DataFrame:

@@ -1,18 +1,14 @@
-"""reports/idle_arm.py on a tiny visual-target study: its per-trial reading of the final
+"""callosum report idle-arm on a tiny visual-target study: its per-trial reading of the final
 hands agrees with the scorer, and the report prints its lines."""
 
 from __future__ import annotations
-
-import runpy
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from callosum.framework.store import results
+from helpers import report
 
-ROOT = Path(__file__).resolve().parent.parent
 STUDY = """\
 name = "idle"
 
@@ -35,9 +31,10 @@ def db(run_study) -> str:
 
 
 def test_final_hands_agree_with_the_scorer(db):
-    report = runpy.run_path(str(ROOT / "reports" / "idle_arm.py"))
+    from callosum.framework.reports.idle_arm import final_hands
+
     key = results.runs("idle", db=db).run.iloc[0]
-    f = report["final_hands"](key, "idle", 60, db)
+    f = final_hands(key, "idle", 60, db)
     one, outcome = f["one"], f["outcome"]
     assert one.sum() > 20  # a third of the trials each: left only, right only, both
     holds = f["on_target"] & ~f["idle_off"]  # the loose rule at the final posture
@@ -47,9 +44,7 @@ def test_final_hands_agree_with_the_scorer(db):
     assert np.isin(outcome[one], ["stopped", "oscillating"]).any()  # the check above is not vacuous
 
 
-def test_report_prints_teacher_and_network_lines(db, capsys, monkeypatch):
-    monkeypatch.setattr(sys, "argv", ["idle_arm.py", "--db", db, "--study", "idle", "--label", "visual", "--n", "30"])
-    runpy.run_path(str(ROOT / "reports" / "idle_arm.py"), run_name="__main__")
-    text = capsys.readouterr().out
+def test_report_prints_teacher_and_network_lines(db):
+    text = report("idle-arm", "--db", db, "--study", "idle", "--label", "visual", "--n", "30")
     assert "one-target trajectories; the strict reading keeps" in text
     assert "of one-target trials; of them, moving hand on target" in text

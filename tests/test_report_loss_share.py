@@ -1,15 +1,17 @@
-"""reports/loss_share.py: the loss shares it prints follow from the weights it names."""
+"""callosum report loss-share: the loss shares it prints follow from the weights it names."""
 
 from __future__ import annotations
 
-import runpy
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
-ROOT = Path(__file__).resolve().parent.parent
+from callosum.framework.cli import app
+from callosum.framework.reports.loss_share import loss_shares
+from helpers import report as report_command
+
 STUDY = """\
 name = "share"
 
@@ -39,18 +41,17 @@ training = { subset_weights = { visual = 3.0 }, sequence = { batch = 16, idle_we
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory) -> dict:
+def report(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("share") / "share.toml"
     path.write_text(STUDY)
-    module = runpy.run_path(str(ROOT / "reports" / "loss_share.py"))
-    return {"module": module, "path": path}
+    return path
 
 
-def _shares(report: dict, label: str) -> tuple[int, dict[str, tuple[float, float, float]]]:
+def _shares(report: Path, label: str) -> tuple[int, dict[str, tuple[float, float, float]]]:
     from callosum.framework.study import load_study
 
-    spec = next(s for s in load_study(report["path"]).runs if s.label == label)
-    return report["module"]["loss_shares"](spec)
+    spec = next(s for s in load_study(report).runs if s.label == label)
+    return loss_shares(spec)
 
 
 def test_unweighted_loss_follows_the_samples(report):
@@ -75,10 +76,8 @@ def test_subset_and_idle_weights_move_loss_to_the_visual_trials(report):
     assert idle["touch"][1] == pytest.approx(1 - idle["visual"][1])
 
 
-def test_prints_one_block_per_training(report, capsys, monkeypatch):
-    monkeypatch.setattr(sys, "argv", ["loss_share.py", str(report["path"])])
-    runpy.run_path(str(ROOT / "reports" / "loss_share.py"), run_name="__main__")
-    lines = capsys.readouterr().out.splitlines()
+def test_prints_one_block_per_training(report):
+    lines = report_command("loss-share", str(report)).splitlines()
     heads = [line for line in lines if not line.startswith("  ")]
     assert len(heads) == 3  # the two "plain" runs differ only in evaluation: one training
     assert heads[0].startswith("plain (") and "teacher samples" in heads[0]
@@ -88,10 +87,9 @@ def test_prints_one_block_per_training(report, capsys, monkeypatch):
     assert np.allclose(np.add.reduceat(shares, [0, 2, 4]), 100, atol=0.15)
 
 
-def test_bad_study_is_one_line(tmp_path, monkeypatch):
+def test_bad_study_is_one_line(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 'x'\n[[runs]]\nlabel = 3\n")
-    monkeypatch.setattr(sys, "argv", ["loss_share.py", str(bad)])
-    with pytest.raises(SystemExit) as exit:
-        runpy.run_path(str(ROOT / "reports" / "loss_share.py"), run_name="__main__")
-    assert str(bad) in str(exit.value) and "Traceback" not in str(exit.value)
+    done = CliRunner().invoke(app, ["report", "loss-share", str(bad)])
+    assert done.exit_code == 2 and done.stdout == ""
+    assert str(bad) in done.stderr and "Traceback" not in done.stderr

@@ -4,7 +4,7 @@ nf1's line-of-sight smoothing pulls a path as tight as the safe cells allow, so 
 the arms pass each other the teacher's forearms come within the thickness band (a
 clearance of 1/6 segment or less). A network that copies such a path a few degrees off
 touches: the dual-task nets' first contacts are all forearm against forearm, part way
-along the path (``reports/contacts.py``). This planner first plans every posture-goal
+along the path (``callosum report contacts``). This planner first plans every posture-goal
 task on the map of a body as thick as ``margin`` (a cell is free only if its centre
 keeps that clearance), so the path's cells keep that much room. Where that plan does
 not reach its goal under the strict reading (certified clear of contact, the idle hand

@@ -3,7 +3,7 @@
 nf1 plans in all four joints, so on a one-target task its cell path may move the idle arm
 (the one whose goal is its start) out of the moving arm's way and bring it back: in 6.3 %
 of Table 2's one-target teacher trajectories the idle hand leaves the task's tolerance on
-the way even after ``training.still_idle_teacher`` (``reports/idle_arm.py``). A network
+the way even after ``training.still_idle_teacher`` (``callosum report idle-arm``). A network
 that copies such a detour must remember where the idle arm started, which nothing in its
 input says. This planner first plans every task that has idle joints (goal angle equal
 to start angle) on the map with those joints confined to their start cell, that is in

@@ -1,7 +1,5 @@
 """Why visual-target networks fail their one-target trials: the idle arm, not the target.
 
-    python reports/idle_arm.py [--study table2] [--label "visual target (Fig. 14)"] [--n 3000] [--db URL]
-
 Two things, for the runs of a study with that label (visual-target or dual task):
 
 1. Their teacher: on what share of the teacher set's one-target trajectories nf1's
@@ -19,20 +17,21 @@ Two things, for the runs of a study with that label (visual-target or dual task)
 
 from __future__ import annotations
 
+import argparse
 from typing import Any
 
 import numpy as np
 
-from callosum.api import effector_tips
 from callosum.framework.contracts import as_problems
 from callosum.framework.drive.protocol import planner_reference
 from callosum.framework.drive.rollout import evaluate
+from callosum.framework.effectors import effector_tips
 from callosum.framework.learn.bridges import load_network
 from callosum.framework.learn.datasets import still_idle_demonstrations, strict_demonstrations, teacher_dataset
 from callosum.framework.learn.trained import settle_steps
+from callosum.framework.reports.runs import labelled_runs
 from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store import results
-from callosum.framework.store.report_args import labelled_runs
 
 
 def hand_offsets(body: Any, q: np.ndarray, problems: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -113,8 +112,8 @@ def network_failures(run: str, study: str, n: int, db: str) -> dict[str, tuple[f
     return shares
 
 
-def main() -> None:
-    args, keys = labelled_runs(__doc__.splitlines()[0], study="table2", label="visual target (Fig. 14)")
+def run(args: argparse.Namespace) -> None:
+    keys = labelled_runs(args)
     print(f"{args.study} {args.label!r}")
     print("  " + teacher_detours(keys[0], args.study, args.db))
     for key in keys:
@@ -124,7 +123,3 @@ def main() -> None:
                 f"    {outcome}: {share:.2%} of one-target trials; of them, moving hand on target {on_target:.0%}, "
                 f"idle hand off its start {idle_off:.0%}, both {both:.0%}"
             )
-
-
-if __name__ == "__main__":
-    main()

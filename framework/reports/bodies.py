@@ -2,7 +2,7 @@
 three-link studies, and their posture fields (hand-space and joint-space R²).
 
     callosum run studies/bodies/one_arm.toml && callosum run studies/bodies/three_link.toml
-    python reports/bodies.py [--studies one-arm three-link] [--db URL]
+    callosum report bodies
 """
 
 from __future__ import annotations
@@ -12,9 +12,7 @@ import argparse
 import pandas as pd
 
 from callosum.framework.store import results
-from callosum.framework.store.db import DEFAULT_URL
 
-STUDIES = ("one-arm", "three-link")
 RATES = ("reached", "colliding", "stopped", "oscillating", "thick_contact", "mean_steps")
 FIELDS = ("mean_r2", "mean_r2_joints", "safe_share")
 
@@ -29,15 +27,7 @@ def table(study: str, db: str) -> pd.DataFrame:
     return out.join(fields.reindex(columns=list(FIELDS)), how="left")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--studies", nargs="+", default=list(STUDIES))
-    parser.add_argument("--db", default=DEFAULT_URL)
-    args = parser.parse_args()
+def run(args: argparse.Namespace) -> None:
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         for study in args.studies:
             print(f"{study}\n{table(study, args.db).round(4).to_string()}\n")
-
-
-if __name__ == "__main__":
-    main()

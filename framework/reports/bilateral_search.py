@@ -1,7 +1,6 @@
 """The "Exclusively bilateral units" table of docs/results/beyond.md: `bimanual` probe class counts of
-studies/beyond/bilateral_search.toml per configuration and seed, beside each net's reached rate.
-
-    python reports/bilateral_search.py [--db URL] [--figure PNG]
+studies/beyond/bilateral_search.toml (or ``--study``) per configuration and seed, beside
+each net's reached rate.
 
 Classes (plugins/probes/bimanual.py; docs/decisions.md, "Exclusively bilateral units"):
 a unit is *modulated* in a condition (left hand alone, right hand alone, both hands)
@@ -17,19 +16,14 @@ seed), as shares of its units.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from callosum.framework.store import results
 
-STUDY = "bilateral_search"
 CLASSES = ("none", "left-only", "right-only", "both", "exclusively-bilateral")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--db", default="sqlite:///results.db")
-    parser.add_argument("--study", default=STUDY)
-    parser.add_argument("--figure", help="write the units per class per network to this PNG")
-    args = parser.parse_args()
+def run(args: argparse.Namespace) -> None:
     runs = results.summary(args.study, db=args.db).set_index("run")
     seeds = results.runs(args.study, db=args.db).set_index("run")["seed"]
     df = results.probes(args.study, probe="bimanual", db=args.db)
@@ -90,8 +84,4 @@ def figure(nets: list[tuple[str, dict[str, int]]], path: str) -> None:
     ax.set_xlabel("share of the network's units (units in brackets)", fontsize=7)
     ax.tick_params(axis="x", labelsize=7)
     fig.legend(fontsize=6.5, ncol=len(CLASSES), loc="outside upper center", frameon=False)
-    save(fig, path, dpi=130)
-
-
-if __name__ == "__main__":
-    main()
+    save(fig, Path(path), dpi=130)

@@ -1,7 +1,5 @@
 """How far from the goal a study's networks come to rest when they are scored *stopped*.
 
-    python reports/stopped_short.py [--study table1] [--label posture-to-posture] [--n 3000] [--db URL]
-
 Each network of the study's runs with that label is rolled out afresh on ``n``
 tune-stream tasks (seed 7, never a run's test tasks) under the run's rollout rule (its flat
 step cap, not the per-task budget);
@@ -14,15 +12,16 @@ one that stops far off has a spurious fixed point.
 
 from __future__ import annotations
 
+import argparse
 
 import numpy as np
 
 from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 from callosum.framework.learn.bridges import load_network
+from callosum.framework.reports.runs import labelled_runs
 from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store import results
-from callosum.framework.store.report_args import labelled_runs
 
 QUANTILES = (0.0, 0.25, 0.5, 0.75, 1.0)
 
@@ -44,14 +43,10 @@ def quantiles(errors: np.ndarray) -> str:
     return " ".join(f"{v:.2f}" for v in np.quantile(errors, QUANTILES)) if len(errors) else "-"
 
 
-def main() -> None:
-    args, keys = labelled_runs(__doc__.splitlines()[0], study="table1", label="posture-to-posture")
+def run(args: argparse.Namespace) -> None:
+    keys = labelled_runs(args)
     q = "/".join(f"{x:g}" for x in QUANTILES)
     print(f"{args.study} {args.label!r}: resting max-joint error (deg) at quantiles {q}, {args.n:,} tune tasks each")
     for key in keys:
         share, stopped, reached = resting_error(key, args.study, args.n, args.db)
         print(f"  {key[:8]}: stopped {share:.2%}: {quantiles(stopped)} | reached: {quantiles(reached)}")
-
-
-if __name__ == "__main__":
-    main()

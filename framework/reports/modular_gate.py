@@ -1,7 +1,5 @@
 """The "Modular net with a gate" gate-clearance table of docs/results/beyond.md: the `gate-clearance`
-probe's rows of studies/beyond/modular.toml, one row per probed network.
-
-    python reports/modular_gate.py [--db URL] [--study NAME] [--figure PNG]
+probe's rows of studies/beyond/modular.toml (or ``--study``), one row per probed network.
 
 Columns (plugins/probes/gate_clearance.py): `pearson_r`, `spearman_r` of the gate weight
 with the body's clearance over all (trial, step) samples; `within_trial_r` the mean of
@@ -16,13 +14,14 @@ per label.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from callosum.framework.reports import ReportError
 from callosum.framework.store import results
 
-STUDY = "modular"
 PROBE = "gate-clearance"
 
 
@@ -32,16 +31,12 @@ def table(df: pd.DataFrame) -> pd.DataFrame:
     return scalar.pivot_table(index=["label", "run"], columns="name", values="value", sort=False).round(3)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--db", default="sqlite:///results.db")
-    parser.add_argument("--study", default=STUDY)
-    parser.add_argument("--figure", help="write the binned gate-against-clearance curves to this PNG")
-    args = parser.parse_args()
-    df = results.probes(args.study, probe=PROBE, db=args.db)
-    print(table(df).to_string())
-    if args.figure:
-        figure(df, args.figure)
+def run(args: argparse.Namespace) -> None:
+    with np.errstate(invalid="ignore"):
+        df = results.probes(args.study, probe=PROBE, db=args.db)
+        print(table(df).to_string())
+        if args.figure:
+            figure(df, args.figure)
 
 
 def figure(df: pd.DataFrame, path: str) -> None:
@@ -50,7 +45,7 @@ def figure(df: pd.DataFrame, path: str) -> None:
     plt = pyplot()
     binned = df[(df.unit == -1) & (df.condition == "binned")]
     if not len(binned):
-        raise SystemExit("no binned gate-clearance rows to draw (a probe run of an older version?)")
+        raise ReportError("no binned gate-clearance rows to draw (a probe run of an older version?)")
     fig, ax = plt.subplots(figsize=(6.2, 4.4), layout="constrained")
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, (label, rows) in enumerate(binned.groupby("label", sort=False)):
@@ -70,9 +65,4 @@ def figure(df: pd.DataFrame, path: str) -> None:
     ax.grid(linewidth=0.4, alpha=0.5)
     fig.legend(fontsize=6.5, loc="outside lower center", ncol=1, frameon=False)
     ax.set_title("gate weight against clearance along each net's closed-loop trajectories", fontsize=8.5)
-    save(fig, path, dpi=130)
-
-
-if __name__ == "__main__":
-    np.seterr(invalid="ignore")
-    main()
+    save(fig, Path(path), dpi=130)

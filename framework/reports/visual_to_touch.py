@@ -1,7 +1,6 @@
 """The "Visual→somatotopic task" table of docs/results/beyond.md: receptive-field probe results of
-studies/beyond/visual_to_touch.toml, one row per probed network, beside its reached rate.
-
-    python reports/visual_to_touch.py [--db URL] [--figure PNG]
+studies/beyond/visual_to_touch.toml (or ``--study``), one row per probed network, beside its
+reached rate.
 
 Columns (the `receptive-field` probe's population rows; docs/decisions.md, "Probes"):
 reached / reached_strict on the run's evaluation half; the share of units with a
@@ -21,15 +20,8 @@ import numpy as np
 
 from callosum.framework.store import results
 
-STUDY = "visual_to_touch"
 
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--db", default="sqlite:///results.db")
-    parser.add_argument("--study", default=STUDY)
-    parser.add_argument("--figure", help="write the coherence histograms to this PNG")
-    args = parser.parse_args()
+def run(args: argparse.Namespace) -> None:
     coherence: dict[str, np.ndarray] = {}
     summary = results.summary(args.study, db=args.db).set_index("label")
     df = results.probes(args.study, probe="receptive-field", db=args.db)
@@ -71,7 +63,7 @@ def figure(coherence: dict[str, np.ndarray], path: str) -> None:
     for label, r in coherence.items():
         ax.hist(
             r[np.isfinite(r)],
-            bins=bins,
+            bins=bins.tolist(),
             histtype="step",
             lw=1.5,
             density=True,
@@ -82,11 +74,7 @@ def figure(coherence: dict[str, np.ndarray], path: str) -> None:
     ax.set_ylabel("density over bimodal (unit, posture) pairs")
     ax.legend(fontsize=7, loc="upper left")
     ax.tick_params(labelsize=7)
-    ax.xaxis.label.set_size(7)
-    ax.yaxis.label.set_size(7)
+    ax.xaxis.label.set_fontsize(7)
+    ax.yaxis.label.set_fontsize(7)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
-
-
-if __name__ == "__main__":
-    main()

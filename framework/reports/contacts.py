@@ -1,7 +1,5 @@
 """Where networks collide: the first contact of each colliding trial, against the teacher.
 
-    python reports/contacts.py [--study table2] [--label "dual task (visual target) (Fig. 19)"] [--n 3000] [--db URL]
-
 For each run of a study with that label, rolled out afresh on ``n`` tune-stream tasks
 (seed 7, never a run's test tasks; the run's evaluation subset, if it has one) under
 the run's own protocol (settle steps, per-task step budget, loose reading). A rollout
@@ -19,6 +17,8 @@ finds the first contact with the certified check and prints, over the colliding 
 
 from __future__ import annotations
 
+import argparse
+from typing import Any
 
 import numpy as np
 
@@ -27,12 +27,12 @@ from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 from callosum.framework.learn.bridges import load_network
 from callosum.framework.learn.trained import settle_steps
+from callosum.framework.reports.runs import labelled_runs
 from callosum.framework.seeds import evaluation_rng
 from callosum.framework.store import results
-from callosum.framework.store.report_args import labelled_runs
-from callosum.plugins.two_arm_planar import kernels as K
 
-# PAIRS rows (points A..F: left hand, left elbow, left shoulder, right shoulder, right elbow, right hand)
+# the two-arm body's checked pairs (checked_pairs: its points A..F are the left hand, left
+# elbow, left shoulder, right shoulder, right elbow, right hand)
 PAIR_NAMES = (
     "left forearm-body",
     "left forearm-right upper arm",
@@ -43,10 +43,49 @@ PAIR_NAMES = (
 )
 
 
+def checked_pairs(body: Any) -> np.ndarray:
+    """The body's segment pairs that can touch, as point indices (p0, p1, q0, q1) into its
+    ``forward`` points: every two of its ``segments`` that share no point, in order (for
+    the two-arm body the six pairs of :data:`PAIR_NAMES`, those its collision check reads)."""
+    segments = [tuple(s) for s in body.segments]
+    return np.array([(*a, *b) for i, a in enumerate(segments) for b in segments[i + 1 :] if not set(a) & set(b)])
+
+
+def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """z of (a − o) × (b − o): its sign says on which side of line o→a point b lies."""
+    return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
+
+
+def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared distance from points p to segments ab (degenerate segments allowed)."""
+    ab, ap = b - a, p - a
+    den = (ab * ab).sum(-1)
+    t = np.clip((ap * ab).sum(-1) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+    diff = a + t[..., None] * ab - p
+    return (diff * diff).sum(-1)
+
+
+def pair_distances(body: Any, q: np.ndarray) -> np.ndarray:
+    """Distance of each of :func:`checked_pairs` at posture ``q`` (0 for a crossing): the
+    smallest of the four endpoint-to-segment distances, exact for segments that do not
+    cross."""
+    pts = np.asarray(body.forward(np.asarray(q, dtype=float)[None]), dtype=float)[0]
+    pairs = checked_pairs(body)
+    a, b, c, d = (pts[pairs[:, k]] for k in range(pairs.shape[1]))
+    d1, d2, d3, d4 = _cross(a, b, c), _cross(a, b, d), _cross(c, d, a), _cross(c, d, b)
+    crossing = (np.sign(d1) * np.sign(d2) < 0) & (np.sign(d3) * np.sign(d4) < 0)
+    best = np.minimum(
+        np.minimum(_point_segment(a, c, d), _point_segment(b, c, d)),
+        np.minimum(_point_segment(c, a, b), _point_segment(d, a, b)),
+    )
+    return np.where(crossing, 0.0, np.sqrt(best))
+
+
 def first_contacts(run: str, study: str, n: int, db: str) -> dict[str, np.ndarray]:
     """Per colliding trial: the fraction of its rollout at first contact, that step over
     the teacher's steps, the contact posture's distance from the teacher's path
-    (degrees), the teacher's smallest clearance, the touching pair (a PAIRS row) and the
+    (degrees), the teacher's smallest clearance, the touching pair (a :func:`checked_pairs`
+    row: the pair closest one step before the contact) and the
     number of targets; plus ``teacher_clearance_all`` over every task."""
     net = load_network(run, db=db, study=study)
     spec = results.run_spec(run, db=db, study=study)
@@ -60,13 +99,11 @@ def first_contacts(run: str, study: str, n: int, db: str) -> dict[str, np.ndarra
     teacher = spec.component("planner").plan(net.body, net.task, problems)
     _, hit, _ = net.body.polyline_check(traj.postures, traj.lengths)
     teacher_clearance = net.body.polyline_check(teacher.postures, teacher.lengths)[0]
-    pts, d = np.empty((6, 2)), np.empty(len(K.PAIRS))
     deviation, pair = np.empty(len(colliding)), np.empty(len(colliding), dtype=np.int64)
     for j, i in enumerate(colliding):  # a few hundred trials: one posture each
         q = traj.postures[i, hit[i]]
         deviation[j] = np.linalg.norm(teacher.postures[i, : teacher.lengths[i]] - q, axis=1).min()
-        K.pair_distances(*traj.postures[i, max(hit[i] - 1, 0)], net.body.length, K.PAIRS, pts, d)
-        pair[j] = int(np.argmin(d))
+        pair[j] = int(np.argmin(pair_distances(net.body, traj.postures[i, max(hit[i] - 1, 0)])))
     mask = np.asarray(problems.get("target_mask", np.zeros((n, 2), dtype=bool)))
     return {
         "along": hit[colliding] / np.maximum(traj.lengths[colliding] - 1, 1),
@@ -102,14 +139,10 @@ def summary(c: dict[str, np.ndarray], n: int) -> list[str]:
     return lines
 
 
-def main() -> None:
-    args, keys = labelled_runs(__doc__.splitlines()[0], study="table2", label="dual task (visual target) (Fig. 19)")
+def run(args: argparse.Namespace) -> None:
+    keys = labelled_runs(args)
     print(f"{args.study} {args.label!r}")
     for key in keys:
         print(f"  {key[:8]}, {args.n:,} tune tasks (seed 7):")
         for line in summary(first_contacts(key, args.study, args.n, args.db), args.n):
             print("    " + line)
-
-
-if __name__ == "__main__":
-    main()

@@ -1,7 +1,5 @@
 """How a study's training splits its loss between the task's kinds of problems.
 
-    python reports/loss_share.py studies/X.toml [--label "..."]
-
 For each distinct training of the study's network runs (runs that differ only in seed
 or evaluation share one), the teacher set as that training sees it (still-idle or
 strict teacher applied) and, for each of the task's subsets (the dual task's visual
@@ -25,6 +23,7 @@ from callosum.framework.contracts import as_problems
 from callosum.framework.learn.sequences import TeacherSequences
 from callosum.framework.learn.trained import training_dataset
 from callosum.framework.learn.weighting import loss_weights
+from callosum.framework.reports import ReportError
 from callosum.framework.study import RunSpec, StudyError, load_study
 
 
@@ -47,22 +46,18 @@ def loss_shares(spec: RunSpec) -> tuple[int, dict[str, tuple[float, float, float
     return len(ids), shares
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("study")
-    parser.add_argument("--label", default=None, help="only the runs with this label")
-    args = parser.parse_args()
+def run(args: argparse.Namespace) -> None:
     try:
         study = load_study(args.study)
     except StudyError as error:
-        raise SystemExit("\n".join(error.messages)) from None
+        raise ReportError("\n".join(error.messages)) from None
     trainings: dict[str, list[RunSpec]] = {}
     for spec in study.runs:
         if spec.training is not None and args.label in (None, spec.label):
             key = {k: v for k, v in spec.resolved().items() if k not in ("evaluation", "seed")}
             trainings.setdefault(json.dumps(key, sort_keys=True, default=str), []).append(spec)
     if not trainings:
-        raise SystemExit(f"{args.study}: no network run" + (f" labelled {args.label!r}" if args.label else ""))
+        raise ReportError(f"{args.study}: no network run" + (f" labelled {args.label!r}" if args.label else ""))
     for specs in trainings.values():
         n, shares = loss_shares(specs[0])
         labels = sorted({s.label or "" for s in specs})
@@ -71,7 +66,3 @@ def main() -> None:
             print(f"  {name}: {samples:.1%} of the samples, {loss:.1%} of the loss, mean weight {factor:.2f}x")
         if not shares:
             print("  (the task has no subsets)")
-
-
-if __name__ == "__main__":
-    main()

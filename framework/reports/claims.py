@@ -1,17 +1,17 @@
 """The dissertation's claims about its networks' units, beside what the probes measure.
 
-``python -m callosum.framework.probes.claims [STUDY] [--db URL] [--file F]`` reads the probe
-results of the probe study (``studies/probes/probes.toml``: only the probe configs it names now,
-run by today's code) and prints one row per claim of §3.3–3.4 and
-§4.6–4.7: the claim, the network, and the measured values that answer it. The claims
-table of docs/results/probes.md is this command's output; nothing here is typed in by hand.
+``callosum report claims [STUDY] [--db URL] [--file F]`` reads the probe results of the
+probe study (``studies/probes/probes.toml``: only the probe configs it names now, run by
+today's code) and prints one row per claim of §3.3–3.4 and §4.6–4.7: the claim, the
+network, and the measured values that answer it. The claims table of
+docs/results/probes.md is this command's output; nothing here is typed in by hand.
 """
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -224,15 +224,6 @@ def claims_table(study: str = "probes", db: str = DEFAULT_URL, study_file: Path 
     return pd.DataFrame(out)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("study", nargs="?", default="probes")
-    parser.add_argument("--db", default=DEFAULT_URL)
-    parser.add_argument("--file", type=Path, default=None, help="the study file (default: studies/**/STUDY.toml)")
-    args = parser.parse_args()
+def run(args: argparse.Namespace) -> None:
     for _, row in claims_table(args.study, args.db, args.file).iterrows():
         print(f"| {row['dissertation says']} | {row['callosum measures']} |")
-
-
-if __name__ == "__main__":
-    main()
