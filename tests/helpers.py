@@ -37,3 +37,29 @@ def report(name: str, *args: str) -> str:
     done = CliRunner().invoke(app, ["report", name, *args])
     assert done.exit_code == 0, (done.output, done.exception)
     return done.stdout
+
+
+def run_ok(args: list[str], env: dict[str, str], cwd):
+    """``args`` run to completion; a non-zero exit fails the test with its output."""
+    import subprocess
+
+    done = subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, f"{' '.join(args)} exited {done.returncode}:\n{done.stdout}\n{done.stderr}"
+    return done
+
+
+def pip_target_install(example, root):
+    """An example package installed with pip into ``root/site`` from a copy of its source
+    (the build writes into its source tree): (an environment that sees it, the copy, the
+    site folder)."""
+    import os
+    import shutil
+    import sys
+    from pathlib import Path
+
+    source = Path(shutil.copytree(example, root / "source"))
+    site = root / "site"
+    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--no-index"]
+    run_ok([*pip, "--target", str(site), str(source)], dict(os.environ), root)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
+    return env, source, site

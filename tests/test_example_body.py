@@ -11,16 +11,15 @@ whose other tests require only built-in components, never sees it.
 from __future__ import annotations
 
 import importlib.util
-import os
 import re
 import shutil
-import subprocess
 import sys
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from helpers import pip_target_install, run_ok
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "callosum-example-body"
@@ -28,35 +27,24 @@ DOC = ROOT / "docs" / "plugins.md"
 CALLOSUM = str(Path(sys.executable).with_name("callosum"))
 
 
-def _run(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess[str]:
-    done = subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, f"{' '.join(args)} exited {done.returncode}:\n{done.stdout}\n{done.stderr}"
-    return done
-
-
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[str, str], Path]]:
     """(environment that sees the installed example, a copy of its source tree)."""
-    root = tmp_path_factory.mktemp("example-body")
-    source = Path(shutil.copytree(EXAMPLE, root / "source"))  # the build writes into its source tree
-    site = root / "site"
-    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--no-index"]
-    _run([*pip, "--target", str(site), str(source)], dict(os.environ), root)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
+    env, source, site = pip_target_install(EXAMPLE, tmp_path_factory.mktemp("example-body"))
     yield env, source
     shutil.rmtree(site)
 
 
 def test_plugins_lists_the_installed_body(installed):
     env, source = installed
-    listing = _run([CALLOSUM, "plugins"], env, source.parent).stdout
+    listing = run_ok([CALLOSUM, "plugins"], env, source.parent).stdout
     line = next((row for row in listing.splitlines() if "reacher-with-post" in row), "")
     assert "body" in line and "example_body" in line, listing
 
 
 def test_its_own_tests_pass(installed):
     env, source = installed
-    _run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(source / "tests")], env, source)
+    run_ok([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(source / "tests")], env, source)
 
 
 def test_it_passes_the_contract_check_where_installed():

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from callosum.framework.store import results
+from helpers import pip_target_install, run_ok
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "callosum-example-nets"
 CALLOSUM = str(Path(sys.executable).with_name("callosum"))
@@ -37,43 +37,32 @@ evaluation = { n = 20, record = 1 }
 """
 
 
-def _run(args: list[str], env: dict[str, str], cwd: Path) -> subprocess.CompletedProcess[str]:
-    done = subprocess.run(args, env=env, cwd=cwd, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, f"{' '.join(args)} exited {done.returncode}:\n{done.stdout}\n{done.stderr}"
-    return done
-
-
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[str, str], Path]]:
     """(environment that sees the installed example, a copy of its source tree)."""
-    root = tmp_path_factory.mktemp("example-nets")
-    source = Path(shutil.copytree(EXAMPLE, root / "source"))  # the build writes into its source tree
-    site = root / "site"
-    pip = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation", "--no-index"]
-    _run([*pip, "--target", str(site), str(source)], dict(os.environ), root)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
+    env, source, site = pip_target_install(EXAMPLE, tmp_path_factory.mktemp("example-nets"))
     yield env, source
     shutil.rmtree(site)
 
 
 def test_plugins_lists_the_installed_architecture(installed):
     env, source = installed
-    listing = _run([CALLOSUM, "plugins"], env, source.parent).stdout
+    listing = run_ok([CALLOSUM, "plugins"], env, source.parent).stdout
     line = next((row for row in listing.splitlines() if "one-hidden-mlp" in row), "")
     assert "architecture" in line and "example_nets" in line, listing
-    assert "one-hidden-mlp" not in _run([CALLOSUM, "plugins"], dict(os.environ), source.parent).stdout
+    assert "one-hidden-mlp" not in run_ok([CALLOSUM, "plugins"], dict(os.environ), source.parent).stdout
 
 
 def test_its_own_contract_test_passes(installed):
     env, source = installed
-    _run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(source / "tests")], env, source)
+    run_ok([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(source / "tests")], env, source)
 
 
 def test_a_study_trains_and_scores_it(installed, tmp_path):
     env, _ = installed
     (tmp_path / "example.toml").write_text(STUDY)
     db = f"sqlite:///{tmp_path / 'results.db'}"
-    _run([CALLOSUM, "run", "example.toml", "--db", db, "--artifacts", str(tmp_path / "runs")], env, tmp_path)
+    run_ok([CALLOSUM, "run", "example.toml", "--db", db, "--artifacts", str(tmp_path / "runs")], env, tmp_path)
     (status,) = results.runs("example-nets", db=db)["status"]
     assert status == "finished"
     tidy = results.metrics("example-nets", db=db)
