@@ -8,6 +8,7 @@ next two joints (any further joint at its middle cell).
 
 from __future__ import annotations
 
+import textwrap
 from itertools import product
 from typing import Any, TYPE_CHECKING
 
@@ -48,7 +49,7 @@ def cmap_slices(body: Body, cmap: Any, title: str = "", steps: int = 3) -> Any:
     grid = list(product(picks, repeat=len(stepped)))
     shape = (len(picks), len(picks)) if len(stepped) == 2 else (1, len(grid))
     fig, axes = plt.subplots(
-        *shape, figsize=(2.3 * shape[1] + 0.4, 2.3 * shape[0] + 0.9), squeeze=False, sharex=True, sharey=True
+        *shape, figsize=(max(2.3 * shape[1] + 0.4, 4.8), 2.3 * shape[0] + 0.9), squeeze=False, sharex=True, sharey=True
     )
     colors = ListedColormap([c for _, c in CODES])
     lo, hi = cmap.lo, cmap.hi
@@ -83,6 +84,7 @@ def cmap_slices(body: Body, cmap: Any, title: str = "", steps: int = 3) -> Any:
         fontsize=8,
         frameon=False,
     )
-    fig.suptitle(f"{title}{' — ' if title else ''}configuration space, {r} cells per joint{held_text}", fontsize=10)
+    heading = f"{title}{' — ' if title else ''}configuration space, {r} cells per joint{held_text}"
+    fig.suptitle(textwrap.fill(heading, int(fig.get_figwidth() * 11)), fontsize=10)  # ~11 characters an inch
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     return fig

@@ -13,7 +13,7 @@ import pandas as pd
 
 from callosum.framework.store import results
 
-RATES = ("reached", "colliding", "stopped", "oscillating", "thick_contact", "mean_steps")
+RATES = ("reached", "colliding", "stopped", "out_of_bounds", "oscillating", "thick_contact", "mean_steps")
 FIELDS = ("mean_r2", "mean_r2_joints", "safe_share")
 
 
