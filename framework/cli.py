@@ -18,7 +18,7 @@ import numpy as np
 import typer
 
 from callosum.framework import cli_report, cli_results, cli_tools, hookspecs
-from callosum.framework.cli_shared import DEFAULT_DB, err, fail, out, print_table
+from callosum.framework.cli_shared import DEFAULT_DB, err, fail, fail_db, out, print_table, shown_url
 from callosum.framework.plugins import HOOKS, PluginError, check_plugins, registry
 from callosum.framework.store.errors import DatabaseError
 from callosum.framework.store.paths import DEFAULT_ARTIFACTS
@@ -174,7 +174,7 @@ def run(
     # said before the plugins load (torch, numba: a second or more), then each stage as it starts
     say(f"{study}: loading the study and its plugins…")
     s = _study_or_exit(study, sets, trust_scheduler)
-    say(f"study {s.name!r}: {len(s.runs)} run{'s' if len(s.runs) != 1 else ''} (results in {_shown_url(db)})…")
+    say(f"study {s.name!r}: {len(s.runs)} run{'s' if len(s.runs) != 1 else ''} (results in {shown_url(db)})…")
     from callosum.framework.runner import rebuild_keys, run_study  # rerun, pandas: after the first lines
     from callosum.framework.store.cache import refreshing
 
@@ -189,7 +189,7 @@ def run(
     except PluginError as exc:  # exit 1 for a scheduler that does not answer (it may later)
         fail(f"{study}: {exc}", getattr(exc, "exit_code", 2))
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     except KeyboardInterrupt as exc:  # 128 + the signal, as shells report it
         code = 128 + (exc.args[0] if exc.args else signal.SIGINT)
         fail("interrupted: finished runs are saved; the run in progress was not recorded", code)
@@ -201,19 +201,6 @@ def run(
     )
     if counts["failed"]:
         raise typer.Exit(1)
-
-
-def _shown_url(url: str) -> str:
-    """A database URL as a progress line shows it: no password."""
-    from sqlalchemy import make_url
-    from sqlalchemy.exc import ArgumentError
-
-    from callosum.framework.store.errors import shown_url
-
-    try:
-        return shown_url(make_url(url))
-    except ArgumentError:
-        return url  # not a URL: connecting says so
 
 
 def _terminate(signum: int, frame: Any) -> None:
@@ -304,7 +291,7 @@ def evaluate(
             if len(probs["start"]) < net.chain:
                 raise ValueError(f"{problems}: run {key} drives chains of {net.chain} problems; the file has fewer")
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     except (KeyError, OSError, ValueError, PluginError) as exc:
         fail(str(exc.args[0]) if exc.args else str(exc))
     # the run's own budget rule (DESIGN §7): its planner's steps on each problem, scaled

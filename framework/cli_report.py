@@ -11,7 +11,7 @@ from typing import Any, Callable
 import typer
 from typer.core import TyperGroup
 
-from callosum.framework.cli_shared import fail, fit_width, print_table
+from callosum.framework.cli_shared import fail, fail_db, fit_width, print_table
 from callosum.framework.reports import REPORTS
 
 
@@ -62,7 +62,7 @@ def _command(name: str) -> Callable[[typer.Context], None]:
         except ReportError as exc:
             fail(str(exc))
         except DatabaseError as exc:
-            fail(f"--db {getattr(args, 'db', '')}: {exc}", exc.exit_code)
+            fail_db(getattr(args, "db", ""), exc)
         except KeyError as exc:
             if not _store_error(exc):
                 raise

@@ -15,7 +15,7 @@ from urllib.parse import quote
 import typer
 from rich.console import Console
 
-from callosum.framework.cli_shared import DEFAULT_DB, column_widths, fail, fit_width, out, print_table
+from callosum.framework.cli_shared import DEFAULT_DB, column_widths, fail, fail_db, fit_width, out, print_table
 from callosum.framework.store.errors import DatabaseError
 
 
@@ -88,7 +88,7 @@ def results(
                     markup=False,
                 )
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     except (KeyError, FileNotFoundError) as exc:
         fail(str(exc.args[0]))
 
@@ -142,7 +142,7 @@ def show(
     try:
         rec = run_record(run_key, db=db, study=study)
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     except (KeyError, FileNotFoundError) as exc:
         fail(str(exc.args[0]))
     from callosum.framework.probes.store import describe_probes
@@ -172,7 +172,7 @@ def diff(
     try:
         a, b = (run_record(k, db=db, study=study) for k in (run_a, run_b))
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     except (KeyError, FileNotFoundError) as exc:
         fail(str(exc.args[0]))
     ka, kb = a.key[:8], b.key[:8]
@@ -209,7 +209,7 @@ def view(
     try:
         path = R.artifact(run_key, "rollouts", db=db, study=study)
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     except (KeyError, OSError, ValueError) as exc:
         fail(str(exc.args[0]))
     viewer = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
@@ -268,5 +268,5 @@ def plot(
     except PlotError as exc:
         fail(str(exc))
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     out.print(f"{path}: {kind} of {target}", markup=False, highlight=False)

@@ -29,6 +29,24 @@ def fail(message: str, code: int = 2) -> NoReturn:
 FIT_WIDTH = 100  # what a table fits off a terminal (piped, in tests): a 100-column terminal
 
 
+def shown_url(url: str) -> str:
+    """A database URL as a line shows it: no password."""
+    from sqlalchemy import make_url
+    from sqlalchemy.exc import ArgumentError
+
+    from callosum.framework.store.errors import shown_url as hidden
+
+    try:
+        return hidden(make_url(url))
+    except ArgumentError:
+        return url  # not a URL: connecting says so
+
+
+def fail_db(db: str, exc: Any) -> NoReturn:
+    """The one line of a database that failed (``exc``: a DatabaseError), its password hidden."""
+    fail(f"--db {shown_url(db)}: {exc}", exc.exit_code)
+
+
 def fit_width() -> int:
     """The width a fitted table fits: the terminal's, else :data:`FIT_WIDTH`."""
     return out.width if out.is_terminal else FIT_WIDTH

@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from callosum.framework.cli_shared import DB_HELP, DEFAULT_DB, err, fail, out, print_table
+from callosum.framework.cli_shared import DB_HELP, DEFAULT_DB, err, fail, fail_db, out, print_table
 from callosum.framework.store.errors import DatabaseError
 
 cache_app = typer.Typer(
@@ -102,7 +102,7 @@ def serve(
     except ServeError as exc:
         fail(str(exc))
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     raise typer.Exit(code)
 
 
@@ -125,7 +125,7 @@ def export_mlflow(
     except ExportError as exc:
         fail(str(exc))
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     except (KeyError, FileNotFoundError) as exc:
         fail(str(exc.args[0]))
     again = f" ({replaced} exported before, replaced)" if replaced else ""
@@ -182,7 +182,7 @@ def export_parquet(
             "probe_results": R.probes(study, db=db),
         }
     except DatabaseError as exc:
-        fail(f"--db {db}: {exc}", exc.exit_code)
+        fail_db(db, exc)
     except (KeyError, FileNotFoundError) as exc:
         fail(str(exc.args[0]))
     try:

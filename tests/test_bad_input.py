@@ -121,6 +121,14 @@ def test_a_server_that_does_not_answer_exits_1(env) -> None:
         refused([*args, "--db", url], "cannot reach the database at postgresql+psycopg://nobody@127.0.0.1:9", code=1)
 
 
+def test_a_failing_database_line_never_shows_its_password(env) -> None:
+    url = "postgresql+psycopg://nobody:s3cret@127.0.0.1:9/nothing"  # nothing listens on the discard port
+    pytest.importorskip("psycopg")
+    for args in (["run", "tiny.toml"], ["results"], ["report", "bodies"]):
+        line = refused([*args, "--db", url], "postgresql+psycopg://nobody:***@127.0.0.1:9", code=1)
+        assert "s3cret" not in line
+
+
 def test_a_read_only_database_is_read_and_not_written(env) -> None:
     assert CliRunner().invoke(app, ["run", "tiny.toml"]).exit_code == 0
     ro = f"sqlite:///file:{env / 'results.db'}?mode=ro&uri=true"
