@@ -20,7 +20,8 @@ docstrings are the reference):
   component's config model), :data:`Kind`, :data:`KINDS`.
 - **Contracts** (runtime-checkable protocols of what each kind's object provides):
   :class:`Body` (its limbs: :class:`Effector`; optional :class:`DynamicBody`, whose
-  ``step`` replaces the default :func:`kinematic_step`; :class:`TouchBody`); what the
+  ``step`` replaces the default :func:`kinematic_step`; :class:`TouchBody`; :class:`BoxBody`,
+  the members that follow from the others, to inherit); what the
   framework reads of effectors: :func:`effector_names`, :func:`effector_tips`,
   :func:`effector_joints`, :func:`joint_mask`, :func:`per_effector_max`, :class:`Task` (:class:`HoldingTask`,
   :class:`SubsetTask`), :class:`Planner`, :class:`ArchitectureBuilder`
@@ -96,6 +97,7 @@ from callosum.framework.contracts import (
     missing,
     problem_arrays,
 )
+from callosum.framework.bodies import CONTACT_EPS, BoxBody
 from callosum.framework.effectors import (
     ALL,
     effector_joints,
@@ -144,6 +146,8 @@ __all__ = [
     "TouchBody",
     "DynamicBody",
     "Effector",
+    "BoxBody",
+    "CONTACT_EPS",
     "kinematic_step",
     "ALL",
     "effector_names",
@@ -214,6 +218,7 @@ DATA_DOCS = {
     "CAPABILITIES": "The optional parts of the network contract by name (``run``, ``matrices``, "
     "``auxiliary``): a :class:`Capability` each.",
     "Array": "Any numpy array (shapes are in the docstrings).",
+    "CONTACT_EPS": "A clearance at or below this is contact (``BoxBody.classify``; round-off in touching cases).",
     "ALL": 'The side of a unit or input that belongs to no one effector: ``"all"``.',
     "PROBLEM_FIELDS": "Per-problem shape of each declared :class:`Problems` field (after the leading n).",
     "SAFE": "Code 0 of :meth:`Body.classify`: clear of contact.",

@@ -16,7 +16,8 @@ that names it or a package above it):
    ``hookspecs``, ``plugins`` (the registry): what every layer may use.
 2. **contracts** — ``contracts`` (the protocols of each kind of component, the
    ``Problems`` arrays, ``RunShape``, ``Effector``), ``effectors`` (what the framework reads
-   of a body's limbs, the default step), ``capabilities`` (a network's optional parts),
+   of a body's limbs, the default step), ``bodies`` (``BoxBody``: body members that follow
+   from the others), ``capabilities`` (a network's optional parts),
    ``network`` (the one ``Network`` class) and ``drive.trajectories`` (what a planner
    returns): the plugin contract, which imports no framework machinery.
 3. **checking** — ``testing`` and its ``testing_*`` modules: the contract checker, on the
@@ -56,7 +57,7 @@ MAX_LINES = 400
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("components", "configs", "seeds", "progress", "provenance", "hookspecs", "plugins")),
-    ("contracts", ("contracts", "effectors", "capabilities", "network", "drive.trajectories")),
+    ("contracts", ("contracts", "effectors", "bodies", "capabilities", "network", "drive.trajectories")),
     ("checking", ("testing", "testing_*")),
     ("study", ("study",)),
     ("store", ("store",)),

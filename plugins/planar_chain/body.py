@@ -38,7 +38,7 @@ from typing import ClassVar
 import numpy as np
 from pydantic import Field, model_validator
 
-from callosum.api import COLLIDING, NEAR, OUT_OF_BOUNDS, SAFE, ComponentConfig, Effector
+from callosum.api import BoxBody, ComponentConfig, Effector
 from callosum.plugins.planar_chain import kernels as K
 
 __all__ = ["OneArmPlanarConfig", "PlanarChain", "PlanarChainConfig", "ThreeLinkPlanarConfig"]
@@ -80,7 +80,7 @@ class ThreeLinkPlanarConfig(PlanarChainConfig):
     )
 
 
-class PlanarChain:
+class PlanarChain(BoxBody):
     """Kinematics and collision geometry of one planar arm of ``config.links`` links;
     every method takes batches of postures (..., links)."""
 
@@ -128,22 +128,9 @@ class PlanarChain:
         q, valid = K.hand_ik(tips, self.n_joints, self.length, lo, hi, self.pairs, candidates)
         return q, valid[:, None]
 
-    def in_bounds(self, q: np.ndarray) -> np.ndarray:
-        """Bool (...,): every joint inside the limits."""
-        lo, hi = self.joint_limits
-        q = np.asarray(q, dtype=float)
-        return np.all((q >= lo) & (q <= hi), axis=-1)
-
     def clearance(self, q: np.ndarray) -> np.ndarray:
         """Shortest distance (...,) over the checked segment pairs (0 when intersecting)."""
         return K.clearance_batch(self._flat(q), self.length, self.pairs).reshape(np.shape(q)[:-1])
-
-    def classify(self, q: np.ndarray) -> np.ndarray:
-        """Codes SAFE / NEAR / COLLIDING / OUT_OF_BOUNDS (...,) uint8."""
-        q = np.asarray(q, dtype=float)
-        c = self.clearance(q)
-        codes = np.where(c <= K.CONTACT_EPS, COLLIDING, np.where(c < self.thickness, NEAR, SAFE))
-        return np.where(self.in_bounds(q), codes, OUT_OF_BOUNDS).astype(np.uint8)
 
     def polyline_check(self, traj: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Certified continuous check of NaN-padded joint-space polylines (n, T, links)
@@ -156,18 +143,6 @@ class PlanarChain:
         traj = np.ascontiguousarray(traj, dtype=float)
         lengths = np.asarray(lengths, dtype=np.int64)
         return K.polyline_clearance(traj, lengths, self.thickness, self.length, self.pairs, self.levers)
-
-    def segment_clear(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        """Certified: is each straight joint-space segment qa→qb (n, links) free of contact?"""
-        qa, qb = np.atleast_2d(qa).astype(float), np.atleast_2d(qb).astype(float)
-        traj = np.ascontiguousarray(np.stack([qa, qb], axis=1))
-        return self.polyline_check(traj, np.full(len(qa), 2))[1] < 0
-
-    def cell_centres(self, resolution: int) -> np.ndarray:
-        """Centres (resolution,) of the grid cells along one joint."""
-        lo, hi = self.joint_limits
-        width = (hi - lo) / resolution
-        return lo + width * (np.arange(resolution) + 0.5)
 
     def grid_labels(self, resolution: int) -> np.ndarray:
         """Codes (uint8, shape (resolution,) * links) of every cell of the dense grid over

@@ -8,7 +8,7 @@ import json
 import numpy as np
 from pydantic import Field, SerializerFunctionWrapHandler, model_serializer, model_validator
 
-from callosum.api import ComponentConfig, Effector
+from callosum.api import BoxBody, ComponentConfig, Effector
 from callosum.plugins.two_arm_planar import kernels as K
 from callosum.plugins.two_arm_planar import touch
 
@@ -48,7 +48,7 @@ class TwoArmPlanarConfig(ComponentConfig):
         return data
 
 
-class TwoArmPlanar:
+class TwoArmPlanar(BoxBody):
     """Kinematics and collision geometry; every method takes batches of postures (n, 4)."""
 
     n_joints = 4
@@ -108,21 +108,10 @@ class TwoArmPlanar:
         inside = (shoulder >= lo) & (shoulder <= hi) & (elbow >= lo) & (elbow <= hi)
         return q, (np.abs(c) <= 1.0 + 1e-12) & inside
 
-    def in_bounds(self, q: np.ndarray) -> np.ndarray:
-        lo, hi = self.joint_limits
-        return np.all((q >= lo) & (q <= hi), axis=-1)
-
     def clearance(self, q: np.ndarray) -> np.ndarray:
         """Shortest distance over the six checked segment pairs (0 when intersecting)."""
         q2 = np.ascontiguousarray(np.asarray(q, dtype=float).reshape(-1, 4))
         return K.clearance_batch(q2, self.length, K.PAIRS).reshape(np.shape(q)[:-1])
-
-    def classify(self, q: np.ndarray) -> np.ndarray:
-        """Codes SAFE / NEAR / COLLIDING / OUT_OF_BOUNDS for postures (..., 4)."""
-        q = np.asarray(q, dtype=float)
-        c = self.clearance(q)
-        codes = np.where(c <= K.CONTACT_EPS, COLLIDING, np.where(c < self.thickness, NEAR, SAFE))
-        return np.where(self.in_bounds(q), codes, OUT_OF_BOUNDS).astype(np.uint8)
 
     def polyline_check(self, traj: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Certified continuous check of joint-space polylines (conservative advancement).
@@ -138,17 +127,6 @@ class TwoArmPlanar:
         traj = np.ascontiguousarray(traj, dtype=float)
         lengths = np.asarray(lengths, dtype=np.int64)
         return K.polyline_clearance(traj, lengths, self.thickness, self.length, K.PAIRS, K.LEVERS)
-
-    def segment_clear(self, qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-        """Certified: is each straight joint-space segment qa→qb (n, 4) free of contact?"""
-        qa, qb = np.atleast_2d(qa).astype(float), np.atleast_2d(qb).astype(float)
-        traj = np.ascontiguousarray(np.stack([qa, qb], axis=1))
-        return self.polyline_check(traj, np.full(len(qa), 2))[1] < 0
-
-    def cell_centres(self, resolution: int) -> np.ndarray:
-        lo, hi = self.joint_limits
-        width = (hi - lo) / resolution
-        return lo + width * (np.arange(resolution) + 0.5)
 
     def sensor_arcs(self) -> np.ndarray:
         """Arc positions (n_sensors,) of the sensor centres, in sensor-index order."""

@@ -12,6 +12,8 @@ import math
 import numba as nb
 import numpy as np
 
+from callosum.api import CONTACT_EPS  # distances at or below it are an intersection
+
 # Checked (non-adjacent) segment pairs, as point-index quadruples (p0, p1, q0, q1):
 # AB–CD, AB–DE, AB–EF, BC–DE, BC–EF, CD–EF.
 PAIRS = np.array(
@@ -21,9 +23,6 @@ PAIRS = np.array(
 
 SAFE, NEAR, COLLIDING, OUT_OF_BOUNDS = 0, 1, 2, 3
 _DEG = math.pi / 180.0
-# Distances at or below this are an intersection: it absorbs round-off in touching
-# and collinear-overlap cases such as the calibration posture (100, 80, 100, 80).
-CONTACT_EPS = 1e-12
 # Per checked pair (rows as in PAIRS), how far its two segments can move per radian of
 # each joint θ1..θ4, in segment lengths: a forearm point lies at most 2 lengths from its
 # shoulder and 1 from its elbow, an upper-arm point at most 1 from its shoulder, and the
