@@ -100,6 +100,8 @@ nav:
   - Tutorials:
       - tutorials/index.md
       - Write a study: tutorials/write-a-study.md
+      - Write an architecture package: tutorials/write-an-architecture.md
+      - Write a body: tutorials/write-a-body.md
       - Write a plugin: plugins.md
       - Query results with pandas: tutorials/query-with-pandas.md
       - Draw figures: tutorials/figures.md

@@ -136,10 +136,13 @@ def instrument() -> None:
     """Wrap every phase's functions (after the modules that import them by name are loaded)."""
     import callosum.framework.drive.scored  # noqa: F401  (binds evaluate, planner_reference by name)
     import callosum.framework.learn.sequences as sequences
+    import callosum.framework.learn.ensemble  # noqa: F401  (binds epoch_loop, relabel_round by name)
+    import callosum.framework.learn.ensemble_sequences as ensemble_sequences
     import callosum.framework.learn.training  # noqa: F401
     import callosum.framework.worker  # noqa: F401
     from callosum.framework.drive import protocol, rollout, scoring
     from callosum.framework.learn import auxiliary, checkpoints, datasets, loop, pairs, relabel
+    from callosum.framework.learn import ensemble_loop, ensemble_pairs, ensemble_relabel
     from callosum.framework.plan import cmaps
     from callosum.framework.plugins import registry
 
@@ -161,6 +164,14 @@ def instrument() -> None:
     for name in ("__init__", "batch", "extend"):
         wrap_method(sequences.TeacherSequences, name, "dataset assembly")
     wrap_function(relabel, "own_rollout_sequences", "relabel planning")
+    # the seed ensembles (issue 31): a row's epochs, validation, rows and relabelling rounds
+    wrap_function(ensemble_loop, "epoch_loop", "minibatch steps")
+    wrap_method(ensemble_pairs.Validation, "__call__", "validation")
+    wrap_method(ensemble_sequences.Validation, "__call__", "validation")
+    wrap_function(ensemble_pairs, "ensemble_rows", "dataset assembly")
+    wrap_method(ensemble_pairs.EnsembleRows, "grown", "dataset assembly")
+    wrap_function(ensemble_relabel, "new_pairs", "dataset assembly")
+    wrap_function(ensemble_relabel, "relabel_round", "relabel planning")
     wrap_function(protocol, "planner_reference", "reference planning")
     wrap_function(scoring, "score", "scoring")
     wrap_function(checkpoints, "save_checkpoint", "checkpoints")

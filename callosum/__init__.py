@@ -20,7 +20,10 @@ A study's results as pandas DataFrames, one import away::
     callosum.metrics("table1")         # every metric of every run (tidy)
     callosum.probe_results("probes")   # every probe row of the study's runs (tidy)
 
-(each takes ``db=`` a SQLAlchemy URL, default ``sqlite:///results.db``).
+(each takes ``db=`` a SQLAlchemy URL, default ``sqlite:///results.db``). The reference
+runs shipped with callosum (the bundle ``callosum publish`` writes) are one database
+more: ``callosum.metrics("table1", db=callosum.reference_db())``; ``load_network`` looks
+there for a run your database lacks.
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -33,18 +36,38 @@ try:
 except PackageNotFoundError:  # a source tree that was never installed
     __version__ = "0+unknown"
 
-__all__ = ["hookimpl", "load_network", "metrics", "probe_results", "runs", "__version__"]
+__all__ = ["hookimpl", "load_network", "metrics", "probe_results", "reference_db", "runs", "__version__"]
 
 _READERS = {"metrics": "metrics", "runs": "runs", "probe_results": "probes"}  # name here: in store.results
 
 
-def __getattr__(name: str) -> Any:
-    """``callosum.load_network`` and the results readers without importing torch,
-    SQLAlchemy or pandas on ``import callosum``."""
-    if name == "load_network":
-        from callosum.framework.learn.bridges import load_network
+def load_network(run: str, db: Any = None, study: str | None = None) -> Any:
+    """The trained network of finished run ``run`` (a key or unique prefix) in ``db`` (a
+    SQLAlchemy URL or engine, default ``sqlite:///results.db``) or, when ``db`` has no such
+    run, in the reference bundle: a ``torch.nn.Module`` with the run's verified weights
+    (:func:`callosum.framework.learn.bridges.load_network` says what it carries), and
+    ``reference``, True for a reference run."""
+    from callosum.framework.learn.bridges import load_network as load
+    from callosum.framework.store.engines import DEFAULT_URL
+    from callosum.framework.store.sources import run_source
 
-        return load_network
+    source = run_source(run, DEFAULT_URL if db is None else db, study)
+    net = load(run, db=source.db, study=study)
+    net.reference = source.reference
+    return net
+
+
+def reference_db() -> Any:
+    """The reference bundle's database (a read-only SQLAlchemy engine, for any reader's
+    ``db=``), checked against its manifest; None when no bundle is installed."""
+    from callosum.framework.store.bundle import load_bundle
+
+    bundle = load_bundle()
+    return None if bundle is None else bundle.engine
+
+
+def __getattr__(name: str) -> Any:
+    """The results readers without importing SQLAlchemy or pandas on ``import callosum``."""
     if name in _READERS:
         from callosum.framework.store import results
 

@@ -11,8 +11,8 @@ Plugins import it from :mod:`callosum.api` (the one spelling); this is where it 
 
 def __getattr__(name: str) -> Any:
     """``callosum.framework.load_network`` without importing torch on ``import callosum.framework``."""
-    if name == "load_network":
-        from callosum.framework.learn.bridges import load_network
+    if name == "load_network":  # the same as callosum.load_network: your database, then the reference bundle
+        from callosum import load_network
 
         return load_network
     raise AttributeError(f"module 'callosum.framework' has no attribute {name!r}")

@@ -28,6 +28,7 @@ app = typer.Typer(help="Build, train and dissect models of bilateral motor coord
 app.add_typer(cli_tools.cache_app, name="cache")
 app.command("serve")(cli_tools.serve)
 app.add_typer(cli_tools.export_app, name="export")
+app.command("publish")(cli_tools.publish)
 
 
 def _version(value: bool) -> None:
@@ -67,9 +68,17 @@ TRUST_HELP = (
 
 def _study_or_exit(path: Path, sets: list[str] | None = None, trust_scheduler: bool = False):
     try:
-        return load_study(path, overrides=sets or (), trust_scheduler=trust_scheduler)
+        return load_study(path, overrides=sets or (), trust_scheduler=trust_scheduler, check_baselines=_baselines)
     except StudyError as exc:
         fail(str(exc))
+
+
+def _baselines(baselines: Any) -> Any:
+    """A study's baselines checked against the reference bundle (the store and pandas
+    loaded only for a study that names baselines)."""
+    from callosum.framework.store.sources import baseline_problems
+
+    return baseline_problems(baselines)
 
 
 @app.command()
@@ -251,9 +260,10 @@ def plan(
     _say_counts(out_path, arrays)
 
 
-def _say_counts(path: Path, arrays: dict) -> None:
+def _say_counts(path: Path, arrays: dict, whose: str = "") -> None:
     counts = {k: int(np.sum(arrays["outcome"] == k)) for k in np.unique(arrays["outcome"])}
-    out.print(f"{path}: {len(arrays['lengths'])} trajectories, " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    shown = ", ".join(f"{k} {v}" for k, v in counts.items())
+    out.print(f"{path}: {len(arrays['lengths'])} trajectories{whose}, {shown}", markup=False, highlight=False)
 
 
 @app.command()
@@ -275,14 +285,17 @@ def evaluate(
     from callosum.framework.store.atomic import check_writable
     from callosum.framework.plan.teacher import read_problems, trajectory_arrays, write_npz
 
+    from callosum.framework.store.sources import run_source
+
     try:
         check_writable(out_path)
-        key, label, config = R.run_config(run_key, db=db, study=study)
+        source = run_source(run_key, db, study)  # your database's, else a reference run
+        key, label, config = R.run_config(run_key, db=source.db, study=study)
         spec = RunSpec.from_resolved(config, label)
         if spec.architecture is None:
             assert spec.planner is not None  # a run without a network is a planner's run
             fail(f"run {key} trained no network (it evaluated planner {spec.planner.name!r})")
-        weights = R.artifact(key, "weights", db=db, study=study)
+        weights = R.artifact(key, "weights", db=source.db, study=study)
         body, task = spec.component("body"), spec.component("task")
         net = scored_network(spec, body, task, weights=weights)
         probs = read_problems(task, body, problems)
@@ -300,7 +313,7 @@ def evaluate(
     driven = as_problems({k: np.asarray(v)[: len(ev.steps)] for k, v in problem_arrays(probs).items()})
     arrays = trajectory_arrays(body, task, driven, ev.trajectories, ev.scores)
     write_npz(out_path, arrays)
-    _say_counts(out_path, arrays)
+    _say_counts(out_path, arrays, f" (run {key[:8]} [reference])" if source.reference else "")
 
 
 app.command()(cli_results.view)
@@ -314,12 +327,16 @@ def probe(
     sets: list[str] = typer.Option([], "--set", help="Probe config key=value (a TOML value; dotted keys nest)."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
 ) -> None:
-    """Run one probe on an existing run; done once per (run, probe config)."""
+    """Run one probe on an existing run; done once per (run, probe config). A reference
+    run (one your database lacks, from the bundle) is probed too: its results go to your
+    database, its files under runs/reference/."""
     from callosum.framework.probes.run import ProbeUsageError, probe_once
 
     try:
         ok = probe_once(run_key, name, sets, db, say=lambda m: out.print(m, markup=False))
-    except (ProbeUsageError, KeyError, FileNotFoundError) as exc:
+    except (ProbeUsageError, KeyError, FileNotFoundError, ValueError) as exc:  # ValueError: a changed weights file
         fail(str(exc.args[0]) if exc.args else str(exc))
+    except DatabaseError as exc:
+        fail_db(db, exc)
     if not ok:
         raise typer.Exit(1)

@@ -11,7 +11,7 @@ from typing import Any, Callable
 import typer
 from typer.core import TyperGroup
 
-from callosum.framework.cli_shared import fail, fail_db, fit_width, print_table
+from callosum.framework.cli_shared import err, fail, fail_db, fit_width, print_table, shown_url
 from callosum.framework.reports import REPORTS
 
 
@@ -51,18 +51,44 @@ def _store_error(exc: KeyError) -> bool:
     return tb is not None and str(tb.tb_frame.f_globals.get("__name__", "")).startswith("callosum.framework.store")
 
 
+def _reference_db(args: Any) -> None:
+    """Point a report at the reference bundle when your database (``--db``) holds none of
+    the studies it reads and the bundle holds them all (a fresh clone: ``callosum report
+    claims``), saying so on stderr."""
+    from callosum.framework.store.bundle import load_bundle
+    from callosum.framework.store.sources import has_study
+
+    study, many = getattr(args, "study", None), getattr(args, "studies", None)
+    studies = [study] if isinstance(study, str) else list(many or [])
+    db = getattr(args, "db", None)
+    if not isinstance(db, str) or not studies or any(has_study(db, s) for s in studies):
+        return
+    bundle = load_bundle()
+    if bundle is None or not all(s in bundle.studies for s in studies):
+        return
+    args.db = bundle.engine
+    err.print(
+        f"[reference]: {', '.join(studies)} from {bundle.describe()}; {shown_url(db)} has none of them",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
+
+
 def _command(name: str) -> Callable[[typer.Context], None]:
     def command(ctx: typer.Context) -> None:
         from callosum.framework.reports import ReportError, parse_args, print_report
         from callosum.framework.store.errors import DatabaseError
 
         args = parse_args(name, ctx.args)
+        given = getattr(args, "db", "")
         try:
+            _reference_db(args)
             print_report(name, args)
         except ReportError as exc:
             fail(str(exc))
         except DatabaseError as exc:
-            fail_db(getattr(args, "db", ""), exc)
+            fail_db(given, exc)
         except KeyError as exc:
             if not _store_error(exc):
                 raise

@@ -15,7 +15,17 @@ from urllib.parse import quote
 import typer
 from rich.console import Console
 
-from callosum.framework.cli_shared import DEFAULT_DB, column_widths, fail, fail_db, fit_width, out, print_table
+from callosum.framework.cli_shared import (
+    DEFAULT_DB,
+    column_widths,
+    err,
+    fail,
+    fail_db,
+    fit_width,
+    out,
+    print_table,
+    shown_url,
+)
 from callosum.framework.store.errors import DatabaseError
 
 
@@ -25,6 +35,12 @@ labels, they fit a 100-column terminal; ``--wide`` shows every column, ``--colum
 COLUMNS_HELP = (
     "Comma-separated columns to show beside the labels: metric names (reached,colliding,...) or, per run, params "
     "that differ. Default: " + ",".join(DEFAULT_COLUMNS) + " (a study without them: its first metrics that fit)."
+)
+
+
+REFERENCE_HELP = (
+    "Also read the reference bundle (default): a study your database lacks, or a study's baselines, "
+    "are shown from it, each row marked [reference]; --no-reference reads your database only."
 )
 
 
@@ -38,6 +54,7 @@ def results(
     failed: bool = typer.Option(False, "--failed", help="List the failed runs and the last line of each error."),
     columns: Optional[str] = typer.Option(None, "--columns", metavar="NAME,...", help=COLUMNS_HELP),
     wide: bool = typer.Option(False, "--wide", help="Every column, each at its full width (wider than a terminal)."),
+    reference: bool = typer.Option(True, "--reference/--no-reference", help=REFERENCE_HELP),
 ) -> None:
     """Print a study's results.
 
@@ -46,16 +63,23 @@ def results(
     Only the runs of the study file as last run, unless --retired; a run of the file with
     --set KEY=VALUE is shown beside the file's own, its column `overrides` naming them.
     The table fits the terminal (100 columns off one): the outcomes reached, colliding,
-    stopped and path_ratio; --wide for every column, --columns to choose.
+    stopped and path_ratio; --wide for every column, --columns to choose. A study your
+    database lacks is read from the reference bundle shipped with callosum, and a study
+    file's baselines (baselines = ["table1"]) are shown below its own rows; reference
+    rows are marked [reference].
     """
     from callosum.framework.store import results as R
+    from callosum.framework.store import sources as S
 
     chosen = [c.strip() for c in columns.split(",") if c.strip()] if columns is not None else None
     try:
         if study is None:
-            print_table(R.studies(db))
-        elif failed:
-            frame = R.runs(study, db=db)
+            print_table(S.studies(db) if reference else R.studies(db))
+            return
+        parts = S.result_parts(study, db) if reference else [S.Part(study, S.Source(db))]
+        first = parts[0].source.db
+        if failed:
+            frame = R.runs(study, db=first)
             frame = frame[frame["status"] == "failed"]
             if frame.empty:
                 out.print(f"study {study!r}: no failed runs", markup=False)
@@ -64,29 +88,31 @@ def results(
             print_table(frame[["run", "label", "seed"]].assign(run=frame["run"].str[:8], error=last))
             out.print("full errors: callosum show RUN", markup=False)
         elif csv:
-            sys.stdout.write(R.metrics(study, db=db, retired=retired).to_csv(index=False))
+            sys.stdout.write(S.metrics(parts, retired=retired).to_csv(index=False))
         else:
-            stats = R.grouped(study, db=db, retired=retired)
+            stats = S.grouped(parts, retired=retired)
             table = R.outcome_table(stats)
             keys = [c for c in ("", "overrides") if c in table.columns]
             outcomes = {c.removesuffix(" %"): c for c in table.columns if c not in keys}
             if not runs and outcomes and (stats["n"].max() > 1 or stats["reference"].notna().any()):
                 _show(table, keys, outcomes, chosen, wide)
             else:  # one row per run (also for a study whose metrics are no outcomes the table knows)
-                frame = R.summary(study, db=db, retired=retired)
+                frame = S.summary(parts, retired=retired)
                 metrics = [c for c in frame.columns if c in set(stats["metric"])]
                 keys = [c for c in ("run", "label", "overrides") if c in frame.columns]
                 rest = [c for c in frame.columns if c not in keys and c not in metrics]  # the params that differ
                 keys += rest if params and chosen is None else []
                 names = {c: c for c in metrics + (rest if chosen is not None else [])}
                 _show(frame.assign(run=frame["run"].str[:8]), keys, names, chosen, wide)
-            left, total = R.unfinished(study, db=db)
+            left, total = (0, 0) if parts[0].source.reference else R.unfinished(study, db=db)
             if left and not retired:
                 out.print(
                     f"{left} of the study file's {total} runs have not finished (callosum run <file> runs them; "
                     "--retired also shows earlier runs)",
                     markup=False,
                 )
+            for line in S.reference_notes(study, db, parts):
+                Console(width=fit_width()).print(line, markup=False, highlight=False)
     except DatabaseError as exc:
         fail_db(db, exc)
     except (KeyError, FileNotFoundError) as exc:
@@ -136,25 +162,43 @@ def show(
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
     study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
-    """One run in full: label, status, resolved config, metrics, artifacts, probes, the error of a failed run."""
+    """One run in full: label, status, resolved config, metrics, artifacts, probes, the error of a failed run
+    (a run your database lacks, from the reference bundle: marked [reference])."""
+    from callosum.framework.probes.store import describe_probes
     from callosum.framework.store.inspection import describe_run, run_record
+    from callosum.framework.store.reading import engine_for
+    from callosum.framework.store.sources import run_source
 
     try:
-        rec = run_record(run_key, db=db, study=study)
+        source = run_source(run_key, db, study)
+        rec = run_record(run_key, db=source.db, study=study)
+        lines = describe_run(rec)
+        with engine_for(source.db) as engine:
+            probes = describe_probes(engine, rec.key)
+        if source.bundle is not None:
+            lines[0] += "  [reference]"
+            lines.insert(1, f"source    {source.bundle.describe()}, shipped with callosum")
+            probes += _own_probes(db, rec.key)
     except DatabaseError as exc:
         fail_db(db, exc)
     except (KeyError, FileNotFoundError) as exc:
         fail(str(exc.args[0]))
-    from callosum.framework.probes.store import describe_probes
-    from callosum.framework.store.engines import connect
-
-    engine = connect(db, write=False)
-    try:
-        lines = describe_run(rec) + describe_probes(engine, rec.key)
-    finally:
-        engine.dispose()
-    for line in lines:
+    for line in lines + probes:
         out.print(line, markup=False, highlight=False, soft_wrap=True)
+
+
+def _own_probes(db: str, key: str) -> list[str]:
+    """``callosum show``'s lines for the probes your database holds on reference run ``key``."""
+    from callosum.framework.probes.store import describe_probes
+    from callosum.framework.store.errors import MissingDatabase
+    from callosum.framework.store.reading import engine_for
+
+    try:
+        with engine_for(db) as engine:
+            lines = describe_probes(engine, key)
+    except MissingDatabase:
+        return []
+    return lines[:1] + [f"probes run here, in {shown_url(db)}:"] + lines[2:] if lines else []
 
 
 def diff(
@@ -203,11 +247,17 @@ def view(
     port: int = typer.Option(0, "--port", min=0, max=65535, help="The web viewer's port (0: a free one)."),
 ) -> None:
     """Open a run's rerun recording in the rerun viewer; on a machine without a display,
-    serve the rerun web viewer on loopback (127.0.0.1) and print its address."""
+    serve the rerun web viewer on loopback (127.0.0.1) and print its address. A reference
+    run's recording (the bundle ships none) is made again, once, in the cache."""
     from callosum.framework.store import results as R
+    from callosum.framework.store.sources import run_source
 
     try:
-        path = R.artifact(run_key, "rollouts", db=db, study=study)
+        source = run_source(run_key, db, study)
+        if source.bundle is not None:
+            path = _reference_recording(run_key, source.db, study)
+        else:
+            path = R.artifact(run_key, "rollouts", db=db, study=study)
     except DatabaseError as exc:
         fail_db(db, exc)
     except (KeyError, OSError, ValueError) as exc:
@@ -216,6 +266,21 @@ def view(
     if not (has_display() if web is None else not web):
         raise typer.Exit(_serve_web(viewer, path, run_key, port))
     raise typer.Exit(subprocess.call([viewer, str(path)]))
+
+
+def _reference_recording(run_key: str, db: Any, study: Optional[str]) -> Path:
+    """A reference run's recording, redone from its weights into the cache the first time."""
+    from callosum.framework.figures.rerecord import recording_again
+    from callosum.framework.store.cache import cache_dir
+
+    folder = cache_dir() / "reference" / "recordings"
+    err.print(
+        f"run {run_key}: a reference run (the bundle ships no recordings); its rollouts, redone, are in {folder}",
+        markup=False,
+        highlight=False,
+        soft_wrap=True,
+    )
+    return recording_again(run_key, db, folder, study)
 
 
 def has_display() -> bool:

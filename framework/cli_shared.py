@@ -43,7 +43,12 @@ def shown_url(url: str) -> str:
 
 
 def fail_db(db: str, exc: Any) -> NoReturn:
-    """The one line of a database that failed (``exc``: a DatabaseError), its password hidden."""
+    """The one line of a database that failed (``exc``: a DatabaseError), its password hidden;
+    the reference bundle's own (a BundleError) names its file, not ``--db``."""
+    from callosum.framework.store.bundle import BundleError
+
+    if isinstance(exc, BundleError):
+        fail(str(exc), exc.exit_code)
     fail(f"--db {shown_url(db)}: {exc}", exc.exit_code)
 
 

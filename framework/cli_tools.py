@@ -1,5 +1,5 @@
 """Housekeeping commands of the ``callosum`` command line: ``cache ls|clear``,
-``export mlflow|parquet`` and ``serve`` (their logic lives in :mod:`callosum.framework.store`).
+``export mlflow|parquet``, ``serve`` and ``publish`` (their logic lives in :mod:`callosum.framework.store`).
 :mod:`callosum.framework.cli` mounts them."""
 
 from __future__ import annotations
@@ -193,3 +193,39 @@ def export_parquet(
         fail(f"--to {to}: {exc}")
     counts = ", ".join(f"{name}.parquet ({len(frames[name])} rows)" for name in PARQUET)
     out.print(f"study {study!r} written to {to}: {counts}", markup=False, highlight=False, soft_wrap=True)
+
+
+def publish(
+    db: str = typer.Option(DEFAULT_DB, "--db", help=DB_HELP),
+    studies: Optional[str] = typer.Option(
+        None,
+        "--studies",
+        metavar="NAME,...",
+        help="Comma-separated studies to publish. Default: the results pages' studies the database holds.",
+    ),
+    to: Path = typer.Option(Path("reference"), "--out", help="The bundle folder to rebuild (replaced whole)."),
+) -> None:
+    """Rebuild the reference bundle (reference/, shipped with callosum) from a results
+    database: the studies' finished runs, metrics, probe results and provenance, and
+    their networks' weights (never recordings, teacher sets or figures), with a manifest
+    of sha256 checksums; at most 25 MB. Built beside --out and swapped in whole: a failure
+    leaves the old bundle as it was. Run it after retraining the tables, then commit
+    reference/."""
+    from callosum.framework.store.publish import PublishError, publish as build
+
+    names = None if studies is None else [s.strip() for s in studies.split(",") if s.strip()]
+    if names is not None and not names:
+        fail("--studies: name at least one study")
+    try:
+        done = build(db, to, names)
+    except PublishError as exc:
+        fail(str(exc))
+    except DatabaseError as exc:
+        fail_db(db, exc)
+    except OSError as exc:
+        fail(f"--out {to}: {exc.strerror or exc}")
+    out.print(done.summary(), markup=False, highlight=False, soft_wrap=True)
+    if done.missing:
+        out.print(
+            f"not in the database, left out: {', '.join(done.missing)}", markup=False, highlight=False, soft_wrap=True
+        )

@@ -36,6 +36,8 @@ class Network(nn.Module):
     - ``biases``: one bias per receiving layer; ``sizes``: layer → units (the
       ``lesion`` probe's unit sets name units ``"layer:index"`` against it).
     - ``output_scale``: a buffer; :meth:`degrees` turns outputs into degrees.
+    - :meth:`forward` ``(x) → out``: one step from the initial state (pair training's
+      ``net(x)``), written here from :meth:`step`.
     - :meth:`step` ``(x, state) → (out, new state, layers)``: ``layers`` maps each
       hidden layer's name to its activity (B, units). Its keys, widths and order name
       the units every probe reports (``layer:index``, side: the body's effector a layer is
@@ -94,6 +96,11 @@ class Network(nn.Module):
         """One step: inputs (B, n_inputs) → the output (B, n_outputs) in output units, the
         new state, and every hidden layer's activity {layer: (B, units)}."""
         raise NotImplementedError
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The output (B, n_outputs) of one step from the initial state: what pair training
+        calls (``net(x)``) on a stateless network. A subclass may write a faster one."""
+        return self.step(x, self.initial_state(len(x)))[0]
 
     def degrees(self, out: torch.Tensor) -> torch.Tensor:
         """Output units → joint-angle degrees (targets were divided by ``output_scale``)."""

@@ -17,6 +17,7 @@ from typing import Any, Iterable, Iterator
 
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 
+from callosum.framework.learn.ensemble_runs import row_key, seed_rows
 from callosum.framework.learn.trained import network_meta
 from callosum.framework.plugins import registry
 from callosum.framework.progress import console
@@ -57,6 +58,8 @@ def _run_all(study: Study, engine: Any, artifacts: Path, rebuild: frozenset[str]
     counts["rebuilt"] = 0
     executor = registry().get("executor", study.executor.name).build(study.executor.params)
 
+    rows = seed_rows([spec for spec in study.runs if spec.key not in done])
+
     def claimed() -> Iterator[Job]:  # lazily: executors ask for a run when a worker is free
         for spec in trainings_first(study.runs):
             again = spec.key in rebuild
@@ -66,7 +69,8 @@ def _run_all(study: Study, engine: Any, artifacts: Path, rebuild: frozenset[str]
                 else db.claim_run(engine, study, spec, owner, stale_after_s=STALE_AFTER_S, rebuild=again)
             )
             if attempt is not None:
-                job = Job(spec, run_folder(artifacts, study.name, spec.key), attempt, rebuild=again)
+                folder = run_folder(artifacts, study.name, spec.key)
+                job = Job(spec, folder, attempt, rebuild=again, row=rows.get(spec.key, ()), device=study.device)
                 _clear_other_attempts(job)
                 yield job
             elif spec.key not in done:
@@ -90,9 +94,10 @@ def _run_all(study: Study, engine: Any, artifacts: Path, rebuild: frozenset[str]
 
 def trainings_first(runs: Iterable[RunSpec]) -> list[RunSpec]:
     """``runs`` with every run that shares an earlier run's network (the dual task's second
-    half, a lesion) moved behind all the others, each group in study order. Why: a run
-    whose network another worker is training waits on the cache's lock, so two such runs
-    side by side leave a worker idle for a whole training."""
+    half, a lesion) or its seed ensemble (another seed of its row) moved behind all the
+    others, each group in study order. Why: a run whose network another worker is
+    training waits on the cache's lock, so two such runs side by side leave a worker idle
+    for a whole training."""
     seen: set[str] = set()
     first: list[RunSpec] = []
     later: list[RunSpec] = []
@@ -100,9 +105,9 @@ def trainings_first(runs: Iterable[RunSpec]) -> list[RunSpec]:
         if spec.architecture is None:
             first.append(spec)
             continue
-        identity = content_key(network_meta(spec))
-        (later if identity in seen else first).append(spec)
-        seen.add(identity)
+        identities = {content_key(network_meta(spec)), "row-" + row_key(spec)}
+        (later if identities & seen else first).append(spec)
+        seen |= identities
     return first + later
 
 

@@ -55,6 +55,12 @@ def check_architecture(check: Checker, builder: Any, body: str, task: str) -> No
         "step's hidden activity must be a non-empty {layer: (B, units)}",
     )
     check.expect(torch.allclose(net.degrees(out), out * 2.0), "degrees(out) must scale by output_scale")
+    if not recurrent:  # pair training calls net(x)
+        with torch.no_grad():
+            direct = check.call("forward(x)", net, x)
+        check.expect(
+            torch.allclose(direct, out.detach(), atol=1e-6), "forward(x) must give step(x, initial_state(B))'s output"
+        )
     out.pow(2).sum().backward()
     check.expect(
         any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.parameters()),

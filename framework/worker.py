@@ -50,6 +50,8 @@ class Job:
     run_dir: Path
     attempt: str = "local"
     rebuild: bool = False  # named by --rebuild: a finished row is replaced once the result agrees
+    row: tuple[RunSpec, ...] = ()  # the runs whose networks train with this one's, as one ensemble
+    device: str = "cpu"  # the study's: where networks train
 
     @property
     def out_dir(self) -> Path:
@@ -76,6 +78,8 @@ class RunContext:
     parts: RunComponents
     out_dir: Path
     checkpoints: Path
+    row: tuple[RunSpec, ...] = ()
+    device: str = "cpu"
 
     def record(
         self, problems: Problems, traj: Trajectories, scores: Scores, hidden: dict[str, np.ndarray] | None = None
@@ -155,6 +159,7 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     # the network as scored: trained (or from the cache), the run's lesions cut
     assert spec.architecture is not None, f"run {spec.key} has no network to train"
     stage(f"training its {spec.architecture.name} network (or loading it from the cache)")
+    train_row_first(ctx)
     net = scored_network(
         spec, body, task, run_dir=ctx.checkpoints, planner=ctx.parts.planner, builder=ctx.parts.architecture
     )
@@ -197,6 +202,35 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     return db.RunResult(metrics=metrics, artifacts=artifacts)
 
 
+def train_row_first(ctx: RunContext) -> None:
+    """Where the run's network trains in a seed ensemble (:mod:`~callosum.framework.learn.ensemble_runs`),
+    train its row (its own seed alone when it has none) into the cache, on the study's
+    device; the run then takes its network from the cache. Otherwise nothing: the run
+    trains alone, on the CPU, as :func:`~callosum.framework.learn.trained.trained_network` does."""
+    from callosum.framework.learn.ensemble_rules import ensemble_trains
+    from callosum.framework.learn.ensemble_runs import ensemble_reason, train_row
+    from callosum.framework.learn.trained import build_network
+
+    spec, body, task = ctx.spec, ctx.parts.body, ctx.parts.task
+    if not ensemble_trains(spec, build_network(spec, body, task, ctx.parts.architecture)):
+        if ctx.device != "cpu":
+            raise ValueError(f"device {ctx.device!r}: only networks trained in a seed ensemble train on a GPU")
+        return
+    check_device(ctx.device)
+    row = ctx.row if ctx.row and ensemble_reason(ctx.row) is None else (spec,)
+    if len(row) > 1:
+        stage(f"training its row's {len(row)} seeds as one ensemble (on {ctx.device})")
+    train_row(row, body, task, ctx.checkpoints / "row", ctx.parts.planner, ctx.parts.architecture, ctx.device)
+
+
+def check_device(device: str) -> None:
+    """Fail a run at once, in one line, when its study's device is not on this machine."""
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: torch sees no CUDA device on this machine (the study's 'device')")
+
+
 def execute(job: Job) -> Outcome:
     """Run one job, catching its failure so the study goes on (picklable for pools)."""
     started = datetime.now(timezone.utc)
@@ -205,7 +239,7 @@ def execute(job: Job) -> Outcome:
             if job.spec.planner is None:
                 raise ValueError("this run names no planner: nothing to evaluate")
             check_writable(job.out_dir)
-            ctx = RunContext(job.spec, resolve(job.spec), job.out_dir, job.run_dir)
+            ctx = RunContext(job.spec, resolve(job.spec), job.out_dir, job.run_dir, job.row, job.device)
             result = evaluate_planner(ctx) if job.spec.architecture is None else train_and_evaluate(ctx)
         error = None
     except Exception:

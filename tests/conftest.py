@@ -18,9 +18,12 @@ from callosum.plugins.two_arm_planar.body import TwoArmPlanar, TwoArmPlanarConfi
 
 @pytest.fixture(scope="session", autouse=True)
 def _cache(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """Keep caches out of the working tree; one map build serves the whole session."""
+    """Keep caches out of the working tree; one map build serves the whole session. No
+    reference bundle: tests see their own databases only (tests/test_reference_bundle.py
+    points $CALLOSUM_REFERENCE at bundles of its own)."""
     mp = pytest.MonkeyPatch()
     mp.setenv("CALLOSUM_CACHE", str(tmp_path_factory.mktemp("cache")))
+    mp.setenv("CALLOSUM_REFERENCE", "none")
     yield
     mp.undo()
 

@@ -14,12 +14,14 @@ while a wrong draw, step size or mask is off by 1e-3 or more.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import numpy as np
 import pytest
 import torch
 
-from callosum.framework.configs import RelabelConfig, SelectConfig, TrainingConfig
+from callosum.framework.configs import RelabelConfig, RolloutConfig, SelectConfig, TrainingConfig
 from callosum.framework.learn.datasets import teacher_dataset
 from callosum.framework.learn.ensemble import ensemble_rows, train_pairs_ensemble
 from callosum.framework.learn.pairs import dataset_tensors
@@ -52,19 +54,21 @@ def built(seed: int) -> FeedForward:
     return FeedForward(8, 4, (16, 16), 80.0)
 
 
-def serial(dataset, cfg: TrainingConfig, folder) -> list[tuple[FeedForward, TrainResult]]:
+def serial(dataset, cfg: TrainingConfig, folder, **teacher) -> list[tuple[FeedForward, TrainResult]]:
     out = []
     for seed in SEEDS:
         net = built(seed)
-        out.append((net, train_pairs(net, dataset, cfg, folder / f"serial{seed}.pt", seed)))
+        out.append((net, train_pairs(net, dataset, cfg, folder / f"serial{seed}.pt", seed, **teacher)))
     return out
 
 
-def assert_same_as_serial(dataset, cfg: TrainingConfig, folder, kernel: str = "auto") -> list:
-    alone = serial(dataset, cfg, folder)
+def assert_same_as_serial(dataset, cfg: TrainingConfig, folder, kernel: str = "auto", **teacher) -> list:
+    """``teacher``: the planner and rollout rule of relabelling rounds."""
+    alone = serial(dataset, cfg, folder, **teacher)
     models = [built(seed) for seed in SEEDS]
-    results = train_pairs_ensemble(models, dataset, cfg, SEEDS, folder / "ensemble.pt", kernel=kernel)
+    results = train_pairs_ensemble(models, dataset, cfg, SEEDS, folder / "ensemble.pt", kernel=kernel, **teacher)
     for (net, one), model, result in zip(alone, models, results):
+        assert result.relabelled == one.relabelled
         assert result.epochs == one.epochs and result.samples == one.samples and result.samples_seen == one.samples_seen
         torch.testing.assert_close(result.train_loss, one.train_loss, rtol=1e-5, atol=0)
         torch.testing.assert_close(result.val_loss, one.val_loss, rtol=1e-5, atol=0)
@@ -73,7 +77,7 @@ def assert_same_as_serial(dataset, cfg: TrainingConfig, folder, kernel: str = "a
         for name, value in net.state_dict().items():
             torch.testing.assert_close(model.state_dict()[name], value, rtol=RTOL, atol=ATOL, msg=name)
         assert not model.training  # left in eval mode, as fit leaves it
-    assert not (folder / "ensemble.pt").exists()  # the checkpoint goes once training is done
+    assert not list(folder.glob("ensemble*"))  # the checkpoints go once training is done
     return results
 
 
@@ -108,6 +112,88 @@ def test_momentum_with_per_block_learning_rates_and_the_vmap_kernel(row_set, tmp
     assert_same_as_serial(row_set, cfg, tmp_path / "momentum")
     cfg = TrainingConfig(trajectories=300, epochs=2, patience=50, batch_size=1024, average=0.9)
     assert_same_as_serial(row_set, cfg, tmp_path / "vmap", kernel="vmap")
+
+
+TEACHER = {"rollout": RolloutConfig()}
+
+
+def relabelled(strict: bool) -> TrainingConfig:
+    relabel = RelabelConfig(
+        rounds=2, problems=120, epochs=2, lr=1e-3, strict=strict, branch_from=0.5 if strict else None
+    )
+    return TrainingConfig(trajectories=300, epochs=2, patience=50, batch_size=512, average=0.9, relabel=relabel)
+
+
+@pytest.mark.parametrize("strict", [False, True])
+def test_a_relabelling_round_is_each_seeds_own_round(row_set, strict, monkeypatch):
+    """One round of the ensemble gives each seed exactly what its own round gives it
+    (own_rollout_sequences: its network's rollouts, its draws, the planner's way on),
+    though the planner continues every seed's branch points in one stream of chunks
+    (here 37 problems each, so that chunks straddle the seeds' boundaries)."""
+    from callosum.framework.learn import ensemble_relabel
+    from callosum.framework.learn.ensemble_relabel import relabel_round
+    from callosum.framework.learn.relabel import own_rollout_sequences
+
+    monkeypatch.setattr(ensemble_relabel, "PLAN_CHUNK", 37)
+    planner, cfg = build("planner", "nf1"), relabelled(strict)
+    models = [built(seed) for seed in SEEDS]
+    train_pairs_ensemble(models, row_set, cfg.model_copy(update={"relabel": None}), SEEDS)
+    rows, _ = ensemble_rows(row_set, cfg, 80.0, SEEDS)
+    kw = {"target": cfg.target, "teacher_ids": rows.teacher_ids, "seeds": SEEDS, "number": 2}
+    together = relabel_round(models, row_set, planner, TEACHER["rollout"], cfg.relabel, **kw)
+    for s, (model, seed) in enumerate(zip(models, SEEDS)):
+        alone = own_rollout_sequences(
+            model,
+            row_set.body,
+            row_set.task,
+            row_set.problems,
+            planner,
+            TEACHER["rollout"],
+            cfg.relabel,
+            settle=0,
+            target=cfg.target,
+            teacher_ids=rows.teacher_ids[s],
+            rng=np.random.default_rng([seed, 10**6 + 2]),
+        )
+        assert alone is not None and together[s] is not None and len(alone.lengths) > 10
+        for field in ("posture", "target", "scored", "lengths"):
+            np.testing.assert_array_equal(getattr(together[s], field), getattr(alone, field), err_msg=field)
+        for name, value in alone.problems.items():
+            np.testing.assert_array_equal(together[s].problems[name], value, err_msg=name)
+
+
+@pytest.mark.parametrize("strict", [False, True])
+def test_each_seed_of_an_ensemble_relabels_and_trains_as_it_would_alone(row_set, tmp_path, strict):
+    """With relabelling rounds a seed's network is the same, bit for bit, in an ensemble
+    of three as in an ensemble of its own, and its rounds are its own. (Against serial
+    train_pairs the rounds are not float-close: a ~1e-7 weight difference moves a
+    rollout across a collision or stopping threshold now and then, and the branch then
+    differs; bench/bench_tables.py compares the rates instead.)"""
+    planner = build("planner", "nf1")
+    cfg = relabelled(strict)
+    three = [built(seed) for seed in SEEDS]
+    results = train_pairs_ensemble(three, row_set, cfg, SEEDS, tmp_path / "e.pt", planner=planner, **TEACHER)
+    assert all(len(r.relabelled) == 2 and min(r.relabelled) > 0 for r in results)
+    assert len({tuple(r.relabelled) for r in results}) > 1  # each seed's own rounds
+    assert len(results[0].val_loss) == 6 and not list(tmp_path.glob("e*"))  # 2 + 2 × 2 epochs; checkpoints gone
+    for s, seed in enumerate(SEEDS):
+        one = [built(seed)]
+        alone = train_pairs_ensemble(one, row_set, cfg, [seed], planner=planner, **TEACHER)[0]
+        assert dataclasses.replace(alone, seconds=0.0) == dataclasses.replace(results[s], seconds=0.0)
+        for a, b in zip(one[0].state_dict().values(), three[s].state_dict().values()):
+            assert torch.equal(a, b)
+
+
+def test_a_seed_trains_the_same_in_an_ensemble_of_one_and_of_three(row_set):
+    """Grouping does not change a seed's network: bit for bit (the grouped bmm computes
+    each seed's product apart), so a run trains the same alone or with its row."""
+    cfg = TrainingConfig(trajectories=300, epochs=2, patience=50, batch_size=512, average=0.9, goal_samples=4)
+    three = [built(seed) for seed in SEEDS]
+    train_pairs_ensemble(three, row_set, cfg, SEEDS)
+    one = [built(SEEDS[1])]
+    train_pairs_ensemble(one, row_set, cfg, SEEDS[1:2])
+    for a, b in zip(one[0].state_dict().values(), three[1].state_dict().values()):
+        assert torch.equal(a, b)
 
 
 def test_an_interrupted_ensemble_resumes_from_its_checkpoint(row_set, tmp_path):
@@ -147,7 +233,7 @@ def test_the_ensembles_pairs_are_each_seeds_own_bit_for_bit(row_set, goal_sample
 
 def test_what_an_ensemble_does_not_train_is_an_error(row_set):
     cfg = TrainingConfig(trajectories=300, epochs=1)
-    with pytest.raises(NotImplementedError, match="training.relabel"):
+    with pytest.raises(ValueError, match="training.relabel needs the run's planner"):
         train_pairs_ensemble([built(0)], row_set, cfg.model_copy(update={"relabel": RelabelConfig()}), [0])
     with pytest.raises(NotImplementedError, match="training.select"):
         train_pairs_ensemble([built(0)], row_set, cfg.model_copy(update={"select": SelectConfig()}), [0])
@@ -186,8 +272,8 @@ def test_a_rows_runs_train_as_one_and_are_each_cached_under_their_own_key(row_se
     specs = parse_study(ROW, "row.toml").runs
     task = specs[0].component("task")
     assert ensemble_reason(specs) is None
-    relabelled = parse_study(ROW.replace("average = 0.9", "average = 0.9, relabel = {}"), "row.toml").runs
-    assert "training.relabel" in str(ensemble_reason(relabelled))
+    selected = parse_study(ROW.replace("average = 0.9", "average = 0.9, select = {}"), "row.toml").runs
+    assert "training.select" in str(ensemble_reason(selected))
     faster = parse_study(ROW.replace("average = 0.9", "average = 0.9, lr = 0.01"), "row.toml").runs
     assert ensemble_reason([specs[0], faster[1]]) == "the runs differ in more than their seed"
     row = train_row(specs, body, task, tmp_path / "row")
@@ -204,3 +290,38 @@ def test_a_rows_runs_train_as_one_and_are_each_cached_under_their_own_key(row_se
         train_pairs(alone, row_set, spec.training, tmp_path / "alone.pt", training_seed(spec.seed))
         for name, value in alone.state_dict().items():
             torch.testing.assert_close(model.state_dict()[name], value, rtol=RTOL, atol=ATOL, msg=name)
+
+
+def test_a_study_trains_each_row_once_and_a_seed_the_same_with_or_without_its_row(tmp_path, monkeypatch):
+    """Through the runner: the row's seeds train as one ensemble (once: the other seed's
+    run finds its network cached), and a study of one seed of the row gives that run
+    the same metrics, bit for bit, as the whole row's study."""
+    import callosum.framework.learn.ensemble as ensemble
+    from callosum.framework.runner import run_study, trainings_first
+    from callosum.framework.learn.ensemble_runs import seed_rows
+    from callosum.framework.store.results import metrics
+    from callosum.framework.study import load_study
+
+    monkeypatch.setenv("CALLOSUM_CACHE", str(tmp_path / "cache"))
+    text = ROW.replace("average = 0.9", "average = 0.9, relabel = { rounds = 1, problems = 50, epochs = 1 }")
+    (tmp_path / "row.toml").write_text(text)
+    (tmp_path / "one.toml").write_text(text.replace('name = "row"', 'name = "one"').replace("[0, 1]", "[1]"))
+    row, one = load_study(tmp_path / "row.toml"), load_study(tmp_path / "one.toml")
+    rows = seed_rows(row.runs)
+    assert [s.seed for s in rows[row.runs[0].key]] == [0, 1] and not seed_rows(one.runs)
+    assert [s.seed for s in trainings_first(row.runs)] == [0, 1]
+    calls = []
+    real = ensemble.train_pairs_ensemble
+    monkeypatch.setattr(ensemble, "train_pairs_ensemble", lambda *a, **k: calls.append(len(a[3])) or real(*a, **k))
+    url = f"sqlite:///{tmp_path / 'results.db'}"
+    assert run_study(row, url, tmp_path / "runs")["finished"] == 2
+    assert calls == [2]  # the row, once
+    monkeypatch.setenv("CALLOSUM_CACHE", str(tmp_path / "fresh"))  # trained anew, alone
+    assert run_study(one, url, tmp_path / "runs")["finished"] == 1
+    assert calls == [2, 1]
+    together, alone = metrics("row", url), metrics("one", url)
+    timing = ["train_seconds", "samples_per_s", "evaluation_seconds", "rollouts_per_s"]
+    both = [frame[~frame.name.isin(timing)].set_index(["name", "step"])["value"].sort_index()
+            for frame in (together[together.seed == 1], alone)]  # fmt: skip
+    assert len(both[0]) > 20
+    assert both[0].equals(both[1])

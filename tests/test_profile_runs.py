@@ -22,4 +22,4 @@ def test_quick_profile_of_one_run_prints_its_phase_table():
     cells = [float(v) for v in percent.split()[2:]]
     assert len(cells) == 14 and abs(sum(cells[:-1]) - 100.0) < 0.5, percent
     wall = float(seconds.split()[-1])
-    assert wall > 0 and float(seconds.split()[2 + 4]) > 0, seconds  # minibatch steps were timed
+    assert wall > 0 and cells[4] > 0, percent  # minibatch steps were timed (a share: at this size < 0.05 s)

@@ -225,3 +225,22 @@ def test_grouped_pools_seeds_but_splits_configs_sharing_a_label(tmp_path) -> Non
     table = results.outcome_table(stats.assign(metric=stats["metric"].replace({"success": "reached"})))
     assert table.iloc[0, 0] == "nf1 (n = 2)" and table.iloc[1, 0].startswith("line")
     assert table.loc[0, "reached %"] == "85.00 ± 7.07"
+
+
+def test_results_of_a_study_whose_every_run_failed_is_a_table_and_a_line(tmp_path, monkeypatch):
+    """No finished run: an empty table and the line saying so, not a pandas traceback."""
+    from typer.testing import CliRunner
+
+    from callosum.framework.cli import app
+    from callosum.framework.runner import run_study
+    from callosum.framework.study import load_study
+
+    (tmp_path / "fail.toml").write_text(
+        'name = "allfail"\n[defaults]\nbody = { name = "one-arm-planar" }\ntask = { name = "self-touching" }\n'
+        'evaluation = { n = 20, record = 0 }\n[[runs]]\nlabel = "broken"\nplanner = { name = "nf1" }\n'
+    )
+    url = f"sqlite:///{tmp_path / 'f.db'}"
+    assert run_study(load_study(tmp_path / "fail.toml"), url, tmp_path / "runs")["failed"] == 1
+    done = CliRunner().invoke(app, ["results", "allfail", "--db", url])
+    assert done.exit_code == 0, done.output
+    assert "have not finished" in done.output and "Traceback" not in done.output

@@ -1,6 +1,7 @@
-"""The installed names: a built wheel holds callosum, callosum.framework and callosum.plugins
-(from the repository's framework/ and plugins/ folders) and no top-level name that could
-clash with another distribution's."""
+"""The installed names: a built wheel holds callosum, callosum.framework, callosum.plugins
+and callosum.reference (from the repository's framework/, plugins/ and reference/ folders;
+tests/test_reference_bundle.py installs a published bundle) and no top-level name that
+could clash with another distribution's."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out, src = tmp_path_factory.mktemp("wheel"), tmp_path_factory.mktemp("source")
-    for name in ("callosum", "framework", "plugins"):  # a copy: the build leaves no build/ in the checkout
+    for name in ("callosum", "framework", "plugins", "reference"):  # a copy: the build leaves no build/ in the checkout
         shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, src / name)

@@ -45,12 +45,14 @@ class Named:
     study: str
     runs: list[Run] = field(default_factory=list)
     run: Run | None = None
+    reference: bool = False  # a study or run of the reference bundle
 
     @property
     def title(self) -> str:
+        mark = ", reference" if self.reference else ""
         if self.run is None:
-            return f"study {self.study}"
-        return f"{self.run.label or 'run'} ({self.run.key[:8]}, {self.study})"
+            return f"study {self.study}{mark}"
+        return f"{self.run.label or 'run'} ({self.run.key[:8]}, {self.study}{mark})"
 
 
 def resolve(name: str, db: Any, study: str | None = None) -> Named:
@@ -95,14 +97,33 @@ def plot(name: str, kind: str, out: Path, db: Any, study: str | None = None) -> 
         check_writable(out)  # before any work, not after it
     except OSError as exc:
         raise PlotError(f"--out {exc}") from None
-    named = resolve(name, db, study)
+    named, source = _resolved(name, db, study)
     from callosum.framework.figures import save
 
     try:
-        fig = DRAW[kind](named, db)
+        fig = _probes(named, source, also=db) if kind == "probes" and source is not db else DRAW[kind](named, source)
     except (KeyError, FileNotFoundError, ValueError) as exc:  # a missing or changed artifact, nothing to draw
         raise PlotError(str(exc.args[0]) if exc.args else str(exc)) from None
     return save(fig, out)
+
+
+def _resolved(name: str, db: Any, study: str | None) -> tuple[Named, Any]:
+    """What ``name`` names and the database it is in: the user's ``db``, else (a study or
+    run only the reference bundle holds) the bundle's, the figure then marked reference."""
+    from dataclasses import replace
+
+    from callosum.framework.store.errors import MissingDatabase
+    from callosum.framework.store.sources import has_study, run_source
+
+    try:
+        return resolve(name, db, study), db
+    except (PlotError, MissingDatabase) as exc:
+        from callosum.framework.store.bundle import load_bundle
+
+        bundle = load_bundle()
+        if bundle is None or not (has_study(bundle.engine, name) or run_source(name, db, study).reference):
+            raise exc from None
+        return replace(resolve(name, bundle.engine, study), reference=True), bundle.engine
 
 
 def _trajectories(named: Named, db: Any) -> Any:
@@ -172,8 +193,24 @@ def _cmap(named: Named, db: Any) -> Any:
     return cmap_slices(body, config_space_map(body, resolution), title=f"{spec.body.name} ({named.title})")
 
 
-def _probes(named: Named, db: Any) -> Any:
+def _probes(named: Named, db: Any, also: Any = None) -> Any:
+    """Every probe figure saved for the runs, from ``db`` and (a reference run's, probed
+    in the user's database) ``also``."""
     from callosum.framework.figures.montage import montage
+    from callosum.framework.store.errors import MissingDatabase
+
+    images = _probe_images(named, db)
+    if also is not None:
+        try:
+            images += _probe_images(named, also)
+        except MissingDatabase:
+            pass
+    if not images:
+        raise PlotError(f"{named.title}: no probe figures (run a study with probes, or `callosum probe`)")
+    return montage(images, title=f"{named.title}: probe figures")
+
+
+def _probe_images(named: Named, db: Any) -> list[tuple[str, Path]]:
     from callosum.framework.probes import store
     from callosum.framework.store.paths import file_sha256
     from callosum.framework.store.reading import engine_for
@@ -193,9 +230,7 @@ def _probes(named: Named, db: Any) -> Any:
                     raise PlotError(f"{path}: checksum mismatch, the file changed after probe {probe} recorded it")
                 who = "" if named.run is not None else f"{labels[run]} · "
                 images.append((f"{who}{probe}: {name}", Path(path)))
-    if not images:
-        raise PlotError(f"{named.title}: no probe figures (run a study with probes, or `callosum probe`)")
-    return montage(images, title=f"{named.title}: probe figures")
+    return images
 
 
 DRAW: dict[str, Callable[[Named, Any], Any]] = {

@@ -1,7 +1,7 @@
 """The seeds of one row trained together (issue 31): :func:`train_pairs_ensemble` trains
 S stateless networks on one teacher set as one batched model in one process, each seed
 exactly as :func:`~callosum.framework.learn.training.train_pairs` trains it alone
-(without relabelling rounds) up to float rounding:
+up to float rounding (its relabelling rounds included, :mod:`.ensemble_relabel`):
 
 - its own initial weights (the models as built), its own pairs (its goal samples and
   loss weights, bit for bit :func:`~callosum.framework.learn.pairs.dataset_tensors`'
@@ -22,130 +22,51 @@ are its own. At the end each seed's kept weights are loaded back into its own ne
 which is then stored exactly as a serial run's (:func:`.ensemble_runs.train_row`).
 
 Only the matmuls' summation order differs from serial training (tests/test_ensemble.py
-holds the weights to rtol 1e-4; they differ by ~1e-7). ``train_seconds`` of a seed is its share of
-each epoch's wall time (the epoch's time over the seeds that trained in it), so the
-seeds' times add up to the ensemble's.
+holds the weights to rtol 1e-4; they differ by ~1e-7), and not with the seed's row: a
+seed trains the same bit for bit in any ensemble. The pairs and their minibatches are
+:mod:`.ensemble_pairs`'. ``train_seconds`` of a seed is its share of each epoch's wall
+time (the epoch's time over the seeds that trained in it), so the seeds' times add up
+to the ensemble's.
 """
 
 from __future__ import annotations
 
-import math
-import time
-from dataclasses import dataclass
+import dataclasses
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
-import numpy as np
 import torch
 
-from callosum.framework.configs import TrainingConfig
-from callosum.framework.contracts import as_problems
+from callosum.framework.configs import RolloutConfig, TrainingConfig
 from callosum.framework.learn.auxiliary import auxiliary_targets
-from callosum.framework.learn.checkpoints import discard_checkpoint, latest_checkpoint, save_checkpoint
+from callosum.framework.learn.checkpoints import discard_checkpoint, load_checkpoint, save_checkpoint
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.ensemble_kernels import Kernel, make_kernel, pack, trainable_names
+from callosum.framework.learn.ensemble_loop import epoch_loop
 from callosum.framework.learn.ensemble_optim import StackedAverage, StackedOptimizer
+from callosum.framework.learn.ensemble_pairs import EnsembleRows, EpochPlan, Validation, draw_epoch, ensemble_rows
+from callosum.framework.learn.ensemble_relabel import new_pairs, relabel_round
 from callosum.framework.learn.loop import TrainResult, make_optimizer
 from callosum.framework.learn.networks import Network
-from callosum.framework.learn.pairs import ENCODE_CHUNK, goal_samples, split_by_trajectory
-from callosum.framework.learn.weighting import loss_weights, subset_weights
-from callosum.framework.progress import console, progress_bar
 
-VALIDATION_CHUNK = 65536  # rows per seed per validation forward, as weighting.mean_loss
+if TYPE_CHECKING:
+    from callosum.framework.contracts import Planner
+
 GATHER_STEPS = 32  # minibatches gathered at once (6 seeds × 32 × 1,024 rows × 12 floats: 9 MB)
 
 
-@dataclass
-class EnsembleRows:
-    """Every seed's pairs in shared tensors: ``xy`` holds each row's input and scaled
-    teacher output side by side (one gather per minibatch), first the teacher set's rows
-    0 … n−1 (the same for every seed), then each seed's goal samples; ``w`` each seed's
-    loss weights, seed after seed (each normalised by its own mean). ``train``/``val``:
-    each seed's rows in its own numbering (that of its ``dataset_tensors``)."""
-
-    xy: torch.Tensor
-    n_inputs: int
-    w: torch.Tensor
-    n: int
-    x_offset: list[int]
-    w_offset: list[int]
-    train: list[torch.Tensor]
-    val: list[torch.Tensor]
-
-    def x_index(self, s: int, local: torch.Tensor) -> torch.Tensor:
-        return torch.where(local < self.n, local, local + (self.x_offset[s] - self.n))
-
-    def w_index(self, s: int, local: torch.Tensor) -> torch.Tensor:
-        return local + self.w_offset[s]
-
-    def to(self, device: torch.device) -> EnsembleRows:
-        self.xy, self.w = self.xy.to(device), self.w.to(device)
-        return self
-
-
-def seed_pairs(
-    dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float, seeds: list[int]
-) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-    """:func:`~callosum.framework.learn.pairs.dataset_tensors` of every seed, the teacher
-    set encoded once: yields the teacher rows' ``(x, y)`` with the first seed's, then
-    each seed's goal-sample rows ``(x, y)`` and all its weights ``w`` (bit for bit
-    dataset_tensors', tests/test_ensemble.py)."""
-    n = len(dataset)
-    x = torch.empty((n, dataset.task.n_inputs), dtype=torch.float32)
-    for lo in range(0, n, ENCODE_CHUNK):
-        x[lo : min(lo + ENCODE_CHUNK, n)] = torch.from_numpy(dataset.inputs(slice(lo, min(lo + ENCODE_CHUNK, n))))
-    raw = np.asarray(dataset.arrays[cfg.target], dtype=np.float32)
-    traj = np.asarray(dataset.arrays["trajectory"], dtype=np.int64)
-    per_problem = None
-    if cfg.subset_weights:
-        per_problem = subset_weights(dataset.task, cfg.subset_weights, as_problems(dataset.problems))
-
-    def weights(raw: np.ndarray, traj: np.ndarray) -> np.ndarray:
-        w = loss_weights(raw, cfg.loss_floor)  # row by row: the teacher rows' part is computed once
-        return w if per_problem is None else (w * per_problem[traj]).astype(np.float32)
-
-    teacher = weights(raw, traj)
-    yield x, torch.from_numpy(raw / output_scale), torch.empty(0)
-    for seed in seeds:
-        extra = goal_samples(dataset, cfg, seed) if cfg.goal_samples else None
-        ex_x, ex_raw, w = torch.empty((0, x.shape[1])), np.empty((0, raw.shape[1]), np.float32), teacher
-        if extra is not None:
-            problems = {k: v[extra["trajectory"]] for k, v in dataset.problems.items()}
-            encoded = dataset.task.encode(dataset.body, extra["posture"], as_problems(problems))
-            ex_x = torch.from_numpy(encoded.astype(np.float32))
-            ex_raw = extra[cfg.target].astype(np.float32)
-            w = np.concatenate([teacher, weights(ex_raw, extra["trajectory"])])
-        tensor = torch.from_numpy(w)
-        yield ex_x, torch.from_numpy(ex_raw / output_scale), tensor / float(tensor.mean())
-
-
-def ensemble_rows(
-    dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float, seeds: list[int]
-) -> tuple[EnsembleRows, list[torch.Generator]]:
-    """The seeds' pairs and splits, and each seed's generator as the split left it."""
-    n = len(dataset)
-    parts = seed_pairs(dataset, cfg, output_scale, seeds)
-    x, y, _ = next(parts)
-    xys, ws = [torch.cat([x, y], dim=1)], list[torch.Tensor]()
-    x_offset, w_offset, train, val, generators = list[int](), list[int](), [], [], []
-    for seed, (ex_x, ex_y, w) in zip(seeds, parts):
-        x_offset.append(sum(len(t) for t in xys))
-        w_offset.append(sum(len(t) for t in ws))
-        xys.append(torch.cat([ex_x, ex_y], dim=1))
-        ws.append(w)
-        generator = torch.Generator().manual_seed(seed)
-        train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
-        train.append(torch.cat([train_rows, torch.arange(n, n + len(ex_x))]))  # goal samples: training only
-        val.append(val_rows)
-        generators.append(generator)
-    rows = EnsembleRows(torch.cat(xys), x.shape[1], torch.cat(ws), n, x_offset, w_offset, train, val)
-    return rows, generators
-
-
-def check_ensemble(models: Sequence[Network], dataset: TeacherDataset, cfg: TrainingConfig, seeds: list[int]) -> None:
-    """What an ensemble cannot train (yet): relabel rounds, select, auxiliary losses."""
-    if cfg.relabel is not None:
-        raise NotImplementedError("training.relabel: the ensemble has no relabelling rounds; train with train_pairs")
+def check_ensemble(
+    models: Sequence[Network],
+    dataset: TeacherDataset,
+    cfg: TrainingConfig,
+    seeds: list[int],
+    planner: Planner | None = None,
+    rollout: RolloutConfig | None = None,
+) -> None:
+    """What an ensemble cannot train (yet): select, auxiliary losses; relabelling rounds
+    without their planner and rollout rule."""
+    if cfg.relabel is not None and (planner is None or rollout is None):
+        raise ValueError("training.relabel needs the run's planner and rollout config")
     if cfg.select is not None:
         raise NotImplementedError(
             "training.select: the ensemble keeps epochs by validation loss; train with train_pairs"
@@ -174,69 +95,6 @@ def param_groups(models: Sequence[Network], cfg: TrainingConfig, kernel: Kernel)
     if (marks < 0).any():
         raise AssertionError("an ensemble weight belongs to no optimizer group")
     return marks[0].long(), [float(g["lr"]) for g in optimizer.param_groups]
-
-
-class Validation:
-    """Each seed's validation loss (``weighting.mean_loss``) of stacked weights, over
-    chunks of every seed's validation rows at once (a seed's short chunks padded)."""
-
-    def __init__(self, rows: EnsembleRows, device: torch.device) -> None:
-        longest = max(len(v) for v in rows.val)
-        self.n_rows = [len(v) for v in rows.val]
-        self.index = torch.zeros((len(rows.val), longest), dtype=torch.long)
-        self.weight = torch.zeros((len(rows.val), longest))
-        for s, v in enumerate(rows.val):
-            self.index[s, : len(v)] = rows.x_index(s, v)
-            self.weight[s, : len(v)] = rows.w[rows.w_index(s, v).to(rows.w.device)].cpu()
-        self.index, self.weight, self.rows = self.index.to(device), self.weight.to(device), rows
-
-    def __call__(self, kernel: Kernel, weights: torch.Tensor) -> list[float]:
-        n_seeds, total = len(self.n_rows), torch.zeros(len(self.n_rows), dtype=torch.float64, device=weights.device)
-        n_in = self.rows.n_inputs
-        n_out = self.rows.xy.shape[1] - n_in
-        for lo in range(0, self.index.shape[1], VALIDATION_CHUNK):
-            idx = self.index[:, lo : lo + VALIDATION_CHUNK]
-            xy = self.rows.xy.index_select(0, idx.reshape(-1)).view(n_seeds, idx.shape[1], -1)
-            x, y = xy[..., :n_in], xy[..., n_in:]
-            w = self.weight[:, lo : lo + VALIDATION_CHUNK]
-            count = torch.tensor([min(max(n - lo, 0), idx.shape[1]) for n in self.n_rows], device=w.device)
-            sums = (w[..., None] * (kernel.forward(weights, x) - y) ** 2).sum((1, 2))
-            total += (sums / (count * n_out).clamp(min=1)).double() * count
-        return [t / max(1, n) for t, n in zip(total.tolist(), self.n_rows)]
-
-
-@dataclass
-class EpochPlan:
-    """One epoch's minibatches of every live seed, in its own order: global rows
-    ``index`` and loss weights ``weight`` (S, steps · batch; 0 past a seed's rows), and
-    per step each seed's row count (steps, S) and loss scale 1 / (rows · outputs)."""
-
-    index: torch.Tensor
-    weight: torch.Tensor
-    count: torch.Tensor
-    scale: torch.Tensor
-    n_batches: dict[int, int]
-    n_rows: dict[int, int]
-
-
-def draw_epoch(
-    rows: EnsembleRows, live: list[int], generators: list[torch.Generator], batch: int, device: torch.device
-) -> EpochPlan:
-    """Each live seed's shuffle, drawn from its generator as ``train_pairs`` draws it."""
-    n_seeds, n_out = len(rows.train), rows.xy.shape[1] - rows.n_inputs
-    orders = {s: rows.train[s][torch.randperm(len(rows.train[s]), generator=generators[s])] for s in live}
-    n_batches = {s: math.ceil(len(o) / batch) for s, o in orders.items()}
-    steps = max(n_batches.values())
-    index = torch.zeros((n_seeds, steps * batch), dtype=torch.int32 if len(rows.xy) < 2**31 else torch.long)
-    weight = torch.zeros((n_seeds, steps * batch), device=device)
-    count = torch.zeros((steps, n_seeds))
-    for s, order in orders.items():
-        index[s, : len(order)] = rows.x_index(s, order)
-        weight[s, : len(order)] = rows.w[rows.w_index(s, order).to(device)]
-        count[:, s] = (len(order) - torch.arange(steps) * batch).clamp(0, batch).float()
-    count = count.to(device)
-    scale = torch.where(count > 0, 1.0 / (count * n_out).clamp(min=1), 0.0)  # float32, as mean's 1 / numel
-    return EpochPlan(index.to(device), weight, count, scale, n_batches, {s: len(o) for s, o in orders.items()})
 
 
 def train_epoch(
@@ -282,75 +140,128 @@ def train_pairs_ensemble(
     on_epoch: Callable[[int, int, float], bool] | None = None,
     kernel: str = "auto",
     device: str | torch.device = "cpu",
+    planner: Planner | None = None,
+    rollout: RolloutConfig | None = None,
 ) -> list[TrainResult]:
     """Train ``models[i]`` with seed ``seeds[i]`` (each as ``train_pairs(models[i], dataset,
-    cfg, _, seeds[i])`` would, without relabelling) all at once; each model ends holding
-    its kept weights. ``checkpoint``: the ensemble's checkpoint, written after every epoch
-    and removed at the end; training resumes from it (same config, seeds and kernel).
-    ``on_epoch(i, epoch, seconds)`` may stop seed i (returning True). ``kernel``: "auto",
-    "bmm" or "vmap" (:func:`.ensemble_kernels.make_kernel`); ``device``: where the
-    stacked weights and the rows live (CPU by default; the draws stay on the CPU)."""
-    check_ensemble(models, dataset, cfg, seeds)
+    cfg, _, seeds[i], planner=planner, rollout=rollout)`` would) all at once; each model
+    ends holding its kept weights. Phase 0 trains on the teacher data, then each of
+    ``training.relabel``'s rounds adds every seed's own relabelled rows
+    (:mod:`.ensemble_relabel`) and trains a phase on them, as
+    :func:`~callosum.framework.learn.phases.phased_training` does for one seed.
+    ``checkpoint``: the ensemble's checkpoint, written after every epoch and removed at
+    the end, with each finished phase's result beside it until the end; training resumes
+    from them (same config, seeds and kernel). ``on_epoch(i, epoch, seconds)`` may stop
+    seed i's phase (returning True). ``kernel``: "auto", "bmm" or "vmap"
+    (:func:`.ensemble_kernels.make_kernel`); ``device``: where the stacked weights and the
+    rows live (CPU by default; the draws stay on the CPU)."""
+    from callosum.framework.learn.phases import merge_phases, phase_file
+
+    check_ensemble(models, dataset, cfg, seeds, planner, rollout)
     device = torch.device(device)
-    for m in models:
-        m.train()  # as fit does before each epoch (a network may prepare itself here)
     rows, generators = ensemble_rows(dataset, cfg, float(models[0].output_scale), seeds)
     net = make_kernel(models, kernel).to(device)
+    rows.to(device)
+    phases = [ensemble_phase(models, net, rows, generators, cfg, seeds, checkpoint, 0, on_epoch)]
+    relabel = cfg.relabel
+    for number in range(1, 1 + (relabel.rounds if relabel else 0)):
+        assert relabel is not None and planner is not None and rollout is not None  # check_ensemble
+        new = relabel_round(
+            models,
+            dataset,
+            planner,
+            rollout,
+            relabel,
+            target=cfg.target,
+            teacher_ids=rows.teacher_ids,
+            seeds=seeds,
+            number=number,
+        )
+        scale = float(models[0].output_scale)
+        extra = [None if r is None else new_pairs(r, dataset, cfg, scale, m) for r, m in zip(new, rows.weight_mean)]
+        rows = rows.grown(extra)
+        phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
+        results = ensemble_phase(models, net, rows, generators, phase_cfg, seeds, checkpoint, number, on_epoch)
+        for result, r in zip(results, new):
+            result.relabelled.append(0 if r is None else len(r.lengths))
+        phases.append(results)
+    if checkpoint is not None:
+        for number in range(len(phases)):
+            phase_file(checkpoint, number).unlink(missing_ok=True)
+    return [merge_phases([phase[s] for phase in phases]) for s in range(len(models))]
+
+
+def ensemble_phase(
+    models: Sequence[Network],
+    net: Kernel,
+    rows: EnsembleRows,
+    generators: list[torch.Generator],
+    cfg: TrainingConfig,
+    seeds: list[int],
+    checkpoint: Path | None,
+    number: int,
+    on_epoch: Callable[[int, int, float], bool] | None,
+) -> list[TrainResult]:
+    """One phase of every seed (:func:`fit_ensemble` from the models' weights as they
+    stand), or its stored result when an earlier attempt finished it."""
+    from callosum.framework.learn.phases import phase_file
+
+    config = {"training": cfg.model_dump(mode="json"), "seeds": list(seeds), "kernel": net.name, "phase": number}
+    done = None if checkpoint is None else phase_file(checkpoint, number)
+    saved = None if done is None else load_checkpoint(done)
+    if saved is not None and saved.get("config") == config:
+        for model, weights in zip(models, saved["models"]):
+            model.load_state_dict(weights)
+            model.eval()
+        for g, state in zip(generators, saved["generators"]):
+            g.set_state(state)
+        return [TrainResult(**r) for r in saved["results"]]
+    working = checkpoint
+    if checkpoint is not None and number:
+        working = checkpoint.with_name(f"{checkpoint.stem}.{number}{checkpoint.suffix}")
+    results = fit_ensemble(models, net, rows, generators, cfg, config, working, on_epoch)
+    if done is not None:
+        payload = {
+            "config": config,
+            "models": [m.state_dict() for m in models],
+            "generators": [g.get_state() for g in generators],
+            "results": [dataclasses.asdict(r) for r in results],
+        }
+        save_checkpoint(done, payload)
+    return results
+
+
+def fit_ensemble(
+    models: Sequence[Network],
+    net: Kernel,
+    rows: EnsembleRows,
+    generators: list[torch.Generator],
+    cfg: TrainingConfig,
+    config: dict[str, Any],
+    checkpoint: Path | None,
+    on_epoch: Callable[[int, int, float], bool] | None,
+) -> list[TrainResult]:
+    """Every seed's epoch loop at once (``loop.fit``'s, seed by seed,
+    :func:`.ensemble_loop.epoch_loop`): a fresh optimizer and weight average from the
+    models' weights; each seed's best epoch loaded back into its model."""
+    device = rows.xy.device
+    for m in models:
+        m.train()  # as fit does before each epoch (a network may prepare itself here)
     group, lrs = param_groups(models, cfg, net)
     flat = pack(net, models).to(device)
     optimizer = StackedOptimizer(cfg.optimizer, len(models), group.to(device), lrs, cfg.momentum)
     average = None if cfg.average is None else StackedAverage(flat, cfg.average)
-    validate = Validation(rows.to(device), device)
-    best = torch.zeros_like(flat)
-    states: list[dict[str, Any]] = [
-        {"epoch": 0, "best": math.inf, "bad": 0, "kept": False, "history": [], "seconds": 0.0, "active": True}
-        for _ in seeds
-    ]
-    config = {"training": cfg.model_dump(mode="json"), "seeds": list(seeds), "kernel": net.name}
-    saved, source = latest_checkpoint(checkpoint) if checkpoint is not None else (None, None)
-    if saved is not None and saved.get("config") == config:
-        flat, best, states = saved["flat"].to(device), saved["best"].to(device), saved["states"]
-        optimizer.load_state_dict(saved["optimizer"])
-        if average is not None:
-            average.load_state_dict(saved["average"])
-        for g, state in zip(generators, saved["generators"]):
-            g.set_state(state)
-        console.print(f"resuming the ensemble at epoch {max(s['epoch'] for s in states)} from {source}", markup=False)
-    with progress_bar(cfg.epochs, f"training {len(models)} seeds") as bar:
-        bar(max(s["epoch"] for s in states))
-        while any(s["active"] for s in states):
-            t0 = time.perf_counter()
-            live = [s for s, state in enumerate(states) if state["active"]]
-            plan = draw_epoch(rows, live, generators, cfg.batch_size, device)
-            train = train_epoch(net, rows, plan, flat, optimizer, average)
-            optimizer.decay(cfg.lr_decay)  # ExponentialLR.step after every epoch
-            kept = flat if average is None else average.weights  # the average is validated and kept
-            val = validate(net, kept)
-            share = (time.perf_counter() - t0) / len(live)
-            for s in live:
-                state = states[s]
-                state["seconds"] += share
-                state["history"].append((train[s], val[s]))
-                state["epoch"] += 1
-                if val[s] < state["best"] - 1e-12:
-                    state.update(best=val[s], bad=0, kept=True)
-                    best[s] = kept[s]
-                else:
-                    state["bad"] += 1
-                stop = on_epoch is not None and on_epoch(s, state["epoch"], state["seconds"])
-                state["active"] = not stop and state["epoch"] < cfg.epochs and state["bad"] < cfg.patience
-            if checkpoint is not None:
-                payload = {"config": config, "flat": flat.cpu(), "best": best.cpu(), "states": states}
-                payload["optimizer"] = {
-                    k: v.cpu() if torch.is_tensor(v) else v for k, v in optimizer.state_dict().items()
-                }
-                payload["generators"] = [g.get_state() for g in generators]
-                if average is not None:
-                    payload["average"] = {"weights": average.weights.cpu(), "counts": average.counts}
-                save_checkpoint(checkpoint, payload, keep_previous=True)
-            bar(1)
-            bar.note(f"{len(live)} seeds  val {min(val[s] for s in live):.3g}..{max(val[s] for s in live):.3g}")
-    return finish(models, net, best, states, rows, checkpoint)
+    validate = Validation(rows, device)
+
+    def epoch(live: list[int], _: int) -> list[float]:
+        return train_epoch(
+            net, rows, draw_epoch(rows, live, generators, cfg.batch_size, device), flat, optimizer, average
+        )
+
+    best, states = epoch_loop(
+        flat, optimizer, average, cfg, epoch, lambda w: validate(net, w), generators, config, checkpoint, on_epoch
+    )
+    return finish(models, net, best, states, [len(t) for t in rows.train], checkpoint)
 
 
 def finish(
@@ -358,10 +269,11 @@ def finish(
     net: Kernel,
     best: torch.Tensor,
     states: list[dict[str, Any]],
-    rows: EnsembleRows,
+    samples: Sequence[int],
     checkpoint: Path | None,
 ) -> list[TrainResult]:
-    """Load each seed's kept weights into its network; each seed's result."""
+    """Load each seed's kept weights into its network; each seed's result (``samples``:
+    its training samples per epoch)."""
     results = []
     views = net.views(best.cpu())
     for s, (model, state) in enumerate(zip(models, states)):
@@ -371,15 +283,14 @@ def finish(
         weights.update({name: views[name][s].clone() for name in trainable_names(model)})
         model.load_state_dict(weights)
         model.eval()
-        samples = len(rows.train[s])
         results.append(
             TrainResult(
                 [t for t, _ in state["history"]],
                 [v for _, v in state["history"]],
                 state["seconds"],
                 state["epoch"],
-                samples,
-                state["epoch"] * samples,
+                samples[s],
+                state["epoch"] * samples[s],
                 best=state["best"],
             )
         )

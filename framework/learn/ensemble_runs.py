@@ -6,8 +6,12 @@ arrays :func:`.trained.trained_network` stores (``param.*`` and the training met
 A run of the row then takes its network from the cache as if it had trained it alone,
 so it is keyed, scored, probed and stored exactly as today.
 
-The worker calls :func:`ensemble_reason` on a row's specs (None: the row can train as
-one) and then :func:`train_row` once before the row's runs, or inside the first of them.
+A seed's network is the same, bit for bit, in an ensemble of its row as in an ensemble
+of its own (tests/test_ensemble.py), so every run that can train in an ensemble does
+(:func:`.ensemble_rules.ensemble_trains`): alone (a row of one) or with its row, its numbers are the
+same. The runner hands a worker a row (:attr:`~callosum.framework.worker.Job.row`); the
+worker calls :func:`train_row` before the row's first run, and the row's other runs,
+queued behind it, find their networks in the cache.
 """
 
 from __future__ import annotations
@@ -17,9 +21,10 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
-from callosum.framework.learn.trained import build_network, network_meta, training_dataset
+from callosum.framework.learn.ensemble_rules import network_reason, spec_reason
+from callosum.framework.learn.trained import build_network, network_arrays, network_meta, training_dataset
 from callosum.framework.seeds import training_seed
-from callosum.framework.store.cache import cached_arrays
+from callosum.framework.store.cache import build_lock, cached_arrays, content_key
 from callosum.framework.store.metric import Metric
 
 if TYPE_CHECKING:
@@ -39,26 +44,40 @@ def _row_meta(spec: RunSpec) -> dict[str, Any]:
 
 def ensemble_reason(specs: Sequence[RunSpec]) -> str | None:
     """Why these runs cannot train as one ensemble (None: they can): they must be
-    network runs trained on pairs without relabelling or select, differing in their seed
-    alone (everything else of their network's cache key equal), seeds distinct."""
+    network runs trained on pairs without select, differing in their seed alone
+    (everything else of their network's cache key equal), seeds distinct."""
     if not specs:
         return "no runs"
     for spec in specs:
-        cfg = spec.training
-        if cfg is None:
-            return f"{spec.label}: not a network run"
-        if cfg.sequence is not None:
-            return f"{spec.label}: a recurrent network (trained through time)"
-        if cfg.relabel is not None:
-            return f"{spec.label}: training.relabel (the ensemble has no relabelling rounds yet)"
-        if cfg.select is not None:
-            return f"{spec.label}: training.select"
+        reason = spec_reason(spec)
+        if reason is not None:
+            return reason
     first = _row_meta(specs[0])
     if any(_row_meta(spec) != first for spec in specs[1:]):
         return "the runs differ in more than their seed"
     if len({spec.seed for spec in specs}) != len(specs):
         return "two runs share a seed"
     return None
+
+
+def row_key(spec: RunSpec) -> str:
+    """What the runs of one row share: their network's cache key but the seed."""
+    return content_key(_row_meta(spec))
+
+
+def seed_rows(specs: Sequence[RunSpec]) -> dict[str, tuple[RunSpec, ...]]:
+    """Each run's row (by run key): the runs of ``specs`` that may train as one ensemble
+    with it, one run per network (runs sharing a network, such as lesions of it, train
+    it once), in study order; runs in no row of two or more are left out."""
+    networks: dict[str, RunSpec] = {}
+    for spec in specs:
+        if ensemble_reason([spec]) is None:
+            networks.setdefault(content_key(network_meta(spec)), spec)
+    groups: dict[str, list[RunSpec]] = {}
+    for spec in networks.values():
+        groups.setdefault(row_key(spec), []).append(spec)
+    rows = {key: tuple(group) for key, group in groups.items() if len(group) > 1 and ensemble_reason(group) is None}
+    return {spec.key: rows[row_key(spec)] for spec in specs if row_key(spec) in rows}
 
 
 def _cached(spec: RunSpec) -> dict[str, np.ndarray] | None:
@@ -77,6 +96,44 @@ def _given(arrays: dict[str, np.ndarray]) -> Callable[[], dict[str, np.ndarray]]
     return lambda: arrays
 
 
+def _train(
+    specs: Sequence[RunSpec],
+    todo: list[int],
+    body: Body,
+    task: Task,
+    row_dir: Path,
+    planner: Planner | None,
+    builder: ArchitectureBuilder | None,
+    device: str,
+) -> dict[int, dict[str, np.ndarray]]:
+    """Train runs ``todo`` of the row as one ensemble; each one's arrays, cached under its key."""
+    from callosum.framework.learn.ensemble import train_pairs_ensemble
+    from callosum.framework.learn.ensemble_sequences import train_sequences_ensemble
+
+    spec0 = specs[todo[0]]
+    assert spec0.training is not None  # ensemble_reason: network runs
+    teacher = planner if planner is not None else spec0.component("planner")
+    dataset = training_dataset(spec0, body, task, teacher)
+    models = [build_network(specs[i], body, task, builder) for i in todo]
+    cfg = spec0.training
+    reason = next((r for r in (network_reason(m, cfg) for m in models) if r is not None), None)
+    if reason is not None:
+        raise ValueError(f"these runs cannot train as one ensemble: {reason}")
+    seeds = [training_seed(specs[i].seed) for i in todo]
+    row_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint = row_dir / "ensemble.pt"
+    if cfg.sequence is not None:
+        results = train_sequences_ensemble(models, dataset, cfg, seeds, checkpoint, device=device)
+    else:
+        results = train_pairs_ensemble(
+            models, dataset, cfg, seeds, checkpoint, device=device, planner=teacher, rollout=spec0.rollout
+        )
+    arrays = {}
+    for i, model, result in zip(todo, models, results):
+        arrays[i] = cached_arrays("network", network_meta(specs[i]), _given(network_arrays(model, result)))
+    return arrays
+
+
 def train_row(
     specs: Sequence[RunSpec],
     body: Body,
@@ -93,35 +150,19 @@ def train_row(
     built teacher and architecture (built here when not given)."""
     import torch
 
-    from callosum.framework.learn.ensemble import train_pairs_ensemble
-
     reason = ensemble_reason(specs)
     if reason is not None:
         raise ValueError(f"these runs cannot train as one ensemble: {reason}")
-    arrays: dict[int, dict[str, np.ndarray]] = {}
-    for i, spec in enumerate(specs):
-        found = _cached(spec)
-        if found is not None:
-            arrays[i] = found
-    todo = [i for i in range(len(specs)) if i not in arrays]
-    if todo:
-        spec0 = specs[todo[0]]
-        assert spec0.training is not None  # ensemble_reason: network runs
-        teacher = planner if planner is not None else spec0.component("planner")
-        dataset = training_dataset(spec0, body, task, teacher)
-        models = [build_network(specs[i], body, task, builder) for i in todo]
-        seeds = [training_seed(specs[i].seed) for i in todo]
-        row_dir.mkdir(parents=True, exist_ok=True)
-        results = train_pairs_ensemble(models, dataset, spec0.training, seeds, row_dir / "ensemble.pt", device=device)
-        for i, model, result in zip(todo, models, results):
-            names, steps, values = zip(*result.metrics)
-            trained = {f"param.{k}": v.numpy() for k, v in model.state_dict().items()}
-            trained |= {
-                "metric.name": np.array(names),
-                "metric.step": np.array(steps),
-                "metric.value": np.array(values),
-            }
-            arrays[i] = cached_arrays("network", network_meta(specs[i]), _given(trained))
+    # one row trains once: a second worker given a run of the row waits here, then finds it cached
+    with build_lock("ensemble", _row_meta(specs[0])):
+        arrays: dict[int, dict[str, np.ndarray]] = {}
+        for i, spec in enumerate(specs):
+            found = _cached(spec)
+            if found is not None:
+                arrays[i] = found
+        todo = [i for i in range(len(specs)) if i not in arrays]
+        if todo:
+            arrays |= _train(specs, todo, body, task, row_dir, planner, builder, device)
     out = []
     for i, spec in enumerate(specs):
         model = build_network(spec, body, task, builder)

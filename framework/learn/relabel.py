@@ -23,7 +23,8 @@ from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body, Planner, Task
+    from callosum.framework.contracts import Body, Planner, Problems, Task
+    from callosum.framework.drive.trajectories import Trajectories
     from callosum.framework.learn.networks import Network
 
 
@@ -37,6 +38,72 @@ class Relabelled:
     scored: np.ndarray
     lengths: np.ndarray
     problems: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Branches:
+    """One relabelling round's branch points: the chosen teacher tasks that branch
+    (``problems``), the network's own postures (``prefix``: its rollouts, NaN-padded)
+    and the step each branches at (``branch``), and the planner's problems from there
+    on (``onward``: the tasks, started at the branch posture)."""
+
+    problems: dict[str, np.ndarray]
+    prefix: np.ndarray
+    branch: np.ndarray
+    onward: Problems
+
+
+def branch_points(
+    model: Network,
+    body: Body,
+    task: Task,
+    teacher_problems: dict[str, np.ndarray],
+    rollout: RolloutConfig,
+    cfg: RelabelConfig,
+    *,
+    settle: int,
+    teacher_ids: np.ndarray,
+    rng: np.random.Generator,
+) -> Branches:
+    """Roll the network out on ``cfg.problems`` of the teacher tasks ``teacher_ids`` and
+    cut each rollout at a random step (``cfg.branch_from``: only from that fraction of
+    the rollout on; ``cfg.strict``: rollouts stop only at a strict reach); rollouts cut
+    at a posture out of bounds or in collision do not branch."""
+    chosen = rng.choice(teacher_ids, size=min(cfg.problems, len(teacher_ids)), replace=False)
+    problems = {k: v[chosen] for k, v in teacher_problems.items()}
+    own, _ = drive(model, body, task, as_problems(problems), rollout, settle=settle, strict=bool(cfg.strict))
+    last = own.lengths - 1
+    first = 1 if cfg.branch_from is None else np.maximum(np.ceil(cfg.branch_from * last).astype(np.int64), 1)
+    branch = np.minimum(rng.integers(first, np.maximum(last, 1) + 1), last)
+    q = own.postures[np.arange(len(chosen)), branch]
+    ok = (branch >= 1) & body.in_bounds(q) & (body.classify(q) == 0)
+    rows = {k: v[ok] for k, v in problems.items()}
+    prefix = own.postures[ok][:, : int(branch[ok].max(initial=0))]  # the steps before each branch, no more
+    return Branches(rows, prefix, branch[ok], as_problems({**rows, "start": q[ok]}))
+
+
+def continued(
+    branches: Branches, plan: Trajectories, body: Body, task: Task, *, strict: bool, target: str
+) -> Relabelled | None:
+    """The relabelled sequences of ``branches`` given the planner's ``plan`` from each
+    branch point (one trajectory per ``branches.onward`` row): the network's own postures
+    up to the branch, then the planner's way on, for the branches whose continuation
+    reaches the goal (``strict``: under the strict reading); None when none does."""
+    good = score(body, task, branches.onward, plan, strict).outcome == "reached"
+    if not good.any():
+        return None
+    prefix_q, branch = branches.prefix[good], branches.branch[good]
+    on = trajectory_samples(plan.subset(good), np.zeros(int(good.sum()), dtype=np.int64), 0)
+    # prefix samples (network's postures before b), then the planner's, per sequence
+    before = np.arange(prefix_q.shape[1])[None, :] < branch[:, None]
+    seq_of = np.concatenate([np.nonzero(before)[0], on["trajectory"]])
+    part = np.concatenate([np.zeros(int(before.sum()), dtype=np.int64), np.ones(len(on["trajectory"]), dtype=np.int64)])
+    order = np.lexsort((part, seq_of))  # stable within each part: steps stay in order
+    posture = np.concatenate([prefix_q[before], on["posture"]])[order]
+    teacher = np.concatenate([np.zeros((int(before.sum()), prefix_q.shape[-1])), on[target]])[order]
+    scored = part[order].astype(bool)
+    lengths = np.bincount(seq_of, minlength=len(branch))
+    return Relabelled(posture, teacher, scored, lengths, {k: v[good] for k, v in branches.problems.items()})
 
 
 def own_rollout_sequences(
@@ -54,35 +121,11 @@ def own_rollout_sequences(
     rng: np.random.Generator,
 ) -> Relabelled | None:
     """Relabelled sequences for ``cfg.problems`` of the teacher tasks ``teacher_ids``
-    (``target``: the teacher output field, as in the teacher data); None when the
-    planner reached the goal from none of the branch points. ``cfg.strict``: the
-    rollouts stop, and the planner's continuations count, only where the goal is
-    reached under the task's strict reading; ``cfg.branch_from``: branch steps only from
-    that fraction of each rollout on."""
-    chosen = rng.choice(teacher_ids, size=min(cfg.problems, len(teacher_ids)), replace=False)
-    problems = {k: v[chosen] for k, v in teacher_problems.items()}
-    strict = bool(cfg.strict)
-    own, _ = drive(model, body, task, as_problems(problems), rollout, settle=settle, strict=strict)
-    last = own.lengths - 1
-    first = 1 if cfg.branch_from is None else np.maximum(np.ceil(cfg.branch_from * last).astype(np.int64), 1)
-    branch = np.minimum(rng.integers(first, np.maximum(last, 1) + 1), last)
-    q = own.postures[np.arange(len(chosen)), branch]
-    ok = (branch >= 1) & body.in_bounds(q) & (body.classify(q) == 0)
-    rows = {k: v[ok] for k, v in problems.items()}
-    onward = as_problems({**rows, "start": q[ok]})
-    plan = planner.plan(body, task, onward)
-    good = score(body, task, onward, plan, strict).outcome == "reached"
-    if not good.any():
-        return None
-    prefix_q, branch = own.postures[ok][good], branch[ok][good]
-    on = trajectory_samples(plan.subset(good), np.zeros(int(good.sum()), dtype=np.int64), 0)
-    # prefix samples (network's postures before b), then the planner's, per sequence
-    before = np.arange(prefix_q.shape[1])[None, :] < branch[:, None]
-    seq_of = np.concatenate([np.nonzero(before)[0], on["trajectory"]])
-    part = np.concatenate([np.zeros(int(before.sum()), dtype=np.int64), np.ones(len(on["trajectory"]), dtype=np.int64)])
-    order = np.lexsort((part, seq_of))  # stable within each part: steps stay in order
-    posture = np.concatenate([prefix_q[before], on["posture"]])[order]
-    teacher = np.concatenate([np.zeros((int(before.sum()), q.shape[-1])), on[target]])[order]
-    scored = part[order].astype(bool)
-    lengths = np.bincount(seq_of, minlength=len(branch))
-    return Relabelled(posture, teacher, scored, lengths, {k: v[good] for k, v in rows.items()})
+    (``target``: the teacher output field, as in the teacher data): :func:`branch_points`,
+    the planner on from each, :func:`continued`; None when the planner reached the goal
+    from none of the branch points."""
+    branches = branch_points(
+        model, body, task, teacher_problems, rollout, cfg, settle=settle, teacher_ids=teacher_ids, rng=rng
+    )
+    plan = planner.plan(body, task, branches.onward)
+    return continued(branches, plan, body, task, strict=bool(cfg.strict), target=target)

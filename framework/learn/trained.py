@@ -22,6 +22,7 @@ from callosum.framework.store.metric import Metric
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import ArchitectureBuilder, Body, Planner, Task
+    from callosum.framework.learn.loop import TrainResult
     from callosum.framework.learn.networks import Network
     from callosum.framework.study import RunSpec
 
@@ -46,26 +47,28 @@ def trained_network(
     model = build_network(spec, body, task, builder)
 
     def train() -> dict[str, np.ndarray]:
+        from callosum.framework.learn.ensemble import train_pairs_ensemble
+        from callosum.framework.learn.ensemble_rules import ensemble_trains
+        from callosum.framework.learn.ensemble_sequences import train_sequences_ensemble
         from callosum.framework.learn.sequences import train_sequences
         from callosum.framework.learn.training import train_pairs
 
-        assert spec.training is not None  # a network run: RunSpec fills its training config in
+        cfg = spec.training
+        assert cfg is not None  # a network run: RunSpec fills its training config in
         teacher = planner if planner is not None else spec.component("planner")
         dataset = training_dataset(spec, body, task, teacher)
         checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
-        if spec.training.sequence is None:
-            result = train_pairs(model, dataset, spec.training, checkpoint, seed, planner=teacher, rollout=spec.rollout)
+        rollout = spec.rollout
+        ensemble = run_dir / "ensemble.pt"
+        if ensemble_trains(spec, model) and cfg.sequence is not None:  # a row of one: as in its row's ensemble
+            result = train_sequences_ensemble([model], dataset, cfg, [seed], ensemble)[0]
+        elif ensemble_trains(spec, model):
+            result = train_pairs_ensemble([model], dataset, cfg, [seed], ensemble, planner=teacher, rollout=rollout)[0]
+        elif cfg.sequence is not None:
+            result = train_sequences(model, dataset, cfg, checkpoint, seed, planner=teacher, rollout=rollout)
         else:
-            result = train_sequences(
-                model, dataset, spec.training, checkpoint, seed, planner=teacher, rollout=spec.rollout
-            )
-        names, steps, values = zip(*result.metrics)
-        arrays = {f"param.{k}": v.numpy() for k, v in model.state_dict().items()}
-        return arrays | {
-            "metric.name": np.array(names),
-            "metric.step": np.array(steps),
-            "metric.value": np.array(values),
-        }
+            result = train_pairs(model, dataset, cfg, checkpoint, seed, planner=teacher, rollout=rollout)
+        return network_arrays(model, result)
 
     arrays = cached_arrays("network", network_meta(spec), train)
     model.load_state_dict(
@@ -73,6 +76,13 @@ def trained_network(
     )
     columns = (arrays["metric.name"].tolist(), arrays["metric.step"].tolist(), arrays["metric.value"].tolist())
     return model, [Metric(*m) for m in zip(*columns)]
+
+
+def network_arrays(model: Network, result: TrainResult) -> dict[str, np.ndarray]:
+    """What the trained-network cache holds of a run: its weights and training metrics."""
+    names, steps, values = zip(*result.metrics)
+    arrays = {f"param.{k}": v.detach().cpu().numpy() for k, v in model.state_dict().items()}
+    return arrays | {"metric.name": np.array(names), "metric.step": np.array(steps), "metric.value": np.array(values)}
 
 
 def network_meta(spec: RunSpec) -> dict[str, Any]:

@@ -38,6 +38,7 @@ class ProbeJob:
     probe: ComponentRef
     run_dir: Path
     db_url: str | None = None  # where earlier probe results of the run are read
+    weights: Path | None = None  # the run's weights file, when not run_dir/weights.pt (a reference run's)
 
     @property
     def key(self) -> str:
@@ -68,7 +69,8 @@ def context(job: ProbeJob, model: Network | None = None) -> ProbeContext:
     body, task = spec.component("body"), spec.component("task")
     rng = np.random.default_rng([spec.seed, _PROBES, int(job.key[:12], 16)])
     if model is None:
-        model = scored_network(spec, body, task, weights=job.run_dir / "weights.pt", run_dir=job.run_dir).model
+        weights = job.weights or job.run_dir / "weights.pt"
+        model = scored_network(spec, body, task, weights=weights, run_dir=job.run_dir).model
     assert spec.rollout is not None  # probes run on network runs, whose rollout RunSpec fills in
     return ProbeContext(
         spec=spec,
@@ -189,19 +191,32 @@ def parse_sets(pairs: list[str]) -> dict[str, Any]:
     return params
 
 
+def reference_run_dir(db_url: str, key: str) -> Path:
+    """Where a probe of reference run ``key`` writes its files: ``runs/reference/KEY``
+    beside a SQLite database (so that they move together), else under the working directory."""
+    from callosum.framework.store.paths import DEFAULT_ARTIFACTS, artifact_root
+
+    return (artifact_root(db_url) or Path.cwd()) / DEFAULT_ARTIFACTS / "reference" / key
+
+
 def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = print) -> bool:
     """``callosum probe RUN NAME [--set k=v]``: run one probe config on a finished run
-    (skipped if that config is already done there); True unless the probe failed."""
+    (skipped if that config is already done there); True unless the probe failed. A run
+    ``db_url`` lacks is looked up in the reference bundle: its verified weights are
+    probed, the result recorded in ``db_url``, the probe's files written under
+    ``runs/reference/KEY`` beside that database (:func:`reference_run_dir`)."""
     from pydantic import ValidationError
 
     from callosum.framework.store import results
+    from callosum.framework.store.sources import run_source
     from callosum.framework.plugins import PluginError
 
-    spec = results.run_spec(run, db=db_url)
+    source = run_source(run, db_url)
+    spec = results.run_spec(run, db=source.db)
     key = spec.key
     if spec.architecture is None:
         raise ProbeUsageError(f"run {key} trained no network: probes need one")
-    weights = results.artifacts(key, db=db_url, name="weights")
+    weights = results.artifacts(key, db=source.db, name="weights")
     if not weights:
         raise ProbeUsageError(f"run {key} has no weights artifact")
     try:
@@ -211,12 +226,18 @@ def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = pri
         raise ProbeUsageError(str(exc)) from None
     except ValidationError as exc:
         raise ProbeUsageError("\n".join(f"--set {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()))
-    job = ProbeJob(
-        spec, ComponentRef(name=name, params=params, code=code_of(component.factory)), weights[0].parent, db_url
-    )
+    ref = ComponentRef(name=name, params=params, code=code_of(component.factory))
+    if source.bundle is None:
+        job = ProbeJob(spec, ref, weights[0].parent, db_url)
+    else:  # its weights verified against their checksum; its files beside your database
+        verified = results.artifact(key, "weights", db=source.db)
+        job = ProbeJob(spec, ref, reference_run_dir(db_url, key), db_url, weights=verified)
     reason = component.build(params).unfit(shape(spec))
     if reason:
         raise ProbeUsageError(f"probe {name!r} does not fit run {key}: {reason}")
+    if source.bundle is not None and (key, job.key) in store.finished(source.bundle.engine, [key]):
+        say(f"probe {name} {job.key[:8]} on run {key[:8]} [reference]: already done in {source.bundle.describe()}")
+        return True
     engine = db.connect(db_url)
     if (spec.key, job.key) in store.finished(engine, [spec.key]):
         say(f"probe {name} {job.key[:8]} on run {key[:8]}: already done")

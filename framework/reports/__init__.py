@@ -15,6 +15,7 @@ without loading torch or pandas). A report's ``--help`` is its module's docstrin
 - :mod:`~callosum.framework.reports.idle_arm`: the idle arm of visual-target failures
 - :mod:`~callosum.framework.reports.loss_share`: a training's loss per kind of problem
 - :mod:`~callosum.framework.reports.modular_gate`: the modular net's gate against clearance
+- :mod:`~callosum.framework.reports.pages`: the results pages' command blocks, printed afresh
 - :mod:`~callosum.framework.reports.stopped_short`: how far off stopped networks rest
 - :mod:`~callosum.framework.reports.visual_to_touch`: somatotopic against visual fields
 
@@ -140,6 +141,17 @@ REPORTS: dict[str, Report] = {
             "The modular net's gate weight against the body's clearance, per network.",
             "modular_gate",
             (DB, study("modular"), figure("the binned gate-against-clearance curves")),
+        ),
+        Report(
+            "pages",
+            "The results pages' command blocks printed afresh from a results database.",
+            "pages",
+            (
+                arg("pages", nargs="*", help="The pages (default: every .md file of --docs)."),
+                arg("--docs", default="docs/results", help="The folder of results pages."),
+                arg("--db", default=None, help="SQLAlchemy URL passed to every block's command (default: theirs)."),
+                arg("--check", action="store_true", help="Write nothing; exit 1 if a page would change."),
+            ),
         ),
         Report(
             "stopped-short",

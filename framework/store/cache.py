@@ -119,6 +119,16 @@ def cached_arrays(
         return _build(record_path, array_path, meta, build, mmap)
 
 
+def build_lock(
+    kind: str, meta: dict[str, Any], directory: Path | None = None
+) -> contextlib.AbstractContextManager[None]:
+    """An exclusive lock named by ``kind`` and ``meta`` in the cache folder, for work that
+    builds several entries at once (a row's networks): one process does it, the others
+    wait and then find the entries built."""
+    path = Path(directory or cache_dir()) / f"{kind}-{content_key(meta)}.lock"
+    return _build_lock(path)
+
+
 @contextlib.contextmanager
 def _build_lock(path: Path):
     """An exclusive advisory lock on ``path`` (POSIX); elsewhere, no lock."""

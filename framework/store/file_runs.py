@@ -69,15 +69,22 @@ def _file_configs(study: str, recorded: str, root: Path | None, newest: datetime
     """(key, resolved config, code ids, label) of each run of the study file as it
     stands, or None (no such file, not valid, or changed after ``newest``, its newest
     current run's start)."""
-    path = Path(recorded)
-    if not path.is_file() and not path.is_absolute() and root is not None:
-        path = root / recorded
-    if not recorded or not path.is_file():
+    path = study_file(recorded, root)
+    if path is None:
         return None
     stat = path.stat()
     if newest is not None and datetime.fromtimestamp(stat.st_mtime, timezone.utc) > newest:
         return None
     return _parsed(study, str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+
+
+def study_file(recorded: str, root: Path | None) -> Path | None:
+    """The study file recorded as ``recorded``: from the working directory, else (a
+    relative path) under ``root``, a SQLite database's folder; None when it is not there."""
+    path = Path(recorded)
+    if not path.is_file() and not path.is_absolute() and root is not None:
+        path = root / recorded
+    return path if recorded and path.is_file() else None
 
 
 @lru_cache(maxsize=8)

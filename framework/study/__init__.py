@@ -13,7 +13,7 @@ names, labels and artifact folders, :mod:`.load` the reading that ties them toge
 """
 
 from callosum.framework.study.errors import StudyError
-from callosum.framework.study.load import load_study, parse_study
+from callosum.framework.study.load import load_study, parse_study, study_header
 from callosum.framework.study.spec import COMPONENT_FIELDS, ComponentRef, EvaluationConfig, RunSpec, Study
 from callosum.framework.study.toml_lines import locate_line
 
@@ -27,4 +27,5 @@ __all__ = [
     "load_study",
     "locate_line",
     "parse_study",
+    "study_header",
 ]

@@ -14,11 +14,11 @@ import difflib
 import itertools
 import os
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 from pydantic_core import PydanticCustomError
 
 from callosum.framework.plugins import Registry, registry as default_registry
@@ -36,8 +36,17 @@ from callosum.framework.study.expand import (
     site_name,
     sweep_entries,
 )
-from callosum.framework.study.names import name_problem
-from callosum.framework.study.spec import ComponentRef, RunSpec, Study
+from callosum.framework.study.names import Baseline, name_problem
+from callosum.framework.study.spec import DEVICE_PATTERN, ComponentRef, RunSpec, Study
+
+
+def _baseline(text: str) -> str:
+    """A baseline as written (:class:`~callosum.framework.study.names.Baseline`), its form checked."""
+    try:
+        Baseline.parse(text)
+    except ValueError as exc:
+        raise PydanticCustomError("baseline", str(exc)) from None
+    return text
 
 
 class _StudyFile(BaseModel):
@@ -54,6 +63,12 @@ class _StudyFile(BaseModel):
     sweep: dict[str, Any] = {}
     reference: dict[str, dict[str, float]] = Field(
         default_factory=dict, description="published figures by run label, shown beside results"
+    )
+    baselines: list[Annotated[str, AfterValidator(_baseline)]] = Field(
+        default_factory=list, description="reference runs shown beside the study's: STUDY or STUDY:LABEL"
+    )
+    device: Annotated[str, Field(pattern=DEVICE_PATTERN)] = Field(
+        "cpu", description="where networks train: 'cpu' (default) or 'cuda' / 'cuda:N' (a GPU; never required)"
     )
 
     @field_validator("name")
@@ -127,19 +142,53 @@ def _header_problems(exc: ValidationError) -> list[Problem]:
     return found
 
 
+def study_header(path: str | Path) -> _StudyFile:
+    """The top level of study file ``path`` (over the files it extends): name,
+    description, reference figures, baselines; its runs neither expanded nor checked.
+    Raises :class:`StudyError`."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+        raw = tomllib.loads(text)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise StudyError([f"{path}: {exc}"]) from None
+    errors = Errors(str(path), text)
+    raw = compose(raw, Path(path), errors)
+    try:
+        return _StudyFile.model_validate(raw)
+    except ValidationError as exc:
+        errors.add_all(_header_problems(exc), lambda loc: loc)
+        raise StudyError(errors.messages) from None
+
+
+BaselineCheck = Callable[[list[Baseline]], list[tuple[int | None, str]]]
+"""Why each baseline names no reference runs: (its index, or None for all of them, and
+why); the store's :func:`~callosum.framework.store.sources.baseline_problems` checks them
+against the reference bundle."""
+
+
+def _check_baselines(baselines: list[str], check: BaselineCheck, errors: Errors) -> None:
+    for index, problem in check([Baseline.parse(b) for b in baselines]):
+        errors.at(("baselines",) if index is None else ("baselines", index), problem)
+
+
 def load_study(
-    path: str | Path, registry: Registry | None = None, overrides: Sequence[str] = (), trust_scheduler: bool = False
+    path: str | Path,
+    registry: Registry | None = None,
+    overrides: Sequence[str] = (),
+    trust_scheduler: bool = False,
+    check_baselines: BaselineCheck | None = None,
 ) -> Study:
     """Read and validate a study file; raises :class:`StudyError` listing every problem.
     ``overrides`` are ``--set KEY=VALUE`` pairs, ``trust_scheduler`` is
-    ``--trust-scheduler`` (see :func:`parse_study`)."""
+    ``--trust-scheduler``, ``check_baselines`` checks the ``baselines`` against the
+    reference bundle (see :func:`parse_study`)."""
     try:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise StudyError([f"{path}: file not found"]) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise StudyError([f"{path}: cannot read: {exc}"]) from None
-    return parse_study(text, path, registry, overrides, trust_scheduler)
+    return parse_study(text, path, registry, overrides, trust_scheduler, check_baselines)
 
 
 def _trusting(executor: dict[str, Any], reg: Registry) -> dict[str, Any]:
@@ -157,6 +206,7 @@ def parse_study(
     registry: Registry | None = None,
     overrides: Sequence[str] = (),
     trust_scheduler: bool = False,
+    check_baselines: BaselineCheck | None = None,
 ) -> Study:
     """Validate study ``text`` (``path`` is used in messages); see :func:`load_study`.
 
@@ -166,7 +216,12 @@ def parse_study(
     ``--set dotted.key=VALUE: message``, and it is part of the run's resolved config.
 
     ``trust_scheduler`` sets ``trusted = true`` in the ``[executor]`` table of an executor
-    whose config has that field (``dask``: a scheduler that is not loopback)."""
+    whose config has that field (``dask``: a scheduler that is not loopback).
+
+    ``baselines`` (``["table1", "table1:posture-to-posture"]``: reference runs shown beside
+    the study's) are checked for their form here, and, given ``check_baselines`` (the
+    command line passes the store's), against the reference bundle: each problem one
+    located line."""
     reg = registry or default_registry()
     errors = Errors(str(path), text)
     try:
@@ -182,6 +237,8 @@ def parse_study(
         header = None
         errors.add_all(_header_problems(exc), lambda loc: loc)
 
+    if header is not None and header.baselines and check_baselines is not None:
+        _check_baselines(header.baselines, check_baselines, errors)
     defaults: dict[str, Any] = raw["defaults"] if isinstance(raw.get("defaults"), dict) else {}
     runs: list[Any] = raw["runs"] if isinstance(raw.get("runs"), list) else []
     seed = raw.get("seed", 0)
@@ -239,6 +296,8 @@ def parse_study(
         name=header.name,
         description=header.description,
         reference=header.reference,
+        baselines=header.baselines,
+        device=header.device,
         path=Path(path),
         executor=executor,
         runs=specs,

@@ -13,12 +13,17 @@ name, so no name, checked or not (a :class:`Study` built in code is never checke
 reaches outside ``ARTIFACTS`` or past a file-name limit. Two studies that share a run
 (the probe study repeats the tables' trainings) keep their own copies of its files.
 ``callosum show RUN`` prints where a run's files are.
+
+A study's baselines (``baselines = ["table1", "table1:posture-to-posture"]``) name runs of
+the reference bundle shown beside its own: a reference study, or one label of it, after a
+colon (:class:`Baseline`; a study name has no colon, a label may).
 """
 
 from __future__ import annotations
 
 import hashlib
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 NAME_MAX = 100
@@ -61,3 +66,30 @@ def run_folder(artifacts: Path, study: str, key: str) -> Path:
     if not _KEY.fullmatch(key):
         raise ValueError(f"run key {key!r} is no hexadecimal hash")
     return Path(artifacts) / study_folder(study) / key
+
+
+BASELINE_RULE = "expected STUDY or STUDY:LABEL (a reference study, and optionally one label of its runs)"
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """A study's baseline: a reference study's runs (``"table1"``), or only those of one
+    label (``"table1:posture-to-posture"``)."""
+
+    study: str
+    label: str | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> Baseline:
+        """The baseline ``text`` names; ValueError saying why it names none."""
+        study, sep, label = text.partition(":")
+        study, label = study.strip(), label.strip()
+        if not study or (sep and not label):
+            raise ValueError(BASELINE_RULE)
+        problem = name_problem(study) or (label_problem(label) if label else None)
+        if problem is not None:
+            raise ValueError(f"{BASELINE_RULE}: {problem}")
+        return cls(study, label or None)
+
+    def __str__(self) -> str:
+        return self.study if self.label is None else f"{self.study}:{self.label}"

@@ -186,6 +186,9 @@ class RunSpec(BaseModel):
         return (registry or default_registry()).get(COMPONENT_FIELDS[field], ref.name).build(ref.params, *context)
 
 
+DEVICE_PATTERN = r"^(cpu|cuda(:[0-9]+)?)$"  # a torch device a study may train on
+
+
 class Study(BaseModel):
     """A validated study: its executor and its expanded runs, in deterministic order."""
 
@@ -197,3 +200,5 @@ class Study(BaseModel):
     executor: ComponentRef
     runs: list[RunSpec]
     reference: dict[str, dict[str, float]] = {}
+    baselines: list[str] = []  # reference runs shown beside the study's (STUDY or STUDY:LABEL)
+    device: str = "cpu"  # where networks train (not part of any key: float-close, not bit-identical, on a GPU)

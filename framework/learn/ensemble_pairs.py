@@ -1,0 +1,226 @@
+"""A pair ensemble's rows (issue 31): every seed's (input, scaled teacher output, loss
+weight) rows in shared tensors, the teacher set's rows stored once (:class:`EnsembleRows`,
+:func:`ensemble_rows`), each seed's epoch of minibatches drawn from its own generator
+(:func:`draw_epoch`), and each seed's validation loss of stacked weights
+(:class:`Validation`); :mod:`.ensemble` trains on them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Iterator, Sequence
+
+import numpy as np
+import torch
+
+from callosum.framework.configs import TrainingConfig
+from callosum.framework.contracts import as_problems
+from callosum.framework.learn.datasets import TeacherDataset
+from callosum.framework.learn.pairs import ENCODE_CHUNK, goal_samples, split_by_trajectory
+from callosum.framework.learn.weighting import loss_weights, subset_weights
+
+if TYPE_CHECKING:
+    from callosum.framework.learn.ensemble_kernels import Kernel
+
+VALIDATION_CHUNK = 65536  # rows per seed per validation forward, as weighting.mean_loss
+
+
+@dataclass
+class EnsembleRows:
+    """Every seed's pairs in shared tensors: ``xy`` holds each row's input and scaled
+    teacher output side by side (one gather per minibatch), first the teacher set's rows
+    0 … n−1 (the same for every seed), then each seed's own rows (goal samples, then
+    relabelled rows), seed after seed; ``w`` each seed's loss weights, seed after seed
+    (each normalised by its own mean, ``weight_mean``). ``train``/``val``: each seed's rows
+    in its own numbering (that of its ``dataset_tensors``); ``teacher_ids``: the teacher
+    trajectories of its training split (the tasks its relabelling rounds roll out)."""
+
+    xy: torch.Tensor
+    n_inputs: int
+    w: torch.Tensor
+    n: int
+    x_offset: list[int]
+    w_offset: list[int]
+    train: list[torch.Tensor]
+    val: list[torch.Tensor]
+    weight_mean: list[float]
+    teacher_ids: list[np.ndarray]
+
+    def x_index(self, s: int, local: torch.Tensor) -> torch.Tensor:
+        return torch.where(local < self.n, local, local + (self.x_offset[s] - self.n))
+
+    def w_index(self, s: int, local: torch.Tensor) -> torch.Tensor:
+        return local + self.w_offset[s]
+
+    def seed_rows(self, s: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Seed ``s``'s own ``xy`` rows (past the teacher set's) and all its weights."""
+        last = s + 1 == len(self.x_offset)
+        x_end = len(self.xy) if last else self.x_offset[s + 1]
+        w_end = len(self.w) if last else self.w_offset[s + 1]
+        return self.xy[self.x_offset[s] : x_end], self.w[self.w_offset[s] : w_end]
+
+    def grown(self, extra: Sequence[tuple[torch.Tensor, torch.Tensor] | None]) -> EnsembleRows:
+        """These rows with each seed's new rows (``extra[s]``: rows and weights, or None)
+        after its own, numbered on from its last row, and taken into its training rows
+        (last, as ``train_pairs`` appends them)."""
+        device = self.xy.device
+        xys, ws = [self.xy[: self.n]], list[torch.Tensor]()
+        x_offset, w_offset, train = list[int](), list[int](), list[torch.Tensor]()
+        for s, more in enumerate(extra):
+            own_x, own_w = self.seed_rows(s)
+            x_offset.append(sum(len(t) for t in xys))
+            w_offset.append(sum(len(t) for t in ws))
+            local = self.n + len(own_x)  # the seed's next row number
+            if more is None:
+                xys.append(own_x)
+                ws.append(own_w)
+                train.append(self.train[s])
+                continue
+            xys.append(torch.cat([own_x, more[0].to(device)]))
+            ws.append(torch.cat([own_w, more[1].to(device)]))
+            train.append(torch.cat([self.train[s], torch.arange(local, local + len(more[0]))]))
+        return EnsembleRows(
+            torch.cat(xys), self.n_inputs, torch.cat(ws), self.n, x_offset, w_offset, train, self.val,
+            self.weight_mean, self.teacher_ids,
+        )  # fmt: skip
+
+    def to(self, device: torch.device) -> EnsembleRows:
+        self.xy, self.w = self.xy.to(device), self.w.to(device)
+        return self
+
+
+def seed_pairs(
+    dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float, seeds: list[int]
+) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor, float]]:
+    """:func:`~callosum.framework.learn.pairs.dataset_tensors` of every seed, the teacher
+    set encoded once: yields the teacher rows' ``(x, y)`` first, then each seed's
+    goal-sample rows ``(x, y)``, all its weights ``w`` and their mean before normalising
+    (``Pairs.weight_mean``), bit for bit dataset_tensors' (tests/test_ensemble.py)."""
+    n = len(dataset)
+    x = torch.empty((n, dataset.task.n_inputs), dtype=torch.float32)
+    for lo in range(0, n, ENCODE_CHUNK):
+        x[lo : min(lo + ENCODE_CHUNK, n)] = torch.from_numpy(dataset.inputs(slice(lo, min(lo + ENCODE_CHUNK, n))))
+    raw = np.asarray(dataset.arrays[cfg.target], dtype=np.float32)
+    traj = np.asarray(dataset.arrays["trajectory"], dtype=np.int64)
+    per_problem = None
+    if cfg.subset_weights:
+        per_problem = subset_weights(dataset.task, cfg.subset_weights, as_problems(dataset.problems))
+
+    def weights(raw: np.ndarray, traj: np.ndarray) -> np.ndarray:
+        w = loss_weights(raw, cfg.loss_floor)  # row by row: the teacher rows' part is computed once
+        return w if per_problem is None else (w * per_problem[traj]).astype(np.float32)
+
+    teacher = weights(raw, traj)
+    yield x, torch.from_numpy(raw / output_scale), torch.empty(0), math.nan
+    for seed in seeds:
+        extra = goal_samples(dataset, cfg, seed) if cfg.goal_samples else None
+        ex_x, ex_raw, w = torch.empty((0, x.shape[1])), np.empty((0, raw.shape[1]), np.float32), teacher
+        if extra is not None:
+            problems = {k: v[extra["trajectory"]] for k, v in dataset.problems.items()}
+            encoded = dataset.task.encode(dataset.body, extra["posture"], as_problems(problems))
+            ex_x = torch.from_numpy(encoded.astype(np.float32))
+            ex_raw = extra[cfg.target].astype(np.float32)
+            w = np.concatenate([teacher, weights(ex_raw, extra["trajectory"])])
+        tensor = torch.from_numpy(w)
+        mean = float(tensor.mean())
+        yield ex_x, torch.from_numpy(ex_raw / output_scale), tensor / mean, mean
+
+
+def ensemble_rows(
+    dataset: TeacherDataset, cfg: TrainingConfig, output_scale: float, seeds: list[int]
+) -> tuple[EnsembleRows, list[torch.Generator]]:
+    """The seeds' pairs and splits, and each seed's generator as the split left it."""
+    n = len(dataset)
+    parts = seed_pairs(dataset, cfg, output_scale, seeds)
+    x, y, _, _ = next(parts)
+    xys, ws = [torch.cat([x, y], dim=1)], list[torch.Tensor]()
+    x_offset, w_offset, train, val, generators = list[int](), list[int](), [], [], []
+    means, teacher_ids = list[float](), list[np.ndarray]()
+    traj = np.asarray(dataset.arrays["trajectory"], dtype=np.int64)
+    for seed, (ex_x, ex_y, w, mean) in zip(seeds, parts):
+        x_offset.append(sum(len(t) for t in xys))
+        w_offset.append(sum(len(t) for t in ws))
+        xys.append(torch.cat([ex_x, ex_y], dim=1))
+        ws.append(w)
+        generator = torch.Generator().manual_seed(seed)
+        train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
+        train.append(torch.cat([train_rows, torch.arange(n, n + len(ex_x))]))  # goal samples: training only
+        val.append(val_rows)
+        generators.append(generator)
+        means.append(mean)
+        teacher_ids.append(np.unique(traj[train_rows.numpy()]))
+    rows = EnsembleRows(
+        torch.cat(xys), x.shape[1], torch.cat(ws), n, x_offset, w_offset, train, val, means, teacher_ids
+    )
+    return rows, generators
+
+
+class Validation:
+    """Each seed's validation loss (``weighting.mean_loss``) of stacked weights, over
+    chunks of every seed's validation rows at once (a seed's short chunks padded, each
+    seed's loss summed over its own rows)."""
+
+    def __init__(self, rows: EnsembleRows, device: torch.device) -> None:
+        # whole chunks: every forward has the same shape however many seeds and rows there
+        # are, so a seed's loss is the same bits in any ensemble (a matmul's kernel, and so
+        # its rounding, may change with the row count)
+        longest = -(-max(len(v) for v in rows.val) // VALIDATION_CHUNK) * VALIDATION_CHUNK
+        self.n_rows = [len(v) for v in rows.val]
+        self.index = torch.zeros((len(rows.val), longest), dtype=torch.long)
+        self.weight = torch.zeros((len(rows.val), longest))
+        for s, v in enumerate(rows.val):
+            self.index[s, : len(v)] = rows.x_index(s, v)
+            self.weight[s, : len(v)] = rows.w[rows.w_index(s, v).to(rows.w.device)].cpu()
+        self.index, self.weight, self.rows = self.index.to(device), self.weight.to(device), rows
+
+    def __call__(self, kernel: Kernel, weights: torch.Tensor) -> list[float]:
+        n_seeds, total = len(self.n_rows), torch.zeros(len(self.n_rows), dtype=torch.float64, device=weights.device)
+        n_in = self.rows.n_inputs
+        n_out = self.rows.xy.shape[1] - n_in
+        for lo in range(0, self.index.shape[1], VALIDATION_CHUNK):
+            idx = self.index[:, lo : lo + VALIDATION_CHUNK]
+            xy = self.rows.xy.index_select(0, idx.reshape(-1)).view(n_seeds, idx.shape[1], -1)
+            x, y = xy[..., :n_in], xy[..., n_in:]
+            w = self.weight[:, lo : lo + VALIDATION_CHUNK]
+            count = torch.tensor([min(max(n - lo, 0), idx.shape[1]) for n in self.n_rows], device=w.device)
+            terms = w[..., None] * (kernel.forward(weights, x) - y) ** 2
+            # each seed summed over its own rows alone: padding would change the summation
+            # order, and with it a seed's loss by its ensemble's other seeds
+            sums = torch.stack([terms[s, : int(c)].sum() for s, c in enumerate(count.tolist())])
+            total += (sums / (count * n_out).clamp(min=1)).double() * count
+        return [t / max(1, n) for t, n in zip(total.tolist(), self.n_rows)]
+
+
+@dataclass
+class EpochPlan:
+    """One epoch's minibatches of every live seed, in its own order: global rows
+    ``index`` and loss weights ``weight`` (S, steps · batch; 0 past a seed's rows), and
+    per step each seed's row count (steps, S) and loss scale 1 / (rows · outputs)."""
+
+    index: torch.Tensor
+    weight: torch.Tensor
+    count: torch.Tensor
+    scale: torch.Tensor
+    n_batches: dict[int, int]
+    n_rows: dict[int, int]
+
+
+def draw_epoch(
+    rows: EnsembleRows, live: list[int], generators: list[torch.Generator], batch: int, device: torch.device
+) -> EpochPlan:
+    """Each live seed's shuffle, drawn from its generator as ``train_pairs`` draws it."""
+    n_seeds, n_out = len(rows.train), rows.xy.shape[1] - rows.n_inputs
+    orders = {s: rows.train[s][torch.randperm(len(rows.train[s]), generator=generators[s])] for s in live}
+    n_batches = {s: math.ceil(len(o) / batch) for s, o in orders.items()}
+    steps = max(n_batches.values())
+    index = torch.zeros((n_seeds, steps * batch), dtype=torch.int32 if len(rows.xy) < 2**31 else torch.long)
+    weight = torch.zeros((n_seeds, steps * batch), device=device)
+    count = torch.zeros((steps, n_seeds))
+    for s, order in orders.items():
+        index[s, : len(order)] = rows.x_index(s, order)
+        weight[s, : len(order)] = rows.w[rows.w_index(s, order).to(device)]
+        count[:, s] = (len(order) - torch.arange(steps) * batch).clamp(0, batch).float()
+    count = count.to(device)
+    scale = torch.where(count > 0, 1.0 / (count * n_out).clamp(min=1), 0.0)  # float32, as mean's 1 / numel
+    return EpochPlan(index.to(device), weight, count, scale, n_batches, {s: len(o) for s, o in orders.items()})

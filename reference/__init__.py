@@ -1,0 +1,1 @@
+"""callosum's reference bundle: data, written by ``callosum publish`` (see README.md)."""
