@@ -78,7 +78,7 @@ def branch_points(
     q = own.postures[np.arange(len(chosen)), branch]
     ok = (branch >= 1) & body.in_bounds(q) & (body.classify(q) == 0)
     rows = {k: v[ok] for k, v in problems.items()}
-    prefix = own.postures[ok][:, : int(branch[ok].max(initial=0))]  # the steps before each branch, no more
+    prefix = own.postures[ok, : int(branch[ok].max(initial=0))]  # a copy of the steps before each branch alone
     return Branches(rows, prefix, branch[ok], as_problems({**rows, "start": q[ok]}))
 
 
