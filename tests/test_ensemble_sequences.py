@@ -26,17 +26,9 @@ from callosum.framework.learn.sequences import train_sequences
 from callosum.plugins.architectures.recurrent import RecurrentNet
 from helpers import build
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 SEEDS = [0, 1, 2]
 RTOL, ATOL = 1e-4, 1e-6
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """One torch thread, as the runner's workers train (and steady on a busy machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def grouped_is_serial(hidden: int = 32, batch: int = 16) -> bool:

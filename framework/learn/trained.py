@@ -60,9 +60,10 @@ def trained_network(
         checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
         rollout = spec.rollout
         ensemble = run_dir / "ensemble.pt"
-        if ensemble_trains(spec, model) and cfg.sequence is not None:  # a row of one: as in its row's ensemble
+        together = ensemble_trains(spec, model)  # a row of one: the network its row's ensemble gives it
+        if together and cfg.sequence is not None:
             result = train_sequences_ensemble([model], dataset, cfg, [seed], ensemble)[0]
-        elif ensemble_trains(spec, model):
+        elif together:
             result = train_pairs_ensemble([model], dataset, cfg, [seed], ensemble, planner=teacher, rollout=rollout)[0]
         elif cfg.sequence is not None:
             result = train_sequences(model, dataset, cfg, checkpoint, seed, planner=teacher, rollout=rollout)
