@@ -107,6 +107,7 @@ nav:
       - Draw figures: tutorials/figures.md
       - Probe a network: tutorials/probe-a-network.md
       - Watch rollouts in rerun: tutorials/rerun.md
+      - Tune a recipe: tutorials/tune-a-recipe.md
       - Dask, SLURM and PostgreSQL: tutorials/clusters.md
   - Results:
       - results/index.md
@@ -115,6 +116,7 @@ nav:
       - Table 2: results/table2.md
       - Probe claims: results/probes.md
       - Beyond the dissertation: results/beyond.md
+      - MotorNet's muscle arms: results/motornet.md
       - Other bodies: bodies.md
       - Benchmarks: benchmarks.md
   - Reference:
@@ -136,3 +138,4 @@ nav:
           - Machines, databases, caches, provenance: decisions/machines-and-storage.md
           - Beyond the dissertation: decisions/beyond.md
           - The plugin API and the house: decisions/plugin-api.md
+          - Recipe searches: decisions/recipe-searches.md

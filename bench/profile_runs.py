@@ -122,6 +122,21 @@ def wrap_function(module: Any, name: str, phase: str | Callable[[], str]) -> Non
         raise RuntimeError(f"{module.__name__}.{name} is bound nowhere")
 
 
+def wrap_generator(module: Any, name: str, phase: str) -> None:
+    """Time a generator function's work: each of its steps runs in ``phase``."""
+    original = getattr(module, name)
+    end = object()
+
+    @functools.wraps(original)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        steps = original(*args, **kwargs)
+        while (item := CLOCKS.run(phase, next, steps, end)) is not end:
+            yield item
+
+    if _rebind(original, wrapper) == 0:
+        raise RuntimeError(f"{module.__name__}.{name} is bound nowhere")
+
+
 def wrap_method(cls: type, name: str, phase: str) -> None:
     original = getattr(cls, name)
 
@@ -169,9 +184,9 @@ def instrument() -> None:
     wrap_method(ensemble_pairs.Validation, "__call__", "validation")
     wrap_method(ensemble_sequences.Validation, "__call__", "validation")
     wrap_function(ensemble_pairs, "ensemble_rows", "dataset assembly")
-    wrap_method(ensemble_pairs.EnsembleRows, "grown", "dataset assembly")
+    wrap_method(ensemble_pairs.EnsembleRows, "grow", "dataset assembly")
     wrap_function(ensemble_relabel, "new_pairs", "dataset assembly")
-    wrap_function(ensemble_relabel, "relabel_round", "relabel planning")
+    wrap_generator(ensemble_relabel, "relabel_round", "relabel planning")
     wrap_function(protocol, "planner_reference", "reference planning")
     wrap_function(scoring, "score", "scoring")
     wrap_function(checkpoints, "save_checkpoint", "checkpoints")

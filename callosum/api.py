@@ -15,17 +15,22 @@ docstrings are the reference):
 - **Hooks**: :data:`hookimpl` (the one decorator of hook implementations), and
   :mod:`hookspecs <callosum.framework.hookspecs>`, the hook specifications
   (``callosum_bodies``, ``callosum_tasks``, ``callosum_planners``,
-  ``callosum_architectures``, ``callosum_probes``, ``callosum_executors``).
+  ``callosum_architectures``, ``callosum_probes``, ``callosum_executors``,
+  ``callosum_trainers``).
 - **Components**: :class:`Component`, :class:`ComponentConfig` (the base of every
   component's config model), :data:`Kind`, :data:`KINDS`.
 - **Contracts** (runtime-checkable protocols of what each kind's object provides):
   :class:`Body` (its limbs: :class:`Effector`; optional :class:`DynamicBody`, whose
-  ``step`` replaces the default :func:`kinematic_step`; :class:`TouchBody`; :class:`BoxBody`,
+  ``step`` replaces the default :func:`kinematic_step`; :class:`StatefulBody`, whose state
+  is more than its posture (``initial_state(q)``, ``step_state(state, out)``,
+  ``posture(state)``, ``n_controls`` outputs); :class:`TouchBody`; :class:`BoxBody`,
   the members that follow from the others, to inherit); what the
   framework reads of effectors: :func:`effector_names`, :func:`effector_tips`,
-  :func:`effector_joints`, :func:`joint_mask`, :func:`per_effector_max`, :class:`Task` (:class:`HoldingTask`,
-  :class:`SubsetTask`), :class:`Planner`, :class:`ArchitectureBuilder`
-  (:class:`NamedBlocksBuilder`), :class:`Probe`, :class:`Executor`; :data:`CONTRACTS`
+  :func:`effector_joints`, :func:`joint_mask`, :func:`per_effector_max`, and of what a
+  network drives: :func:`is_stateful`, :func:`n_controls`; :class:`Task` (:class:`HoldingTask`,
+  :class:`SubsetTask`, :class:`StateTask`: input from a stateful body's whole state), :class:`Planner`, :class:`ArchitectureBuilder`
+  (:class:`NamedBlocksBuilder`), :class:`Probe`, :class:`Executor`, :class:`Trainer` (a
+  training method a study selects, ``trainer = {...}``; its metrics :data:`TrainingMetric`); :data:`CONTRACTS`
   (kind → protocol), :func:`members`, :func:`missing`.
 - **Networks**: :class:`Network`, the one network class every architecture's network
   subclasses (its docstring is the network contract); ``Hidden``, the layers its
@@ -39,8 +44,10 @@ docstrings are the reference):
   ``Body.classify`` (``SAFE``, ``NEAR``, ``COLLIDING``, ``OUT_OF_BOUNDS``),
   :class:`Trajectories` (what a planner returns), :class:`Scores` and ``OUTCOMES`` (what
   scoring makes of trajectories).
-- **Probes**: :class:`ProbeContext` (what ``run`` receives), :class:`ProbeResult` (what
-  it returns: :class:`Rows` and artifacts), :class:`RunShape` (what ``unfit`` sees),
+- **Probes**: :class:`ProbeConfig` (the base of a probe's config: its ``null`` runs the
+  same protocol on a control network, one of ``NULLS``), :class:`ProbeContext` (what
+  ``run`` receives), :class:`ProbeResult` (what it returns: :class:`Rows` and
+  artifacts), :class:`RunShape` (what ``unfit`` sees),
   :class:`Record` and :class:`Units` (recorded activity and its unit labels); the run
   configs a context carries: :class:`RunSpec`, :class:`EvaluationConfig`,
   :class:`RolloutConfig`.
@@ -56,7 +63,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from callosum.framework import hookimpl, hookspecs
-from callosum.framework.components import KINDS, Component, ComponentConfig, Kind
+from callosum.framework.components import KINDS, NULLS, Component, ComponentConfig, Kind, ProbeConfig
 from callosum.framework.capabilities import (
     CAPABILITIES,
     AuxiliaryNetwork,
@@ -88,6 +95,8 @@ from callosum.framework.contracts import (
     Probe,
     Problems,
     RunShape,
+    StatefulBody,
+    StateTask,
     SubsetTask,
     Task,
     TouchBody,
@@ -97,14 +106,17 @@ from callosum.framework.contracts import (
     missing,
     problem_arrays,
 )
+from callosum.framework.trainers import Trainer, TrainingMetric
 from callosum.framework.bodies import CONTACT_EPS, BoxBody
 from callosum.framework.effectors import (
     ALL,
     effector_joints,
     effector_names,
     effector_tips,
+    is_stateful,
     joint_mask,
     kinematic_step,
+    n_controls,
     per_effector_max,
 )
 from callosum.framework.drive.scoring import OUTCOMES, Scores
@@ -139,12 +151,15 @@ __all__ = [
     # components
     "Component",
     "ComponentConfig",
+    "ProbeConfig",
+    "NULLS",
     "Kind",
     "KINDS",
     # contracts
     "Body",
     "TouchBody",
     "DynamicBody",
+    "StatefulBody",
     "Effector",
     "BoxBody",
     "CONTACT_EPS",
@@ -155,14 +170,19 @@ __all__ = [
     "effector_joints",
     "joint_mask",
     "per_effector_max",
+    "is_stateful",
+    "n_controls",
     "Task",
     "HoldingTask",
     "SubsetTask",
+    "StateTask",
     "Planner",
     "ArchitectureBuilder",
     "NamedBlocksBuilder",
     "Probe",
     "Executor",
+    "Trainer",
+    "TrainingMetric",
     "CONTRACTS",
     "members",
     "missing",
@@ -211,9 +231,12 @@ __all__ = [
 DATA_DOCS = {
     "hookimpl": "The decorator of hook implementations: ``@hookimpl def callosum_tasks(): ...``.",
     "Kind": 'A kind of component: ``"body"``, ``"task"``, ``"planner"``, ``"architecture"``, '
-    '``"probe"`` or ``"executor"``.',
+    '``"probe"``, ``"executor"`` or ``"trainer"``.',
     "KINDS": "Every :data:`Kind`, in that order.",
+    "NULLS": 'The control networks a probe can run on (:class:`ProbeConfig` ``null``): ``"untrained"``, '
+    '``"shuffled"``.',
     "CONTRACTS": "The protocol a component factory's result satisfies, per kind.",
+    "TrainingMetric": "One metric a :class:`Trainer` returns: ``(name, step, value)``.",
     "Hidden": "What :meth:`Network.step` reports: ``{layer: activity (B, units)}``.",
     "CAPABILITIES": "The optional parts of the network contract by name (``run``, ``matrices``, "
     "``auxiliary``): a :class:`Capability` each.",

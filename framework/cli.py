@@ -17,7 +17,7 @@ from typing import Any, Optional
 import numpy as np
 import typer
 
-from callosum.framework import cli_report, cli_results, cli_tools, hookspecs
+from callosum.framework import cli_report, cli_results, cli_tools, cli_tune, hookspecs
 from callosum.framework.cli_shared import DEFAULT_DB, err, fail, fail_db, out, print_table, shown_url
 from callosum.framework.plugins import HOOKS, PluginError, check_plugins, registry
 from callosum.framework.store.errors import DatabaseError
@@ -216,6 +216,7 @@ def _terminate(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(signum)
 
 
+app.command()(cli_tune.tune)
 app.command()(cli_results.results)
 app.command()(cli_results.show)
 app.command()(cli_results.diff)

@@ -195,6 +195,18 @@ def export_parquet(
     out.print(f"study {study!r} written to {to}: {counts}", markup=False, highlight=False, soft_wrap=True)
 
 
+def study_probe_keys(study: str) -> set[str] | None:
+    """The probe configs study ``study``'s file (``studies/**/STUDY.toml``) names now, by
+    today's code: what of its probe results the bundle ships (None: no such file, all)."""
+    from callosum.framework.probes import probe_key
+    from callosum.framework.study import load_study
+
+    path = next(iter(sorted(Path("studies").rglob(f"{study}.toml"))), None)
+    if path is None:
+        return None
+    return {probe_key(ref.name, ref.params, ref.code) for spec in load_study(path).runs for ref in spec.probes}
+
+
 def publish(
     db: str = typer.Option(DEFAULT_DB, "--db", help=DB_HELP),
     studies: Optional[str] = typer.Option(
@@ -209,15 +221,16 @@ def publish(
     database: the studies' finished runs, metrics, probe results and provenance, and
     their networks' weights (never recordings, teacher sets or figures), with a manifest
     of sha256 checksums; at most 25 MB. Built beside --out and swapped in whole: a failure
-    leaves the old bundle as it was. Run it after retraining the tables, then commit
-    reference/."""
+    leaves the old bundle as it was. Of a study's probe results it ships those its study
+    file (studies/**/NAME.toml, from this folder) names now. Run it after retraining the
+    tables, then commit reference/."""
     from callosum.framework.store.publish import PublishError, publish as build
 
     names = None if studies is None else [s.strip() for s in studies.split(",") if s.strip()]
     if names is not None and not names:
         fail("--studies: name at least one study")
     try:
-        done = build(db, to, names)
+        done = build(db, to, names, probe_keys=study_probe_keys)
     except PublishError as exc:
         fail(str(exc))
     except DatabaseError as exc:

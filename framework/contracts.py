@@ -13,8 +13,8 @@ checks that the members exist; :func:`callosum.framework.testing.check_component
 them on small inputs and says what is wrong. Postures are joint angles in degrees, arrays
 of shape (..., n_joints). Plugin authors import all of this from :mod:`callosum.api`.
 
-This module is the bottom of the framework's contract layer: it names the network class
-and the trajectories a planner returns (type-only), and nothing above them.
+The contract layer's bottom but for :mod:`.trainers` (the trainer protocol): it names
+the network class and a planner's trajectories (type-only), and nothing above them.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING, Any, Protocol, Required, TypedDict, cast, runt
 
 import numpy as np
 from numpy.typing import NDArray
+
+from callosum.framework.trainers import Trainer
 
 if TYPE_CHECKING:
     from callosum.framework.components import Kind
@@ -71,8 +73,7 @@ PROBLEM_FIELDS: dict[str, tuple[int | str, ...]] = {
     "target_mask": ("n_effectors",),
     "hold": (),
 }
-"""Per-problem shape of each declared :class:`Problems` field (after the leading n);
-names are read from the body (:func:`field_shape`)."""
+"""Per-problem shape of each declared :class:`Problems` field (after the leading n; names read from the body)."""
 
 
 def field_shape(field: str, body: Body) -> tuple[int, ...]:
@@ -112,7 +113,8 @@ class Body(Protocol):
     limbs (:class:`Effector`: any number, each with its joints, tip and limits); nothing
     in the framework assumes how many there are. How a network's output moves the body
     is its :meth:`DynamicBody.step` if it has one, else the kinematic default
-    (:func:`callosum.framework.effectors.kinematic_step`, eq. 2).
+    (:func:`callosum.framework.effectors.kinematic_step`, eq. 2); a body whose state is
+    more than its posture is a :class:`StatefulBody`.
     """
 
     config: Any  # the validated config model (tasks read e.g. ``config.sensor_radius``)
@@ -185,6 +187,32 @@ class DynamicBody(Body, Protocol):
 
 
 @runtime_checkable
+class StatefulBody(Body, Protocol):
+    """Optional: a body whose state is more than its posture (a muscle arm's joint angles
+    and velocities, muscle activations and lengths). The network's ``n_controls`` outputs
+    (motor commands, not degrees) drive the state, carried opaquely from
+    :meth:`initial_state` through :meth:`step_state`; every posture-level consumer
+    (scoring, goal tests, recordings, figures, posture fields) reads the joint angles
+    :meth:`posture` exposes. It takes precedence over :meth:`DynamicBody.step`; the
+    rollout's stop rule (``|out| < stop``) does not apply to it. A task may read the
+    whole state (:class:`StateTask`), else it encodes the exposed posture."""
+
+    n_controls: int  # the network's outputs: motor commands per step
+
+    def initial_state(self, q: Array) -> Any:
+        """The state of n bodies at rest at postures q (n, n_joints)."""
+        ...
+
+    def step_state(self, state: Any, out: Array) -> Any:
+        """The state one network step later, given the network's outputs ``out`` (n, n_controls)."""
+        ...
+
+    def posture(self, state: Any) -> Array:
+        """The joint angles (n, n_joints), degrees, that a state exposes."""
+        ...
+
+
+@runtime_checkable
 class TouchBody(Body, Protocol):
     """Optional: a body with a touch-sensitive surface, walked by arc position
     s ∈ [0, ``arc_length``] (what self-touch tasks ask of a body)."""
@@ -238,6 +266,16 @@ class Task(Protocol):
 
     def encode(self, body: Body, q: Array, problems: Problems) -> Array:
         """Network input (n, ..., n_inputs) for postures q (n, ..., n_joints)."""
+        ...
+
+
+@runtime_checkable
+class StateTask(Task, Protocol):
+    """Optional: a task whose network input reads a :class:`StatefulBody`'s whole state
+    (a muscle arm's proprioception: muscle lengths and velocities), not its posture alone."""
+
+    def encode_state(self, body: Body, state: Any, problems: Problems) -> Array:
+        """Network input (n, n_inputs) for the body states ``state`` (a batch of n)."""
         ...
 
 
@@ -340,6 +378,7 @@ CONTRACTS: dict[Kind, type] = {
     "architecture": ArchitectureBuilder,
     "probe": Probe,
     "executor": Executor,
+    "trainer": Trainer,
 }
 """The protocol a component factory's result satisfies, per kind."""
 

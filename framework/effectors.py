@@ -1,19 +1,21 @@
 """What the framework reads of a body's effectors, and the default step dynamics.
 
 Every consumer that needs a body's limbs (tasks, scoring, recordings, figures, probes,
-the gymnasium environment) asks here, so that none assumes two arms or four joints.
+the gymnasium environment) asks here, so that none assumes two arms or four joints;
+and what a network drives (:func:`n_controls`, :func:`is_stateful`), so that none
+assumes that a body's state is its posture.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeGuard
 
 import numpy as np
 
 from callosum.framework.contracts import Array
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Body
+    from callosum.framework.contracts import Body, StatefulBody
 
 ALL = "all"
 """The side of a unit or input that belongs to no one effector."""
@@ -60,5 +62,19 @@ def kinematic_step(q: Array, out: Array, eta: float) -> Array:
 def advance(body: Body, q: Array, out: Array, eta: float) -> Array:
     """The body's own step (:class:`~callosum.framework.contracts.DynamicBody`) or the
     kinematic default."""
+    if is_stateful(body):
+        raise TypeError("a stateful body's state is more than its posture: drive it by its step_state")
     step = getattr(body, "step", None)
     return kinematic_step(q, out, eta) if step is None else step(q, out, eta)
+
+
+def is_stateful(body: Body) -> TypeGuard[StatefulBody]:
+    """Does the body carry a state beyond its posture
+    (:class:`~callosum.framework.contracts.StatefulBody`)?"""
+    return all(hasattr(body, m) for m in ("n_controls", "initial_state", "step_state", "posture"))
+
+
+def n_controls(body: Body) -> int:
+    """The network outputs that drive the body per step: a stateful body's
+    ``n_controls`` (motor commands), else one per joint (degrees)."""
+    return int(body.n_controls) if is_stateful(body) else body.n_joints

@@ -41,7 +41,12 @@ def callosum_bodies() -> list[Component]:
     of joint-space paths, ``cell_centres``/``grid_labels(resolution)``/``touch_bits`` for
     configuration-space maps, and ``segments`` (index pairs into the points, for
     drawing); optionally its own step dynamics (``DynamicBody``: ``step(q, out, eta)``;
-    the default is the kinematic eq. 2, :func:`callosum.api.kinematic_step`) and
+    the default is the kinematic eq. 2, :func:`callosum.api.kinematic_step`), or a state
+    that is more than its posture (``StatefulBody``, a muscle-driven arm: ``n_controls``
+    network outputs, ``initial_state(q)`` → state at rest at postures q,
+    ``step_state(state, out)`` → the next state, ``posture(state)`` → the joint angles
+    (n, n_joints) that scoring, goal tests, recordings and figures read; a task may encode
+    the whole state, ``StateTask.encode_state(body, state, problems)``), and
     (``TouchBody``, for self-touch tasks) a touch surface: ``arc_length`` and
     ``touching_tip(q, s, radius)``.
     """
@@ -128,4 +133,22 @@ def callosum_executors() -> list[Component]:
     completion order; the driver writes each result to the database.
     ``items`` is a lazy iterator (the driver claims a run as it hands it out): take an
     item only when a worker can start it. ``fn`` and the items are picklable.
+    """
+
+
+@hookspec
+def callosum_trainers() -> list[Component]:
+    """Trainers: ways of training a run's network other than imitating a planner's teacher.
+
+    Contract: :class:`callosum.api.Trainer` (:mod:`callosum.framework.trainers`). A study
+    selects one per run, ``trainer = { name = "...", ... }`` (its params are the trainer's
+    config); without one a network run imitates its planner (``training``), the default.
+    A trainer object provides ``unfit(shape)`` → why it cannot train a run of this
+    :class:`callosum.api.RunShape` (task, untrained network, body), or None — checked when
+    a study is validated — and ``train(network, body, task, seed)``, which trains the
+    network in place, every random draw from ``seed``, and returns its training metrics
+    as ``(name, step, value)`` triples. A run with a trainer takes no ``training`` table;
+    its ``planner`` is optional and only scores (the step budget and path ratio of the
+    evaluation: without one every task gets ``rollout.max_steps``). The trained weights
+    are cached by the run's config, trainer table included, and the trainer's code.
     """

@@ -43,6 +43,7 @@ BUILTIN_PLUGINS = (
     "callosum.plugins.executors.local",
     "callosum.plugins.executors.dask",
     "callosum.plugins.probes.time_course",
+    "callosum.plugins.probes.jpca",
     "callosum.plugins.probes.preferred_direction",
     "callosum.plugins.probes.posture_field",
     "callosum.plugins.probes.receptive_field",
@@ -50,6 +51,7 @@ BUILTIN_PLUGINS = (
     "callosum.plugins.probes.collision_decoder",
     "callosum.plugins.probes.lesion",
     "callosum.plugins.probes.fixed_points",
+    "callosum.plugins.probes.closed_loop_fixed_points",
     "callosum.plugins.probes.gate_clearance",
 )
 HOOKS: dict[Kind, str] = {kind: f"callosum_{kind}s" for kind in KINDS}

@@ -22,7 +22,8 @@ has, or has some members of: ``run`` against ``step``, ``matrices()`` against tw
 steps, the auxiliary targets and loss on a few postures; a
 probe's ``unfit`` on every built-in task × architecture (``run`` needs a trained network:
 exercise it with ``callosum probe``); an executor by mapping ``math.sqrt`` over a lazy
-iterator with one failing item. The checks are in :mod:`.testing_body` (bodies),
+iterator with one failing item; a trainer's ``unfit`` on the chosen body, task and
+architecture, and two trainings from one seed (metrics, weights changed, alike). The checks are in :mod:`.testing_body` (bodies),
 :mod:`.testing_components` (tasks, planners, executors) and :mod:`.testing_networks` (architectures, probes), on
 what :mod:`.testing_base` shares.
 """
@@ -38,7 +39,7 @@ from callosum.framework.plugins import registry
 from callosum.framework.testing_base import Checker, ContractError
 from callosum.framework.testing_body import check_body, check_params_hash
 from callosum.framework.testing_components import check_executor, check_planner, check_task
-from callosum.framework.testing_networks import check_architecture, check_probe
+from callosum.framework.testing_networks import check_architecture, check_probe, check_trainer
 
 __all__ = ["KIND_CHECKS", "ContractError", "check_component"]
 
@@ -50,10 +51,12 @@ def check_component(
     *,
     body: str = "two-arm-planar",
     task: str = "posture-to-posture",
+    architecture: str = "recurrent",
 ) -> Any:
     """Build ``component`` (a registered name or a :class:`Component`) and exercise its
-    contract; tasks, planners and architectures run on the registered ``body`` and
-    planners, architectures on ``task``. Returns the built object."""
+    contract; tasks, planners, architectures and trainers run on the registered ``body``
+    and planners, architectures and trainers on ``task``; a trainer trains a network of
+    ``architecture`` (give it small ``params``: the check trains twice). Returns the built object."""
     comp = registry().get(kind, component) if isinstance(component, str) else component
     check = Checker(kind, comp.name)
     context = (registry().get("body", body).build(),) if kind == "task" else ()  # a task is built for a body
@@ -63,7 +66,10 @@ def check_component(
     check.expect(not lacking, f"lacks {', '.join(lacking)} (callosum.api.{contract.__name__})")
     if kind == "body":
         check_params_hash(check, comp, built, dict(params or {}))  # needs the component: it rebuilds it
-    KIND_CHECKS[kind](check, built, body, task)
+    if kind == "trainer":
+        check_trainer(check, built, body, task, architecture)
+    else:
+        KIND_CHECKS[kind](check, built, body, task)
     return built
 
 
@@ -74,6 +80,7 @@ KIND_CHECKS: dict[Kind, Callable[[Checker, Any, str, str], None]] = {
     "architecture": check_architecture,
     "probe": check_probe,
     "executor": check_executor,
+    "trainer": check_trainer,
 }
 
 

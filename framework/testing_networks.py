@@ -161,13 +161,23 @@ def check_auxiliary(check: Checker, net: Any, body: Body, n_in: int) -> None:
 
 
 def check_probe(check: Checker, probe: Any, body: str, task: str) -> None:
-    """``unfit`` on every built-in task × architecture: None or a reason, and fit somewhere."""
+    """``unfit`` on every registered task × architecture the body can have (a task built
+    for other bodies, or an architecture that refuses the task, makes no run to fit):
+    None or a reason, and fit somewhere."""
+    from callosum.framework.effectors import n_controls
+
     reg, b = registry(), built("body", body)
     fits, reasons = 0, []
     for task_name in reg.names("task"):
-        t = built("task", task_name, b)
+        try:
+            t = built("task", task_name, b)
+        except ValueError:
+            continue  # a task for other bodies: no run of this body has it
         for arch in reg.names("architecture"):
-            net = built("architecture", arch).build(t.n_inputs, b.n_joints, t, 1.0)
+            try:
+                net = built("architecture", arch).build(t.n_inputs, n_controls(b), t, 1.0)
+            except ValueError:
+                continue  # e.g. a segregated net on a one-armed body
             reason = check.call(f"unfit(shape of {task_name} × {arch})", probe.unfit, RunShape(t, net, b))
             check.expect(
                 reason is None or (isinstance(reason, str) and reason),
@@ -177,3 +187,41 @@ def check_probe(check: Checker, probe: Any, body: str, task: str) -> None:
             reasons.append(f"{task_name} × {arch}: {reason}")
     check.expect(fits, f"with this config unfit rules out every built-in task × architecture ({reasons[0]} …)")
     check.expect(len(inspect.signature(probe.run).parameters) == 1, "run must take one argument, the ProbeContext")
+
+
+def check_trainer(check: Checker, trainer: Any, body: str, task: str, architecture: str = "recurrent") -> None:
+    """``unfit`` on the chosen body, task and architecture's untrained network; where it
+    fits, ``train`` twice from one seed: metrics ``(name, step, value)``, the weights
+    changed, and changed alike both times (the trained-network cache relies on it)."""
+    import torch
+
+    from callosum.framework.effectors import n_controls
+
+    b = built("body", body)
+    t = built("task", task, b)
+    builder = built("architecture", architecture)
+
+    def fresh() -> Any:
+        torch.manual_seed(0)
+        return builder.build(t.n_inputs, n_controls(b), t, 1.0)
+
+    net = fresh()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    reason = check.call("unfit(shape)", trainer.unfit, RunShape(t, net, b))
+    check.expect(reason is None or isinstance(reason, str), f"unfit must give None or a reason, got {reason!r}")
+    check.expect(
+        reason is None,
+        f"cannot train architecture {architecture!r} on body {body!r}, task {task!r} ({reason}): check it where "
+        "it fits (check_component(..., body=..., task=..., architecture=...))",
+    )
+    metrics = list(check.call("train(network, body, task, seed=0)", trainer.train, net, b, t, 0))
+    check.expect(metrics, "train returned no metrics")
+    for m in metrics:
+        ok = len(m) == 3 and isinstance(m[0], str) and isinstance(m[1], (int, np.integer))
+        check.expect(ok and np.isfinite(float(m[2])), f"a metric must be (name, step, finite value), got {m!r}")
+    after = net.state_dict()
+    check.expect(any(not torch.equal(before[k], after[k]) for k in before), "train left every weight as it was")
+    again = fresh()
+    trainer.train(again, b, t, 0)
+    same = all(torch.equal(after[k], v) for k, v in again.state_dict().items())
+    check.expect(same, "train from the same network and seed gave other weights: it must draw everything from seed")

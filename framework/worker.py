@@ -143,8 +143,8 @@ def evaluate_planner(ctx: RunContext) -> db.RunResult:
 
 
 def train_and_evaluate(ctx: RunContext) -> db.RunResult:
-    """Train the run's network on its planner's teacher set (or reuse the identical
-    training of another run), then drive the body with it on ``evaluation.n`` novel
+    """Train the run's network on its planner's teacher set or by its trainer (or reuse
+    the identical training of another run), then drive the body with it on ``evaluation.n`` novel
     problems and score every trajectory."""
     import torch
 
@@ -167,9 +167,11 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     weights = save_weights(ctx.out_dir / "weights.pt", model, {"run": spec.key, "config": spec.resolved()})
     stage(f"sampling {spec.evaluation.n} evaluation problems ({spec.task.name})")
     problems = evaluation_problems(spec, body, task)
-    stage(f"planning their reference paths with {spec.planner.name if spec.planner else 'its planner'} (cached after)")
-    reference = planner_reference(spec, body, task, problems)
-    budget = step_budget(spec, reference)
+    reference = None  # a trainer's run without a planner: every task gets rollout.max_steps
+    if spec.planner is not None:
+        stage(f"planning their reference paths with {spec.planner.name} (cached after)")
+        reference = planner_reference(spec, body, task, problems)
+    budget = step_budget(spec, reference, len(problems["start"]))
     k = min(spec.evaluation.record, spec.evaluation.n)
 
     def roll_out(strict: bool) -> Evaluation:
@@ -181,7 +183,7 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     ev = roll_out(strict=False)
     eval_s = time.perf_counter() - t0
     metrics = outcome_metrics(ev.scores, ev.finals, ev.steps, task.goal_postures(body, problems)) + training_metrics
-    metrics += path_metrics(reference, ev.scores, ev.steps)
+    metrics += path_metrics(reference, ev.scores, ev.steps) if reference is not None else []
     if spec.evaluation.strict:  # its own rollout: the loose one stops at the first loose reach
         strict = roll_out(strict=True)
         metrics += strict_metrics(strict.scores)
@@ -236,7 +238,7 @@ def execute(job: Job) -> Outcome:
     started = datetime.now(timezone.utc)
     try:
         with running(f"run {job.spec.key} {job.spec.label or ''}".rstrip()):  # its stage lines name it
-            if job.spec.planner is None:
+            if job.spec.planner is None and job.spec.architecture is None:
                 raise ValueError("this run names no planner: nothing to evaluate")
             check_writable(job.out_dir)
             ctx = RunContext(job.spec, resolve(job.spec), job.out_dir, job.run_dir, job.row, job.device)

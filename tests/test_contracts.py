@@ -4,6 +4,7 @@ kind has a built-in, and broken components get a message that names what is wron
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,8 +26,15 @@ BUILTINS = sorted(
 )
 
 
+# Kinds no built-in provides, and the test module where the checker is tested on one of its own.
+PLUGIN_ONLY = {"trainer": "test_trainers.py"}
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_every_hook_kind_has_a_builtin_implementation(kind):
+    if kind in PLUGIN_ONLY:  # the checker's tests of it are there instead
+        assert 'check_component("trainer"' in (Path(__file__).parent / PLUGIN_ONLY[kind]).read_text()
+        return
     assert any(k == kind for k, _ in BUILTINS), f"no built-in {kind}: the checker's tests cannot cover that kind"
 
 

@@ -132,7 +132,7 @@ def test_a_relabelling_round_is_each_seeds_own_round(row_set, strict, monkeypatc
     train_pairs_ensemble(models, row_set, cfg.model_copy(update={"relabel": None}), SEEDS)
     rows, _ = ensemble_rows(row_set, cfg, 80.0, SEEDS)
     kw = {"target": cfg.target, "teacher_ids": rows.teacher_ids, "seeds": SEEDS, "number": 2}
-    together = relabel_round(models, row_set, planner, TEACHER["rollout"], cfg.relabel, **kw)
+    together = list(relabel_round(models, row_set, planner, TEACHER["rollout"], cfg.relabel, **kw))
     for s, (model, seed) in enumerate(zip(models, SEEDS)):
         alone = own_rollout_sequences(
             model,
@@ -220,7 +220,7 @@ def test_the_ensembles_pairs_are_each_seeds_own_bit_for_bit(row_set, goal_sample
         local = torch.arange(len(own.x))
         xy = rows.xy[rows.x_index(s, local)]
         assert torch.equal(xy[:, :8], own.x) and torch.equal(xy[:, 8:], own.y)
-        assert torch.equal(rows.w[rows.w_index(s, local)], own.w)
+        assert torch.equal(rows.w[s][local], own.w)
 
 
 def test_what_an_ensemble_does_not_train_is_an_error(row_set):
@@ -317,3 +317,29 @@ def test_a_study_trains_each_row_once_and_a_seed_the_same_with_or_without_its_ro
             for frame in (together[together.seed == 1], alone)]  # fmt: skip
     assert len(both[0]) > 20
     assert both[0].equals(both[1])
+
+
+@pytest.mark.parametrize("relabel", [None, RelabelConfig(rounds=1, problems=50)])
+def test_rows_grow_in_place_or_into_a_larger_store(row_set, relabel):
+    """A round's rows land after every earlier row, each seed's numbered on from its own
+    last row: in the reserved tail of the store, or (no reserve) in a larger one."""
+    cfg = TrainingConfig(trajectories=300, goal_samples=4, loss_floor=10.0, relabel=relabel)
+    rows, _ = ensemble_rows(row_set, cfg, 80.0, SEEDS)
+    before = [rows.xy[rows.x_index(s, torch.arange(len(rows.w[s])))].clone() for s in range(len(SEEDS))]
+    sizes = [len(w) for w in rows.w]
+    store = rows.store
+    extra = [
+        (torch.full((5 + s, rows.xy.shape[1]), float(s)), torch.full((5 + s,), 2.0 + s)) for s in range(len(SEEDS))
+    ]
+    extra[1] = None  # a seed whose round relabelled nothing
+    rows.grow(extra)
+    assert (rows.store is store) == (relabel is not None)  # in place when the reserve holds them
+    for s, more in enumerate(extra):
+        old = torch.arange(sizes[s])
+        assert torch.equal(rows.xy[rows.x_index(s, old)], before[s])  # earlier rows unmoved
+        if more is None:
+            assert len(rows.w[s]) == sizes[s]
+            continue
+        new = torch.arange(sizes[s], sizes[s] + len(more[0]))
+        assert torch.equal(rows.xy[rows.x_index(s, new)], more[0]) and torch.equal(rows.w[s][new], more[1])
+        assert torch.equal(rows.train[s][-len(new) :], new)

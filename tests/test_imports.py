@@ -15,7 +15,8 @@ that names it or a package above it):
 1. **base** — ``components``, ``configs``, ``seeds``, ``progress``, ``provenance``,
    ``hookspecs``, ``plugins`` (the registry): what every layer may use.
 2. **contracts** — ``contracts`` (the protocols of each kind of component, the
-   ``Problems`` arrays, ``RunShape``, ``Effector``), ``effectors`` (what the framework reads
+   ``Problems`` arrays, ``RunShape``, ``Effector``), ``trainers`` (the trainer
+   protocol), ``effectors`` (what the framework reads
    of a body's limbs, the default step), ``bodies`` (``BoxBody``: body members that follow
    from the others), ``capabilities`` (a network's optional parts),
    ``network`` (the one ``Network`` class) and ``drive.trajectories`` (what a planner
@@ -37,8 +38,10 @@ that names it or a package above it):
     results, its probes and its networks (store, drive, learn, probes, figures).
 13. **run** — ``resolve``, ``worker`` (one run, evaluated) and ``runner`` (a study's runs
     claimed, executed, recorded).
-14. **facade** — ``framework/__init__.py`` (``callosum.framework.load_network``).
-15. **cli** — the command line (``cli*``) and ``plugin_docs`` (``callosum plugins --docs``).
+14. **tune** — ``callosum tune``: recipe searches as optuna studies, each trial a study
+    run by the runner.
+15. **facade** — ``framework/__init__.py`` (``callosum.framework.load_network``).
+16. **cli** — the command line (``cli*``) and ``plugin_docs`` (``callosum plugins --docs``).
 """
 
 from __future__ import annotations
@@ -57,7 +60,7 @@ MAX_LINES = 400
 
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("components", "configs", "seeds", "progress", "provenance", "hookspecs", "plugins")),
-    ("contracts", ("contracts", "effectors", "bodies", "capabilities", "network", "drive.trajectories")),
+    ("contracts", ("contracts", "trainers", "effectors", "bodies", "capabilities", "network", "drive.trajectories")),
     ("checking", ("testing", "testing_*")),
     ("study", ("study",)),
     ("store", ("store",)),
@@ -69,6 +72,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("figures", ("figures",)),
     ("reports", ("reports",)),
     ("run", ("resolve", "worker", "runner")),
+    ("tune", ("tune",)),
     ("facade", ("__init__",)),
     ("cli", ("cli", "cli_*", "plugin_docs")),
 )

@@ -306,3 +306,23 @@ def test_gate_equal_to_the_clearance_correlates_one(body, tmp_path):
     np.testing.assert_allclose(
         value(frame, "gate_by_clearance", "binned")[binned], value(frame, "bin_clearance", "binned")[binned], rtol=1e-6
     )
+
+
+def test_a_linear_readout_cannot_read_a_non_monotone_code(body, tmp_path):
+    """A unit at ½ on colliding postures and at 0 or 1 elsewhere (by θ1): the label is a
+    non-monotone function of the unit, which a hidden layer reads and a linear readout
+    cannot: it does no better on the scan than calling the majority class."""
+
+    def code(x: np.ndarray) -> np.ndarray:
+        q = posture(x)
+        return np.where(body.classify(q) == COLLIDING, 0.5, (q[:, 0] > 100).astype(float))[:, None]
+
+    frames = {
+        kind: run_probe(
+            "collision-decoder", context(Units(code, 1), tmp_path), status="colliding", readout=kind, **DECODER
+        )
+        for kind in ("nonlinear", "linear")
+    }
+    chance = value(frames["linear"], "majority_accuracy")[0]
+    assert value(frames["nonlinear"], "accuracy", "hidden")[0] > 0.99
+    assert value(frames["linear"], "accuracy", "hidden")[0] <= chance + NOISE_TOLERANCE

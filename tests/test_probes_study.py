@@ -143,7 +143,7 @@ def test_probe_validation_errors_name_the_probe_and_line():
     extra = errors(STUDY.replace("fractions = [0.0, 1.0], n = 20", "fractions = [0.0, 1.0], n = 20, frobs = 3"))
     assert extra == [
         "s.toml:12: defaults.probes.0.frobs: Extra inputs are not permitted; allowed keys: name, "
-        "blocks, units, selected, fractions, draws, n, bootstrap, level, figures (got 3)"
+        "null, blocks, units, selected, fractions, draws, n, bootstrap, level, cut, figures (got 3)"
     ]
     unfit = errors(STUDY.replace('{ name = "time-course", n = 10 }', '{ name = "fixed-points" }'))
     assert unfit == [
@@ -211,8 +211,8 @@ def test_probe_rows_round_trip_nan(tmp_path):
 
 
 def test_probe_study_reuses_the_tables_trained_networks():
-    """studies/probes/probes.toml names the very trainings of Table 1 (seed 0) and Table 2: the
-    trained-network cache is keyed by everything but the evaluation (and probes)."""
+    """studies/probes/probes.toml names the very trainings of Table 1 and Table 2 (seeds
+    0-2): the trained-network cache is keyed by everything but the evaluation (and probes)."""
     from pathlib import Path
 
     from callosum.framework.study import load_study
@@ -220,11 +220,11 @@ def test_probe_study_reuses_the_tables_trained_networks():
     studies = Path(__file__).resolve().parents[1] / "studies"
     probes = load_study(studies / "probes" / "probes.toml").runs
     tables = [
-        s for name in ("table1", "table2") for s in load_study(studies / "tables" / f"{name}.toml").runs if s.seed == 0
+        s for name in ("table1", "table2") for s in load_study(studies / "tables" / f"{name}.toml").runs if s.seed < 3
     ]
     trained = lambda s: {k: v for k, v in s.resolved().items() if k != "evaluation"}  # noqa: E731
     known = [trained(s) for s in tables]
-    assert len(probes) == 4 and all(p.probes for p in probes)
+    assert len(probes) == 12 and all(p.probes for p in probes) and {p.seed for p in probes} == {0, 1, 2}
     for spec in probes:
         assert trained(spec) in known, spec.label
 

@@ -24,7 +24,7 @@ def invoke(*args: str):
 def test_no_name_lists_every_report_with_its_summary():
     done = invoke()
     assert done.exit_code == 0, done.output
-    assert len(REPORTS) == 10
+    assert len(REPORTS) == 11
     for report in REPORTS.values():
         assert report.name == report.name.lower() and "_" not in report.name
         row = next(line for line in done.stdout.splitlines() if f" {report.name} " in line)

@@ -18,8 +18,15 @@ def test_there_are_study_files():
     assert len(STUDIES) >= 10
 
 
+# Studies of bodies a separate package provides (not installed with callosum): validated
+# by that package's tests, and here only where it is installed.
+PACKAGE_STUDIES = {"motornet_arm26": "callosum_motornet", "motornet_bimanual": "callosum_motornet"}
+
+
 @pytest.mark.parametrize("path", STUDIES, ids=lambda p: p.stem)
 def test_study_file_validates(path: Path):
+    if path.stem in PACKAGE_STUDIES:
+        pytest.importorskip(PACKAGE_STUDIES[path.stem], reason="its bodies' package is not installed")
     study = load_study(path)
     assert study.runs and len({r.key for r in study.runs}) == len(study.runs)
     assert all(r.label for r in study.runs)

@@ -247,13 +247,26 @@ def test_an_override_from_the_command_line_applies_to_inherited_runs(tmp_path, r
     assert {r.evaluation.n for r in load_study(path, reg, overrides=["evaluation.n=9"]).runs} == {9}
 
 
-def test_a_study_that_extends_a_real_search_has_its_keys(tmp_path):
-    """The searches that reuse table2_longer's runs keep their keys (they extend it)."""
-    root = Path(__file__).resolve().parent.parent / "studies" / "searches"
-    longer = {(r.label, r.seed): r.key for r in load_study(root / "table2_longer.toml").runs}
-    for name in ("table2_batch", "table2_idle_weight", "table2_late_branch", "table2_strict_teacher"):
-        runs = {(r.label, r.seed): r.key for r in load_study(root / f"{name}.toml").runs}
-        assert longer.items() <= runs.items(), name
+@pytest.mark.parametrize(
+    "search, table, labels",
+    [
+        ("table2_visual", "table2", ["visual target (Fig. 14)"]),
+        ("table2_dual_task", "table2", ["dual task (visual target) (Fig. 17)", "dual task (self-touching) (Fig. 17)"]),
+        ("table1_p2p", "table1", ["posture-to-posture"]),
+    ],
+)
+def test_a_search_runs_its_table_recipe_on_the_tune_stream(search, table, labels):
+    """A real search (studies/searches/) that extends a table trains that table's runs as
+    they stand: its runs' keys are the table's runs' with only the search's seeds and
+    tune-stream evaluation set over them, so a trial that keeps a value keeps the recipe."""
+    root = Path(__file__).resolve().parent.parent / "studies"
+    found = load_study(root / "searches" / f"{search}.toml")
+    assert [r.label for r in found.runs if r.label not in labels] == []
+    for seed in sorted({r.seed for r in found.runs}):
+        sets = [f"seed={seed}", "evaluation.n=10000", "evaluation.record=0", 'evaluation.stream="tune"']
+        base = {r.label: r.key for r in load_study(root / "tables" / f"{table}.toml", overrides=sets).runs}
+        mine = {r.label: r.key for r in found.runs if r.seed == seed}
+        assert mine == {label: base[label] for label in labels}, seed
 
 
 # ------------------------------------------------------------------ errors

@@ -117,6 +117,8 @@ def components_reference() -> str:
     for kind in KINDS:
         built_in = [(name, e) for (k, name), e in entries if k == kind and e.provider.startswith("callosum.plugins")]
         out += [f"## {TITLES.get(kind, kind.capitalize() + 's')}", ""]
+        if not built_in:
+            out += ["None built in: plugins provide them (`callosum plugins` lists the installed ones).", ""]
         for name, entry in built_in:
             out += [f"### `{name}`", "", f"{_cell(entry.component.summary)} (`{entry.provider}`)", ""]
             if about := summary_of(entry.component.config):
@@ -138,6 +140,7 @@ TITLES = {
     "architecture": "Architectures",
     "probe": "Probes",
     "executor": "Executors",
+    "trainer": "Trainers",
 }
 
 GENERATORS: dict[str, Callable[[], str]] = {CLI_MARKER: cli_reference, COMPONENTS_MARKER: components_reference}

@@ -59,12 +59,16 @@ class PlannerReference:
         return np.where(self.reached, np.minimum(scaled, cap), cap)
 
 
-def step_budget(spec: RunSpec, reference: PlannerReference) -> np.ndarray:
+def step_budget(spec: RunSpec, reference: PlannerReference | None, n: int | None = None) -> np.ndarray:
     """The run's per-task step budget on the problems of ``reference``: its
     ``evaluation.budget_factor`` × the planner's steps + ``budget_margin``, at most the
-    rollout's ``max_steps``."""
+    rollout's ``max_steps``; with no reference (a trainer's run without a planner), the
+    ``max_steps`` for each of ``n`` tasks."""
     assert spec.rollout is not None  # a network run: RunSpec fills its rollout config in
     cfg = spec.evaluation
+    if reference is None:
+        assert n is not None, "a budget without a planner's reference needs the number of tasks"
+        return np.full(n, spec.rollout.max_steps, dtype=np.int64)
     return reference.budget(cfg.budget_factor, cfg.budget_margin, spec.rollout.max_steps)
 
 

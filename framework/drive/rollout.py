@@ -1,7 +1,9 @@
 """Driving the body with a trained network (eq. 2), vectorised over a batch of tasks.
 
 The body moves by its own step dynamics (``Body.step``, :mod:`callosum.framework.effectors`),
-by default q(t+1) = q(t) + η·out/|out| if |out| > η, else q(t) + out. A trajectory ends when it
+by default q(t+1) = q(t) + η·out/|out| if |out| > η, else q(t) + out; a body whose state is
+more than its posture (``StatefulBody``: a muscle arm) carries its state through its own
+``step_state`` and exposes the postures recorded and scored. A trajectory ends when it
 reaches its goal, leaves the joint limits or stops (|out| < ``stop``), or when the step
 budget runs out; collisions are left to :func:`callosum.framework.drive.scoring.score`, which checks
 every step continuously, exactly as it does for planners. A recurrent network first
@@ -20,7 +22,7 @@ import torch
 
 from callosum.framework.configs import RolloutConfig
 from callosum.framework.contracts import as_problems, problem_arrays
-from callosum.framework.effectors import advance
+from callosum.framework.effectors import advance, is_stateful
 from callosum.framework.network import Network
 from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.drive.trajectories import Trajectories
@@ -83,22 +85,36 @@ def drive_from(
     active = np.ones(n, dtype=bool)
     hidden: dict[str, list[np.ndarray]] = {}
     state = model.initial_state(n) if state is None else state
+    stateful, body_state = is_stateful(body), None
+    if is_stateful(body):  # its state at rest there, and the posture that state exposes (it may round)
+        body_state = body.initial_state(start)
+        q = body.posture(body_state)
+        postures[:, 0] = q
+    encode_state = getattr(task, "encode_state", None) if stateful else None
+
+    def encode(shown: Problems) -> np.ndarray:  # the network's input where the body is now
+        return task.encode(body, q, shown) if encode_state is None else encode_state(body, body_state, shown)
+
     if settle:
-        resting = torch.from_numpy(task.encode(body, start, task.withheld(problems)).astype(np.float32))
+        resting = torch.from_numpy(encode(task.withheld(problems)).astype(np.float32))
         for _ in range(settle):
             _, state, _ = model.step(resting, state)
     holding = getattr(task, "holding", None) if strict else None
     held = np.ones(n, dtype=bool)
     final = state  # each trajectory's state where it ended (a tensor state is updated row by row)
     for t in range(int(allowed.max())):
-        x = torch.from_numpy(task.encode(body, q, problems).astype(np.float32))
+        x = torch.from_numpy(encode(problems).astype(np.float32))
         out, state, layers = model.step(x, state)
         for name, act in layers.items():
             hidden.setdefault(name, []).append(act[:keep_hidden].numpy().copy())
-        move = model.degrees(out).double().numpy()
-        stopped = np.linalg.norm(move, axis=1) < cfg.stop
-        go = active & ~stopped
-        q = np.where(go[:, None], advance(body, q, move, cfg.eta), q)
+        if is_stateful(body):  # motor commands drive the state; no stop rule
+            go = active.copy()
+            body_state = body.step_state(body_state, out.numpy())
+            q = np.where(go[:, None], body.posture(body_state), q)
+        else:
+            move = model.degrees(out).double().numpy()
+            go = active & ~(np.linalg.norm(move, axis=1) < cfg.stop)
+            q = np.where(go[:, None], advance(body, q, move, cfg.eta), q)
         postures[go, t + 1] = q[go]
         lengths[go] = t + 2
         if holding is not None:

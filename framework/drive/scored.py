@@ -120,7 +120,9 @@ def score_network(
     strict reading. ``keep_hidden``: hidden activations of the first that many trajectories
     (not of chains); ``keep_trajectories``: every trajectory (``Evaluation.trajectories``)."""
     spec, body, task = net.spec, net.body, net.task
-    if isinstance(budget, str):
+    if isinstance(budget, str) and spec.planner is None:  # a trainer's run without one
+        budget = None
+    elif isinstance(budget, str):
         budget = step_budget(spec, planner_reference(spec, body, task, problems, cache=False))
     if net.chain:
         require_chained(body, task, problems, "evaluation.chain")

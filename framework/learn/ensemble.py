@@ -166,7 +166,7 @@ def train_pairs_ensemble(
     relabel = cfg.relabel
     for number in range(1, 1 + (relabel.rounds if relabel else 0)):
         assert relabel is not None and planner is not None and rollout is not None  # check_ensemble
-        new = relabel_round(
+        round_ = relabel_round(
             models,
             dataset,
             planner,
@@ -178,12 +178,17 @@ def train_pairs_ensemble(
             number=number,
         )
         scale = float(models[0].output_scale)
-        extra = [None if r is None else new_pairs(r, dataset, cfg, scale, m) for r, m in zip(new, rows.weight_mean)]
-        rows = rows.grown(extra)
+        relabelled, extra = list[int](), list[tuple[torch.Tensor, torch.Tensor] | None]()
+        for new, mean in zip(round_, rows.weight_mean):  # one seed's sequences at a time, made rows
+            relabelled.append(0 if new is None else len(new.lengths))
+            extra.append(None if new is None else new_pairs(new, dataset, cfg, scale, mean))
+            del new
+        rows.grow(extra)
+        del extra
         phase_cfg = cfg.model_copy(update={"epochs": relabel.epochs, "patience": relabel.epochs, "lr": relabel.lr})
         results = ensemble_phase(models, net, rows, generators, phase_cfg, seeds, checkpoint, number, on_epoch)
-        for result, r in zip(results, new):
-            result.relabelled.append(0 if r is None else len(r.lengths))
+        for result, count in zip(results, relabelled):
+            result.relabelled.append(count)
         phases.append(results)
     if checkpoint is not None:
         for number in range(len(phases)):

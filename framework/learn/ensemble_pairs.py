@@ -30,63 +30,63 @@ VALIDATION_CHUNK = 65536  # rows per seed per validation forward, as weighting.m
 class EnsembleRows:
     """Every seed's pairs in shared tensors: ``xy`` holds each row's input and scaled
     teacher output side by side (one gather per minibatch), first the teacher set's rows
-    0 … n−1 (the same for every seed), then each seed's own rows (goal samples, then
-    relabelled rows), seed after seed; ``w`` each seed's loss weights, seed after seed
-    (each normalised by its own mean, ``weight_mean``). ``train``/``val``: each seed's rows
-    in its own numbering (that of its ``dataset_tensors``); ``teacher_ids``: the teacher
-    trajectories of its training split (the tasks its relabelling rounds roll out)."""
+    0 … n−1 (the same for every seed), then each seed's own rows (goal samples), seed after
+    seed, then each relabelling round's new rows, seed after seed. ``segments[s]``: where
+    seed s's rows lie, as (first row in its own numbering, first row of ``xy``) of each
+    run of them, the teacher set's (0, 0) first. ``w[s]``: seed s's loss weights in its own
+    numbering (normalised by its own mean, ``weight_mean``). ``train``/``val``: each seed's
+    rows in its own numbering (that of its ``dataset_tensors``); ``teacher_ids``: the teacher
+    trajectories of its training split (the tasks its relabelling rounds roll out).
+
+    ``xy`` is the used head of ``store``, whose tail is reserved for the rounds' rows: pages
+    never written are never resident, so a round's rows are written in place instead of
+    copying every row into a larger tensor (a 6-seed Table 1 row holds ~1.4 GB of them)."""
 
     xy: torch.Tensor
     n_inputs: int
-    w: torch.Tensor
+    w: list[torch.Tensor]
     n: int
-    x_offset: list[int]
-    w_offset: list[int]
+    segments: list[torch.Tensor]
     train: list[torch.Tensor]
     val: list[torch.Tensor]
     weight_mean: list[float]
     teacher_ids: list[np.ndarray]
+    store: torch.Tensor
 
     def x_index(self, s: int, local: torch.Tensor) -> torch.Tensor:
-        return torch.where(local < self.n, local, local + (self.x_offset[s] - self.n))
+        """Rows of ``xy`` of seed ``s``'s rows ``local`` (its own numbering)."""
+        seg = self.segments[s].to(local.device)
+        at = torch.searchsorted(seg[:, 0].contiguous(), local, right=True) - 1
+        return local - seg[at, 0] + seg[at, 1]
 
-    def w_index(self, s: int, local: torch.Tensor) -> torch.Tensor:
-        return local + self.w_offset[s]
-
-    def seed_rows(self, s: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Seed ``s``'s own ``xy`` rows (past the teacher set's) and all its weights."""
-        last = s + 1 == len(self.x_offset)
-        x_end = len(self.xy) if last else self.x_offset[s + 1]
-        w_end = len(self.w) if last else self.w_offset[s + 1]
-        return self.xy[self.x_offset[s] : x_end], self.w[self.w_offset[s] : w_end]
-
-    def grown(self, extra: Sequence[tuple[torch.Tensor, torch.Tensor] | None]) -> EnsembleRows:
-        """These rows with each seed's new rows (``extra[s]``: rows and weights, or None)
-        after its own, numbered on from its last row, and taken into its training rows
-        (last, as ``train_pairs`` appends them)."""
-        device = self.xy.device
-        xys, ws = [self.xy[: self.n]], list[torch.Tensor]()
-        x_offset, w_offset, train = list[int](), list[int](), list[torch.Tensor]()
+    def grow(self, extra: Sequence[tuple[torch.Tensor, torch.Tensor] | None]) -> None:
+        """Append each seed's new rows (``extra[s]``: rows and weights, or None), numbered on
+        from its last row and taken into its training rows (last, as ``train_pairs``
+        appends them). Views of the old ``xy`` stay valid (the store moves only when its
+        reserve runs out)."""
+        used = len(self.xy)
+        total = used + sum(0 if more is None else len(more[0]) for more in extra)
+        if total > len(self.store):  # the reserve ran out: a larger store (one copy)
+            store = torch.empty((total + total // 4, self.xy.shape[1]), device=self.store.device)
+            store[:used] = self.xy
+            self.store = store
+        at = used
         for s, more in enumerate(extra):
-            own_x, own_w = self.seed_rows(s)
-            x_offset.append(sum(len(t) for t in xys))
-            w_offset.append(sum(len(t) for t in ws))
-            local = self.n + len(own_x)  # the seed's next row number
             if more is None:
-                xys.append(own_x)
-                ws.append(own_w)
-                train.append(self.train[s])
                 continue
-            xys.append(torch.cat([own_x, more[0].to(device)]))
-            ws.append(torch.cat([own_w, more[1].to(device)]))
-            train.append(torch.cat([self.train[s], torch.arange(local, local + len(more[0]))]))
-        return EnsembleRows(
-            torch.cat(xys), self.n_inputs, torch.cat(ws), self.n, x_offset, w_offset, train, self.val,
-            self.weight_mean, self.teacher_ids,
-        )  # fmt: skip
+            local = len(self.w[s])  # the seed's next row number
+            self.store[at : at + len(more[0])] = more[0].to(self.store.device)
+            self.segments[s] = torch.cat([self.segments[s], torch.tensor([[local, at]])])
+            self.w[s] = torch.cat([self.w[s], more[1].to(self.w[s].device)])
+            self.train[s] = torch.cat([self.train[s], torch.arange(local, local + len(more[0]))])
+            at += len(more[0])
+        self.xy = self.store[:total]
 
     def to(self, device: torch.device) -> EnsembleRows:
-        self.xy, self.w = self.xy.to(device), self.w.to(device)
+        if device != self.xy.device:  # no reserve there: a round's rows then grow a new store
+            self.store = self.xy.to(device)
+            self.xy = self.store
+        self.w = [w.to(device) for w in self.w]
         return self
 
 
@@ -134,26 +134,38 @@ def ensemble_rows(
     n = len(dataset)
     parts = seed_pairs(dataset, cfg, output_scale, seeds)
     x, y, _, _ = next(parts)
-    xys, ws = [torch.cat([x, y], dim=1)], list[torch.Tensor]()
-    x_offset, w_offset, train, val, generators = list[int](), list[int](), [], [], []
-    means, teacher_ids = list[float](), list[np.ndarray]()
+    own = [(torch.cat([ex_x, ex_y], dim=1), w, mean) for ex_x, ex_y, w, mean in parts]
+    used = n + sum(len(xy) for xy, _, _ in own)
+    store = torch.empty((used + reserve(dataset, cfg, len(seeds)), x.shape[1] + y.shape[1]))
+    store[:n, : x.shape[1]], store[:n, x.shape[1] :] = x, y
+    segments, train, val, generators = list[torch.Tensor](), [], [], []
     traj = np.asarray(dataset.arrays["trajectory"], dtype=np.int64)
-    for seed, (ex_x, ex_y, w, mean) in zip(seeds, parts):
-        x_offset.append(sum(len(t) for t in xys))
-        w_offset.append(sum(len(t) for t in ws))
-        xys.append(torch.cat([ex_x, ex_y], dim=1))
-        ws.append(w)
+    teacher_ids, at = list[np.ndarray](), n
+    for seed, (xy, _, _) in zip(seeds, own):
+        store[at : at + len(xy)] = xy
+        segments.append(torch.tensor([[0, 0], [n, at]]))
+        at += len(xy)
         generator = torch.Generator().manual_seed(seed)
         train_rows, val_rows = split_by_trajectory(dataset, cfg.validation, generator)
-        train.append(torch.cat([train_rows, torch.arange(n, n + len(ex_x))]))  # goal samples: training only
+        train.append(torch.cat([train_rows, torch.arange(n, n + len(xy))]))  # goal samples: training only
         val.append(val_rows)
         generators.append(generator)
-        means.append(mean)
         teacher_ids.append(np.unique(traj[train_rows.numpy()]))
+    weights, means = [w for _, w, _ in own], [mean for _, _, mean in own]
     rows = EnsembleRows(
-        torch.cat(xys), x.shape[1], torch.cat(ws), n, x_offset, w_offset, train, val, means, teacher_ids
-    )
+        store[:used], x.shape[1], weights, n, segments, train, val, means, teacher_ids, store
+    )  # fmt: skip
     return rows, generators
+
+
+def reserve(dataset: TeacherDataset, cfg: TrainingConfig, n_seeds: int) -> int:
+    """Rows reserved for the relabelling rounds: every round's tasks, each continued
+    trajectory taken twice as long as the teacher's mean (a bound that may run out: the
+    store then grows)."""
+    if cfg.relabel is None:
+        return 0
+    mean_length = len(dataset) / max(1, len(np.unique(dataset.arrays["trajectory"])))
+    return int(cfg.relabel.rounds * cfg.relabel.problems * n_seeds * 2 * mean_length)
 
 
 class Validation:
@@ -171,7 +183,7 @@ class Validation:
         self.weight = torch.zeros((len(rows.val), longest))
         for s, v in enumerate(rows.val):
             self.index[s, : len(v)] = rows.x_index(s, v)
-            self.weight[s, : len(v)] = rows.w[rows.w_index(s, v).to(rows.w.device)].cpu()
+            self.weight[s, : len(v)] = rows.w[s][v.to(rows.w[s].device)].cpu()
         self.index, self.weight, self.rows = self.index.to(device), self.weight.to(device), rows
 
     def __call__(self, kernel: Kernel, weights: torch.Tensor) -> list[float]:
@@ -219,7 +231,7 @@ def draw_epoch(
     count = torch.zeros((steps, n_seeds))
     for s, order in orders.items():
         index[s, : len(order)] = rows.x_index(s, order)
-        weight[s, : len(order)] = rows.w[rows.w_index(s, order).to(device)]
+        weight[s, : len(order)] = rows.w[s][order.to(device)]
         count[:, s] = (len(order) - torch.arange(steps) * batch).clamp(0, batch).float()
     count = count.to(device)
     scale = torch.where(count > 0, 1.0 / (count * n_out).clamp(min=1), 0.0)  # float32, as mean's 1 / numel

@@ -3,7 +3,7 @@ on its own training tasks and branches with its own draws, exactly as
 :func:`~callosum.framework.learn.relabel.own_rollout_sequences` does for that seed
 alone; then the planner continues from every seed's branch points in one call (one
 batch on all cores, instead of one call per seed), and each seed's continuations join
-its own rows (:meth:`~callosum.framework.learn.ensemble.EnsembleRows.grown`), weighted as
+its own rows (:meth:`~callosum.framework.learn.ensemble_pairs.EnsembleRows.grow`), weighted as
 :meth:`~callosum.framework.learn.pairs.Pairs.append` weights them.
 
 A planner's trajectory for a problem does not depend on the other problems of its batch
@@ -22,11 +22,13 @@ from callosum.framework.configs import RelabelConfig, RolloutConfig, TrainingCon
 from callosum.framework.contracts import as_problems, problem_arrays
 from callosum.framework.drive.trajectories import Trajectories
 from callosum.framework.learn.datasets import TeacherDataset
-from callosum.framework.learn.relabel import Relabelled, branch_points, continued
+from callosum.framework.learn.relabel import Branches, Relabelled, branch_points, continued
 from callosum.framework.learn.weighting import loss_weights, subset_weights
 from callosum.framework.progress import stage
 
-PLAN_CHUNK = 8192  # problems per planner call: bounds its buffers (42,000 self-touching ones at once took 18 GB)
+PLAN_CHUNK = (
+    2048  # problems per planner call: bounds its buffers (8,192 p2p ones took ~1 GB; 42,000 self-touching 18 GB)
+)
 
 if TYPE_CHECKING:
     from callosum.framework.contracts import Body, Planner, Problems, Task
@@ -44,10 +46,12 @@ def relabel_round(
     teacher_ids: Sequence[np.ndarray],
     seeds: Sequence[int],
     number: int,
-) -> list[Relabelled | None]:
-    """Round ``number``'s relabelled sequences of every seed (None: none of its branches
-    reached the goal), each drawn from the generator ``train_pairs`` gives that seed's
-    round (:func:`~callosum.framework.learn.phases.phased_training`)."""
+) -> Iterator[Relabelled | None]:
+    """Round ``number``'s relabelled sequences of every seed in turn (None: none of its
+    branches reached the goal), each drawn from the generator ``train_pairs`` gives that
+    seed's round (:func:`~callosum.framework.learn.phases.phased_training`). Lazily: a
+    seed's branch points are dropped once its sequences are made, so that only one seed's
+    sequences are held at a time (take each seed's rows before the next)."""
     body, task = dataset.body, dataset.task
     stage(f"relabelling round {number}: {len(models)} networks rolled out on {cfg.problems} training tasks each")
     branches = [
@@ -66,8 +70,12 @@ def relabel_round(
     ]
     counts = [len(b.branch) for b in branches]
     stage(f"relabelling round {number}: the planner on from {sum(counts)} branch points, in one batch")
-    plans = plan_together(planner, body, task, [b.onward for b in branches])
-    return [continued(b, plan, body, task, strict=bool(cfg.strict), target=target) for b, plan in zip(branches, plans)]
+    held: list[Branches | None] = list(branches)
+    del branches
+    for s, plan in enumerate(plan_together(planner, body, task, [b.onward for b in held if b is not None])):
+        branch, held[s] = held[s], None
+        assert branch is not None
+        yield continued(branch, plan, body, task, strict=bool(cfg.strict), target=target)
 
 
 def plan_together(planner: Planner, body: Body, task: Task, batches: Sequence[Problems]) -> Iterator[Trajectories]:

@@ -1,10 +1,13 @@
 """A run's trained network: built from its architecture, trained on its planner's teacher
-set, or loaded from the cache when an identical training ran before. Reached through
+set (or by its ``trainer``, :mod:`callosum.framework.trainers`), or loaded from the cache
+when an identical training ran before. Reached through
 :func:`callosum.framework.drive.scored.scored_network` (the network as the run scored it),
 the one home of the runner, ``callosum evaluate``, the probes and :func:`callosum.load_network`."""
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -16,6 +19,7 @@ from callosum.framework.learn.datasets import (
     strict_demonstrations,
     teacher_dataset,
 )
+from callosum.framework.effectors import is_stateful, n_controls
 from callosum.framework.seeds import training_seed
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.store.metric import Metric
@@ -53,8 +57,10 @@ def trained_network(
         from callosum.framework.learn.sequences import train_sequences
         from callosum.framework.learn.training import train_pairs
 
+        if spec.trainer is not None:  # trained by a plugin's method: no teacher
+            return network_arrays(model, trainer_result(spec, model, body, task))
         cfg = spec.training
-        assert cfg is not None  # a network run: RunSpec fills its training config in
+        assert cfg is not None  # an imitation run: RunSpec fills its training config in
         teacher = planner if planner is not None else spec.component("planner")
         dataset = training_dataset(spec, body, task, teacher)
         checkpoint, seed = run_dir / "checkpoint.pt", training_seed(spec.seed)
@@ -79,7 +85,27 @@ def trained_network(
     return model, [Metric(*m) for m in zip(*columns)]
 
 
-def network_arrays(model: Network, result: TrainResult) -> dict[str, np.ndarray]:
+@dataclass(frozen=True)
+class TrainerResult:
+    """A trainer's metrics, as :func:`network_arrays` reads a training's."""
+
+    metrics: list[Metric]
+
+
+def trainer_result(spec: RunSpec, model: Network, body: Body, task: Task) -> TrainerResult:
+    """Train ``model`` with the run's trainer (:mod:`callosum.framework.trainers`) from the
+    run's training seed; its metrics, and the wall time as ``train_seconds``."""
+    t0 = time.perf_counter()
+    metrics = [
+        Metric(str(n), int(k), float(v))
+        for n, k, v in spec.component("trainer").train(model, body, task, training_seed(spec.seed))
+    ]
+    if not metrics:
+        raise ValueError(f"trainer {spec.trainer.name if spec.trainer else ''!r} returned no training metrics")
+    return TrainerResult(metrics + [Metric("train_seconds", 0, time.perf_counter() - t0)])
+
+
+def network_arrays(model: Network, result: TrainResult | TrainerResult) -> dict[str, np.ndarray]:
     """What the trained-network cache holds of a run: its weights and training metrics."""
     names, steps, values = zip(*result.metrics)
     arrays = {f"param.{k}": v.detach().cpu().numpy() for k, v in model.state_dict().items()}
@@ -119,7 +145,7 @@ def build_network(spec: RunSpec, body: Body, task: Task, builder: ArchitectureBu
     builder = builder if builder is not None else spec.component("architecture")
     torch.manual_seed(training_seed(spec.seed))
     # every architecture's network subclasses network.Network (the Network contract)
-    return cast("Network", builder.build(task.n_inputs, body.n_joints, task, output_scale(spec, body)))
+    return cast("Network", builder.build(task.n_inputs, n_controls(body), task, output_scale(spec, body)))
 
 
 def settle_steps(spec: RunSpec) -> int:
@@ -129,7 +155,12 @@ def settle_steps(spec: RunSpec) -> int:
 
 def output_scale(spec: RunSpec, body: Body) -> float:
     """Degrees per output unit, so that teacher outputs are O(1): the joints' half-range
-    for −∇V = p − q (tens of degrees), the step length η for the next-step form."""
-    assert spec.training is not None and spec.rollout is not None  # a network run: RunSpec fills both in
+    for −∇V = p − q (tens of degrees), the step length η for the next-step form; 1 for a
+    stateful body, whose outputs are motor commands."""
+    assert spec.rollout is not None  # a network run: RunSpec fills it in
+    if is_stateful(body):
+        return 1.0  # a stateful body's outputs are motor commands, not degrees
+    if spec.training is None:  # trained by a trainer: outputs are steps in units of η
+        return spec.rollout.eta
     lo, hi = body.joint_limits
     return (hi - lo) / 2 if spec.training.target == "gradient" else spec.rollout.eta

@@ -161,6 +161,8 @@ class ProbeContext:
         from callosum.framework.drive.protocol import planner_reference, step_budget
 
         spec = self.spec
+        if spec.planner is None:  # a trainer's run without one: every task gets rollout.max_steps
+            return step_budget(spec, None, min(n, spec.evaluation.n))
         reference = planner_reference(spec, self.body, self.task, self.problems(spec.evaluation.n))
         return step_budget(spec, reference)[:n]
 

@@ -22,8 +22,10 @@ from callosum.framework.store import db
 from callosum.framework.plugins import registry
 from callosum.framework.probes import ProbeContext, RunShape, probe_key
 from callosum.framework.probes import store
+from callosum.framework.probes.nulls import null_network
 from callosum.framework.study import ComponentRef, RunSpec, Study
 from callosum.framework.study.names import run_folder
+from callosum.framework.effectors import n_controls
 from callosum.framework.provenance import code_of
 
 if TYPE_CHECKING:
@@ -71,6 +73,8 @@ def context(job: ProbeJob, model: Network | None = None) -> ProbeContext:
     if model is None:
         weights = job.weights or job.run_dir / "weights.pt"
         model = scored_network(spec, body, task, weights=weights, run_dir=job.run_dir).model
+        if job.probe.params.get("null"):  # a control network in place of the trained one
+            model = null_network(job.probe.params["null"], spec, body, task, model)
     assert spec.rollout is not None  # probes run on network runs, whose rollout RunSpec fills in
     return ProbeContext(
         spec=spec,
@@ -162,7 +166,7 @@ def shape(spec: RunSpec) -> RunShape:
     """The run's task and untrained network, for :meth:`unfit` checks."""
     body, task = spec.component("body"), spec.component("task")
     builder = spec.component("architecture")
-    return RunShape(task, builder.build(task.n_inputs, body.n_joints, task, 1.0), body)
+    return RunShape(task, builder.build(task.n_inputs, n_controls(body), task, 1.0), body)
 
 
 class ProbeUsageError(Exception):

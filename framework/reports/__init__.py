@@ -13,6 +13,7 @@ without loading torch or pandas). A report's ``--help`` is its module's docstrin
 - :mod:`~callosum.framework.reports.claims`: the dissertation's claims beside the probes' numbers
 - :mod:`~callosum.framework.reports.contacts`: where networks first touch, against the teacher
 - :mod:`~callosum.framework.reports.idle_arm`: the idle arm of visual-target failures
+- :mod:`~callosum.framework.reports.jpca`: rotational dynamics (``jpca`` probe) across architectures
 - :mod:`~callosum.framework.reports.loss_share`: a training's loss per kind of problem
 - :mod:`~callosum.framework.reports.modular_gate`: the modular net's gate against clearance
 - :mod:`~callosum.framework.reports.pages`: the results pages' command blocks, printed afresh
@@ -126,6 +127,23 @@ REPORTS: dict[str, Report] = {
             "Why visual-target networks fail one-target trials: the idle arm.",
             "idle_arm",
             labelled("table2", "visual target (Fig. 14)"),
+        ),
+        Report(
+            "jpca",
+            "Rotational dynamics (jPCA) of feedforward, recurrent and segregated nets.",
+            "jpca",
+            (
+                arg(
+                    "--nets",
+                    nargs="+",
+                    default=None,
+                    metavar="STUDY:LABEL",
+                    help="The networks (default: Table 1's feedforward p2p net, Table 2's Figs. 13-16 nets).",
+                ),
+                arg("--seed-index", type=int, default=0, help="Which of each label's finished runs (0: the first)."),
+                arg("--set", action="append", metavar="KEY=VALUE", help="jpca probe config (as `callosum probe`)."),
+                DB,
+            ),
         ),
         Report(
             "loss-share",

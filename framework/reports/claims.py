@@ -1,229 +1,191 @@
-"""The dissertation's claims about its networks' units, beside what the probes measure.
+"""The dissertation's claims about its networks' units, decided against their controls.
 
 ``callosum report claims [STUDY] [--db URL] [--file F]`` reads the probe results of the
 probe study (``studies/probes/probes.toml``: only the probe configs it names now, run by
-today's code) and prints one row per claim of §3.3–3.4 and §4.6–4.7: the claim, the
-network, and the measured values that answer it. The claims table of
-docs/results/probes.md is this command's output; nothing here is typed in by hand.
+today's code) and prints one row per criterion of each claim (:mod:`claim_list`: their
+criteria, declared before the runs): the trained value on every seed, the claim's
+verdict (*reproduced* when every criterion holds on every seed, *not reproduced* when on no
+seed, else *mixed*), the same measure on the two control networks
+(:mod:`callosum.framework.probes.nulls`: ``untrained``, ``shuffled``; the study's
+``probe_nulls``) and the effect of training: trained − null, paired by seed, its mean and
+a bootstrap 95 % interval over seeds (:func:`bootstrap_mean`; with three seeds a coarse
+one). The claims table of docs/results/probes.md is this command's output.
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+import json
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
+from callosum.framework.reports.claim_list import CLAIMS, Claim, Measure, Pair, Criterion
 from callosum.framework.store.db import DEFAULT_URL
 
-FF_P2P, FF_TOUCH = "feedforward, posture-to-posture", "feedforward, self-touching"
-FIG16, FIG19 = "visual target (Fig. 16)", "dual task (visual target) (Fig. 19)"
+if TYPE_CHECKING:
+    from sqlalchemy import Engine
+
+TRAINED = "trained"
+VARIANTS = (TRAINED, "untrained", "shuffled")
 
 
-@dataclass(frozen=True)
-class Measure:
-    """One number: the probe rows of ``run`` (a label) with this ``name``, ``condition``
-    (and ``layer`` when given), reduced by ``how`` (mean, sum, first, last)."""
-
-    short: str
-    run: str
-    probe: str
-    name: str
-    condition: str | None = None
-    layer: str | None = None
-    how: str = "mean"
-
-    def value(self, rows: pd.DataFrame) -> float:
-        sel = rows[(rows["label"] == self.run) & (rows["probe"] == self.probe) & (rows["name"] == self.name)]
-        if self.condition is not None:
-            sel = sel[sel["condition"] == self.condition]
-        if self.layer is not None:
-            sel = sel[sel["layer"] == self.layer]
-        values = sel.sort_values("step", kind="stable")["value"].to_numpy(dtype=float)
-        if not len(values):
-            return float("nan")
-        if self.how in ("first", "last"):  # along step: a lesion's fraction 0 (intact) or 1
-            return float(values[0 if self.how == "first" else -1])
-        return float(np.nansum(values) if self.how == "sum" else np.nanmean(values))
+def bootstrap_mean(values: np.ndarray, n: int = 10_000, seed: int = 0) -> tuple[float, float, float]:
+    """Mean of ``values`` (one per seed) and the 2.5 / 97.5 percentiles of the means of
+    ``n`` resamples with replacement (fixed generator: the same interval every time)."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return (float("nan"),) * 3
+    means = np.random.default_rng(seed).choice(values, (n, len(values))).mean(1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(values.mean()), float(lo), float(hi)
 
 
-CLAIMS: list[tuple[str, list[Measure]]] = [
-    (
-        "FF hidden layer 2 falls to a low constant once the danger of collision has passed",
-        [
-            Measure("h2 change after last danger", FF_P2P, "time-course", "change", "last danger", "h2"),
-            Measure("h2 after", FF_P2P, "time-course", "after", "last danger", "h2"),
-            Measure("h1 change", FF_P2P, "time-course", "change", "last danger", "h1"),
-            Measure("trials", FF_P2P, "time-course", "change_trials"),
-        ],
-    ),
-    (
-        "collision status is decodable from FF hidden units, not explicitly from recurrent ones",
-        [
-            Measure("FF hidden", FF_P2P, "collision-decoder", "accuracy", "hidden"),
-            Measure("FF input", FF_P2P, "collision-decoder", "accuracy", "input"),
-            Measure("FF majority", FF_P2P, "collision-decoder", "majority_accuracy"),
-            Measure("Fig. 16 hidden", FIG16, "collision-decoder", "accuracy", "hidden"),
-            Measure("Fig. 16 input", FIG16, "collision-decoder", "accuracy", "input"),
-        ],
-    ),
-    (
-        "PDs depend strongly on the starting posture, some by 180°",
-        [
-            Measure(
-                "FF units with PD range > 90°",
-                FF_P2P,
-                "preferred-direction",
-                "fraction_pd_range_over_90_initial",
-                "left",
-            ),
-            Measure("FF max range", FF_P2P, "preferred-direction", "max_pd_range_initial", "left"),
-            Measure("Fig. 16 > 90°", FIG16, "preferred-direction", "fraction_pd_range_over_90_initial", "left"),
-            Measure("Fig. 16 max", FIG16, "preferred-direction", "max_pd_range_initial", "left"),
-            Measure("FF cosine-tuned", FF_P2P, "preferred-direction", "cosine_tuned_fraction_initial", "left"),
-            Measure("Fig. 16 cosine-tuned", FIG16, "preferred-direction", "cosine_tuned_fraction_initial", "left"),
-        ],
-    ),
-    (
-        "most units have PDs for either arm",
-        [
-            Measure("FF", FF_P2P, "preferred-direction", "fraction_tuned_both_arms_initial"),
-            Measure("Fig. 16", FIG16, "preferred-direction", "fraction_tuned_both_arms_initial"),
-        ],
-    ),
-    (
-        "left and right PDs are uncorrelated",
-        [
-            Measure("FF circular r", FF_P2P, "preferred-direction", "left_right_circular_corr_initial"),
-            Measure("Fig. 16 circular r", FIG16, "preferred-direction", "left_right_circular_corr_initial"),
-        ],
-    ),
-    (
-        "some PDs change by > 45° between conditions",
-        [
-            Measure(
-                "FF, left vs parallel",
-                FF_P2P,
-                "preferred-direction",
-                "fraction_change_over_45_initial",
-                "left>parallel",
-            ),
-            Measure(
-                "Fig. 16, left vs parallel",
-                FIG16,
-                "preferred-direction",
-                "fraction_change_over_45_initial",
-                "left>parallel",
-            ),
-        ],
-    ),
-    (
-        "bilateral responses are weighted sums of unilateral ones",
-        [
-            Measure("FF mean R²", FF_P2P, "bimanual", "mean_r2"),
-            Measure("Fig. 16 mean R²", FIG16, "bimanual", "mean_r2"),
-            Measure("FF weights undefined", FF_P2P, "bimanual", "weights_undefined", how="sum"),
-            Measure("Fig. 16 weights undefined", FIG16, "bimanual", "weights_undefined", how="sum"),
-        ],
-    ),
-    (
-        "no exclusively bilateral units",
-        [
-            Measure("FF count", FF_P2P, "bimanual", "count", "exclusively-bilateral", how="sum"),
-            Measure("Fig. 16 count", FIG16, "bimanual", "count", "exclusively-bilateral", how="sum"),
-        ],
-    ),
-    (
-        "posture fields are sharply bounded",
-        [
-            Measure("FF saturated share", FF_P2P, "posture-field", "saturated"),
-            Measure("FF planar R² (left)", FF_P2P, "posture-field", "mean_r2", "left"),
-            Measure("Fig. 16 saturated", FIG16, "posture-field", "saturated"),
-        ],
-    ),
-    (
-        "somatotopic fields are bilateral and patch-like",
-        [
-            Measure("FF touch bilateral share", FF_TOUCH, "receptive-field", "bilateral_fraction", "somatotopic"),
-            Measure("FF touch patches", FF_TOUCH, "receptive-field", "mean_patches", "somatotopic"),
-            Measure("Fig. 19 bilateral", FIG19, "receptive-field", "bilateral_fraction", "somatotopic"),
-        ],
-    ),
-    (
-        "bimodal fields are not coherent",
-        [
-            Measure("Fig. 19 bimodal share", FIG19, "receptive-field", "bimodal_fraction", "bimodal"),
-            Measure("mean coherence r", FIG19, "receptive-field", "mean_coherence", "bimodal"),
-            Measure("coherent share", FIG19, "receptive-field", "coherent_fraction", "bimodal"),
-        ],
-    ),
-    (
-        "commissural lesion is catastrophic",
-        [
-            Measure("Fig. 16 reached, left->right cut", FIG16, "lesion", "reached", "left->right", how="last"),
-            Measure("right->left cut", FIG16, "lesion", "reached", "right->left", how="last"),
-            Measure("half-intact fraction (left->right)", FIG16, "lesion", "half_intact_fraction", "left->right"),
-        ],
-    ),
-    (
-        "direct input→output lesion is disastrous for FF self-touching",
-        [
-            Measure("reached, input->out cut", FF_TOUCH, "lesion", "reached", "input->out", how="last"),
-            Measure("intact", FF_TOUCH, "lesion", "reached", "input->out", how="first"),
-            Measure("h2->out cut", FF_TOUCH, "lesion", "reached", "h2->out", how="last"),
-        ],
-    ),
-    (
-        "(beyond) the settled state sits at a stable fixed point",
-        [
-            Measure("Fig. 16 stable points", FIG16, "fixed-points", "n_stable", "withheld"),
-            Measure("settled distance", FIG16, "fixed-points", "settled_distance", "withheld"),
-            Measure("saddles (all inputs)", FIG16, "fixed-points", "n_saddle", how="sum"),
-        ],
-    ),
-]
+def verdict(holds: Sequence[bool | None]) -> str:
+    """Per seed, did every criterion hold (None: a criterion had no value on that seed,
+    e.g. no trial qualified)? Over the decided seeds: all reproduced, none not
+    reproduced, else mixed; no decided seed: undecided."""
+    decided = [h for h in holds if h is not None]
+    if not decided:
+        return "undecided"
+    word = "reproduced" if all(decided) else "not reproduced" if not any(decided) else "mixed"
+    return (
+        word if len(decided) == len(holds) else f"{word} ({len(holds) - len(decided)} of {len(holds)} seeds undecided)"
+    )
 
 
-def latest(rows: pd.DataFrame) -> pd.DataFrame:
-    """Only the most recently recorded config of each probe on each run: a probe whose
-    code or config changed is rerun under a new key, and its old rows must not be
-    averaged in with the new."""
-    if rows.empty:
-        return rows
-    last = rows.groupby(["run", "probe"])["probe_key"].transform("last")
-    return rows[rows["probe_key"] == last]
-
-
-def current(rows: pd.DataFrame, study_file: Path) -> pd.DataFrame:
-    """Only the probe configs the study file names now, run by today's code (their keys
-    hash the config and the code): rows of an older config or code are left out."""
+def study_configs(study_file: Path) -> pd.DataFrame:
+    """Each (run, probe config) the study file names now, by today's code (the key hashes
+    the config and the code), with the run's ``seed``, the config's ``variant`` (trained,
+    or the null it runs on) and its ``params`` (JSON)."""
     from callosum.framework.probes import probe_key
     from callosum.framework.study import load_study
 
     study = load_study(study_file)
-    keys = {(spec.key, probe_key(ref.name, ref.params, ref.code)) for spec in study.runs for ref in spec.probes}
-    return rows[[pair in keys for pair in zip(rows["run"], rows["probe_key"])]]
+    return pd.DataFrame(
+        [
+            (spec.key, probe_key(ref.name, ref.params, ref.code), spec.seed, ref.params.get("null") or TRAINED,
+             json.dumps(ref.params, sort_keys=True))
+            for spec in study.runs
+            for ref in spec.probes
+        ],
+        columns=["run", "probe_key", "seed", "variant", "params"],
+    ).drop_duplicates(["run", "probe_key"])  # fmt: skip
+
+
+def recorded_configs(study: str, db: str | Engine) -> pd.DataFrame:
+    """:func:`study_configs` as the database recorded them, for a study without its file
+    here (the reference bundle ships only the configs its study file named): each
+    finished probe config on the study's runs, the run's seed, the config's null."""
+    from callosum.framework.probes.store import probe_runs
+    from callosum.framework.store import results
+    from callosum.framework.store.reading import engine_for
+
+    seeds = results.runs(study, db=db).set_index("run")["seed"]
+    with engine_for(db) as engine:
+        done = probe_runs(engine, list(seeds.index))
+    done = done[done["status"] == "finished"]
+    params = [json.loads(c) for c in done["config"]]
+    return pd.DataFrame(
+        {
+            "run": done["run"].to_numpy(),
+            "probe_key": done["probe_key"].to_numpy(),
+            "seed": done["run"].map(seeds).astype(int).to_numpy(),
+            "variant": [p.get("null") or TRAINED for p in params],
+            "params": [json.dumps(p, sort_keys=True) for p in params],
+        }
+    )
+
+
+def current(rows: pd.DataFrame, configs: pd.DataFrame | Path) -> pd.DataFrame:
+    """Only the rows of these configs (:func:`study_configs`, or a study file's), each
+    marked with its run's ``seed``, its ``variant`` and its ``params``: rows of an older
+    config or code are left out."""
+    configs = study_configs(configs) if isinstance(configs, Path) else configs
+    kept = rows.merge(configs, on=["run", "probe_key"], how="inner", sort=False)
+    strings = [c for c in ("label", "probe", "name", "condition", "layer", "variant", "params") if c in kept]
+    return kept.astype({c: "category" for c in strings})  # fast selections below
+
+
+def per_seed(measure: Measure | Pair, parts: dict[tuple, pd.DataFrame], variant: str) -> dict[int, float]:
+    """The measure on each seed's rows of ``variant`` (``parts``: rows by variant, seed,
+    label and probe)."""
+    seeds = sorted({key[1] for key in parts if key[0] == variant})
+    empty = next(iter(parts.values())).iloc[:0] if parts else pd.DataFrame()
+    return {int(s): measure.value(parts.get((variant, s, measure.run, measure.probe), empty)) for s in seeds}
+
+
+def _seeds(values: dict[int, float]) -> str:
+    return " / ".join(f"{v:.3g}" for _, v in sorted(values.items())) or "—"
+
+
+def _effect(trained: dict[int, float], null: dict[int, float]) -> str:
+    paired = np.array([trained[s] - null[s] for s in trained if s in null])
+    mean, lo, hi = bootstrap_mean(paired)
+    return "—" if not np.isfinite(mean) else f"{mean:+.3g} [{lo:+.3g}, {hi:+.3g}]"
+
+
+def seed_holds(tested: list[tuple[Criterion, float]]) -> bool | None:
+    """Whether every criterion holds on a seed's values (None if one has no value)."""
+    return None if any(not np.isfinite(v) for _, v in tested) else all(t.holds(v) for t, v in tested)
+
+
+def split(rows: pd.DataFrame) -> dict[tuple, pd.DataFrame]:
+    """Rows by (variant, seed, label, probe): what a measure reads."""
+    keys = ["variant", "seed", "label", "probe"]
+    return {key: part for key, part in rows.groupby(keys, observed=True, sort=False)} if len(rows) else {}
+
+
+def claim_rows(claim: Claim, rows: pd.DataFrame | dict[tuple, pd.DataFrame]) -> list[dict[str, str]]:
+    """One row per criterion of ``claim``; the claim's verdict over seeds on each, and
+    on how many seeds the criterion itself holds."""
+    parts = split(rows) if isinstance(rows, pd.DataFrame) else rows
+    values = {test: {v: per_seed(test.measure, parts, v) for v in VARIANTS} for test in claim.criteria}
+    seeds = sorted(set().union(*(values[t][TRAINED] for t in claim.criteria)))
+    holds = [seed_holds([(t, values[t][TRAINED].get(s, np.nan)) for t in claim.criteria]) for s in seeds]
+    out = []
+    for test in claim.criteria:
+        v = values[test]
+        out.append(
+            {
+                "claim": claim.statement,
+                "criterion": test.text,
+                "trained (per seed)": _seeds(v[TRAINED]),
+                "holds": f"{sum(test.holds(x) for x in v[TRAINED].values())}/{len(v[TRAINED])}",
+                "verdict": verdict(holds),
+                "untrained": _seeds(v["untrained"]),
+                "shuffled": _seeds(v["shuffled"]),
+                "trained − untrained [95 % CI]": _effect(v[TRAINED], v["untrained"]),
+                "trained − shuffled [95 % CI]": _effect(v[TRAINED], v["shuffled"]),
+            }
+        )
+    return out
 
 
 def claims_table(study: str = "probes", db: str = DEFAULT_URL, study_file: Path | None = None) -> pd.DataFrame:
-    """One row per claim: the claim and its measured values (``short = value`` pairs),
-    from the probe configs of ``study_file`` (default ``studies/**/STUDY.toml`` when it
-    exists, else the latest config of each probe on each run)."""
+    """One row per criterion of each claim, from the probe configs of ``study_file`` (default
+    ``studies/**/STUDY.toml`` when it exists, else every finished config the database
+    recorded: :func:`recorded_configs`)."""
     from callosum.framework.store import results
 
-    rows = results.probes(study, db=db)
     default = next(iter(sorted(Path("studies").rglob(f"{study}.toml"))), None)
     study_file = study_file or default
-    rows = current(rows, study_file) if study_file is not None else latest(rows)
-    out = []
-    for claim, measures in CLAIMS:
-        cells = [f"{m.short} = {m.value(rows):.3g}" for m in measures]
-        out.append({"dissertation says": claim, "callosum measures": "; ".join(cells)})
-    return pd.DataFrame(out)
+    configs = study_configs(study_file) if study_file is not None else recorded_configs(study, db)
+    rows = current(results.probes(study, db=db, keys=set(configs["probe_key"])), configs)
+    parts = split(rows)
+    return pd.DataFrame([row for claim in CLAIMS for row in claim_rows(claim, parts)])
 
 
 def run(args: argparse.Namespace) -> None:
-    for _, row in claims_table(args.study, args.db, args.file).iterrows():
-        print(f"| {row['dissertation says']} | {row['callosum measures']} |")
+    table = claims_table(args.study, args.db, args.file)
+    print("| " + " | ".join(table.columns) + " |")
+    print("|" + "---|" * len(table.columns))
+    for _, row in table.iterrows():
+        print("| " + " | ".join(str(v) for v in row) + " |")
+
+
+__all__ = ["CLAIMS", "Claim", "Measure", "Pair", "Criterion", "bootstrap_mean", "claims_table", "verdict"]

@@ -22,8 +22,11 @@ def has_probe_tables(engine: Engine) -> bool:
     return inspect(engine).has_table(ProbeRunRow.__tablename__)
 
 
-def probe_frame(engine: Engine, run_keys: Iterable[str], probe: str | None = None) -> pd.DataFrame:
-    """Tidy rows of the finished probe runs on these runs (columns :data:`RESULT_COLUMNS`)."""
+def probe_frame(
+    engine: Engine, run_keys: Iterable[str], probe: str | None = None, keys: Iterable[str] | None = None
+) -> pd.DataFrame:
+    """Tidy rows of the finished probe runs on these runs (columns :data:`RESULT_COLUMNS`;
+    only probe configs ``keys`` when given)."""
     if not has_probe_tables(engine):
         return pd.DataFrame(columns=RESULT_COLUMNS).astype({"unit": "int64", "step": "int64", "value": "float64"})
     query = (
@@ -45,6 +48,8 @@ def probe_frame(engine: Engine, run_keys: Iterable[str], probe: str | None = Non
     )
     if probe is not None:
         query = query.where(ProbeRunRow.probe == probe)
+    if keys is not None:
+        query = query.where(ProbeRunRow.key.in_(list(keys)))
     with Session(engine) as session:
         rows = session.execute(query).all()
     out = pd.DataFrame(rows, columns=RESULT_COLUMNS)

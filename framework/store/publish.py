@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from sqlalchemy import Connection, Engine, Table, func, insert, inspect, select
 
@@ -96,11 +96,19 @@ def _count(n: int, one: str, many: str | None = None) -> str:
 
 
 def publish(
-    db: str, out: Path, studies: Sequence[str] | None = None, *, limit: int | None = None, commit: str | None = None
+    db: str,
+    out: Path,
+    studies: Sequence[str] | None = None,
+    *,
+    limit: int | None = None,
+    commit: str | None = None,
+    probe_keys: Callable[[str], set[str] | None] | None = None,
 ) -> Published:
     """Rebuild the bundle in ``out`` from database ``db``: ``studies`` (default: those of
     :data:`DEFAULT_STUDIES` it holds), at most ``limit`` bytes (:data:`LIMIT_BYTES`).
-    ``commit``: the source commit to record (default: this checkout's). Raises
+    ``commit``: the source commit to record (default: this checkout's). ``probe_keys``:
+    per study, the probe configs whose results to ship (those its study file names
+    now; None: every finished one). Raises
     :class:`PublishError`, or the store's :class:`~callosum.framework.store.errors.DatabaseError`."""
     out = Path(out)
     _check_replaceable(out)
@@ -110,7 +118,8 @@ def publish(
         out.parent.mkdir(parents=True, exist_ok=True)
         build = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}-", suffix=".tmp"))
         try:
-            entries = _write_database(source, build, keys)
+            wanted = {study: None if probe_keys is None else probe_keys(study) for study in chosen}
+            entries = _write_database(source, build, keys, wanted)
             manifest = _finish(build, entries, LIMIT_BYTES if limit is None else limit, commit)
             _swap(build, out)
         except BaseException:
@@ -166,7 +175,9 @@ def _table(name: str) -> Table:
     return Base.metadata.tables[name]
 
 
-def _write_database(source: Engine, build: Path, keys: dict[str, list[str]]) -> list[BundleStudy]:
+def _write_database(
+    source: Engine, build: Path, keys: dict[str, list[str]], wanted: dict[str, set[str] | None]
+) -> list[BundleStudy]:
     """Copy the studies' rows into ``build/results.db`` and their weights into
     ``build/weights/``; what each study holds."""
     target = connect(f"sqlite:///{build / 'results.db'}")  # the store's schema, at the newest revision
@@ -175,14 +186,20 @@ def _write_database(source: Engine, build: Path, keys: dict[str, list[str]]) -> 
     try:
         with source.connect() as src, target.begin() as dst:
             for study, run_keys in keys.items():
-                entries.append(_copy_study(src, dst, study, run_keys, resolve, build))
+                entries.append(_copy_study(src, dst, study, run_keys, resolve, build, wanted[study]))
     finally:
         target.dispose()
     return entries
 
 
 def _copy_study(
-    src: Connection, dst: Connection, study: str, run_keys: list[str], resolve: Any, build: Path
+    src: Connection,
+    dst: Connection,
+    study: str,
+    run_keys: list[str],
+    resolve: Any,
+    build: Path,
+    wanted: set[str] | None,
 ) -> BundleStudy:
     studies, runs, artifacts = _table("studies"), _table("runs"), _table("artifacts")
     row = dict(src.execute(select(studies).where(studies.c.name == study)).mappings().one())
@@ -207,7 +224,7 @@ def _copy_study(
     for r in by_key.values():
         if json.loads(r["config"]).get("architecture") and r["id"] not in copied:
             raise PublishError(f"run {r['key']} of study {study!r} trained a network but has no weights artifact")
-    probe_rows = _copy_probes(src, dst, run_keys)
+    probe_rows = _copy_probes(src, dst, run_keys, wanted)
     return BundleStudy(
         name=study, description=row["description"], runs=len(run_keys), networks=len(copied), probe_rows=probe_rows
     )
@@ -224,19 +241,24 @@ def _copy(src: Connection, dst: Connection, table: Table, where: Any) -> int:
     return n
 
 
-def _copy_probes(src: Connection, dst: Connection, run_keys: list[str]) -> int:
-    """The finished probe runs on these runs (once: another study may share a run) and
-    their result rows, not their artifacts (figures, records); the study's probe rows."""
+def _copy_probes(src: Connection, dst: Connection, run_keys: list[str], wanted: set[str] | None) -> int:
+    """The finished probe runs on these runs (once: another study may share a run; only
+    the probe configs ``wanted``, when given) and their result rows, not their artifacts
+    (figures, records); the study's probe rows."""
     probe_runs, results = _table("probe_runs"), _table("probe_results")
     if not inspect(src).has_table("probe_runs"):
         return 0
     query = select(probe_runs).where(probe_runs.c.run_key.in_(run_keys), probe_runs.c.status == "finished")
+    if wanted is not None:
+        query = query.where(probe_runs.c.key.in_(sorted(wanted)))
     done = set(dst.scalars(select(probe_runs.c.id)))
     fresh = [dict(r) for r in src.execute(query).mappings() if r["id"] not in done]
     if fresh:
         dst.execute(insert(probe_runs), fresh)
         _copy(src, dst, results, results.c.probe_run_id.in_([r["id"] for r in fresh]))
     ids = select(probe_runs.c.id).where(probe_runs.c.run_key.in_(run_keys), probe_runs.c.status == "finished")
+    if wanted is not None:
+        ids = ids.where(probe_runs.c.key.in_(sorted(wanted)))
     return int(dst.scalar(select(func.count()).select_from(results).where(results.c.probe_run_id.in_(ids))) or 0)
 
 

@@ -12,6 +12,7 @@ import uuid
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
@@ -147,6 +148,11 @@ def _put_back(moved: list[tuple[Path, Path, Path | None]]) -> None:
             os.replace(kept, dst)
 
 
+def _recipe(spec: RunSpec) -> dict[str, Any]:
+    """The tune trial a run cites as its recipe's source (``recipe = { tune, trial }``), for its provenance."""
+    return {} if spec.recipe is None else {"recipe": spec.recipe.model_dump()}
+
+
 def run_row(study_id: int, spec: RunSpec, *, status: str, started_at: datetime | None) -> RunRow:
     """A new row of run ``spec`` (a claim's ``running`` one, or a recorded one) with its
     config, params and provenance."""
@@ -159,7 +165,7 @@ def run_row(study_id: int, spec: RunSpec, *, status: str, started_at: datetime |
         seed=spec.seed,
         config=json.dumps(config),  # field order, for readable param columns
         started_at=started_at,
-        provenance=json.dumps({"code": spec.code, **environment(spec.code)}),
+        provenance=json.dumps({"code": spec.code, **environment(spec.code), **_recipe(spec)}),
         params=[ParamRow(key=k, value=param_text(v)) for k, v in flatten(config).items()],
     )
 

@@ -12,6 +12,7 @@ reader, :func:`curves`; :func:`metrics` still lists them (``step`` = epoch), but
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -378,13 +379,15 @@ def _run_record(study: str, r: RunRow) -> dict[str, Any]:
     return {"study": study, "run": r.key, "label": r.label, "status": r.status, "seed": r.seed}
 
 
-def probes(study: str, probe: str | None = None, db: str | Engine = DEFAULT_URL) -> pd.DataFrame:
+def probes(
+    study: str, probe: str | None = None, db: str | Engine = DEFAULT_URL, keys: Iterable[str] | None = None
+) -> pd.DataFrame:
     """Tidy probe results of the study's current runs: ``study, run, label``, then
     ``probe, probe_key, unit, layer, side, condition, step, name, value`` (finished
-    probe runs only; optionally one probe)."""
+    probe runs only; optionally one probe, or only these probe ``keys``)."""
     labels = {r.key: r.label for r in _rows(study, db, load_metrics=False)[0]}
     with engine_for(db) as engine:
-        tidy = probe_frame(engine, labels, probe)
+        tidy = probe_frame(engine, labels, probe, keys)
     tidy.insert(0, "study", study)
     tidy.insert(2, "label", tidy["run"].map(labels))
     return tidy

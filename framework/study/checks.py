@@ -14,13 +14,14 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from callosum.framework.components import Kind
+from callosum.framework.components import NULLS, Kind
 from callosum.framework.contracts import NamedBlocksBuilder, RunShape
 from callosum.framework.plugins import PluginError, Registry
 from callosum.framework.study.errors import MISSING, Errors, Loc, Problem, validation_problems
 from callosum.framework.study.expand import Prov
 from callosum.framework.study.names import label_problem
 from callosum.framework.study.spec import COMPONENT_FIELDS, ComponentRef, RunSpec
+from callosum.framework.effectors import n_controls
 from callosum.framework.provenance import code_of
 from callosum.framework.configs import RolloutConfig
 
@@ -76,7 +77,7 @@ def resolve_run(data: dict[str, Any], prov: Prov, site: Loc, reg: Registry, erro
         errors.add_all([(("label",), problem, MISSING)], where)  # the same rule on every database
         failed = True
     if not failed:
-        problems = _network_options(data, reg) + _one_eta(data) + _probe_fits(data, reg)
+        problems = _network_options(data, reg) + _one_eta(data) + _probe_fits(data, reg) + _trainer_fits(data, reg)
         errors.add_all(problems, where)
         failed = bool(problems)
     try:
@@ -129,7 +130,9 @@ def _network_options(data: dict[str, Any], reg: Registry) -> list[Problem]:
                     MISSING,
                 )
             )
-        if recurrent and (training is None or isinstance(training, dict)):
+        if data.get("trainer") is not None:
+            pass  # trained by its trainer: no imitation config to fill in (RunSpec refuses one)
+        elif recurrent and (training is None or isinstance(training, dict)):
             data["training"] = {"sequence": {}, **(training or {})}
         elif isinstance(training, dict) and training.get("sequence") is not None and not recurrent:
             found.append(
@@ -173,6 +176,14 @@ def _resolve_probes(data: dict[str, Any], reg: Registry, errors: Errors, where: 
             failed = True
         else:
             refs.append(ref)
+    nulls = data.get("probe_nulls") or ()
+    if not failed and isinstance(nulls, list) and all(n in NULLS for n in nulls):  # else the run model reports it
+        refs += [
+            ComponentRef(name=ref.name, params={**ref.params, "null": null}, code=ref.code)
+            for null in nulls
+            for ref in refs
+            if ref.params.get("null", "") is None  # a probe that can run a null and names none itself
+        ]
     data["probes"] = [] if failed else refs
     return failed
 
@@ -194,13 +205,38 @@ def _probe_fits(data: dict[str, Any], reg: Registry) -> list[Problem]:
     built_body = reg.get("body", body.name).build(body.params)
     built_task = reg.get("task", task.name).build(task.params, built_body)
     builder = reg.get("architecture", arch.name).build(arch.params)
-    shape = RunShape(built_task, builder.build(built_task.n_inputs, built_body.n_joints, built_task, 1.0), built_body)
+    network = builder.build(built_task.n_inputs, n_controls(built_body), built_task, 1.0)
+    shape = RunShape(built_task, network, built_body)
     found: list[Problem] = []
     for i, p in enumerate(probes):
         reason = reg.get("probe", p.name).build(p.params).unfit(shape)
         if reason:
             found.append((("probes", i, "name"), f"probe {p.name!r} does not fit this run: {reason}", p.name))
     return found
+
+
+def _shape(data: dict[str, Any], reg: Registry) -> RunShape | None:
+    """The run's task, untrained network and body, built; None without all three."""
+    arch, body, task = (data.get(k) for k in ("architecture", "body", "task"))
+    if not (isinstance(arch, ComponentRef) and isinstance(body, ComponentRef) and isinstance(task, ComponentRef)):
+        return None
+    built_body = reg.get("body", body.name).build(body.params)
+    built_task = reg.get("task", task.name).build(task.params, built_body)
+    builder = reg.get("architecture", arch.name).build(arch.params)
+    return RunShape(built_task, builder.build(built_task.n_inputs, n_controls(built_body), built_task, 1.0), built_body)
+
+
+def _trainer_fits(data: dict[str, Any], reg: Registry) -> list[Problem]:
+    """A trainer that cannot train this run (its body, task or network): its own ``unfit``."""
+    trainer = data.get("trainer")
+    if not isinstance(trainer, ComponentRef) or (shape := _shape(data, reg)) is None:
+        return []  # none, or no network to train: the run model reports that
+    reason = reg.get("trainer", trainer.name).build(trainer.params).unfit(shape)
+    return (
+        [(("trainer", "name"), f"trainer {trainer.name!r} cannot train this run: {reason}", trainer.name)]
+        if reason
+        else []
+    )
 
 
 def _unknown_blocks(builder: Any, arch: str, names: list[Any], data: dict[str, Any], reg: Registry) -> list[Problem]:
@@ -215,7 +251,7 @@ def _unknown_blocks(builder: Any, arch: str, names: list[Any], data: dict[str, A
     else:
         built_body = reg.get("body", body.name).build(body.params)
         built_task = reg.get("task", task.name).build(task.params, built_body)
-        blocks = tuple(builder.build(built_task.n_inputs, built_body.n_joints, built_task, 1.0).blocks)
+        blocks = tuple(builder.build(built_task.n_inputs, n_controls(built_body), built_task, 1.0).blocks)
     return [
         (("evaluation", "lesion"), f"architecture {arch!r} has no block {name!r} (blocks: {', '.join(blocks)})", name)
         for name in names

@@ -38,6 +38,7 @@ from callosum.framework.study.expand import (
 )
 from callosum.framework.study.names import Baseline, name_problem
 from callosum.framework.study.spec import DEVICE_PATTERN, ComponentRef, RunSpec, Study
+from callosum.framework.study.tune import run_problems, stream_problem, tune_spec
 
 
 def _baseline(text: str) -> str:
@@ -70,6 +71,7 @@ class _StudyFile(BaseModel):
     device: Annotated[str, Field(pattern=DEVICE_PATTERN)] = Field(
         "cpu", description="where networks train: 'cpu' (default) or 'cuda' / 'cuda:N' (a GPU; never required)"
     )
+    tune: dict[str, Any] | None = Field(None, description="the recipe search `callosum tune` runs (:mod:`.tune`)")
 
     @field_validator("name")
     @classmethod
@@ -237,6 +239,7 @@ def parse_study(
         header = None
         errors.add_all(_header_problems(exc), lambda loc: loc)
 
+    tune = tune_spec(raw["tune"], errors) if "tune" in raw else None
     if header is not None and header.baselines and check_baselines is not None:
         _check_baselines(header.baselines, check_baselines, errors)
     defaults: dict[str, Any] = raw["defaults"] if isinstance(raw.get("defaults"), dict) else {}
@@ -269,9 +272,13 @@ def parse_study(
             for parts, origin, value in sets:
                 if parts[0] in NETWORK_ONLY and not data.get("architecture"):
                     continue  # a planner run has no training or rollout to override
+                if parts[0] == "training" and data.get("trainer"):
+                    continue  # nor has a run its trainer trains an imitation config
                 used.add(origin)
                 if not override(data, prov, parts, value, origin):
                     errors.at(origin, "cannot set a key inside a value that is not a table")
+            if "tune" in raw and (refused := stream_problem(data, prov)) is not None:
+                errors.add(*refused)  # a search never scores on the test stream
             spec = resolve_run(data, prov, site, reg, errors)
             if spec is None:
                 continue
@@ -289,6 +296,8 @@ def parse_study(
     for _, origin, _ in sets:
         if origin not in used:
             errors.at(origin, "no run of the study trains a network ('architecture'): nothing to override")
+    if tune is not None:
+        run_problems(tune, [spec.label for spec in specs], errors)
     if errors.messages:
         raise StudyError(errors.messages)
     assert header is not None and isinstance(executor, ComponentRef)
@@ -301,4 +310,5 @@ def parse_study(
         path=Path(path),
         executor=executor,
         runs=specs,
+        tune=tune,
     )

@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from callosum.framework.components import Kind
 from callosum.framework.configs import RolloutConfig, TrainingConfig
+from callosum.framework.study.tune import TuneSpec
 
 if TYPE_CHECKING:
     from callosum.framework.plugins import Registry
@@ -25,6 +26,7 @@ COMPONENT_FIELDS: dict[str, Kind] = {
     "task": "task",
     "planner": "planner",
     "architecture": "architecture",
+    "trainer": "trainer",
 }
 """Run fields that name a component, mapped to the component kind they look up."""
 
@@ -84,6 +86,16 @@ class EvaluationConfig(BaseModel):
     )
 
 
+class RecipeRef(BaseModel):
+    """Where a run's recipe came from: trial ``trial`` of the search ``tune`` (the name of
+    a study with a ``[tune]`` table; ``callosum tune STUDY --best`` prints this line)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    tune: str = Field(min_length=1)
+    trial: Annotated[int, Field(strict=True, ge=0)]
+
+
 class RunSpec(BaseModel):
     """One fully resolved run of a study."""
 
@@ -96,6 +108,11 @@ class RunSpec(BaseModel):
     planner: ComponentRef | None = None
     architecture: ComponentRef | None = None
     training: TrainingConfig | None = None
+    trainer: ComponentRef | None = Field(
+        None,
+        description="train the network by this plugin's method (a 'trainer' component) instead of imitating "
+        "the planner ('training'); the planner is then optional and only scores",
+    )
     rollout: RolloutConfig | None = None
     evaluation: EvaluationConfig = EvaluationConfig()
     probes: tuple[ComponentRef, ...] = Field(
@@ -103,21 +120,42 @@ class RunSpec(BaseModel):
         description="probes run on the trained network; not part of "
         "the run's key (results are keyed by run and probe config)",
     )
+    probe_nulls: tuple[Literal["untrained", "shuffled"], ...] = Field(
+        (),
+        description="each probe also runs on these control networks (its config's 'null'): "
+        "'untrained' (the run's initial weights), 'shuffled' (trained weights permuted within each block)",
+    )
+    recipe: RecipeRef | None = Field(
+        None,
+        description="the tune trial this run's recipe came from (callosum tune STUDY --best); "
+        "recorded in the run's provenance, not part of its key",
+    )
 
     @model_validator(mode="after")
     def _network_run(self) -> "RunSpec":
         """A run with an architecture trains it on its planner's trajectories: it needs
         the planner, and gets full training and rollout configs (defaults filled in, so
-        they are part of the key); without one, those tables make no sense."""
+        they are part of the key); without one, those tables make no sense. A run with a
+        ``trainer`` trains by the trainer's method: no ``training`` table, and its planner
+        (optional) is no teacher, only the yardstick of its evaluation's step budget."""
         if self.architecture is None:
-            for field in ("training", "rollout"):
+            for field in ("training", "rollout", "trainer"):
                 if getattr(self, field) is not None:
                     raise ValueError(f"'{field}' needs an 'architecture' to train and drive")
             if self.evaluation.lesion is not None:
                 raise ValueError("'evaluation.lesion' needs an 'architecture': a planner has no blocks to lesion")
             return self
+        if self.trainer is not None:
+            if self.training is not None:
+                raise ValueError(
+                    "'training' configures imitation of the planner: a run with a 'trainer' takes its settings "
+                    "in the trainer's table"
+                )
+            if self.rollout is None:
+                object.__setattr__(self, "rollout", RolloutConfig())
+            return self
         if self.planner is None:
-            raise ValueError("a network run needs a 'planner' to generate its teacher data")
+            raise ValueError("a network run needs a 'planner' to generate its teacher data (or a 'trainer')")
         for field, default in (("training", TrainingConfig), ("rollout", RolloutConfig)):
             if getattr(self, field) is None:
                 object.__setattr__(self, field, default())
@@ -132,7 +170,7 @@ class RunSpec(BaseModel):
         out: dict[str, Any] = {}
         for field in type(self).model_fields:
             value = getattr(self, field)
-            if field in ("label", "probes") or value is None:
+            if field in ("label", "probes", "probe_nulls", "recipe") or value is None:
                 continue
             if isinstance(value, ComponentRef):
                 out[field] = value.table()
@@ -202,3 +240,4 @@ class Study(BaseModel):
     reference: dict[str, dict[str, float]] = {}
     baselines: list[str] = []  # reference runs shown beside the study's (STUDY or STUDY:LABEL)
     device: str = "cpu"  # where networks train (not part of any key: float-close, not bit-identical, on a GPU)
+    tune: TuneSpec | None = None  # its [tune] table: the recipe search `callosum tune` runs

@@ -1,7 +1,9 @@
 """Probe ``collision-decoder`` (Figs. 9–10): is the collision status of the current posture
 readable from the frozen network's hidden units?
 
-A readout (one hidden layer of ``hidden`` logistic units, one logistic output) is trained
+A readout (``readout = "nonlinear"``: one hidden layer of ``hidden`` logistic units, one
+logistic output; ``"linear"``: logistic regression, what a downstream unit could read in
+one synapse) is trained
 on ``train`` random-but-focused postures — drawn around the hard sampler's mean with
 twice its spread, where the arms are often close — each with a goal (or touch target)
 from the run's evaluation problems, to the posture's status (``unsafe``: near or
@@ -24,7 +26,7 @@ from pydantic import Field
 from callosum.api import (
     COLLIDING,
     Component,
-    ComponentConfig,
+    ProbeConfig,
     ProbeContext,
     ProbeResult,
     RunShape,
@@ -38,10 +40,13 @@ from callosum.framework.probes import pyplot
 from callosum.plugins.tasks.sampling import HardSamplerConfig
 
 
-class CollisionDecoderConfig(ComponentConfig):
+class CollisionDecoderConfig(ProbeConfig):
     status: Literal["unsafe", "colliding"] = "unsafe"
     train: int = Field(20000, ge=10, description="training postures")
-    hidden: int = Field(16, ge=1, description="logistic units in the readout's hidden layer")
+    readout: Literal["nonlinear", "linear"] = Field(
+        "nonlinear", description="a readout with one hidden layer, or a linear (logistic-regression) one"
+    )
+    hidden: int = Field(16, ge=1, description="logistic units in the nonlinear readout's hidden layer")
     epochs: int = Field(300, ge=1, description="full-batch Adam steps")
     lr: float = Field(0.02, gt=0)
     resolution: int = Field(10, ge=2, description="scan cells per joint (resolution^n_joints cells)")
@@ -51,13 +56,18 @@ class CollisionDecoderConfig(ComponentConfig):
 
 
 def readout(features: np.ndarray, labels: np.ndarray, cfg: CollisionDecoderConfig, seed: int) -> torch.nn.Module:
-    """Train the 16-logistic-unit readout (features standardised inside it)."""
+    """Train the readout (features standardised inside it): ``hidden`` logistic units, or
+    none (a linear readout)."""
     torch.manual_seed(seed)
     x = torch.as_tensor(features, dtype=torch.float32)
     y = torch.as_tensor(labels, dtype=torch.float32)
     mean, sd = x.mean(0), x.std(0).clamp_min(1e-6)
-    net = torch.nn.Sequential(
-        torch.nn.Linear(x.shape[1], cfg.hidden), torch.nn.Sigmoid(), torch.nn.Linear(cfg.hidden, 1)
+    net = (
+        torch.nn.Sequential(torch.nn.Linear(x.shape[1], 1))
+        if cfg.readout == "linear"
+        else torch.nn.Sequential(
+            torch.nn.Linear(x.shape[1], cfg.hidden), torch.nn.Sigmoid(), torch.nn.Linear(cfg.hidden, 1)
+        )
     )
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     loss = torch.nn.BCEWithLogitsLoss()

@@ -7,6 +7,8 @@ fixed points of h ↦ F(x, h) = σ(b + W_in x + W_rec h). The network must say w
 capability ``matrices`` of the network contract (``matrices()``,
 :class:`callosum.api.LogisticRecurrentNetwork`); ``unfit`` names it when it is missing.
 
+The steps are :mod:`callosum.plugins.probes.fixed_point_search`'s, on this map:
+
 1. **Search** (float32, batched, as FixedPointFinder does): Adam on ½‖F(h) − h‖² from
    ``inits`` starts per input (half states visited in real rollouts, half uniform).
    Starts that come below ``tolerance`` are candidates.
@@ -50,7 +52,7 @@ from pydantic import Field
 
 from callosum.api import (
     Component,
-    ComponentConfig,
+    ProbeConfig,
     ProbeContext,
     ProbeResult,
     Rows,
@@ -58,18 +60,18 @@ from callosum.api import (
     hookimpl,
     missing_capability,
 )
-from callosum.framework.store.atomic import atomic_path
+from callosum.plugins.probes import fixed_point_search as search
 from callosum.plugins.probes import trials
+from callosum.plugins.probes.fixed_point_search import CLASSES as CLASSES  # the classes, re-exported
+from callosum.plugins.probes.fixed_point_search import merge as merge
 
 if TYPE_CHECKING:
     from callosum.api import Problems
 
 Input = Literal["withheld", "target", "goal"]
-CLASSES = ("stable", "saddle", "unstable")
-MERGE_FLOOR = 1e-9  # distinct fixed points of a smooth map are never closer than this here
 
 
-class FixedPointsConfig(ComponentConfig):
+class FixedPointsConfig(ProbeConfig):
     inputs: tuple[Input, ...] = Field(("withheld", "target", "goal"), min_length=1)
     problems: int = Field(4, ge=1, description="evaluation problems (postures and targets) examined")
     inits: int = Field(256, ge=2, description="initial states per input")
@@ -110,128 +112,41 @@ def jacobians(f: np.ndarray, w: np.ndarray) -> np.ndarray:
     return (f * (1 - f))[:, :, None] * w[None]
 
 
+def logistic(drive: np.ndarray, w: np.ndarray) -> tuple[search.Residual, search.Jacobian]:
+    """F(h) − h and J on rows of the batch whose drives are ``drive`` (B, n)."""
+    return (
+        lambda rows, h: residuals(drive[rows], w, h)[0],
+        lambda rows, h: jacobians(residuals(drive[rows], w, h)[1], w),
+    )
+
+
 def newton_polish(
     drive: np.ndarray, w: np.ndarray, h: np.ndarray, steps: int, tol: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Damped Newton on F(h) − h = 0 for every row at once (float64); returns the
-    polished rows and their residuals ‖F(h) − h‖∞. A step is halved (up to 8 times)
-    until the residual falls, so a row never gets worse."""
-    h = np.asarray(h, dtype=np.float64).copy()
-    eye = np.eye(w.shape[0])
-    r, f = residuals(drive, w, h)
-    size = np.abs(r).max(1)
-    damping = 0.5 ** np.arange(9)
-    for _ in range(steps):
-        active = size > tol
-        if not active.any():
-            break
-        a = np.flatnonzero(active)
-        try:
-            delta = np.linalg.solve(jacobians(f[a], w) - eye, -r[a][..., None])[..., 0]
-        except np.linalg.LinAlgError:  # a singular row: least squares for all of them
-            delta = np.stack([np.linalg.lstsq(j - eye, -ri, rcond=None)[0] for j, ri in zip(jacobians(f[a], w), r[a])])
-        trial = h[a][None] + damping[:, None, None] * delta[None]  # (damping, rows, n)
-        tr, _ = residuals(np.broadcast_to(drive[a], trial.shape), w, trial)
-        tsize = np.abs(tr).max(-1)
-        better = tsize < size[a][None]
-        pick = np.where(better.any(0), better.argmax(0), -1)
-        moved = pick >= 0
-        rows = a[moved]
-        h[rows] = trial[pick[moved], np.flatnonzero(moved)]
-        r[rows], f[rows] = residuals(drive[rows], w, h[rows])
-        size[rows] = np.abs(r[rows]).max(1)
-        if not moved.any():
-            break
-    return h, size
+    """:func:`~callosum.plugins.probes.fixed_point_search.newton_polish` on F(h) − h = 0."""
+    return search.newton_polish(*logistic(drive, w), h, steps, tol)
 
 
 def error_bounds(drive: np.ndarray, w: np.ndarray, h: np.ndarray) -> np.ndarray:
     """First-order bound on each point's distance to the true fixed point:
     ‖F(h) − h‖₂ / σ_min(I − J)."""
-    r, f = residuals(drive, w, h)
-    smallest = np.linalg.svd(np.eye(w.shape[0]) - jacobians(f, w), compute_uv=False)[:, -1]
-    return np.linalg.norm(r, axis=1) / np.maximum(smallest, 1e-300)
-
-
-def merge(points: np.ndarray, bounds: np.ndarray, factor: float) -> np.ndarray:
-    """Indices of one representative (the smallest error bound) of every group of
-    points within ``factor`` × (e₁ + e₂) of each other (transitively)."""
-    if not len(points):
-        return np.zeros(0, dtype=int)
-    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
-    near = d <= np.maximum(factor * (bounds[:, None] + bounds[None]), MERGE_FLOOR)
-    group = np.arange(len(points))
-    for _ in range(len(points)):  # label propagation to the smallest index: connected components
-        new = np.where(near, group[None], len(points)).min(1)
-        if np.array_equal(new, group):
-            break
-        group = new
-    order = np.lexsort((bounds, group))
-    first = np.r_[True, group[order][1:] != group[order][:-1]]
-    return np.sort(order[first])
-
-
-def classify(drive: np.ndarray, w: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Class index (CLASSES) and spectral radius of each fixed point (rows of one input)."""
-    if not len(points):
-        return np.zeros(0, dtype=int), np.zeros(0)
-    _, f = residuals(drive, w, points)
-    eig = np.abs(np.linalg.eigvals(jacobians(f, w)))
-    cls = np.where(eig.max(1) < 1, 0, np.where(eig.min(1) > 1, 2, 1))
-    return cls, eig.max(1)
-
-
-def search(model: Any, x: torch.Tensor, h0: torch.Tensor, cfg: FixedPointsConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Adam on q(h) = ½‖F(x, h) − h‖² for every row (input x[i], start h0[i]) at once, in
-    float32; returns the end states and their q."""
-    with torch.no_grad():
-        m = model.matrices()
-        w = m["w_rec"] if m["w_comm"] is None else m["w_rec"] + m["w_comm"]
-        drive = m["b_hidden"] + x @ m["w_in"].T
-    F = lambda h: torch.sigmoid(drive + h @ w.T)  # noqa: E731
-    h = h0.clone().requires_grad_(True)
-    opt = torch.optim.Adam([h], lr=cfg.lr)
-    for _ in range(cfg.iterations):
-        opt.zero_grad()
-        (0.5 * ((F(h) - h) ** 2).sum(-1)).sum().backward()
-        opt.step()
-    with torch.no_grad():
-        return h.detach().double().numpy(), (0.5 * ((F(h) - h) ** 2).sum(-1)).double().numpy()
+    return search.error_bounds(*logistic(drive, w), np.arange(len(h)), h)
 
 
 def fixed_points_of(model: Any, x: np.ndarray, h0: np.ndarray, cfg: FixedPointsConfig) -> list[dict[str, np.ndarray]]:
     """Fixed points for each input row x[i] (P, n_inputs) from its starts h0[i] (P, k, n):
     per input the merged polished points ``h`` with ``class``, ``radius``, ``residual``
-    and ``error_bound``."""
+    and ``error_bound``. The search is in float32, on the network's own matrices."""
     p, k, n = h0.shape
     m = matrices64(model)
-    xs = torch.as_tensor(np.repeat(x, k, 0), dtype=torch.float32)
-    ends, q = search(model, xs, torch.as_tensor(h0.reshape(-1, n), dtype=torch.float32), cfg)
+    with torch.no_grad():
+        m32 = model.matrices()
+        w32 = m32["w_rec"] if m32["w_comm"] is None else m32["w_rec"] + m32["w_comm"]
+        drive32 = m32["b_hidden"] + torch.as_tensor(np.repeat(x, k, 0), dtype=torch.float32) @ m32["w_in"].T
     drive = m["b"] + np.repeat(x, k, 0).astype(np.float64) @ m["w_in"].T
-    candidate = q < cfg.tolerance
-    polished, size = np.zeros_like(ends), np.full(len(ends), np.inf)
-    polished[candidate], size[candidate] = newton_polish(
-        drive[candidate], m["w"], ends[candidate], cfg.newton, cfg.residual
-    )
-    out = []
-    for i in range(p):
-        rows = np.arange(i * k, (i + 1) * k)
-        rows = rows[size[rows] < cfg.residual]
-        d = drive[i * k : i * k + 1]  # one input: every start shares its drive
-        bounds = error_bounds(np.broadcast_to(d, (len(rows), n)), m["w"], polished[rows])
-        keep = rows[merge(polished[rows], bounds, cfg.merge)]
-        pts = polished[keep]
-        cls, radius = classify(np.broadcast_to(d, pts.shape), m["w"], pts)
-        out.append(
-            {
-                "h": pts,
-                "class": cls,
-                "radius": radius,
-                "residual": size[keep],
-                "error_bound": error_bounds(np.broadcast_to(d, pts.shape), m["w"], pts),
-            }
-        )
-    return out
+    fmap = search.Map(lambda h: torch.sigmoid(drive32 + h @ w32.T), *logistic(drive, m["w"]))
+    found = search.find(fmap, h0.reshape(-1, n).astype(np.float32), np.repeat(np.arange(p), k), cfg)
+    return [{"h": f["x"]} | {key: f[key] for key in ("class", "radius", "residual", "error_bound")} for f in found]
 
 
 def held_inputs(
@@ -297,15 +212,9 @@ class FixedPoints:
         ctx: ProbeContext,
     ) -> None:
         cls = points["class"]
-        for c, label in enumerate(CLASSES):
-            rows.population(f"n_{label}", (cls == c).sum(), name, i)
+        search.point_rows(rows, points, name, i)
         if not len(cls):
             return
-        rows.population("max_radius", points["radius"].max(), name, i)
-        rows.population("max_residual", points["residual"].max(), name, i)
-        index = np.arange(len(cls))
-        for key in ("residual", "radius", "class", "error_bound"):
-            rows.population(key, points[key], f"{name}:{i}", index)
         stable = points["h"][cls == 0]
         if not len(stable):
             return
@@ -329,11 +238,7 @@ class FixedPoints:
             "input": np.concatenate([np.full(len(p["class"]), n) for n, _, p in saved]) if saved else np.zeros(0, str),
             "problem": np.concatenate([np.full(len(p["class"]), i) for _, i, p in saved]) if saved else np.zeros(0),
         }
-        path = ctx.path("fixed_points.npz")
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, allow_pickle=False, **arrays)
-        return "fixed_points", path
+        return "fixed_points", search.save_points(ctx.path("fixed_points.npz"), arrays)
 
 
 @hookimpl

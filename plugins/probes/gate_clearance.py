@@ -27,11 +27,11 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from callosum.api import Component, ComponentConfig, ProbeContext, ProbeResult, RunShape, hookimpl
+from callosum.api import Component, ProbeConfig, ProbeContext, ProbeResult, RunShape, hookimpl
 from callosum.framework.probes import pyplot
 
 
-class GateClearanceConfig(ComponentConfig):
+class GateClearanceConfig(ProbeConfig):
     n: int = Field(500, ge=1, description="evaluation problems driven")
     layer: str = Field("gate", description="the hidden layer whose first unit is the gate weight")
     danger: float = Field(1 / 3, gt=0, description="near-collision: clearance below this (segment units)")

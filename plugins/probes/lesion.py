@@ -1,11 +1,14 @@
 """Probe ``lesion`` (graded; the question §4.6 leaves open): graceful, threshold or
 specific failure?
 
-Each target — a named connection block, or a named set of units (``layer:index``, listed
+Each target — a named connection block (or several joined by ``+``, cut together: one
+lesion order over all their weights), or a named set of units (``layer:index``, listed
 or ``selected`` from another probe's results on the run, e.g. the units bimanual classed
 exclusively bilateral) — is lesioned at every fraction (a block: that fraction of its
 weights zeroed; a unit set: that fraction of its units silenced, i.e. every weight
-carrying their activity out zeroed), and each lesioned network is scored exactly as the
+carrying their activity out zeroed; ``cut`` says what a cut pathway then carries:
+nothing, or its source units' resting or mean activity, :mod:`callosum.plugins.probes.cuts`),
+and each lesioned network is scored exactly as the
 run scored its own: on the first ``n`` of the run's own evaluation problems
 (``ProbeContext.problems``; at most ``evaluation.n``, so with ``n ≥ evaluation.n`` the
 intact point *is* the run's stored score), with the run's per-task step budget
@@ -27,7 +30,8 @@ get the width of the problems' sampling, and interior fractions that of both.
 
 Rows per target × fraction (step k = fraction k): ``fraction``, ``draws`` (distinct
 lesions scored there), each outcome rate (``reached``, ``colliding`` …, ``thick_contact``)
-with ``_lo``/``_hi``, ``mean_step_theta<j>`` (Δq per step, degrees: the "arms fold" claim)
+with ``_lo``/``_hi`` (``folded``: every joint's total Δq negative, :func:`~callosum.plugins.probes.cuts.folded`),
+``mean_step_theta<j>`` (Δq per step, degrees: the "arms fold" claim)
 with ``_lo``/``_hi``; per target ``half_intact_fraction`` — the fraction at which mean
 *reached* falls below half of intact (linear interpolation; NaN if it never does); per
 unit set ``units`` (its size); and ``problems`` (how many were scored).
@@ -39,19 +43,29 @@ import copy
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from pydantic import Field, field_validator
 
-from callosum.api import Component, ComponentConfig, OUTCOMES, ProbeContext, ProbeResult, RunShape, hookimpl
+from callosum.api import (
+    Component,
+    ComponentConfig,
+    ProbeConfig,
+    OUTCOMES,
+    ProbeContext,
+    ProbeResult,
+    RunShape,
+    hookimpl,
+)
 from callosum.framework.probes import pyplot
+from callosum.plugins.probes.cuts import Cut, blocks_of, cut_target, folded, layer_values, silence_units
 
 if TYPE_CHECKING:
     from callosum.api import Network, Problems
 
-RATES = (*OUTCOMES, "thick contact")
+RATES = (*OUTCOMES, "thick contact", "folded")
 
 
 class UnitSelection(ComponentConfig):
@@ -65,7 +79,7 @@ class UnitSelection(ComponentConfig):
     value: float | None = None
 
 
-class LesionConfig(ComponentConfig):
+class LesionConfig(ProbeConfig):
     blocks: tuple[str, ...] = Field((), description="connection blocks to lesion, e.g. 'left->right'")
     units: dict[str, tuple[str, ...]] = Field(
         default_factory=dict, description="named unit sets, e.g. {bilateral = ['left:3', 'right:7']}"
@@ -80,6 +94,11 @@ class LesionConfig(ComponentConfig):
     n: int = Field(500, ge=1, description="the first n of the run's own evaluation problems (at most evaluation.n)")
     bootstrap: int = Field(2000, ge=10, description="bootstrap replicates (draws and problems resampled)")
     level: float = Field(0.95, gt=0, lt=1, description="coverage of the percentile bootstrap intervals")
+    cut: Cut = Field(
+        "zero",
+        description="what a cut pathway carries: 'zero' (weights zeroed), 'rest' or 'mean' (its source units' "
+        "resting or mean activity, clamped)",
+    )
     figures: bool = True
 
     @field_validator("fractions")
@@ -88,16 +107,6 @@ class LesionConfig(ComponentConfig):
         if any(not 0.0 <= f <= 1.0 for f in v):
             raise ValueError("lesion fractions must lie in [0, 1]")
         return tuple(sorted(set(v)))
-
-
-def silence(model: Network, units: list[tuple[str, int]]) -> None:
-    """Zero every weight that carries these units' activity out of their layer."""
-    with torch.no_grad():
-        for name, block in model.blocks.items():
-            source = name.split("->")[0]
-            cols = [i for layer, i in units if layer == source]
-            if cols:
-                cast(torch.nn.Linear, block).weight[:, cols] = 0.0  # ModuleDict items are typed Module
 
 
 def unit_list(names: tuple[str, ...]) -> list[tuple[str, int]]:
@@ -122,9 +131,12 @@ class Lesion:
         cfg = self.config
         if not cfg.blocks and not cfg.units and not cfg.selected:
             return "give 'blocks', 'units' or 'selected' to lesion"
-        missing = [b for b in cfg.blocks if b not in shape.network.blocks]
+        named = [b for target in cfg.blocks for b in blocks_of(target)]
+        missing = [b for b in named if b not in shape.network.blocks]
         if missing:
             return f"no block {missing[0]!r} (blocks: {', '.join(shape.network.blocks)})"
+        if cfg.cut != "zero" and (inputs := [b for b in named if b.split("->")[0] == "input"]):
+            return f"cut {cfg.cut!r} clamps a hidden layer's activity: block {inputs[0]!r} comes from the input"
         sizes = shape.network.sizes
         for set_name, names in cfg.units.items():
             for name in names:
@@ -152,7 +164,7 @@ class Lesion:
     def _size(self, ctx: ProbeContext, target: str, sets: dict[str, tuple[str, ...]]) -> int:
         """How many weights (a block) or units (a set) the target's lesion orders permute."""
         if target in self.config.blocks:
-            return cast(torch.nn.Linear, ctx.model.blocks[target]).weight.numel()
+            return sum(ctx.model.block(*b.split("->")).weight.numel() for b in blocks_of(target))
         return len(sets[target])
 
     def _lesioned(
@@ -162,15 +174,17 @@ class Lesion:
         fraction: float,
         order: torch.Tensor,
         sets: dict[str, tuple[str, ...]],
+        values: dict[str, torch.Tensor] | None,
     ) -> Network:
-        """A copy of the run's network with the first ``round(fraction·N)`` of ``order`` cut."""
+        """A copy of the run's network with the first ``round(fraction·N)`` of ``order``
+        cut (clamped to ``values`` unless None)."""
         model = copy.deepcopy(ctx.model)
         if target in self.config.blocks:
-            model.lesion(target, fraction, order=order)
+            cut_target(model, target, fraction, order, values)
         else:
             units = unit_list(sets[target])
             chosen = order[: round(fraction * len(units))]
-            silence(model, [units[i] for i in chosen.tolist()])
+            silence_units(model, [units[i] for i in chosen.tolist()], values)
         return model
 
     def run(self, ctx: ProbeContext) -> ProbeResult:
@@ -182,6 +196,7 @@ class Lesion:
         rows, artifacts = ctx.rows(), []
 
         intact = scored(ctx, ctx.model, problems, budget)
+        values = None if cfg.cut == "zero" else layer_values(ctx, problems, cfg.cut)
         m = len(intact.steps)  # the problems scored (whole chains only, when chained)
         rows.population("problems", m)
         # one resample of problems and of draws per replicate, shared by every target and
@@ -204,11 +219,11 @@ class Lesion:
                     per_fraction.append([intact])
                 elif k == size:  # everything cut: the same lesion in every draw
                     if full is None:
-                        full = scored(ctx, self._lesioned(ctx, target, 1.0, orders[0], sets), problems, budget)
+                        full = scored(ctx, self._lesioned(ctx, target, 1.0, orders[0], sets, values), problems, budget)
                     per_fraction.append([full])
                 else:
                     per_fraction.append(
-                        [scored(ctx, self._lesioned(ctx, target, f, o, sets), problems, budget) for o in orders]
+                        [scored(ctx, self._lesioned(ctx, target, f, o, sets, values), problems, budget) for o in orders]
                     )
             summary = [summarise(draws, w, v, q) for draws in per_fraction]
             steps = np.arange(len(cfg.fractions))
@@ -249,7 +264,7 @@ def scored(ctx: ProbeContext, model: Network, problems: Problems, budget: np.nda
     the run's rollout, settle steps and per-task budget, chained if the run was)."""
     ev = ctx.score(problems, budget, model)
     outcome = ev.scores.outcome
-    hits = np.stack([outcome == k for k in OUTCOMES] + [ev.scores.thick_contact.astype(bool)], -1)
+    hits = np.stack([outcome == k for k in OUTCOMES] + [ev.scores.thick_contact.astype(bool), folded(ev.moved_by)], -1)
     return Scored(hits.astype(float), ev.moved_by, ev.steps.astype(float), ev.mean_step)
 
 

@@ -67,7 +67,7 @@ from pydantic import Field
 
 from callosum.api import (
     Component,
-    ComponentConfig,
+    ProbeConfig,
     ProbeContext,
     ProbeResult,
     Record,
@@ -88,7 +88,7 @@ HELD_NAMES = {0: "held_shoulder", 1: "held_elbow"}
 """Row names of a held effector's first joints (its place k ≥ 2: ``held_joint{k}``)."""
 
 
-class PostureFieldConfig(ComponentConfig):
+class PostureFieldConfig(ProbeConfig):
     hands: tuple[str, ...] | None = Field(
         None, min_length=1, description="effectors whose hand moves (their names); None: every effector"
     )

@@ -54,7 +54,7 @@ from pydantic import Field
 
 from callosum.api import (
     Component,
-    ComponentConfig,
+    ProbeConfig,
     ProbeContext,
     ProbeResult,
     Rows,
@@ -106,7 +106,7 @@ def hand_directions(condition: str, theta: np.ndarray, names: Sequence[str]) -> 
     return np.stack(cols, -1) % 360.0
 
 
-class DirectionTrialsConfig(ComponentConfig):
+class DirectionTrialsConfig(ProbeConfig):
     """The trial battery shared by preferred-direction and bimanual."""
 
     grid: int = Field(4, ge=1, description="start locations: grid × grid first-hand positions")

@@ -39,7 +39,7 @@ from pydantic import Field
 
 from callosum.api import (
     Component,
-    ComponentConfig,
+    ProbeConfig,
     ProbeContext,
     ProbeResult,
     Rows,
@@ -57,7 +57,7 @@ if TYPE_CHECKING:
 Kind = Literal["somatotopic", "visual"]
 
 
-class ReceptiveFieldConfig(ComponentConfig):
+class ReceptiveFieldConfig(ProbeConfig):
     fields: tuple[Kind, ...] | None = Field(None, description="which fields (default: every kind the task has)")
     postures: int = Field(3, ge=1, description="start postures (from the run's evaluation problems)")
     arc: int = Field(57, ge=4, description="touch-target arc positions over [0, 7]")

@@ -43,14 +43,14 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field, model_validator
 
-from callosum.api import Component, ComponentConfig, ProbeContext, ProbeResult, RunShape, hookimpl
+from callosum.api import Component, ProbeConfig, ProbeContext, ProbeResult, RunShape, hookimpl
 from callosum.framework.probes import pyplot
 
 Series = dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
 """Per layer: (onset steps, onset means, end steps, end means), what rows, figure and recording show."""
 
 
-class TimeCourseConfig(ComponentConfig):
+class TimeCourseConfig(ProbeConfig):
     n: int = Field(200, ge=1, description="evaluation problems recorded")
     danger: float = Field(1 / 3, gt=0, description="near-collision: clearance below this (segment units)")
     window: int = Field(5, ge=1, description="steps before and after the last near-collision point (at most)")
