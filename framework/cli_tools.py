@@ -198,13 +198,11 @@ def export_parquet(
 def study_probe_keys(study: str) -> set[str] | None:
     """The probe configs study ``study``'s file (``studies/**/STUDY.toml``) names now, by
     today's code: what of its probe results the bundle ships (None: no such file, all)."""
-    from callosum.framework.probes import probe_key
-    from callosum.framework.study import load_study
+    from callosum.framework.reports.claims import study_configs
+    from callosum.framework.study.names import study_file
 
-    path = next(iter(sorted(Path("studies").rglob(f"{study}.toml"))), None)
-    if path is None:
-        return None
-    return {probe_key(ref.name, ref.params, ref.code) for spec in load_study(path).runs for ref in spec.probes}
+    path = study_file(study)
+    return None if path is None else set(study_configs(path)["probe_key"])
 
 
 def publish(

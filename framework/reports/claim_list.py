@@ -111,10 +111,6 @@ class Claim:
     criteria: tuple[Criterion, ...]
 
 
-def _m(short: str, run: str, probe: str, name: str, condition: str | None = None, **kw: Any) -> Measure:
-    return Measure(short, run, probe, name, condition, **kw)
-
-
 def _cut(kind: str) -> tuple[tuple[str, Any], ...]:
     """Only the lesion probe's configs that cut this way (``cuts.Cut``)."""
     return (("cut", kind),)
@@ -126,8 +122,8 @@ def _both(make: Callable[[str, str], Measure | Pair], op: str, threshold: float)
 
 
 def _h2_fall(prefix: str, run: str) -> Pair:
-    before = _m("before", run, "time-course", "before", "last danger", layer="h2")
-    after = _m("after", run, "time-course", "after", "last danger", layer="h2")
+    before = Measure("before", run, "time-course", "before", "last danger", layer="h2")
+    after = Measure("after", run, "time-course", "after", "last danger", layer="h2")
     return Pair(f"{prefix} h2 fall after last danger", before, after, "fall")
 
 
@@ -151,13 +147,13 @@ def _h2_end_change(prefix: str, run: str) -> Pair:
 def _gain(prefix: str, run: str, readout: str = "nonlinear") -> Pair:
     """How much better collision status reads from the hidden units than from the raw input."""
     config = (("readout", readout),)
-    hidden = _m("hidden", run, "collision-decoder", "accuracy", "hidden", config=config)
-    raw = _m("input", run, "collision-decoder", "accuracy", "input", config=config)
+    hidden = Measure("hidden", run, "collision-decoder", "accuracy", "hidden", config=config)
+    raw = Measure("input", run, "collision-decoder", "accuracy", "input", config=config)
     return Pair(f"{prefix} hidden − posture accuracy ({readout} readout)", hidden, raw)
 
 
 def _pd(name: str, label: str, condition: str | None = "left") -> Callable[[str, str], Measure]:
-    return lambda prefix, run: _m(f"{prefix} {label}", run, "preferred-direction", name, condition)
+    return lambda prefix, run: Measure(f"{prefix} {label}", run, "preferred-direction", name, condition)
 
 
 CLAIMS: tuple[Claim, ...] = (
@@ -173,7 +169,9 @@ CLAIMS: tuple[Claim, ...] = (
         "FF self-touching hidden layer 2 stays nearly constant after the last collision point",
         (
             Criterion(
-                _m("FF touch h2 within-trial sd after", FF_TOUCH, "time-course", "sd_after", "last danger", layer="h2"),
+                Measure(
+                    "FF touch h2 within-trial sd after", FF_TOUCH, "time-course", "sd_after", "last danger", layer="h2"
+                ),
                 "<=",
                 0.05,
             ),
@@ -212,12 +210,12 @@ CLAIMS: tuple[Claim, ...] = (
     ),
     Claim(
         "bilateral responses are weighted sums of unilateral ones",
-        _both(lambda prefix, run: _m(f"{prefix} mean R²", run, "bimanual", "mean_r2"), ">=", 0.8),
+        _both(lambda prefix, run: Measure(f"{prefix} mean R²", run, "bimanual", "mean_r2"), ">=", 0.8),
     ),
     Claim(
         "no exclusively bilateral units",
         _both(
-            lambda p, run: _m(
+            lambda p, run: Measure(
                 f"{p} exclusively bilateral", run, "bimanual", "count", "exclusively-bilateral", how="sum"
             ),
             "<=",
@@ -226,30 +224,36 @@ CLAIMS: tuple[Claim, ...] = (
     ),
     Claim(
         "posture fields are sharply bounded",
-        _both(lambda prefix, run: _m(f"{prefix} saturated share", run, "posture-field", "saturated"), ">=", 0.5),
+        _both(lambda prefix, run: Measure(f"{prefix} saturated share", run, "posture-field", "saturated"), ">=", 0.5),
     ),
     Claim(
         "somatotopic fields are bilateral and patch-like",
         (
             Criterion(
-                _m("FF touch bilateral share", FF_TOUCH, "receptive-field", "bilateral_fraction", "somatotopic"),
+                Measure("FF touch bilateral share", FF_TOUCH, "receptive-field", "bilateral_fraction", "somatotopic"),
                 ">=",
                 0.5,
             ),
             Criterion(
-                _m("Fig. 19 bilateral share", FIG19, "receptive-field", "bilateral_fraction", "somatotopic"), ">=", 0.5
+                Measure("Fig. 19 bilateral share", FIG19, "receptive-field", "bilateral_fraction", "somatotopic"),
+                ">=",
+                0.5,
             ),
             Criterion(
-                _m("FF touch patches per unit", FF_TOUCH, "receptive-field", "mean_patches", "somatotopic"), ">=", 1.5
+                Measure("FF touch patches per unit", FF_TOUCH, "receptive-field", "mean_patches", "somatotopic"),
+                ">=",
+                1.5,
             ),
         ),
     ),
     Claim(
         "bimodal fields are not coherent",
         (
-            Criterion(_m("Fig. 19 mean coherence r", FIG19, "receptive-field", "mean_coherence", "bimodal"), "<=", 0.3),
             Criterion(
-                _m("Fig. 19 coherent share", FIG19, "receptive-field", "coherent_fraction", "bimodal"), "<=", 0.5
+                Measure("Fig. 19 mean coherence r", FIG19, "receptive-field", "mean_coherence", "bimodal"), "<=", 0.3
+            ),
+            Criterion(
+                Measure("Fig. 19 coherent share", FIG19, "receptive-field", "coherent_fraction", "bimodal"), "<=", 0.5
             ),
         ),
     ),
@@ -257,7 +261,9 @@ CLAIMS: tuple[Claim, ...] = (
         "commissural lesion is catastrophic",
         tuple(
             Criterion(
-                _m(f"Fig. 16 reached, {cut} cut", FIG16, "lesion", "reached", cut, how="last", config=_cut("zero")),
+                Measure(
+                    f"Fig. 16 reached, {cut} cut", FIG16, "lesion", "reached", cut, how="last", config=_cut("zero")
+                ),
                 "<=",
                 0.5,
             )
@@ -269,7 +275,9 @@ CLAIMS: tuple[Claim, ...] = (
             f"cutting both commissures folds the arms into one another ({reading})",
             tuple(
                 Criterion(
-                    _m(f"{net} folded share", run, "lesion", "folded", BOTH, how="last", config=_cut(cut)), ">=", 0.5
+                    Measure(f"{net} folded share", run, "lesion", "folded", BOTH, how="last", config=_cut(cut)),
+                    ">=",
+                    0.5,
                 )
                 for net, run in (("Fig. 16", FIG16), ("Fig. 19", FIG19))
             ),
@@ -284,7 +292,7 @@ CLAIMS: tuple[Claim, ...] = (
         "direct input→output lesion is disastrous for FF self-touching",
         (
             Criterion(
-                _m("FF touch reached, input->out cut", FF_TOUCH, "lesion", "reached", "input->out", how="last"),
+                Measure("FF touch reached, input->out cut", FF_TOUCH, "lesion", "reached", "input->out", how="last"),
                 "<=",
                 0.5,
             ),
@@ -293,9 +301,9 @@ CLAIMS: tuple[Claim, ...] = (
     Claim(
         "(beyond) the settled state sits at a stable fixed point",
         (
-            Criterion(_m("Fig. 16 stable points", FIG16, "fixed-points", "n_stable", "withheld"), ">=", 1.0),
+            Criterion(Measure("Fig. 16 stable points", FIG16, "fixed-points", "n_stable", "withheld"), ">=", 1.0),
             Criterion(
-                _m("Fig. 16 settled distance", FIG16, "fixed-points", "settled_distance", "withheld"), "<=", 0.05
+                Measure("Fig. 16 settled distance", FIG16, "fixed-points", "settled_distance", "withheld"), "<=", 0.05
             ),
         ),
     ),
@@ -303,7 +311,7 @@ CLAIMS: tuple[Claim, ...] = (
         "(beyond) stopped-short movements end at a stable fixed point of network and body together",
         (
             Criterion(
-                _m(
+                Measure(
                     "Fig. 16 stopped short at a stable point",
                     FIG16,
                     "closed-loop-fixed-points",

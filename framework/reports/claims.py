@@ -172,8 +172,9 @@ def claims_table(study: str = "probes", db: str = DEFAULT_URL, study_file: Path 
     recorded: :func:`recorded_configs`)."""
     from callosum.framework.store import results
 
-    default = next(iter(sorted(Path("studies").rglob(f"{study}.toml"))), None)
-    study_file = study_file or default
+    from callosum.framework.study.names import study_file as found
+
+    study_file = study_file or found(study)
     configs = study_configs(study_file) if study_file is not None else recorded_configs(study, db)
     rows = current(results.probes(study, db=db, keys=set(configs["probe_key"])), configs)
     parts = split(rows)

@@ -93,3 +93,10 @@ class Baseline:
 
     def __str__(self) -> str:
         return self.study if self.label is None else f"{self.study}:{self.label}"
+
+
+def study_file(name: str, root: Path = Path("studies")) -> Path | None:
+    """The study file of study ``name`` under ``root`` (``studies/**/NAME.toml``, the first
+    in path order), or None: what a report or ``callosum publish`` reads a study's current
+    probe configs from."""
+    return next(iter(sorted(root.rglob(f"{name}.toml"))), None)
