@@ -27,7 +27,8 @@ def shrunk(name: str) -> str:
     text = re.sub(r"trajectories = \d+", "trajectories = 60", text)
     text = re.sub(r"epochs = \d+", "epochs = 1", text)
     text = re.sub(r"n = \d+, record = \d+", "n = 40, record = 1", text)
-    text = re.sub(r"sequence = \{ batch = \d+ \}", "sequence = { batch = 16, settle = 3 }", text)
+    text = re.sub(r"sequence = \{ batch = \d+", "sequence = { batch = 16, settle = 3", text)
+    text = re.sub(r"problems = \d+", "problems = 40", text)  # relabelling rounds
     text = re.sub(r"seed = \[[0-9, ]+\]", "seed = [0]", text)
     text = re.sub(r"\{ name = \"gate-clearance\" \}", '{ name = "gate-clearance", n = 20, figures = false }', text)
     return text.replace(f'name = "{name}"', f'name = "{name}-smoke"', 1)

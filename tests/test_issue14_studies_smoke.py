@@ -26,8 +26,9 @@ def shrunk(name: str, keep: tuple[str, ...] | None = None, path: str | None = No
     text = re.sub(r"trajectories = \d+", "trajectories = 60", text)
     text = re.sub(r"epochs = \d+", "epochs = 1", text)
     text = re.sub(r"n = \d+, record = \d+", "n = 30, record = 0", text)
-    text = re.sub(r"sequence = \{ batch = \d+ \}", "sequence = { batch = 16, settle = 3 }", text)
-    text = re.sub(r"seed\" = \[[0-9, ]+\]", 'seed" = [0]', text)
+    text = re.sub(r"sequence = \{ batch = \d+", "sequence = { batch = 16, settle = 3", text)
+    text = re.sub(r"problems = \d+", "problems = 40", text)  # relabelling rounds
+    text = re.sub(r"(seed\"?) = \[[0-9, ]+\]", r"\1 = [0]", text)
     text = re.sub(r"resolution = (\d+)", lambda m: f"resolution = {int(m.group(1)) // 4}", text)
     text = text.replace(
         '{ name = "receptive-field" }',

@@ -106,8 +106,10 @@ def test_claims_table_has_a_row_per_criterion(monkeypatch):
     configs = pd.DataFrame({"run": ["r"], "probe_key": ["k"], "seed": [0], "variant": ["trained"], "params": ["{}"]})
     monkeypatch.setattr(results, "probes", lambda study, db=None, keys=None: rows.assign(study=study))
     monkeypatch.setattr(claims, "recorded_configs", lambda study, db: configs)
+    monkeypatch.setattr(results, "metrics", lambda study, db=None: (_ for _ in ()).throw(KeyError(study)))
     table = claims.claims_table("no-such-study-file", "sqlite://")
-    assert len(table) == sum(len(c.criteria) for c in claims.CLAIMS)
+    assert len(table) == sum(len(c.criteria) for c in claims.CLAIMS + claims.BEYOND)
+    assert set(table[table["claim"].str.startswith("(beyond, §")]["verdict"]) == {"undecided"}  # no beyond study
     weighted = table[table["claim"].str.startswith("bilateral responses")]
     assert weighted["trained (per seed)"].tolist() == ["0.93", "nan"]
     assert weighted["verdict"].tolist() == ["undecided"] * 2  # Fig. 16's criterion has no value
@@ -142,3 +144,29 @@ def test_a_measure_can_name_its_probe_config():
     rest = Measure("r", FIG16, "lesion", "folded", "a+b", config=(("cut", "rest"),))
     assert (zero.value(rows), rest.value(rows)) == (0.9, 0.1)
     assert math.isnan(Measure("m", FIG16, "lesion", "folded", "a+b", config=(("cut", "mean"),)).value(rows))
+
+
+def test_a_beyond_claim_compares_two_runs_of_a_study(monkeypatch):
+    """The subcortical-route claim: the commissure cut may lose at most half of the intact
+    net's reaches, and cutting the route too must lose at least half of what is left."""
+    from callosum.framework.reports.beyond_claims import BEYOND
+    from callosum.framework.store import results
+
+    reached = {"intact": (0.9, 0.8), "commissure cut": (0.6, 0.2), "both cut": (0.2, 0.1)}  # seeds 0, 1
+    metrics = pd.DataFrame(
+        [(f"subcortical k=2, {cut}", s, "reached", 0, v[s]) for cut, v in reached.items() for s in (0, 1)],
+        columns=["label", "seed", "name", "step", "value"],
+    )
+
+    def metrics_of(study, db=None):
+        if study != "commissurotomy":
+            raise KeyError(study)
+        return metrics
+
+    monkeypatch.setattr(results, "metrics", metrics_of)
+    monkeypatch.setattr(claims, "study_rows", lambda study, db, study_file=None: pd.DataFrame())
+    claim = next(c for c in BEYOND if "route of 2 units keeps" in c.statement)
+    kept, routed = claims.claim_rows(claim, claims.beyond_rows("sqlite://"))
+    assert kept["trained (per seed)"] == "0.333 / 0.75" and kept["holds"] == "1/2"  # lost (0.9-0.6)/0.9, (0.8-0.2)/0.8
+    assert routed["trained (per seed)"] == "0.667 / 0.5" and routed["holds"] == "2/2"
+    assert kept["verdict"] == "mixed" and kept["untrained"] == "—"  # no nulls: the lesion is the control

@@ -64,8 +64,9 @@ class Measure:
 
 @dataclass(frozen=True)
 class Pair:
-    """A number made of two measures of one run's probe: ``a − b`` (``minus``) or
-    ``(a − b) / a`` (``fall``: the fraction by which b is below a)."""
+    """A number made of two measures: ``a − b`` (``minus``) or ``(a − b) / a`` (``fall``:
+    the fraction by which b is below a); of one run's probe here, or of two runs (the
+    claims report reads each measure from its own run's rows)."""
 
     short: str
     a: Measure
@@ -81,7 +82,9 @@ class Pair:
         return self.a.probe
 
     def value(self, rows: pd.DataFrame) -> float:
-        a, b = self.a.value(rows), self.b.value(rows)
+        return self.combine(self.a.value(rows), self.b.value(rows))
+
+    def combine(self, a: float, b: float) -> float:
         return a - b if self.op == "minus" else (a - b) / a if a else float("nan")
 
 

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from callosum.framework.reports.beyond_claims import BEYOND, METRICS, STUDIES
 from callosum.framework.reports.claim_list import CLAIMS, Claim, Measure, Pair, Criterion
 from callosum.framework.store.db import DEFAULT_URL
 
@@ -30,6 +31,7 @@ if TYPE_CHECKING:
     from sqlalchemy import Engine
 
 TRAINED = "trained"
+BEYOND_COLUMNS = ["variant", "seed", "label", "probe", "name", "condition", "layer", "step", "value", "params"]
 VARIANTS = (TRAINED, "untrained", "shuffled")
 
 
@@ -113,10 +115,16 @@ def current(rows: pd.DataFrame, configs: pd.DataFrame | Path) -> pd.DataFrame:
 
 def per_seed(measure: Measure | Pair, parts: dict[tuple, pd.DataFrame], variant: str) -> dict[int, float]:
     """The measure on each seed's rows of ``variant`` (``parts``: rows by variant, seed,
-    label and probe)."""
+    label and probe; a pair's two measures each from its own run's rows)."""
     seeds = sorted({key[1] for key in parts if key[0] == variant})
     empty = next(iter(parts.values())).iloc[:0] if parts else pd.DataFrame()
-    return {int(s): measure.value(parts.get((variant, s, measure.run, measure.probe), empty)) for s in seeds}
+
+    def value(m: Measure | Pair, seed: int) -> float:
+        if isinstance(m, Pair):
+            return m.combine(value(m.a, seed), value(m.b, seed))
+        return m.value(parts.get((variant, seed, m.run, m.probe), empty))
+
+    return {int(s): value(measure, s) for s in seeds}
 
 
 def _seeds(values: dict[int, float]) -> str:
@@ -166,19 +174,46 @@ def claim_rows(claim: Claim, rows: pd.DataFrame | dict[tuple, pd.DataFrame]) -> 
     return out
 
 
-def claims_table(study: str = "probes", db: str = DEFAULT_URL, study_file: Path | None = None) -> pd.DataFrame:
-    """One row per criterion of each claim, from the probe configs of ``study_file`` (default
-    ``studies/**/STUDY.toml`` when it exists, else every finished config the database
-    recorded: :func:`recorded_configs`)."""
+def study_rows(study: str, db: str, study_file: Path | None = None) -> pd.DataFrame:
+    """A study's current probe rows (:func:`current`), from the probe configs of
+    ``study_file`` (default ``studies/**/STUDY.toml`` when it exists, else every finished
+    config the database recorded: :func:`recorded_configs`)."""
     from callosum.framework.store import results
-
     from callosum.framework.study.names import study_file as found
 
     study_file = study_file or found(study)
     configs = study_configs(study_file) if study_file is not None else recorded_configs(study, db)
-    rows = current(results.probes(study, db=db, keys=set(configs["probe_key"])), configs)
-    parts = split(rows)
-    return pd.DataFrame([row for claim in CLAIMS for row in claim_rows(claim, parts)])
+    return current(results.probes(study, db=db, keys=set(configs["probe_key"])), configs)
+
+
+def beyond_rows(db: str) -> pd.DataFrame:
+    """The rows the beyond claims read (:mod:`beyond_claims`): each study's run metrics
+    (probe ``metrics``) and current probe rows, labelled ``"STUDY: LABEL"``; a study the
+    database lacks adds none (its claims are undecided)."""
+    from callosum.framework.store import results
+
+    frames = []
+    for study in STUDIES:
+        try:
+            metrics = results.metrics(study, db=db)
+            probes = study_rows(study, db)
+        except KeyError:  # no such study in this database
+            continue
+        metrics = metrics.assign(probe=METRICS, variant=TRAINED, condition="", layer="", params="{}")
+        for frame in (metrics, probes):
+            if len(frame):
+                frames.append(frame.assign(label=study + ": " + frame["label"].astype(str))[BEYOND_COLUMNS])
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=BEYOND_COLUMNS)
+
+
+def claims_table(study: str = "probes", db: str = DEFAULT_URL, study_file: Path | None = None) -> pd.DataFrame:
+    """One row per criterion of each claim: the dissertation's on ``study``'s probe rows
+    (:func:`study_rows`), the Discussion's conjectures on the beyond studies' rows."""
+    parts, beyond = split(study_rows(study, db, study_file)), split(beyond_rows(db))
+    return pd.DataFrame(
+        [row for claim in CLAIMS for row in claim_rows(claim, parts)]
+        + [row for claim in BEYOND for row in claim_rows(claim, beyond)]
+    )
 
 
 def run(args: argparse.Namespace) -> None:
@@ -189,4 +224,4 @@ def run(args: argparse.Namespace) -> None:
         print("| " + " | ".join(str(v) for v in row) + " |")
 
 
-__all__ = ["CLAIMS", "Claim", "Measure", "Pair", "Criterion", "bootstrap_mean", "claims_table", "verdict"]
+__all__ = ["BEYOND", "CLAIMS", "Claim", "Measure", "Pair", "Criterion", "bootstrap_mean", "claims_table", "verdict"]

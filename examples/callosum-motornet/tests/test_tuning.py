@@ -12,7 +12,7 @@ from callosum.api import RunShape, check_component
 from callosum.framework.plugins import registry
 from callosum_motornet.bimanual import BimanualArm26, BimanualConfig
 from callosum_motornet.reach import CentreOut, CentreOutConfig
-from callosum_motornet.tuning import Tuning, TuningConfig, cosine_fit, spread
+from callosum_motornet.tuning import Tuning, TuningConfig, cosine_fit, cues, spread
 
 
 def test_the_cosine_fit_recovers_direction_depth_and_r2() -> None:
@@ -53,7 +53,7 @@ def test_movements_hold_the_uncued_hand_and_reach_with_the_cued() -> None:
     torch.manual_seed(0)
     net = registry().get("architecture", "partially-segregated").build().build(task.n_inputs, 12, task, 1.0)
     probe = Tuning(TuningConfig(directions=4, steps=5))
-    assert list(probe.cues(body)) == ["left", "right", "both"]
+    assert list(cues(body)) == ["left", "right", "both"]
     moved = probe.movements(net, body, task, np.array([True, False]))
     assert moved["activity"].shape == (5, 4, 32) and moved["distance"].shape == (5, 4, 2)
     assert np.allclose(moved["distance"][0, :, 0], 0.1, atol=0.02)  # the cued hand starts 10 cm from its target

@@ -6,6 +6,7 @@ from __future__ import annotations
 from callosum.api import Component, hookimpl
 from callosum_motornet.arm26 import Arm26, Arm26Config
 from callosum_motornet.bimanual import BimanualArm26, BimanualConfig
+from callosum_motornet.closed_loop import MuscleClosedLoop, MuscleLoopConfig
 from callosum_motornet.gru import GRUBuilder, GRUConfig
 from callosum_motornet.reach import CentreOut, CentreOutConfig, RandomReach, ReachConfig
 from callosum_motornet.trainer import BackpropConfig, BackpropTrainer
@@ -58,5 +59,12 @@ def callosum_probes() -> list[Component]:
             Tuning,
             TuningConfig,
             "Centre-out preferred directions (cosine fits, R²) and each hand's reach, optionally with blocks cut.",
-        )
+        ),
+        Component(
+            "motornet-closed-loop-fixed-points",
+            MuscleClosedLoop,
+            MuscleLoopConfig,
+            "Fixed points of network and muscle body as one system (the body's full state), classed by the "
+            "joint Jacobian, and whether centre-out movements end at a stable one.",
+        ),
     ]

@@ -20,6 +20,13 @@ seeds' range —
   saturated, the safe share of the grid and the share read at rest;
 - **fixed points**: ``fixed-points``' stable, saddle and unstable points per input and
   the largest spectral radius;
+- **closed-loop fixed points**: ``motornet-closed-loop-fixed-points`` per cue, trained
+  and untrained: stable points per reach, the share of reaches that end at one (after
+  the movement's steps) and that settle at one (run on), the stable and the saddle
+  points' spectral radius and the share of kicks each brings back (MotorNet's muscle has
+  a kink at rest, so the one-sided Jacobian's class and the kicks can disagree), the
+  cued hand's distance from its
+  target at the end and at the stable point (cm), and the fastest joint at the end (deg/s);
 - **lesion**: the ``lesion`` probe's reached and colliding rates, intact (fraction 0)
   and cut (1), for each reading of a cut (``zero``, or the ``mean`` activity it carried).
 """
@@ -114,6 +121,9 @@ def tables(study: str, db: str) -> dict[str, pd.DataFrame]:
     if len(points):
         table = summary(points, ["label", "condition", "name"])
         out["fixed points"] = table.pivot(index=["label", "condition"], columns="name", values="value")
+    loop = closed_loop(probes[probes["probe"] == "motornet-closed-loop-fixed-points"])
+    if loop is not None:
+        out["closed-loop fixed points"] = loop
     lesion = probes[(probes["probe"] == "lesion") & (probes["unit"] == -1)]
     if len(lesion):
         fraction = lesion[lesion["name"] == "fraction"][["run", "probe_key", "condition", "step", "value"]]
@@ -125,6 +135,33 @@ def tables(study: str, db: str) -> dict[str, pd.DataFrame]:
         table = summary(rates, ["label", "condition", "variant", "name"])
         out["lesion"] = table.pivot(index=["label", "condition", "variant"], columns="name", values="value")
     return out
+
+
+def closed_loop(rows: pd.DataFrame) -> pd.DataFrame | None:
+    """Per label, variant and cue: the closed-loop probe's per-cue shares and its
+    per-reach means (over reaches, then seeds), its stable points' radius and returns."""
+    if not len(rows):
+        return None
+    rows = rows.assign(cue=rows["condition"].str.split(":").str[0])
+    per_cue = rows[(rows["step"] == -1) & ~rows["condition"].str.contains(":")]
+    per_reach = rows[(rows["step"] >= 0) & ~rows["condition"].str.contains(":")]
+    per_reach = per_reach[per_reach["name"].isin(("end_hand_error", "point_hand_error", "end_speed"))]
+    per_reach = per_reach.assign(value=lambda f: f["value"].where(f["name"] == "end_speed", 100 * f["value"]))
+    points = rows[rows["condition"].str.contains(":")]
+    wide = points.pivot_table(
+        index=["run", "label", "variant", "cue", "condition", "step"], columns="name", values="value"
+    )
+    kept = []
+    for c, kind in enumerate(("stable", "saddle")):
+        points = wide[wide["class"] == c].reset_index()
+        kept += [
+            points.assign(name=f"{kind} radius", value=points["radius"]),
+            points.assign(name=f"{kind} returns", value=points["returns"]),
+        ]
+    parts = [per_cue, per_reach] + kept
+    seeds = pd.concat(parts).groupby(["run", "label", "variant", "cue", "name"], sort=False)["value"].mean()
+    table = summary(seeds.reset_index(), ["label", "variant", "cue", "name"])
+    return table.pivot(index=["label", "variant", "cue"], columns="name", values="value")
 
 
 def two_arms(units: pd.DataFrame) -> pd.DataFrame:

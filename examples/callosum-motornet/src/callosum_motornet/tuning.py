@@ -86,6 +86,28 @@ def spread(pd: np.ndarray) -> dict[str, Any]:
     }
 
 
+def cues(body: MuscleArms) -> dict[str, np.ndarray]:
+    """The hands cued (k,) per cue: the one arm; or each hand alone and both together."""
+    if body.k == 1:
+        return {body.arm_names[0]: np.ones(1, dtype=bool)}
+    alone = {name: np.eye(body.k, dtype=bool)[a] for a, name in enumerate(body.arm_names)}
+    return alone | {"both": np.ones(body.k, dtype=bool)}
+
+
+def movement_targets(
+    body: MuscleArms, task: CentreOut, mask: np.ndarray, directions: int, distance: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centre-out problems, one per row of ``mask`` (problems, k): the start postures (the
+    centre) and the targets (problems, k, 2): problem p's cued hands aim ``distance`` (None:
+    the task's) in direction (p mod directions) · 360°/directions, the others hold."""
+    n = len(mask)
+    start = np.tile(np.tile([task.config.shoulder, task.config.elbow], body.k), (n, 1))
+    theta = 2 * np.pi * (np.arange(n) % directions) / directions
+    hands = body.forward(start)[:, [e.tip for e in body.effectors]]
+    offset = (distance or task.config.distance) * np.stack([np.cos(theta), np.sin(theta)], -1)[:, None]
+    return start, np.where(np.asarray(mask)[:, :, None], hands + offset, hands)
+
+
 class Tuning:
     def __init__(self, config: TuningConfig) -> None:
         self.config = config
@@ -97,21 +119,12 @@ class Tuning:
         unknown = [b for target in self.config.lesion for b in target.split("+") if b not in blocks]
         return f"the network has no block {unknown[0]!r}" if unknown else None
 
-    def cues(self, body: MuscleArms) -> dict[str, np.ndarray]:
-        if body.k == 1:
-            return {body.arm_names[0]: np.ones(1, dtype=bool)}
-        alone = {name: np.eye(body.k, dtype=bool)[a] for a, name in enumerate(body.arm_names)}
-        return alone | {"both": np.ones(body.k, dtype=bool)}
-
     def movements(self, model: Any, body: MuscleArms, task: CentreOut, mask: np.ndarray) -> dict[str, np.ndarray]:
         """Every direction reached with the hands of ``mask`` cued: hidden activity (steps,
         directions, units) and each hand's distance from its aim at every step."""
         c, n = self.config, self.config.directions
-        start = np.tile(np.tile([task.config.shoulder, task.config.elbow], body.k), (n, 1))
         theta = 2 * np.pi * np.arange(n) / n
-        hands = body.forward(start)[:, [e.tip for e in body.effectors]]
-        offset = (c.distance or task.config.distance) * np.stack([np.cos(theta), np.sin(theta)], -1)[:, None]
-        targets = np.where(mask[None, :, None], hands + offset, hands)
+        start, targets = movement_targets(body, task, np.tile(mask, (n, 1)), n, c.distance)
         state, aim = body.initial_state(start), torch.as_tensor(targets, dtype=torch.float32)
         h, acts, dist = model.initial_state(n), [], []
         with torch.no_grad():
@@ -132,7 +145,7 @@ class Tuning:
                 for block in target.split("+"):
                     model.lesion(block)
         rows = ctx.rows()
-        for cue, mask in self.cues(body).items():
+        for cue, mask in cues(body).items():
             moved = self.movements(model, body, task, mask)
             mean = moved["activity"][: c.window].mean(axis=0)  # (directions, units)
             pd, depth, r2 = cosine_fit(moved["theta"], mean)
