@@ -327,6 +327,7 @@ def probe(
     name: str = typer.Argument(..., help="Probe name (`callosum plugins` lists them)."),
     sets: list[str] = typer.Option([], "--set", help="Probe config key=value (a TOML value; dotted keys nest)."),
     db: str = typer.Option(DEFAULT_DB, "--db", help="SQLAlchemy URL of the results database."),
+    study: Optional[str] = typer.Option(None, "--study", help="The study of the run (a key in several studies)."),
 ) -> None:
     """Run one probe on an existing run; done once per (run, probe config). A reference
     run (one your database lacks, from the bundle) is probed too: its results go to your
@@ -334,7 +335,7 @@ def probe(
     from callosum.framework.probes.run import ProbeUsageError, probe_once
 
     try:
-        ok = probe_once(run_key, name, sets, db, say=lambda m: out.print(m, markup=False))
+        ok = probe_once(run_key, name, sets, db, say=lambda m: out.print(m, markup=False), study=study)
     except (ProbeUsageError, KeyError, FileNotFoundError, ValueError) as exc:  # ValueError: a changed weights file
         fail(str(exc.args[0]) if exc.args else str(exc))
     except DatabaseError as exc:

@@ -7,7 +7,7 @@ test checks that one, when there is one)."""
 
 from __future__ import annotations
 
-import gzip
+import lzma
 import json
 import os
 import shutil
@@ -115,13 +115,13 @@ def test_publish_writes_weights_and_rows_with_checksums_and_no_recordings(publis
     printed = " ".join(published.output.split())
     assert printed.startswith("published") and "1 study (tiny-ref), 2 runs, the weights of 1 network" in printed
     manifest = json.loads((published.bundle / MANIFEST).read_text())
-    assert manifest["format"] == 1 and [s["name"] for s in manifest["studies"]] == ["tiny-ref"]
+    assert manifest["format"] == 2 and [s["name"] for s in manifest["studies"]] == ["tiny-ref"]
     assert manifest["studies"][0]["probe_rows"] > 0 and manifest["studies"][0]["networks"] == 1
     listed = {f["path"] for f in manifest["files"]}
-    assert listed == {"results.db.gz", f"weights/{published.net}.pt"}
+    assert listed == {"results.db.xz", f"weights/{published.net}.pt"}
     files = {p.relative_to(published.bundle).as_posix() for p in published.bundle.rglob("*") if p.is_file()}
     assert files == listed | {"manifest.json", "README.md", "__init__.py"}  # no .rrd, .npz, .png, teacher set
-    expanded = gzip.decompress((published.bundle / "results.db.gz").read_bytes())
+    expanded = lzma.decompress((published.bundle / "results.db.xz").read_bytes())
     assert len(expanded) == manifest["database"]["bytes"]
     assert str(published.root).encode() not in expanded  # no machine path: the study file is recorded by name
     assert not [p for p in published.root.iterdir() if p.name.endswith(".tmp")]  # the build folder is gone
@@ -231,7 +231,7 @@ def test_a_damaged_bundle_is_one_line_and_nothing_is_deleted(
         target.write_bytes(bytes(blob))
         said = f"{target}: checksum mismatch"
     elif damage == "database":
-        target = folder / "results.db.gz"
+        target = folder / "results.db.xz"
         target.unlink()
         said = f"{target}: missing from the reference bundle"
     else:
@@ -332,3 +332,12 @@ def test_the_results_pages_print_what_the_committed_bundle_holds(tmp_path, monke
     pages = [ROOT / "README.md", *sorted((ROOT / "docs" / "results").glob("*.md"))]
     done = CliRunner().invoke(app, ["report", "pages", *map(str, pages), "--check"])
     assert done.exit_code == 0, done.output
+
+
+def test_a_bundle_of_another_format_is_refused_in_one_line(tmp_path):
+    from callosum.framework.store.bundle import BundleError, read_manifest
+
+    for old, fix in ((1, "rebuild the bundle"), (99, "upgrade callosum")):
+        (tmp_path / MANIFEST).write_text(json.dumps({"format": old}))
+        with pytest.raises(BundleError, match=f"bundle format {old}, not this callosum's 2: {fix}"):
+            read_manifest(tmp_path)

@@ -203,9 +203,10 @@ def reference_run_dir(db_url: str, key: str) -> Path:
     return (artifact_root(db_url) or Path.cwd()) / DEFAULT_ARTIFACTS / "reference" / key
 
 
-def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = print) -> bool:
-    """``callosum probe RUN NAME [--set k=v]``: run one probe config on a finished run
-    (skipped if that config is already done there); True unless the probe failed. A run
+def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = print, study: str | None = None) -> bool:
+    """``callosum probe RUN NAME [--set k=v] [--study S]``: run one probe config on a
+    finished run (skipped if that config is already done there); True unless the probe
+    failed. ``study`` picks the run's weights where its key is in several studies. A run
     ``db_url`` lacks is looked up in the reference bundle: its verified weights are
     probed, the result recorded in ``db_url``, the probe's files written under
     ``runs/reference/KEY`` beside that database (:func:`reference_run_dir`)."""
@@ -220,7 +221,7 @@ def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = pri
     key = spec.key
     if spec.architecture is None:
         raise ProbeUsageError(f"run {key} trained no network: probes need one")
-    weights = results.artifacts(key, db=source.db, name="weights")
+    weights = results.artifacts(key, db=source.db, name="weights", study=study)
     if not weights:
         raise ProbeUsageError(f"run {key} has no weights artifact")
     try:
@@ -234,7 +235,7 @@ def probe_once(run: str, name: str, sets: list[str], db_url: str, say: Any = pri
     if source.bundle is None:
         job = ProbeJob(spec, ref, weights[0].parent, db_url)
     else:  # its weights verified against their checksum; its files beside your database
-        verified = results.artifact(key, "weights", db=source.db)
+        verified = results.artifact(key, "weights", db=source.db, study=study)
         job = ProbeJob(spec, ref, reference_run_dir(db_url, key), db_url, weights=verified)
     reason = component.build(params).unfit(shape(spec))
     if reason:

@@ -114,7 +114,7 @@ def run(args: argparse.Namespace) -> None:
         if args.seed_index >= len(keys):
             raise ReportError(f"{net!r} has {len(keys)} finished runs; --seed-index {args.seed_index} is past them")
         key = keys[args.seed_index]
-        if not probe_once(key, "jpca", sets, args.db, say=lambda line: print(line, file=sys.stderr)):
+        if not probe_once(key, "jpca", sets, args.db, say=lambda line: print(line, file=sys.stderr), study=study):
             raise ReportError(f"jpca failed on run {key[:8]} ({net})")
         spec = results.run_spec(key, db=source)
         arch = spec.architecture.name if spec.architecture else "?"

@@ -1,6 +1,6 @@
 """The "Visual→somatotopic task" table of docs/results/beyond.md: receptive-field probe results of
-studies/beyond/visual_to_touch.toml (or ``--study``), one row per probed network, beside its
-reached rate.
+studies/beyond/visual_to_touch.toml (or ``--study``), one row per probed network and seed,
+beside its reached rate.
 
 Columns (the `receptive-field` probe's population rows; docs/decisions.md, "Probes"):
 reached / reached_strict on the run's evaluation half; the share of units with a
@@ -9,7 +9,7 @@ significant somatotopic field, and with a significant visual field for each hand
 over bimodal pairs, of the correlation between a unit's somatotopic field and its
 response to a visual target on the same surface points; `coherent` the share of bimodal
 pairs with r > 0.5; `median r` over bimodal pairs (from the per-unit rows). ``--figure``
-also draws each network's distribution of r over its bimodal pairs.
+also draws each network's distribution of r over its bimodal pairs (its seeds pooled).
 """
 
 from __future__ import annotations
@@ -22,25 +22,30 @@ from callosum.framework.store import results
 
 
 def run(args: argparse.Namespace) -> None:
-    coherence: dict[str, np.ndarray] = {}
-    summary = results.summary(args.study, db=args.db).set_index("label")
+    coherence: dict[str, list[np.ndarray]] = {}
+    metrics = results.metrics(args.study, db=args.db)
+    rates = metrics[metrics.name.isin(["reached", "reached_strict"])].pivot_table(
+        index="run", columns="name", values="value"
+    )
+    seeds = results.runs(args.study, db=args.db).set_index("run")["seed"]
     df = results.probes(args.study, probe="receptive-field", db=args.db)
     pop = df[df.unit == -1]
     print(
-        "| network | reached % | reached_strict % | somatotopic sig. | visual-left sig. | visual-right sig. "
+        "| network | seed | reached % | reached_strict % | somatotopic sig. | visual-left sig. | visual-right sig. "
         "| bimodal | coherence r | median r | coherent (r > 0.5) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    for label, rows in pop.groupby("label", sort=False):
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    order = {label: i for i, label in enumerate(pop.label.unique())}
+    runs = sorted(pop.groupby(["label", "run"], sort=False), key=lambda g: (order[g[0][0]], seeds[g[0][1]]))
+    for (label, key), rows in runs:
         value = lambda name, cond: float(rows[(rows.name == name) & (rows.condition == cond)].value.iloc[0])  # noqa: E731
-        units = df[(df.label == label) & (df.unit >= 0)]
+        units = df[(df.run == key) & (df.unit >= 0)]
         bim = units[(units.name == "bimodal") & (units.condition == "bimodal")].set_index(["unit", "step"]).value
         coh = units[(units.name == "coherence") & (units.condition == "bimodal")].set_index(["unit", "step"]).value
-        r = coh[bim.reindex(coh.index).fillna(0) > 0]
-        coherence[label] = r.to_numpy(dtype=float)
-        run = summary.loc[label]
+        r = coh[bim.reindex(coh.index).fillna(0) > 0].to_numpy(dtype=float)
+        coherence.setdefault(label, []).append(r)
         print(
-            f"| {label} | {100 * run['reached']:.2f} | {100 * run['reached_strict']:.2f} "
+            f"| {label} | {seeds[key]} | {100 * rates.loc[key, 'reached']:.2f} | {100 * rates.loc[key, 'reached_strict']:.2f} "
             f"| {value('significant_fraction', 'somatotopic'):.3f} "
             f"| {value('significant_fraction', 'visual-left'):.3f} "
             f"| {value('significant_fraction', 'visual-right'):.3f} "
@@ -49,7 +54,7 @@ def run(args: argparse.Namespace) -> None:
         )
 
     if args.figure:
-        figure(coherence, args.figure)
+        figure({label: np.concatenate(parts) for label, parts in coherence.items()}, args.figure)
 
 
 def figure(coherence: dict[str, np.ndarray], path: str) -> None:

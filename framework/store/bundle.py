@@ -5,7 +5,8 @@ A bundle is a folder (``reference/`` in the repository, installed as the package
 
 - ``manifest.json`` (:class:`Manifest`): the format, when and from which commit it was
   published, its studies, and every other file with its sha256 and size;
-- ``results.db.gz``: a results database (the store's schema, SQLite, gzipped) holding only
+- ``results.db.xz``: a results database (the store's schema, SQLite, xz-compressed: half
+  gzip's size on these tables) holding only
   the reference studies' rows: studies, runs, params, metrics, provenance, probe results,
   and one ``weights`` artifact per network run, stored relative to the bundle's folder;
 - ``weights/KEY.pt``: those networks' weights.
@@ -22,9 +23,9 @@ folder (``none``: no bundle).
 from __future__ import annotations
 
 import atexit
-import gzip
 import importlib.util
 import json
+import lzma
 import os
 import shutil
 import sqlite3
@@ -43,9 +44,9 @@ from callosum.framework.store.paths import file_sha256
 from callosum.framework.store.revisions import REVISIONS, schema_revision
 
 ENV = "CALLOSUM_REFERENCE"  # a bundle folder to read instead of the installed one; "none": no bundle
-FORMAT = 1  # manifest.json's format; a newer one is refused
+FORMAT = 2  # manifest.json's format (2: the database xz-compressed); another is refused
 MANIFEST = "manifest.json"
-DATABASE = "results.db.gz"
+DATABASE = "results.db.xz"
 WEIGHTS = "weights"
 PACKAGE = "callosum.reference"  # where the bundle is installed
 REFRESH = "callosum publish --db URL"  # how a bundle is rebuilt, said in errors
@@ -79,7 +80,7 @@ class BundleStudy(BaseModel):
 
 class Manifest(BaseModel):
     """``manifest.json``: what the bundle holds and the checksums it is verified against.
-    ``database`` is the expanded results database (what ``results.db.gz`` expands to),
+    ``database`` is the expanded results database (what ``results.db.xz`` expands to),
     ``files`` every file of the bundle but the manifest."""
 
     model_config = ConfigDict(frozen=True)
@@ -167,8 +168,9 @@ def read_manifest(folder: Path) -> Manifest:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BundleError(f"{path}: not a readable manifest ({exc}); rebuild the bundle with `{REFRESH}`") from None
-    if isinstance(data, dict) and isinstance(data.get("format"), int) and data["format"] > FORMAT:
-        raise BundleError(f"{path}: bundle format {data['format']}, newer than this callosum's {FORMAT}: upgrade")
+    if isinstance(data, dict) and isinstance(data.get("format"), int) and data["format"] != FORMAT:
+        fix = "upgrade callosum" if data["format"] > FORMAT else f"rebuild the bundle with `{REFRESH}`"
+        raise BundleError(f"{path}: bundle format {data['format']}, not this callosum's {FORMAT}: {fix}")
     try:
         return Manifest.model_validate(data)
     except ValidationError as exc:
@@ -219,11 +221,11 @@ def _expand_into(folder: Path | None, packed: Path, database: BundleFile) -> Pat
         return target
     with atomic_path(target) as tmp:
         try:
-            with gzip.open(packed, "rb") as source, tmp.open("wb") as sink:
+            with lzma.open(packed, "rb") as source, tmp.open("wb") as sink:
                 shutil.copyfileobj(source, sink, 1 << 20)
-        except (gzip.BadGzipFile, EOFError) as exc:
+        except (lzma.LZMAError, EOFError) as exc:
             raise BundleError(
-                f"{packed}: not a gzipped database ({exc}); rebuild the bundle with `{REFRESH}`"
+                f"{packed}: not an xz-compressed database ({exc}); rebuild the bundle with `{REFRESH}`"
             ) from None
         if file_sha256(tmp) != database.sha256:
             raise BundleError(

@@ -6,7 +6,7 @@ Each study's runs as ``callosum results`` shows them (the study file as last run
 ones only, are copied with their params, metrics, provenance and finished probe results
 into a fresh database of the store's schema; of their artifacts only the networks'
 weights are copied (verified against their checksums; never recordings, teacher sets or
-figures). The database is gzipped and the manifest written with every file's sha256.
+figures). The database is xz-compressed and the manifest written with every file's sha256.
 
 The bundle is built in a temporary folder beside ``out`` and swapped in whole: a failure
 at any point (a corrupt weights file, a bundle over :data:`LIMIT_BYTES`, Ctrl-C) leaves
@@ -16,8 +16,8 @@ never replaces a folder of other files.
 
 from __future__ import annotations
 
-import gzip
 import json
+import lzma
 import os
 import shutil
 import sqlite3
@@ -59,7 +59,8 @@ DEFAULT_STUDIES = (
 """The studies behind the results pages (docs/results/, docs/bodies.md), published when
 ``--studies`` is not given (those of them the database holds)."""
 GENERATED = ("README.md", "__init__.py")  # written beside the data: the package's own files
-_OWN = {MANIFEST, DATABASE, WEIGHTS, "__pycache__", *GENERATED}  # what a bundle folder may hold
+FORMER = ("results.db.gz",)  # databases of earlier bundle formats (1: gzipped), replaced with the rest
+_OWN = {MANIFEST, DATABASE, WEIGHTS, "__pycache__", *GENERATED, *FORMER}  # what a bundle folder may hold
 _CHUNK = 20_000  # rows copied per insert
 
 
@@ -295,7 +296,7 @@ def _portable(path: str) -> str:
 
 
 def _finish(build: Path, studies: list[BundleStudy], limit: int, commit: str | None) -> Manifest:
-    """Gzip the database, check the size, write the manifest and the package's files."""
+    """Compress the database (xz), check the size, write the manifest and the package's files."""
     raw = build / "results.db"
     connection = sqlite3.connect(raw)  # one self-contained file (no -wal beside it), compacted
     try:
@@ -305,7 +306,7 @@ def _finish(build: Path, studies: list[BundleStudy], limit: int, commit: str | N
         connection.close()
     database = BundleFile(path="results.db", sha256=file_sha256(raw), bytes=raw.stat().st_size)
     with raw.open("rb") as source, (build / DATABASE).open("wb") as sink:
-        with gzip.GzipFile(filename="", mode="wb", fileobj=sink, mtime=0, compresslevel=9) as packed:
+        with lzma.LZMAFile(sink, "wb", preset=6) as packed:  # no timestamp: the same rows, the same bytes
             shutil.copyfileobj(source, packed, 1 << 20)
     raw.unlink()
     files = [_entry(build, DATABASE)] + [
