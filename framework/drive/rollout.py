@@ -73,7 +73,12 @@ def drive_from(
     progress: Callable[[int], None] | None = None,
 ) -> tuple[Trajectories, dict[str, np.ndarray], Any]:
     """:func:`drive` from a given network ``state`` (None: the initial one), also
-    returning each trajectory's state at its last step (continuous movement carries it on)."""
+    returning each trajectory's state at its last step (continuous movement carries it on).
+
+    Each step computes only a working set of rows (:class:`_Working`): the trajectories
+    still moving, and the ones kept for the hidden activations. Most end in a fraction
+    of the budget while a few use all of it, so stepping every row to the end did up to
+    7x the work (tests/test_rollout_working_set.py: the same trajectories, bit for bit)."""
     model.eval()
     start = np.asarray(problems["start"], dtype=float)
     n = len(start)
@@ -92,48 +97,102 @@ def drive_from(
         postures[:, 0] = q
     encode_state = getattr(task, "encode_state", None) if stateful else None
 
-    def encode(shown: Problems) -> np.ndarray:  # the network's input where the body is now
-        return task.encode(body, q, shown) if encode_state is None else encode_state(body, body_state, shown)
+    def encode(at: np.ndarray, shown: Problems) -> torch.Tensor:  # the network's input with the body at ``at``
+        x = task.encode(body, at, shown) if encode_state is None else encode_state(body, body_state, shown)
+        return torch.from_numpy(x.astype(np.float32))
 
     if settle:
-        resting = torch.from_numpy(encode(task.withheld(problems)).astype(np.float32))
+        resting = encode(q, task.withheld(problems))
         for _ in range(settle):
             _, state, _ = model.step(resting, state)
     holding = getattr(task, "holding", None) if strict else None
     held = np.ones(n, dtype=bool)
     final = state  # each trajectory's state where it ended (a tensor state is updated row by row)
+    work = _Working(n, keep_hidden, shrinks=not stateful and (state is None or torch.is_tensor(state)))
+    shown, rows_q, rows_state = problems, q, state  # the working rows' problems, postures and state
     for t in range(int(allowed.max())):
-        x = torch.from_numpy(encode(problems).astype(np.float32))
-        out, state, layers = model.step(x, state)
+        rows = work.rows
+        out, rows_state, layers = model.step(encode(rows_q, shown), rows_state)
         for name, act in layers.items():
             hidden.setdefault(name, []).append(act[:keep_hidden].numpy().copy())
+        live = active[rows]
         if is_stateful(body):  # motor commands drive the state; no stop rule
-            go = active.copy()
+            go = live.copy()
             body_state = body.step_state(body_state, out.numpy())
-            q = np.where(go[:, None], body.posture(body_state), q)
+            rows_q = np.where(go[:, None], body.posture(body_state), rows_q)
         else:
             move = model.degrees(out).double().numpy()
-            go = active & ~(np.linalg.norm(move, axis=1) < cfg.stop)
-            q = np.where(go[:, None], advance(body, q, move, cfg.eta), q)
-        postures[go, t + 1] = q[go]
-        lengths[go] = t + 2
+            go = live & ~(np.linalg.norm(move, axis=1) < cfg.stop)
+            rows_q = np.where(go[:, None], advance(body, rows_q, move, cfg.eta), rows_q)
+        moved = rows[go]
+        postures[moved, t + 1] = rows_q[go]
+        lengths[moved] = t + 2
         if holding is not None:
-            held &= holding(body, q[:, None], problems)[:, 0]
-        reached = task.reached(body, q, problems, strict=strict) & held
-        ended = active & ~(go & ~(~body.in_bounds(q) | reached) & (t + 1 < allowed))
-        active &= ~ended
+            held[rows] &= holding(body, rows_q[:, None], shown)[:, 0]
+        reached = task.reached(body, rows_q, shown, strict=strict) & held[rows]
+        ended = live & ~(go & ~(~body.in_bounds(rows_q) | reached) & (t + 1 < allowed[rows]))
+        active[rows] = live & ~ended
         if progress is not None and ended.any():
             progress(int(ended.sum()))
-        final = torch.where(torch.from_numpy(ended)[:, None], state, final) if torch.is_tensor(state) else state
+        if not torch.is_tensor(rows_state):
+            final = rows_state
+        elif ended.any():
+            final = work.record(final, rows_state, ended)
         if not active.any():
             break
+        keep = work.shrink(active)
+        if keep is not None:  # fewer rows from the next step on
+            rows_q = rows_q[keep]
+            shown = _rows(problems, work.rows)
+            rows_state = rows_state[torch.from_numpy(keep)] if torch.is_tensor(rows_state) else rows_state
     if progress is not None and active.any():  # none is left once the budget is spent; to be sure
         progress(int(active.sum()))
     width = int(lengths.max())
     acts = {k: _pad_steps(np.stack(v, axis=1), width) for k, v in hidden.items()} if keep_hidden else {}
-    if torch.is_tensor(state):
-        final = torch.where(torch.from_numpy(active)[:, None], state, final)
+    if torch.is_tensor(rows_state) and active.any():
+        final = work.record(final, rows_state, active[work.rows])
     return Trajectories(postures[:, :width], lengths, allowed), acts, final
+
+
+class _Working:
+    """The rows :func:`drive_from` steps: all of them at first, then (``shrinks``) only
+    those still active, the first ``keep`` (their hidden activity is recorded) and the
+    last ``n % BLOCK``, once at most half the working rows are active.
+
+    A network's rows are independent, but a matrix product computes the rows of a
+    batch's last partial block of rows by another kernel, whose bits differ. So the
+    working set keeps the batch's own tail at its end and is padded with ended rows
+    (computed and ignored, as before) to the batch's size modulo :data:`BLOCK`: every
+    row then sits in a full block exactly when it did in the whole batch, and gets the
+    same bits (tests/test_rollout_working_set.py)."""
+
+    BLOCK = 64
+
+    def __init__(self, n: int, keep: int, shrinks: bool) -> None:
+        self.rows = np.arange(n)
+        self.forced = (self.rows < keep) | (self.rows >= n - n % self.BLOCK)
+        self.shrinks = shrinks
+
+    def shrink(self, active: np.ndarray) -> np.ndarray | None:
+        """The working rows to keep (a mask over the current ones), or None to keep all."""
+        if not self.shrinks:
+            return None
+        live = active[self.rows] | self.forced[self.rows]
+        size = len(self.rows) - (len(self.rows) - int(live.sum())) // self.BLOCK * self.BLOCK
+        if 2 * size > len(self.rows):
+            return None
+        live[np.flatnonzero(~live)[: size - int(live.sum())]] = True
+        self.rows = self.rows[live]
+        return live
+
+    def record(self, final: Any, state: torch.Tensor, ended: np.ndarray) -> torch.Tensor:
+        """``final`` (every row's state where it ended) with the working rows that
+        ``ended`` now at ``state``."""
+        if len(self.rows) == len(final) and ended.all():
+            return state.clone()
+        final = final.clone()
+        final[torch.from_numpy(self.rows[ended])] = state[torch.from_numpy(ended)]
+        return final
 
 
 def _pad_steps(acts: np.ndarray, width: int) -> np.ndarray:
