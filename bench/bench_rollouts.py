@@ -79,6 +79,15 @@ def main(n: int, repeats: int) -> None:
             f"{label:38} {fast:12.2f} {slow:10.2f} {slow / fast:6.1f}x  "
             f"{ours.lengths.mean():.0f} / {ours.lengths.max()}"
         )
+    # the floor a joint rollout of several seeds could share: one step of a 64-row working set
+    spec, options = _run_options(RUNS[0][1], db, RUNS[0][0])
+    env = BodyTaskVectorEnv(1, **options)
+    net = _scored(spec, env.body, env.task, db, RUNS[0][0])
+    few = draw_problems(net.task, net.body, 64, np.random.default_rng(6))
+    fixed = net.rollout.model_copy(update={"max_steps": 200, "stop": 1e-12})
+    floor = median(times(lambda: drive(net.model, net.body, net.task, few, fixed), repeats))
+    steps = int(drive(net.model, net.body, net.task, few, fixed)[0].lengths.max()) - 1
+    print(f"one step of 64 rows (the working set's smallest): {1e3 * floor / max(steps, 1):.3f} ms")
     print(
         f"rollouts stepping only the rows still moving: {min(ratios):.1f}x to {max(ratios):.1f}x faster "
         f"than stepping every row to the end; trajectories bit-identical"

@@ -77,6 +77,9 @@ def test_bilateral_search_smoke(tmp_path, monkeypatch):
     assert "exclusively-bilateral" in set(counts[counts.name == "count"].condition)
     out = report("bilateral_search")
     assert out.count("| layered (p2p) | 0 |") == 1 and "first configuration with any:" in out
+    # the study's probe_nulls: each net's count at its initial weights and shuffled, beside it
+    assert "| excl. bilateral | excl., untrained | excl., shuffled |" in out
+    assert "in the same networks untrained (the null):" in out and "in the same networks shuffled (the null):" in out
 
 
 def test_bilateral_search_validates_whole(tmp_path, monkeypatch):

@@ -8,7 +8,10 @@ when the permutation ANOVA of its initial response over the condition's movement
 directions (pairs, for both hands), F summed over the grid starts, gives p < 0.05 and the
 range of its direction means is at least 0.02; `excl. bilateral` = modulated with both
 hands moving but in neither unilateral condition. The last line names the first
-configuration, in study order, with an exclusively bilateral unit in any seed.
+configuration, in study order, with an exclusively bilateral unit in any seed. Where the
+study ran the probe's nulls (``probe_nulls``: the same net at its initial weights, and
+with its weights shuffled within each block), each null's count of exclusively bilateral
+units stands beside the trained net's: the control for "training made them".
 ``--figure`` draws the class counts as stacked bars, one per network (configuration and
 seed), as shares of its units.
 """
@@ -18,38 +21,63 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import pandas as pd
+
+from callosum.framework.reports.claims import TRAINED, study_rows
 from callosum.framework.store import results
 
 CLASSES = ("none", "left-only", "right-only", "both", "exclusively-bilateral")
 
 
+NULLS = ("untrained", "shuffled")  # the study's probe_nulls (callosum.framework.probes.nulls)
+
+
+def class_counts(rows: pd.DataFrame) -> dict[str, int]:
+    """Units per class in one network's ``bimanual`` count rows."""
+    return {c: int(rows[rows.condition == c].value.sum()) for c in CLASSES}
+
+
 def run(args: argparse.Namespace) -> None:
     runs = results.summary(args.study, db=args.db).set_index("run")
     seeds = results.runs(args.study, db=args.db).set_index("run")["seed"]
-    df = results.probes(args.study, probe="bimanual", db=args.db)
-    counts = df[(df.unit == -1) & (df.name == "count")]
-    print("| configuration | seed | units | reached % | none | left-only | right-only | both | excl. bilateral |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    first, total = None, 0
+    df = study_rows(args.study, args.db)
+    counts = df[(df.probe == "bimanual") & (df.unit == -1) & (df.name == "count")]
+    trained = counts[counts.variant == TRAINED]
+    nulls = [v for v in NULLS if (counts.variant == v).any()]
+    extra = "".join(f" excl., {v} |" for v in nulls)
+    print(
+        f"| configuration | seed | units | reached % | none | left-only | right-only | both | excl. bilateral |{extra}"
+    )
+    print("|---|---|---|---|---|---|---|---|---|" + "---|" * len(nulls))
+    first, total, in_nulls = None, 0, dict.fromkeys(nulls, 0)
     shares: list[tuple[str, dict[str, int]]] = []
-    for (label, run), rows in counts.groupby(["label", "run"], sort=False):
-        n = {c: int(rows[rows.condition == c].value.sum()) for c in CLASSES}
+    for (label, run), rows in trained.groupby(["label", "run"], sort=False, observed=True):
+        n = class_counts(rows)
         shares.append((f"{label}, seed {seeds.get(run, '?')}", n))
         total += n["exclusively-bilateral"]
         if n["exclusively-bilateral"] and first is None:
             first = label
+        control = []
+        for v in nulls:
+            own = counts[(counts.run == run) & (counts.variant == v)]
+            k = class_counts(own)["exclusively-bilateral"] if len(own) else None
+            in_nulls[v] += k or 0
+            control.append("—" if k is None else str(k))
         reached = 100 * runs.loc[run, "reached"] if run in runs.index else float("nan")
         print(
             f"| {label} | {seeds.get(run, '?')} | {sum(n.values())} | {reached:.1f} | "
             + " | ".join(str(n[c]) for c in CLASSES)
             + " |"
+            + "".join(f" {c} |" for c in control)
         )
-    n_nets = counts.run.nunique()
+    n_nets = trained.run.nunique()
     print()
     print(
         f"exclusively bilateral units: {total} in {n_nets} networks; first configuration with any: "
         f"{first if first else 'none'}"
     )
+    for v in nulls:
+        print(f"in the same networks {v} (the null): {in_nulls[v]}")
     if args.figure:
         figure(shares, args.figure)
 
