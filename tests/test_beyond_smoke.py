@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from callosum.framework.cli import app
 from callosum.framework.store import results
+from helpers import report
 
 pytestmark = pytest.mark.slow  # a smoke reproduction (deselect with -m 'not slow')
 
@@ -94,8 +95,10 @@ def test_modular_smoke(tmp_path, monkeypatch):
         joint,
     }
     rows = gate[gate.name == "pearson_r"]
-    assert len(rows) == 4 and np.all(np.abs(rows.value) <= 1)
+    assert len(rows) == 12 and np.all(np.abs(rows.value.dropna()) <= 1)  # 4 nets, each trained and its 2 nulls
     assert set(gate[gate.name == "danger_r"].label) == {frozen, joint}  # only the nets with a readout
+    out = report("modular-gate", "--study", "modular-smoke", "--db", DB)
+    assert all(f" {variant} " in out for variant in ("trained", "untrained", "shuffled"))  # the study's probe_nulls
 
 
 def test_agenesis_smoke(tmp_path, monkeypatch):

@@ -65,6 +65,7 @@ def test_visual_to_touch_smoke(tmp_path, monkeypatch):
     assert {"mean_coherence", "bimodal_fraction"} <= set(fields.name)
     out = report("visual_to_touch")
     assert "| visual-to-touch (visual trials) |" in out and "| dual task (visual target) |" in out
+    assert "| coherence r, untrained | coherence r, shuffled |" in out  # the study's probe_nulls beside each net
 
 
 def test_bilateral_search_smoke(tmp_path, monkeypatch):

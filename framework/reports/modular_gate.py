@@ -8,7 +8,9 @@ clearance of 1/3 segment, `share_near` the share of samples below it; with a dan
 readout (the clearance-trained avoidance module), `danger_r` (readout vs clearance) and
 `gate_danger_r` (gate vs readout). ``--figure`` draws the binned curves: mean gate weight
 (solid) and danger readout (dashed) per clearance bin, one line per network, a colour
-per label.
+per label. Where the study ran the probe's nulls (``probe_nulls``), each net's rows for
+its untrained and shuffled copies follow its own (the `variant` column); the figure draws
+the trained nets.
 """
 
 from __future__ import annotations
@@ -20,23 +22,25 @@ import numpy as np
 import pandas as pd
 
 from callosum.framework.reports import ReportError
-from callosum.framework.store import results
+from callosum.framework.reports.claims import TRAINED, study_rows
 
 PROBE = "gate-clearance"
 
 
 def table(df: pd.DataFrame) -> pd.DataFrame:
-    """The probe's population rows, one row per (label, run), one column per name."""
+    """The probe's population rows, one row per (label, variant, run), one column per name."""
     scalar = df[(df.unit == -1) & (df.condition != "binned")]
-    return scalar.pivot_table(index=["label", "run"], columns="name", values="value", sort=False).round(3)
+    index = ["label", "variant", "run"] if "variant" in scalar else ["label", "run"]
+    return scalar.pivot_table(index=index, columns="name", values="value", sort=False, observed=True).round(3)
 
 
 def run(args: argparse.Namespace) -> None:
     with np.errstate(invalid="ignore"):
-        df = results.probes(args.study, probe=PROBE, db=args.db)
+        rows = study_rows(args.study, args.db)
+        df = rows[rows.probe == PROBE]
         print(table(df).to_string())
         if args.figure:
-            figure(df, args.figure)
+            figure(df[df.variant == TRAINED], args.figure)
 
 
 def figure(df: pd.DataFrame, path: str) -> None:

@@ -8,8 +8,11 @@ significant somatotopic field, and with a significant visual field for each hand
 `bimodal` the share of (unit, posture) pairs significant in both; `coherence r` the mean,
 over bimodal pairs, of the correlation between a unit's somatotopic field and its
 response to a visual target on the same surface points; `coherent` the share of bimodal
-pairs with r > 0.5; `median r` over bimodal pairs (from the per-unit rows). ``--figure``
-also draws each network's distribution of r over its bimodal pairs (its seeds pooled).
+pairs with r > 0.5; `median r` over bimodal pairs (from the per-unit rows). Where the
+study ran the probe's nulls (``probe_nulls``), each null's `coherence r` (the same probe
+on the net at its initial weights, and with its weights shuffled within each block)
+stands beside the trained net's. ``--figure`` also draws each network's distribution of
+r over its bimodal pairs (its seeds pooled).
 """
 
 from __future__ import annotations
@@ -17,8 +20,12 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+import pandas as pd
 
+from callosum.framework.reports.claims import TRAINED, study_rows
 from callosum.framework.store import results
+
+NULLS = ("untrained", "shuffled")  # the study's probe_nulls (callosum.framework.probes.nulls)
 
 
 def run(args: argparse.Namespace) -> None:
@@ -28,15 +35,20 @@ def run(args: argparse.Namespace) -> None:
         index="run", columns="name", values="value"
     )
     seeds = results.runs(args.study, db=args.db).set_index("run")["seed"]
-    df = results.probes(args.study, probe="receptive-field", db=args.db)
+    every = study_rows(args.study, args.db)
+    every = every[every.probe == "receptive-field"]
+    df = every[every.variant == TRAINED]
     pop = df[df.unit == -1]
+    nulls = [v for v in NULLS if (every.variant == v).any()]
     print(
         "| network | seed | reached % | reached_strict % | somatotopic sig. | visual-left sig. | visual-right sig. "
-        "| bimodal | coherence r | median r | coherent (r > 0.5) |"
+        "| bimodal | coherence r | median r | coherent (r > 0.5) |" + "".join(f" coherence r, {v} |" for v in nulls)
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    order = {label: i for i, label in enumerate(pop.label.unique())}
-    runs = sorted(pop.groupby(["label", "run"], sort=False), key=lambda g: (order[g[0][0]], seeds[g[0][1]]))
+    print("|---|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(nulls))
+    order = {label: i for i, label in enumerate(pd.unique(pop.label))}
+    runs = sorted(
+        pop.groupby(["label", "run"], sort=False, observed=True), key=lambda g: (order[g[0][0]], seeds[g[0][1]])
+    )
     for (label, key), rows in runs:
         value = lambda name, cond: float(rows[(rows.name == name) & (rows.condition == cond)].value.iloc[0])  # noqa: E731
         units = df[(df.run == key) & (df.unit >= 0)]
@@ -44,6 +56,11 @@ def run(args: argparse.Namespace) -> None:
         coh = units[(units.name == "coherence") & (units.condition == "bimodal")].set_index(["unit", "step"]).value
         r = coh[bim.reindex(coh.index).fillna(0) > 0].to_numpy(dtype=float)
         coherence.setdefault(label, []).append(r)
+        control = []
+        for v in nulls:
+            own = every[(every.run == key) & (every.variant == v) & (every.unit == -1)]
+            own = own[(own.name == "mean_coherence") & (own.condition == "bimodal")]
+            control.append(f" {float(own.value.iloc[0]):.3f} |" if len(own) else " — |")
         print(
             f"| {label} | {seeds[key]} | {100 * rates.loc[key, 'reached']:.2f} | {100 * rates.loc[key, 'reached_strict']:.2f} "
             f"| {value('significant_fraction', 'somatotopic'):.3f} "
@@ -51,6 +68,7 @@ def run(args: argparse.Namespace) -> None:
             f"| {value('significant_fraction', 'visual-right'):.3f} "
             f"| {value('bimodal_fraction', 'bimodal'):.3f} | {value('mean_coherence', 'bimodal'):.3f} "
             f"| {np.nanmedian(r) if len(r) else float('nan'):.3f} | {value('coherent_fraction', 'bimodal'):.3f} |"
+            + "".join(control)
         )
 
     if args.figure:
