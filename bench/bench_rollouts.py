@@ -41,11 +41,19 @@ def whole_batch() -> Iterator[None]:
         rollout._Working.BLOCK = old
 
 
+def reference_network(db, study: str, key: str):
+    """The reference run's network as it was scored (its run spec, and the ScoredNetwork)."""
+    from callosum.framework.drive.gym_env import _scored
+    from callosum.framework.store import results
+
+    spec = results.run_spec(key, db=db, study=study)
+    return spec, _scored(spec, spec.component("body"), spec.component("task"), db, study)
+
+
 def main(n: int, repeats: int) -> None:
     import torch
 
     import callosum
-    from callosum.framework.drive.gym_env import BodyTaskVectorEnv, _run_options, _scored
     from callosum.framework.drive.protocol import draw_problems
     from callosum.framework.drive.rollout import drive
 
@@ -58,9 +66,7 @@ def main(n: int, repeats: int) -> None:
         f"{'rollouts of ' + str(n) + ' tasks (s)':38} {'working set':>12} {'every row':>10} {'ratio':>7}  mean / max steps"
     )
     for study, key, label in RUNS:
-        spec, options = _run_options(key, db, study)
-        env = BodyTaskVectorEnv(1, **options)
-        net = _scored(spec, env.body, env.task, db, study)
+        spec, net = reference_network(db, study, key)
         problems = draw_problems(net.task, net.body, n, np.random.default_rng(5))
         strict = bool(spec.evaluation.strict)
 
@@ -80,9 +86,7 @@ def main(n: int, repeats: int) -> None:
             f"{ours.lengths.mean():.0f} / {ours.lengths.max()}"
         )
     # the floor a joint rollout of several seeds could share: one step of a 64-row working set
-    spec, options = _run_options(RUNS[0][1], db, RUNS[0][0])
-    env = BodyTaskVectorEnv(1, **options)
-    net = _scored(spec, env.body, env.task, db, RUNS[0][0])
+    _, net = reference_network(db, RUNS[0][0], RUNS[0][1])
     few = draw_problems(net.task, net.body, 64, np.random.default_rng(6))
     fixed = net.rollout.model_copy(update={"max_steps": 200, "stop": 1e-12})
     floor = median(times(lambda: drive(net.model, net.body, net.task, few, fixed), repeats))

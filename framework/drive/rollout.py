@@ -77,8 +77,9 @@ def drive_from(
 
     Each step computes only a working set of rows (:class:`_Working`): the trajectories
     still moving, and the ones kept for the hidden activations. Most end in a fraction
-    of the budget while a few use all of it, so stepping every row to the end did up to
-    7x the work (tests/test_rollout_working_set.py: the same trajectories, bit for bit)."""
+    of the budget while a few use all of it, so stepping every row to the end did several
+    times the work (bench/bench_rollouts.py; tests/test_rollout_working_set.py: the same
+    trajectories, bit for bit)."""
     model.eval()
     start = np.asarray(problems["start"], dtype=float)
     n = len(start)
@@ -107,7 +108,8 @@ def drive_from(
             _, state, _ = model.step(resting, state)
     holding = getattr(task, "holding", None) if strict else None
     held = np.ones(n, dtype=bool)
-    final = state  # each trajectory's state where it ended (a tensor state is updated row by row)
+    # each trajectory's state where it ended: a tensor state is a copy, updated row by row
+    final = state.clone() if torch.is_tensor(state) else state
     work = _Working(n, keep_hidden, shrinks=not stateful and (state is None or torch.is_tensor(state)))
     shown, rows_q, rows_state = problems, q, state  # the working rows' problems, postures and state
     for t in range(int(allowed.max())):
@@ -137,7 +139,7 @@ def drive_from(
         if not torch.is_tensor(rows_state):
             final = rows_state
         elif ended.any():
-            final = work.record(final, rows_state, ended)
+            work.record(final, rows_state, ended)
         if not active.any():
             break
         keep = work.shrink(active)
@@ -150,7 +152,7 @@ def drive_from(
     width = int(lengths.max())
     acts = {k: _pad_steps(np.stack(v, axis=1), width) for k, v in hidden.items()} if keep_hidden else {}
     if torch.is_tensor(rows_state) and active.any():
-        final = work.record(final, rows_state, active[work.rows])
+        work.record(final, rows_state, active[work.rows])
     return Trajectories(postures[:, :width], lengths, allowed), acts, final
 
 
@@ -185,14 +187,10 @@ class _Working:
         self.rows = self.rows[live]
         return live
 
-    def record(self, final: Any, state: torch.Tensor, ended: np.ndarray) -> torch.Tensor:
-        """``final`` (every row's state where it ended) with the working rows that
-        ``ended`` now at ``state``."""
-        if len(self.rows) == len(final) and ended.all():
-            return state.clone()
-        final = final.clone()
+    def record(self, final: torch.Tensor, state: torch.Tensor, ended: np.ndarray) -> None:
+        """Write the working rows that ``ended`` now, at ``state``, into ``final`` (every
+        row's state where it ended), in place."""
         final[torch.from_numpy(self.rows[ended])] = state[torch.from_numpy(ended)]
-        return final
 
 
 def _pad_steps(acts: np.ndarray, width: int) -> np.ndarray:

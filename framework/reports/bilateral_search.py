@@ -23,13 +23,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from callosum.framework.reports.claims import TRAINED, study_rows
+from callosum.framework.reports.claims import TRAINED, nulls_in, study_rows
 from callosum.framework.store import results
 
 CLASSES = ("none", "left-only", "right-only", "both", "exclusively-bilateral")
-
-
-NULLS = ("untrained", "shuffled")  # the study's probe_nulls (callosum.framework.probes.nulls)
 
 
 def class_counts(rows: pd.DataFrame) -> dict[str, int]:
@@ -43,7 +40,7 @@ def run(args: argparse.Namespace) -> None:
     df = study_rows(args.study, args.db)
     counts = df[(df.probe == "bimanual") & (df.unit == -1) & (df.name == "count")]
     trained = counts[counts.variant == TRAINED]
-    nulls = [v for v in NULLS if (counts.variant == v).any()]
+    nulls = nulls_in(counts)
     extra = "".join(f" excl., {v} |" for v in nulls)
     print(
         f"| configuration | seed | units | reached % | none | left-only | right-only | both | excl. bilateral |{extra}"

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from callosum.framework.components import NULLS
 from callosum.framework.reports.beyond_claims import BEYOND, METRICS, STUDIES
 from callosum.framework.reports.claim_list import CLAIMS, Claim, Measure, Pair, Criterion
 from callosum.framework.store.db import DEFAULT_URL
@@ -32,7 +33,12 @@ if TYPE_CHECKING:
 
 TRAINED = "trained"
 BEYOND_COLUMNS = ["variant", "seed", "label", "probe", "name", "condition", "layer", "step", "value", "params"]
-VARIANTS = (TRAINED, "untrained", "shuffled")
+VARIANTS = (TRAINED, *NULLS)
+
+
+def nulls_in(rows: pd.DataFrame) -> list[str]:
+    """The probe nulls (``probe_nulls``) that :func:`study_rows`' ``rows`` hold, in order."""
+    return [v for v in NULLS if (rows.variant == v).any()]
 
 
 def bootstrap_mean(values: np.ndarray, n: int = 10_000, seed: int = 0) -> tuple[float, float, float]:

@@ -30,8 +30,9 @@ PROBE = "gate-clearance"
 def table(df: pd.DataFrame) -> pd.DataFrame:
     """The probe's population rows, one row per (label, variant, run), one column per name."""
     scalar = df[(df.unit == -1) & (df.condition != "binned")]
-    index = ["label", "variant", "run"] if "variant" in scalar else ["label", "run"]
-    return scalar.pivot_table(index=index, columns="name", values="value", sort=False, observed=True).round(3)
+    return scalar.pivot_table(
+        index=["label", "variant", "run"], columns="name", values="value", sort=False, observed=True
+    ).round(3)
 
 
 def run(args: argparse.Namespace) -> None:

@@ -22,10 +22,8 @@ import argparse
 import numpy as np
 import pandas as pd
 
-from callosum.framework.reports.claims import TRAINED, study_rows
+from callosum.framework.reports.claims import TRAINED, nulls_in, study_rows
 from callosum.framework.store import results
-
-NULLS = ("untrained", "shuffled")  # the study's probe_nulls (callosum.framework.probes.nulls)
 
 
 def run(args: argparse.Namespace) -> None:
@@ -39,7 +37,7 @@ def run(args: argparse.Namespace) -> None:
     every = every[every.probe == "receptive-field"]
     df = every[every.variant == TRAINED]
     pop = df[df.unit == -1]
-    nulls = [v for v in NULLS if (every.variant == v).any()]
+    nulls = nulls_in(every)
     print(
         "| network | seed | reached % | reached_strict % | somatotopic sig. | visual-left sig. | visual-right sig. "
         "| bimodal | coherence r | median r | coherent (r > 0.5) |" + "".join(f" coherence r, {v} |" for v in nulls)
