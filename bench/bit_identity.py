@@ -6,8 +6,13 @@ every metric (timings and the weights file's size excepted) by run label, and ev
     git checkout NEW && .venv/bin/python bench/bit_identity.py run /tmp/new
     .venv/bin/python bench/bit_identity.py compare /tmp/old /tmp/new
 
-Runs are matched by label, not key: run keys hash the components' code ids, which any
-source edit changes (issue 13), while the numbers must not change.
+Runs are matched by label and seed, not key: run keys hash the components' code ids,
+which any source edit changes (issue 13), while the numbers must not change.
+
+``databases A.db B.db [--study NAME]`` compares the metrics alone of two results
+databases, e.g. a whole table run before and after a change (issue 31):
+
+    .venv/bin/python bench/bit_identity.py databases /tmp/before/table1.db /tmp/after/table1.db
 """
 
 from __future__ import annotations
@@ -46,20 +51,35 @@ def run(folder: Path) -> None:
         subprocess.run(args, cwd=ROOT, env=env, check=True)
 
 
-def fingerprint(folder: Path) -> dict[str, str]:
-    """Label/metric/step → repr(value), and label/weights → sha256 of the weight tensors."""
-    import torch
+def metric_rows(db_path: Path, study: str | None = None) -> list[tuple]:
+    """(study, label, seed, key, metric, step, value) of every metric in a results database."""
+    if not db_path.is_file():
+        raise SystemExit(f"{db_path}: no such results database")
+    query = (
+        "select s.name, r.label, r.seed, r.key, m.name, m.step, m.value from metrics m"
+        " join runs r on r.id = m.run_id join studies s on s.id = r.study_id"
+    )
+    with sqlite3.connect(db_path) as db:
+        rows = db.execute(query + (" where s.name = ?" if study else ""), (study,) if study else ()).fetchall()
+    return rows
 
-    with sqlite3.connect(folder / "results.db") as db:
-        rows = db.execute(
-            "select r.label, r.key, m.name, m.step, m.value from metrics m join runs r on r.id = m.run_id"
-        ).fetchall()
-    out = {
-        f"{label}/{name}/{step}": repr(value)
-        for label, _, name, step, value in rows
+
+def metric_fingerprint(rows: list[tuple]) -> dict[str, str]:
+    """Study/label/seed/metric/step → repr(value), timings and the weights file's size left out."""
+    return {
+        f"{study}/{label}/seed {seed}/{name}/{step}": repr(value)
+        for study, label, seed, _, name, step, value in rows
         if not name.endswith(TIMINGS + NOT_NUMBERS)
     }
-    labels = {key: label for label, key, *_ in rows}
+
+
+def fingerprint(folder: Path) -> dict[str, str]:
+    """The metrics' fingerprint, and label/weights → sha256 of the weight tensors."""
+    import torch
+
+    rows = metric_rows(folder / "results.db")
+    out = metric_fingerprint(rows)
+    labels = {key: f"{label}/seed {seed}" for _, label, seed, key, *_ in rows}
     for weights in sorted((folder / "runs").rglob("weights.pt")):
         state = torch.load(weights, map_location="cpu", weights_only=True)["state"]
         digest = hashlib.sha256()
@@ -70,14 +90,21 @@ def fingerprint(folder: Path) -> dict[str, str]:
 
 
 def compare(a: Path, b: Path) -> int:
-    fa, fb = fingerprint(a), fingerprint(b)
+    return verdict(fingerprint(a), fingerprint(b))
+
+
+def compare_databases(a: Path, b: Path, study: str | None) -> int:
+    return verdict(metric_fingerprint(metric_rows(a, study)), metric_fingerprint(metric_rows(b, study)))
+
+
+def verdict(fa: dict[str, str], fb: dict[str, str]) -> int:
     differ = sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
     for key in differ[:20]:
         print(f"differs: {key}: {fa.get(key)} vs {fb.get(key)}")
     metrics = sum(not k.endswith("/weights") for k in fa)
     networks = sum(k.endswith("/weights") for k in fa)
-    verdict = "IDENTICAL" if not differ else f"{len(differ)} DIFFER"
-    print(f"bit identity: {metrics} metrics and {networks} networks' weights compared: {verdict}")
+    said = "IDENTICAL" if not differ else f"{len(differ)} DIFFER"
+    print(f"bit identity: {metrics} metrics and {networks} networks' weights compared: {said}")
     return 1 if differ else 0
 
 
@@ -88,10 +115,16 @@ def main() -> int:
     both = sub.add_parser("compare")
     both.add_argument("a", type=Path)
     both.add_argument("b", type=Path)
+    dbs = sub.add_parser("databases")
+    dbs.add_argument("a", type=Path)
+    dbs.add_argument("b", type=Path)
+    dbs.add_argument("--study", help="this study's metrics alone")
     args = parser.parse_args()
     if args.command == "run":
         run(args.folder)
         return 0
+    if args.command == "databases":
+        return compare_databases(args.a, args.b, args.study)
     return compare(args.a, args.b)
 
 

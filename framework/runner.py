@@ -60,8 +60,10 @@ def _run_all(study: Study, engine: Any, artifacts: Path, rebuild: frozenset[str]
 
     rows = seed_rows([spec for spec in study.runs if spec.key not in done])
 
+    queue = RunQueue(study.runs)
+
     def claimed() -> Iterator[Job]:  # lazily: executors ask for a run when a worker is free
-        for spec in trainings_first(study.runs):
+        while (spec := queue.take()) is not None:
             again = spec.key in rebuild
             attempt = (
                 None
@@ -72,6 +74,7 @@ def _run_all(study: Study, engine: Any, artifacts: Path, rebuild: frozenset[str]
                 folder = run_folder(artifacts, study.name, spec.key)
                 job = Job(spec, folder, attempt, rebuild=again, row=rows.get(spec.key, ()), device=study.device)
                 _clear_other_attempts(job)
+                queue.started(spec)
                 yield job
             elif spec.key not in done:
                 counts["elsewhere"] += 1
@@ -80,6 +83,7 @@ def _run_all(study: Study, engine: Any, artifacts: Path, rebuild: frozenset[str]
         try:
             for job, out in executor.map(execute, claimed()):
                 status = _commit(engine, study, owner, job, out)
+                queue.ended(job.spec)
                 counts[status] += 1
                 counts["rebuilt"] += job.rebuild and status == "finished"
         except BaseException as stopped:  # the error that stops the driver is the one it reports
@@ -102,13 +106,50 @@ def trainings_first(runs: Iterable[RunSpec]) -> list[RunSpec]:
     first: list[RunSpec] = []
     later: list[RunSpec] = []
     for spec in runs:
-        if spec.architecture is None:
-            first.append(spec)
-            continue
-        identities = {content_key(network_meta(spec)), "row-" + row_key(spec)}
+        identities = network_identities(spec)
         (later if identities & seen else first).append(spec)
         seen |= identities
     return first + later
+
+
+def network_identities(spec: RunSpec) -> set[str]:
+    """What a run shares with the runs that wait on its training: its network's cache
+    key and its seed row's (none for a planner run)."""
+    if spec.architecture is None:
+        return set()
+    return {content_key(network_meta(spec)), "row-" + row_key(spec)}
+
+
+class RunQueue:
+    """The order the driver hands runs to free workers: :func:`trainings_first`'s, except
+    that a run sharing a network or a seed row with a job still in flight waits behind
+    the runs that share none. Why: when one row's ensemble finishes before another's,
+    its worker goes on to that row's other seeds (ready in the cache) instead of taking
+    a seed of the row still training and waiting on its lock; a waiting run is handed
+    out only when nothing else is left."""
+
+    def __init__(self, runs: Iterable[RunSpec]) -> None:
+        self.todo = [(spec, network_identities(spec)) for spec in trainings_first(runs)]
+        self.busy: dict[str, int] = {}  # identity -> jobs in flight holding it
+
+    def take(self) -> RunSpec | None:
+        """The next run (None: none left)."""
+        if not self.todo:
+            return None
+        at = next((i for i, (_, ids) in enumerate(self.todo) if not ids & self.busy.keys()), 0)
+        return self.todo.pop(at)[0]
+
+    def started(self, spec: RunSpec) -> None:
+        for identity in network_identities(spec):
+            self.busy[identity] = self.busy.get(identity, 0) + 1
+
+    def ended(self, spec: RunSpec) -> None:
+        for identity in network_identities(spec):
+            left = self.busy.get(identity, 0) - 1
+            if left > 0:
+                self.busy[identity] = left
+            else:
+                self.busy.pop(identity, None)
 
 
 def _commit(engine: Any, study: Study, owner: str, job: Job, out: Any) -> str:

@@ -13,7 +13,7 @@ import traceback
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -159,7 +159,13 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     # the network as scored: trained (or from the cache), the run's lesions cut
     assert spec.architecture is not None, f"run {spec.key} has no network to train"
     stage(f"training its {spec.architecture.name} network (or loading it from the cache)")
-    train_row_first(ctx)
+
+    def plan_ahead() -> None:  # its row trains in another worker: this run's evaluation reference meanwhile
+        assert spec.planner is not None
+        stage(f"its row trains elsewhere: planning its reference paths with {spec.planner.name} meanwhile")
+        planner_reference(spec, body, task, evaluation_problems(spec, body, task))
+
+    train_row_first(ctx, plan_ahead if spec.planner is not None else None)
     net = scored_network(
         spec, body, task, run_dir=ctx.checkpoints, planner=ctx.parts.planner, builder=ctx.parts.architecture
     )
@@ -204,10 +210,11 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     return db.RunResult(metrics=metrics, artifacts=artifacts)
 
 
-def train_row_first(ctx: RunContext) -> None:
+def train_row_first(ctx: RunContext, while_waiting: Callable[[], None] | None = None) -> None:
     """Where the run's network trains in a seed ensemble (:mod:`~callosum.framework.learn.ensemble_runs`),
     train its row (its own seed alone when it has none) into the cache, on the study's
-    device; the run then takes its network from the cache. Otherwise nothing: the run
+    device; the run then takes its network from the cache (``while_waiting``: called
+    first when another worker is training the row). Otherwise nothing: the run
     trains alone, on the CPU, as :func:`~callosum.framework.learn.trained.trained_network` does."""
     from callosum.framework.learn.ensemble_rules import ensemble_trains
     from callosum.framework.learn.ensemble_runs import ensemble_reason, train_row
@@ -222,7 +229,9 @@ def train_row_first(ctx: RunContext) -> None:
     row = ctx.row if ctx.row and ensemble_reason(ctx.row) is None else (spec,)
     if len(row) > 1:
         stage(f"training its row's {len(row)} seeds as one ensemble (on {ctx.device})")
-    train_row(row, body, task, ctx.checkpoints / "row", ctx.parts.planner, ctx.parts.architecture, ctx.device)
+    train_row(
+        row, body, task, ctx.checkpoints / "row", ctx.parts.planner, ctx.parts.architecture, ctx.device, while_waiting
+    )
 
 
 def check_device(device: str) -> None:

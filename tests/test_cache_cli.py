@@ -150,3 +150,33 @@ def test_run_no_cache_rebuilds_maps_teacher_sets_and_networks(tmp_path, own_cach
     reached = frame[frame.name == "reached"]["value"].tolist()
     first = results.metrics("nocache", db="sqlite:///a.db")
     assert reached == first[first.name == "reached"]["value"].tolist()  # deterministic rebuilds
+
+
+def test_a_build_lock_held_elsewhere_lets_the_waiter_work_first(tmp_path) -> None:
+    """A row's lock held by another builder: the waiter's own work runs once, then it
+    waits for the lock; a free lock is taken at once, without it."""
+    import threading
+
+    held, release, order = threading.Event(), threading.Event(), []
+
+    def builder() -> None:
+        with cache.build_lock("ensemble", {"row": 1}, tmp_path):
+            held.set()
+            release.wait(10)
+            order.append("built")
+
+    other = threading.Thread(target=builder)
+    other.start()
+    held.wait(10)
+
+    def meanwhile() -> None:
+        order.append("own work")
+        release.set()
+
+    with cache.build_lock("ensemble", {"row": 1}, tmp_path, while_waiting=meanwhile):
+        order.append("locked")
+    other.join(10)
+    assert order == ["own work", "built", "locked"]
+    with cache.build_lock("ensemble", {"row": 1}, tmp_path, while_waiting=lambda: order.append("again")):
+        pass
+    assert "again" not in order

@@ -97,3 +97,51 @@ seed = 1
         "b, fewer tasks",
         "a, seed 1",
     ]
+
+
+def test_a_worker_takes_a_ready_row_before_one_still_training():
+    """Two rows of two seeds: while row p's ensemble is in flight and row q's has
+    finished, the next free worker gets q's second seed (its network is in the cache),
+    not p's (which would wait on p's lock); p's comes out last, when nothing else is left."""
+    from callosum.framework.runner import RunQueue
+    from callosum.framework.study import parse_study
+
+    study = parse_study(
+        """
+name = "queue"
+[defaults]
+body = { name = "two-arm-planar" }
+task = { name = "posture-to-posture" }
+planner = { name = "nf1" }
+[[runs]]
+label = "p"
+architecture = { name = "feedforward" }
+[[runs]]
+label = "q"
+architecture = { name = "feedforward" }
+training = { epochs = 2 }
+[[runs]]
+label = "planner"
+[sweep]
+seed = [0, 1]
+""",
+        "queue.toml",
+    )
+    queue = RunQueue(study.runs)
+    taken = []
+
+    def take():
+        spec = queue.take()
+        assert spec is not None
+        taken.append((spec.label or "", spec.seed))
+        return spec
+
+    p0, q0 = take(), take()
+    queue.started(p0)
+    queue.started(q0)
+    queue.ended(q0)  # q's ensemble done first
+    for _ in range(3):
+        queue.started(take())  # the planner runs, then q's second seed
+    assert taken[2:] == [("planner", 0), ("planner", 1), ("q", 1)]
+    assert take() == next(s for s in study.runs if s.label == "p" and s.seed == 1)  # waits: nothing else left
+    assert queue.take() is None

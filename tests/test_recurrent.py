@@ -231,6 +231,29 @@ def test_stored_segments_are_the_computed_ones_bit_for_bit(visual_set, seq):
                 assert a.dtype == b.dtype or (a.dtype == np.float32 and b.dtype == np.float64)
 
 
+@pytest.mark.parametrize("seq", [SequenceConfig(settle=3, hold=2, idle_weight=2.0), SequenceConfig(settle=0)])
+def test_batches_gathered_time_major_are_the_padded_ones_bit_for_bit(visual_set, seq):
+    """Single movements without lag: the batch gathered straight into time-major order
+    is the general path's (padding, concatenations, transpose), tensor for tensor, on
+    the teacher's sequences and on appended ones with an unscored prefix."""
+    from callosum.framework.learn.relabel import Relabelled
+    from callosum.framework.learn.sequences import TeacherSequences
+
+    cfg = TrainingConfig(trajectories=200, target="delta", loss_floor=3.0, sequence=seq)
+    data = TeacherSequences(visual_set, cfg, 7.5)
+    first, n = data.starts[[2, 5]], data.lengths[[2, 5]]
+    rows = np.concatenate([np.arange(a, a + k) for a, k in zip(first, n)])
+    scored = np.arange(len(rows)) >= 2
+    data.extend(
+        Relabelled(data.posture[rows], data.target[rows], scored, n, {k: v[[2, 5]] for k, v in data.problems.items()})
+    )
+    for ids in (np.array([len(data) - 1, 0, 7, len(data) - 2, 3]), np.arange(40)):
+        fast, general = data._gathered(ids), data._padded(ids, None)
+        for a, b in zip((fast.x, fast.y, fast.w), (general.x, general.y, general.w)):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.is_contiguous()
+            assert torch.equal(a, b)
+
+
 def test_posture_noise_bypasses_the_segment_store(visual_set):
     from callosum.framework.learn.sequences import TeacherSequences
 

@@ -8,7 +8,7 @@ weight) rows in shared tensors, the teacher set's rows stored once (:class:`Ense
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Iterator, Sequence
 
 import numpy as np
@@ -52,6 +52,18 @@ class EnsembleRows:
     weight_mean: list[float]
     teacher_ids: list[np.ndarray]
     store: torch.Tensor
+    drawn: dict[int, tuple[torch.Tensor, torch.Tensor]] = field(default_factory=dict)  # see training_rows
+
+    def training_rows(self, s: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Seed ``s``'s training rows as rows of ``xy`` (int32 while ``xy`` has fewer than
+        2³¹ rows) and their loss weights, kept until its rows grow: an epoch's shuffle is
+        then two gathers, not a search of the segments and three gathers."""
+        got = self.drawn.get(s)
+        if got is None:
+            dtype = torch.int32 if len(self.xy) < 2**31 else torch.long
+            train = self.train[s]
+            got = self.drawn[s] = (self.x_index(s, train).to(dtype), self.w[s][train.to(self.w[s].device)])
+        return got
 
     def x_index(self, s: int, local: torch.Tensor) -> torch.Tensor:
         """Rows of ``xy`` of seed ``s``'s rows ``local`` (its own numbering)."""
@@ -81,12 +93,14 @@ class EnsembleRows:
             self.train[s] = torch.cat([self.train[s], torch.arange(local, local + len(more[0]))])
             at += len(more[0])
         self.xy = self.store[:total]
+        self.drawn.clear()
 
     def to(self, device: torch.device) -> EnsembleRows:
         if device != self.xy.device:  # no reserve there: a round's rows then grow a new store
             self.store = self.xy.to(device)
             self.xy = self.store
         self.w = [w.to(device) for w in self.w]
+        self.drawn.clear()
         return self
 
 
@@ -223,16 +237,18 @@ def draw_epoch(
 ) -> EpochPlan:
     """Each live seed's shuffle, drawn from its generator as ``train_pairs`` draws it."""
     n_seeds, n_out = len(rows.train), rows.xy.shape[1] - rows.n_inputs
-    orders = {s: rows.train[s][torch.randperm(len(rows.train[s]), generator=generators[s])] for s in live}
-    n_batches = {s: math.ceil(len(o) / batch) for s, o in orders.items()}
+    n_rows = {s: len(rows.train[s]) for s in live}
+    n_batches = {s: math.ceil(n / batch) for s, n in n_rows.items()}
     steps = max(n_batches.values())
     index = torch.zeros((n_seeds, steps * batch), dtype=torch.int32 if len(rows.xy) < 2**31 else torch.long)
     weight = torch.zeros((n_seeds, steps * batch), device=device)
     count = torch.zeros((steps, n_seeds))
-    for s, order in orders.items():
-        index[s, : len(order)] = rows.x_index(s, order)
-        weight[s, : len(order)] = rows.w[s][order.to(device)]
-        count[:, s] = (len(order) - torch.arange(steps) * batch).clamp(0, batch).float()
+    for s in live:  # one seed at a time: one shuffle held at once
+        order = torch.randperm(n_rows[s], generator=generators[s])
+        at, w = rows.training_rows(s)
+        index[s, : n_rows[s]] = at[order]
+        weight[s, : n_rows[s]] = w[order.to(w.device)].to(device)
+        count[:, s] = (n_rows[s] - torch.arange(steps) * batch).clamp(0, batch).float()
     count = count.to(device)
     scale = torch.where(count > 0, 1.0 / (count * n_out).clamp(min=1), 0.0)  # float32, as mean's 1 / numel
-    return EpochPlan(index.to(device), weight, count, scale, n_batches, {s: len(o) for s, o in orders.items()})
+    return EpochPlan(index.to(device), weight, count, scale, n_batches, n_rows)

@@ -142,19 +142,21 @@ def train_row(
     planner: Planner | None = None,
     builder: ArchitectureBuilder | None = None,
     device: str = "cpu",
+    while_waiting: Callable[[], None] | None = None,
 ) -> list[tuple[Network, list[Metric]]]:
     """Each run's trained network and training metrics, as
     :func:`~callosum.framework.learn.trained.trained_network` gives them: the runs whose
     networks are not cached yet are trained as one ensemble (its checkpoint in
     ``row_dir``), then stored under their own keys. ``planner``/``builder``: the row's
-    built teacher and architecture (built here when not given)."""
+    built teacher and architecture (built here when not given); ``while_waiting``: what
+    to do first when another process is training the row."""
     import torch
 
     reason = ensemble_reason(specs)
     if reason is not None:
         raise ValueError(f"these runs cannot train as one ensemble: {reason}")
     # one row trains once: a second worker given a run of the row waits here, then finds it cached
-    with build_lock("ensemble", _row_meta(specs[0])):
+    with build_lock("ensemble", _row_meta(specs[0]), while_waiting=while_waiting):
         arrays: dict[int, dict[str, np.ndarray]] = {}
         for i, spec in enumerate(specs):
             found = _cached(spec)

@@ -18,7 +18,6 @@ import numpy as np
 
 from callosum.framework.configs import RelabelConfig, RolloutConfig
 from callosum.framework.contracts import as_problems
-from callosum.framework.learn.datasets import trajectory_samples
 from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 
@@ -93,17 +92,37 @@ def continued(
     if not good.any():
         return None
     prefix_q, branch = branches.prefix[good], branches.branch[good]
-    on = trajectory_samples(plan.subset(good), np.zeros(int(good.sum()), dtype=np.int64), 0)
-    # prefix samples (network's postures before b), then the planner's, per sequence
-    before = np.arange(prefix_q.shape[1])[None, :] < branch[:, None]
-    seq_of = np.concatenate([np.nonzero(before)[0], on["trajectory"]])
-    part = np.concatenate([np.zeros(int(before.sum()), dtype=np.int64), np.ones(len(on["trajectory"]), dtype=np.int64)])
-    order = np.lexsort((part, seq_of))  # stable within each part: steps stay in order
-    posture = np.concatenate([prefix_q[before], on["posture"]])[order]
-    teacher = np.concatenate([np.zeros((int(before.sum()), prefix_q.shape[-1])), on[target]])[order]
-    scored = part[order].astype(bool)
-    lengths = np.bincount(seq_of, minlength=len(branch))
-    return Relabelled(posture, teacher, scored, lengths, {k: v[good] for k, v in branches.problems.items()})
+    lengths = plan.lengths[good]
+    total = branch + lengths  # samples per sequence: the network's prefix, then the planner's
+    first = np.cumsum(total) - total
+    out = int(total.sum())
+    joints = plan.postures.shape[-1]
+    posture = np.empty((out, joints), dtype=np.result_type(prefix_q.dtype, np.float32))
+    teacher, scored = np.zeros((out, joints)), np.zeros(out, dtype=bool)
+    seq, t = np.nonzero(np.arange(prefix_q.shape[1])[None, :] < branch[:, None])
+    posture[first[seq] + t] = prefix_q[seq, t]
+    row, t = np.nonzero(good[:, None] & (np.arange(plan.postures.shape[1])[None, :] < plan.lengths[:, None]))
+    seq = np.cumsum(good)[row] - 1  # the planner's valid steps, in trajectory order
+    at = first[seq] + branch[seq] + t
+    # the teacher samples as trajectory_samples makes them (float32), without its hold steps
+    posture[at] = plan.postures[row, t].astype(np.float32)
+    teacher[at] = _teacher_field(plan, row, t, lengths[seq], target).astype(np.float32)
+    scored[at] = True
+    return Relabelled(posture, teacher, scored, total, {k: v[good] for k, v in branches.problems.items()})
+
+
+def _teacher_field(plan: Trajectories, row: np.ndarray, t: np.ndarray, length: np.ndarray, target: str) -> np.ndarray:
+    """The teacher output ``target`` of the planner's steps ``(row, t)`` (float64), as
+    :func:`~callosum.framework.learn.datasets.trajectory_samples` computes it: the next
+    step (0 at a trajectory's last) for ``delta``, p − q for ``gradient``."""
+    q = plan.postures[row, t]
+    if target == "delta":
+        nxt = plan.postures[row, np.minimum(t + 1, plan.postures.shape[1] - 1)]
+        return np.where((t == length - 1)[:, None], 0.0, nxt - q)
+    if target == "gradient":
+        assert plan.targets is not None, "a gradient teacher needs the planner's targets"
+        return plan.targets[row, t] - q
+    raise ValueError(f"unknown teacher output {target!r}: delta or gradient")
 
 
 def own_rollout_sequences(

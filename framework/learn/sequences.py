@@ -144,6 +144,14 @@ class TeacherSequences:
         """The padded batch of these sequences (trajectories, or chains of them fed one
         after another, the state carried on); ``rng`` draws the posture-input offset."""
         seq = self.seq
+        if self.chain == 1 and seq.delay == 0 and not (rng is not None and seq.noise > 0):
+            return self._gathered(units)
+        return self._padded(units, rng)
+
+    def _padded(self, units: np.ndarray, rng: np.random.Generator | None) -> Batch:
+        """:meth:`batch`, every case: each chained movement's segment, the lag steps, then
+        time-major."""
+        seq = self.seq
         parts = [self._segment(units * self.chain + j, rng, settle=j == 0) for j in range(self.chain)]
         x, y, w = (np.concatenate(p, axis=1) for p in zip(*parts))
         x = np.concatenate([x, np.repeat(x[:, -1:], seq.delay, axis=1)], 1)  # inputs go on while the answer lags
@@ -153,6 +161,22 @@ class TeacherSequences:
         w = np.concatenate([lag, w], 1)
         as_time_major = lambda a: torch.from_numpy(np.ascontiguousarray(np.swapaxes(a, 0, 1), dtype=np.float32))  # noqa: E731
         return Batch(as_time_major(x), as_time_major(y / self.scale), as_time_major(w))
+
+    def _gathered(self, units: np.ndarray) -> Batch:
+        """:meth:`batch` of single movements without lag or posture noise (most
+        trainings), gathered from :meth:`_store` straight into time-major order: the
+        same values and dtypes as the general path's padding, concatenations and
+        transposes, without their copies (tests/test_recurrent.py)."""
+        store, seq = self._store(), self.seq
+        n = self.lengths[units] + seq.hold + seq.settle
+        steps = np.arange(int(n.max()))[:, None]
+        rows = store.starts[units][None, :] + np.minimum(steps, n[None, :] - 1)  # (T, B)
+        padding = (steps >= n[None, :])[..., None]
+        wide = lambda a: a.astype(np.result_type(a.dtype, np.float64), copy=False)  # noqa: E731  # as the lag's zeros make them
+        y = wide(np.where(padding, 0.0, store.y[rows])) / self.scale
+        w = wide(np.where(padding, 0.0, store.w[rows]))
+        as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+        return Batch(as_tensor(store.x[rows]), as_tensor(y), as_tensor(w))
 
     def _segment(
         self, trajectories: np.ndarray, rng: np.random.Generator | None, settle: bool

@@ -120,17 +120,22 @@ def cached_arrays(
 
 
 def build_lock(
-    kind: str, meta: dict[str, Any], directory: Path | None = None
+    kind: str,
+    meta: dict[str, Any],
+    directory: Path | None = None,
+    while_waiting: Callable[[], None] | None = None,
 ) -> contextlib.AbstractContextManager[None]:
     """An exclusive lock named by ``kind`` and ``meta`` in the cache folder, for work that
     builds several entries at once (a row's networks): one process does it, the others
-    wait and then find the entries built."""
+    wait and then find the entries built. ``while_waiting``: called once, before waiting,
+    when another process holds the lock (work of the waiter's own that does not need
+    the entries)."""
     path = Path(directory or cache_dir()) / f"{kind}-{content_key(meta)}.lock"
-    return _build_lock(path)
+    return _build_lock(path, while_waiting)
 
 
 @contextlib.contextmanager
-def _build_lock(path: Path):
+def _build_lock(path: Path, while_waiting: Callable[[], None] | None = None):
     """An exclusive advisory lock on ``path`` (POSIX); elsewhere, no lock."""
     try:
         import fcntl
@@ -139,7 +144,12 @@ def _build_lock(path: Path):
         return
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:  # held elsewhere
+            if while_waiting is not None:
+                while_waiting()
+            fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             yield
         finally:
