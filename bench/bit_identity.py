@@ -13,6 +13,7 @@ which any source edit changes (issue 13), while the numbers must not change.
 databases, e.g. a whole table run before and after a change (issue 31):
 
     .venv/bin/python bench/bit_identity.py databases /tmp/before/table1.db /tmp/after/table1.db
+    .venv/bin/python bench/bit_identity.py databases table2.db fig13.db --study table2 --other-study table2_fig13
 """
 
 from __future__ import annotations
@@ -64,10 +65,10 @@ def metric_rows(db_path: Path, study: str | None = None) -> list[tuple]:
     return rows
 
 
-def metric_fingerprint(rows: list[tuple]) -> dict[str, str]:
+def metric_fingerprint(rows: list[tuple], with_study: bool = True) -> dict[str, str]:
     """Study/label/seed/metric/step → repr(value), timings and the weights file's size left out."""
     return {
-        f"{study}/{label}/seed {seed}/{name}/{step}": repr(value)
+        (f"{study}/" if with_study else "") + f"{label}/seed {seed}/{name}/{step}": repr(value)
         for study, label, seed, _, name, step, value in rows
         if not name.endswith(TIMINGS + NOT_NUMBERS)
     }
@@ -93,8 +94,16 @@ def compare(a: Path, b: Path) -> int:
     return verdict(fingerprint(a), fingerprint(b))
 
 
-def compare_databases(a: Path, b: Path, study: str | None) -> int:
-    return verdict(metric_fingerprint(metric_rows(a, study)), metric_fingerprint(metric_rows(b, study)))
+def compare_databases(a: Path, b: Path, study: str | None, other: str | None = None) -> int:
+    """``study``: that study's metrics alone (``other``: the second database's study of
+    that name instead, e.g. one row of a table run as a study of its own, compared with
+    the same runs of the first)."""
+    rows_b = metric_rows(b, other or study)
+    if other is not None:  # the second study's runs, matched by label and seed in the first
+        runs = {(label, seed) for _, label, seed, *_ in rows_b}
+        rows_a = [row for row in metric_rows(a, study) if (row[1], row[2]) in runs]
+        return verdict(metric_fingerprint(rows_a, False), metric_fingerprint(rows_b, False))
+    return verdict(metric_fingerprint(metric_rows(a, study)), metric_fingerprint(rows_b))
 
 
 def verdict(fa: dict[str, str], fb: dict[str, str]) -> int:
@@ -119,12 +128,15 @@ def main() -> int:
     dbs.add_argument("a", type=Path)
     dbs.add_argument("b", type=Path)
     dbs.add_argument("--study", help="this study's metrics alone")
+    dbs.add_argument("--other-study", help="the second database's study (with --study): runs matched by label and seed")
     args = parser.parse_args()
     if args.command == "run":
         run(args.folder)
         return 0
     if args.command == "databases":
-        return compare_databases(args.a, args.b, args.study)
+        if args.other_study and not args.study:
+            parser.error("--other-study needs --study")
+        return compare_databases(args.a, args.b, args.study, args.other_study)
     return compare(args.a, args.b)
 
 

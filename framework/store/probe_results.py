@@ -9,7 +9,6 @@ from collections.abc import Iterable
 
 import pandas as pd
 from sqlalchemy import Engine, inspect, select
-from sqlalchemy.orm import Session
 
 from callosum.framework.store.schema import ProbeResultRow, ProbeRunRow
 
@@ -50,7 +49,7 @@ def probe_frame(
         query = query.where(ProbeRunRow.probe == probe)
     if keys is not None:
         query = query.where(ProbeRunRow.key.in_(list(keys)))
-    with Session(engine) as session:
-        rows = session.execute(query).all()
-    out = pd.DataFrame(rows, columns=RESULT_COLUMNS)
+    with engine.connect() as connection:  # Core rows, taken column by column: pandas reads them fast
+        columns = list(zip(*connection.execute(query).fetchall()))
+    out = pd.DataFrame(dict(zip(RESULT_COLUMNS, columns)) if columns else None, columns=RESULT_COLUMNS)
     return out.astype({"unit": "int64", "step": "int64", "value": "float64"})
