@@ -129,22 +129,23 @@ class RunQueue:
     out only when nothing else is left."""
 
     def __init__(self, runs: Iterable[RunSpec]) -> None:
-        self.todo = [(spec, network_identities(spec)) for spec in trainings_first(runs)]
+        self.todo = trainings_first(runs)
+        self.identities = {spec.key: network_identities(spec) for spec in self.todo}
         self.busy: dict[str, int] = {}  # identity -> jobs in flight holding it
 
     def take(self) -> RunSpec | None:
         """The next run (None: none left)."""
         if not self.todo:
             return None
-        at = next((i for i, (_, ids) in enumerate(self.todo) if not ids & self.busy.keys()), 0)
-        return self.todo.pop(at)[0]
+        at = next((i for i, spec in enumerate(self.todo) if not self.identities[spec.key] & self.busy.keys()), 0)
+        return self.todo.pop(at)
 
     def started(self, spec: RunSpec) -> None:
-        for identity in network_identities(spec):
+        for identity in self.identities[spec.key]:
             self.busy[identity] = self.busy.get(identity, 0) + 1
 
     def ended(self, spec: RunSpec) -> None:
-        for identity in network_identities(spec):
+        for identity in self.identities[spec.key]:
             left = self.busy.get(identity, 0) - 1
             if left > 0:
                 self.busy[identity] = left

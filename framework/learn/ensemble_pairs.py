@@ -60,10 +60,14 @@ class EnsembleRows:
         then two gathers, not a search of the segments and three gathers."""
         got = self.drawn.get(s)
         if got is None:
-            dtype = torch.int32 if len(self.xy) < 2**31 else torch.long
             train = self.train[s]
-            got = self.drawn[s] = (self.x_index(s, train).to(dtype), self.w[s][train.to(self.w[s].device)])
+            got = self.drawn[s] = (self.x_index(s, train).to(self.index_dtype), self.w[s][train.to(self.w[s].device)])
         return got
+
+    @property
+    def index_dtype(self) -> torch.dtype:
+        """Rows of ``xy`` as int32 while there are fewer than 2³¹ of them."""
+        return torch.int32 if len(self.xy) < 2**31 else torch.long
 
     def x_index(self, s: int, local: torch.Tensor) -> torch.Tensor:
         """Rows of ``xy`` of seed ``s``'s rows ``local`` (its own numbering)."""
@@ -240,7 +244,7 @@ def draw_epoch(
     n_rows = {s: len(rows.train[s]) for s in live}
     n_batches = {s: math.ceil(n / batch) for s, n in n_rows.items()}
     steps = max(n_batches.values())
-    index = torch.zeros((n_seeds, steps * batch), dtype=torch.int32 if len(rows.xy) < 2**31 else torch.long)
+    index = torch.zeros((n_seeds, steps * batch), dtype=rows.index_dtype)
     weight = torch.zeros((n_seeds, steps * batch), device=device)
     count = torch.zeros((steps, n_seeds))
     for s in live:  # one seed at a time: one shuffle held at once
