@@ -132,7 +132,7 @@ BROKEN = [
 ]
 
 
-@pytest.mark.parametrize("kind, component, message", BROKEN, ids=[f"{k}:{c.factory}" for k, c, _ in BROKEN])
+@pytest.mark.parametrize("kind, component, message", BROKEN, ids=[f"{k}:{getattr(c.factory, '__name__', c.factory)}-{i}" for i, (k, c, _) in enumerate(BROKEN)])
 def test_broken_component_gets_a_clear_message(kind, component, message):
     with pytest.raises(ContractError, match=message) as caught:
         check_component(kind, component)

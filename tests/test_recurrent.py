@@ -251,7 +251,7 @@ def test_batches_gathered_time_major_are_the_padded_ones_bit_for_bit(visual_set,
         fast, general = data._gathered(ids), data._padded(ids, None)
         for a, b in zip((fast.x, fast.y, fast.w), (general.x, general.y, general.w)):
             assert a.dtype == b.dtype and a.shape == b.shape and a.is_contiguous()
-            assert torch.equal(a, b)
+            assert torch.equal(a.view(torch.int32), b.view(torch.int32))  # bit for bit (a -0.0 is not a 0.0)
 
 
 def test_posture_noise_bypasses_the_segment_store(visual_set):

@@ -41,12 +41,16 @@ VAL_CHUNK = 1024  # held-out sequences per validation batch
 @dataclass
 class SegmentStore:
     """All trajectories' segment rows, flat: inputs (float32, as batches carry them),
-    targets and loss weights; trajectory i's rows start at ``starts[i]``."""
+    targets and loss weights; trajectory i's rows start at ``starts[i]``. ``y_batch``
+    and ``w_batch`` are the targets in output units and the weights as a batch carries
+    them (float32), with one more row last, the padding's."""
 
     x: np.ndarray
     y: np.ndarray
     w: np.ndarray
     starts: np.ndarray
+    y_batch: np.ndarray
+    w_batch: np.ndarray
 
 
 @dataclass
@@ -171,12 +175,10 @@ class TeacherSequences:
         n = self.lengths[units] + seq.hold + seq.settle
         steps = np.arange(int(n.max()))[:, None]
         rows = store.starts[units][None, :] + np.minimum(steps, n[None, :] - 1)  # (T, B)
-        padding = (steps >= n[None, :])[..., None]
-        wide = lambda a: a.astype(np.result_type(a.dtype, np.float64), copy=False)  # noqa: E731  # as the lag's zeros make them
-        y = wide(np.where(padding, 0.0, store.y[rows])) / self.scale
-        w = wide(np.where(padding, 0.0, store.w[rows]))
-        as_tensor = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
-        return Batch(as_tensor(store.x[rows]), as_tensor(y), as_tensor(w))
+        scored = np.where(steps < n[None, :], rows, len(store.y_batch) - 1)  # past its end: the padding row
+        # np.take: C-ordered (T, B, ·) like fancy indexing, several times faster
+        gather = lambda a, at: torch.from_numpy(np.take(a, at, axis=0))  # noqa: E731
+        return Batch(gather(store.x, rows), gather(store.y_batch, scored), gather(store.w_batch, scored))
 
     def _segment(
         self, trajectories: np.ndarray, rng: np.random.Generator | None, settle: bool
@@ -206,8 +208,15 @@ class TeacherSequences:
             x, y, w = (np.concatenate(p) for p in zip(*parts))
             starts = np.empty(len(order), dtype=np.int64)
             starts[order] = offsets[:-1]
-            self._segments = SegmentStore(x, y, w, starts)
+            self._segments = SegmentStore(x, y, w, starts, *self._batch_rows(y, w))
         return self._segments
+
+    def _batch_rows(self, y: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:class:`SegmentStore`'s ``y_batch`` and ``w_batch``: each row as the general
+        path makes it (float64, the targets divided by the output scale, then float32),
+        and the padding's row last (its 0 divided alike)."""
+        wide = lambda a: np.concatenate([a.astype(np.result_type(a.dtype, np.float64)), np.zeros((1, a.shape[1]))])  # noqa: E731
+        return (wide(y) / self.scale).astype(np.float32), wide(w).astype(np.float32)
 
     def _stored(self, trajectories: np.ndarray, settle: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`_computed`'s padded segment, gathered from :meth:`_store`."""
@@ -217,10 +226,8 @@ class TeacherSequences:
         steps = np.arange(int(n.max()))
         padding = steps[None, :] >= n[:, None]
         rows = store.starts[trajectories, None] + skip + np.minimum(steps[None, :], n[:, None] - 1)
-        x = store.x[rows]
-        y = np.where(padding[..., None], 0.0, store.y[rows])
-        w = np.where(padding[..., None], 0.0, store.w[rows])
-        return x, y, w
+        x, y, w = (np.take(a, rows, axis=0) for a in (store.x, store.y, store.w))  # as a[rows], faster
+        return x, np.where(padding[..., None], 0.0, y), np.where(padding[..., None], 0.0, w)
 
     def _computed(
         self, trajectories: np.ndarray, rng: np.random.Generator | None, settle: bool
