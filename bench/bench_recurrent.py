@@ -85,6 +85,13 @@ def main(
     _, computed = timed(lambda: [data._computed(ids, None, settle=True) for ids in epoch])
     _, filled = timed(data._store)
     _, stored = timed(lambda: [data._stored(ids, settle=True) for ids in epoch])
+    gathered, time_major = timed(lambda: [data._gathered(ids) for ids in epoch])
+    padded, general = timed(lambda: [data._padded(ids, None) for ids in epoch])
+    same = all(
+        torch.equal(a.view(torch.int32), b.view(torch.int32))
+        for g, p in zip(gathered, padded)
+        for a, b in ((g.x, p.x), (g.y, p.y), (g.w, p.w))
+    )
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
 
     def train_epoch() -> None:
@@ -103,6 +110,12 @@ def main(
         f"store (filled once in {1000 * filled:.0f} ms) vs {1000 * computed:.0f} ms computed afresh: "
         f"{computed / stored:.1f}x faster; a training epoch (batches, BPTT, Adam) {from_store:.2f} s vs "
         f"{afresh:.2f} s: {afresh / from_store:.2f}x faster",
+        flush=True,
+    )
+    print(
+        f"time-major minibatches (single movements, the training's path): one epoch's {1000 * time_major:.0f} ms "
+        f"gathered from the store's float32 rows vs {1000 * general:.0f} ms padded, concatenated and transposed: "
+        f"{general / time_major:.1f}x faster; {'bit for bit the same' if same else 'DIFFERENT'}",
         flush=True,
     )
 

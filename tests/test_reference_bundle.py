@@ -320,17 +320,26 @@ def test_the_committed_bundle_if_any_verifies_within_the_limit() -> None:
     assert bundle is not None and bundle.manifest.total_bytes <= P.LIMIT_BYTES
 
 
-def test_the_results_pages_print_what_the_committed_bundle_holds(tmp_path, monkeypatch) -> None:
+RESULTS_PAGES = [ROOT / "README.md", *sorted((ROOT / "docs" / "results").glob("*.md"))]
+
+
+@pytest.fixture(scope="module")
+def pages_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One cache for the page checks of a worker: the bundle's database expanded once."""
+    return tmp_path_factory.mktemp("pages-cache")
+
+
+@pytest.mark.parametrize("page", RESULTS_PAGES, ids=[p.name for p in RESULTS_PAGES])  # one test a page: spread over workers
+def test_the_results_pages_print_what_the_committed_bundle_holds(page, pages_cache, tmp_path, monkeypatch) -> None:
     """Every command block of the results pages and the README, printed afresh from the
     committed bundle (a fresh clone's view: no database of one's own), is what the page
     shows: no number on them is typed by hand or left stale."""
     if not (ROOT / "reference" / MANIFEST).is_file():
         pytest.skip("nothing published yet (reference/ has no manifest.json)")
     monkeypatch.delenv("CALLOSUM_REFERENCE", raising=False)
-    monkeypatch.setenv("CALLOSUM_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CALLOSUM_CACHE", str(pages_cache))
     monkeypatch.chdir(tmp_path)  # the default database, results.db here, holds nothing
-    pages = [ROOT / "README.md", *sorted((ROOT / "docs" / "results").glob("*.md"))]
-    done = CliRunner().invoke(app, ["report", "pages", *map(str, pages), "--check"])
+    done = CliRunner().invoke(app, ["report", "pages", str(page), "--check"])
     assert done.exit_code == 0, done.output
 
 
