@@ -132,7 +132,12 @@ BROKEN = [
 ]
 
 
-@pytest.mark.parametrize("kind, component, message", BROKEN, ids=[f"{k}:{getattr(c.factory, '__name__', c.factory)}-{i}" for i, (k, c, _) in enumerate(BROKEN)])
+BROKEN_IDS = [
+    f"{kind}:{component.factory.__name__}-{i}" for i, (kind, component, _) in enumerate(BROKEN)
+]  # no addresses: every xdist worker collects the same ids
+
+
+@pytest.mark.parametrize("kind, component, message", BROKEN, ids=BROKEN_IDS)
 def test_broken_component_gets_a_clear_message(kind, component, message):
     with pytest.raises(ContractError, match=message) as caught:
         check_component(kind, component)

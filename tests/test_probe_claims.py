@@ -104,8 +104,9 @@ def test_claims_table_has_a_row_per_criterion(monkeypatch):
 
     rows = frame([(FF_P2P, "bimanual", "mean_r2", "", "", 0, 0.93)]).assign(run="r", probe_key="k")
     configs = pd.DataFrame({"run": ["r"], "probe_key": ["k"], "seed": [0], "variant": ["trained"], "params": ["{}"]})
-    monkeypatch.setattr(results, "probes", lambda study, db=None, keys=None: rows.assign(study=study))
+    monkeypatch.setattr(results, "probes", lambda study, db=None, keys=None, names=None: rows.assign(study=study))
     monkeypatch.setattr(claims, "recorded_configs", lambda study, db: configs)
+    monkeypatch.setattr(claims, "_with_every_probe_run", lambda rows, study, db, keys: rows)
     monkeypatch.setattr(results, "metrics", lambda study, db=None: (_ for _ in ()).throw(KeyError(study)))
     table = claims.claims_table("no-such-study-file", "sqlite://")
     assert len(table) == sum(len(c.criteria) for c in claims.CLAIMS + claims.BEYOND)
@@ -164,9 +165,63 @@ def test_a_beyond_claim_compares_two_runs_of_a_study(monkeypatch):
         return metrics
 
     monkeypatch.setattr(results, "metrics", metrics_of)
-    monkeypatch.setattr(claims, "study_rows", lambda study, db, study_file=None: pd.DataFrame())
+    monkeypatch.setattr(claims, "study_rows", lambda study, db, study_file=None, names=None: pd.DataFrame())
     claim = next(c for c in BEYOND if "route of 2 units keeps" in c.statement)
     kept, routed = claims.claim_rows(claim, claims.beyond_rows("sqlite://"))
     assert kept["trained (per seed)"] == "0.333 / 0.75" and kept["holds"] == "1/2"  # lost (0.9-0.6)/0.9, (0.8-0.2)/0.8
     assert routed["trained (per seed)"] == "0.667 / 0.5" and routed["holds"] == "2/2"
     assert kept["verdict"] == "mixed" and kept["untrained"] == "—"  # no nulls: the lesion is the control
+
+
+def test_the_claims_read_only_their_quantities_yet_every_probed_seed_counts(tmp_path):
+    """Rows are read by the names the measures use (a pair's two measures both), and a
+    probe run that wrote only other quantities still counts its seed, as when every
+    row was read: the seed's value is NaN, not missing, so the verdict stays undecided."""
+    from datetime import datetime, timezone
+
+    from sqlalchemy import create_engine
+
+    from callosum.framework.probes.store import record_probe
+    from callosum.framework.store.probe_results import probe_frame, probed
+
+    pair = Pair("p", Measure("a", FIG16, "time-course", "before"), Measure("b", FIG16, "time-course", "after"))
+    claim = Claim("c", (Criterion(pair, ">=", 0.0), Criterion(Measure("m", FF_P2P, "bimanual", "mean_r2"), ">=", 0.5)))
+    assert claims.quantities([claim]) == {"before", "after", "mean_r2"}
+
+    engine = create_engine(f"sqlite:///{tmp_path / 'r.db'}")
+    now = datetime.now(timezone.utc)
+
+    def probe(run: str, key: str, names: list[str], error: str | None = None) -> None:
+        n = len(names)  # values 0.9, 1.9, …
+        columns = {"unit": np.arange(n), "layer": [""] * n, "side": [""] * n, "condition": [""] * n}
+        columns |= {"step": np.zeros(n, int), "name": np.array(names), "value": np.arange(n) + 0.9}
+        record_probe(engine, run, "bimanual", key, {}, columns=columns, artifacts=[], error=error,
+                     started_at=now, finished_at=now)  # fmt: skip
+
+    probe("r0", "k0", ["mean_r2", "r2", "r2"])
+    probe("r1", "k1", ["r2", "r2"])  # wrote rows, none a claim reads
+    probe("r1", "k2", [])  # finished, wrote nothing
+    probe("r2", "k3", ["mean_r2"], error="boom")  # failed
+    read = probe_frame(engine, ["r0", "r1", "r2"], names={"mean_r2"})
+    assert read[["run", "name", "value"]].values.tolist() == [["r0", "mean_r2", 0.9]]
+    assert probed(engine, ["r0", "r1", "r2"]).values.tolist() == [["r0", "bimanual", "k0"], ["r1", "bimanual", "k1"]]
+    assert len(probe_frame(engine, ["r0", "r1"])) == 5  # no names: every row
+
+    rows = read.assign(study="s", label=FF_P2P)[["study", "run", "label", *read.columns[1:]]]
+    labels = pd.DataFrame({"run": ["r0", "r1"], "label": [FF_P2P, FF_P2P]})
+    with_blank = claims.with_blank_rows(rows, labels, probed(engine, ["r0", "r1"]))
+    assert with_blank[["run", "name"]].values.tolist() == [["r0", "mean_r2"], ["r1", ""]]
+    configs = pd.DataFrame(
+        {
+            "run": ["r0", "r1"],
+            "probe_key": ["k0", "k1"],
+            "seed": [0, 1],
+            "variant": ["trained"] * 2,
+            "params": ["{}"] * 2,
+        }
+    )
+    row = claims.claim_rows(claim, claims.current(with_blank, configs))[1]
+    assert row["trained (per seed)"] == "0.9 / nan" and row["holds"] == "1/2"
+    assert row["verdict"] == "undecided"  # the Fig. 16 pair has no rows: no seed decides both criteria
+    without = claims.claim_rows(claim, claims.current(rows, configs))[1]
+    assert without["trained (per seed)"] == "0.9"  # the seed would vanish without its blank row

@@ -329,7 +329,8 @@ def pages_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("pages-cache")
 
 
-@pytest.mark.parametrize("page", RESULTS_PAGES, ids=[p.name for p in RESULTS_PAGES])  # one test a page: spread over workers
+# one test a page: the pages spread over the xdist workers
+@pytest.mark.parametrize("page", RESULTS_PAGES, ids=[p.name for p in RESULTS_PAGES])
 def test_the_results_pages_print_what_the_committed_bundle_holds(page, pages_cache, tmp_path, monkeypatch) -> None:
     """Every command block of the results pages and the README, printed afresh from the
     committed bundle (a fresh clone's view: no database of one's own), is what the page

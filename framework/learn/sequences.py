@@ -175,10 +175,10 @@ class TeacherSequences:
         n = self.lengths[units] + seq.hold + seq.settle
         steps = np.arange(int(n.max()))[:, None]
         rows = store.starts[units][None, :] + np.minimum(steps, n[None, :] - 1)  # (T, B)
-        scored = np.where(steps < n[None, :], rows, len(store.y_batch) - 1)  # past its end: the padding row
+        or_padding = np.where(steps < n[None, :], rows, len(store.y_batch) - 1)  # past its end: the padding row
         # np.take: C-ordered (T, B, ·) like fancy indexing, several times faster
         gather = lambda a, at: torch.from_numpy(np.take(a, at, axis=0))  # noqa: E731
-        return Batch(gather(store.x, rows), gather(store.y_batch, scored), gather(store.w_batch, scored))
+        return Batch(gather(store.x, rows), gather(store.y_batch, or_padding), gather(store.w_batch, or_padding))
 
     def _segment(
         self, trajectories: np.ndarray, rng: np.random.Generator | None, settle: bool

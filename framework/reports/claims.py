@@ -180,16 +180,55 @@ def claim_rows(claim: Claim, rows: pd.DataFrame | dict[tuple, pd.DataFrame]) -> 
     return out
 
 
-def study_rows(study: str, db: str, study_file: Path | None = None) -> pd.DataFrame:
+def quantities(claims: Sequence[Claim]) -> set[str]:
+    """The names of the rows the claims' measures read (a pair's two measures both)."""
+
+    def read(m: Measure | Pair) -> set[str]:
+        return read(m.a) | read(m.b) if isinstance(m, Pair) else {m.name}
+
+    return set().union(*(read(test.measure) for claim in claims for test in claim.criteria))
+
+
+def study_rows(study: str, db: str, study_file: Path | None = None, names: set[str] | None = None) -> pd.DataFrame:
     """A study's current probe rows (:func:`current`), from the probe configs of
     ``study_file`` (default ``studies/**/STUDY.toml`` when it exists, else every finished
-    config the database recorded: :func:`recorded_configs`)."""
+    config the database recorded: :func:`recorded_configs`). ``names``: only the rows of
+    these quantities (most rows are per-unit values no claim reads), and one empty row
+    (name "", value NaN) for a probe run that wrote rows of others alone, so that its
+    seed still counts (:func:`per_seed`), as with every row read."""
     from callosum.framework.store import results
     from callosum.framework.study.names import study_file as found
 
     study_file = study_file or found(study)
     configs = study_configs(study_file) if study_file is not None else recorded_configs(study, db)
-    return current(results.probes(study, db=db, keys=set(configs["probe_key"])), configs)
+    keys = set(configs["probe_key"])
+    rows = results.probes(study, db=db, keys=keys, names=names)
+    return current(rows if names is None else _with_every_probe_run(rows, study, db, keys), configs)
+
+
+def _with_every_probe_run(rows: pd.DataFrame, study: str, db: str, keys: set[str]) -> pd.DataFrame:
+    """``rows`` and a blank row for each probe run that wrote rows but none of these."""
+    from callosum.framework.store import results
+    from callosum.framework.store.probe_results import probed
+    from callosum.framework.store.reading import engine_for
+
+    labels = results.runs(study, db=db)[["run", "label"]]
+    with engine_for(db) as engine:
+        seen = probed(engine, list(labels["run"]), keys)
+    return with_blank_rows(rows, labels, seen)
+
+
+def with_blank_rows(rows: pd.DataFrame, labels: pd.DataFrame, seen: pd.DataFrame) -> pd.DataFrame:
+    """``rows`` (a study's probe rows, some quantities only) and one blank row (name "",
+    value NaN) for each probe run of ``seen`` (:func:`~callosum.framework.store.probe_results.probed`)
+    that has none among them; ``labels``: each run's ``label``."""
+    shown = set(zip(rows["run"], rows["probe_key"]))
+    empty = seen[[pair not in shown for pair in zip(seen["run"], seen["probe_key"])]]
+    if not len(empty):
+        return rows
+    blank = empty.merge(labels, on="run", how="left").assign(study=rows["study"].iloc[0] if len(rows) else "")
+    blank = blank.assign(unit=-1, layer="", side="", condition="", step=0, name="", value=np.nan)
+    return pd.concat([rows, blank[list(rows.columns)]], ignore_index=True)
 
 
 def beyond_rows(db: str) -> pd.DataFrame:
@@ -202,7 +241,7 @@ def beyond_rows(db: str) -> pd.DataFrame:
     for study in STUDIES:
         try:
             metrics = results.metrics(study, db=db)
-            probes = study_rows(study, db)
+            probes = study_rows(study, db, names=quantities(BEYOND))
         except KeyError:  # no such study in this database
             continue
         metrics = metrics.assign(probe=METRICS, variant=TRAINED, condition="", layer="", params="{}")
@@ -215,7 +254,7 @@ def beyond_rows(db: str) -> pd.DataFrame:
 def claims_table(study: str = "probes", db: str = DEFAULT_URL, study_file: Path | None = None) -> pd.DataFrame:
     """One row per criterion of each claim: the dissertation's on ``study``'s probe rows
     (:func:`study_rows`), the Discussion's conjectures on the beyond studies' rows."""
-    parts, beyond = split(study_rows(study, db, study_file)), split(beyond_rows(db))
+    parts, beyond = split(study_rows(study, db, study_file, quantities(CLAIMS))), split(beyond_rows(db))
     return pd.DataFrame(
         [row for claim in CLAIMS for row in claim_rows(claim, parts)]
         + [row for claim in BEYOND for row in claim_rows(claim, beyond)]

@@ -380,14 +380,19 @@ def _run_record(study: str, r: RunRow) -> dict[str, Any]:
 
 
 def probes(
-    study: str, probe: str | None = None, db: str | Engine = DEFAULT_URL, keys: Iterable[str] | None = None
+    study: str,
+    probe: str | None = None,
+    db: str | Engine = DEFAULT_URL,
+    keys: Iterable[str] | None = None,
+    names: Iterable[str] | None = None,
 ) -> pd.DataFrame:
     """Tidy probe results of the study's current runs: ``study, run, label``, then
     ``probe, probe_key, unit, layer, side, condition, step, name, value`` (finished
-    probe runs only; optionally one probe, or only these probe ``keys``)."""
+    probe runs only; optionally one probe, only these probe ``keys``, only these
+    quantities ``names``)."""
     labels = {r.key: r.label for r in _rows(study, db, load_metrics=False)[0]}
     with engine_for(db) as engine:
-        tidy = probe_frame(engine, labels, probe, keys)
+        tidy = probe_frame(engine, labels, probe, keys, names)
     tidy.insert(0, "study", study)
     tidy.insert(2, "label", tidy["run"].map(labels))
     return tidy
