@@ -63,7 +63,7 @@ def main(
     torch.set_num_threads(threads)
     reg = registry()
     body = reg.get("body", "two-arm-planar").build()
-    task = reg.get("task", "visual-target").build({"targets": "one-or-two"})
+    task = reg.get("task", "visual-target").build({"targets": "one-or-two"}, body)
     torch.manual_seed(0)
     model = reg.get("architecture", "recurrent").build().build(task.n_inputs, 4, task, 1.0)
     for size in (batch, 32):  # the target's batch, then Table 2's minibatches of 32
@@ -85,8 +85,15 @@ def main(
     _, computed = timed(lambda: [data._computed(ids, None, settle=True) for ids in epoch])
     _, filled = timed(data._store)
     _, stored = timed(lambda: [data._stored(ids, settle=True) for ids in epoch])
-    gathered, time_major = timed(lambda: [data._gathered(ids) for ids in epoch])
-    padded, general = timed(lambda: [data._padded(ids, None) for ids in epoch])
+    runs = [
+        (
+            timed(lambda: [data._gathered(ids) for ids in epoch]),
+            timed(lambda: [data._padded(ids, None) for ids in epoch]),
+        )
+        for _ in range(5)
+    ]
+    (gathered, time_major), (padded, general) = runs[0][0], runs[0][1]
+    time_major, general = min(r[0][1] for r in runs), min(r[1][1] for r in runs)  # best of 5, alternating
     same = all(
         torch.equal(a.view(torch.int32), b.view(torch.int32))
         for g, p in zip(gathered, padded)
@@ -102,7 +109,8 @@ def main(
             optimizer.step()
 
     _, from_store = timed(train_epoch)
-    data._segment = lambda ids, rng, settle: data._computed(ids, rng, settle)  # the baseline: no store
+    data._gathered = lambda ids: data._padded(ids, None)  # the baseline: no store, the general path
+    data._segment = lambda ids, rng, settle: data._computed(ids, rng, settle)
     _, afresh = timed(train_epoch)
     print(
         f"minibatch assembly, {n_teacher:,} visual-target trajectories (planned in {planned:.0f} s or cached), "
@@ -113,7 +121,7 @@ def main(
         flush=True,
     )
     print(
-        f"time-major minibatches (single movements, the training's path): one epoch's {1000 * time_major:.0f} ms "
+        f"time-major minibatches (single movements, the training's path), best of 5: one epoch's {1000 * time_major:.0f} ms "
         f"gathered from the store's float32 rows vs {1000 * general:.0f} ms padded, concatenated and transposed: "
         f"{general / time_major:.1f}x faster; {'bit for bit the same' if same else 'DIFFERENT'}",
         flush=True,
