@@ -208,9 +208,9 @@ def test_the_claims_read_only_their_quantities_yet_every_probed_seed_counts(tmp_
     assert len(probe_frame(engine, ["r0", "r1"])) == 5  # no names: every row
 
     rows = read.assign(study="s", label=FF_P2P)[["study", "run", "label", *read.columns[1:]]]
-    labels = pd.DataFrame({"run": ["r0", "r1"], "label": [FF_P2P, FF_P2P]})
+    labels = pd.DataFrame({"run": ["r0", "r1"], "study": "s", "label": [FF_P2P, FF_P2P]})
     with_blank = claims.with_blank_rows(rows, labels, probed(engine, ["r0", "r1"]))
-    assert with_blank[["run", "name"]].values.tolist() == [["r0", "mean_r2"], ["r1", ""]]
+    assert with_blank[["study", "run", "name"]].values.tolist() == [["s", "r0", "mean_r2"], ["s", "r1", ""]]
     configs = pd.DataFrame(
         {
             "run": ["r0", "r1"],

@@ -215,19 +215,20 @@ def _with_every_probe_run(rows: pd.DataFrame, study: str, db: str, keys: set[str
     labels = results.runs(study, db=db)[["run", "label"]]
     with engine_for(db) as engine:
         seen = probed(engine, list(labels["run"]), keys)
-    return with_blank_rows(rows, labels, seen)
+    return with_blank_rows(rows, labels.assign(study=study), seen)
 
 
 def with_blank_rows(rows: pd.DataFrame, labels: pd.DataFrame, seen: pd.DataFrame) -> pd.DataFrame:
     """``rows`` (a study's probe rows, some quantities only) and one blank row (name "",
     value NaN) for each probe run of ``seen`` (:func:`~callosum.framework.store.probe_results.probed`)
-    that has none among them; ``labels``: each run's ``label``."""
+    that has none among them; ``labels``: each run's ``study`` and ``label``."""
     shown = set(zip(rows["run"], rows["probe_key"]))
     empty = seen[[pair not in shown for pair in zip(seen["run"], seen["probe_key"])]]
     if not len(empty):
         return rows
-    blank = empty.merge(labels, on="run", how="left").assign(study=rows["study"].iloc[0] if len(rows) else "")
-    blank = blank.assign(unit=-1, layer="", side="", condition="", step=0, name="", value=np.nan)
+    blank = empty.merge(labels, on="run", how="left").assign(
+        unit=-1, layer="", side="", condition="", step=0, name="", value=np.nan
+    )
     return pd.concat([rows, blank[list(rows.columns)]], ignore_index=True)
 
 
