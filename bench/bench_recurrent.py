@@ -57,6 +57,39 @@ def step_ms(model, run, batch: int, steps: int, repeats: int) -> float:
     return 1000 * median(times(train_step, repeats)) / steps
 
 
+def ensemble_backward(reg, task, data: TeacherSequences, epoch: list[np.ndarray]) -> None:
+    """Issue 31: a 3-seed ensemble's BPTT step (``RecurrenceKernel.sums_and_grad``) on
+    these minibatches of 32, each backward step's elementwise ops fused into one numba
+    call against torch's three (``kernel.fuse``), alternating, best of 5."""
+    from callosum.framework.learn.ensemble_bptt import RecurrenceKernel
+    from callosum.framework.learn.ensemble_kernels import pack
+    from callosum.framework.learn.ensemble_sequences import loss_scale
+
+    models = []
+    for seed in range(3):
+        torch.manual_seed(seed)
+        models.append(reg.get("architecture", "recurrent").build().build(task.n_inputs, 4, task, 1.0))
+    kernel, steps = RecurrenceKernel(models), min(60, len(epoch) // 3)
+    flat = pack(kernel, models)
+    parts = [
+        [(b.x, b.y, b.w, loss_scale(b)[1]) for b in map(data.batch, epoch[3 * k : 3 * k + 3])] for k in range(steps)
+    ]
+    best, grads = {True: np.inf, False: np.inf}, {}
+    for _ in range(5):
+        for fuse in (True, False):
+            kernel.fuse = fuse
+            out, seconds = timed(lambda: [kernel.sums_and_grad(flat, p)[1] for p in parts])
+            best[fuse], grads[fuse] = min(best[fuse], seconds), out
+    same = all(torch.equal(a.view(torch.int32), b.view(torch.int32)) for a, b in zip(grads[True], grads[False]))
+    fused, plain = (1000 * best[f] / steps for f in (True, False))
+    print(
+        f"ensemble BPTT step (3 seeds, minibatches of 32, {steps} steps), best of 5: {fused:.2f} ms with each "
+        f"backward step's elementwise ops in one call vs {plain:.2f} ms as torch's three: {plain / fused:.2f}x faster; "
+        f"gradients {'bit for bit the same' if same else 'DIFFERENT'}",
+        flush=True,
+    )
+
+
 def main(
     batch: int, steps: int, repeats: int, n_rollouts: int, threads: int, weights: str | None, n_teacher: int
 ) -> None:
@@ -126,6 +159,8 @@ def main(
         f"{general / time_major:.1f}x faster; {'bit for bit the same' if same else 'DIFFERENT'}",
         flush=True,
     )
+
+    ensemble_backward(reg, task, data, epoch)
 
     # closed loop: a trained visual-target network (a table2 run's weights) if given
     if weights:

@@ -260,3 +260,27 @@ def test_what_the_ensemble_does_not_train_is_refused(visual_set, visual):
     assert "not the logistic recurrence" in str(sequences_ensemble_reason(cfg, [doubled]))
     with pytest.raises(ValueError, match="unknown blocks"):
         train_sequences_ensemble(two, visual_set, cfg.model_copy(update={"layer_lr": {"a->b": 2.0}}), [0, 1])
+
+
+def test_the_fused_backward_step_is_torchs_three_ops_bit_for_bit(visual):
+    """On the CPU a backward step's (g + carry) · h · (1 − h) is one numba call; its
+    gradients are those of torch's add_, mul_, mul_ bit for bit, with seeds of other
+    lengths (a step's live seeds a prefix) and a seed alone at the tail."""
+    from callosum.framework.learn.ensemble_bptt import RecurrenceKernel
+    from callosum.framework.learn.ensemble_kernels import pack
+
+    models = [built("fully-segregated", visual, seed) for seed in SEEDS]
+    kernel = RecurrenceKernel(models)
+    flat = pack(kernel, models)
+    gen = torch.Generator().manual_seed(3)
+    batches = []
+    for steps in (23, 17, 9):  # one size B, three lengths: live prefixes 3, 2, 1
+        x = torch.randn(steps, 16, kernel.n_inputs, generator=gen)
+        y = torch.randn(steps, 16, kernel.n_outputs, generator=gen)
+        w = torch.rand(steps, 16, kernel.n_outputs, generator=gen)
+        batches.append((x, y, w, torch.tensor(1.0 / w.numel())))
+    grads = []
+    for fuse in (True, False):
+        kernel.fuse = fuse
+        grads.append(kernel.sums_and_grad(flat, batches)[1].clone())
+    assert grads[0].abs().sum() > 0 and torch.equal(grads[0].view(torch.int32), grads[1].view(torch.int32))

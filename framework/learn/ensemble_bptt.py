@@ -36,6 +36,7 @@ import copy
 from dataclasses import dataclass
 from typing import Any, Sequence, cast
 
+import numba as nb
 import torch
 
 from callosum.framework.capabilities import LogisticRecurrentNetwork, RecurrentNetwork
@@ -131,6 +132,7 @@ class RecurrenceKernel:
         self.position = torch.zeros(self.n_params, dtype=torch.long)
         placed = order < self.n_params
         self.position[order[placed]] = torch.nonzero(placed).squeeze(1)
+        self.fuse = True  # on the CPU, a backward step's elementwise ops in one call (_pre_activation)
         self.h0 = model.initial_state(1)[0].detach().clone()  # type: ignore[operator]  # nn.Module types attributes as Tensor | Module
 
     @staticmethod
@@ -291,7 +293,7 @@ class RecurrenceKernel:
                 errors[s] = ((scale * w) * (2.0 * diff)).view(-1, self.n_outputs)  # autograd's order for Σ w·diff² / n
                 into = grad_hs[runs.index(seed.run)]
                 into[: x.shape[0], seed.index] = errors[s].mm(m.w_out[s]).view(*x.shape[:2], -1)
-            grad_pre = [self._backward(g, run) for g, run in zip(grad_hs, runs)]
+            grad_pre = [self._backward(g, run, self.fuse) for g, run in zip(grad_hs, runs)]
             grad = flat.new_zeros((flat.shape[0], len(self.position)))
             for s, g_err in errors.items():
                 seed, x = cast(Seed, seeds[s]), cast(tuple[torch.Tensor, ...], batches[s])[0]
@@ -308,11 +310,12 @@ class RecurrenceKernel:
             return sums, grad
 
     @staticmethod
-    def _backward(grad_hs: torch.Tensor, run: Run) -> torch.Tensor:
+    def _backward(grad_hs: torch.Tensor, run: Run, fuse: bool = True) -> torch.Tensor:
         """dL/d(pre-activation) (T, n, B, H) of a run, in place of ``grad_hs`` (dL/dh), step
         by step back in time as LogisticRecurrence.backward: (g + carry) · h · (1 − h),
         carry = that · w_rec (each step's live seeds only: their steps past their own
-        are never read)."""
+        are never read). On the CPU (``fuse``) the three elementwise ops of a step are one
+        call of :func:`_pre_activation`, the same float32 ops in the same order."""
         hs = run.states[1:]
         complement = 1.0 - hs
         carry = torch.zeros_like(hs[0])
@@ -320,9 +323,14 @@ class RecurrenceKernel:
         n = len(run.seeds)
         live = {k: (carry[:k], run.w_back[:k]) for k in set(run.live) if k < n}
         lone = (carry[0], run.w_back[0])  # a live seed alone: serial's own product
+        fused = fuse and grad_hs.device.type == "cpu" and all(a.is_contiguous() for a in (grad_hs, hs, complement))
+        arrays = tuple(a.numpy() for a in (grad_hs, carry, hs, complement)) if fused else ()
         for t in range(len(run.live) - 1, -1, -1):
             k = run.live[t]
-            if k == n:
+            if fused:
+                _pre_activation(*arrays, t, k)  # type: ignore[call-arg]  # numba's Dispatcher stub
+                step = g[t] if k == n else g[t][:k]
+            elif k == n:
                 step = g[t].add_(carry).mul_(h[t]).mul_(c[t])
             else:
                 step = g[t][:k].add_(live[k][0]).mul_(h[t][:k]).mul_(c[t][:k])
@@ -335,3 +343,15 @@ class RecurrenceKernel:
             else:
                 torch.bmm(step, live[k][1], out=live[k][0])
         return grad_hs
+
+
+@nb.njit(cache=True)
+def _pre_activation(g, carry, h, c, t, k):  # type: ignore[no-untyped-def]
+    """g[t, :k] ← ((g[t, :k] + carry[:k]) · h[t, :k]) · c[t, :k] in place: torch's
+    ``add_``, ``mul_``, ``mul_`` of a backward step, element by element in float32 (each
+    op rounded as torch rounds it; no product is added to, so none can fuse), one
+    call instead of three dispatches."""
+    for s in range(k):
+        for b in range(g.shape[2]):
+            for j in range(g.shape[3]):
+                g[t, s, b, j] = ((g[t, s, b, j] + carry[s, b, j]) * h[t, s, b, j]) * c[t, s, b, j]
