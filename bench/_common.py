@@ -45,6 +45,17 @@ def timed(fn: Callable[[], Any]) -> tuple[Any, float]:
     return result, time.perf_counter() - t0
 
 
+def alternating(fns: list[Callable[[], Any]], repeats: int) -> list[tuple[Any, float]]:
+    """Each fn's last result and its least wall seconds over ``repeats`` rounds, the fns
+    called in turn each round: a before/after pair on a machine whose speed drifts."""
+    out: list[tuple[Any, float]] = [(None, float("inf"))] * len(fns)
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            result, seconds = timed(fn)
+            out[i] = (result, min(out[i][1], seconds))
+    return out
+
+
 def median(xs: list[float]) -> float:
     return float(statistics.median(xs))
 

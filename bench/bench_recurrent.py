@@ -19,7 +19,7 @@ import argparse
 import numpy as np
 import torch
 
-from _common import median, times, timed
+from _common import alternating, median, times, timed
 from callosum.framework.configs import RolloutConfig, SequenceConfig, TrainingConfig
 from callosum.framework.learn.datasets import teacher_dataset
 from callosum.framework.learn.sequences import TeacherSequences, sequence_loss
@@ -74,14 +74,14 @@ def ensemble_backward(reg, task, data: TeacherSequences, epoch: list[np.ndarray]
     parts = [
         [(b.x, b.y, b.w, loss_scale(b)[1]) for b in map(data.batch, epoch[3 * k : 3 * k + 3])] for k in range(steps)
     ]
-    best, grads = {True: np.inf, False: np.inf}, {}
-    for _ in range(5):
-        for fuse in (True, False):
-            kernel.fuse = fuse
-            out, seconds = timed(lambda: [kernel.sums_and_grad(flat, p)[1] for p in parts])
-            best[fuse], grads[fuse] = min(best[fuse], seconds), out
-    same = all(torch.equal(a.view(torch.int32), b.view(torch.int32)) for a, b in zip(grads[True], grads[False]))
-    fused, plain = (1000 * best[f] / steps for f in (True, False))
+
+    def step(fuse: bool):
+        kernel.fuse = fuse
+        return [kernel.sums_and_grad(flat, p)[1].clone() for p in parts]
+
+    (with_call, fused), (with_ops, plain) = alternating([lambda: step(True), lambda: step(False)], 5)
+    same = all(torch.equal(a.view(torch.int32), b.view(torch.int32)) for a, b in zip(with_call, with_ops))
+    fused, plain = 1000 * fused / steps, 1000 * plain / steps
     print(
         f"ensemble BPTT step (3 seeds, minibatches of 32, {steps} steps), best of 5: {fused:.2f} ms with each "
         f"backward step's elementwise ops in one call vs {plain:.2f} ms as torch's three: {plain / fused:.2f}x faster; "
@@ -118,15 +118,9 @@ def main(
     _, computed = timed(lambda: [data._computed(ids, None, settle=True) for ids in epoch])
     _, filled = timed(data._store)
     _, stored = timed(lambda: [data._stored(ids, settle=True) for ids in epoch])
-    runs = [
-        (
-            timed(lambda: [data._gathered(ids) for ids in epoch]),
-            timed(lambda: [data._padded(ids, None) for ids in epoch]),
-        )
-        for _ in range(5)
-    ]
-    (gathered, time_major), (padded, general) = runs[0][0], runs[0][1]
-    time_major, general = min(r[0][1] for r in runs), min(r[1][1] for r in runs)  # best of 5, alternating
+    (gathered, time_major), (padded, general) = alternating(
+        [lambda: [data._gathered(ids) for ids in epoch], lambda: [data._padded(ids, None) for ids in epoch]], 5
+    )
     same = all(
         torch.equal(a.view(torch.int32), b.view(torch.int32))
         for g, p in zip(gathered, padded)

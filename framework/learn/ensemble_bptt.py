@@ -319,12 +319,13 @@ class RecurrenceKernel:
         hs = run.states[1:]
         complement = 1.0 - hs
         carry = torch.zeros_like(hs[0])
-        g, h, c = (a.unbind(0) for a in (grad_hs, hs, complement))
+        fused = fuse and grad_hs.device.type == "cpu" and all(a.is_contiguous() for a in (grad_hs, hs, complement))
+        arrays = tuple(a.numpy() for a in (grad_hs, carry, hs, complement)) if fused else ()
+        g = grad_hs.unbind(0)
+        h, c = ((), ()) if fused else (hs.unbind(0), complement.unbind(0))  # torch's ops alone read them
         n = len(run.seeds)
         live = {k: (carry[:k], run.w_back[:k]) for k in set(run.live) if k < n}
         lone = (carry[0], run.w_back[0])  # a live seed alone: serial's own product
-        fused = fuse and grad_hs.device.type == "cpu" and all(a.is_contiguous() for a in (grad_hs, hs, complement))
-        arrays = tuple(a.numpy() for a in (grad_hs, carry, hs, complement)) if fused else ()
         for t in range(len(run.live) - 1, -1, -1):
             k = run.live[t]
             if fused:

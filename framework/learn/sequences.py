@@ -176,7 +176,7 @@ class TeacherSequences:
         steps = np.arange(int(n.max()))[:, None]
         rows = store.starts[units][None, :] + np.minimum(steps, n[None, :] - 1)  # (T, B)
         or_padding = np.where(steps < n[None, :], rows, len(store.y_batch) - 1)  # past its end: the padding row
-        # np.take: C-ordered (T, B, ·) like fancy indexing, several times faster
+        # np.take: C-ordered (T, B, ·) like fancy indexing, and faster (bench/README.md)
         gather = lambda a, at: torch.from_numpy(np.take(a, at, axis=0))  # noqa: E731
         return Batch(gather(store.x, rows), gather(store.y_batch, or_padding), gather(store.w_batch, or_padding))
 
@@ -226,7 +226,7 @@ class TeacherSequences:
         steps = np.arange(int(n.max()))
         padding = steps[None, :] >= n[:, None]
         rows = store.starts[trajectories, None] + skip + np.minimum(steps[None, :], n[:, None] - 1)
-        x, y, w = (np.take(a, rows, axis=0) for a in (store.x, store.y, store.w))  # as a[rows], faster
+        x, y, w = (np.take(a, rows, axis=0) for a in (store.x, store.y, store.w))  # as a[rows]
         return x, np.where(padding[..., None], 0.0, y), np.where(padding[..., None], 0.0, w)
 
     def _computed(
