@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from callosum.framework.contracts import as_problems, problem_arrays
+from callosum.framework.store.cores import borrowing
 from callosum.framework.drive.protocol import (
     evaluation_problems,
     outcome_metrics,
@@ -34,7 +35,7 @@ from callosum.framework.store.metric import Metric
 from callosum.framework.study import RunSpec
 
 if TYPE_CHECKING:
-    from callosum.framework.contracts import Problems
+    from callosum.framework.contracts import Body, Problems, Task
     from callosum.framework.drive.rollout import Evaluation
     from callosum.framework.drive.trajectories import Trajectories
 
@@ -130,7 +131,7 @@ def evaluate_planner(ctx: RunContext) -> db.RunResult:
     problems = evaluation_problems(spec, body, task)
     stage(f"planning them with {spec.planner.name}")
     t0 = time.perf_counter()
-    with progress_bar(spec.evaluation.n, f"planning ({spec.planner.name})") as advance:
+    with progress_bar(spec.evaluation.n, f"planning ({spec.planner.name})") as advance, borrowing():
         traj = planner.plan(body, task, problems, progress=advance)
     plan_s = time.perf_counter() - t0
     stage(f"scoring {len(traj)} trajectories")
@@ -160,10 +161,8 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     assert spec.architecture is not None, f"run {spec.key} has no network to train"
     stage(f"training its {spec.architecture.name} network (or loading it from the cache)")
 
-    def plan_ahead() -> None:  # its row trains in another worker: this run's evaluation reference meanwhile
-        assert spec.planner is not None
-        stage(f"its row trains elsewhere: planning its reference paths with {spec.planner.name} meanwhile")
-        planner_reference(spec, body, task, evaluation_problems(spec, body, task))
+    def plan_ahead(free: Callable[[], bool]) -> None:
+        plan_row_ahead(spec, ctx.row, body, task, free)
 
     train_row_first(ctx, plan_ahead if spec.planner is not None else None)
     net = scored_network(
@@ -210,7 +209,25 @@ def train_and_evaluate(ctx: RunContext) -> db.RunResult:
     return db.RunResult(metrics=metrics, artifacts=artifacts)
 
 
-def train_row_first(ctx: RunContext, while_waiting: Callable[[], None] | None = None) -> None:
+def plan_row_ahead(
+    spec: RunSpec, row: tuple[RunSpec, ...], body: Body, task: Task, free: Callable[[], bool]
+) -> list[str]:
+    """While ``spec``'s row trains in another worker: the evaluation references (cached)
+    of ``spec``, then of the row's other runs, last first (the trainer evaluates from
+    the first on), until ``free()`` says the row is trained; the keys planned, in order."""
+    assert spec.planner is not None
+    stage(f"its row trains elsewhere: planning its row's reference paths with {spec.planner.name} meanwhile")
+    planned = []
+    for other in (spec, *reversed([r for r in row if r.key != spec.key])):
+        planner_reference(other, body, task, evaluation_problems(other, body, task))
+        planned.append(other.key)
+        if free():
+            return planned
+    stage(f"{len(planned)} reference paths planned; waiting for its row, its cores lent to the planner training it")
+    return planned
+
+
+def train_row_first(ctx: RunContext, while_waiting: Callable[[Callable[[], bool]], None] | None = None) -> None:
     """Where the run's network trains in a seed ensemble (:mod:`~callosum.framework.learn.ensemble_runs`),
     train its row (its own seed alone when it has none) into the cache, on the study's
     device; the run then takes its network from the cache (``while_waiting``: called

@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from callosum.framework.cli import app
-from callosum.framework.store import cache, results
+from callosum.framework.store import cache, cores, locks, results
 
 NET_STUDY = """\
 name = "nocache"
@@ -106,7 +106,7 @@ def test_clear_takes_partial_entries_and_keeps_one_being_built(own_cache) -> Non
     assert "partial" in invoke("cache", "ls").output
     build("network", 2.0)
     (busy,) = [e for e in cache.entries(own_cache) if e.kind == "network"]
-    with cache._build_lock(own_cache / f"{busy.stem}.lock"):  # a builder at work on it
+    with locks.file_lock(own_cache / f"{busy.stem}.lock"):  # a builder at work on it
         removed, kept = cache.clear(own_cache)
     assert sorted(e.kind for e in removed) == ["cmap", "teacher"] and [e.stem for e in kept] == [busy.stem]
     assert [e.stem for e in cache.entries(own_cache)] == [busy.stem]
@@ -152,31 +152,69 @@ def test_run_no_cache_rebuilds_maps_teacher_sets_and_networks(tmp_path, own_cach
     assert reached == first[first.name == "reached"]["value"].tolist()  # deterministic rebuilds
 
 
-def test_a_build_lock_held_elsewhere_lets_the_waiter_work_first(tmp_path) -> None:
-    """A row's lock held by another builder: the waiter's own work runs once, then it
-    waits for the lock; a free lock is taken at once, without it."""
+def test_a_build_lock_held_elsewhere_lets_the_waiter_work_first(tmp_path, monkeypatch) -> None:
+    """A row's lock held by another builder: the waiter's own work runs once, told that
+    the lock is not free yet; then it waits, lending its threads (a marker while it
+    blocks, gone once it holds the lock). A free lock is taken at once, without either."""
     import threading
 
     held, release, order = threading.Event(), threading.Event(), []
+    monkeypatch.setattr(cores, "default_folder", lambda: tmp_path / "cores")
+
+    def lending() -> int:
+        return len(list((tmp_path / "cores").glob("*.lent")))
 
     def builder() -> None:
         with cache.build_lock("ensemble", {"row": 1}, tmp_path):
             held.set()
             release.wait(10)
-            order.append("built")
+            deadline = time.monotonic() + 10
+            while not lending() and time.monotonic() < deadline:  # the waiter blocks on the lock now
+                time.sleep(0.01)
+            order.append(f"built, {lending()} lending")
 
     other = threading.Thread(target=builder)
     other.start()
     held.wait(10)
 
-    def meanwhile() -> None:
-        order.append("own work")
+    def meanwhile(free) -> None:
+        order.append(f"own work, free: {free()}")
         release.set()
 
     with cache.build_lock("ensemble", {"row": 1}, tmp_path, while_waiting=meanwhile):
-        order.append("locked")
+        order.append(f"locked, {lending()} lending")
     other.join(10)
-    assert order == ["own work", "built", "locked"]
-    with cache.build_lock("ensemble", {"row": 1}, tmp_path, while_waiting=lambda: order.append("again")):
+    assert order == ["own work, free: False", "built, 1 lending", "locked, 0 lending"]
+    with cache.build_lock("ensemble", {"row": 1}, tmp_path, while_waiting=lambda free: order.append("again")):
         pass
     assert "again" not in order
+
+
+def test_a_waiter_told_the_lock_is_free_holds_it_and_stops_waiting(tmp_path, monkeypatch) -> None:
+    import threading
+
+    monkeypatch.setattr(cores, "default_folder", lambda: tmp_path / "cores")
+
+    held, release, built, order = threading.Event(), threading.Event(), threading.Event(), []
+
+    def builder() -> None:
+        with cache.build_lock("ensemble", {"row": 2}, tmp_path):
+            held.set()
+            release.wait(10)
+        built.set()
+
+    other = threading.Thread(target=builder)
+    other.start()
+    held.wait(10)
+
+    def meanwhile(free) -> None:
+        order.append(free())
+        release.set()
+        built.wait(10)
+        order.append(free())
+
+    with cache.build_lock("ensemble", {"row": 2}, tmp_path, while_waiting=meanwhile):
+        order.append("locked")
+        assert not (tmp_path / "cores").exists()  # it never blocked, so it never lent
+    other.join(10)
+    assert order == [False, True, "locked"]

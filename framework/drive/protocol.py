@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 
 from callosum.framework.contracts import as_problems, problem_arrays
+from callosum.framework.store.cores import borrowing
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.drive.scoring import Scores, score
 from callosum.framework.seeds import evaluation_rng
@@ -80,7 +81,8 @@ def planner_reference(
     problems from elsewhere (``callosum evaluate --problems``)."""
 
     def plan() -> dict[str, np.ndarray]:
-        traj = spec.component("planner").plan(body, task, problems)
+        with borrowing():  # the threads of a worker waiting on a row's training, if any
+            traj = spec.component("planner").plan(body, task, problems)
         return {"steps": traj.steps, "reached": score(body, task, problems, traj).outcome == "reached"}
 
     if not cache:

@@ -23,6 +23,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from callosum.framework.contracts import as_problems, problem_arrays
+from callosum.framework.store.cores import borrowing
 from callosum.framework.store.cache import cached_arrays
 from callosum.framework.progress import progress_bar
 from callosum.framework.seeds import dataset_rng
@@ -175,7 +176,8 @@ def _generate(body: Body, task: Task, planner: Planner, n: int, seed: int) -> di
     with progress_bar(n, "teacher trajectories") as advance:
         for lo in range(0, n, CHUNK):
             rows = slice(lo, min(lo + CHUNK, n))
-            traj = planner.plan(body, task, as_problems({k: v[rows] for k, v in problem_arrays(problems).items()}))
+            with borrowing():
+                traj = planner.plan(body, task, as_problems({k: v[rows] for k, v in problem_arrays(problems).items()}))
             parts.append(trajectory_samples(traj, hold[rows], lo))
             advance(rows.stop - lo)
     out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

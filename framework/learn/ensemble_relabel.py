@@ -20,6 +20,7 @@ import torch
 
 from callosum.framework.configs import RelabelConfig, RolloutConfig, TrainingConfig
 from callosum.framework.contracts import as_problems, problem_arrays
+from callosum.framework.store.cores import borrowing
 from callosum.framework.drive.trajectories import Trajectories
 from callosum.framework.learn.datasets import TeacherDataset
 from callosum.framework.learn.relabel import Branches, Relabelled, branch_points, continued
@@ -92,7 +93,8 @@ def plan_together(planner: Planner, body: Body, task: Task, batches: Sequence[Pr
     for end in ends.tolist():
         while planned < end:
             chunk = as_problems({k: v[planned : planned + PLAN_CHUNK] for k, v in joined.items()})
-            chunks.append((planned, planner.plan(body, task, chunk)))
+            with borrowing():  # a worker waiting for this row lends its threads
+                chunks.append((planned, planner.plan(body, task, chunk)))
             planned += len(chunk["start"])
         chunks = [(lo, plan) for lo, plan in chunks if lo + len(plan) > start]  # those done with are dropped
         pieces = [

@@ -142,7 +142,7 @@ def train_row(
     planner: Planner | None = None,
     builder: ArchitectureBuilder | None = None,
     device: str = "cpu",
-    while_waiting: Callable[[], None] | None = None,
+    while_waiting: Callable[[Callable[[], bool]], None] | None = None,
 ) -> list[tuple[Network, list[Metric]]]:
     """Each run's trained network and training metrics, as
     :func:`~callosum.framework.learn.trained.trained_network` gives them: the runs whose

@@ -18,6 +18,7 @@ import numpy as np
 
 from callosum.framework.configs import RelabelConfig, RolloutConfig
 from callosum.framework.contracts import as_problems
+from callosum.framework.store.cores import borrowing
 from callosum.framework.drive.rollout import drive
 from callosum.framework.drive.scoring import score
 
@@ -146,5 +147,6 @@ def own_rollout_sequences(
     branches = branch_points(
         model, body, task, teacher_problems, rollout, cfg, settle=settle, teacher_ids=teacher_ids, rng=rng
     )
-    plan = planner.plan(body, task, branches.onward)
+    with borrowing():
+        plan = planner.plan(body, task, branches.onward)
     return continued(branches, plan, body, task, strict=bool(cfg.strict), target=target)

@@ -32,6 +32,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from callosum.framework.store.locks import file_lock, try_lock
 from callosum.framework.store.atomic import atomic_path
 
 CACHE_ENV = "CALLOSUM_CACHE"  # a folder: where the cache is, instead of the user's cache directory
@@ -107,7 +108,7 @@ def cached_arrays(
     """
     directory = Path(directory or cache_dir())
     record_path, array_path = _paths(directory, kind, meta)
-    with _build_lock(record_path.with_suffix(".lock")):
+    with file_lock(record_path.with_suffix(".lock")):
         refresh = _refresh_after()
         if record_path.exists() and refresh > float("-inf") and _built_at(record_path) < refresh:
             pass  # --no-cache: built before this command started, so rebuilt (and replaced)
@@ -123,37 +124,17 @@ def build_lock(
     kind: str,
     meta: dict[str, Any],
     directory: Path | None = None,
-    while_waiting: Callable[[], None] | None = None,
+    while_waiting: Callable[[Callable[[], bool]], None] | None = None,
 ) -> contextlib.AbstractContextManager[None]:
     """An exclusive lock named by ``kind`` and ``meta`` in the cache folder, for work that
     builds several entries at once (a row's networks): one process does it, the others
-    wait and then find the entries built. ``while_waiting``: called once, before waiting,
-    when another process holds the lock (work of the waiter's own that does not need
-    the entries)."""
+    wait and then find the entries built. ``while_waiting(free)``: called once, before
+    waiting, when another process holds the lock (work of the waiter's own that does not
+    need the entries); ``free()`` tells it whether the lock has come free since (and then
+    holds it), so that it can stop early. While it then waits, the waiter lends its
+    numba threads to the workers on this machine (:func:`~callosum.framework.store.cores.lending`)."""
     path = Path(directory or cache_dir()) / f"{kind}-{content_key(meta)}.lock"
-    return _build_lock(path, while_waiting)
-
-
-@contextlib.contextmanager
-def _build_lock(path: Path, while_waiting: Callable[[], None] | None = None):
-    """An exclusive advisory lock on ``path`` (POSIX); elsewhere, no lock."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
-        yield
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:  # held elsewhere
-            if while_waiting is not None:
-                while_waiting()
-            fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+    return file_lock(path, while_waiting, lend=True)
 
 
 def _build(
@@ -331,7 +312,7 @@ def clear(directory: Path | None = None, older_than_s: float | None = None) -> t
         if older_than_s is not None and entry.age_s(now) <= older_than_s:
             continue
         lock = directory / f"{entry.stem}.lock"
-        with _try_lock(lock) as held:
+        with try_lock(lock) as held:
             if not held:
                 busy.append(entry)
                 continue
@@ -345,26 +326,6 @@ def clear(directory: Path | None = None, older_than_s: float | None = None) -> t
             lock.unlink(missing_ok=True)
         removed.append(entry)
     return removed, busy
-
-
-@contextlib.contextmanager
-def _try_lock(path: Path):
-    """Yield True holding ``path``'s build lock, False when a builder holds it now."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
-        yield True
-        return
-    with open(path, "a") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 _UNITS = {"s": 1, "m": 60, "h": 3600, "d": 86400, "w": 7 * 86400}
