@@ -223,7 +223,7 @@ def plan_row_ahead(
         planned.append(other.key)
         if free():
             return planned
-    stage(f"{len(planned)} reference paths planned; waiting for its row, its cores lent to the planner training it")
+    stage(f"{len(planned)} reference paths planned; waiting for its row, its cores lent to the worker training it")
     return planned
 
 
