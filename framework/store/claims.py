@@ -88,7 +88,7 @@ def _dead(claim: ClaimRow, now: datetime, stale_after_s: float, watch: LockWatch
     if host == os.uname().nodename and pid.isdigit():
         if int(pid) == os.getpid():
             return claim.owner not in _LIVE_HERE
-        return not _process_alive(int(pid), started)
+        return not process_alive(int(pid), started)
     beat = _aware(claim.heartbeat_at)
     locked = watch.locked(beat.timestamp(), now.timestamp()) if watch is not None else 0.0
     return (now - beat).total_seconds() - locked >= stale_after_s
@@ -99,7 +99,7 @@ def _aware(moment: datetime) -> datetime:
     return moment if moment.tzinfo else moment.replace(tzinfo=timezone.utc)
 
 
-def _process_alive(pid: int, started: str = "") -> bool:
+def process_alive(pid: int, started: str = "") -> bool:
     """Is process ``pid`` running (not a zombie), and the one that started at ``started``
     (ticks since boot, as :func:`driver_id` wrote it) where that is known?"""
     try:

@@ -24,6 +24,8 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+from callosum.framework.store.claims import process_alive
+
 
 def default_folder() -> Path:
     """Where this machine's markers are: ``callosum-cores-UID`` in the temporary directory."""
@@ -64,21 +66,11 @@ def lent(folder: Path | None = None) -> int:
             continue
         if pid == os.getpid():
             continue
-        if not _alive(pid):
+        if not process_alive(pid):
             marker.unlink(missing_ok=True)
             continue
         total += max(0, threads)
     return total
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process: alive
-        return True
-    return True
 
 
 @contextlib.contextmanager
