@@ -237,13 +237,18 @@ def run_parts(
     return done
 
 
+def step_ms(name: str, d: dict, seeds: int) -> float:
+    """Milliseconds a minibatch step: one seed's for serial, all seeds' for an ensemble."""
+    return 1e3 * d["epoch_s"] / (d["steps"] if name == "serial" else d["steps"] // seeds)
+
+
 def print_table(done: dict[str, dict], seeds: int, setup: str) -> None:
     print("   (s)     all in   epochs    setup   ms/step   steps/seed   peak RSS training   RSS before")
     for name, d in done.items():
         per_seed = d["steps"] // seeds  # minibatch steps of one seed
-        step_ms = 1e3 * d["epoch_s"] / (d["steps"] if name == "serial" else per_seed)
         print(
-            f"  {name:>7} {d['seconds']:8.2f} {d['epoch_s']:8.2f} {d['seconds'] - d['epoch_s']:8.2f} {step_ms:9.2f}"
+            f"  {name:>7} {d['seconds']:8.2f} {d['epoch_s']:8.2f} {d['seconds'] - d['epoch_s']:8.2f}"
+            f" {step_ms(name, d, seeds):9.2f}"
             f" {per_seed:12,} {d['peak_mb']:15.0f} MB {d['before_mb']:9.0f} MB"
         )
     print(
@@ -252,21 +257,37 @@ def print_table(done: dict[str, dict], seeds: int, setup: str) -> None:
     )
 
 
+def recurrent_teacher(specs: list) -> tuple[int, float]:
+    """The row's teacher set planned into the (fresh) cache: its samples and seconds."""
+    from callosum.framework.learn.trained import training_dataset
+
+    t0 = time.perf_counter()
+    body, task, planner = (specs[0].component(k) for k in ("body", "task", "planner"))
+    dataset = training_dataset(specs[0], body, task, planner)
+    return len(dataset), time.perf_counter() - t0
+
+
+def speed_index(repeats: int = 3) -> tuple[float, float]:
+    """This machine's speed now, the yardstick of whole-table walls measured on different
+    days (bench/time_study.py): seconds planning the Fig. 16 row's 3,000 teacher
+    trajectories and ms a step of its 3-seed ensemble (best of ``repeats``), exactly
+    ``--row fig16 --parts ensemble --repeats 3``'s figures."""
+    specs, _ = recurrent_row(3, 3000, 3)
+    with fresh_cache(), tempfile.TemporaryDirectory() as tmp:
+        _, teacher_s = recurrent_teacher(specs)
+        done = run_parts(["ensemble"], repeats, tmp, 3, 3000, 3, ["--row", "fig16"])
+    return teacher_s, step_ms("ensemble", done["ensemble"], 3)
+
+
 def recurrent_main(seeds: int, trajectories: int, epochs: int, parts: list[str], repeats: int) -> None:
     """The Fig. 16 row, serial against the ensemble (see the module docstring)."""
     import torch
 
-    from callosum.framework.learn.trained import training_dataset
-
     specs, cfg = recurrent_row(seeds, trajectories, epochs)
     assert cfg.sequence is not None
     with fresh_cache(), tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        body, task, planner = (specs[0].component(k) for k in ("body", "task", "planner"))
-        dataset = training_dataset(specs[0], body, task, planner)
-        print(
-            f"teacher set: {trajectories:,} trajectories, {len(dataset):,} samples ({time.perf_counter() - t0:.1f} s)"
-        )
+        samples, teacher_s = recurrent_teacher(specs)
+        print(f"teacher set: {trajectories:,} trajectories, {samples:,} samples ({teacher_s:.1f} s)")
         print(
             f"row: {FIG16} x {seeds} seeds, {epochs} epochs, minibatches of {cfg.sequence.batch}, lr decay "
             f"{cfg.lr_decay}, idle weight {cfg.sequence.idle_weight}, still-idle teacher; one torch thread, a fresh "
@@ -369,12 +390,15 @@ if __name__ == "__main__":
         "--repeats", type=int, default=1, help="run each part this many times, alternating; keep the fastest"
     )
     p.add_argument("--relabel", type=int, default=0, help="p2p: the recipe's relabel rounds on this many tasks each")
+    p.add_argument("--speed-index", action="store_true", help="print speed_index()'s two figures as JSON")
     p.add_argument("--part", choices=PARTS + RECURRENT_PARTS[1:], help=argparse.SUPPRESS)
     p.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     a = p.parse_args()
     recurrent = a.row == "fig16"
     n_seeds = a.seeds if a.seeds is not None else (3 if recurrent else 6)
-    if a.part:
+    if a.speed_index:
+        print(json.dumps(speed_index()))
+    elif a.part:
         if recurrent:
             recurrent_part(a.part, n_seeds, a.trajectories, a.epochs, a.out)
         else:
