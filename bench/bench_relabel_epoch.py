@@ -4,7 +4,9 @@ the way it was done before, in the same run, on the row's sizes.
 1. An epoch's shuffle of every seed (``ensemble_pairs.draw_epoch``): each seed's
    training rows as rows of the shared store and their loss weights, kept from epoch to
    epoch, so a shuffle is a permutation and two gathers; before, every epoch searched
-   the seed's segments for every row and gathered three times. Six seeds, the p2p row's
+   the seed's segments for every row and gathered three times; and the kept rows
+   gathered with ``at[order]`` (advanced indexing, the code before ``index_select``,
+   whose kernel for one index tensor is 5-6x slower). Six seeds, the p2p row's
    2.7 million teacher rows (a seed's training rows ~2.4 million), random rows (the
    gathers do not care what the rows hold). The two plans must be equal.
 2. A relabelling round's new sequences (``relabel.continued``, the scoring of the
@@ -60,6 +62,21 @@ def searched_draw(rows, live, generators, batch):
     return index, weight
 
 
+def indexed_draw(rows, live, generators, batch):
+    """The kept rows' shuffle gathered by advanced indexing (the code before): the same
+    draws and rows as ``draw_epoch``."""
+    n_seeds = len(rows.train)
+    steps = max(math.ceil(len(rows.train[s]) / batch) for s in live)
+    index = torch.zeros((n_seeds, steps * batch), dtype=torch.int32)
+    weight = torch.zeros((n_seeds, steps * batch))
+    for s in live:
+        order = torch.randperm(len(rows.train[s]), generator=generators[s])
+        at, w = rows.training_rows(s)
+        index[s, : len(order)] = at[order]
+        weight[s, : len(order)] = w[order]
+    return index, weight
+
+
 def main(repeats: int) -> None:
     from test_relabel_continued import case, merged_by_sort
 
@@ -72,9 +89,15 @@ def main(repeats: int) -> None:
     new = draw_epoch(rows, live, gens(), BATCH, torch.device("cpu"))
     old = searched_draw(rows, live, gens(), BATCH)
     assert torch.equal(new.index, old[0]) and torch.equal(new.weight, old[1]), "the shuffles differ"
+    indexed = indexed_draw(rows, live, gens(), BATCH)
+    assert torch.equal(new.index, indexed[0]) and torch.equal(new.weight, indexed[1]), "the shuffles differ"
     ours = min(times(lambda: draw_epoch(rows, live, gens(), BATCH, torch.device("cpu")), repeats))
     before = min(times(lambda: searched_draw(rows, live, gens(), BATCH), repeats))
-    print(f"an epoch's shuffle of {SEEDS} seeds: {ours:.2f} s against {before:.2f} s searched: {before / ours:.1f}x")
+    gathered = min(times(lambda: indexed_draw(rows, live, gens(), BATCH), repeats))
+    print(
+        f"an epoch's shuffle of {SEEDS} seeds: {ours:.2f} s against {gathered:.2f} s gathered by advanced "
+        f"indexing ({gathered / ours:.1f}x) and {before:.2f} s searched ({before / ours:.1f}x)"
+    )
 
     branches, plan = case(np.random.default_rng(1), n=18_000, width=140, joints=4)
     good = np.random.default_rng(2).random(len(plan)) < 0.9
@@ -92,7 +115,7 @@ def main(repeats: int) -> None:
     slow = min(times(lambda: merged_by_sort(branches, plan, good, "delta"), repeats))
     print(f"one seed's relabelled sequences (18,000): {fast:.2f} s against {slow:.2f} s sorted: {slow / fast:.1f}x")
     print(
-        f"relabel epoch costs: shuffle {before / ours:.1f}x, sequences {slow / fast:.1f}x faster "
+        f"relabel epoch costs: shuffle {gathered / ours:.1f}x (the code before), sequences {slow / fast:.1f}x faster "
         "than before; shuffles and sequences identical"
     )
 

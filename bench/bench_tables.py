@@ -271,8 +271,12 @@ def speed_index(repeats: int = 3) -> tuple[float, float]:
     """This machine's speed now, the yardstick of whole-table walls measured on different
     days (bench/time_study.py): seconds planning the Fig. 16 row's 3,000 teacher
     trajectories and ms a step of its 3-seed ensemble (best of ``repeats``), exactly
-    ``--row fig16 --parts ensemble --repeats 3``'s figures."""
+    ``--row fig16 --parts ensemble --repeats 3``'s figures. A few trajectories are planned
+    first, untimed: the planner's numba kernels are compiled on their first use on a
+    machine (~45 s, then loaded from numba's disk cache), which is not the machine's speed."""
     specs, _ = recurrent_row(3, 3000, 3)
+    with fresh_cache():
+        recurrent_teacher(recurrent_row(3, 20, 3)[0])
     with fresh_cache(), tempfile.TemporaryDirectory() as tmp:
         _, teacher_s = recurrent_teacher(specs)
         done = run_parts(["ensemble"], repeats, tmp, 3, 3000, 3, ["--row", "fig16"])
