@@ -5,10 +5,10 @@ the way it was done before, in the same run, on the row's sizes.
    training rows as rows of the shared store and their loss weights, kept from epoch to
    epoch, so a shuffle is a permutation and two gathers; before, every epoch searched
    the seed's segments for every row and gathered three times; and the kept rows
-   gathered with ``at[order]`` (advanced indexing, the code before ``index_select``,
-   whose kernel for one index tensor is 5-6x slower). Six seeds, the p2p row's
+   gathered with ``at[order]`` (advanced indexing, the code before ``index_select``).
+   Six seeds, the p2p row's
    2.7 million teacher rows (a seed's training rows ~2.4 million), random rows (the
-   gathers do not care what the rows hold). The two plans must be equal.
+   gathers do not care what the rows hold). The three plans must be equal.
 2. A relabelling round's new sequences (``relabel.continued``, the scoring of the
    planner's continuations apart): every sample written at its place; before, the
    planner's trajectories were flattened by ``trajectory_samples`` and merged behind the
@@ -48,14 +48,18 @@ def fake_rows():
     return EnsembleRows(store, 8, w, ROWS, segments, train, [torch.arange(10)] * SEEDS, [1.0] * SEEDS, [], store)
 
 
+def empty_plan(rows, live, batch):
+    """A plan's zeroed row numbers and weights (seeds, steps · batch)."""
+    steps = max(math.ceil(len(rows.train[s]) / batch) for s in live)
+    shape = (len(rows.train), steps * batch)
+    return torch.zeros(shape, dtype=torch.int32), torch.zeros(shape)
+
+
 def searched_draw(rows, live, generators, batch):
     """The shuffle as it was drawn before (the baseline): all seeds' orders first, then
     per seed a search of its segments and three gathers."""
-    n_seeds = len(rows.train)
     orders = {s: rows.train[s][torch.randperm(len(rows.train[s]), generator=generators[s])] for s in live}
-    steps = max(math.ceil(len(o) / batch) for o in orders.values())
-    index = torch.zeros((n_seeds, steps * batch), dtype=torch.int32)
-    weight = torch.zeros((n_seeds, steps * batch))
+    index, weight = empty_plan(rows, live, batch)
     for s, order in orders.items():
         index[s, : len(order)] = rows.x_index(s, order)
         weight[s, : len(order)] = rows.w[s][order]
@@ -65,10 +69,7 @@ def searched_draw(rows, live, generators, batch):
 def indexed_draw(rows, live, generators, batch):
     """The kept rows' shuffle gathered by advanced indexing (the code before): the same
     draws and rows as ``draw_epoch``."""
-    n_seeds = len(rows.train)
-    steps = max(math.ceil(len(rows.train[s]) / batch) for s in live)
-    index = torch.zeros((n_seeds, steps * batch), dtype=torch.int32)
-    weight = torch.zeros((n_seeds, steps * batch))
+    index, weight = empty_plan(rows, live, batch)
     for s in live:
         order = torch.randperm(len(rows.train[s]), generator=generators[s])
         at, w = rows.training_rows(s)

@@ -250,8 +250,8 @@ def draw_epoch(
     for s in live:  # one seed at a time: one shuffle held at once
         order = torch.randperm(n_rows[s], generator=generators[s])
         at, w = rows.training_rows(s)
-        # index_select, not at[order]: the same rows, 5-6x faster (advanced indexing's
-        # general kernel), ~0.9 s of a 6-seed Table 1 epoch's ~5.5 s
+        # index_select, not at[order]: the same rows, several times faster than advanced
+        # indexing's general kernel (bench/bench_relabel_epoch.py times the shuffle both ways)
         torch.index_select(at, 0, order, out=index[s, : n_rows[s]])
         weight[s, : n_rows[s]] = w.index_select(0, order.to(w.device)).to(device)
         count[:, s] = (n_rows[s] - torch.arange(steps) * batch).clamp(0, batch).float()
