@@ -25,9 +25,10 @@ def main(n_goals: int = 20, seed: int = 0) -> None:
     goals = [int(c) for c in cells if free[c]][:n_goals]
     w = Work(free.size)
     r = cmap.resolution
+    links = NK.links_of(free, r)
 
     def numba_bfs(c: int) -> None:
-        NK.wavefront(free, np.array([c]), 1, w.entry, w.tag(), r, w.value, w.stamp, w.queue, False)
+        NK.wavefront(links, np.array([c]), 1, w.entry, w.tag(), r, w.value, w.stamp, w.queue, False)
 
     numba_s, numpy_s, same = [], [], True
     times(lambda: numba_bfs(goals[0]), 0, warmup=1)  # load / compile

@@ -70,7 +70,6 @@ class NF1OneArmPlanner(NF1Planner):
         cfg = self.config
         grid = K.grid_of(config_space_map(body, cfg.resolution))
         r = grid.r
-        free = grid.free.reshape((r,) * 4)
         cells = np.clip(np.floor((starts - grid.lo) / grid.width).astype(np.int64), 0, r - 1)
         geom, steps = K.geometry_of(body), K.Steps(cfg.eta, cfg.cell_step, cfg.max_steps)
         touch = K.Touch(EMPTY_FIELDS, EMPTY_INDEX, body.config.sensor_radius, 0.0, 1)
@@ -81,10 +80,7 @@ class NF1OneArmPlanner(NF1Planner):
         slices, group = np.unique(np.where(idle, cells, -1), axis=0, return_inverse=True)
         for g, key in enumerate(slices):
             members = np.flatnonzero(group.ravel() == g)
-            window = tuple(slice(int(c), int(c) + 1) if c >= 0 else slice(None) for c in key)
-            masked = np.zeros_like(free)
-            masked[window] = free[window]
-            sub = K.Grid(np.ascontiguousarray(masked.ravel()), grid.lo, grid.width, r)
+            sub = K.sliced(grid, key)
             arcs = np.full(len(members), np.nan)
             threads = numba.get_num_threads()
             plans = K.plan_batch(starts[members], goals[members], arcs, sub, geom, touch, steps, threads)

@@ -10,6 +10,7 @@ import numpy as np
 
 from callosum.framework.plan.cmaps import ConfigSpaceMap, config_space_map
 from callosum.framework.store.cache import cached_array
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.grid import links_of
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.touch import touch_fields
 from callosum.plugins.two_arm_planar.touch import N_SIDES, PER_SIDE, sensor_mask
 
@@ -73,7 +74,9 @@ def touch_data(body: Body, resolution: int) -> TouchData:
     index = np.where(plannable, np.cumsum(plannable) - 1, -1).astype(np.int32)
 
     def build() -> np.ndarray:
-        fields, overflow = touch_fields(free, bits, index, int(plannable.sum()), resolution, n_sensors)
+        fields, overflow = touch_fields(
+            links_of(free, resolution), bits, index, int(plannable.sum()), resolution, n_sensors
+        )
         if overflow.any():
             raise ValueError(f"NF1 values above 254 for sensors {np.flatnonzero(overflow).tolist()}")
         return fields

@@ -4,7 +4,7 @@ They hard-code its four joints (cells are flat indices into the r⁴ grid) and c
 numba geometry (``two_arm_planar.kernels``, ``two_arm_planar.touch``) directly: this is
 why they live in the body's package, not with the generic planners. One module per job:
 
-- :mod:`.grid` — the safe-cell map (:class:`Grid`) and its cell arithmetic;
+- :mod:`.grid` — the safe-cell map (:class:`Grid`, each cell's free neighbours with it) and its cell arithmetic;
 - :mod:`.visibility` — the body's collision geometry (:class:`Geometry`) and lines of sight;
 - :mod:`.wavefront` — NF1 values, the fixed-order descent, the cell path to a goal posture,
   and the per-thread :class:`Work` arrays;
@@ -20,7 +20,7 @@ callee in another module: after changing one of these modules, delete the ``*.nb
 """
 
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.batching import plan_batch, plan_one
-from callosum.plugins.two_arm_planar.planners.nf1_kernels.grid import Grid, cell, centre, grid_of
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.grid import Grid, cell, centre, grid_of, links_of, sliced
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.smoothing import Steps, smooth
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.status import (
     BUDGET,
@@ -48,6 +48,7 @@ from callosum.plugins.two_arm_planar.planners.nf1_kernels.visibility import (
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.wavefront import (
     Work,
     descend,
+    level,
     posture_path,
     wavefront,
     work_arrays,
@@ -72,12 +73,15 @@ __all__ = [
     "descend",
     "geometry_of",
     "grid_of",
+    "level",
+    "links_of",
     "joined",
     "linked_cells",
     "nearest_touch_goals",
     "plan_batch",
     "plan_one",
     "posture_path",
+    "sliced",
     "smooth",
     "touch_fields",
     "touch_path",

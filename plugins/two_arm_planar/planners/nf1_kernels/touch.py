@@ -12,7 +12,7 @@ from callosum.plugins.two_arm_planar.kernels import CONTACT_EPS, forward_point_a
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.grid import centre
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.status import NO_START_CELL, OK, UNREACHABLE
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.visibility import joined, linked_cells
-from callosum.plugins.two_arm_planar.planners.nf1_kernels.wavefront import descend, wavefront
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.wavefront import descend, level, wavefront
 from callosum.plugins.two_arm_planar.touch import (
     WORD_BITS,
     arc_frame,
@@ -42,19 +42,16 @@ def touch_path(start, arc, sensor, tag, grid, geom, touch, work, final, scratch)
     n_start = linked_cells(start, grid, geom, pts, x, cen, cand)
     if n_start == 0:
         return 0, NO_START_CELL, -1
-    index, field, value, stamp = touch.index, touch.fields, work.value, work.stamp
-    for c in range(index.shape[0]):  # unpack this sensor's field into the tagged work arrays
-        if index[c] >= 0 and field[sensor, index[c]] != 255:
-            stamp[c] = tag
-            value[c] = field[sensor, index[c]]
-    best = -1
+    field, index = touch.fields[sensor], touch.index
+    best, best_value = -1, -1
     for e in range(n_start):
         c = cand[e]
-        if stamp[c] == tag and (best < 0 or value[c] < value[best]):
-            best = c
+        v = level(c, tag, work.value, work.stamp, field, index)
+        if v >= 0 and (best < 0 or v < best_value):
+            best, best_value = c, v
     if best < 0:
         return 0, UNREACHABLE, -1
-    n_cells = descend(best, tag, grid.r, value, stamp, work.path)
+    n_cells = descend(best, tag, grid.r, work.value, work.stamp, field, index, work.path)
     touch_cell = work.path[n_cells - 1]
     centre(touch_cell, grid, final)
     adjust_touch(final, arc, sensor, grid, geom, touch, pts, x, cen)
@@ -127,14 +124,14 @@ def nearest_touch_goals(starts, arcs, cells, offsets, grid, geom, touch):
 
 
 @nb.njit(cache=True, parallel=True)
-def touch_fields(free, touch_bits, index, n_index, r, n_sensors):
+def touch_fields(links, touch_bits, index, n_index, r, n_sensors):
     """One NF1 field per sensor over the plannable cells, uint8 (255 = unreachable).
 
     Seeds are the cells touching the sensor (value 0; ``touch_bits`` (cells, words), bit
-    k % 64 of word k // 64), grown over free cells. Stored only at plannable cells (free
+    k % 64 of word k // 64), grown over free cells (``links``: :attr:`Grid.links`). Stored only at plannable cells (free
     or touching), which is what keeps all the fields small.
     """
-    cells = free.shape[0]
+    cells = links.shape[0]
     out = np.full((n_sensors, n_index), 255, dtype=np.uint8)
     overflow = np.zeros(n_sensors, dtype=np.int64)
     for k in nb.prange(n_sensors):
@@ -149,7 +146,7 @@ def touch_fields(free, touch_bits, index, n_index, r, n_sensors):
             if touch_bits[c, word] & bit:
                 seeds[n_seeds] = c
                 n_seeds += 1
-        wavefront(free, seeds, n_seeds, stamp, 1, r, value, stamp, queue, False)
+        wavefront(links, seeds, n_seeds, stamp, 1, r, value, stamp, queue, False)
         for c in range(cells):
             if stamp[c] == 1 and index[c] >= 0:
                 if value[c] >= 255:

@@ -1,7 +1,9 @@
 """NF1 wavefront over the free cells, its fixed-order descent, and the cell path to a goal posture.
 
 The work arrays are per thread and reused across tasks with a *tag* per task
-(``stamp[c] == tag`` means "labelled in this task"), so no 1 M-cell reset is paid per plan.
+(``stamp[c] == tag`` means "labelled in this task"), so no 1 M-cell reset is paid per plan;
+a descent down a self-touch field reads the field itself (:func:`level`), so no plan
+copies a field into them either.
 """
 
 from __future__ import annotations
@@ -39,8 +41,9 @@ def work_arrays(cells):
 
 
 @nb.njit(cache=True)
-def wavefront(free, seeds, n_seeds, entry, tag, r, value, stamp, queue, stop_early):
-    """Breadth-first NF1 values from the seed cells over free cells (8 face neighbours).
+def wavefront(links, seeds, n_seeds, entry, tag, r, value, stamp, queue, stop_early):
+    """Breadth-first NF1 values from the seed cells over free cells (8 face neighbours,
+    ``links`` as :attr:`Grid.links`, visited joint 0 … 3, − before +).
 
     With ``stop_early`` it stops at the first cell with ``entry[c] == tag`` and returns
     it (the reachable entry with the lowest value); otherwise labels the whole component
@@ -55,42 +58,50 @@ def wavefront(free, seeds, n_seeds, entry, tag, r, value, stamp, queue, stop_ear
             value[c] = 0
             queue[tail] = c
             tail += 1
-    stride = np.array([r * r * r, r * r, r, 1])
+    offset = np.array([-r * r * r, r * r * r, -r * r, r * r, -r, r, -1, 1])
     while head < tail:
         c = queue[head]
         head += 1
         if stop_early and entry[c] == tag:
             return c
         v = value[c] + 1
-        for k in range(4):
-            i = (c // stride[k]) % r
-            if i > 0:
-                nb_ = c - stride[k]
-                if free[nb_] != 0 and stamp[nb_] != tag:
+        m = links[c]
+        b = 0
+        while m:
+            if m & 1:
+                nb_ = c + offset[b]
+                if stamp[nb_] != tag:
                     stamp[nb_] = tag
                     value[nb_] = v
                     queue[tail] = nb_
                     tail += 1
-            if i < r - 1:
-                nb_ = c + stride[k]
-                if free[nb_] != 0 and stamp[nb_] != tag:
-                    stamp[nb_] = tag
-                    value[nb_] = v
-                    queue[tail] = nb_
-                    tail += 1
+            m >>= 1
+            b += 1
     return -1
 
 
+@nb.njit(cache=True, inline="always")
+def level(c, tag, value, stamp, field, index):
+    """Cell c's NF1 value, −1 where it has none: from the tagged work arrays, or, when
+    ``field`` is not empty, straight from that field (one sensor's row of
+    :attr:`Touch.fields`, 255 = none; cell c's column is ``index[c]``)."""
+    if field.shape[0] > 0:
+        ix = index[c]
+        return -1 if ix < 0 or field[ix] == 255 else np.int64(field[ix])
+    return np.int64(value[c]) if stamp[c] == tag else -1
+
+
 @nb.njit(cache=True)
-def descend(start_cell, tag, r, value, stamp, path):
-    """Cells from ``start_cell`` down to a value-0 cell, trying joints 0..3, − before +."""
+def descend(start_cell, tag, r, value, stamp, field, index, path):
+    """Cells from ``start_cell`` down to a value-0 cell (values by :func:`level`),
+    trying joints 0..3, − before +."""
     stride = np.array([r * r * r, r * r, r, 1])
     c = start_cell
     n = 0
     path[n] = c
     n += 1
-    while value[c] > 0:
-        v = value[c] - 1
+    while level(c, tag, value, stamp, field, index) > 0:
+        v = level(c, tag, value, stamp, field, index) - 1
         moved = False
         for k in range(4):
             i = (c // stride[k]) % r
@@ -98,7 +109,7 @@ def descend(start_cell, tag, r, value, stamp, path):
                 if (d < 0 and i == 0) or (d > 0 and i == r - 1):
                     continue
                 nb_ = c + d * stride[k]
-                if stamp[nb_] == tag and value[nb_] == v:
+                if level(nb_, tag, value, stamp, field, index) == v:
                     c = nb_
                     moved = True
                     break
@@ -123,8 +134,10 @@ def posture_path(start, goal, tag, grid, geom, work, final, scratch):
         return 0, NO_START_CELL, -1
     for s in range(n_start):
         work.entry[cand[s]] = tag
-    first = wavefront(grid.free, seeds, n_goal, work.entry, tag, grid.r, work.value, work.stamp, work.queue, True)
+    first = wavefront(grid.links, seeds, n_goal, work.entry, tag, grid.r, work.value, work.stamp, work.queue, True)
     if first < 0:
         return 0, UNREACHABLE, -1
     final[:] = goal
-    return descend(first, tag, grid.r, work.value, work.stamp, work.path), OK, cell(goal, grid)
+    no_field, no_index = np.empty(0, dtype=np.uint8), np.empty(0, dtype=np.int32)
+    n_cells = descend(first, tag, grid.r, work.value, work.stamp, no_field, no_index, work.path)
+    return n_cells, OK, cell(goal, grid)
