@@ -1,14 +1,20 @@
 """Benchmark: what an NF1 plan reads, against the reads it made before (issue 31).
 
-Why: the wavefront is a posture plan's inner cost, and a self-touch plan used to copy its
+Why: the wavefront is a posture plan's inner cost, a plan used to certify a line from its
+start to every free cell around it (up to 81, with the exact geometry) where the
+wavefront needs only the first one it meets, and a self-touch plan used to copy its
 sensor's whole field (one value per cell of the 32⁴ map) into the work arrays before a
-descent of a few dozen cells. Both now read less: the wavefront each cell's free
-neighbours from one byte (``Grid.links``) instead of dividing the cell index into its
-coordinates and reading the map, and the descent the field itself (``nf1_kernels.level``).
-The baselines are the kernels as they were: the wavefront that divides is the generic
-``nf1_grid`` planner's (the same visiting order, any joint count), the unpacking lives
-here only. One thread, the same tasks both
-ways, alternating, best of ``--repeats``; every cell path is compared.
+descent of a few dozen cells. All three now read less: the wavefront takes each cell's
+free neighbours from one byte (``Grid.links``) instead of dividing the cell index into
+its coordinates and reading the map, the start's cells are certified one by one as the
+wavefront meets them (``visibility.linking_shell``), and the descent reads the field
+itself (``nf1_kernels.level``). The baselines are the kernels as they were: the wavefront
+that divides is the generic ``nf1_grid`` planner's (the same visiting order, any joint
+count); every start cell certified first (``linked_cells``) and the unpacking live here
+only. One thread, the same tasks both
+ways, alternating, best of ``--repeats``; every cell path is compared. Posture tasks from
+their starts (a teacher set's) and from a random step along the task's nf1 plan (a
+relabelling round's branch points: shorter wavefronts).
 Run: ``.venv/bin/python bench/bench_planner_reads.py [--n 3000]``.
 """
 
@@ -25,14 +31,15 @@ from callosum.plugins.planners.nf1_grid import _wavefront as dividing_wavefront
 from callosum.plugins.tasks.self_touching import SelfTouching, SelfTouchingConfig
 from callosum.plugins.two_arm_planar.planners import nf1_kernels as K
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.visibility import linked_cells
+from callosum.plugins.two_arm_planar.planners.nf1 import NF1Config, NF1Planner
 from callosum.plugins.two_arm_planar.planners.touch_data import sensors_per_side, touch_data
 from callosum.plugins.two_arm_planar.touch import nearest_sensor_index
 
 
 @nb.njit(cache=True)
 def posture_paths(starts, goals, grid, geom, work, tag0, paths, before):
-    """Each task's NF1 cell path (``posture_path``'s, or with the wavefront before); a
-    hash of each path into ``paths``."""
+    """Each task's NF1 cell path (``posture_path``'s, or as before: every start cell
+    certified first, the wavefront that divides); a hash of each path into ``paths``."""
     strides = np.array([grid.r**3, grid.r**2, grid.r, 1])
     pts, x, cen, cand = np.empty((6, 2)), np.empty(4), np.empty(4), np.empty(7**4, dtype=np.int64)
     scratch, final = (pts, x, cen, cand), np.empty(4)
@@ -98,9 +105,16 @@ def main(n: int = 3000, repeats: int = 3, seed: int = 0) -> None:
     touch = K.Touch(data.fields, data.index, radius, 0.25 * radius, sensors_per_side(body))
     work = K.work_arrays(grid.free.size)
     goals = np.ascontiguousarray(p2p.goal_postures(body, problems))
+    with fresh_cache():  # part-way starts, like a relabelling round's branch points: a step along each plan
+        plans = NF1Planner(NF1Config()).plan(body, p2p, problems)
+    step = np.random.default_rng(seed).integers(0, np.maximum(plans.lengths - 1, 1))
+    part_way = np.ascontiguousarray(plans.postures[np.arange(n), step])
     kinds = {
         "posture cell paths": lambda rows, *rest: posture_paths(
             problems["start"][rows], goals[rows], grid, geom, work, *rest
+        ),
+        "posture cell paths from part-way": lambda rows, *rest: posture_paths(
+            part_way[rows], goals[rows], grid, geom, work, *rest
         ),
         "self-touch cell paths": lambda rows, *rest: touch_paths(
             touches["start"][rows], np.asarray(touches["target_pos"], dtype=float)[rows], grid, geom, touch, work, *rest

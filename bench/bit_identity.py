@@ -14,6 +14,15 @@ databases, e.g. a whole table run before and after a change (issue 31):
 
     .venv/bin/python bench/bit_identity.py databases /tmp/before/table1.db /tmp/after/table1.db
     .venv/bin/python bench/bit_identity.py databases table2.db fig13.db --study table2 --other-study table2_fig13
+
+``plans FILE [--n N]`` plans N tasks (default 3,000) of each task of the two tables' studies
+with each planner they name, in this process, and saves every trajectory (postures,
+targets, lengths) to FILE (.npz); ``compare-plans A B`` compares two such files array by
+array: a planner change before and after, whose every run key changes (issue 31):
+
+    git checkout OLD && .venv/bin/python bench/bit_identity.py plans /tmp/old.npz
+    git checkout NEW && .venv/bin/python bench/bit_identity.py plans /tmp/new.npz
+    .venv/bin/python bench/bit_identity.py compare-plans /tmp/old.npz /tmp/new.npz
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = (ROOT / "studies" / "tables" / "planner.toml", ROOT / "bench" / "bit_identity.toml")
+TABLES = (ROOT / "studies" / "tables" / "table1.toml", ROOT / "studies" / "tables" / "table2.toml")
 TIMINGS = ("_s", "_per_s", "_ms_per_task", "seconds")
 NOT_NUMBERS = ("weights_bytes",)  # the weights file's size: it also stores the resolved config as metadata
 
@@ -106,6 +116,46 @@ def compare_databases(a: Path, b: Path, study: str | None, other: str | None = N
     return verdict(metric_fingerprint(metric_rows(a, study)), metric_fingerprint(rows_b))
 
 
+def plans(path: Path, n: int) -> None:
+    """Each (task, planner) pair of the tables' runs, the first run of each pair's
+    configs, on ``n`` tasks drawn with seed 0: every trajectory into ``path``."""
+    import numpy as np
+
+    from callosum.framework.study import load_study
+
+    saved: dict[str, np.ndarray] = {}
+    for study in TABLES:
+        for spec in load_study(study).runs:
+            if spec.planner is None:
+                continue
+            body, task, planner = (spec.component(k) for k in ("body", "task", "planner"))
+            name = f"{type(task).__name__}-{type(planner).__name__}"
+            if f"{name}.lengths" in saved:
+                continue
+            plan = planner.plan(body, task, task.sample(body, n, np.random.default_rng(0)))
+            saved |= {f"{name}.postures": plan.postures, f"{name}.lengths": plan.lengths}
+            if plan.targets is not None:
+                saved[f"{name}.targets"] = plan.targets
+            print(f"{name}: {n} plans, {plan.lengths.mean():.1f} postures on average", flush=True)
+    np.savez(path, **saved)
+
+
+def compare_plans(a: Path, b: Path) -> int:
+    import numpy as np
+
+    with np.load(a) as fa, np.load(b) as fb:
+        names = sorted(set(fa.files) | set(fb.files))
+        differ = [
+            k
+            for k in names
+            if k not in fa.files or k not in fb.files or not np.array_equal(fa[k], fb[k], equal_nan=True)
+        ]
+    for name in differ[:20]:
+        print(f"differs: {name}")
+    print(f"plans: {len(names)} arrays compared: {'IDENTICAL' if not differ else f'{len(differ)} DIFFER'}")
+    return 1 if differ else 0
+
+
 def verdict(fa: dict[str, str], fb: dict[str, str]) -> int:
     differ = sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
     for key in differ[:20]:
@@ -129,10 +179,21 @@ def main() -> int:
     dbs.add_argument("b", type=Path)
     dbs.add_argument("--study", help="this study's metrics alone")
     dbs.add_argument("--other-study", help="the second database's study (with --study): runs matched by label and seed")
+    planned = sub.add_parser("plans")
+    planned.add_argument("file", type=Path)
+    planned.add_argument("--n", type=int, default=3000, help="tasks of each task")
+    compared = sub.add_parser("compare-plans")
+    compared.add_argument("a", type=Path)
+    compared.add_argument("b", type=Path)
     args = parser.parse_args()
     if args.command == "run":
         run(args.folder)
         return 0
+    if args.command == "plans":
+        plans(args.file, args.n)
+        return 0
+    if args.command == "compare-plans":
+        return compare_plans(args.a, args.b)
     if args.command == "databases":
         if args.other_study and not args.study:
             parser.error("--other-study needs --study")

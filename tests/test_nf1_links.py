@@ -93,3 +93,67 @@ def test_a_descent_reading_a_touch_field_is_the_descent_of_the_field_unpacked() 
             np.testing.assert_array_equal(path_a[:m], path_b[:m])
             compared += 1
     assert compared == 100
+
+
+def _cell_path_before(start: np.ndarray, goal: np.ndarray, grid: K.Grid, work: K.Work, tag: int) -> tuple:
+    """A posture plan's cell path as the planner made it before: every cell its start
+    links to certified first (``linked_cells``), the wavefront stopping at the first."""
+    pts, x, cen, cand = np.empty((6, 2)), np.empty(4), np.empty(4), np.empty(7**4, dtype=np.int64)
+    geom = K.geometry_of(two_arm())
+    n_goal = K.linked_cells(goal, grid, geom, pts, x, cen, cand)
+    if n_goal == 0:
+        return 0, K.NO_GOAL_CELL, ()
+    seeds = cand[:n_goal].copy()
+    n_start = K.linked_cells(start, grid, geom, pts, x, cen, cand)
+    if n_start == 0:
+        return 0, K.NO_START_CELL, ()
+    work.entry[cand[:n_start]] = tag
+    first = K.wavefront(grid.links, seeds, n_goal, work.entry, tag, grid.r, work.value, work.stamp, work.queue, True)
+    if first < 0:
+        return 0, K.UNREACHABLE, ()
+    no_field, no_index = np.empty(0, dtype=np.uint8), np.empty(0, dtype=np.int32)
+    n = K.descend(first, tag, grid.r, work.value, work.stamp, no_field, no_index, work.path)
+    return n, K.OK, tuple(work.path[:n])
+
+
+def _cell_path(start: np.ndarray, goal: np.ndarray, grid: K.Grid, work: K.Work, tag: int) -> tuple:
+    scratch = (np.empty((6, 2)), np.empty(4), np.empty(4), np.empty(7**4, dtype=np.int64))
+    n, status, _ = K.posture_path(start, goal, tag, grid, K.geometry_of(two_arm()), work, np.empty(4), scratch)
+    return n, status, tuple(work.path[:n]) if status == K.OK else ()
+
+
+def _without_cube(grid: K.Grid, q: np.ndarray, rho: int, keep: int = -1) -> K.Grid:
+    """``grid`` with the cells within max-norm ``rho`` of q's cell blocked (but those
+    within ``keep``, an island cut off from the rest)."""
+    r = grid.r
+    free = grid.free.reshape((r,) * 4).copy()
+    base = [int(i) for i in np.clip(np.floor((q - grid.lo) / grid.width), 0, r - 1)]
+    around = np.stack(np.meshgrid(*[np.arange(r)] * 4, indexing="ij"))
+    distance = np.abs(around - np.array(base)[:, None, None, None, None]).max(axis=0)
+    kept = free & (distance <= keep)
+    free[distance <= rho] = 0
+    free |= kept
+    flat = np.ascontiguousarray(free.ravel())
+    return K.Grid(flat, K.links_of(flat, r), grid.lo, grid.width, r)
+
+
+def test_a_plan_certifies_its_start_cells_as_met_with_the_paths_of_certifying_all_first(
+    grid: K.Grid, hard_problems: dict[str, np.ndarray]
+) -> None:
+    """From the tasks' starts and from postures part-way to the goal; and where the start's
+    nearest cells are blocked (its cells then two and three cells away), where none of
+    them is free (no start cell) and where they are an island (unreachable)."""
+    work = K.work_arrays(grid.free.size)
+    starts, goals = hard_problems["start"], hard_problems["goal"]
+    tag, seen = 1, set()
+    cases = [(s, g, grid) for s, g in zip(starts, goals)]
+    cases += [(0.6 * s + 0.4 * g, g, grid) for s, g in zip(starts, goals)]
+    s, g = starts[0], goals[0]
+    cases += [(s, g, _without_cube(grid, s, 1)), (s, g, _without_cube(grid, s, 2))]
+    cases += [(s, g, _without_cube(grid, s, 3)), (s, g, _without_cube(grid, s, 3, keep=1))]
+    for start, goal, where in cases:
+        got, expected = _cell_path(start, goal, where, work, tag), _cell_path_before(start, goal, where, work, tag + 1)
+        assert got == expected
+        seen.add(got[1])
+        tag += 2
+    assert seen == {K.OK, K.NO_START_CELL, K.UNREACHABLE}

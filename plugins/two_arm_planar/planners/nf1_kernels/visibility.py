@@ -61,35 +61,69 @@ def visible(q, p, grid, step, allowed_a, allowed_b, geom, pts, x):
 
 
 @nb.njit(cache=True)
-def linked_cells(q, grid, geom, pts, x, cen, out):
-    """Free cells near q whose centre q reaches by an exactly collision-free straight line.
-
-    Searches q's (2ρ+1)⁴ neighbourhood for ρ = 1, 2, 3 and stops at the first ρ that
-    yields any: a safe posture in a narrow pocket of near cells still gets onto the grid.
-    """
+def near_cells(q, rho, grid, out):
+    """The free cells at max-norm distance ρ from q's cell (ρ = 1: all of its 3⁴ cube)
+    into ``out``, joint 0's offset varying fastest; returns their number."""
     lo, width, r, free = grid.lo, grid.width, grid.r, grid.free
     base = np.empty(4, dtype=np.int64)
     for k in range(4):
         base[k] = min(max(int(math.floor((q[k] - lo) / width)), 0), r - 1)
+    side = 2 * rho + 1
     n = 0
+    for d in range(side**4):
+        dd = d
+        c = 0
+        inside = True
+        far = 0
+        for k in range(4):
+            offset = (dd % side) - rho
+            i = base[k] + offset
+            dd //= side
+            far = max(far, abs(offset))
+            if i < 0 or i >= r:
+                inside = False
+            c = c * r + i
+        if inside and free[c] != 0 and (rho == 1 or far == rho):
+            out[n] = c
+            n += 1
+    return n
+
+
+@nb.njit(cache=True)
+def linked_cells(q, grid, geom, pts, x, cen, out):
+    """Free cells near q whose centre q reaches by an exactly collision-free straight line.
+
+    Searches q's cells at distance ρ = 1, 2, 3 (:func:`near_cells`) and stops at the first
+    ρ that yields any: a safe posture in a narrow pocket of near cells still gets onto the
+    grid.
+    """
     for rho in range(1, 4):
-        side = 2 * rho + 1
-        for d in range(side**4):
-            dd = d
-            c = 0
-            inside = True
-            for k in range(4):
-                i = base[k] + (dd % side) - rho
-                dd //= side
-                if i < 0 or i >= r:
-                    inside = False
-                c = c * r + i
-            if not inside or free[c] == 0:
-                continue
-            centre(c, grid, cen)
-            if joined(q, cen, geom, pts, x):
-                out[n] = c
+        n = 0
+        for s in range(near_cells(q, rho, grid, out)):
+            if linked(q, out[s], grid, geom, pts, x, cen):
+                out[n] = out[s]
                 n += 1
         if n > 0:
             return n
     return 0
+
+
+@nb.njit(cache=True)
+def linking_shell(q, grid, geom, pts, x, cen, out):
+    """The cells of :func:`linked_cells`' shell around q, not yet checked: the free cells
+    of the first ρ at which q reaches any cell's centre, into ``out``; returns their number
+    (0: q reaches none). Checks only until the first cell q reaches, so a plan certifies a
+    line to its start's cells one by one as the wavefront meets them (:func:`linked`)."""
+    for rho in range(1, 4):
+        n = near_cells(q, rho, grid, out)
+        for s in range(n):
+            if linked(q, out[s], grid, geom, pts, x, cen):
+                return n
+    return 0
+
+
+@nb.njit(cache=True, inline="always")
+def linked(q, c, grid, geom, pts, x, cen):
+    """Does q reach cell c's centre by an exactly collision-free straight line?"""
+    centre(c, grid, cen)
+    return joined(q, cen, geom, pts, x)

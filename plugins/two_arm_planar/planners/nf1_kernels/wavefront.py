@@ -15,7 +15,7 @@ import numpy as np
 
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.grid import cell
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.status import NO_GOAL_CELL, NO_START_CELL, OK, UNREACHABLE
-from callosum.plugins.two_arm_planar.planners.nf1_kernels.visibility import linked_cells
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.visibility import linked, linked_cells, linking_shell
 
 
 class Work(NamedTuple):
@@ -49,7 +49,13 @@ def wavefront(links, seeds, n_seeds, entry, tag, r, value, stamp, queue, stop_ea
     it (the reachable entry with the lowest value); otherwise labels the whole component
     and returns -1. Cells with ``stamp == tag`` hold valid ``value``s.
     """
-    head = 0
+    tail = seeded(seeds, n_seeds, tag, value, stamp, queue)
+    return grow(links, entry, tag, r, value, stamp, queue, 0, tail, stop_early, False)[0]
+
+
+@nb.njit(cache=True)
+def seeded(seeds, n_seeds, tag, value, stamp, queue):
+    """The wavefront's queue of its seed cells (value 0); returns its length."""
     tail = 0
     for s in range(n_seeds):
         c = seeds[s]
@@ -58,12 +64,22 @@ def wavefront(links, seeds, n_seeds, entry, tag, r, value, stamp, queue, stop_ea
             value[c] = 0
             queue[tail] = c
             tail += 1
+    return tail
+
+
+@nb.njit(cache=True)
+def grow(links, entry, tag, r, value, stamp, queue, head, tail, stop_early, past_head):
+    """:func:`wavefront`'s growth from the queue ``queue[head:tail]``; returns (the entry
+    it stopped at or -1, head, tail), ``queue[head]`` being that entry, not yet grown
+    from. Called again with ``past_head`` it grows on from there as if it had not stopped
+    (a cell that turned out not to be an entry)."""
     offset = np.array([-r * r * r, r * r * r, -r * r, r * r, -r, r, -1, 1])
     while head < tail:
         c = queue[head]
+        if stop_early and entry[c] == tag and not past_head:
+            return c, head, tail
+        past_head = False
         head += 1
-        if stop_early and entry[c] == tag:
-            return c
         v = value[c] + 1
         m = links[c]
         b = 0
@@ -77,7 +93,7 @@ def wavefront(links, seeds, n_seeds, entry, tag, r, value, stamp, queue, stop_ea
                     tail += 1
             m >>= 1
             b += 1
-    return -1
+    return -1, head, tail
 
 
 @nb.njit(cache=True, inline="always")
@@ -129,14 +145,21 @@ def posture_path(start, goal, tag, grid, geom, work, final, scratch):
     if n_goal == 0:
         return 0, NO_GOAL_CELL, -1
     seeds = cand[:n_goal].copy()
-    n_start = linked_cells(start, grid, geom, pts, x, cen, cand)
-    if n_start == 0:
+    n_near = linking_shell(start, grid, geom, pts, x, cen, cand)
+    if n_near == 0:
         return 0, NO_START_CELL, -1
-    for s in range(n_start):
+    for s in range(n_near):  # the start's linked cells among them are the entries, certified as met
         work.entry[cand[s]] = tag
-    first = wavefront(grid.links, seeds, n_goal, work.entry, tag, grid.r, work.value, work.stamp, work.queue, True)
-    if first < 0:
-        return 0, UNREACHABLE, -1
+    value, stamp, queue = work.value, work.stamp, work.queue
+    head, tail = 0, seeded(seeds, n_goal, tag, value, stamp, queue)
+    past = False
+    while True:
+        first, head, tail = grow(grid.links, work.entry, tag, grid.r, value, stamp, queue, head, tail, True, past)
+        if first < 0:
+            return 0, UNREACHABLE, -1
+        if linked(start, first, grid, geom, pts, x, cen):
+            break
+        past = True
     final[:] = goal
     no_field, no_index = np.empty(0, dtype=np.uint8), np.empty(0, dtype=np.int32)
     n_cells = descend(first, tag, grid.r, work.value, work.stamp, no_field, no_index, work.path)
