@@ -37,6 +37,15 @@ from callosum.plugins.two_arm_planar.touch import nearest_sensor_index
 
 
 @nb.njit(cache=True)
+def path_hash(path, n):
+    """One number for the cell path ``path[:n]`` (its length and cells, in order)."""
+    h = np.int64(n)
+    for j in range(n):
+        h = h * np.int64(1000003) + path[j]
+    return h
+
+
+@nb.njit(cache=True)
 def posture_paths(starts, goals, grid, geom, work, tag0, paths, before):
     """Each task's NF1 cell path (``posture_path``'s, or as before: every start cell
     certified first, the wavefront that divides); a hash of each path into ``paths``."""
@@ -57,10 +66,7 @@ def posture_paths(starts, goals, grid, geom, work, tag0, paths, before):
             n = K.descend(first, tag, grid.r, work.value, work.stamp, no_field, no_index, work.path)
         else:
             n = K.posture_path(starts[i], goals[i], tag, grid, geom, work, final, scratch)[0]
-        h = np.int64(n)
-        for j in range(n):
-            h = h * np.int64(1000003) + work.path[j]
-        paths[i] = h
+        paths[i] = path_hash(work.path, n)
 
 
 @nb.njit(cache=True)
@@ -87,10 +93,7 @@ def touch_paths(starts, arcs, grid, geom, touch, work, tag0, paths, before):
             n = 0 if best < 0 else K.descend(best, tag, grid.r, work.value, work.stamp, no_field, no_index, work.path)
         else:
             n = K.touch_path(starts[i], arcs[i], sensor, tag, grid, geom, touch, work, final, scratch)[0]
-        h = np.int64(n)
-        for j in range(n):
-            h = h * np.int64(1000003) + work.path[j]
-        paths[i] = h
+        paths[i] = path_hash(work.path, n)
 
 
 def main(n: int = 3000, repeats: int = 3, seed: int = 0) -> None:

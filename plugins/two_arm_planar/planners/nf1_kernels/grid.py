@@ -10,6 +10,7 @@ reads the map.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numba as nb
@@ -29,7 +30,15 @@ class Grid(NamedTuple):
 def grid_of(cmap: Any) -> Grid:
     """The kernels' :class:`Grid` of a ``ConfigSpaceMap``."""
     free = np.ascontiguousarray(cmap.free.ravel(), dtype=np.uint8)
-    return Grid(free, links_of(free, cmap.resolution), cmap.lo, cmap.width, cmap.resolution)
+    return Grid(free, _links(free.tobytes(), cmap.resolution), cmap.lo, cmap.width, cmap.resolution)
+
+
+@lru_cache(maxsize=4)
+def _links(free: bytes, r: int) -> np.ndarray:
+    """:func:`links_of` a map, made once per map and process: a planner builds its grid
+    on every call (a relabelling round makes dozens), the map read afresh each time.
+    Shared by every grid of that map; no kernel writes it."""
+    return links_of(np.frombuffer(free, dtype=np.uint8), r)
 
 
 def sliced(grid: Grid, fixed: np.ndarray) -> Grid:

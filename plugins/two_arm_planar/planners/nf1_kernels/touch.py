@@ -128,8 +128,9 @@ def touch_fields(links, touch_bits, index, n_index, r, n_sensors):
     """One NF1 field per sensor over the plannable cells, uint8 (255 = unreachable).
 
     Seeds are the cells touching the sensor (value 0; ``touch_bits`` (cells, words), bit
-    k % 64 of word k // 64), grown over free cells (``links``: :attr:`Grid.links`). Stored only at plannable cells (free
-    or touching), which is what keeps all the fields small.
+    k % 64 of word k // 64), grown over free cells (``links``: :attr:`Grid.links`).
+    Stored only at plannable cells (free or touching), which is what keeps all the fields
+    small.
     """
     cells = links.shape[0]
     out = np.full((n_sensors, n_index), 255, dtype=np.uint8)
