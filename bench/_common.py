@@ -119,6 +119,7 @@ class Work:
         self.entry = np.zeros(cells, dtype=np.int32)
         self.queue = np.empty(cells, dtype=np.int64)
         self.path = np.empty(cells, dtype=np.int64)
+        self.place = np.empty(cells, dtype=np.int32)
         self.out_q = np.full((max_steps + 1, 4), np.nan)
         self.out_p = np.full((max_steps + 1, 4), np.nan)
         self.last_tag = 0

@@ -28,7 +28,7 @@ def main(n_goals: int = 20, seed: int = 0) -> None:
     links = NK.links_of(free, r)
 
     def numba_bfs(c: int) -> None:
-        NK.wavefront(links, np.array([c]), 1, w.entry, w.tag(), r, w.value, w.stamp, w.queue, False)
+        NK.wavefront(links, np.array([c]), 1, w.entry, w.tag(), r, w.value, w.stamp, w.queue, w.place, False)
 
     numba_s, numpy_s, same = [], [], True
     times(lambda: numba_bfs(goals[0]), 0, warmup=1)  # load / compile

@@ -33,7 +33,7 @@ def main(n_numba: int = 200, n_numpy: int = 10, seed: int = 0) -> None:
     w = Work(free.size, cfg.max_steps)
     grid, geom = NK.grid_of(cmap), NK.geometry_of(body)
     touch, walk = NK.Touch(EMPTY_FIELDS, EMPTY_INDEX, 0.0, 0.0, 8), NK.Steps(cfg.eta, cfg.cell_step, cfg.max_steps)
-    work = NK.Work(w.value, w.stamp, w.entry, w.queue, w.path)
+    work = NK.Work(w.value, w.stamp, w.entry, w.queue, w.path, w.place)
 
     def numba_plan(i: int) -> tuple[int, int]:
         return NK.plan_one(

@@ -38,7 +38,8 @@ def test_the_wavefront_labels_what_a_search_over_the_free_map_labels(grid: K.Gri
     seed = int(np.flatnonzero(grid.free)[len(np.flatnonzero(grid.free)) // 2])
     n = grid.free.size
     value, stamp, entry = (np.zeros(n, dtype=np.int32) for _ in range(3))
-    K.wavefront(grid.links, np.array([seed]), 1, entry, 1, r, value, stamp, np.empty(n, np.int64), False)
+    queue, place = np.empty(n, np.int64), np.empty(n, np.int32)
+    K.wavefront(grid.links, np.array([seed]), 1, entry, 1, r, value, stamp, queue, place, False)
     expected = np.full(free.shape, -1)
     frontier = np.zeros(free.shape, dtype=bool)
     frontier.flat[seed] = True
@@ -108,7 +109,9 @@ def _cell_path_before(start: np.ndarray, goal: np.ndarray, grid: K.Grid, work: K
     if n_start == 0:
         return 0, K.NO_START_CELL, ()
     work.entry[cand[:n_start]] = tag
-    first = K.wavefront(grid.links, seeds, n_goal, work.entry, tag, grid.r, work.value, work.stamp, work.queue, True)
+    first = K.wavefront(
+        grid.links, seeds, n_goal, work.entry, tag, grid.r, work.value, work.stamp, work.queue, work.place, True
+    )
     if first < 0:
         return 0, K.UNREACHABLE, ()
     no_field, no_index = np.empty(0, dtype=np.uint8), np.empty(0, dtype=np.int32)

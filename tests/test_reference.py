@@ -49,7 +49,8 @@ def test_wavefront_matches_reference(body, hard_problems):
     assert free[goal]
     n = free.size
     value, stamp, entry = (np.zeros(n, dtype=np.int32) for _ in range(3))
-    NK.wavefront(NK.links_of(free, 32), np.array([goal]), 1, entry, 1, 32, value, stamp, np.empty(n, np.int64), False)
+    queue, place = np.empty(n, np.int64), np.empty(n, np.int32)
+    NK.wavefront(NK.links_of(free, 32), np.array([goal]), 1, entry, 1, 32, value, stamp, queue, place, False)
     expected = R.wavefront(cmap.free, np.array([goal])).ravel()
     np.testing.assert_array_equal(np.where(stamp == 1, value, -1), expected)
 

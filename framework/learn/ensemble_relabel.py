@@ -13,7 +13,8 @@ one call gives each seed the continuations its own call would have given.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Iterator, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Iterator, Sequence, cast
 
 import numpy as np
 import torch
@@ -80,28 +81,116 @@ def relabel_round(
 
 
 def plan_together(planner: Planner, body: Body, task: Task, batches: Sequence[Problems]) -> Iterator[Trajectories]:
-    """The planner's trajectories for each batch of problems in turn, planned as one
-    stream in chunks of :data:`PLAN_CHUNK` that run across the batches' boundaries (each
-    call on all cores). Chunks are planned as they are needed and dropped once every
-    batch they hold is yielded, so no more than a batch's trajectories are held at once."""
+    """The planner's trajectories for each batch of problems in turn, planned in calls of
+    about :data:`PLAN_CHUNK` problems (each call on all cores). A call takes a batch's next
+    problems and, with them, every later batch's problems that share their goal (each
+    field but the start: the seeds of a round branch on the same training tasks), so that
+    a planner that shares work between such problems does it once (nf1: their wavefront).
+    Those wait, unpadded (:class:`Held`), for their batch's turn; a batch's trajectories
+    are padded as it is yielded, so no more than one batch's are held padded at a time."""
     names = list(problem_arrays(batches[0]))
     joined = {k: np.concatenate([problem_arrays(b)[k] for b in batches]) for k in names}
-    ends = np.cumsum([len(b["start"]) for b in batches])
-    chunks: list[tuple[int, Trajectories]] = []
-    planned = 0  # problems planned so far
-    start = 0
-    for end in ends.tolist():
-        while planned < end:
-            chunk = as_problems({k: v[planned : planned + PLAN_CHUNK] for k, v in joined.items()})
+    sizes = [len(problem_arrays(b)["start"]) for b in batches]
+    owner = np.repeat(np.arange(len(batches)), sizes)
+    goal = goal_labels(joined)
+    planned = np.zeros(len(owner), dtype=bool)
+    ahead: list[Held] = []  # later batches' trajectories, planned with an earlier batch's
+    for s, lo in enumerate(np.cumsum([0, *sizes[:-1]]).tolist()):
+        split = [h.split(owner[h.rows] == s) for h in ahead]
+        mine, ahead = [m for m, _ in split], [rest for _, rest in split if len(rest.rows)]
+        todo = lo + np.flatnonzero(~planned[lo : lo + sizes[s]])
+        while len(todo):
+            later = ~planned & (owner > s)
+            shares = np.bincount(goal[later], minlength=len(owner))[goal[todo]]
+            n = max(1, int(np.searchsorted(np.cumsum(1 + shares), PLAN_CHUNK, side="right")))
+            block, todo = todo[:n], todo[n:]
+            rows = np.concatenate([block, np.flatnonzero(later & np.isin(goal, goal[block]))])
+            planned[rows] = True
             with borrowing():  # a worker waiting for this row lends its threads
-                chunks.append((planned, planner.plan(body, task, chunk)))
-            planned += len(chunk["start"])
-        chunks = [(lo, plan) for lo, plan in chunks if lo + len(plan) > start]  # those done with are dropped
-        pieces = [
-            plan.subset(np.arange(max(lo, start), min(lo + len(plan), end)) - lo) for lo, plan in chunks if lo < end
-        ]
-        yield Trajectories.concatenate(pieces) if len(pieces) != 1 else pieces[0]
-        start = end
+                plan = planner.plan(body, task, as_problems({k: v[rows] for k, v in joined.items()}))
+            now, rest = Held.of(plan, rows).split(np.arange(len(rows)) < n)
+            mine.append(now)
+            if len(rest.rows):
+                ahead.append(rest)
+        batch = Held.concatenate(mine) if mine else Held.none(joined["start"].shape[1])
+        yield batch.padded().subset(np.argsort(batch.rows))
+
+
+@dataclass(frozen=True)
+class Held:
+    """Trajectories without their NaN padding: each one's valid postures (and targets)
+    end to end, ``rows`` its problem's place in :func:`plan_together`'s stream."""
+
+    rows: np.ndarray
+    lengths: np.ndarray
+    budget: np.ndarray
+    postures: np.ndarray  # (Σ lengths, n_joints)
+    targets: np.ndarray | None
+
+    @staticmethod
+    def of(plan: Trajectories, rows: np.ndarray) -> Held:
+        valid = np.arange(plan.postures.shape[1]) < plan.lengths[:, None]
+        targets = None if plan.targets is None else plan.targets[valid]
+        budget = np.broadcast_to(plan.budget, plan.lengths.shape).copy()
+        return Held(rows, plan.lengths, budget, plan.postures[valid], targets)
+
+    def split(self, keep: np.ndarray) -> tuple[Held, Held]:
+        """(the trajectories where ``keep``, the others)."""
+        each = np.repeat(keep, self.lengths)
+
+        def part(rows: np.ndarray, steps: np.ndarray) -> Held:
+            targets = None if self.targets is None else self.targets[steps]
+            return Held(self.rows[rows], self.lengths[rows], self.budget[rows], self.postures[steps], targets)
+
+        return part(keep, each), part(~keep, ~each)
+
+    @staticmethod
+    def none(n_joints: int) -> Held:
+        """No trajectories (a batch without problems)."""
+        empty = np.zeros((0, n_joints))
+        return Held(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), empty, empty)
+
+    @staticmethod
+    def concatenate(parts: list[Held]) -> Held:
+        targets = (
+            None
+            if any(p.targets is None for p in parts)
+            else np.concatenate([cast(np.ndarray, p.targets) for p in parts])
+        )
+        rows, lengths, budget, postures = (
+            np.concatenate([getattr(p, k) for p in parts]) for k in ("rows", "lengths", "budget", "postures")
+        )
+        return Held(rows, lengths, budget, postures, targets)
+
+    def padded(self) -> Trajectories:
+        width = int(self.lengths.max(initial=1))
+        valid = np.arange(width) < self.lengths[:, None]
+
+        def pad(flat: np.ndarray) -> np.ndarray:
+            out = np.full((len(self.lengths), width, flat.shape[1]), np.nan)
+            out[valid] = flat
+            return out
+
+        targets = None if self.targets is None else pad(self.targets)
+        return Trajectories(pad(self.postures), self.lengths, self.budget, targets)
+
+
+def goal_labels(problems: dict[str, np.ndarray]) -> np.ndarray:
+    """Per problem, the first problem with the same goal: every field but the start equal,
+    bit for bit (each problem its own where there is no other field)."""
+    n = len(problems["start"])
+    fields = [
+        np.ascontiguousarray(v).reshape(n, -1).view(np.uint8).reshape(n, -1)
+        for k, v in problems.items()
+        if k != "start"
+    ]
+    if not fields:
+        return np.arange(n)
+    keys = np.ascontiguousarray(np.concatenate(fields, axis=1))
+    _, first, inverse = np.unique(
+        keys.view(np.dtype((np.void, keys.shape[1]))).ravel(), return_index=True, return_inverse=True
+    )
+    return first[inverse.ravel()]
 
 
 def new_pairs(

@@ -40,7 +40,9 @@ class NF1Planner:
     """Plans each task on the body's configuration-space map (safe cells only).
 
     Posture goals: the wavefront seeds are the free cells around the goal that see the
-    goal in a straight line, and it stops at the first free cell that sees the start.
+    goal in a straight line, and it stops at the first free cell that sees the start;
+    the tasks that share a goal posture share its wavefront (each start enters it where
+    it alone would have, so a plan does not depend on the others).
     Touch targets (``target_pos``, an arc position): descent in the pre-computed field of
     the nearest sensor, then the final adjustment toward the exact target. The cell path
     is smoothed by always heading for the furthest visible path point. Visibility is
@@ -75,6 +77,10 @@ class NF1Planner:
         radius = body.config.sensor_radius
         touch = K.Touch(fields, index, radius, cfg.touch_offset * radius, sensors_per_side(body))
         geom, steps = K.geometry_of(body), K.Steps(cfg.eta, cfg.cell_step, cfg.max_steps)
+        order = K.goal_groups(goals, arcs)[0]  # the tasks of a goal in one chunk: one wavefront
+        shuffled = not np.array_equal(order, np.arange(len(order)))
+        if shuffled:
+            starts, goals, arcs = starts[order], goals[order], arcs[order]
         parts = []
         for lo in range(0, len(starts), cfg.chunk):
             hi = min(lo + cfg.chunk, len(starts))
@@ -85,7 +91,8 @@ class NF1Planner:
             parts.append(Trajectories(q[:, :width], lengths, cfg.max_steps, p[:, :width]))
             if progress:
                 progress(hi - lo)
-        return Trajectories.concatenate(parts)
+        plans = Trajectories.concatenate(parts)
+        return plans.subset(np.argsort(order)) if shuffled else plans
 
 
 @hookimpl

@@ -6,11 +6,11 @@ why they live in the body's package, not with the generic planners. One module p
 
 - :mod:`.grid` — the safe-cell map (:class:`Grid`, each cell's free neighbours with it) and its cell arithmetic;
 - :mod:`.visibility` — the body's collision geometry (:class:`Geometry`) and lines of sight;
-- :mod:`.wavefront` — NF1 values, the fixed-order descent, the cell path to a goal posture,
-  and the per-thread :class:`Work` arrays;
+- :mod:`.wavefront` — NF1 values, the fixed-order descent, the cell path to a goal posture
+  (a goal's wavefront shared by its tasks), and the per-thread :class:`Work` arrays;
 - :mod:`.touch` — per-sensor fields and the path and final adjustment to a touch target (:class:`Touch`);
 - :mod:`.smoothing` — the η-step descent toward the furthest visible path point (:class:`Steps`);
-- :mod:`.batching` — one plan (``plan_one``) and a parallel batch (``plan_batch``);
+- :mod:`.batching` — one plan (``plan_one``) and a parallel batch (``plan_batch``), one wavefront per goal;
 - :mod:`.status` — the outcome codes.
 
 The read-only inputs travel as numba named tuples (:class:`Grid`, :class:`Geometry`,
@@ -19,7 +19,7 @@ callee in another module: after changing one of these modules, delete the ``*.nb
 ``*.nbc`` files in this folder's ``__pycache__``.
 """
 
-from callosum.plugins.two_arm_planar.planners.nf1_kernels.batching import plan_batch, plan_one
+from callosum.plugins.two_arm_planar.planners.nf1_kernels.batching import goal_groups, plan_batch, plan_one
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.grid import Grid, cell, centre, grid_of, links_of, sliced
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.smoothing import Steps, smooth
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.status import (
@@ -47,7 +47,10 @@ from callosum.plugins.two_arm_planar.planners.nf1_kernels.visibility import (
 )
 from callosum.plugins.two_arm_planar.planners.nf1_kernels.wavefront import (
     Work,
+    cell_path,
     descend,
+    entry_cell,
+    goal_front,
     level,
     posture_path,
     wavefront,
@@ -69,9 +72,13 @@ __all__ = [
     "Work",
     "adjust_touch",
     "cell",
+    "cell_path",
     "centre",
     "descend",
+    "entry_cell",
     "geometry_of",
+    "goal_front",
+    "goal_groups",
     "grid_of",
     "level",
     "links_of",

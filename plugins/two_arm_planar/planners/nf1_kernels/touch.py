@@ -139,6 +139,7 @@ def touch_fields(links, touch_bits, index, n_index, r, n_sensors):
         value = np.zeros(cells, dtype=np.int32)
         stamp = np.zeros(cells, dtype=np.int32)
         queue = np.empty(cells, dtype=np.int64)
+        place = np.empty(cells, dtype=np.int32)
         seeds = np.empty(cells, dtype=np.int64)
         n_seeds = 0
         word = k // WORD_BITS
@@ -147,7 +148,7 @@ def touch_fields(links, touch_bits, index, n_index, r, n_sensors):
             if touch_bits[c, word] & bit:
                 seeds[n_seeds] = c
                 n_seeds += 1
-        wavefront(links, seeds, n_seeds, stamp, 1, r, value, stamp, queue, False)
+        wavefront(links, seeds, n_seeds, stamp, 1, r, value, stamp, queue, place, False)
         for c in range(cells):
             if stamp[c] == 1 and index[c] >= 0:
                 if value[c] >= 255:
