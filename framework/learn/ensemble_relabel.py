@@ -179,6 +179,8 @@ def goal_labels(problems: dict[str, np.ndarray]) -> np.ndarray:
     """Per problem, the first problem with the same goal: every field but the start equal,
     bit for bit (each problem its own where there is no other field)."""
     n = len(problems["start"])
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
     fields = [
         np.ascontiguousarray(v).reshape(n, -1).view(np.uint8).reshape(n, -1)
         for k, v in problems.items()

@@ -29,7 +29,7 @@ class Work(NamedTuple):
 
     value: np.ndarray  # int32 NF1 values
     stamp: np.ndarray  # int32 tag of the task that labelled the cell
-    entry: np.ndarray  # int32: == tag marks the cells the start posture reaches
+    entry: np.ndarray  # int32: == a task's own tag marks the cells its start posture may enter by
     queue: np.ndarray  # int64 breadth-first queue
     path: np.ndarray  # int64 descent cells
     place: np.ndarray  # int32: the cell's position in ``queue`` (the wavefront's order)
