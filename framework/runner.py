@@ -17,7 +17,7 @@ from typing import Any, Iterable, Iterator
 
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 
-from callosum.framework.learn.ensemble_runs import row_key, seed_rows
+from callosum.framework.learn.ensemble_runs import ensemble_key, row_key, seed_rows
 from callosum.framework.learn.trained import network_meta
 from callosum.framework.plugins import registry
 from callosum.framework.progress import console
@@ -27,6 +27,8 @@ from callosum.framework.store.db import DEFAULT_ARTIFACTS
 from callosum.framework.study import RunSpec, Study
 from callosum.framework.study.names import run_folder
 from callosum.framework.worker import Job, Outcome, execute
+
+Rows = dict[str, tuple[RunSpec, ...]]  # run key -> the runs of its seed ensemble (seed_rows)
 
 HEARTBEAT_S = 10.0  # a driver refreshes its claims this often...
 STALE_AFTER_S = 60.0  # ...and one silent this long (locks aside) is taken over; on this host, once its driver dies
@@ -58,9 +60,9 @@ def _run_all(study: Study, engine: Any, artifacts: Path, rebuild: frozenset[str]
     counts["rebuilt"] = 0
     executor = registry().get("executor", study.executor.name).build(study.executor.params)
 
-    rows = seed_rows([spec for spec in study.runs if spec.key not in done])
+    rows = seed_rows([spec for spec in study.runs if spec.key not in done], study.ensemble_seeds)
 
-    queue = RunQueue(study.runs)
+    queue = RunQueue(study.runs, rows)
 
     def claimed() -> Iterator[Job]:  # lazily: executors ask for a run when a worker is free
         while (spec := queue.take()) is not None:
@@ -96,28 +98,46 @@ def _run_all(study: Study, engine: Any, artifacts: Path, rebuild: frozenset[str]
     return counts
 
 
-def trainings_first(runs: Iterable[RunSpec]) -> list[RunSpec]:
-    """``runs`` with every run that shares an earlier run's network (the dual task's second
-    half, a lesion) or its seed ensemble (another seed of its row) moved behind all the
-    others, each group in study order. Why: a run whose network another worker is
-    training waits on the cache's lock, so two such runs side by side leave a worker idle
-    for a whole training."""
+def trainings_first(runs: Iterable[RunSpec], rows: Rows | None = None) -> list[RunSpec]:
+    """``runs`` in the order a free worker should take them: the runs that train a
+    network, then those that train none (planner runs), then every run that shares an
+    earlier run's network (the dual task's second half, a lesion) or its seed ensemble
+    (another seed of its ensemble, ``rows`` as
+    :func:`~callosum.framework.learn.ensemble_runs.seed_rows` gives them), each group in
+    study order. Why: a run whose network another worker is training waits on the
+    cache's lock, so two such runs side by side leave a worker idle for a whole
+    training; and the longest work goes first, so that no worker is left alone with a
+    training at the end. A row cut in parts (``ensemble_seeds``) puts each row's first
+    part first, then each row's second, and so on: two parts of one row side by side
+    would both want its teacher set, and one worker would wait while the other plans it."""
+    rows = rows or {}
     seen: set[str] = set()
-    first: list[RunSpec] = []
+    trainings: list[tuple[int, RunSpec]] = []
+    planners: list[RunSpec] = []
     later: list[RunSpec] = []
+    parts: dict[str, int] = {}  # row key -> its parts met so far
     for spec in runs:
-        identities = network_identities(spec)
-        (later if identities & seen else first).append(spec)
+        identities = network_identities(spec, rows)
+        if identities & seen:
+            later.append(spec)
+        elif not identities:
+            planners.append(spec)
+        else:
+            part = parts.get(row_key(spec), 0)
+            parts[row_key(spec)] = part + 1
+            trainings.append((part, spec))
         seen |= identities
-    return first + later
+    return [spec for _, spec in sorted(trainings, key=lambda pair: pair[0])] + planners + later
 
 
-def network_identities(spec: RunSpec) -> set[str]:
+def network_identities(spec: RunSpec, rows: Rows | None = None) -> set[str]:
     """What a run shares with the runs that wait on its training: its network's cache
-    key and its seed row's (none for a planner run)."""
+    key and its seed ensemble's (its row's when ``rows`` gives it none; none for a
+    planner run)."""
     if spec.architecture is None:
         return set()
-    return {content_key(network_meta(spec)), "row-" + row_key(spec)}
+    row = (rows or {}).get(spec.key)
+    return {content_key(network_meta(spec)), "row-" + (ensemble_key(row) if row else row_key(spec))}
 
 
 class RunQueue:
@@ -128,9 +148,9 @@ class RunQueue:
     a seed of the row still training and waiting on its lock; a waiting run is handed
     out only when nothing else is left."""
 
-    def __init__(self, runs: Iterable[RunSpec]) -> None:
-        self.todo = trainings_first(runs)
-        self.identities = {spec.key: network_identities(spec) for spec in self.todo}
+    def __init__(self, runs: Iterable[RunSpec], rows: Rows | None = None) -> None:
+        self.todo = trainings_first(runs, rows)
+        self.identities = {spec.key: network_identities(spec, rows) for spec in self.todo}
         self.busy: dict[str, int] = {}  # identity -> jobs in flight holding it
 
     def take(self) -> RunSpec | None:

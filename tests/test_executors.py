@@ -53,7 +53,8 @@ def _numba_threads(_: int) -> int:
 def test_runs_sharing_a_network_are_claimed_after_every_other_training():
     """Two runs of one network side by side would leave a pool worker waiting on the
     cache's lock for a whole training; the runner claims the second behind the rest. So
-    too another seed of a row, whose network trains in the row's ensemble (issue 31)."""
+    too another seed of a row, whose network trains in the row's ensemble (issue 31).
+    The trainings go before the planner runs: the longest work first."""
     from callosum.framework.runner import trainings_first
     from callosum.framework.study import parse_study
 
@@ -91,8 +92,8 @@ seed = 1
     )
     assert [s.label for s in trainings_first(study.runs)] == [
         "a",
-        "planner",
         "b",
+        "planner",
         "a, lesioned",
         "b, fewer tasks",
         "a, seed 1",

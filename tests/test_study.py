@@ -235,7 +235,7 @@ def test_unknown_keys(reg: Registry) -> None:
         """)
     assert errors(text, reg) == [
         "studies/x.toml:2: colour: Extra inputs are not permitted; allowed keys: name, description, seed, "
-        "executor, defaults, runs, sweep, reference, baselines, device, tune (got 'red')",
+        "executor, defaults, runs, sweep, reference, baselines, device, ensemble_seeds, tune (got 'red')",
         # the closest match first, then the table's other keys in their order
         "studies/x.toml:7: runs.0.lable: Extra inputs are not permitted; allowed keys: label, seed, body, task, "
         "planner, architecture, training, trainer, rollout, evaluation, probes, probe_nulls, recipe (got 'typo')",
@@ -391,7 +391,7 @@ def test_multiple_errors_are_all_reported(reg: Registry) -> None:
         """)
     assert errors(text, reg) == [
         "studies/x.toml:2: extra: Extra inputs are not permitted; allowed keys: executor, name, description, seed, "
-        "defaults, runs, sweep, reference, baselines, device, tune (got true)",
+        "defaults, runs, sweep, reference, baselines, device, ensemble_seeds, tune (got true)",
         "studies/x.toml:7: runs.0.seed: Input should be greater than or equal to 0 (got -3)",
         "studies/x.toml:9: runs.1.planner.eta: Input should be greater than 0 (got 0)",
         "studies/x.toml:10: runs.1.evaluation.n: Input should be a valid integer (got 1.5)",

@@ -65,10 +65,29 @@ def row_key(spec: RunSpec) -> str:
     return content_key(_row_meta(spec))
 
 
-def seed_rows(specs: Sequence[RunSpec]) -> dict[str, tuple[RunSpec, ...]]:
-    """Each run's row (by run key): the runs of ``specs`` that may train as one ensemble
+def ensemble_key(row: Sequence[RunSpec]) -> str:
+    """One ensemble of a row: the row's key and its seeds (a row cut in parts trains
+    each part under its own lock, so two workers can train one row)."""
+    return content_key(_row_meta(row[0]) | {"seeds": [spec.seed for spec in row]})
+
+
+def equal_parts(row: tuple[RunSpec, ...], most: int | None) -> list[tuple[RunSpec, ...]]:
+    """``row`` cut, in order, into the fewest parts of at most ``most`` runs (None: one
+    part), their sizes differing by one at most: 6 seeds at most 4 are 3 + 3, not 4 + 2,
+    so that no part is the critical path alone."""
+    n = len(row)
+    parts = 1 if most is None else -(-n // most)
+    bounds = [n * i // parts for i in range(parts + 1)]
+    return [row[a:b] for a, b in zip(bounds, bounds[1:])]
+
+
+def seed_rows(specs: Sequence[RunSpec], most: int | None = None) -> dict[str, tuple[RunSpec, ...]]:
+    """Each run's ensemble (by run key): the runs of ``specs`` that train as one ensemble
     with it, one run per network (runs sharing a network, such as lesions of it, train
-    it once), in study order; runs in no row of two or more are left out."""
+    it once), in study order; runs in no ensemble of two or more are left out.
+    ``most``: at most this many seeds in one ensemble (the study's ``ensemble_seeds``),
+    a longer row cut by :func:`equal_parts`; a seed's network is the same in any of
+    them."""
     networks: dict[str, RunSpec] = {}
     for spec in specs:
         if ensemble_reason([spec]) is None:
@@ -77,7 +96,14 @@ def seed_rows(specs: Sequence[RunSpec]) -> dict[str, tuple[RunSpec, ...]]:
     for spec in networks.values():
         groups.setdefault(row_key(spec), []).append(spec)
     rows = {key: tuple(group) for key, group in groups.items() if len(group) > 1 and ensemble_reason(group) is None}
-    return {spec.key: rows[row_key(spec)] for spec in specs if row_key(spec) in rows}
+    parts = {
+        content_key(network_meta(spec)): part
+        for row in rows.values()
+        for part in equal_parts(row, most)
+        if len(part) > 1
+        for spec in part
+    }  # a run sharing a seed's network (a lesion of it) waits on that seed's part
+    return {spec.key: parts[net] for spec in specs if (net := content_key(network_meta(spec))) in parts}
 
 
 def _cached(spec: RunSpec) -> dict[str, np.ndarray] | None:
@@ -156,7 +182,7 @@ def train_row(
     if reason is not None:
         raise ValueError(f"these runs cannot train as one ensemble: {reason}")
     # one row trains once: a second worker given a run of the row waits here, then finds it cached
-    with build_lock("ensemble", _row_meta(specs[0]), while_waiting=while_waiting):
+    with build_lock("ensemble", {"ensemble": ensemble_key(specs)}, while_waiting=while_waiting):
         arrays: dict[int, dict[str, np.ndarray]] = {}
         for i, spec in enumerate(specs):
             found = _cached(spec)

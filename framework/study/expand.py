@@ -170,8 +170,8 @@ def set_path(data: dict[str, Any], prov: Prov, parts: Keys, value: Any, origin: 
 # A study file may extend another (``extends = "../tables/table2.toml"``, relative to the
 # extending file); :mod:`.load` reads the chain, this composes one file over its base:
 #
-# - top-level keys (``description``, ``seed``, ``device``, ``[executor]``, ``[sweep]``,
-#   ``[reference]``) the file gives replace the base's whole; the others are inherited,
+# - top-level keys (``description``, ``seed``, ``device``, ``ensemble_seeds``, ``[executor]``,
+#   ``[sweep]``, ``[reference]``) the file gives replace the base's whole; the others are inherited,
 #   but never ``name``, which names the file's own runs in the database;
 # - ``[defaults]`` is deep-merged over the base's as a run is over ``[defaults]``: tables
 #   merge key by key, a component table naming another component replaces the base's;

@@ -71,6 +71,11 @@ class _StudyFile(BaseModel):
     device: Annotated[str, Field(pattern=DEVICE_PATTERN)] = Field(
         "cpu", description="where networks train: 'cpu' (default) or 'cuda' / 'cuda:N' (a GPU; never required)"
     )
+    ensemble_seeds: Annotated[int, Field(strict=True, ge=1)] | None = Field(
+        None,
+        description="at most this many seeds of a row train as one ensemble (default: the whole row); "
+        "parts of a row train in parallel on the executor's workers, each seed's network the same",
+    )
     tune: dict[str, Any] | None = Field(None, description="the recipe search `callosum tune` runs (:mod:`.tune`)")
 
     @field_validator("name")
@@ -307,6 +312,7 @@ def parse_study(
         reference=header.reference,
         baselines=header.baselines,
         device=header.device,
+        ensemble_seeds=header.ensemble_seeds,
         path=Path(path),
         executor=executor,
         runs=specs,

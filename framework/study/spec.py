@@ -240,4 +240,5 @@ class Study(BaseModel):
     reference: dict[str, dict[str, float]] = {}
     baselines: list[str] = []  # reference runs shown beside the study's (STUDY or STUDY:LABEL)
     device: str = "cpu"  # where networks train (not part of any key: float-close, not bit-identical, on a GPU)
+    ensemble_seeds: int | None = None  # most seeds in one ensemble (None: a whole row); no part of any key
     tune: TuneSpec | None = None  # its [tune] table: the recipe search `callosum tune` runs
