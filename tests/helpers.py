@@ -63,3 +63,20 @@ def pip_target_install(example, root):
     run_ok([*pip, "--target", str(site), str(source)], dict(os.environ), root)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
     return env, source, site
+
+
+# a small row of the Table 1 p2p network, two seeds, for the ensemble tests
+ROW = """
+name = "row"
+[defaults]
+body = { name = "two-arm-planar" }
+planner = { name = "nf1" }
+evaluation = { n = 10 }
+[[runs]]
+label = "p2p"
+task = { name = "posture-to-posture" }
+architecture = { name = "feedforward" }
+training = { trajectories = 300, dataset_seed = 4, epochs = 2, batch_size = 512, average = 0.9 }
+[sweep]
+seed = [0, 1]
+"""

@@ -28,7 +28,7 @@ from callosum.framework.learn.pairs import dataset_tensors
 from callosum.framework.learn.loop import TrainResult
 from callosum.framework.learn.training import train_pairs
 from callosum.plugins.architectures.feedforward import FeedForward
-from helpers import build
+from helpers import ROW, build
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 SEEDS = [0, 1, 2]
@@ -233,22 +233,6 @@ def test_what_an_ensemble_does_not_train_is_an_error(row_set):
         train_pairs_ensemble([built(0), built(1)], row_set, cfg, [0])
     with pytest.raises(ValueError, match="unknown blocks"):
         train_pairs_ensemble([built(0)], row_set, cfg.model_copy(update={"layer_lr": {"a->b": 2.0}}), [0])
-
-
-ROW = """
-name = "row"
-[defaults]
-body = { name = "two-arm-planar" }
-planner = { name = "nf1" }
-evaluation = { n = 10 }
-[[runs]]
-label = "p2p"
-task = { name = "posture-to-posture" }
-architecture = { name = "feedforward" }
-training = { trajectories = 300, dataset_seed = 4, epochs = 2, batch_size = 512, average = 0.9 }
-[sweep]
-seed = [0, 1]
-"""
 
 
 def test_a_rows_runs_train_as_one_and_are_each_cached_under_their_own_key(row_set, body, tmp_path, monkeypatch):

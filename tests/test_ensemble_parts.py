@@ -10,6 +10,7 @@ import pytest
 from callosum.framework.learn.ensemble_runs import ensemble_key, equal_parts, seed_rows
 from callosum.framework.runner import RunQueue, trainings_first
 from callosum.framework.study import StudyError, parse_study
+from helpers import ROW
 
 STUDY = """
 name = "parts"
@@ -109,20 +110,10 @@ def test_a_seed_trained_in_a_part_is_the_seed_trained_in_the_whole_row(tmp_path,
     from callosum.framework.store.results import metrics
     from callosum.framework.study import load_study
 
-    text = """
-name = "whole"
-[defaults]
-body = { name = "two-arm-planar" }
-planner = { name = "nf1" }
-evaluation = { n = 10 }
-[[runs]]
-label = "p2p"
-task = { name = "posture-to-posture" }
-architecture = { name = "feedforward" }
-training = { trajectories = 300, dataset_seed = 4, epochs = 2, batch_size = 512, average = 0.9, relabel = RELABEL }
-[sweep]
-seed = [0, 1, 2]
-""".replace("RELABEL", "{ rounds = 1, problems = 50, epochs = 1 }")
+    relabel = "average = 0.9, relabel = { rounds = 1, problems = 50, epochs = 1 }"
+    text = (
+        ROW.replace('name = "row"', 'name = "whole"').replace("average = 0.9", relabel).replace("[0, 1]", "[0, 1, 2]")
+    )
     (tmp_path / "whole.toml").write_text(text)
     (tmp_path / "cut.toml").write_text(text.replace('name = "whole"', 'name = "cut"\nensemble_seeds = 2'))
     calls: list[list[int]] = []
