@@ -72,6 +72,9 @@ def test_a_studys_rows_are_cut_into_parts_of_at_most_ensemble_seeds():
     key = {seed: ensemble_key(rows[s.key]) for s in study.runs if s.label == "a" for seed in [s.seed]}
     assert key[0] == key[1] != key[2] == key[3]  # each part its own lock
     assert ensemble_key(seed_rows(study.runs)[study.runs[0].key]) not in key.values()
+    one = seed_rows(study.runs, 1)
+    assert all(len(one[s.key]) == 1 for s in study.runs if s.architecture is not None)
+    assert len({ensemble_key(one[s.key]) for s in study.runs if s.label == "a"}) == 4
 
 
 def test_every_rows_first_part_is_handed_out_before_any_rows_second():
@@ -90,6 +93,8 @@ def test_every_rows_first_part_is_handed_out_before_any_rows_second():
     queue.started(first)
     nxt = [queue.take() for _ in range(3)]
     assert [(s.label, s.seed) for s in nxt if s is not None] == [("b", 0), ("a", 2), ("b", 2)]  # a's other part is free
+    alone = [(s.label, s.seed) for s in trainings_first(study.runs, seed_rows(study.runs, 1))]
+    assert alone[:8] == [(label, seed) for seed in range(4) for label in "ab"]  # each seed its own part
     whole = [(s.label, s.seed) for s in trainings_first(study.runs, seed_rows(study.runs))]
     assert whole[:2] == [("a", 0), ("b", 0)] and whole[2:6] == [("planner", seed) for seed in range(4)]
 

@@ -25,6 +25,11 @@ from callosum.framework.progress import console, progress_bar
 SeedState = dict[str, Any]  # epoch, best, bad, kept, history [(train, val)], seconds, active
 
 
+def counted(n: int) -> str:
+    """``n`` seeds, as a progress line says it (one seed alone is a part of a row cut in parts)."""
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
 def epoch_loop(
     flat: torch.Tensor,
     optimizer: StackedOptimizer,
@@ -60,7 +65,7 @@ def epoch_loop(
         for g, state in zip(generators, saved["generators"]):
             g.set_state(state)
         console.print(f"resuming the ensemble at epoch {max(s['epoch'] for s in states)} from {source}", markup=False)
-    with progress_bar(cfg.epochs, f"training {len(states)} seeds") as bar:
+    with progress_bar(cfg.epochs, f"training {counted(len(states))}") as bar:
         bar(max(s["epoch"] for s in states))
         while any(s["active"] for s in states):
             t0 = time.perf_counter()
@@ -85,7 +90,7 @@ def epoch_loop(
             if checkpoint is not None:
                 save_checkpoint(checkpoint, payload(config, flat, best, states, optimizer, average, generators), True)
             bar(1)
-            bar.note(f"{len(live)} seeds  val {min(val[s] for s in live):.3g}..{max(val[s] for s in live):.3g}")
+            bar.note(f"{counted(len(live))}  val {min(val[s] for s in live):.3g}..{max(val[s] for s in live):.3g}")
     return best, states
 
 

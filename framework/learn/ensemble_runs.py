@@ -84,10 +84,10 @@ def equal_parts(row: tuple[RunSpec, ...], most: int | None) -> list[tuple[RunSpe
 def seed_rows(specs: Sequence[RunSpec], most: int | None = None) -> dict[str, tuple[RunSpec, ...]]:
     """Each run's ensemble (by run key): the runs of ``specs`` that train as one ensemble
     with it, one run per network (runs sharing a network, such as lesions of it, train
-    it once), in study order; runs in no ensemble of two or more are left out.
+    it once), in study order; runs in no row of two or more are left out.
     ``most``: at most this many seeds in one ensemble (the study's ``ensemble_seeds``),
-    a longer row cut by :func:`equal_parts`; a seed's network is the same in any of
-    them."""
+    a longer row cut by :func:`equal_parts` (a part may be one seed, which trains
+    alone); a seed's network is the same in any of them."""
     networks: dict[str, RunSpec] = {}
     for spec in specs:
         if ensemble_reason([spec]) is None:
@@ -100,7 +100,6 @@ def seed_rows(specs: Sequence[RunSpec], most: int | None = None) -> dict[str, tu
         content_key(network_meta(spec)): part
         for row in rows.values()
         for part in equal_parts(row, most)
-        if len(part) > 1
         for spec in part
     }  # a run sharing a seed's network (a lesion of it) waits on that seed's part
     return {spec.key: parts[net] for spec in specs if (net := content_key(network_meta(spec))) in parts}
