@@ -123,9 +123,9 @@ def trainings_first(runs: Iterable[RunSpec], rows: Rows | None = None) -> list[R
         elif not identities:
             planners.append(spec)
         else:
-            part = parts.get(row_key(spec), 0)
-            parts[row_key(spec)] = part + 1
-            trainings.append((part, spec))
+            row = row_key(spec)
+            parts[row] = parts.get(row, 0) + 1
+            trainings.append((parts[row] - 1, spec))
         seen |= identities
     return [spec for _, spec in sorted(trainings, key=lambda pair: pair[0])] + planners + later
 

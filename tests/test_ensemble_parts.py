@@ -69,7 +69,7 @@ def test_a_studys_rows_are_cut_into_parts_of_at_most_ensemble_seeds():
     assert got[("b", 3)] == [2, 3] and ("planner", 0) not in got
     whole = _seeds(study, seed_rows(study.runs))
     assert whole[("a", 2)] == [0, 1, 2, 3]
-    key = {seed: ensemble_key(rows[s.key]) for s in study.runs if s.label == "a" for seed in [s.seed]}
+    key = {s.seed: ensemble_key(rows[s.key]) for s in study.runs if s.label == "a"}
     assert key[0] == key[1] != key[2] == key[3]  # each part its own lock
     assert ensemble_key(seed_rows(study.runs)[study.runs[0].key]) not in key.values()
     one = seed_rows(study.runs, 1)

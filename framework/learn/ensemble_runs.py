@@ -88,21 +88,18 @@ def seed_rows(specs: Sequence[RunSpec], most: int | None = None) -> dict[str, tu
     ``most``: at most this many seeds in one ensemble (the study's ``ensemble_seeds``),
     a longer row cut by :func:`equal_parts` (a part may be one seed, which trains
     alone); a seed's network is the same in any of them."""
+    net = {spec.key: content_key(network_meta(spec)) for spec in specs}  # run key -> its network's
     networks: dict[str, RunSpec] = {}
     for spec in specs:
         if ensemble_reason([spec]) is None:
-            networks.setdefault(content_key(network_meta(spec)), spec)
+            networks.setdefault(net[spec.key], spec)
     groups: dict[str, list[RunSpec]] = {}
     for spec in networks.values():
         groups.setdefault(row_key(spec), []).append(spec)
     rows = {key: tuple(group) for key, group in groups.items() if len(group) > 1 and ensemble_reason(group) is None}
-    parts = {
-        content_key(network_meta(spec)): part
-        for row in rows.values()
-        for part in equal_parts(row, most)
-        for spec in part
-    }  # a run sharing a seed's network (a lesion of it) waits on that seed's part
-    return {spec.key: parts[net] for spec in specs if (net := content_key(network_meta(spec))) in parts}
+    # a run sharing a seed's network (a lesion of it) waits on that seed's part
+    parts = {net[spec.key]: part for row in rows.values() for part in equal_parts(row, most) for spec in part}
+    return {spec.key: parts[net[spec.key]] for spec in specs if net[spec.key] in parts}
 
 
 def _cached(spec: RunSpec) -> dict[str, np.ndarray] | None:
